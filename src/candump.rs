@@ -1,0 +1,2 @@
+//! Streaming read/write of the `candump -l` / `candump -L` log format.
+//! OWNER: frames helper.

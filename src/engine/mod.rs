@@ -1,0 +1,1 @@
+//! Dead-reckoning engine. OWNER: lead.

@@ -1,0 +1,1 @@
+//! WGS84 <-> local east/north tangent plane. OWNER: engine (lead).

@@ -1,0 +1,25 @@
+//! beacon-dr: a CAN-bus gateway that keeps a car's position without GPS.
+//!
+//! It reads speed-pulse, yaw-gyro and infrared roadside-beacon frames, runs a
+//! dead-reckoning engine that is recalibrated at every stop and reset at every
+//! beacon, and re-broadcasts position frames. See `ARCHITECTURE.md` for the map.
+//!
+//! Layers, from the wire inwards:
+//! - [`frames`]: the DBC messages, alive counter, CRC and validation.
+//! - [`candump`]: streaming read/write of `candump -l` logs.
+//! - [`node`]: the sans-IO gateway core: raw frames and time in, frames out.
+//! - [`engine`]: the dead-reckoning estimator (pure, deterministic, layout-free inputs).
+//! - [`geo`]: WGS84 <-> local east/north plane.
+//! - [`sim`]: routes, sensor models and the paper's scenarios.
+//! - [`analysis`]: evaluation against truth, the beacon spacing planner, plots.
+//! - [`gateway`]: the live tokio service on SocketCAN and persistence.
+
+pub mod analysis;
+pub mod candump;
+pub mod config;
+pub mod engine;
+pub mod frames;
+pub mod gateway;
+pub mod geo;
+pub mod node;
+pub mod sim;

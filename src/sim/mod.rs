@@ -1,0 +1,2 @@
+//! Scenario simulator: routes, sensor models, scenarios. OWNER: sim helper.
+pub mod cli;
