@@ -2,6 +2,126 @@
 //!
 //! OWNER: frames helper. The public types below are the API other modules code against;
 //! their fields and names are fixed, the implementation is free.
+//!
+//! How the DBC and the code are kept equal: `build.rs` parses the DBC with `can-dbc` and
+//! generates one [`SignalSpec`] const per signal ([`sig`]); [`Encoder`] and [`Decoder`]
+//! map the typed messages below onto those constants and never spell a bit position or a
+//! factor themselves. `tests/frames_dbc.rs` compares the DBC with the contract's tables, and
+//! `tests/cantools_crosscheck.rs` with an independent DBC implementation (Python cantools).
+//!
+//! - [`Encoder::encode`]: typed message -> frame, fills `Counter` and `Crc`.
+//! - [`Decoder::decode`]: frame -> typed message + frames lost before it, or a [`FrameError`];
+//!   counts everything in [`RxStats`].
+//! - [`decode_frame`]: the same checks without counter tracking, for tools.
+
+mod decode;
+mod encode;
+mod spec;
+
+pub use decode::{Decoded, Decoder, FrameError, RxStats, decode_frame};
+pub use encode::Encoder;
+pub use spec::{MessageSpec, SignalSpec, sig};
+
+/// CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF, not reflected), table driven.
+static CRC8: crc::Crc<u8> = crc::Crc::<u8>::new(&crc::CRC_8_SAE_J1850);
+
+/// The trailer CRC of the contract, computed over `bytes` (a frame's bytes 0..6).
+#[inline]
+pub fn crc8(bytes: &[u8]) -> u8 {
+    CRC8.checksum(bytes)
+}
+
+/// Position of `id` in [`sig::MESSAGES`], evaluated at compile time: a contract id missing
+/// from the DBC fails the build.
+const fn index_of(id: u32) -> usize {
+    let mut i = 0;
+    while i < sig::MESSAGES.len() {
+        if sig::MESSAGES[i].id == id {
+            return i;
+        }
+        i += 1;
+    }
+    panic!("a contract message id is missing from dbc/beacon_dr.dbc");
+}
+
+const N_MESSAGES: usize = 9;
+const _: () = assert!(
+    sig::MESSAGES.len() == N_MESSAGES,
+    "the DBC must have exactly 9 messages"
+);
+
+/// Index of a known 11-bit id into [`sig::MESSAGES`] (and the codec's per-message state).
+#[inline]
+pub(crate) fn message_index(id: u32) -> Option<usize> {
+    const I: [usize; N_MESSAGES] = [
+        index_of(ID_VEHICLE_SPEED_PULSE),
+        index_of(ID_GYRO_YAW),
+        index_of(ID_BEACON_INFO),
+        index_of(ID_BEACON_PASSAGE),
+        index_of(ID_DR_POSITION),
+        index_of(ID_DR_STATUS),
+        index_of(ID_DR_LOCAL),
+        index_of(ID_DR_CALIBRATION),
+        index_of(ID_DR_DIAG),
+    ];
+    Some(match id {
+        ID_VEHICLE_SPEED_PULSE => I[0],
+        ID_GYRO_YAW => I[1],
+        ID_BEACON_INFO => I[2],
+        ID_BEACON_PASSAGE => I[3],
+        ID_DR_POSITION => I[4],
+        ID_DR_STATUS => I[5],
+        ID_DR_LOCAL => I[6],
+        ID_DR_CALIBRATION => I[7],
+        ID_DR_DIAG => I[8],
+        _ => return None,
+    })
+}
+
+impl RawFrame {
+    /// A classic frame from up to 8 payload bytes (longer input is truncated to 8).
+    pub fn new(id: u32, payload: &[u8]) -> Self {
+        let n = payload.len().min(8);
+        let mut data = [0u8; 8];
+        data[..n].copy_from_slice(&payload[..n]);
+        Self {
+            id,
+            len: n as u8,
+            data,
+        }
+    }
+
+    /// The `len` payload bytes (all 8 if `len` is out of range).
+    pub fn payload(&self) -> &[u8] {
+        &self.data[..usize::from(self.len).min(8)]
+    }
+}
+
+impl Message {
+    /// The CAN id this message is sent with.
+    pub fn id(&self) -> u32 {
+        match self {
+            Message::VehicleSpeedPulse(_) => ID_VEHICLE_SPEED_PULSE,
+            Message::GyroYaw(_) => ID_GYRO_YAW,
+            Message::BeaconInfo(_) => ID_BEACON_INFO,
+            Message::BeaconPassage(_) => ID_BEACON_PASSAGE,
+            Message::DrPosition(_) => ID_DR_POSITION,
+            Message::DrStatus(_) => ID_DR_STATUS,
+            Message::DrLocal(_) => ID_DR_LOCAL,
+            Message::DrCalibration(_) => ID_DR_CALIBRATION,
+            Message::DrDiag(_) => ID_DR_DIAG,
+        }
+    }
+
+    /// The DBC name of this message (`"GYRO_YAW"`, ...).
+    pub fn name(&self) -> &'static str {
+        // Every variant's id is in the DBC (checked at compile time by `index_of`).
+        message_index(self.id()).map_or("?", |i| sig::MESSAGES[i].name)
+    }
+}
+
+#[cfg(test)]
+mod tests;
 
 /// A classic CAN 2.0A frame, independent of any socket library.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
