@@ -1,2 +1,619 @@
 //! Streaming read/write of the `candump -l` / `candump -L` log format.
 //! OWNER: frames helper.
+//!
+//! A line is `(1700000000.000500) can0 121#8561980800000087`: timestamp in seconds,
+//! interface, id in hex (3 digits standard, 8 digits extended), `#`, payload in hex.
+//!
+//! [`Reader`] accepts, beyond what `candump -l` writes:
+//! - any number of fractional digits (fewer are padded, more are truncated to microseconds),
+//!   a timestamp without fraction, and a leading `-`;
+//! - remote frames `123#R` / `123#R4` (id with [`CAN_RTR_FLAG`], zero payload, len from the
+//!   digit) and extended ids `12345678#..` (id with [`CAN_EFF_FLAG`]); both are > 0x7FF, so the
+//!   frame decoder rejects them as unknown ids and counts them;
+//! - `.` between payload bytes, a classic `_<len8_dlc>` suffix (ignored), trailing fields
+//!   after the frame (`candump -x` appends ` R`/` T`), `\r\n` line ends;
+//! - blank lines and lines starting with `#` (comments) are skipped without counting.
+//!
+//! CAN FD lines (`123##1...`) are a [`ParseError::CanFd`]: this contract is classic CAN, so an
+//! FD frame in the log is reported and counted like any other bad line, and reading goes on.
+//!
+//! Why a parser of our own and not `socketcan::dump` (measured in `benches/frames.rs`,
+//! `cargo bench --bench frames -- candump`): socketcan's reader allocates a `String` for the
+//! interface and a `Vec` for the payload on every line, rejects timestamps without exactly six
+//! fractional digits, stops at blank lines/comments with an error, and its errors carry no
+//! line number; its writer formats the timestamp through `f64`, which has too few digits to
+//! keep microseconds of a Unix time exactly, and allocates per byte. This module works on bytes
+//! in one reused line buffer, never allocates per line, names the line of every error, and
+//! writes with hand-rolled hex. The line buffer is capped at [`MAX_LINE`] bytes: a corrupt
+//! log without newlines cannot exhaust memory (the over-long line is skipped and reported).
+
+use std::io::{self, BufRead, BufWriter, Write};
+
+use crate::frames::RawFrame;
+
+/// Set in [`RawFrame::id`] for an extended (29-bit) frame read from a log.
+pub const CAN_EFF_FLAG: u32 = 0x8000_0000;
+/// Set in [`RawFrame::id`] for a remote (RTR) frame read from a log.
+pub const CAN_RTR_FLAG: u32 = 0x4000_0000;
+/// Longest line kept in memory; longer lines are consumed and reported as malformed.
+pub const MAX_LINE: usize = 4096;
+
+/// One log record: the frame and its timestamp in microseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LogFrame {
+    pub t_us: i64,
+    pub frame: RawFrame,
+}
+
+/// A line that could not be read. Reading goes on with the next line after every variant
+/// but [`ParseError::Io`].
+#[derive(Debug, thiserror::Error)]
+pub enum ParseError {
+    #[error("line {line}: {reason}")]
+    Malformed { line: u64, reason: &'static str },
+    #[error("line {line}: CAN FD frame (`##`), not part of this classic CAN bus")]
+    CanFd { line: u64 },
+    #[error("line {line}: read error: {source}")]
+    Io {
+        line: u64,
+        #[source]
+        source: io::Error,
+    },
+}
+
+impl ParseError {
+    /// The 1-based line the error refers to.
+    pub fn line(&self) -> u64 {
+        match self {
+            ParseError::Malformed { line, .. }
+            | ParseError::CanFd { line }
+            | ParseError::Io { line, .. } => *line,
+        }
+    }
+}
+
+/// Why a line did not parse (the reader adds the line number).
+enum Bad {
+    Malformed(&'static str),
+    CanFd,
+}
+
+/// Streaming log reader: one line in memory at a time, in a reused buffer.
+pub struct Reader<R: BufRead> {
+    inner: R,
+    buf: Vec<u8>,
+    line: u64,
+    errors: u64,
+    done: bool,
+}
+
+impl<R: BufRead> Reader<R> {
+    pub fn new(inner: R) -> Self {
+        Self {
+            inner,
+            buf: Vec::with_capacity(128),
+            line: 0,
+            errors: 0,
+            done: false,
+        }
+    }
+
+    /// Number of the line read last (1-based; 0 before the first).
+    pub fn line_number(&self) -> u64 {
+        self.line
+    }
+
+    /// Lines that did not parse so far (including CAN FD lines and I/O errors).
+    pub fn parse_errors(&self) -> u64 {
+        self.errors
+    }
+
+    /// Reads the next line into `buf`, at most [`MAX_LINE`] bytes of it (the rest is consumed
+    /// and dropped). Returns `Ok(None)` at the end of input, else whether the line fit.
+    fn read_line(&mut self) -> io::Result<Option<bool>> {
+        self.buf.clear();
+        let mut any = false;
+        let mut fits = true;
+        loop {
+            let chunk = match self.inner.fill_buf() {
+                Ok(c) => c,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(e),
+            };
+            if chunk.is_empty() {
+                return Ok(any.then_some(fits));
+            }
+            any = true;
+            let (take, end) = match chunk.iter().position(|&b| b == b'\n') {
+                Some(i) => (i, true),
+                None => (chunk.len(), false),
+            };
+            let room = MAX_LINE.saturating_sub(self.buf.len());
+            fits &= take <= room;
+            self.buf.extend_from_slice(&chunk[..take.min(room)]);
+            self.inner.consume(take + usize::from(end));
+            if end {
+                return Ok(Some(fits));
+            }
+        }
+    }
+}
+
+impl<R: BufRead> Iterator for Reader<R> {
+    type Item = Result<LogFrame, ParseError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        while !self.done {
+            let fits = match self.read_line() {
+                Ok(Some(fits)) => fits,
+                Ok(None) => {
+                    self.done = true;
+                    return None;
+                }
+                Err(source) => {
+                    // An I/O error may repeat forever: report it once and end.
+                    self.done = true;
+                    self.errors += 1;
+                    return Some(Err(ParseError::Io {
+                        line: self.line + 1,
+                        source,
+                    }));
+                }
+            };
+            self.line += 1;
+            let line = self.line;
+            let result = if fits {
+                parse_line(&self.buf)
+            } else {
+                Err(Bad::Malformed("line too long"))
+            };
+            match result {
+                Ok(Some(frame)) => return Some(Ok(frame)),
+                Ok(None) => continue, // blank or comment
+                Err(bad) => {
+                    self.errors += 1;
+                    return Some(Err(match bad {
+                        Bad::Malformed(reason) => ParseError::Malformed { line, reason },
+                        Bad::CanFd => ParseError::CanFd { line },
+                    }));
+                }
+            }
+        }
+        None
+    }
+}
+
+/// Parses one line without its `\n`. `Ok(None)` for blank lines and comments.
+pub fn parse_log_line(line: &str) -> Result<Option<LogFrame>, String> {
+    parse_line(line.as_bytes()).map_err(|b| match b {
+        Bad::Malformed(r) => r.to_string(),
+        Bad::CanFd => "CAN FD frame".to_string(),
+    })
+}
+
+#[inline]
+fn hex(b: u8) -> Option<u8> {
+    match b {
+        b'0'..=b'9' => Some(b - b'0'),
+        b'A'..=b'F' => Some(b - b'A' + 10),
+        b'a'..=b'f' => Some(b - b'a' + 10),
+        _ => None,
+    }
+}
+
+/// A cursor over the bytes of one line.
+struct Cur<'a> {
+    s: &'a [u8],
+    i: usize,
+}
+
+impl Cur<'_> {
+    #[inline]
+    fn peek(&self) -> Option<u8> {
+        self.s.get(self.i).copied()
+    }
+    #[inline]
+    fn eat(&mut self, b: u8) -> bool {
+        let hit = self.peek() == Some(b);
+        self.i += usize::from(hit);
+        hit
+    }
+    /// Skips spaces/tabs; returns how many.
+    #[inline]
+    fn blanks(&mut self) -> usize {
+        let start = self.i;
+        while matches!(self.peek(), Some(b' ' | b'\t')) {
+            self.i += 1;
+        }
+        self.i - start
+    }
+}
+
+fn parse_line(raw: &[u8]) -> Result<Option<LogFrame>, Bad> {
+    let line = raw.trim_ascii();
+    if line.is_empty() || line[0] == b'#' {
+        return Ok(None);
+    }
+    let mut c = Cur { s: line, i: 0 };
+    let t_us = parse_timestamp(&mut c)?;
+    if c.blanks() == 0 {
+        return Err(Bad::Malformed("expected a blank after the timestamp"));
+    }
+    // interface name: any non-blank token
+    let start = c.i;
+    while matches!(c.peek(), Some(b) if b != b' ' && b != b'\t') {
+        c.i += 1;
+    }
+    if c.i == start || c.blanks() == 0 {
+        return Err(Bad::Malformed("expected an interface name and a frame"));
+    }
+    let frame = parse_frame(&mut c)?;
+    // Anything after a blank (e.g. `candump -x` direction flags) is ignored.
+    if c.peek().is_some() && c.blanks() == 0 {
+        return Err(Bad::Malformed("unexpected characters after the frame"));
+    }
+    Ok(Some(LogFrame { t_us, frame }))
+}
+
+fn parse_timestamp(c: &mut Cur) -> Result<i64, Bad> {
+    const BAD: Bad = Bad::Malformed("bad timestamp");
+    if !c.eat(b'(') {
+        return Err(Bad::Malformed("expected `(` and a timestamp"));
+    }
+    let negative = c.eat(b'-');
+    let mut secs: i64 = 0;
+    let mut digits = 0;
+    while let Some(d @ b'0'..=b'9') = c.peek() {
+        secs = secs
+            .checked_mul(10)
+            .and_then(|s| s.checked_add(i64::from(d - b'0')))
+            .ok_or(BAD)?;
+        digits += 1;
+        c.i += 1;
+    }
+    if digits == 0 {
+        return Err(BAD);
+    }
+    let mut micros: i64 = 0;
+    if c.eat(b'.') {
+        let mut n = 0;
+        while let Some(d @ b'0'..=b'9') = c.peek() {
+            if n < 6 {
+                micros = micros * 10 + i64::from(d - b'0');
+            }
+            n += 1;
+            c.i += 1;
+        }
+        for _ in n..6 {
+            micros *= 10;
+        }
+    }
+    if !c.eat(b')') {
+        return Err(BAD);
+    }
+    let t = secs
+        .checked_mul(1_000_000)
+        .and_then(|s| s.checked_add(micros))
+        .ok_or(BAD)?;
+    Ok(if negative { -t } else { t })
+}
+
+fn parse_frame(c: &mut Cur) -> Result<RawFrame, Bad> {
+    let start = c.i;
+    let mut id: u32 = 0;
+    while let Some(h) = c.peek().and_then(hex) {
+        if c.i - start == 8 {
+            return Err(Bad::Malformed("CAN id longer than 8 hex digits"));
+        }
+        id = (id << 4) | u32::from(h);
+        c.i += 1;
+    }
+    let id = match c.i - start {
+        1..=3 if id <= 0x7FF => id,
+        1..=3 => return Err(Bad::Malformed("standard CAN id above 0x7FF")),
+        8 => id | CAN_EFF_FLAG,
+        _ => return Err(Bad::Malformed("CAN id must have 3 or 8 hex digits")),
+    };
+    if !c.eat(b'#') {
+        return Err(Bad::Malformed("expected `#` after the CAN id"));
+    }
+    if c.peek() == Some(b'#') {
+        return Err(Bad::CanFd);
+    }
+    if c.eat(b'R') {
+        let len = match c.peek().and_then(hex) {
+            Some(l) => {
+                c.i += 1;
+                l.min(8)
+            }
+            None => 0,
+        };
+        return Ok(RawFrame {
+            id: id | CAN_RTR_FLAG,
+            len,
+            data: [0; 8],
+        });
+    }
+    let mut data = [0u8; 8];
+    let mut len = 0usize;
+    loop {
+        match c.peek() {
+            Some(b'.') => c.i += 1,
+            Some(b) if hex(b).is_some() => {
+                let lo = c.s.get(c.i + 1).copied().and_then(hex);
+                let (Some(hi), Some(lo)) = (hex(b), lo) else {
+                    return Err(Bad::Malformed("odd number of payload hex digits"));
+                };
+                if len == 8 {
+                    return Err(Bad::Malformed("more than 8 payload bytes"));
+                }
+                data[len] = (hi << 4) | lo;
+                len += 1;
+                c.i += 2;
+            }
+            _ => break,
+        }
+    }
+    // Classic CAN with a len8_dlc (DLC 9..F on an 8-byte frame): `_<dlc>`, ignored.
+    if c.eat(b'_') {
+        match c.peek().and_then(hex) {
+            Some(dlc) if len == 8 && dlc > 8 => c.i += 1,
+            _ => return Err(Bad::Malformed("bad `_` len8_dlc suffix")),
+        }
+    }
+    Ok(RawFrame {
+        id,
+        len: len as u8,
+        data,
+    })
+}
+
+const HEX_UPPER: &[u8; 16] = b"0123456789ABCDEF";
+
+/// Writes frames in exactly the `candump -l` format, buffered.
+pub struct Writer<W: Write> {
+    out: BufWriter<W>,
+    iface: Vec<u8>,
+    line: Vec<u8>,
+}
+
+impl<W: Write> Writer<W> {
+    pub fn new(w: W, iface: &str) -> Self {
+        Self {
+            out: BufWriter::with_capacity(64 * 1024, w),
+            iface: iface.as_bytes().to_vec(),
+            line: Vec::with_capacity(64),
+        }
+    }
+
+    /// Writes `(SSSSSSSSSS.uuuuuu) iface ID#DATA\n`: seconds zero-padded to 10 digits as
+    /// candump does, 6 fractional digits, uppercase hex, 3-digit standard / 8-digit extended
+    /// ids, `ID#R[len]` for remote frames.
+    pub fn write(&mut self, t_us: i64, f: &RawFrame) -> io::Result<()> {
+        let l = &mut self.line;
+        l.clear();
+        l.push(b'(');
+        if t_us < 0 {
+            l.push(b'-');
+        }
+        let t = t_us.unsigned_abs();
+        push_decimal(l, t / 1_000_000, 10);
+        l.push(b'.');
+        push_decimal(l, t % 1_000_000, 6);
+        l.extend_from_slice(b") ");
+        l.extend_from_slice(&self.iface);
+        l.push(b' ');
+        if f.id & CAN_EFF_FLAG != 0 {
+            let id = f.id & !(CAN_EFF_FLAG | CAN_RTR_FLAG);
+            for shift in (0..8).rev() {
+                l.push(HEX_UPPER[((id >> (shift * 4)) & 0xF) as usize]);
+            }
+        } else {
+            let id = f.id & 0x7FF;
+            for shift in (0..3).rev() {
+                l.push(HEX_UPPER[((id >> (shift * 4)) & 0xF) as usize]);
+            }
+        }
+        l.push(b'#');
+        if f.id & CAN_RTR_FLAG != 0 {
+            l.push(b'R');
+            if f.len > 0 {
+                l.push(HEX_UPPER[usize::from(f.len.min(8))]);
+            }
+        } else {
+            for &b in f.payload() {
+                l.push(HEX_UPPER[usize::from(b >> 4)]);
+                l.push(HEX_UPPER[usize::from(b & 0xF)]);
+            }
+        }
+        l.push(b'\n');
+        self.out.write_all(l)
+    }
+
+    pub fn flush(&mut self) -> io::Result<()> {
+        self.out.flush()
+    }
+
+    /// Flushes and returns the underlying writer.
+    pub fn into_inner(self) -> io::Result<W> {
+        self.out.into_inner().map_err(|e| e.into_error())
+    }
+}
+
+/// Appends `v` in decimal, zero-padded to at least `width` digits.
+fn push_decimal(out: &mut Vec<u8>, mut v: u64, width: usize) {
+    let mut digits = [0u8; 20];
+    let mut n = 0;
+    while v > 0 || n < width {
+        digits[n] = b'0' + (v % 10) as u8;
+        v /= 10;
+        n += 1;
+    }
+    out.extend(digits[..n].iter().rev());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn read_all(text: &str) -> (Vec<Result<LogFrame, ParseError>>, u64) {
+        let mut r = Reader::new(text.as_bytes());
+        let items: Vec<_> = r.by_ref().collect();
+        (items, r.parse_errors())
+    }
+
+    #[test]
+    fn reads_the_contract_example_line() {
+        let (items, errors) = read_all("(1700000000.000500) can0 121#8561980800000087\n");
+        assert_eq!(errors, 0);
+        let f = items[0].as_ref().unwrap();
+        assert_eq!(f.t_us, 1_700_000_000_000_500);
+        assert_eq!(
+            f.frame,
+            RawFrame::new(0x121, &[0x85, 0x61, 0x98, 0x08, 0, 0, 0, 0x87])
+        );
+    }
+
+    #[test]
+    fn accepts_the_variants_of_the_format() {
+        let text = "\
+# a comment
+
+(1.5) vcan0 120#0102\r
+(2.1234567) can1  7FF#
+(3.000001) can0 12345678#DEADBEEF R
+(4) can0 123#R
+(5.0) can0 123#R8
+(6.0) can0 0AB#11.22.33
+(7.0) can0 100#1122334455667788_9
+";
+        let (items, errors) = read_all(text);
+        assert_eq!(errors, 0, "{items:?}");
+        let got: Vec<_> = items.into_iter().map(Result::unwrap).collect();
+        assert_eq!(
+            got[0],
+            LogFrame {
+                t_us: 1_500_000,
+                frame: RawFrame::new(0x120, &[1, 2])
+            }
+        );
+        assert_eq!(
+            got[1],
+            LogFrame {
+                t_us: 2_123_456,
+                frame: RawFrame::new(0x7FF, &[])
+            }
+        );
+        assert_eq!(
+            got[2].frame,
+            RawFrame::new(0x1234_5678 | CAN_EFF_FLAG, &[0xDE, 0xAD, 0xBE, 0xEF])
+        );
+        assert_eq!(
+            got[3].frame,
+            RawFrame {
+                id: 0x123 | CAN_RTR_FLAG,
+                len: 0,
+                data: [0; 8]
+            }
+        );
+        assert_eq!(got[4].frame.len, 8);
+        assert_eq!(got[5].frame, RawFrame::new(0xAB, &[0x11, 0x22, 0x33]));
+        assert_eq!(got[6].frame.len, 8);
+    }
+
+    #[test]
+    fn bad_lines_name_their_line_are_counted_and_reading_goes_on() {
+        let text = "\
+(1.000000) can0 120#0000000000000000
+garbage
+(2.000000) can0 120##10011
+(3.000000) can0 800#00
+(4.000000) can0 120#0
+(5.000000) can0 120#112233445566778899
+(6.000000) can0 121#0000000000000000
+";
+        let (items, errors) = read_all(text);
+        assert_eq!(items.len(), 7);
+        assert_eq!(errors, 5);
+        let lines: Vec<u64> = items
+            .iter()
+            .filter_map(|r| r.as_ref().err())
+            .map(ParseError::line)
+            .collect();
+        assert_eq!(lines, vec![2, 3, 4, 5, 6]);
+        assert!(matches!(items[2], Err(ParseError::CanFd { line: 3 })));
+        assert_eq!(
+            items[1].as_ref().unwrap_err().to_string(),
+            "line 2: expected `(` and a timestamp"
+        );
+        assert_eq!(items[6].as_ref().unwrap().t_us, 6_000_000);
+    }
+
+    #[test]
+    fn an_overlong_line_is_skipped_without_keeping_it_in_memory() {
+        let text = format!(
+            "({}) can0 120#00\n(1.0) can0 120#00\n",
+            "1".repeat(3 * MAX_LINE)
+        );
+        let mut r = Reader::new(io::BufReader::with_capacity(256, text.as_bytes()));
+        assert!(matches!(
+            r.next(),
+            Some(Err(ParseError::Malformed {
+                line: 1,
+                reason: "line too long"
+            }))
+        ));
+        assert!(r.buf.capacity() <= 2 * MAX_LINE);
+        assert_eq!(r.next().unwrap().unwrap().t_us, 1_000_000);
+        assert!(r.next().is_none());
+        assert_eq!(r.line_number(), 2);
+    }
+
+    #[test]
+    fn writes_exactly_the_candump_log_format_and_reads_it_back() {
+        let frames = [
+            (
+                1_700_000_000_000_500,
+                RawFrame::new(0x121, &[0x85, 0x61, 0x98, 0x08, 0, 0, 0, 0x87]),
+            ),
+            (5, RawFrame::new(0x00A, &[0xAB])),
+            (42_000_000, RawFrame::new(0x1ABC_DEF0 | CAN_EFF_FLAG, &[])),
+            (
+                43_000_000,
+                RawFrame {
+                    id: 0x300 | CAN_RTR_FLAG,
+                    len: 8,
+                    data: [0; 8],
+                },
+            ),
+        ];
+        let mut w = Writer::new(Vec::new(), "can0");
+        for (t, f) in &frames {
+            w.write(*t, f).unwrap();
+        }
+        let text = String::from_utf8(w.into_inner().unwrap()).unwrap();
+        assert_eq!(
+            text,
+            "(1700000000.000500) can0 121#8561980800000087\n\
+             (0000000000.000005) can0 00A#AB\n\
+             (0000000042.000000) can0 1ABCDEF0#\n\
+             (0000000043.000000) can0 300#R8\n"
+        );
+        let back: Vec<_> = Reader::new(text.as_bytes()).map(Result::unwrap).collect();
+        let expected: Vec<_> = frames
+            .iter()
+            .map(|&(t_us, frame)| LogFrame { t_us, frame })
+            .collect();
+        assert_eq!(back, expected);
+    }
+
+    #[test]
+    fn negative_timestamps_round_trip() {
+        let mut w = Writer::new(Vec::new(), "x");
+        w.write(-1_500_000, &RawFrame::new(0x120, &[1])).unwrap();
+        let text = w.into_inner().unwrap();
+        assert_eq!(text, b"(-0000000001.500000) x 120#01\n");
+        let f = Reader::new(&text[..]).next().unwrap().unwrap();
+        assert_eq!(f.t_us, -1_500_000);
+    }
+}
