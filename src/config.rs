@@ -235,19 +235,31 @@ impl Config {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(ConfigError::Invalid(format!("{name} must be a positive number, got {v}")))
+                Err(ConfigError::Invalid(format!(
+                    "{name} must be a positive number, got {v}"
+                )))
             }
         };
-        pos(self.vehicle.distance_per_pulse_m, "vehicle.distance_per_pulse_m")?;
-        pos(self.gyro.sensitivity_mv_per_dps, "gyro.sensitivity_mv_per_dps")?;
+        pos(
+            self.vehicle.distance_per_pulse_m,
+            "vehicle.distance_per_pulse_m",
+        )?;
+        pos(
+            self.gyro.sensitivity_mv_per_dps,
+            "gyro.sensitivity_mv_per_dps",
+        )?;
         pos(self.gyro.zero_point_mv, "gyro.zero_point_mv")?;
         pos(self.stop.no_pulse_time_s, "stop.no_pulse_time_s")?;
         pos(self.integration.max_gap_s, "integration.max_gap_s")?;
-        pos(self.integration.buffer_minutes, "integration.buffer_minutes")?;
+        pos(
+            self.integration.buffer_minutes,
+            "integration.buffer_minutes",
+        )?;
         if self.output.period_ms == 0 || self.output.slow_period_ms == 0 {
             return Err(ConfigError::Invalid("output periods must be > 0".into()));
         }
-        if self.beacons.origin_latitude_deg.is_some() != self.beacons.origin_longitude_deg.is_some() {
+        if self.beacons.origin_latitude_deg.is_some() != self.beacons.origin_longitude_deg.is_some()
+        {
             return Err(ConfigError::Invalid(
                 "beacons.origin_latitude_deg and origin_longitude_deg go together".into(),
             ));

@@ -7,7 +7,7 @@
 //! difference between the tangent plane and the surface is below a millimetre.
 //! Heights are ignored (the road is taken at the ellipsoid, altitude 0).
 
-use map_3d::{Ellipsoid, deg2rad, enu2geodetic, geodetic2enu, rad2deg};
+use map_3d::{Ellipsoid, enu2geodetic, geodetic2enu};
 
 /// A local east/north/up frame anchored at a WGS84 point.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -19,21 +19,21 @@ pub struct LocalFrame {
 impl LocalFrame {
     pub fn new(lat0_deg: f64, lon0_deg: f64) -> Self {
         Self {
-            lat0_rad: deg2rad(lat0_deg),
-            lon0_rad: deg2rad(lon0_deg),
+            lat0_rad: lat0_deg.to_radians(),
+            lon0_rad: lon0_deg.to_radians(),
         }
     }
 
     /// The origin (latitude, longitude) in degrees.
     pub fn origin_deg(&self) -> (f64, f64) {
-        (rad2deg(self.lat0_rad), rad2deg(self.lon0_rad))
+        (self.lat0_rad.to_degrees(), self.lon0_rad.to_degrees())
     }
 
     /// WGS84 (degrees) -> (east, north) metres.
     pub fn to_local(&self, lat_deg: f64, lon_deg: f64) -> (f64, f64) {
         let (e, n, _u) = geodetic2enu(
-            deg2rad(lat_deg),
-            deg2rad(lon_deg),
+            lat_deg.to_radians(),
+            lon_deg.to_radians(),
             0.0,
             self.lat0_rad,
             self.lon0_rad,
@@ -54,7 +54,7 @@ impl LocalFrame {
             0.0,
             Ellipsoid::WGS84,
         );
-        (rad2deg(lat), rad2deg(lon))
+        (lat.to_degrees(), lon.to_degrees())
     }
 }
 
@@ -72,10 +72,18 @@ mod tests {
     #[test]
     fn round_trip_within_a_millimetre_over_ten_kilometres() {
         let f = LocalFrame::new(34.7, 137.7);
-        for &(e, n) in &[(0.0, 0.0), (1000.0, -250.0), (-7000.0, 7000.0), (10_000.0, 3.0)] {
+        for &(e, n) in &[
+            (0.0, 0.0),
+            (1000.0, -250.0),
+            (-7000.0, 7000.0),
+            (10_000.0, 3.0),
+        ] {
             let (lat, lon) = f.to_wgs84(e, n);
             let (e2, n2) = f.to_local(lat, lon);
-            assert!((e - e2).abs() < 1e-3 && (n - n2).abs() < 1e-3, "{e},{n} -> {e2},{n2}");
+            assert!(
+                (e - e2).abs() < 1e-3 && (n - n2).abs() < 1e-3,
+                "{e},{n} -> {e2},{n2}"
+            );
         }
     }
 

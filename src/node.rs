@@ -1,89 +1,377 @@
-//! The sans-IO gateway core: decoded frames and time in, output frames out.
-//! OWNER: lead. API (fixed; bodies being written):
+//! The sans-IO gateway core: raw frames and time in, output frames out.
+//!
+//! `Node` is everything the gateway does between the socket and the socket: decode and
+//! validate ([`crate::frames::Decoder`]), turn messages into layout-free engine inputs,
+//! run the [`Engine`], and produce the output frames on the contract's schedule
+//! (DR_POSITION, DR_STATUS, DR_LOCAL every `output.period_ms` and at once after a fix;
+//! DR_CALIBRATION and DR_DIAG every `output.slow_period_ms`, DR_DIAG also with a fix).
+//! Output times are on the input clock: replaying a log and running live are the same
+//! calls (`handle_frame` for every frame, `poll` when the live timer fires).
 //!
 //! ```ignore
 //! let mut node = Node::new(&config);
 //! node.handle_frame(t_us, &raw, &mut out);   // out: Vec<(i64, RawFrame)>
 //! node.poll(t_us, &mut out);                 // live timer: outputs due by t_us
-//! node.next_deadline();                      // Option<i64>: when the next output is due
-//! node.stats();                              // NodeStats
-//! node.persisted_state() / node.restore(state, t_us)
+//! node.next_deadline();                      // when the next output is due
 //! ```
 use crate::config::Config;
-use crate::frames::RawFrame;
+use crate::engine::{Engine, Estimate, Input, Mode};
+use crate::frames::{
+    BeaconInfoPage, Decoder, DrCalibration, DrDiag, DrLocal, DrPosition, DrStatus, Encoder,
+    FrameError, Message, RawFrame,
+};
+
+pub use crate::engine::{PersistedPosition, PersistedState};
+
+/// Input messages, in the order of [`NodeStats::accepted_by_input`].
+pub const INPUT_NAMES: [&str; 4] = ["speed", "gyro", "info", "passage"];
 
 /// Counters of everything the node received, rejected and sent.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct NodeStats {
-    /// Frames offered to the node, by outcome.
+    /// Frames offered to the node.
     pub received: u64,
+    /// Frames that passed every check (inputs and any of the contract's other messages).
     pub accepted: u64,
     pub unknown_id: u64,
     pub crc_errors: u64,
     pub dlc_errors: u64,
     pub range_errors: u64,
+    /// Alive-counter gap events and the frames lost in them.
     pub counter_gaps: u64,
     pub lost_frames: u64,
     /// Accepted input frames per input message (speed, gyro, info, passage).
     pub accepted_by_input: [u64; 4],
+    /// Valid frames of the contract that are not inputs (e.g. another gateway's outputs).
+    pub ignored: u64,
     pub unusable_passages: u64,
     pub rejected_fixes: u64,
     pub fixes: u64,
+    /// Time that went backwards or jumped (engine integration steps ended).
     pub time_warnings: u64,
     pub sent: u64,
     pub tx_dropped: u64,
 }
 
-/// What survives a restart (serialised by the gateway's persistence).
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct PersistedState {
-    pub zero_point_mv: f64,
-    pub zero_point_valid: bool,
-    /// (temperature degC, zero point mV) pairs measured at stops.
-    pub temperature_zero_points: Vec<(f64, f64)>,
-    pub sensitivity_mv_per_dps: f64,
-    pub sensitivity_valid: bool,
-    pub distance_per_pulse_m: f64,
-    /// Last position (WGS84), heading, mode and error radius; None when no position was known.
-    pub position: Option<PersistedPosition>,
+/// A periodic output: next due time on the input clock.
+#[derive(Debug, Clone, Copy)]
+struct Schedule {
+    period_us: i64,
+    next_us: Option<i64>,
 }
 
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct PersistedPosition {
-    pub latitude_deg: f64,
-    pub longitude_deg: f64,
-    pub origin_latitude_deg: f64,
-    pub origin_longitude_deg: f64,
-    pub heading_deg: f64,
-    pub mode: u8,
-    pub error_radius_m: f64,
-    /// Cumulative pulse counter at save time: if the first pulse frame after restart shows
-    /// another count, the car moved while we were off.
-    pub pulse_count: Option<u16>,
+/// At most this many missed periods are caught up after an input gap; beyond it the
+/// schedule skips ahead (a log with an hour's gap must not emit 36,000 frames at once).
+const MAX_CATCH_UP: i64 = 50;
+
+impl Schedule {
+    fn new(period_ms: u32) -> Self {
+        Self {
+            period_us: i64::from(period_ms) * 1000,
+            next_us: None,
+        }
+    }
+
+    /// Start on the period grid after `t_us`.
+    fn start(&mut self, t_us: i64) {
+        if self.next_us.is_none() {
+            self.next_us = Some((t_us.div_euclid(self.period_us) + 1) * self.period_us);
+        }
+    }
+
+    /// The next due time at or before `t_us`, advancing the schedule.
+    fn due(&mut self, t_us: i64) -> Option<i64> {
+        let next = self.next_us?;
+        if next > t_us {
+            return None;
+        }
+        let behind = (t_us - next) / self.period_us;
+        let at = if behind > MAX_CATCH_UP {
+            next + behind * self.period_us
+        } else {
+            next
+        };
+        self.next_us = Some(at + self.period_us);
+        Some(at)
+    }
 }
 
 pub struct Node {
-    _config: Config,
+    decoder: Decoder,
+    encoder: Encoder,
+    engine: Engine,
+    fast: Schedule,
+    slow: Schedule,
+    last_t_us: Option<i64>,
+    pending_restore: Option<PersistedState>,
+    last_pulse_count: Option<u16>,
+    stats: NodeStats,
 }
 
 impl Node {
     pub fn new(config: &Config) -> Self {
         Self {
-            _config: config.clone(),
+            decoder: Decoder::new(),
+            encoder: Encoder::new(),
+            engine: Engine::new(config),
+            fast: Schedule::new(config.output.period_ms),
+            slow: Schedule::new(config.output.slow_period_ms),
+            last_t_us: None,
+            pending_restore: None,
+            last_pulse_count: None,
+            stats: NodeStats::default(),
         }
     }
-    pub fn handle_frame(&mut self, _t_us: i64, _frame: &RawFrame, _out: &mut Vec<(i64, RawFrame)>) {}
-    pub fn poll(&mut self, _t_us: i64, _out: &mut Vec<(i64, RawFrame)>) {}
+
+    /// Feed one received frame stamped `t_us`; output frames that became due (stamped on
+    /// the same clock) are appended to `out`.
+    pub fn handle_frame(&mut self, t_us: i64, frame: &RawFrame, out: &mut Vec<(i64, RawFrame)>) {
+        let t_us = self.advance_clock(t_us);
+        if let Some(p) = self.pending_restore.take() {
+            self.engine.restore(&p, t_us);
+        }
+        self.emit_due(t_us, out);
+        self.stats.received += 1;
+        let decoded = match self.decoder.decode(frame) {
+            Ok(d) => d,
+            Err(e) => {
+                match e {
+                    FrameError::UnknownId { .. } => self.stats.unknown_id += 1,
+                    FrameError::Dlc { .. } => self.stats.dlc_errors += 1,
+                    FrameError::Crc { .. } => self.stats.crc_errors += 1,
+                    FrameError::OutOfRange { .. } => self.stats.range_errors += 1,
+                }
+                return;
+            }
+        };
+        self.stats.accepted += 1;
+        if decoded.lost > 0 {
+            self.stats.counter_gaps += 1;
+            self.stats.lost_frames += u64::from(decoded.lost);
+        }
+        let Some((slot, input)) = to_input(&decoded.message) else {
+            self.stats.ignored += 1;
+            return;
+        };
+        self.stats.accepted_by_input[slot] += 1;
+        if let Input::Pulses { count, .. } = input {
+            self.last_pulse_count = Some(count);
+        }
+        let outcome = self.engine.handle(t_us, input);
+        if outcome.fixed {
+            let e = self.engine.estimate();
+            self.emit_fast(t_us, &e, out);
+            self.emit_diag(t_us, &e, out);
+        }
+    }
+
+    /// Advance the clock without input (the live timer); emits outputs due by `t_us`.
+    pub fn poll(&mut self, t_us: i64, out: &mut Vec<(i64, RawFrame)>) {
+        let t_us = self.advance_clock(t_us);
+        self.engine.tick(t_us);
+        self.emit_due(t_us, out);
+    }
+
+    /// When the next output is due (us on the input clock), for the live timer.
     pub fn next_deadline(&self) -> Option<i64> {
-        None
+        match (self.fast.next_us, self.slow.next_us) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
     }
+
     pub fn stats(&self) -> NodeStats {
-        NodeStats::default()
+        let mut s = self.stats.clone();
+        let c = self.engine.counters();
+        s.unusable_passages = c.unusable_passages;
+        s.rejected_fixes = c.rejected_fixes;
+        s.fixes = c.fixes;
+        s.time_warnings = c.time_backwards + c.time_gaps;
+        s
     }
+
+    /// The engine's own counters (fixes, calibrations, corrections, warnings).
+    pub fn engine_counters(&self) -> &crate::engine::EngineCounters {
+        self.engine.counters()
+    }
+
+    pub fn estimate(&self) -> Estimate {
+        self.engine.estimate()
+    }
+
     /// A frame the socket could not send (ENOBUFS, bus-off): counted in the stats.
-    pub fn note_tx_dropped(&mut self) {}
-    pub fn persisted_state(&self) -> PersistedState {
-        PersistedState::default()
+    pub fn note_tx_dropped(&mut self) {
+        self.stats.tx_dropped += 1;
+        self.stats.sent = self.stats.sent.saturating_sub(1);
     }
-    pub fn restore(&mut self, _state: PersistedState) {}
+
+    pub fn persisted_state(&self) -> PersistedState {
+        if let Some(p) = &self.pending_restore {
+            return p.clone();
+        }
+        let mut p = self.engine.persisted_state();
+        if let Some(pos) = p.position.as_mut() {
+            pos.pulse_count = self.last_pulse_count;
+        }
+        p
+    }
+
+    /// Restore persisted state; it takes effect at the next frame (whose time anchors it).
+    pub fn restore(&mut self, state: PersistedState) {
+        self.pending_restore = Some(state);
+    }
+
+    /// The node's clock never runs backwards, whatever the input stamps do (the engine
+    /// sees and counts the raw steps per sensor).
+    fn advance_clock(&mut self, t_us: i64) -> i64 {
+        let t = match self.last_t_us {
+            Some(last) if t_us < last => last,
+            _ => t_us,
+        };
+        self.last_t_us = Some(t);
+        self.fast.start(t);
+        self.slow.start(t);
+        t
+    }
+
+    fn emit_due(&mut self, t_us: i64, out: &mut Vec<(i64, RawFrame)>) {
+        loop {
+            let fast = self.fast.next_us.filter(|&n| n <= t_us);
+            let slow = self.slow.next_us.filter(|&n| n <= t_us);
+            match (fast, slow) {
+                (Some(f), s) if s.is_none_or(|s| f <= s) => {
+                    let at = self.fast.due(t_us).unwrap_or(f);
+                    let e = self.engine.estimate();
+                    self.emit_fast(at, &e, out);
+                }
+                (_, Some(_)) => {
+                    let at = self.slow.due(t_us).unwrap_or(t_us);
+                    let e = self.engine.estimate();
+                    self.emit_calibration(at, &e, out);
+                    self.emit_diag(at, &e, out);
+                }
+                _ => break,
+            }
+        }
+    }
+
+    fn push(&mut self, t_us: i64, msg: Message, out: &mut Vec<(i64, RawFrame)>) {
+        out.push((t_us, self.encoder.encode(&msg)));
+        self.stats.sent += 1;
+    }
+
+    fn emit_fast(&mut self, t_us: i64, e: &Estimate, out: &mut Vec<(i64, RawFrame)>) {
+        let known = e.mode != Mode::NoPosition;
+        if known {
+            self.push(
+                t_us,
+                Message::DrPosition(DrPosition {
+                    latitude_deg: e.latitude_deg,
+                    longitude_deg: e.longitude_deg,
+                }),
+                out,
+            );
+        }
+        let corrected = self.engine.take_corrected();
+        self.push(
+            t_us,
+            Message::DrStatus(DrStatus {
+                heading_deg: e.heading_deg,
+                speed_mps: e.speed_mps,
+                error_radius_m: if e.error_radius_m.is_finite() {
+                    e.error_radius_m
+                } else {
+                    409.5
+                },
+                mode: e.mode as u8,
+                stopped: e.stopped,
+                zero_point_valid: e.zero_point_valid,
+                sensitivity_valid: e.sensitivity_valid,
+                corrected,
+            }),
+            out,
+        );
+        if known {
+            self.push(
+                t_us,
+                Message::DrLocal(DrLocal {
+                    east_m: e.east_m,
+                    north_m: e.north_m,
+                }),
+                out,
+            );
+        }
+    }
+
+    fn emit_calibration(&mut self, t_us: i64, e: &Estimate, out: &mut Vec<(i64, RawFrame)>) {
+        self.push(
+            t_us,
+            Message::DrCalibration(DrCalibration {
+                zero_point_mv: e.zero_point_mv,
+                sensitivity_mv_per_dps: e.sensitivity_mv_per_dps,
+                distance_per_pulse_m: e.distance_per_pulse_m,
+            }),
+            out,
+        );
+    }
+
+    fn emit_diag(&mut self, t_us: i64, e: &Estimate, out: &mut Vec<(i64, RawFrame)>) {
+        let s = self.stats();
+        let c = |v: u64| u32::try_from(v).unwrap_or(u32::MAX);
+        self.push(
+            t_us,
+            Message::DrDiag(DrDiag {
+                crc_errors: c(s.crc_errors),
+                dlc_errors: c(s.dlc_errors),
+                range_errors: c(s.range_errors),
+                counter_gaps: c(s.counter_gaps),
+                unusable_passages: c(s.unusable_passages),
+                rejected_fixes: c(s.rejected_fixes),
+                distance_since_fix_m: e.distance_since_fix_m,
+            }),
+            out,
+        );
+    }
+}
+
+/// A decoded message as a layout-free engine input (and its slot in the counters).
+/// The gateway's own outputs are not inputs.
+pub fn to_input(m: &Message) -> Option<(usize, Input)> {
+    Some(match *m {
+        Message::VehicleSpeedPulse(p) => (
+            0,
+            Input::Pulses {
+                count: p.pulse_count,
+                reverse: p.reverse,
+            },
+        ),
+        Message::GyroYaw(g) => (
+            1,
+            Input::Gyro {
+                rate_mv: g.rate_voltage_mv,
+                temperature_c: g.temperature_c,
+            },
+        ),
+        Message::BeaconInfo(b) => (
+            2,
+            match b.page {
+                BeaconInfoPage::LatitudeDeg(v) => Input::BeaconLatitude {
+                    beacon_id: b.beacon_id,
+                    latitude_deg: v,
+                },
+                BeaconInfoPage::LongitudeDeg(v) => Input::BeaconLongitude {
+                    beacon_id: b.beacon_id,
+                    longitude_deg: v,
+                },
+            },
+        ),
+        Message::BeaconPassage(p) => (
+            3,
+            Input::BeaconPassage {
+                beacon_id: p.beacon_id,
+                detection_delay_s: p.detection_delay_s,
+            },
+        ),
+        _ => return None,
+    })
 }
