@@ -1,8 +1,580 @@
-//! stub
-#[derive(clap::Args)]
-pub struct EvaluateArgs {}
+//! `beacon-dr evaluate`: how good was a replayed drive? Compares the gateway's output frames
+//! with the simulator's truth.
+//!
+//! What it measures, and why each number is defined the way it is:
+//! - **Pairing.** Every DR_POSITION is one output. It is converted into the truth's local
+//!   plane (origin: the first truth row's latitude/longitude, ellipsoidal tangent plane via
+//!   [`crate::geo`]; the truth rows are re-projected from their lat/lon into the same plane, so
+//!   both sides share one projection whatever origin the simulator used) and compared with
+//!   the truth linearly interpolated at the output's timestamp. Outputs outside the truth's
+//!   time span are counted, not scored.
+//! - **Fixes.** A beacon fix shows in the output log as a burst (DR_POSITION, DR_STATUS,
+//!   DR_LOCAL, DR_DIAG at one timestamp) whose DR_DIAG `distance_since_fix_m` has dropped to
+//!   about zero. The *error before a fix* is the error of the last output before that burst:
+//!   the dead-reckoning error accumulated since the previous fix, reported in metres and in %
+//!   of the distance the truth says was driven since the previous fix (the paper's measure).
+//! - **Accuracy claims.** DR_STATUS.ErrorRadius claims a 95 % bound: *coverage* is the
+//!   fraction of outputs whose true error is within the radius sent at the same timestamp,
+//!   and *median radius / median error* says whether the bound is useful (a huge radius
+//!   always covers). Both overall and per Mode.
+//! - **Heading.** DR_STATUS.Heading against the truth heading, wrapped to +-180 degrees.
+//!
+//! The computation is a library function, [`evaluate`], so tests and the demo run it in
+//! process on frames they hold ([`OutputLog::from_frames`]); the command is a thin wrapper.
+
+use super::stats::{max, median, rms};
+use super::truth::{self, BeaconSite, TruthRow};
+use crate::frames::{DrStatus, Message, RawFrame};
+use crate::geo::LocalFrame;
+use anyhow::Context as _;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+/// A DR_DIAG `distance_since_fix_m` below this (metres) can be a fix burst.
+pub const FIX_DISTANCE_MAX_M: f64 = 1.0;
+/// ... and it must have dropped by at least this much from the previous DR_DIAG (a car
+/// standing still after a fix keeps sending the same small distance: that is not a new fix).
+pub const FIX_DROP_MIN_M: f64 = 0.05;
+
+/// One DR_POSITION output, with the DR_STATUS sent at the same timestamp when there was one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutputSample {
+    pub t_us: i64,
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    pub status: Option<DrStatus>,
+}
+
+/// The gateway's outputs, reduced to what evaluation needs.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct OutputLog {
+    /// In time order.
+    pub samples: Vec<OutputSample>,
+    /// Timestamps of the fix bursts, in time order.
+    pub fix_times_us: Vec<i64>,
+    /// Frames seen, frames that did not decode (bad CRC, DLC, range) and log lines that did
+    /// not parse. Decoding failures are counted and skipped, never fatal.
+    pub frames: u64,
+    pub decode_errors: u64,
+    pub parse_errors: u64,
+}
+
+/// Accumulates the messages of one timestamp, then emits a sample and maybe a fix.
+#[derive(Default)]
+struct Grouper {
+    log: OutputLog,
+    t_us: Option<i64>,
+    position: Option<(f64, f64)>,
+    status: Option<DrStatus>,
+    diag_distance: Option<f64>,
+    last_diag_distance: Option<f64>,
+    seen_position: bool,
+}
+
+impl Grouper {
+    fn push(&mut self, t_us: i64, msg: &Message) {
+        if self.t_us != Some(t_us) {
+            self.flush();
+            self.t_us = Some(t_us);
+        }
+        match msg {
+            Message::DrPosition(p) => self.position = Some((p.latitude_deg, p.longitude_deg)),
+            Message::DrStatus(s) => self.status = Some(*s),
+            Message::DrDiag(d) => self.diag_distance = Some(d.distance_since_fix_m),
+            _ => {}
+        }
+    }
+
+    fn flush(&mut self) {
+        let Some(t_us) = self.t_us.take() else {
+            return;
+        };
+        let position = self.position.take();
+        let status = self.status.take();
+        if let Some(d) = self.diag_distance.take() {
+            let dropped = self
+                .last_diag_distance
+                .is_some_and(|prev| d <= prev - FIX_DROP_MIN_M);
+            // The first position ever is a fix too: before it the gateway had none (Mode 0)
+            // and its distance since the (non-existent) fix may well have read zero all along.
+            let first = position.is_some() && !self.seen_position;
+            if d < FIX_DISTANCE_MAX_M && position.is_some() && (dropped || first) {
+                self.log.fix_times_us.push(t_us);
+            }
+            self.last_diag_distance = Some(d);
+        }
+        if let Some((lat, lon)) = position {
+            self.seen_position = true;
+            self.log.samples.push(OutputSample {
+                t_us,
+                latitude_deg: lat,
+                longitude_deg: lon,
+                status,
+            });
+        }
+    }
+
+    fn finish(mut self) -> OutputLog {
+        self.flush();
+        self.log
+    }
+}
+
+impl OutputLog {
+    /// From decoded messages in time order (what a test builds directly).
+    pub fn from_messages<'a>(msgs: impl IntoIterator<Item = (i64, &'a Message)>) -> Self {
+        let mut g = Grouper::default();
+        for (t, m) in msgs {
+            g.log.frames += 1;
+            g.push(t, m);
+        }
+        g.finish()
+    }
+
+    /// From raw output frames in time order (what the node produces in process).
+    pub fn from_frames<'a>(frames: impl IntoIterator<Item = &'a (i64, RawFrame)>) -> Self {
+        let mut g = Grouper::default();
+        for (t, raw) in frames {
+            g.log.frames += 1;
+            match crate::frames::decode_frame(raw) {
+                Ok(m) => g.push(*t, &m),
+                Err(_) => g.log.decode_errors += 1,
+            }
+        }
+        g.finish()
+    }
+
+    /// Streams a candump output log from disk (memory: the samples only, not the frames).
+    pub fn read(path: &std::path::Path) -> anyhow::Result<Self> {
+        let file = std::fs::File::open(path)
+            .with_context(|| format!("cannot open output log {}", path.display()))?;
+        let reader = crate::candump::Reader::new(std::io::BufReader::new(file));
+        let mut g = Grouper::default();
+        for item in reader {
+            match item {
+                Ok(lf) => {
+                    g.log.frames += 1;
+                    match crate::frames::decode_frame(&lf.frame) {
+                        Ok(m) => g.push(lf.t_us, &m),
+                        Err(_) => g.log.decode_errors += 1,
+                    }
+                }
+                Err(_) => g.log.parse_errors += 1,
+            }
+        }
+        Ok(g.finish())
+    }
+}
+
+/// The error just before one beacon fix.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FixError {
+    /// Timestamp of the fix burst.
+    pub t_us: i64,
+    /// Timestamp of the output scored (the last one before the burst).
+    pub output_t_us: i64,
+    /// Position error of that output, metres.
+    pub error_m: f64,
+    /// Truth distance driven since the previous fix burst (or since the first output when
+    /// no earlier fix was seen), metres.
+    pub distance_since_prev_fix_m: f64,
+    /// `error_m` in % of `distance_since_prev_fix_m` (NaN when that distance is zero).
+    pub percent: f64,
+    /// ErrorRadius and Mode of that output (NaN / 0 when it had no DR_STATUS).
+    pub radius_m: f64,
+    pub mode: u8,
+}
+
+/// Statistics of the outputs sent in one Mode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ModeStats {
+    pub mode: u8,
+    pub outputs: usize,
+    pub rms_m: f64,
+    pub max_m: f64,
+    pub coverage: f64,
+    pub median_radius_m: f64,
+    pub median_error_m: f64,
+    pub radius_ratio: f64,
+    pub heading_rms_deg: f64,
+}
+
+/// One scored output (kept for plots and GeoJSON; not in the JSON report).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoredSample {
+    pub t_us: i64,
+    /// Estimate and truth in the evaluation plane, metres.
+    pub east_m: f64,
+    pub north_m: f64,
+    pub truth_east_m: f64,
+    pub truth_north_m: f64,
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    /// Truth cumulative distance at this time.
+    pub distance_m: f64,
+    pub error_m: f64,
+    pub status: Option<DrStatus>,
+    /// Estimated minus true heading, wrapped to (-180, 180].
+    pub heading_error_deg: Option<f64>,
+}
+
+/// Everything `evaluate` found. NaN means "no data" (e.g. coverage with no DR_STATUS).
+#[derive(Debug, Clone, Serialize)]
+pub struct Evaluation {
+    /// Outputs scored against the truth.
+    pub outputs: usize,
+    /// Outputs outside the truth's time span (not scored).
+    pub outputs_outside_truth: usize,
+    /// Every detected fix burst, in time order (the first one included).
+    pub fix_times_us: Vec<i64>,
+    /// The error before each fix that had an estimate before it.
+    pub fixes: Vec<FixError>,
+    pub rms_m: f64,
+    pub max_m: f64,
+    pub final_error_m: f64,
+    /// Outputs with a DR_STATUS whose error <= ErrorRadius, over outputs with a DR_STATUS.
+    pub coverage: f64,
+    pub median_radius_m: f64,
+    pub median_error_m: f64,
+    /// median_radius_m / median_error_m.
+    pub radius_ratio: f64,
+    pub heading_rms_deg: f64,
+    pub heading_max_deg: f64,
+    pub per_mode: Vec<ModeStats>,
+    /// Truth distance covered by the scored outputs, and their time span.
+    pub distance_m: f64,
+    pub duration_s: f64,
+    pub frames: u64,
+    pub decode_errors: u64,
+    pub parse_errors: u64,
+    /// Origin of the evaluation plane (the first truth row).
+    pub origin_latitude_deg: f64,
+    pub origin_longitude_deg: f64,
+    #[serde(skip)]
+    pub samples: Vec<ScoredSample>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvaluateError {
+    #[error("the truth is empty")]
+    EmptyTruth,
+    #[error("no DR_POSITION output lies inside the truth's time span ({outside} outside it)")]
+    NoOutputs { outside: usize },
+}
+
+/// Scores the outputs against the truth (see the module docs for every definition).
+pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, EvaluateError> {
+    let first = truth.first().ok_or(EvaluateError::EmptyTruth)?;
+    let frame = LocalFrame::new(first.latitude_deg, first.longitude_deg);
+    // Re-project the truth into the evaluation plane once.
+    let plane: Vec<TruthRow> = truth
+        .iter()
+        .map(|r| {
+            let (e, n) = frame.to_local(r.latitude_deg, r.longitude_deg);
+            TruthRow {
+                east_m: e,
+                north_m: n,
+                ..*r
+            }
+        })
+        .collect();
+
+    let mut samples = Vec::with_capacity(outputs.samples.len());
+    let mut outside = 0usize;
+    for o in &outputs.samples {
+        let Some(tr) = truth::truth_at(&plane, o.t_us) else {
+            outside += 1;
+            continue;
+        };
+        let (e, n) = frame.to_local(o.latitude_deg, o.longitude_deg);
+        samples.push(ScoredSample {
+            t_us: o.t_us,
+            east_m: e,
+            north_m: n,
+            truth_east_m: tr.east_m,
+            truth_north_m: tr.north_m,
+            latitude_deg: o.latitude_deg,
+            longitude_deg: o.longitude_deg,
+            distance_m: tr.distance_m,
+            error_m: (e - tr.east_m).hypot(n - tr.north_m),
+            status: o.status,
+            heading_error_deg: o
+                .status
+                .map(|s| truth::wrap_deg(s.heading_deg - tr.heading_deg)),
+        });
+    }
+    let (Some(s0), Some(sn)) = (samples.first(), samples.last()) else {
+        return Err(EvaluateError::NoOutputs { outside });
+    };
+
+    let fixes = fix_errors(&samples, &outputs.fix_times_us, &plane);
+    let overall = stats_of(0, samples.iter());
+    let mut modes: Vec<u8> = samples
+        .iter()
+        .filter_map(|s| s.status.map(|st| st.mode))
+        .collect();
+    modes.sort_unstable();
+    modes.dedup();
+    let per_mode = modes
+        .iter()
+        .map(|&m| {
+            stats_of(
+                m,
+                samples
+                    .iter()
+                    .filter(|s| s.status.is_some_and(|st| st.mode == m)),
+            )
+        })
+        .collect();
+    let headings: Vec<f64> = samples
+        .iter()
+        .filter_map(|s| s.heading_error_deg.map(f64::abs))
+        .collect();
+
+    Ok(Evaluation {
+        outputs: samples.len(),
+        outputs_outside_truth: outside,
+        fix_times_us: outputs.fix_times_us.clone(),
+        fixes,
+        rms_m: overall.rms_m,
+        max_m: overall.max_m,
+        final_error_m: sn.error_m,
+        coverage: overall.coverage,
+        median_radius_m: overall.median_radius_m,
+        median_error_m: overall.median_error_m,
+        radius_ratio: overall.radius_ratio,
+        heading_rms_deg: overall.heading_rms_deg,
+        heading_max_deg: max(&headings),
+        per_mode,
+        distance_m: sn.distance_m - s0.distance_m,
+        duration_s: (sn.t_us - s0.t_us) as f64 * 1e-6,
+        frames: outputs.frames,
+        decode_errors: outputs.decode_errors,
+        parse_errors: outputs.parse_errors,
+        origin_latitude_deg: first.latitude_deg,
+        origin_longitude_deg: first.longitude_deg,
+        samples,
+    })
+}
+
+fn stats_of<'a>(mode: u8, it: impl Iterator<Item = &'a ScoredSample>) -> ModeStats {
+    let mut errors = Vec::new();
+    let mut with_status = Vec::new();
+    let mut radii = Vec::new();
+    let mut headings = Vec::new();
+    let mut covered = 0usize;
+    for s in it {
+        errors.push(s.error_m);
+        if let Some(st) = s.status {
+            with_status.push(s.error_m);
+            radii.push(st.error_radius_m);
+            if s.error_m <= st.error_radius_m {
+                covered += 1;
+            }
+        }
+        if let Some(h) = s.heading_error_deg {
+            headings.push(h);
+        }
+    }
+    let coverage = if with_status.is_empty() {
+        f64::NAN
+    } else {
+        covered as f64 / with_status.len() as f64
+    };
+    let median_radius_m = median(&radii);
+    let median_error_m = median(&with_status);
+    ModeStats {
+        mode,
+        outputs: errors.len(),
+        rms_m: rms(&errors),
+        max_m: max(&errors),
+        coverage,
+        median_radius_m,
+        median_error_m,
+        radius_ratio: median_radius_m / median_error_m,
+        heading_rms_deg: rms(&headings),
+    }
+}
+
+fn fix_errors(samples: &[ScoredSample], fix_times: &[i64], plane: &[TruthRow]) -> Vec<FixError> {
+    let distance_at = |t_us: i64| truth::truth_at(plane, t_us).map(|r| r.distance_m);
+    let mut out = Vec::new();
+    let mut prev: Option<i64> = None;
+    for &t in fix_times {
+        // Last scored output strictly before the burst.
+        let k = samples.partition_point(|s| s.t_us < t);
+        if k > 0 {
+            let s = &samples[k - 1];
+            let start_t = prev.unwrap_or(samples[0].t_us);
+            if let (Some(d0), Some(d1)) = (distance_at(start_t), distance_at(t)) {
+                let dist = d1 - d0;
+                out.push(FixError {
+                    t_us: t,
+                    output_t_us: s.t_us,
+                    error_m: s.error_m,
+                    distance_since_prev_fix_m: dist,
+                    percent: if dist > 0.0 {
+                        100.0 * s.error_m / dist
+                    } else {
+                        f64::NAN
+                    },
+                    radius_m: s.status.map_or(f64::NAN, |st| st.error_radius_m),
+                    mode: s.status.map_or(0, |st| st.mode),
+                });
+            }
+        }
+        prev = Some(t);
+    }
+    out
+}
+
+impl Evaluation {
+    /// The terminal report.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "outputs scored {} ({} outside the truth), {:.1} s, {:.0} m driven, {} fixes detected",
+            self.outputs,
+            self.outputs_outside_truth,
+            self.duration_s,
+            self.distance_m,
+            self.fix_times_us.len()
+        );
+        if self.decode_errors + self.parse_errors > 0 {
+            let _ = writeln!(
+                s,
+                "skipped: {} frames that did not decode, {} lines that did not parse",
+                self.decode_errors, self.parse_errors
+            );
+        }
+        let _ = writeln!(
+            s,
+            "error: rms {:.3} m, max {:.3} m, final {:.3} m; heading rms {:.3} deg, max {:.3} deg",
+            self.rms_m, self.max_m, self.final_error_m, self.heading_rms_deg, self.heading_max_deg
+        );
+        let _ = writeln!(
+            s,
+            "ErrorRadius: coverage {:.1} %, median radius {:.3} m / median error {:.3} m = {:.2}",
+            100.0 * self.coverage,
+            self.median_radius_m,
+            self.median_error_m,
+            self.radius_ratio
+        );
+        if !self.fixes.is_empty() {
+            let t0 = self.samples.first().map_or(0, |x| x.t_us);
+            let _ = writeln!(s, "\nerror before each fix (time from the first output):");
+            let _ = writeln!(
+                s,
+                "{:>10} {:>10} {:>12} {:>8} {:>10} {:>5}",
+                "time s", "error m", "since fix m", "%", "radius m", "mode"
+            );
+            for f in &self.fixes {
+                let _ = writeln!(
+                    s,
+                    "{:>10.2} {:>10.3} {:>12.1} {:>8.3} {:>10.1} {:>5}",
+                    (f.t_us - t0) as f64 * 1e-6,
+                    f.error_m,
+                    f.distance_since_prev_fix_m,
+                    f.percent,
+                    f.radius_m,
+                    f.mode
+                );
+            }
+        }
+        if !self.per_mode.is_empty() {
+            let _ = writeln!(s, "\nper mode:");
+            let _ = writeln!(
+                s,
+                "{:>4} {:>8} {:>9} {:>9} {:>9} {:>10} {:>10} {:>7} {:>9}",
+                "mode",
+                "outputs",
+                "rms m",
+                "max m",
+                "cover %",
+                "med rad m",
+                "med err m",
+                "ratio",
+                "hdg deg"
+            );
+            for m in &self.per_mode {
+                let _ = writeln!(
+                    s,
+                    "{:>4} {:>8} {:>9.3} {:>9.3} {:>9.1} {:>10.3} {:>10.3} {:>7.2} {:>9.3}",
+                    m.mode,
+                    m.outputs,
+                    m.rms_m,
+                    m.max_m,
+                    100.0 * m.coverage,
+                    m.median_radius_m,
+                    m.median_error_m,
+                    m.radius_ratio,
+                    m.heading_rms_deg
+                );
+            }
+        }
+        s
+    }
+}
+
+/// `beacon-dr evaluate --truth TRUTH.csv OUT.log`
+#[derive(clap::Args, Debug)]
+pub struct EvaluateArgs {
+    /// The simulator's truth CSV (time_s, east_m, north_m, heading_deg, speed_mps,
+    /// latitude_deg, longitude_deg, distance_m).
+    #[arg(long)]
+    pub truth: PathBuf,
+    /// The gateway's output log (candump format), e.g. from `beacon-dr replay`.
+    pub output: PathBuf,
+    /// Print the report as JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Draw the tracks and the error over distance (.svg or .png by extension).
+    #[arg(long, value_name = "FILE")]
+    pub plot: Option<PathBuf>,
+    /// Write the estimated track (and truth, beacons) as GeoJSON.
+    #[arg(long, value_name = "FILE")]
+    pub geojson: Option<PathBuf>,
+    /// Beacons CSV for the plot and GeoJSON (default: beacons.csv beside the truth, if any).
+    #[arg(long, value_name = "FILE")]
+    pub beacons: Option<PathBuf>,
+}
+
 impl EvaluateArgs {
     pub fn run(self) -> anyhow::Result<()> {
-        anyhow::bail!("not yet built")
+        let truth = truth::read_truth_csv(&self.truth)?;
+        let outputs = OutputLog::read(&self.output)?;
+        let eval = evaluate(&truth, &outputs)?;
+        let beacons = self.load_beacons()?;
+        if let Some(path) = &self.plot {
+            super::plot::drive_plot(path, &eval, &truth, &beacons)
+                .with_context(|| format!("cannot draw {}", path.display()))?;
+            tracing::info!(path = %path.display(), "drive plot written");
+        }
+        if let Some(path) = &self.geojson {
+            let doc = super::geojson::drive_geojson(&eval, &truth, &beacons);
+            std::fs::write(path, serde_json::to_string_pretty(&doc)?)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            tracing::info!(path = %path.display(), "GeoJSON written");
+        }
+        if self.json {
+            println!("{}", serde_json::to_string_pretty(&eval)?);
+        } else {
+            print!("{}", eval.table());
+        }
+        Ok(())
+    }
+
+    fn load_beacons(&self) -> anyhow::Result<Vec<BeaconSite>> {
+        if let Some(p) = &self.beacons {
+            return Ok(truth::read_beacons_csv(p)?);
+        }
+        let beside = self.truth.with_file_name("beacons.csv");
+        if beside.exists() {
+            Ok(truth::read_beacons_csv(&beside)?)
+        } else {
+            Ok(Vec::new())
+        }
     }
 }

@@ -1,4 +1,13 @@
 //! Evaluation against truth, the beacon spacing planner, plots. OWNER: analysis helper.
+//!
+//! - [`evaluate`]: scores a replayed drive against the simulator's truth (`beacon-dr evaluate`).
+//! - [`spacing`]: the beacon spacing planner of the paper's sec. 4.4 (`beacon-dr plan-spacing`).
+//! - [`plot`], [`geojson`]: seeing a drive and the spacing curve.
+//! - [`truth`]: readers for the simulator's `truth.csv` and `beacons.csv`.
 pub mod demo;
 pub mod evaluate;
+pub mod geojson;
+pub mod plot;
 pub mod spacing;
+pub mod stats;
+pub mod truth;
