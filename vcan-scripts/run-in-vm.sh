@@ -221,7 +221,7 @@ base_key() {
         sha256sum "$SELF" | cut -d' ' -f1
         echo "$KREL $(stat -c %Y "$VMLINUZ")"
         dpkg-query -W busybox-static can-utils iproute2 libc6 2>/dev/null || true
-        sha256sum /bin/busybox "$(command -v ip)" "$(command -v bash)" 2>/dev/null | cut -d' ' -f1
+        sha256sum /bin/busybox "$(command -v ip)" "$(command -v bash)" "$(readlink -f "$(command -v awk)")" 2>/dev/null | cut -d' ' -f1
     } | sha256sum | cut -c1-16
 }
 
@@ -300,6 +300,10 @@ build_base() {
     ipbin="$(command -v ip)"
     cp -L "$ipbin" "$root/usr/bin/ip"
     cp -L "$(command -v bash)" "$root/bin/bash"
+    # the host's awk (mawk/gawk): busybox's has no math (sqrt, ^), and the same awk inside and
+    # outside keeps scripts honest
+    cp -L "$(command -v awk)" "$root/usr/bin/awk"
+    put_libs_of "$root" "$root/usr/bin"
     put_libs_of "$root" "$root/bin"
     local u p
     for u in "${CAN_UTILS[@]}"; do

@@ -1,0 +1,609 @@
+#!/usr/bin/env bash
+# integration.sh: the gateway's integration checks on a real SocketCAN bus (issue 4).
+#
+# Usage:
+#   integration.sh --data DIR [--checks 1,2,3,4,5] [--start S] [--drive S]
+#
+#   --data DIR    a simulated drive: DIR/input.log (candump -l, interface can0), as written
+#                 by `beacon-dr simulate --scenario test-course --out DIR`.
+#   --checks      which checks to run (default all: 1,2,3,4,5).
+#   --start S     where the played clip starts in input.log, seconds (default 32: the last 8 s of
+#                 the initial stop, so the zero point is measured, then the first beacon fix).
+#   --drive S     length of the played clip, seconds (default 50). Played in real time.
+#
+# Runs where vcan0 is up and can-utils are on PATH: inside the VM
+# (`run-in-vm.sh --copy target/debug/beacon-dr --copy integration.sh --copy DIR -- bash
+# integration.sh --data DIR`, which tests/vcan_gateway.rs does) or natively on a host with vcan
+# (after setup-vcan.sh). The gateway is `beacon-dr` from PATH (or $BEACON_DR). Everything it
+# captures and logs is kept in $OUT_DIR/integration (default ./integration-out).
+#
+# Prints one `PASS: check N: ...` or `FAIL: check N: ...` line per check (and `info:` lines
+# with the measured numbers), then `integration: N passed, M failed`; exits 1 on any failure.
+#
+# What the gateway must provide (see the final report of the test-infrastructure helper):
+#   - `beacon-dr run --can vcan0 --config FILE`, logs (tracing) on stderr;
+#   - a line containing `listening on vcan0` once the socket is open;
+#   - on SIGTERM: save the state, exit 0 within 1 s, and log the exit summary
+#     `summary: received=.. accepted=.. unknown_id=.. crc=.. dlc=.. range=.. counter_gaps=..
+#     lost=.. speed=.. gyro=.. info=.. passage=.. sent=.. tx_dropped=.. cpu_s=.. max_rss_kb=..`;
+#   - `interface vcan0 down` when the link goes, `interface vcan0 back` when it returns;
+#   - at start `state restored from ...` (or `no saved state` / `unusable`), and the startup line
+#     `starting on interface vcan0 ... zero_point=X mV (measured|nominal) ...`;
+#   - `[gateway] state_dir`, `persist_interval_s`, `receive_all_ids` in the configuration;
+#   - `beacon-dr replay IN.log -o OUT.log --config FILE` writing the output frames stamped
+#     with the input's clock.
+set -u
+
+# ---------------------------------------------------------------------------------------------
+# Options and environment
+# ---------------------------------------------------------------------------------------------
+DATA="" CHECKS="1,2,3,4,5" START_S=32 DRIVE_S=50
+while [ $# -gt 0 ]; do
+    case "$1" in
+    --data) DATA="$2"; shift 2 ;;
+    --checks) CHECKS="$2"; shift 2 ;;
+    --start) START_S="$2"; shift 2 ;;
+    --drive) DRIVE_S="$2"; shift 2 ;;
+    -h | --help) sed -n '2,/^set -u/{/^set -u/d;s/^# \{0,1\}//;p}' "$0"; exit 0 ;;
+    *) echo "integration: unknown argument '$1' (see --help)" >&2; exit 2 ;;
+    esac
+done
+IFACE=vcan0
+BEACON_DR="${BEACON_DR:-beacon-dr}"
+# Work on a local file system (the state directory needs real fsync/rename semantics, and the
+# captures are written fast); everything is copied to ART at the end.
+export LC_ALL=C
+ART="${OUT_DIR:-$PWD/integration-out}/integration"
+# Positions of a live run and of the replay of its capture must agree within this (m).
+TOL_M="${TOL_M:-0.2}"
+# SIGTERM to exit, seconds (issue 4: "exit 0 within a second").
+TERM_LIMIT_S="${TERM_LIMIT_S:-1.0}"
+# The configuration's nominal gyro zero point (the default; the test configs do not set it).
+NOMINAL_ZERO_MV=2500.0
+export NO_COLOR=1 RUST_LOG="${RUST_LOG:-info}"
+
+[ -n "$DATA" ] && [ -s "$DATA/input.log" ] || { echo "integration: --data DIR with DIR/input.log is required" >&2; exit 2; }
+command -v "$BEACON_DR" >/dev/null || { echo "integration: $BEACON_DR not found (PATH or \$BEACON_DR)" >&2; exit 2; }
+for t in candump canplayer cangen cansend ip; do
+    command -v "$t" >/dev/null || { echo "integration: $t not found (can-utils / iproute2)" >&2; exit 2; }
+done
+ip link show dev "$IFACE" >/dev/null 2>&1 || { echo "integration: no $IFACE (run setup-vcan.sh, or use run-in-vm.sh)" >&2; exit 2; }
+rm -rf "$ART" && mkdir -p "$ART"
+WORK="$(mktemp -d "${TMPDIR:-/tmp}/integration.XXXXXX")"
+
+passed=0 failed=0
+pass() { echo "PASS: check $1: $2"; passed=$((passed + 1)); }
+fail() { echo "FAIL: check $1: $2"; failed=$((failed + 1)); }
+info() { echo "info: $*"; }
+wants() { [[ ",$CHECKS," == *",$1,"* ]]; }
+
+# ---------------------------------------------------------------------------------------------
+# Helpers: time, logs, frames
+# ---------------------------------------------------------------------------------------------
+now() { echo "$EPOCHREALTIME"; }
+elapsed() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.3f", b - a }'; }
+lt() { awk -v a="$1" -v b="$2" 'BEGIN { exit !(a < b) }'; }
+plain() { sed 's/\x1b\[[0-9;]*m//g' "$1"; }
+
+# wait_line FILE REGEX TIMEOUT_S: wait until FILE has a line matching REGEX.
+wait_line() {
+    local deadline
+    deadline=$(awk -v t="$(now)" -v d="$3" 'BEGIN { printf "%.3f", t + d }')
+    while ! plain "$1" 2>/dev/null | grep -Eq "$2"; do
+        lt "$(now)" "$deadline" || return 1
+        sleep 0.05
+    done
+}
+
+# summary_field LOG KEY: a value of the gateway's exit summary line.
+summary_field() {
+    plain "$1" | grep -o 'summary: .*' | tail -n1 | tr ' ' '\n' | sed -n "s/^$2=//p"
+}
+
+# clip SRC DST FROM_S TO_S: the frames of SRC between FROM_S and TO_S after its first frame.
+clip() {
+    awk -v from="$3" -v to="$4" '
+        /^\(/ { t = substr($1, 2, length($1) - 2) + 0
+                if (t0 == "") t0 = t
+                if (t - t0 >= to) exit
+                if (t - t0 >= from) print }' "$1" >"$2"
+}
+lines() { awk '/^\(/ { n++ } END { print n + 0 }' "$1" 2>/dev/null; }
+
+# frames_of LOG HEXID: "t b0 b1 .. b7" (decimal bytes) for every frame of that id.
+frames_of() {
+    awk -v want="$2" '
+        BEGIN { for (i = 0; i < 16; i++) hv[substr("0123456789ABCDEF", i + 1, 1)] = i }
+        /^\(/ { split($3, p, "#"); if (toupper(p[1]) != toupper(want)) next
+                d = toupper(p[2]); t = substr($1, 2, length($1) - 2)
+                printf "%s", t
+                for (i = 0; i < length(d) / 2; i++)
+                    printf " %d", hv[substr(d, 2 * i + 1, 1)] * 16 + hv[substr(d, 2 * i + 2, 1)]
+                printf "\n" }' "$1"
+}
+# DR_LOCAL (0x302) as "t east_m north_m".
+local_track() {
+    frames_of "$1" 302 | awk '
+        function s32(a, b, c, d,   v) { v = a + 256 * b + 65536 * c + 16777216 * d; return v >= 2147483648 ? v - 4294967296 : v }
+        { printf "%s %.2f %.2f\n", $1, s32($2, $3, $4, $5) / 100, s32($6, $7, $8, $9) / 100 }'
+}
+# DR_CALIBRATION (0x303) as "t zero_point_mv sensitivity distance_per_pulse".
+calibration_of() {
+    frames_of "$1" 303 | awk '{ printf "%s %.1f %.3f %.5f\n", $1, ($2 + 256 * $3) / 10, ($4 + 256 * $5) / 1000, ($6 + 256 * $7) / 100000 }'
+}
+# DR_STATUS (0x301) as "t mode zero_point_valid".
+status_of() {
+    frames_of "$1" 301 | awk '{ printf "%s %d %d\n", $1, int($7 / 16), int($8 / 2) % 2 }'
+}
+
+# compare_tracks LIVE REPLAY: every live DR_LOCAL against the replay's positions of the same
+# moment. A live frame goes out at its deadline plus the loop's latency, the replay's frame is
+# stamped with the deadline itself, so the match is the nearest replay position stamped in
+# [t - 0.25 s, t + 0.02 s]. Prints "n=.. max_m=.. over=.. replay_n=..", exit 1 if any point
+# is off by more than TOL_M or nothing was compared.
+compare_tracks() {
+    awk -v tol="$TOL_M" '
+        FNR == NR { rt[++rn] = $1; re[rn] = $2; rnn[rn] = $3; next }
+        { t = $1; best = -1
+          for (; lo < rn && rt[lo + 1] < t - 0.25; lo++) ;
+          for (i = lo + 1; i <= rn && rt[i] <= t + 0.02; i++) {
+              d = sqrt(($2 - re[i]) ^ 2 + ($3 - rnn[i]) ^ 2)
+              if (best < 0 || d < best) best = d }
+          n++
+          if (best < 0) { missing++; next }
+          if (best > max) max = best
+          if (best > tol) over++ }
+        END { printf "n=%d max_m=%.3f over=%d unmatched=%d replay_n=%d\n", n, max, over, missing, rn
+              exit !(n >= 50 && over == 0 && missing + 0 <= n / 20) }' "$2" "$1"
+}
+# compare_relative A B: two tracks of the same drive, each timed from its own first input
+# frame (A0, B0 given): the estimates must agree at the same drive time, within TOL_M plus
+# what 0.1 s of the grid phase can move (the grids of two plays are not in phase).
+compare_relative() {
+    awk -v tol="$TOL_M" -v a0="$3" -v b0="$4" '
+        FNR == NR { bt[++bn] = $1 - b0; be[bn] = $2; bno[bn] = $3; next }
+        { t = $1 - a0; best = -1
+          for (; lo < bn && bt[lo + 1] < t - 0.15; lo++) ;
+          for (i = lo + 1; i <= bn && bt[i] <= t + 0.15; i++) {
+              d = sqrt(($2 - be[i]) ^ 2 + ($3 - bno[i]) ^ 2)
+              if (best < 0 || d < best) best = d }
+          if (best < 0) next
+          n++; if (best > max) max = best; if (best > tol + 1.0) over++ }
+        END { printf "n=%d max_m=%.3f over=%d\n", n, max, over; exit !(n >= 50 && over == 0) }' "$2" "$1"
+}
+first_time() { awk '/^\(/ { print substr($1, 2, length($1) - 2); exit }' "$1"; }
+
+# CRC-8/SAE-J1850 of the given byte values (poly 0x1D, init 0xFF, xorout 0xFF).
+crc8() {
+    local crc=255 b i
+    for b in "$@"; do
+        crc=$((crc ^ b))
+        for i in 1 2 3 4 5 6 7 8; do
+            if ((crc & 128)); then crc=$((((crc << 1) ^ 0x1D) & 255)); else crc=$(((crc << 1) & 255)); fi
+        done
+    done
+    echo $((crc ^ 255))
+}
+# frame_with_crc ID BITS: an 8-byte frame whose bits 0..55 are BITS, with a correct CRC.
+frame_with_crc() {
+    local id="$1" bits="$2" i bytes=() hex=""
+    for i in 0 1 2 3 4 5 6; do bytes+=($(((bits >> (8 * i)) & 255))); done
+    bytes+=("$(crc8 "${bytes[@]}")")
+    for i in "${bytes[@]}"; do hex+=$(printf '%02X' "$i"); done
+    echo "$id#$hex"
+}
+
+# ---------------------------------------------------------------------------------------------
+# The gateway and the bus tools
+# ---------------------------------------------------------------------------------------------
+write_config() { # FILE STATE_DIR PERSIST_S ALL_IDS
+    cat >"$1" <<EOF
+[gateway]
+state_dir = "$2"
+persist_interval_s = $3
+reject_log_interval_s = 1
+receive_all_ids = $4
+EOF
+}
+
+GW_PID="" GW_LOG=""
+gw_start() { # NAME CONFIG: start the gateway, wait until it listens
+    GW_LOG="$WORK/$1.gateway.log"
+    "$BEACON_DR" run --can "$IFACE" --config "$2" 2>"$GW_LOG" >"$WORK/$1.gateway.stdout" &
+    GW_PID=$!
+    if ! wait_line "$GW_LOG" "listening on $IFACE" 10; then
+        echo "gateway $1 did not report 'listening on $IFACE' within 10 s; its log:" >&2
+        tail -n 20 "$GW_LOG" >&2
+        gw_alive && gw_kill9
+        return 1
+    fi
+}
+gw_alive() { [ -n "$GW_PID" ] && kill -0 "$GW_PID" 2>/dev/null; }
+# gw_stop: SIGTERM; sets GW_STATUS and GW_STOP_S (seconds to exit). Killed after 10 s.
+gw_stop() {
+    local t0 t1 guard
+    t0=$(now)
+    kill -TERM "$GW_PID" 2>/dev/null
+    (sleep 10; kill -9 "$GW_PID" 2>/dev/null) &
+    guard=$!
+    wait "$GW_PID"
+    GW_STATUS=$?
+    t1=$(now)
+    kill "$guard" 2>/dev/null; wait "$guard" 2>/dev/null
+    GW_STOP_S=$(elapsed "$t0" "$t1")
+    GW_PID=""
+}
+gw_kill9() { kill -9 "$GW_PID" 2>/dev/null; wait "$GW_PID" 2>/dev/null; GW_PID=""; }
+
+DUMPS=()
+# dump_start FILE FILTER: candump -L of the given filters into FILE (kept on link down).
+dump_start() {
+    candump -D -d -r 8388608 -L "$IFACE,$2" >"$1" &
+    DUMPS+=($!)
+}
+dump_stop_all() {
+    sleep 0.3 # let the last frames land
+    local p
+    for p in "${DUMPS[@]}"; do kill -INT "$p" 2>/dev/null; done
+    for p in "${DUMPS[@]}"; do wait "$p" 2>/dev/null; done
+    DUMPS=()
+}
+INPUT_FILTER="120:7FF,121:7FF,130:7FF,131:7FF"
+OUTPUT_FILTER="300:7F8"
+frames_only() { grep '^(' "$1"; }
+dropped() { grep -h 'DROPCOUNT' "$@" 2>/dev/null | head -n 3; }
+
+cleanup() {
+    local p
+    [ -n "$GW_PID" ] && kill -9 "$GW_PID" 2>/dev/null
+    for p in "${DUMPS[@]}" ${LOAD_PID:-}; do kill -9 "$p" 2>/dev/null; done
+    ip link set dev "$IFACE" up 2>/dev/null
+    cp -a "$WORK"/. "$ART"/ 2>/dev/null
+    rm -rf "$WORK"
+}
+trap cleanup EXIT
+
+# One live run: gateway + captures + canplayer of CLIP; NAME.in.log / NAME.out.log.
+# Returns 1 (with a reason in RUN_WHY) if the gateway did not start or did not exit cleanly.
+RUN_WHY=""
+live_run() { # NAME CONFIG CLIP
+    local name="$1" rc=0
+    RUN_WHY=""
+    dump_start "$WORK/$name.in.raw" "$INPUT_FILTER"
+    dump_start "$WORK/$name.out.raw" "$OUTPUT_FILTER"
+    sleep 0.3
+    gw_start "$name" "$2" || { dump_stop_all; RUN_WHY="the gateway did not start"; return 1; }
+    canplayer -I "$3" "$IFACE=can0" || rc=$?
+    sleep 0.5 # the last outputs
+    if ! gw_alive; then
+        dump_stop_all
+        wait "$GW_PID"; RUN_WHY="the gateway died during the drive (status $?)"; GW_PID=""
+        return 1
+    fi
+    gw_stop
+    dump_stop_all
+    frames_only "$WORK/$name.in.raw" >"$WORK/$name.in.log"
+    frames_only "$WORK/$name.out.raw" >"$WORK/$name.out.log"
+    [ "$rc" = 0 ] || { RUN_WHY="canplayer failed (status $rc)"; return 1; }
+    [ "$GW_STATUS" = 0 ] || { RUN_WHY="the gateway exited with status $GW_STATUS after SIGTERM"; return 1; }
+}
+
+replay() { # IN OUT CONFIG
+    "$BEACON_DR" replay "$1" -o "$2" --config "$3" 2>"$2.stderr"
+}
+
+CLIP="$WORK/drive.log"
+clip "$DATA/input.log" "$CLIP" "$START_S" "$((START_S + DRIVE_S))"
+CLIP_N=$(lines "$CLIP")
+# frames per input id, "speed/gyro/info/passage" as the summary counts them
+CLIP_BY_ID=$(awk '{ split($3, p, "#"); n[p[1]]++ } END { printf "%d/%d/%d/%d", n["120"], n["121"], n["130"], n["131"] }' "$CLIP")
+info "drive clip: $CLIP_N frames, ${DRIVE_S} s from ${START_S} s of $DATA/input.log (speed/gyro/info/passage: $CLIP_BY_ID)"
+[ "$CLIP_N" -gt 0 ] || { echo "integration: the clip is empty" >&2; exit 2; }
+
+# ---------------------------------------------------------------------------------------------
+# Check 1: live == replay of the capture
+# ---------------------------------------------------------------------------------------------
+check_1() {
+    local cfg="$WORK/c1.toml" r
+    write_config "$cfg" "$WORK/c1.state" 30 false
+    if ! live_run c1 "$cfg" "$CLIP"; then fail 1 "live run: $RUN_WHY"; return; fi
+    if ! replay "$WORK/c1.in.log" "$WORK/c1.replay.log" "$cfg"; then
+        fail 1 "beacon-dr replay of the capture failed: $(tail -n 3 "$WORK/c1.replay.log.stderr")"
+        return
+    fi
+    local_track "$WORK/c1.out.log" >"$WORK/c1.live.track"
+    local_track "$WORK/c1.replay.log" >"$WORK/c1.replay.track"
+    local drops
+    drops=$(dropped "$WORK/c1.in.raw" "$WORK/c1.out.raw")
+    [ -z "$drops" ] || info "check 1: candump itself dropped frames: $drops"
+    if r=$(compare_tracks "$WORK/c1.live.track" "$WORK/c1.replay.track"); then
+        pass 1 "live DR_LOCAL == replay of the captured input within $TOL_M m ($r; captured $(lines "$WORK/c1.in.log") of $CLIP_N input frames)"
+    else
+        fail 1 "live DR_LOCAL differs from the replay of its capture ($r; tolerance $TOL_M m; see $ART/c1.*.track)"
+    fi
+    info "check 1: SIGTERM -> exit in ${GW_STOP_S} s; $(plain "$GW_LOG" | grep -o 'summary: .*' | tail -n1)"
+    plain "$GW_LOG" | grep -o 'latency: .*' | sed 's/^/info: check 1: /'
+}
+
+# ---------------------------------------------------------------------------------------------
+# Check 2: the same under full bus load of unrelated frames
+# ---------------------------------------------------------------------------------------------
+check_2() {
+    local cfg="$WORK/c2.toml" r why=""
+    write_config "$cfg" "$WORK/c2.state" 30 false
+    local tx0 tx1 t0 t1
+    tx0=$(cat "/sys/class/net/$IFACE/statistics/tx_packets")
+    t0=$(now)
+    cangen "$IFACE" -g 0 -I 7FF -L 8 -i &
+    LOAD_PID=$!
+    sleep 0.5
+    local ok=1
+    live_run c2 "$cfg" "$CLIP" || ok=0
+    kill -INT "$LOAD_PID" 2>/dev/null; wait "$LOAD_PID" 2>/dev/null; LOAD_PID=""
+    tx1=$(cat "/sys/class/net/$IFACE/statistics/tx_packets")
+    t1=$(now)
+    info "check 2: load: about $(awk -v a="$tx0" -v b="$tx1" -v n="$CLIP_N" -v s="$(elapsed "$t0" "$t1")" 'BEGIN { printf "%d frames/s of 0x7FF (%d in %.0f s)", (b - a - n) / s, b - a - n, s }') beside the drive"
+    [ "$ok" = 1 ] || { fail 2 "live run under load: $RUN_WHY"; return; }
+
+    # No input frame lost: the gateway's socket count and its per-input acceptance counts
+    # equal what canplayer sent (the clip), and no counter gap was seen.
+    local recv acc sp gy inf pa gaps lost
+    recv=$(summary_field "$GW_LOG" received) acc=$(summary_field "$GW_LOG" accepted)
+    sp=$(summary_field "$GW_LOG" speed) gy=$(summary_field "$GW_LOG" gyro)
+    inf=$(summary_field "$GW_LOG" info) pa=$(summary_field "$GW_LOG" passage)
+    gaps=$(summary_field "$GW_LOG" counter_gaps) lost=$(summary_field "$GW_LOG" lost)
+    [ -n "$recv" ] || why="no 'summary:' line in $GW_LOG"
+    [ -z "$why" ] && [ "$recv" != "$CLIP_N" ] && why="received=$recv, canplayer sent $CLIP_N"
+    [ -z "$why" ] && [ "$sp/$gy/$inf/$pa" != "$CLIP_BY_ID" ] \
+        && why="accepted per input speed/gyro/info/passage=$sp/$gy/$inf/$pa, sent $CLIP_BY_ID"
+    [ -z "$why" ] && [ "${gaps:-x}/${lost:-x}" != "0/0" ] && why="counter_gaps=$gaps lost=$lost"
+    if [ -z "$why" ]; then
+        pass 2 "no input frame lost under load: received=$recv accepted=$acc (sent $CLIP_N), counter_gaps=0 lost=0"
+    else
+        fail 2 "input frames lost under load: $why"
+    fi
+
+    # Estimates unchanged: live == replay of the capture, and == the unloaded run (check 1).
+    if ! replay "$WORK/c2.in.log" "$WORK/c2.replay.log" "$cfg"; then
+        fail 2 "beacon-dr replay of the capture failed: $(tail -n 3 "$WORK/c2.replay.log.stderr")"
+        return
+    fi
+    local_track "$WORK/c2.out.log" >"$WORK/c2.live.track"
+    local_track "$WORK/c2.replay.log" >"$WORK/c2.replay.track"
+    if r=$(compare_tracks "$WORK/c2.live.track" "$WORK/c2.replay.track"); then
+        pass 2 "under load, live DR_LOCAL == replay of the capture within $TOL_M m ($r)"
+    else
+        fail 2 "under load, live DR_LOCAL differs from the replay of its capture ($r)"
+    fi
+    if [ -s "$WORK/c1.live.track" ]; then
+        if r=$(compare_relative "$WORK/c2.live.track" "$WORK/c1.live.track" "$(first_time "$WORK/c2.in.log")" "$(first_time "$WORK/c1.in.log")"); then
+            pass 2 "estimates under load == without load, at the same drive time ($r)"
+        else
+            fail 2 "estimates under load differ from the unloaded run ($r)"
+        fi
+    fi
+}
+
+# ---------------------------------------------------------------------------------------------
+# Checks 3 and 4: link down/up mid-drive; SIGTERM + restart; kill -9 during state writes
+# ---------------------------------------------------------------------------------------------
+check_3_4() {
+    local cfg="$WORK/c34.toml" state="$WORK/c34.state" mid=$((DRIVE_S / 2)) down_s=3
+    write_config "$cfg" "$state" 1 false
+    clip "$CLIP" "$WORK/c34.part1.log" 0 "$mid"
+    clip "$CLIP" "$WORK/c34.part2.log" $((mid + down_s)) "$DRIVE_S"
+    dump_start "$WORK/c34.in.raw" "$INPUT_FILTER"
+    dump_start "$WORK/c34.out.raw" "$OUTPUT_FILTER"
+    sleep 0.3
+    if ! gw_start c34 "$cfg"; then dump_stop_all; fail 3 "the gateway did not start"; wants 4 && fail 4 "the gateway did not start"; return; fi
+    local g1_log="$GW_LOG"
+    canplayer -I "$WORK/c34.part1.log" "$IFACE=can0"
+    local t_down t_up
+    t_down=$(now)
+    ip link set dev "$IFACE" down
+    sleep "$down_s"
+    ip link set dev "$IFACE" up
+    t_up=$(now)
+    canplayer -I "$WORK/c34.part2.log" "$IFACE=can0"
+    sleep 0.5
+    local alive=0
+    gw_alive && alive=1
+    if [ "$alive" = 1 ]; then gw_stop; else wait "$GW_PID"; GW_STATUS=$?; GW_PID=""; GW_STOP_S="-"; fi
+    dump_stop_all
+    frames_only "$WORK/c34.out.raw" >"$WORK/c34.out.log"
+    local g1_status="$GW_STATUS" g1_stop="$GW_STOP_S"
+
+    if wants 3; then
+        # After the link came back: output frames again, a position (Mode >= 1) kept, and the
+        # service said so.
+        local after modes why=""
+        after=$(awk -v t="$t_up" '/^\(/ { if (substr($1, 2, length($1) - 2) + 0 > t + 0) n++ } END { print n + 0 }' "$WORK/c34.out.log")
+        modes=$(status_of "$WORK/c34.out.log" | awk -v t="$t_up" '$1 + 0 > t + 0 { print $2 }' | sort -u | tr '\n' ' ')
+        [ "$alive" = 1 ] || why="the process died (status $g1_status)"
+        [ -z "$why" ] && [ "$after" -lt 20 ] && why="only $after output frames after the link came back"
+        [ -z "$why" ] && [[ " $modes" == *" 0 "* || -z "$modes" ]] && why="DR_STATUS Mode after the link came back: $modes(the position was lost)"
+        # the outage must be visible in the log: the explicit line, or the transmit errors
+        local seen
+        seen=$(plain "$g1_log" | grep -Eo "interface $IFACE down.*|$IFACE.*[Nn]etwork is down.*|.*BusDown.*" | head -n1)
+        [ -z "$why" ] && [ -z "$seen" ] && why="the log does not mention the outage (no 'interface $IFACE down', no BusDown)"
+        plain "$g1_log" | grep -q "interface $IFACE back" || info "check 3: no 'interface $IFACE back' line in the log"
+        if [ -z "$why" ]; then
+            pass 3 "link down ${down_s} s mid-drive: service alive, $after output frames after it came back, Mode $modes(kept); logged: ${seen:0:120}"
+        else
+            fail 3 "link down/up mid-drive: $why"
+        fi
+    fi
+    wants 4 || return
+
+    # 4a. SIGTERM -> exit 0 in time, state written; restart -> the calibration is restored.
+    local why=""
+    [ "$g1_status" = 0 ] || why="exit status $g1_status after SIGTERM"
+    [ -z "$why" ] && ! lt "$g1_stop" "$TERM_LIMIT_S" && why="SIGTERM -> exit took ${g1_stop} s (limit ${TERM_LIMIT_S} s)"
+    [ -z "$why" ] && [ ! -s "$state/state.json" ] && why="no $state/state.json after SIGTERM"
+    local last_cal last_zpv
+    last_cal=$(calibration_of "$WORK/c34.out.log" | tail -n1)
+    last_zpv=$(status_of "$WORK/c34.out.log" | tail -n1 | awk '{ print $3 }')
+    [ -z "$why" ] && [ "$last_zpv" != 1 ] && why="precondition: the drive ended with ZeroPointValid=${last_zpv:-none} (no zero point measured, nothing to restore)"
+    if [ -n "$why" ]; then fail 4 "first run: $why"; return; fi
+
+    dump_start "$WORK/c4.out.raw" "$OUTPUT_FILTER"
+    sleep 0.3
+    if ! gw_start c4-restart "$cfg"; then dump_stop_all; fail 4 "restart: the gateway did not start"; return; fi
+    local g2_log="$GW_LOG"
+    # the car stands: within 1.5 s no new zero point can be measured, so what is on the bus
+    # now is the restored calibration
+    clip "$CLIP" "$WORK/c4.stand.log" 0 1.5
+    canplayer -I "$WORK/c4.stand.log" "$IFACE=can0"
+    sleep 1.2
+    gw_stop
+    dump_stop_all
+    frames_only "$WORK/c4.out.raw" >"$WORK/c4.out.log"
+    local start_line zp_log zp_bus1 zp_bus2
+    start_line=$(plain "$g2_log" | grep -o 'starting on interface.*' | head -n1)
+    zp_log=$(echo "$start_line" | sed -n 's/.*zero_point=\([0-9.]*\) mV (measured).*/\1/p')
+    zp_bus1=$(echo "$last_cal" | awk '{ print $2 }')
+    zp_bus2=$(calibration_of "$WORK/c4.out.log" | head -n1 | awk '{ print $2 }')
+    why=""
+    plain "$g2_log" | grep -q "state restored from" || why="no 'state restored from' in the restart's log"
+    [ -z "$why" ] && [ -z "$zp_log" ] && why="the restart's startup line has no measured zero point: $start_line"
+    [ -z "$why" ] && ! awk -v a="$zp_log" -v b="$zp_bus1" 'BEGIN { exit !((a - b) * (a - b) <= 0.0036) }' && why="restored zero point $zp_log mV, the first run's last DR_CALIBRATION said $zp_bus1 mV"
+    # On the bus: the restart's first DR_CALIBRATION carries the restored zero point (within
+    # 1 mV: the temperature model may move it), not the nominal one. (ZeroPointValid in
+    # DR_STATUS stays 0 after a restore by the engine's rule: it means "measured at a stop
+    # since start".)
+    [ -z "$why" ] && ! awk -v a="$zp_bus1" -v n="$NOMINAL_ZERO_MV" 'BEGIN { exit !((a - n) * (a - n) > 1.0) }' \
+        && why="precondition: the drive's zero point $zp_bus1 mV is within 1 mV of the nominal $NOMINAL_ZERO_MV mV, a restore would not show"
+    [ -z "$why" ] && ! awk -v a="$zp_bus2" -v b="$zp_bus1" 'BEGIN { exit !(a != "" && (a - b) * (a - b) <= 1.0) }' \
+        && why="the restart's first DR_CALIBRATION ZeroPoint ${zp_bus2:-none} mV, before the restart $zp_bus1 mV (nominal $NOMINAL_ZERO_MV)"
+    [ -z "$why" ] && [ "$GW_STATUS" != 0 ] && why="the restart exited with $GW_STATUS after SIGTERM"
+    if [ -z "$why" ]; then
+        pass 4 "SIGTERM: exit 0 in ${g1_stop} s; restart restored the calibration (zero point $zp_log mV measured; DR_CALIBRATION before $zp_bus1 / after $zp_bus2 mV, nominal $NOMINAL_ZERO_MV; $(echo "$start_line" | grep -o 'position=[^ ]*')"
+    else
+        fail 4 "SIGTERM + restart: $why"
+    fi
+
+    # 4b. kill -9 at any moment, also in the middle of the shutdown save, never leaves a state
+    # file that fails to load: every next start restores it, and the service starts.
+    local i delay_ms bad=""
+    for i in 1 2 3 4 5 6; do
+        if ! gw_start "c4-kill$i" "$cfg"; then bad="start $i: did not start"; break; fi
+        if ((i > 1)) && ! plain "$GW_LOG" | grep -q "state restored from"; then
+            bad="start $i after kill -9: state not restored: $(plain "$GW_LOG" | grep -E 'state|unusable' | head -n 2)"
+            gw_kill9
+            break
+        fi
+        if ((i % 2)); then
+            # during the periodic saves (every 1 s)
+            sleep "1.$((RANDOM % 900 + 100))"
+        else
+            # during the shutdown save: SIGTERM, then kill -9 a few ms later
+            sleep 0.5
+            delay_ms=$((RANDOM % 20))
+            kill -TERM "$GW_PID"
+            sleep "0.0$(printf '%02d' "$delay_ms")"
+        fi
+        gw_kill9
+    done
+    if [ -z "$bad" ]; then
+        if gw_start c4-after-kills "$cfg" && plain "$GW_LOG" | grep -q "state restored from"; then
+            sleep 1
+            if gw_alive; then
+                gw_stop
+                [ "$GW_STATUS" = 0 ] || bad="after the kills: exit status $GW_STATUS on SIGTERM"
+            else
+                bad="after the kills: the gateway died"
+            fi
+        else
+            bad="after the kills: $(plain "$GW_LOG" | grep -E 'state|unusable|listening' | head -n 3)"
+            gw_alive && gw_kill9
+        fi
+    fi
+    local leftovers
+    leftovers=$(ls -A "$state" | tr '\n' ' ')
+    if [ -z "$bad" ]; then
+        pass 4 "6 x kill -9 (during periodic and shutdown saves): every restart restored the state and the service started (state dir: $leftovers)"
+    else
+        fail 4 "kill -9 during state writes: $bad (state dir: $leftovers)"
+    fi
+}
+
+# ---------------------------------------------------------------------------------------------
+# Check 5: corrupted and unknown frames are counted, never fatal
+# ---------------------------------------------------------------------------------------------
+check_5() {
+    local cfg="$WORK/c5.toml" why=""
+    write_config "$cfg" "$WORK/c5.state" 30 true
+    clip "$CLIP" "$WORK/c5.drive.log" 0 10
+    local played
+    played=$(lines "$WORK/c5.drive.log")
+    # bad CRC: real frames of the drive with the CRC byte flipped
+    local crc_frames=() f id data last
+    for id in 120 121 130; do
+        f=$(grep -m1 " $id#" "$WORK/c5.drive.log" | awk '{ print $3 }')
+        data=${f#*#}
+        last=$(printf '%02X' $((0x${data:14:2} ^ 0x5A)))
+        crc_frames+=("$id#${data:0:14}$last")
+    done
+    local dlc_frames=("120#0102" "121#" "131#01020304050607")
+    # out of range with a correct CRC: BEACON_INFO page 0 latitude 95 deg, page 1 longitude 200 deg
+    local range_frames=(
+        "$(frame_with_crc 130 $((0 | (999 << 4) | (950000000 << 20))))"
+        "$(frame_with_crc 130 $((1 | (999 << 4) | (2000000000 << 20))))"
+    )
+    local unknown_frames=("7FF#0011223344556677" "310#0000000000000000" "12345678#00" "555#R")
+    local all=("${crc_frames[@]}" "${dlc_frames[@]}" "${range_frames[@]}" "${unknown_frames[@]}")
+    info "check 5: injecting ${all[*]}"
+
+    dump_start "$WORK/c5.out.raw" "$OUTPUT_FILTER"
+    sleep 0.3
+    if ! gw_start c5 "$cfg"; then dump_stop_all; fail 5 "the gateway did not start"; return; fi
+    canplayer -I "$WORK/c5.drive.log" "$IFACE=can0" &
+    local player=$!
+    sleep 3
+    local sent=0 dead=""
+    for f in "${all[@]}"; do
+        cansend "$IFACE" "$f" || why="cansend $f failed"
+        sent=$((sent + 1))
+        sleep 0.2
+        gw_alive || { dead="after $f"; break; }
+    done
+    wait "$player"
+    sleep 0.5
+    local t_end
+    t_end=$(now)
+    if [ -n "$dead" ]; then
+        dump_stop_all
+        wait "$GW_PID"; fail 5 "the gateway died $dead (status $?)"; GW_PID=""
+        return
+    fi
+    gw_stop
+    dump_stop_all
+    frames_only "$WORK/c5.out.raw" >"$WORK/c5.out.log"
+    local crc dlc range unk recv acc
+    crc=$(summary_field "$GW_LOG" crc) dlc=$(summary_field "$GW_LOG" dlc)
+    range=$(summary_field "$GW_LOG" range) unk=$(summary_field "$GW_LOG" unknown_id)
+    recv=$(summary_field "$GW_LOG" received) acc=$(summary_field "$GW_LOG" accepted)
+    local expect="crc=${#crc_frames[@]} dlc=${#dlc_frames[@]} range=${#range_frames[@]} unknown_id=${#unknown_frames[@]} received=$((played + ${#all[@]})) accepted=$played"
+    local got="crc=$crc dlc=$dlc range=$range unknown_id=$unk received=$recv accepted=$acc"
+    [ -z "$why" ] && [ "$GW_STATUS" != 0 ] && why="exit status $GW_STATUS after SIGTERM"
+    [ -z "$why" ] && [ "$got" != "$expect" ] && why="counted $got, expected $expect"
+    local late
+    late=$(awk -v t="$t_end" '/^\(/ { if (substr($1, 2, length($1) - 2) + 0 > t - 2) n++ } END { print n + 0 }' "$WORK/c5.out.log")
+    [ -z "$why" ] && [ "$late" -lt 5 ] && why="only $late output frames in the last 2 s (the service stopped sending)"
+    plain "$GW_LOG" | grep -o 'rejected in the last.*' | head -n 2 | sed 's/^/info: check 5: warning: /'
+    if [ -z "$why" ]; then
+        pass 5 "bad and unknown frames counted ($got), service kept running and sending, exit 0"
+    else
+        fail 5 "$why"
+    fi
+}
+
+# ---------------------------------------------------------------------------------------------
+t_all=$(now)
+wants 1 && check_1
+wants 2 && check_2
+{ wants 3 || wants 4; } && check_3_4
+wants 5 && check_5
+info "integration checks took $(elapsed "$t_all" "$(now)") s; artifacts in $ART"
+echo "integration: $passed passed, $failed failed"
+[ "$failed" = 0 ] && [ "$passed" -gt 0 ]
