@@ -1,0 +1,391 @@
+//! The simulator's ground truth files: `truth.csv` (the true track, on the log's clock) and
+//! `beacons.csv` (where the roadside units stand), with writers and strict readers.
+//!
+//! `truth.csv` header (fixed, consumed by `beacon-dr evaluate`):
+//! `time_s,east_m,north_m,heading_deg,speed_mps,latitude_deg,longitude_deg,distance_m`.
+//! `time_s` has exactly 6 decimals and is read back to the microsecond without going through
+//! a float, so a truth row and a log frame stamped at the same instant compare equal.
+
+use std::fmt::Write as _;
+use std::io::{BufRead, Write};
+use std::path::Path;
+
+/// The header of `truth.csv`.
+pub const TRUTH_HEADER: &str =
+    "time_s,east_m,north_m,heading_deg,speed_mps,latitude_deg,longitude_deg,distance_m";
+/// The header of `beacons.csv`.
+pub const BEACONS_HEADER: &str = "id,latitude_deg,longitude_deg,east_m,north_m,spoofed";
+
+/// The true state of the car at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthRow {
+    /// Log clock, microseconds since the Unix epoch (the same clock as the frames).
+    pub t_us: i64,
+    /// Position of the car (its beacon receiver) in the scenario's local plane, metres.
+    pub east_m: f64,
+    pub north_m: f64,
+    /// Direction of the car's nose, clockwise from true north, [0, 360).
+    pub heading_deg: f64,
+    /// Speed over ground (m/s, >= 0, also while reversing).
+    pub speed_mps: f64,
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    /// Path length the car has rolled since the start (reversing counts too), metres.
+    pub distance_m: f64,
+}
+
+/// A roadside unit: where it stands, and whether it is a spoofer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BeaconSite {
+    pub id: u16,
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    pub east_m: f64,
+    pub north_m: f64,
+    /// A spoofed beacon announces (and is listed at) a position far from where the car is
+    /// when its passage is reported; a plausibility gate must reject it.
+    pub spoofed: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TruthFileError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: header is `{found}`, expected `{expected}`")]
+    Header {
+        path: String,
+        found: String,
+        expected: &'static str,
+    },
+    #[error("{path}:{line}: {message}")]
+    Row {
+        path: String,
+        line: usize,
+        message: String,
+    },
+}
+
+/// Formats microseconds as seconds with exactly 6 decimals (`1700000000.000500`).
+pub fn format_time_us(t_us: i64) -> String {
+    let sign = if t_us < 0 { "-" } else { "" };
+    let a = t_us.unsigned_abs();
+    format!("{sign}{}.{:06}", a / 1_000_000, a % 1_000_000)
+}
+
+/// Parses seconds with up to 6 decimals into microseconds, exactly.
+pub fn parse_time_us(s: &str) -> Option<i64> {
+    let (neg, s) = match s.strip_prefix('-') {
+        Some(r) => (true, r),
+        None => (false, s),
+    };
+    let (int, frac) = s.split_once('.').unwrap_or((s, ""));
+    if int.is_empty()
+        || frac.len() > 6
+        || !int.bytes().all(|b| b.is_ascii_digit())
+        || !frac.bytes().all(|b| b.is_ascii_digit())
+    {
+        return None;
+    }
+    let whole: i64 = int.parse().ok()?;
+    let mut micro: i64 = if frac.is_empty() {
+        0
+    } else {
+        frac.parse().ok()?
+    };
+    for _ in frac.len()..6 {
+        micro *= 10;
+    }
+    let v = whole.checked_mul(1_000_000)?.checked_add(micro)?;
+    Some(if neg { -v } else { v })
+}
+
+/// Writes `truth.csv` rows (with the header).
+pub fn write_truth<W: Write>(mut w: W, rows: &[TruthRow]) -> std::io::Result<()> {
+    let mut line = String::with_capacity(128);
+    writeln!(w, "{TRUTH_HEADER}")?;
+    for r in rows {
+        line.clear();
+        let _ = writeln!(
+            line,
+            "{},{:.4},{:.4},{:.4},{:.4},{:.9},{:.9},{:.4}",
+            format_time_us(r.t_us),
+            r.east_m,
+            r.north_m,
+            r.heading_deg,
+            r.speed_mps,
+            r.latitude_deg,
+            r.longitude_deg,
+            r.distance_m
+        );
+        w.write_all(line.as_bytes())?;
+    }
+    w.flush()
+}
+
+fn io_err(path: &Path, source: std::io::Error) -> TruthFileError {
+    TruthFileError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+pub fn write_truth_csv(path: &Path, rows: &[TruthRow]) -> Result<(), TruthFileError> {
+    let f = std::fs::File::create(path).map_err(|e| io_err(path, e))?;
+    write_truth(std::io::BufWriter::new(f), rows).map_err(|e| io_err(path, e))
+}
+
+/// Reads `truth.csv` (strict: the exact header, every row complete and finite).
+pub fn read_truth<R: BufRead>(r: R, path: &str) -> Result<Vec<TruthRow>, TruthFileError> {
+    let mut out = Vec::new();
+    for (i, line) in r.lines().enumerate() {
+        let line = line.map_err(|e| TruthFileError::Io {
+            path: path.into(),
+            source: e,
+        })?;
+        let line = line.trim_end();
+        if i == 0 {
+            if line != TRUTH_HEADER {
+                return Err(TruthFileError::Header {
+                    path: path.into(),
+                    found: line.into(),
+                    expected: TRUTH_HEADER,
+                });
+            }
+            continue;
+        }
+        if line.is_empty() {
+            continue;
+        }
+        let bad = |message: String| TruthFileError::Row {
+            path: path.into(),
+            line: i + 1,
+            message,
+        };
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != 8 {
+            return Err(bad(format!("{} fields, expected 8", f.len())));
+        }
+        let t_us = parse_time_us(f[0]).ok_or_else(|| bad(format!("bad time `{}`", f[0])))?;
+        let mut v = [0.0f64; 7];
+        for (k, x) in v.iter_mut().enumerate() {
+            *x = f[k + 1]
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| bad(format!("bad number `{}`", f[k + 1])))?;
+        }
+        out.push(TruthRow {
+            t_us,
+            east_m: v[0],
+            north_m: v[1],
+            heading_deg: v[2],
+            speed_mps: v[3],
+            latitude_deg: v[4],
+            longitude_deg: v[5],
+            distance_m: v[6],
+        });
+    }
+    if out.is_empty() && !path.is_empty() {
+        // an empty truth is legal to write but useless to read; say so.
+        return Err(TruthFileError::Row {
+            path: path.into(),
+            line: 1,
+            message: "no rows".into(),
+        });
+    }
+    Ok(out)
+}
+
+pub fn read_truth_csv(path: &Path) -> Result<Vec<TruthRow>, TruthFileError> {
+    let f = std::fs::File::open(path).map_err(|e| io_err(path, e))?;
+    read_truth(std::io::BufReader::new(f), &path.display().to_string())
+}
+
+/// Writes `beacons.csv`.
+pub fn write_beacons<W: Write>(mut w: W, sites: &[BeaconSite]) -> std::io::Result<()> {
+    writeln!(w, "{BEACONS_HEADER}")?;
+    for b in sites {
+        writeln!(
+            w,
+            "{},{:.9},{:.9},{:.4},{:.4},{}",
+            b.id, b.latitude_deg, b.longitude_deg, b.east_m, b.north_m, b.spoofed
+        )?;
+    }
+    w.flush()
+}
+
+pub fn write_beacons_csv(path: &Path, sites: &[BeaconSite]) -> Result<(), TruthFileError> {
+    let f = std::fs::File::create(path).map_err(|e| io_err(path, e))?;
+    write_beacons(std::io::BufWriter::new(f), sites).map_err(|e| io_err(path, e))
+}
+
+pub fn read_beacons<R: BufRead>(r: R, path: &str) -> Result<Vec<BeaconSite>, TruthFileError> {
+    let mut out = Vec::new();
+    for (i, line) in r.lines().enumerate() {
+        let line = line.map_err(|e| TruthFileError::Io {
+            path: path.into(),
+            source: e,
+        })?;
+        let line = line.trim_end();
+        if i == 0 {
+            if line != BEACONS_HEADER {
+                return Err(TruthFileError::Header {
+                    path: path.into(),
+                    found: line.into(),
+                    expected: BEACONS_HEADER,
+                });
+            }
+            continue;
+        }
+        if line.is_empty() {
+            continue;
+        }
+        let bad = |message: String| TruthFileError::Row {
+            path: path.into(),
+            line: i + 1,
+            message,
+        };
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != 6 {
+            return Err(bad(format!("{} fields, expected 6", f.len())));
+        }
+        let num = |s: &str| {
+            s.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| bad(format!("bad number `{s}`")))
+        };
+        out.push(BeaconSite {
+            id: f[0]
+                .parse()
+                .map_err(|_| bad(format!("bad id `{}`", f[0])))?,
+            latitude_deg: num(f[1])?,
+            longitude_deg: num(f[2])?,
+            east_m: num(f[3])?,
+            north_m: num(f[4])?,
+            spoofed: f[5]
+                .parse()
+                .map_err(|_| bad(format!("bad flag `{}`", f[5])))?,
+        });
+    }
+    Ok(out)
+}
+
+pub fn read_beacons_csv(path: &Path) -> Result<Vec<BeaconSite>, TruthFileError> {
+    let f = std::fs::File::open(path).map_err(|e| io_err(path, e))?;
+    read_beacons(std::io::BufReader::new(f), &path.display().to_string())
+}
+
+/// The truth at time `t_us`, linearly interpolated between rows (heading along the shorter
+/// arc). `None` outside the rows' time span.
+pub fn truth_at(rows: &[TruthRow], t_us: i64) -> Option<TruthRow> {
+    let i = rows.partition_point(|r| r.t_us <= t_us);
+    if i == 0 {
+        return None;
+    }
+    let a = rows[i - 1];
+    if a.t_us == t_us {
+        return Some(a);
+    }
+    let b = *rows.get(i)?;
+    let f = (t_us - a.t_us) as f64 / (b.t_us - a.t_us) as f64;
+    let lerp = |x: f64, y: f64| x + f * (y - x);
+    let dh = (b.heading_deg - a.heading_deg + 540.0).rem_euclid(360.0) - 180.0;
+    Some(TruthRow {
+        t_us,
+        east_m: lerp(a.east_m, b.east_m),
+        north_m: lerp(a.north_m, b.north_m),
+        heading_deg: (a.heading_deg + f * dh).rem_euclid(360.0),
+        speed_mps: lerp(a.speed_mps, b.speed_mps),
+        latitude_deg: lerp(a.latitude_deg, b.latitude_deg),
+        longitude_deg: lerp(a.longitude_deg, b.longitude_deg),
+        distance_m: lerp(a.distance_m, b.distance_m),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(t_us: i64, h: f64) -> TruthRow {
+        TruthRow {
+            t_us,
+            east_m: 1.25,
+            north_m: -3.5,
+            heading_deg: h,
+            speed_mps: 8.0,
+            latitude_deg: 34.700001234,
+            longitude_deg: 137.700005678,
+            distance_m: 12.5,
+        }
+    }
+
+    #[test]
+    fn time_formats_and_parses_exactly() {
+        assert_eq!(format_time_us(1_700_000_000_000_500), "1700000000.000500");
+        assert_eq!(
+            parse_time_us("1700000000.000500"),
+            Some(1_700_000_000_000_500)
+        );
+        assert_eq!(parse_time_us("1.5"), Some(1_500_000));
+        assert_eq!(parse_time_us("1.1234567"), None);
+        assert_eq!(parse_time_us("x"), None);
+    }
+
+    #[test]
+    fn truth_csv_round_trips() {
+        let rows = vec![
+            row(1_700_000_000_000_000, 359.5),
+            row(1_700_000_000_050_000, 0.5),
+        ];
+        let mut buf = Vec::new();
+        write_truth(&mut buf, &rows).unwrap();
+        let text = String::from_utf8(buf.clone()).unwrap();
+        assert!(text.starts_with(TRUTH_HEADER));
+        assert!(text.contains("\n1700000000.050000,"));
+        let back = read_truth(&buf[..], "t").unwrap();
+        assert_eq!(back.len(), 2);
+        assert_eq!(back[1].t_us, rows[1].t_us);
+        assert!((back[0].latitude_deg - rows[0].latitude_deg).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_bad_row_names_its_line() {
+        let text = format!("{TRUTH_HEADER}\n1.0,1,2,3,4,5,6,7\n2.0,1,2,3,x,5,6,7\n");
+        match read_truth(text.as_bytes(), "t") {
+            Err(TruthFileError::Row { line: 3, .. }) => {}
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn beacons_csv_round_trips() {
+        let b = vec![BeaconSite {
+            id: 7,
+            latitude_deg: 34.7,
+            longitude_deg: 137.7,
+            east_m: 0.0,
+            north_m: 0.0,
+            spoofed: true,
+        }];
+        let mut buf = Vec::new();
+        write_beacons(&mut buf, &b).unwrap();
+        assert_eq!(read_beacons(&buf[..], "b").unwrap(), b);
+    }
+
+    #[test]
+    fn interpolation_takes_the_short_way_round_north() {
+        let rows = vec![row(0, 359.0), row(100, 1.0)];
+        let m = truth_at(&rows, 50).unwrap();
+        assert!(
+            m.heading_deg.abs() < 1e-9 || (m.heading_deg - 360.0).abs() < 1e-9,
+            "{}",
+            m.heading_deg
+        );
+        assert!(truth_at(&rows, -1).is_none() && truth_at(&rows, 101).is_none());
+        assert_eq!(truth_at(&rows, 100).unwrap().heading_deg, 1.0);
+    }
+}
