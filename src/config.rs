@@ -62,6 +62,10 @@ pub struct GyroConfig {
     pub min_calibration_turn_deg: f64,
     /// Bound on the predicted zero-point change while driving, per stop interval (mV).
     pub max_zero_point_prediction_mv: f64,
+    /// Prior temperature coefficient of the zero point (mV/degC), used for the prediction
+    /// while driving until the stops span enough temperature to fit it (the paper's Fig. 6
+    /// gyro: about +0.9 mV/degC). 0 disables the prior.
+    pub temperature_coefficient_mv_per_c: f64,
     /// Zero-point uncertainty (1 sigma, mV) of the nominal value, before any stop.
     pub nominal_zero_point_sigma_mv: f64,
     /// Sensitivity uncertainty (1 sigma, fraction) of the nominal value, before calibration.
@@ -75,6 +79,7 @@ impl Default for GyroConfig {
             max_sensitivity_correction: 0.10,
             min_calibration_turn_deg: 330.0,
             max_zero_point_prediction_mv: 10.0,
+            temperature_coefficient_mv_per_c: 0.9,
             nominal_zero_point_sigma_mv: 5.0,
             nominal_sensitivity_sigma: 0.03,
         }

@@ -166,12 +166,17 @@ impl Accuracy {
     }
 
     /// Heading variance accumulated since the last boundary (rad^2), excluding `sigma_h0`.
-    fn heading_growth_sq(&self) -> f64 {
+    pub fn heading_growth_sq(&self) -> f64 {
         let k = self.rad_per_mv_s();
         let bias = self.zero_sigma_mv * k * self.tau_s;
         let rw_sq = (self.random_walk * k).powi(2) * self.tau_s.powi(3) / 3.0;
         let sens = self.sens_sigma * self.psi_rad;
         bias * bias + rw_sq + sens * sens
+    }
+
+    /// Net turn since the last boundary (deg), for diagnostics.
+    pub fn psi_deg(&self) -> f64 {
+        self.psi_rad.to_degrees()
     }
 
     /// Heading 1-sigma now (rad), `None` while the heading is unaligned.
@@ -243,6 +248,14 @@ impl Accuracy {
         } else {
             self.cfg.zero_point_random_walk_mv_per_sqrt_s
         };
+    }
+
+    /// A loop calibrated the sensitivity and removed the heading error the old one caused:
+    /// that part of the heading growth goes, the rest (zero point, alignment) stays.
+    pub fn on_sensitivity_calibrated(&mut self, sens: f64, sigma: f64) {
+        self.psi_rad = 0.0;
+        self.gs = [0.0; 2];
+        self.on_sensitivity(sens, sigma);
     }
 
     /// Sensitivity changed (value and 1-sigma fraction).

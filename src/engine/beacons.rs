@@ -70,6 +70,46 @@ pub fn from_table(table: &[BeaconEntry], beacon_id: u16) -> Option<(f64, f64)> {
         .map(|b| (b.latitude_deg, b.longitude_deg))
 }
 
+/// The path as integrated from the gyro alone (never reset by fixes, never rotated by
+/// alignments), with the integrals that say how a sensitivity error would bend it: for the
+/// paper's closure-error minimisation in closed form.
+///
+/// A relative sensitivity error `e` scales every integrated turn `psi_i` by `1 + e`;
+/// undoing it moves each step `d_i` by `e * psi_i * J d_i`, so the closure of a loop is
+/// `C(e) = C0 + e * G` with `G = sum (psi_i - psi_0) J d_i`, and `|C|` is smallest at
+/// `e = -(C0 . G) / |G|^2`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LoopTrack {
+    pub pos: [f64; 2],
+    /// sum of psi_i * J d_i
+    m: [f64; 2],
+    /// sum of J d_i
+    q: [f64; 2],
+}
+
+impl LoopTrack {
+    /// A step `d` (east, north in the gyro-only frame) taken at integrated turn `psi`.
+    pub fn step(&mut self, d: [f64; 2], psi: f64) {
+        let jd = [d[1], -d[0]];
+        self.pos[0] += d[0];
+        self.pos[1] += d[1];
+        self.q[0] += jd[0];
+        self.q[1] += jd[1];
+        self.m[0] += psi * jd[0];
+        self.m[1] += psi * jd[1];
+    }
+
+    /// The closure `C0` since `earlier` (taken at turn `psi0`) and its gain `G`.
+    pub fn closure_since(&self, earlier: &LoopTrack, psi0: f64) -> ([f64; 2], [f64; 2]) {
+        let c0 = [self.pos[0] - earlier.pos[0], self.pos[1] - earlier.pos[1]];
+        let g = [
+            self.m[0] - earlier.m[0] - psi0 * (self.q[0] - earlier.q[0]),
+            self.m[1] - earlier.m[1] - psi0 * (self.q[1] - earlier.q[1]),
+        ];
+        (c0, g)
+    }
+}
+
 /// The engine's integrals at a passage of a unit, for the sensitivity calibration when
 /// the same unit is passed again.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -80,8 +120,8 @@ pub struct Passage {
     pub turn_rad: f64,
     /// Integral of (voltage - zero point) over time (mV s).
     pub turn_mv_s: f64,
-    /// Heading 1-sigma at the passage (rad), if the heading was aligned.
-    pub heading_sigma: Option<f64>,
+    /// The gyro-only path at the passage.
+    pub track: LoopTrack,
 }
 
 /// The last passage of each recently passed unit (bounded).

@@ -42,6 +42,9 @@ const TEMPERATURE_TAU_S: f64 = 2.0;
 /// The reported speed is the distance between the pulse-count changes of this window,
 /// over their time difference (a 20 ms frame holds only a fraction of a pulse at low speed).
 const SPEED_WINDOW_US: i64 = 1_000_000;
+/// Heading of the car in its lane at a passage, 1 sigma (rad): the lane wander that makes
+/// the heading closure of a loop noisy.
+const PASSAGE_HEADING_SIGMA_RAD: f64 = 0.6 * DEG;
 /// Positions kept for the detection-delay correction (50 Hz pulses: 5 s).
 const HISTORY: usize = 256;
 
@@ -208,6 +211,7 @@ struct State {
     // integrals for the sensitivity calibration
     turn_rad: f64,
     turn_mv_s: f64,
+    track: beacons::LoopTrack,
     // beacons
     pages: PageStore,
     passages: Passages,
@@ -274,7 +278,7 @@ impl Engine {
         match self.buffer_start_us {
             None => self.buffer_start_us = Some(t_us),
             Some(start) if t_us - start > limit_us => {
-                let temp = self.state.temperature_c.unwrap_or(0.0);
+                let temp = self.state.temperature_now();
                 self.bridge_start = Some(Measurement {
                     t_us,
                     mv: self.state.zero.at(t_us, temp),
@@ -301,6 +305,14 @@ impl Engine {
         let a = self.bridge_start.unwrap_or(m);
         let before = [self.state.east, self.state.north, self.state.heading];
         let mut st = self.snapshot.clone();
+        // re-integrate with the newest sensitivity too: a loop closed in this interval
+        // calibrated it, and the path before that loop (a heading alignment on it) is
+        // better integrated with the calibrated value than with the nominal one
+        if self.state.sensitivity_valid {
+            st.sensitivity = self.state.sensitivity;
+            st.accuracy
+                .on_sensitivity(st.sensitivity, self.cfg.accuracy.calibrated_sensitivity_sigma);
+        }
         st.zero.set_bridge(Some((a, m)));
         st.accuracy.set_bridged(true);
         for &(t, input) in &self.buffer {
@@ -355,7 +367,7 @@ impl Engine {
             zero_point_valid: s.zero_point_valid,
             sensitivity_valid: s.sensitivity_valid,
             distance_since_fix_m: s.distance_since_fix,
-            zero_point_mv: s.zero.at(t, s.temperature_c.unwrap_or(0.0)),
+            zero_point_mv: s.zero.at(t, s.temperature_now()),
             sensitivity_mv_per_dps: s.sensitivity,
             distance_per_pulse_m: s.dpp,
         }
@@ -513,6 +525,7 @@ impl State {
             zero: ZeroPoint::new(
                 cfg.gyro.zero_point_mv,
                 cfg.gyro.max_zero_point_prediction_mv,
+                cfg.gyro.temperature_coefficient_mv_per_c,
             ),
             zero_point_valid: false,
             sensitivity: cfg.gyro.sensitivity_mv_per_dps,
@@ -521,6 +534,7 @@ impl State {
             dpp: cfg.vehicle.distance_per_pulse_m,
             turn_rad: 0.0,
             turn_mv_s: 0.0,
+            track: beacons::LoopTrack::default(),
             pages: PageStore::default(),
             passages: Passages::default(),
             frame: None,
@@ -540,6 +554,13 @@ impl State {
             corrected: false,
             counters: EngineCounters::default(),
         }
+    }
+
+    /// The gyro temperature now; before the first sample, that of the last measurement.
+    fn temperature_now(&self) -> f64 {
+        self.temperature_c
+            .or(self.zero.last().map(|m| m.temperature_c))
+            .unwrap_or(20.0)
     }
 
     fn mode_now(&self) -> Mode {
@@ -718,6 +739,10 @@ impl State {
         let back = (self.last_gyro_us.unwrap_or(t_us) - t_mid) as f64 * 1e-6;
         let h = self.heading - self.yaw_rate_cw * back.clamp(0.0, cfg.integration.max_gap_s);
         let d = [signed * h.sin(), signed * h.cos()];
+        // the same step in the gyro-only frame, for the loop-closure calibration
+        let psi = self.turn_rad + self.yaw_rate_cw * back.clamp(0.0, cfg.integration.max_gap_s);
+        self.track
+            .step([-signed * psi.sin(), signed * psi.cos()], psi);
         self.east += d[0];
         self.north += d[1];
         self.distance_since_fix += ds;
@@ -831,13 +856,16 @@ impl State {
         }
         self.rejected = None;
 
+        // A second passage of the same unit calibrates the sensitivity and rewrites the
+        // heading from the loop; a path integrated with the old sensitivity is then no
+        // basis for an alignment, so at most one of the two happens per passage.
+        let calibrated = self
+            .passages
+            .get(beacon_id)
+            .is_some_and(|prev| self.calibrate_sensitivity(cfg, prev));
         let mut heading_sigma = self.accuracy.heading_sigma();
-        if let Some(prev) = self.passages.get(beacon_id) {
-            heading_sigma = self
-                .calibrate_sensitivity(cfg, prev)
-                .unwrap_or(heading_sigma);
-        }
-        if let Some(last) = self.last_fix
+        if !calibrated
+            && let Some(last) = self.last_fix
             && last.beacon_id != beacon_id
         {
             heading_sigma = self.align_heading(cfg, last, bpos, dr, heading_sigma);
@@ -862,7 +890,7 @@ impl State {
             t_us: t_fix,
             turn_rad: self.turn_rad,
             turn_mv_s: self.turn_mv_s,
-            heading_sigma: self.accuracy.heading_sigma(),
+            track: self.track,
         });
         self.counters.fixes += 1;
         Outcome { fixed: true }
@@ -893,22 +921,39 @@ impl State {
     /// Second passage of the same unit: the heading change between the two passages is a
     /// whole number of turns. The gyro's integral over that loop gives the sensitivity
     /// (closed form of the paper's closure-error minimisation) and the heading error the
-    /// loop accumulated. Returns the heading sigma to use after it, if calibrated.
-    fn calibrate_sensitivity(&mut self, cfg: &Config, prev: Passage) -> Option<Option<f64>> {
+    /// loop accumulated, which is removed. Returns whether it calibrated.
+    fn calibrate_sensitivity(&mut self, cfg: &Config, prev: Passage) -> bool {
         let dpsi = self.turn_rad - prev.turn_rad;
         let turns = (dpsi / TAU).round();
         if dpsi.abs() < cfg.gyro.min_calibration_turn_deg.to_radians() || turns == 0.0 {
-            return None;
+            return false;
         }
-        let s_new = (self.turn_mv_s - prev.turn_mv_s) / (turns * 360.0);
+        // two views of the same sensitivity error e: the heading closure (the integrated
+        // turn should be whole turns; noisy by the heading in the lane at each passage)
+        // and the position closure (noisy by the fix errors over |G|)
+        let e_heading = (dpsi - turns * TAU) / (turns * TAU);
+        let var_heading = 2.0 * PASSAGE_HEADING_SIGMA_RAD.powi(2) / (turns * TAU).powi(2);
+        let (c0, g) = self.track.closure_since(&prev.track, prev.turn_rad);
+        let g2 = g[0] * g[0] + g[1] * g[1];
+        let e = if g2 > 1.0 {
+            let e_pos = -(c0[0] * g[0] + c0[1] * g[1]) / g2;
+            let var_pos = 2.0 * self.accuracy.fix_lateral_sigma().powi(2) / g2;
+            (e_heading / var_heading + e_pos / var_pos) / (1.0 / var_heading + 1.0 / var_pos)
+        } else {
+            e_heading
+        };
+        tracing::debug!(e_heading, e, c0 = ?c0, g = ?g, "loop closure");
+        // the loop's true turn is the integrated one corrected by e; the sensitivity is the
+        // voltage integral over it (independent of the sensitivities used on the way)
+        let true_turn = dpsi / (1.0 + e);
+        let s_new = (self.turn_mv_s - prev.turn_mv_s) / true_turn.to_degrees();
         let nominal = cfg.gyro.sensitivity_mv_per_dps;
-        if !s_new.is_finite() || (s_new / nominal - 1.0).abs() > cfg.gyro.max_sensitivity_correction
-        {
+        if !s_new.is_finite() || (s_new / nominal - 1.0).abs() > cfg.gyro.max_sensitivity_correction {
             self.counters.sensitivity_rejected += 1;
-            return None;
+            return false;
         }
-        // the heading the loop should have ended with: the integration error goes
-        self.heading += dpsi - turns * TAU;
+        // the heading error the old sensitivity caused over the loop goes
+        self.heading += dpsi - true_turn;
         // average with earlier loops, weighted by turns (capped so drift is followed)
         let w = turns.abs();
         let w_prev = self.sensitivity_weight.min(4.0);
@@ -920,14 +965,10 @@ impl State {
         self.sensitivity_weight = w_prev + w;
         self.sensitivity_valid = true;
         self.accuracy
-            .on_sensitivity(self.sensitivity, cfg.accuracy.calibrated_sensitivity_sigma);
+            .on_sensitivity_calibrated(self.sensitivity, cfg.accuracy.calibrated_sensitivity_sigma);
         self.counters.sensitivity_calibrations += 1;
-        tracing::debug!(
-            s_new,
-            sensitivity = self.sensitivity,
-            "gyro sensitivity calibrated"
-        );
-        Some(prev.heading_sigma)
+        tracing::debug!(s_new, sensitivity = self.sensitivity, "gyro sensitivity calibrated");
+        true
     }
 
     /// Heading from two units: rotate the heading by the angle from A (dead-reckoned
@@ -963,12 +1004,18 @@ impl State {
                 )
             }
         };
+        // The chord gives the mean heading error along the path; the heading error at its
+        // end differs from it by what grew along the way (a zero-point bias grows in time,
+        // a sensitivity error with the turn: on a curved path they do not average out).
+        let var_new = var_new + self.accuracy.heading_growth_sq();
         self.heading -= w * theta;
         self.aligned = true;
         self.counters.heading_alignments += 1;
         tracing::debug!(
             theta_deg = theta.to_degrees(),
             w,
+            sigma_deg = var_theta.sqrt().to_degrees(),
+            psi = self.accuracy.psi_deg(),
             "heading aligned by two beacons"
         );
         Some(var_new.sqrt())

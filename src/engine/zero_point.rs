@@ -100,8 +100,9 @@ pub struct ZeroPoint {
     last: Option<Measurement>,
     /// (temperature, zero point) pairs of all stops (bounded: the newest `MAX_PAIRS`).
     pairs: Vec<(f64, f64)>,
-    /// Fitted temperature coefficient (mV/degC), 0 until the stops span enough temperature.
+    /// Temperature coefficient (mV/degC): the prior, pulled toward the stops' fit.
     slope_mv_per_c: f64,
+    prior_slope_mv_per_c: f64,
     /// Drift not explained by temperature, from the last two stops (mV/s).
     drift_mv_per_s: f64,
     /// During a re-integration: the two measurements to interpolate between.
@@ -109,21 +110,23 @@ pub struct ZeroPoint {
 }
 
 const MAX_PAIRS: usize = 64;
-/// Stops must span at least this much temperature before a coefficient is fitted.
-const MIN_TEMPERATURE_SPAN_C: f64 = 2.0;
+/// Weight of the prior coefficient in the fit, as a temperature spread (degC^2): stops
+/// spanning much more than 2 degC outweigh it.
+const PRIOR_WEIGHT_C2: f64 = 4.0;
 /// Physically plausible bound of the temperature coefficient (paper Fig. 6: ~1 mV/degC).
 const MAX_SLOPE_MV_PER_C: f64 = 3.0;
 /// Bound of the residual drift rate used for prediction.
 const MAX_DRIFT_MV_PER_S: f64 = 0.02;
 
 impl ZeroPoint {
-    pub fn new(nominal_mv: f64, max_prediction_mv: f64) -> Self {
+    pub fn new(nominal_mv: f64, max_prediction_mv: f64, prior_slope_mv_per_c: f64) -> Self {
         Self {
             nominal_mv,
             max_prediction_mv,
             last: None,
             pairs: Vec::new(),
-            slope_mv_per_c: 0.0,
+            slope_mv_per_c: prior_slope_mv_per_c,
+            prior_slope_mv_per_c,
             drift_mv_per_s: 0.0,
             bridge: None,
         }
@@ -196,20 +199,20 @@ impl ZeroPoint {
         self.last = Some(m);
     }
 
+    /// Least squares of zero point on temperature over the stops, regularised toward the
+    /// prior: `(Sxy + W * prior) / (Sxx + W)`.
     fn fit_slope(&mut self) {
         let n = self.pairs.len() as f64;
-        let (tmin, tmax) = self.pairs.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
-            (lo.min(p.0), hi.max(p.0))
-        });
-        if self.pairs.len() < 2 || tmax - tmin < MIN_TEMPERATURE_SPAN_C {
+        if self.pairs.is_empty() {
             return;
         }
         let mt = self.pairs.iter().map(|p| p.0).sum::<f64>() / n;
         let mz = self.pairs.iter().map(|p| p.1).sum::<f64>() / n;
         let sxy: f64 = self.pairs.iter().map(|p| (p.0 - mt) * (p.1 - mz)).sum();
         let sxx: f64 = self.pairs.iter().map(|p| (p.0 - mt).powi(2)).sum();
-        if sxx > 0.0 {
-            self.slope_mv_per_c = (sxy / sxx).clamp(-MAX_SLOPE_MV_PER_C, MAX_SLOPE_MV_PER_C);
+        let slope = (sxy + PRIOR_WEIGHT_C2 * self.prior_slope_mv_per_c) / (sxx + PRIOR_WEIGHT_C2);
+        if slope.is_finite() {
+            self.slope_mv_per_c = slope.clamp(-MAX_SLOPE_MV_PER_C, MAX_SLOPE_MV_PER_C);
         }
     }
 
@@ -260,7 +263,7 @@ mod tests {
 
     #[test]
     fn nominal_until_measured_then_interpolated_then_predicted() {
-        let mut z = ZeroPoint::new(2500.0, 10.0);
+        let mut z = ZeroPoint::new(2500.0, 10.0, 0.0);
         assert_eq!(z.at(0, 20.0), 2500.0);
         let a = Measurement {
             t_us: 0,
@@ -279,10 +282,25 @@ mod tests {
         z.set_bridge(None);
         z.add_measurement(a);
         z.add_measurement(b);
-        // 2 degC span fits 1 mV/degC, no residual drift: 10 s later at 23 degC -> 2505
-        assert!((z.slope_mv_per_c() - 1.0).abs() < 1e-9);
-        assert!((z.at(110_000_000, 23.0) - 2505.0).abs() < 1e-9);
+        // a 2 degC span at 1 mV/degC against a prior of 0 with weight 4 degC^2:
+        // slope (2 + 0) / (2 + 4) = 1/3, the rest is residual drift
+        assert!((z.slope_mv_per_c() - 1.0 / 3.0).abs() < 1e-9);
+        let drift = (2.0 - 2.0 / 3.0) / 100.0;
+        let expected = 2504.0 + 1.0 / 3.0 + drift * 10.0;
+        assert!((z.at(110_000_000, 23.0) - expected).abs() < 1e-9);
         // the prediction is bounded
         assert!((z.at(110_000_000, 80.0) - 2514.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_prior_temperature_coefficient_predicts_after_the_first_stop() {
+        let mut z = ZeroPoint::new(2500.0, 10.0, 0.9);
+        z.add_measurement(Measurement {
+            t_us: 0,
+            mv: 2503.0,
+            temperature_c: 20.0,
+            sigma_mv: 0.05,
+        });
+        assert!((z.at(60_000_000, 25.0) - (2503.0 + 4.5)).abs() < 1e-9);
     }
 }
