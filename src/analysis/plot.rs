@@ -252,11 +252,11 @@ fn draw_drive<DB: DrawingBackend>(
         })
         .collect();
     let dmax = pts.iter().map(|p| p.0).fold(1.0, f64::max);
-    let ymax = pts
-        .iter()
-        .map(|p| p.1.max(p.2.unwrap_or(0.0)))
-        .fold(1.0, f64::max)
-        * 1.05;
+    // The panel is scaled to the true error (an unaligned heading's radius can be hundreds of
+    // metres and would flatten the error to a line); the band is clipped at the top.
+    let max_err = pts.iter().map(|p| p.1).fold(0.0, f64::max);
+    let max_radius = pts.iter().filter_map(|p| p.2).fold(0.0, f64::max);
+    let ymax = max_radius.min(2.5 * max_err).max(1.2 * max_err).max(1.0) * 1.05;
     let mut chart = ChartBuilder::on(&bottom)
         .margin(margin)
         .x_label_area_size(xlab)
@@ -272,7 +272,10 @@ fn draw_drive<DB: DrawingBackend>(
         .draw()
         .map_err(draw_err)?;
     let band_color = RGBColor(230, 120, 0);
-    let mut band: Vec<(f64, f64)> = pts.iter().filter_map(|p| p.2.map(|r| (p.0, r))).collect();
+    let mut band: Vec<(f64, f64)> = pts
+        .iter()
+        .filter_map(|p| p.2.map(|r| (p.0, r.min(ymax))))
+        .collect();
     if let (Some(first), Some(last)) = (band.first().copied(), band.last().copied()) {
         band.push((last.0, 0.0));
         band.push((first.0, 0.0));
@@ -282,7 +285,7 @@ fn draw_drive<DB: DrawingBackend>(
                 band_color.mix(0.2).filled(),
             )))
             .map_err(draw_err)?
-            .label("ErrorRadius (95 % claim)")
+            .label("ErrorRadius (95 % claim, clipped at the top)")
             .legend(move |(x, y)| {
                 Rectangle::new([(x, y - 5), (x + 20, y + 5)], band_color.mix(0.3).filled())
             });

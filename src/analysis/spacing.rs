@@ -478,10 +478,29 @@ impl PlanSpacingArgs {
             super::plot::spacing_plot(path, &plan)?;
             tracing::info!(path = %path.display(), "spacing plot written");
         }
+        let mc = self.monte_carlo.map(|runs| {
+            let cfg = super::spacing_mc::McConfig {
+                runs: runs.max(2),
+                ..Default::default()
+            };
+            tracing::info!(
+                runs = cfg.runs,
+                spacings = cfg.spacings_m.len(),
+                "Monte Carlo running"
+            );
+            super::spacing_mc::monte_carlo(&cfg)
+        });
         if self.json {
-            println!("{}", serde_json::to_string_pretty(&plan)?);
+            let mut v = serde_json::to_value(&plan)?;
+            if let Some(mc) = &mc {
+                v["monte_carlo"] = serde_json::to_value(mc)?;
+            }
+            println!("{}", serde_json::to_string_pretty(&v)?);
         } else {
             print!("{}", plan.table());
+            if let Some(mc) = &mc {
+                print!("\n{}", mc.table());
+            }
         }
         Ok(())
     }
