@@ -3,7 +3,7 @@
 use super::spec::{SignalSpec, sig};
 use super::{
     BeaconInfo, BeaconInfoPage, BeaconPassage, DrCalibration, DrDiag, DrLocal, DrPosition,
-    DrStatus, GyroYaw, Message, RawFrame, VehicleSpeedPulse, crc8, message_index,
+    DrStatus, GyroYaw, Message, RawFrame, VehicleSpeedPulse, message_index, trailer_crc,
 };
 
 /// Why a frame was rejected. Every rejection is counted in [`RxStats`].
@@ -123,7 +123,7 @@ fn decode_checked(f: &RawFrame) -> Result<(Message, usize), FrameError> {
         return Err(FrameError::Dlc { id, len: f.len });
     }
     if spec.has_trailer {
-        let expected = crc8(&f.data[..7]);
+        let expected = trailer_crc(&f.data);
         if f.data[7] != expected {
             return Err(FrameError::Crc {
                 id,

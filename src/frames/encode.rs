@@ -1,7 +1,7 @@
 //! Typed message -> raw frame, with the alive counter and CRC filled in.
 
 use super::spec::{SignalSpec, sig};
-use super::{Message, RawFrame, crc8, message_index};
+use super::{Message, RawFrame, message_index, trailer_crc};
 
 /// Encodes typed messages into frames, keeping one alive counter per message.
 ///
@@ -35,7 +35,7 @@ impl Encoder {
         };
         let mut data = word.to_le_bytes();
         if sig::MESSAGES[idx].has_trailer {
-            data[7] = crc8(&data[..7]);
+            data[7] = trailer_crc(&data);
         }
         RawFrame { id, len: 8, data }
     }
@@ -57,6 +57,11 @@ fn put_int(word: u64, spec: &SignalSpec, v: u64) -> u64 {
         .unwrap_or(i64::MAX)
         .clamp(spec.raw_min, spec.raw_max);
     spec.insert(word, raw)
+}
+
+/// The multiplexor value under which `spec` is sent.
+fn page(spec: &SignalSpec) -> u64 {
+    spec.mux.expect("a multiplexed signal of the DBC")
 }
 
 /// Heading in raw units of 0.01 deg, normalised into [0, 360).
@@ -92,8 +97,13 @@ fn pack(msg: &Message) -> (u32, u64) {
             use sig::beacon_info as s;
             let w = put_int(0, &s::BEACON_ID, m.beacon_id.into());
             let w = match m.page {
-                BeaconInfoPage::LatitudeDeg(v) => put(put_int(w, &s::PAGE, 0), &s::LATITUDE, v),
-                BeaconInfoPage::LongitudeDeg(v) => put(put_int(w, &s::PAGE, 1), &s::LONGITUDE, v),
+                // The page numbers are the DBC's multiplexer values (`m0`, `m1`).
+                BeaconInfoPage::LatitudeDeg(v) => {
+                    put(put_int(w, &s::PAGE, page(&s::LATITUDE)), &s::LATITUDE, v)
+                }
+                BeaconInfoPage::LongitudeDeg(v) => {
+                    put(put_int(w, &s::PAGE, page(&s::LONGITUDE)), &s::LONGITUDE, v)
+                }
             };
             (s::ID, w)
         }

@@ -23,12 +23,46 @@ pub use encode::Encoder;
 pub use spec::{MessageSpec, SignalSpec, sig};
 
 /// CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF, not reflected), table driven.
-static CRC8: crc::Crc<u8> = crc::Crc::<u8>::new(&crc::CRC_8_SAE_J1850);
+const CRC8: crc::Crc<u8> = crc::Crc::<u8>::new(&crc::CRC_8_SAE_J1850);
 
 /// The trailer CRC of the contract, computed over `bytes` (a frame's bytes 0..6).
 #[inline]
 pub fn crc8(bytes: &[u8]) -> u8 {
     CRC8.checksum(bytes)
+}
+
+/// Slice-by-7 tables for the trailer CRC, built at compile time with the `crc` crate.
+/// The CRC is affine in the message: `crc(m) = crc(0) ^ T[0][m0] ^ ... ^ T[6][m6]` with
+/// `T[i][b] = crc(b at position i, zeros elsewhere) ^ crc(0)`. Seven independent lookups
+/// instead of a chain of seven dependent ones: the CRC was 3/4 of the decode cost.
+static TRAILER_CRC: ([[u8; 256]; 7], u8) = {
+    let zero = CRC8.checksum(&[0u8; 7]);
+    let mut t = [[0u8; 256]; 7];
+    let mut i = 0;
+    while i < 7 {
+        let mut b = 0;
+        while b < 256 {
+            let mut m = [0u8; 7];
+            m[i] = b as u8;
+            t[i][b] = CRC8.checksum(&m) ^ zero;
+            b += 1;
+        }
+        i += 1;
+    }
+    (t, zero)
+};
+
+/// `crc8(&data[..7])`, fast: the CRC a frame's byte 7 must hold.
+#[inline]
+pub fn trailer_crc(data: &[u8; 8]) -> u8 {
+    let (t, zero) = &TRAILER_CRC;
+    zero ^ t[0][usize::from(data[0])]
+        ^ t[1][usize::from(data[1])]
+        ^ t[2][usize::from(data[2])]
+        ^ t[3][usize::from(data[3])]
+        ^ t[4][usize::from(data[4])]
+        ^ t[5][usize::from(data[5])]
+        ^ t[6][usize::from(data[6])]
 }
 
 /// Position of `id` in [`sig::MESSAGES`], evaluated at compile time: a contract id missing

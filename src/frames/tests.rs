@@ -83,6 +83,20 @@ fn crc_is_sae_j1850_with_check_value_0x4b() {
 }
 
 #[test]
+fn the_fast_trailer_crc_equals_the_crc_crate() {
+    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+    for _ in 0..10_000 {
+        // xorshift: arbitrary payloads
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let data = x.to_le_bytes();
+        assert_eq!(trailer_crc(&data), crc8(&data[..7]), "{data:02X?}");
+    }
+    assert_eq!(trailer_crc(&[0; 8]), crc8(&[0; 7]));
+}
+
+#[test]
 fn the_contract_example_frame_decodes() {
     // `(1700000000.000500) can0 121#8561980800000087` from the contract/issue.
     let f = RawFrame::new(0x121, &[0x85, 0x61, 0x98, 0x08, 0x00, 0x00, 0x00, 0x87]);
