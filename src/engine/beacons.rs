@@ -122,6 +122,9 @@ pub struct Passage {
     pub turn_mv_s: f64,
     /// The gyro-only path at the passage.
     pub track: LoopTrack,
+    /// The sensitivity in use at the passage: the position closure assumes one
+    /// sensitivity over the whole loop.
+    pub sensitivity: f64,
 }
 
 /// The last passage of each recently passed unit (bounded).

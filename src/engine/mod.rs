@@ -212,6 +212,9 @@ struct State {
     turn_rad: f64,
     turn_mv_s: f64,
     track: beacons::LoopTrack,
+    /// `turn_rad` at the last heading alignment: the heading error integrated before it
+    /// was removed by it.
+    turn_at_alignment: Option<f64>,
     // beacons
     pages: PageStore,
     passages: Passages,
@@ -535,6 +538,7 @@ impl State {
             turn_rad: 0.0,
             turn_mv_s: 0.0,
             track: beacons::LoopTrack::default(),
+            turn_at_alignment: None,
             pages: PageStore::default(),
             passages: Passages::default(),
             frame: None,
@@ -856,19 +860,17 @@ impl State {
         }
         self.rejected = None;
 
-        // A second passage of the same unit calibrates the sensitivity and rewrites the
-        // heading from the loop; a path integrated with the old sensitivity is then no
-        // basis for an alignment, so at most one of the two happens per passage.
-        let calibrated = self
-            .passages
-            .get(beacon_id)
-            .is_some_and(|prev| self.calibrate_sensitivity(cfg, prev));
+        // Two different units in a row align the heading; a second passage of the same
+        // unit calibrates the sensitivity (its heading correction covers only what was
+        // integrated after the last alignment, so it never repeats an alignment's).
         let mut heading_sigma = self.accuracy.heading_sigma();
-        if !calibrated
-            && let Some(last) = self.last_fix
+        if let Some(last) = self.last_fix
             && last.beacon_id != beacon_id
         {
             heading_sigma = self.align_heading(cfg, last, bpos, dr, heading_sigma);
+        }
+        if let Some(prev) = self.passages.get(beacon_id) {
+            self.calibrate_sensitivity(cfg, prev);
         }
 
         self.east = bpos[0] + moved[0];
@@ -891,6 +893,7 @@ impl State {
             turn_rad: self.turn_rad,
             turn_mv_s: self.turn_mv_s,
             track: self.track,
+            sensitivity: self.sensitivity,
         });
         self.counters.fixes += 1;
         Outcome { fixed: true }
@@ -935,7 +938,8 @@ impl State {
         let var_heading = 2.0 * PASSAGE_HEADING_SIGMA_RAD.powi(2) / (turns * TAU).powi(2);
         let (c0, g) = self.track.closure_since(&prev.track, prev.turn_rad);
         let g2 = g[0] * g[0] + g[1] * g[1];
-        let e = if g2 > 1.0 {
+        let one_sensitivity = prev.sensitivity == self.sensitivity;
+        let e = if g2 > 1.0 && one_sensitivity {
             let e_pos = -(c0[0] * g[0] + c0[1] * g[1]) / g2;
             let var_pos = 2.0 * self.accuracy.fix_lateral_sigma().powi(2) / g2;
             (e_heading / var_heading + e_pos / var_pos) / (1.0 / var_heading + 1.0 / var_pos)
@@ -953,7 +957,13 @@ impl State {
             return false;
         }
         // the heading error the old sensitivity caused over the loop goes
-        self.heading += dpsi - true_turn;
+        // (only what was integrated since the later of the first passage and the last
+        // heading alignment: an alignment already removed the error before it)
+        let since = match self.turn_at_alignment {
+            Some(t) if (t - prev.turn_rad) * dpsi.signum() > 0.0 => self.turn_rad - t,
+            _ => dpsi,
+        };
+        self.heading += since * (1.0 - 1.0 / (1.0 + e));
         // average with earlier loops, weighted by turns (capped so drift is followed)
         let w = turns.abs();
         let w_prev = self.sensitivity_weight.min(4.0);
@@ -1009,6 +1019,7 @@ impl State {
         // a sensitivity error with the turn: on a curved path they do not average out).
         let var_new = var_new + self.accuracy.heading_growth_sq();
         self.heading -= w * theta;
+        self.turn_at_alignment = Some(self.turn_rad);
         self.aligned = true;
         self.counters.heading_alignments += 1;
         tracing::debug!(
