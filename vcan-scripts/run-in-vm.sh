@@ -19,6 +19,8 @@
 #                     which keeps the initramfs small; symbols stay, so backtraces name functions).
 #   --console FILE    keep the VM's serial console (kernel and init messages) in FILE.
 #   --keep            keep the VM's scratch directory (initramfs, console log) and say where.
+#   --check           only say whether a command could run here (natively or in the VM) and
+#                     exit 0, or list what is missing and exit 125. No COMMAND needed.
 #   -v, --verbose     show the VM's console on stderr as it boots.
 #   -h, --help        this text.
 #
@@ -47,7 +49,7 @@ CACHE="${BEACON_DR_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/beacon-dr}"
 KTREE="${BEACON_DR_KERNEL:-$CACHE/kernel/current}"
 QEMU="${QEMU:-qemu-system-x86_64}"
 
-timeout_s=300 mem=1024 smp=2 force_vm=0 strip=1 keep=0 verbose=0 console_copy="" out_dir=""
+timeout_s=300 mem=1024 smp=2 force_vm=0 strip=1 keep=0 verbose=0 console_copy="" out_dir="" check=0
 copies=() envs=()
 
 say() { printf 'run-in-vm: %s\n' "$*" >&2; }
@@ -66,13 +68,14 @@ while [ $# -gt 0 ]; do
     --no-strip) strip=0; shift ;;
     --console) console_copy="$2"; shift 2 ;;
     --keep) keep=1; shift ;;
+    --check) check=1; shift ;;
     -v | --verbose) verbose=1; shift ;;
     -h | --help) usage; exit 0 ;;
     --) shift; break ;;
     *) usage >&2; die "unknown option '$1' (the command goes after --)" ;;
     esac
 done
-[ $# -gt 0 ] || { usage >&2; die "no command given (after --)"; }
+[ $# -gt 0 ] || [ "$check" = 1 ] || { usage >&2; die "no command given (after --)"; }
 [[ "$timeout_s" =~ ^[0-9]+$ ]] || die "--timeout wants whole seconds"
 for c in "${copies[@]}"; do [ -e "$c" ] || die "--copy $c: no such file or directory"; done
 if [ -n "$out_dir" ]; then mkdir -p "$out_dir" && out_dir="$(cd "$out_dir" && pwd)"; fi
@@ -113,6 +116,7 @@ run_native() {
 }
 
 if [ "$force_vm" = 0 ] && host_has_vcan; then
+    if [ "$check" = 1 ]; then say "ready: this host has vcan, commands run natively"; exit 0; fi
     run_native "$@"
 fi
 
@@ -133,6 +137,8 @@ fi
 VMLINUZ="$(ls "$KTREE"/boot/vmlinuz-* | head -n1)"
 KREL="${VMLINUZ##*/vmlinuz-}"
 MODROOT="$KTREE/lib/modules/$KREL"
+[ -d "$MODROOT/kernel" ] || die "no modules in $MODROOT. Run tools/install-test-deps.sh"
+if [ "$check" = 1 ]; then say "ready: no vcan here, commands run in the VM ($KREL, $QEMU)"; exit 0; fi
 
 # Under TCG the bzImage's own xz decompressor takes ~7 s. The uncompressed ELF vmlinux boots
 # straight through its PVH entry point instead (qemu's -kernel takes such an ELF), so it is

@@ -1,0 +1,182 @@
+//! The live gateway on a real SocketCAN bus: the five integration checks of issue 4.
+//!
+//! What it does: simulates a drive with `beacon-dr simulate` (the paper's test course), then
+//! runs `vcan-scripts/integration.sh` on `vcan0` through `vcan-scripts/run-in-vm.sh`, which
+//! boots a small qemu VM with a Debian kernel when this host's kernel has no CAN support (this
+//! machine and CI) and runs natively where vcan exists. The script drives the real binary
+//! (`beacon-dr run --can vcan0`) with canplayer, candump, cangen and cansend, and prints a
+//! `PASS:`/`FAIL:` line per check:
+//!   1. a drive played in real time gives the same estimates as `beacon-dr replay` of its capture;
+//!   2. the same under full bus load (`cangen -g 0`): no input frame lost, estimates unchanged;
+//!   3. `ip link set vcan0 down`, then up, mid-drive: the service resumes;
+//!   4. SIGTERM + restart restores the calibration; `kill -9` during state writes, restart: it starts;
+//!   5. corrupted and unknown frames are counted, never fatal.
+//!
+//! It takes 3-5 minutes (the drive is played in real time, the VM runs under TCG). Missing VM
+//! prerequisites are a failure, not a skip: run `tools/install-test-deps.sh`. Everything the
+//! checks captured and logged stays in `target/tmp/vcan_gateway/` for inspection.
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_beacon-dr");
+/// The checks integration.sh runs; each must print at least one PASS line and no FAIL line.
+const CHECKS: [u32; 5] = [1, 2, 3, 4, 5];
+/// The VM is killed after this long (the checks take about 4 minutes under TCG).
+const VM_TIMEOUT_S: u32 = 480;
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn script(name: &str) -> PathBuf {
+    repo().join("vcan-scripts").join(name)
+}
+
+/// Fails (never skips) with the runner's own explanation when neither vcan nor the VM is here.
+fn require_a_can_bus() {
+    let out = Command::new("bash")
+        .arg(script("run-in-vm.sh"))
+        .arg("--check")
+        .output()
+        .expect("bash runs vcan-scripts/run-in-vm.sh");
+    assert!(
+        out.status.success(),
+        "no CAN bus to test on: this host has no vcan and the VM prerequisites are missing.\n\
+         Run tools/install-test-deps.sh (as root) first.\nrun-in-vm.sh --check said:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// A fresh directory under cargo's per-target scratch space, kept after the run.
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).expect("clear the previous run's scratch directory");
+    }
+    std::fs::create_dir_all(&dir).expect("create the scratch directory");
+    dir
+}
+
+/// `beacon-dr simulate` of the test course into `dir`; returns the directory holding only
+/// `input.log` (all the VM needs of it).
+fn simulated_drive(dir: &Path) -> PathBuf {
+    let sim = dir.join("simulated");
+    let out = Command::new(BIN)
+        .args(["simulate", "--scenario", "test-course", "--out"])
+        .arg(&sim)
+        .env("NO_COLOR", "1")
+        .output()
+        .expect("run beacon-dr simulate");
+    assert!(
+        out.status.success(),
+        "beacon-dr simulate failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let data = dir.join("data");
+    std::fs::create_dir_all(&data).unwrap();
+    std::fs::copy(sim.join("input.log"), data.join("input.log")).expect("simulate wrote input.log");
+    data
+}
+
+/// The `PASS: check N: ...` / `FAIL: check N: ...` lines of integration.sh, as (N, passed, line).
+fn verdicts(stdout: &str) -> Vec<(u32, bool, String)> {
+    stdout
+        .lines()
+        .filter_map(|l| {
+            let (passed, rest) = if let Some(r) = l.strip_prefix("PASS: check ") {
+                (true, r)
+            } else if let Some(r) = l.strip_prefix("FAIL: check ") {
+                (false, r)
+            } else {
+                return None;
+            };
+            let n = rest.split(':').next()?.trim().parse().ok()?;
+            Some((n, passed, l.to_string()))
+        })
+        .collect()
+}
+
+#[test]
+fn the_gateway_passes_the_five_checks_of_issue_4_on_a_real_vcan_bus() {
+    require_a_can_bus();
+    let dir = scratch("vcan_gateway");
+    let data = simulated_drive(&dir);
+    let artifacts = dir.join("out");
+
+    let out = Command::new("bash")
+        .arg(script("run-in-vm.sh"))
+        .args(["--timeout", &VM_TIMEOUT_S.to_string()])
+        .arg("--copy")
+        .arg(BIN)
+        .arg("--copy")
+        .arg(script("integration.sh"))
+        .arg("--copy")
+        .arg(&data)
+        .arg("--out")
+        .arg(&artifacts)
+        .arg("--console")
+        .arg(dir.join("vm-console.log"))
+        .args(["--", "bash", "integration.sh", "--data", "data"])
+        .output()
+        .expect("run vcan-scripts/run-in-vm.sh");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // Shown by `cargo test -- --nocapture`, and always when the test fails.
+    println!("{stdout}");
+    eprintln!("{stderr}");
+    let where_ = format!(
+        "(captures and gateway logs: {}/integration)",
+        artifacts.display()
+    );
+
+    let code = out.status.code();
+    assert_ne!(
+        code,
+        Some(125),
+        "the VM runner failed before the checks ran (see its ERROR above; missing prerequisites: \
+         run tools/install-test-deps.sh)"
+    );
+    assert_ne!(
+        code,
+        Some(124),
+        "the VM ran longer than {VM_TIMEOUT_S} s and was killed {where_}"
+    );
+
+    let verdicts = verdicts(&stdout);
+    let failed: Vec<&str> = verdicts
+        .iter()
+        .filter(|(_, ok, _)| !ok)
+        .map(|(_, _, l)| l.as_str())
+        .collect();
+    assert!(
+        failed.is_empty(),
+        "failed checks {where_}:\n{}",
+        failed.join("\n")
+    );
+    for n in CHECKS {
+        assert!(
+            verdicts.iter().any(|(m, ok, _)| *m == n && *ok),
+            "check {n} printed no PASS line {where_}"
+        );
+    }
+    assert!(
+        stdout.contains("integration: ") && stdout.contains(" passed, 0 failed"),
+        "integration.sh printed no closing count {where_}"
+    );
+    assert_eq!(
+        code,
+        Some(0),
+        "integration.sh exited with {code:?} {where_}"
+    );
+}
+
+#[test]
+fn verdict_lines_are_read_by_check_number() {
+    let v = verdicts(
+        "info: x\nPASS: check 1: live == replay\nFAIL: check 4: kill -9: bad\nPASS: check 4: ok\nPASS: checker\n",
+    );
+    assert_eq!(
+        v.iter().map(|(n, ok, _)| (*n, *ok)).collect::<Vec<_>>(),
+        vec![(1, true), (4, false), (4, true)]
+    );
+}
