@@ -45,6 +45,8 @@ const SPEED_WINDOW_US: i64 = 1_000_000;
 /// Heading of the car in its lane at a passage, 1 sigma (rad): the lane wander that makes
 /// the heading closure of a loop noisy.
 const PASSAGE_HEADING_SIGMA_RAD: f64 = 0.6 * DEG;
+/// Heading-alignment model error per 180 deg of turn on the chord path (1 sigma, rad).
+const CURVED_CHORD_SIGMA_RAD: f64 = 1.0 * DEG;
 /// Positions kept for the detection-delay correction (50 Hz pulses: 5 s).
 const HISTORY: usize = 256;
 
@@ -1017,7 +1019,11 @@ impl State {
         // The chord gives the mean heading error along the path; the heading error at its
         // end differs from it by what grew along the way (a zero-point bias grows in time,
         // a sensitivity error with the turn: on a curved path they do not average out).
-        let var_new = var_new + self.accuracy.heading_growth_sq();
+        // Model error of a curved chord: the alignment treats the heading error as constant
+        // along the path; errors that vary along a turning path are mis-attributed (seen in
+        // simulation as up to ~1 deg after a U-turn between the two units).
+        let curve = CURVED_CHORD_SIGMA_RAD * (self.accuracy.psi_deg().abs() / 180.0);
+        let var_new = var_new + self.accuracy.heading_growth_sq() + curve * curve;
         self.heading -= w * theta;
         self.turn_at_alignment = Some(self.turn_rad);
         self.aligned = true;
