@@ -55,6 +55,8 @@ pub struct GyroConfig {
     pub zero_point_mv: f64,
     /// Nominal sensitivity, used until a loop calibrates it.
     pub sensitivity_mv_per_dps: f64,
+    /// Calibrate the sensitivity when a beacon is passed again (false: keep the nominal).
+    pub calibrate_sensitivity: bool,
     /// Sensitivity corrections beyond this fraction of nominal are rejected.
     pub max_sensitivity_correction: f64,
     /// Minimum total turn (degrees, absolute) between two passages of one beacon for a
@@ -76,6 +78,7 @@ impl Default for GyroConfig {
         Self {
             zero_point_mv: 2500.0,
             sensitivity_mv_per_dps: 25.0,
+            calibrate_sensitivity: true,
             max_sensitivity_correction: 0.10,
             min_calibration_turn_deg: 330.0,
             max_zero_point_prediction_mv: 10.0,
@@ -95,6 +98,9 @@ pub struct StopConfig {
     pub settling_time_s: f64,
     /// A stop shorter than this (after settling) gives no zero-point measurement.
     pub min_measure_time_s: f64,
+    /// Measure the zero point at stops and re-integrate between them (false: keep the
+    /// nominal zero point; the uncorrected baseline of `beacon-dr demo`).
+    pub zero_point_correction: bool,
 }
 impl Default for StopConfig {
     fn default() -> Self {
@@ -102,6 +108,7 @@ impl Default for StopConfig {
             no_pulse_time_s: 0.5,
             settling_time_s: 0.5,
             min_measure_time_s: 1.0,
+            zero_point_correction: true,
         }
     }
 }
@@ -210,6 +217,16 @@ impl Default for OutputConfig {
 }
 
 impl Config {
+    /// The paper's "uncorrected" dead reckoning: nominal zero point and sensitivity, no
+    /// stop correction, no temperature prediction (beacon fixes still apply).
+    pub fn uncorrected(&self) -> Config {
+        let mut c = self.clone();
+        c.stop.zero_point_correction = false;
+        c.gyro.calibrate_sensitivity = false;
+        c.gyro.temperature_coefficient_mv_per_c = 0.0;
+        c
+    }
+
     pub fn from_toml_str(text: &str, path: &str) -> Result<Self, ConfigError> {
         let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: path.to_string(),

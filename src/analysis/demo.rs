@@ -1,8 +1,236 @@
-//! stub
+//! `beacon-dr demo`: the main job without hardware. For each of the paper's experiments
+//! (and a long mixed drive): simulate -> replay through the node -> evaluate, beside the
+//! paper's number and beside the uncorrected baseline (nominal zero point and
+//! sensitivity, no stop correction), so a reader sees what each correction buys.
+//!
+//! Everything runs in process on the same code path as `simulate`, `replay` and
+//! `evaluate`; `--out DIR` also writes each scenario's files (input log, truth, outputs,
+//! plot) so the numbers can be reproduced with those commands.
+
+use crate::analysis::evaluate::{Evaluation, OutputLog, evaluate};
+use crate::config::Config;
+use crate::gateway::replay::run_frames;
+use crate::node::Node;
+use crate::sim::{self, SimRun};
+use anyhow::Context;
+use serde::Serialize;
+use std::path::PathBuf;
+
 #[derive(clap::Args)]
-pub struct DemoArgs {}
+pub struct DemoArgs {
+    /// Scenarios to run (default: all four).
+    #[arg(long)]
+    pub scenario: Vec<String>,
+    /// Seed for every scenario (default: each scenario's own).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Configuration (TOML) of the corrected engine; the baseline is derived from it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Print the results as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write each scenario's input log, truth, output log and plot here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// The headline of one experiment, as the paper states it.
+#[derive(Debug, Clone, Serialize)]
+pub struct Claim {
+    pub what: &'static str,
+    pub paper_m: Option<f64>,
+    pub corrected_m: f64,
+    pub uncorrected_m: f64,
+}
+
+/// One scenario's results.
+#[derive(Debug, Clone, Serialize)]
+pub struct ScenarioResult {
+    pub scenario: String,
+    pub seed: u64,
+    pub distance_m: f64,
+    pub duration_s: f64,
+    pub claim: Claim,
+    pub corrected: Evaluation,
+    pub uncorrected: Evaluation,
+    pub rejected_fixes: u64,
+    pub rejected_frames: u64,
+}
+
+/// Replay `run` through a node with `cfg` and evaluate it against the truth.
+pub fn replay_and_evaluate(cfg: &Config, run: &SimRun) -> anyhow::Result<(Evaluation, Node)> {
+    let mut node = Node::new(cfg);
+    let mut out = Vec::new();
+    run_frames(&mut node, run.frames.iter().copied(), |t, f| {
+        out.push((t, *f))
+    });
+    let outputs = OutputLog::from_frames(out.iter());
+    let ev = evaluate(&run.truth, &outputs).context("evaluating the replay")?;
+    Ok((ev, node))
+}
+
+/// The paper's headline number for `scenario`, from an evaluation.
+fn headline(scenario: &str, ev: &Evaluation) -> (&'static str, Option<f64>, f64) {
+    let last = ev.fixes.last().map_or(f64::NAN, |f| f.error_m);
+    match scenario {
+        "test-course" => (
+            "max lap closure after calibration (laps 2-5)",
+            Some(2.6),
+            ev.fixes
+                .iter()
+                .skip(1)
+                .map(|f| f.error_m)
+                .fold(0.0, f64::max),
+        ),
+        "loop-1800" => ("error at the end of the 1.8 km loop", Some(4.5), last),
+        "three-beacons" => ("error at C, 1,797 m after B", Some(21.0), last),
+        _ => (
+            "max error before a fix",
+            None,
+            ev.fixes.iter().map(|f| f.error_m).fold(0.0, f64::max),
+        ),
+    }
+}
+
+/// Run one scenario corrected and uncorrected.
+pub fn run_scenario(
+    cfg: &Config,
+    name: &str,
+    seed: Option<u64>,
+) -> anyhow::Result<(ScenarioResult, SimRun)> {
+    let sc = sim::scenarios::by_name(name).with_context(|| format!("no scenario {name}"))?;
+    let seed = seed.unwrap_or(sc.default_seed);
+    let run = sim::simulate(&sc, seed);
+    let (corrected, node) = replay_and_evaluate(cfg, &run)?;
+    let (uncorrected, _) = replay_and_evaluate(&cfg.uncorrected(), &run)?;
+    let (what, paper_m, corrected_m) = headline(name, &corrected);
+    let (_, _, uncorrected_m) = headline(name, &uncorrected);
+    let s = node.stats();
+    Ok((
+        ScenarioResult {
+            scenario: name.to_string(),
+            seed,
+            distance_m: run.distance_m,
+            duration_s: run.duration_s,
+            claim: Claim {
+                what,
+                paper_m,
+                corrected_m,
+                uncorrected_m,
+            },
+            corrected,
+            uncorrected,
+            rejected_fixes: s.rejected_fixes,
+            rejected_frames: s.unknown_id + s.crc_errors + s.dlc_errors + s.range_errors,
+        },
+        run,
+    ))
+}
+
+pub const SCENARIOS: [&str; 4] = ["test-course", "loop-1800", "three-beacons", "long-drive"];
+
+/// The demo's table.
+pub fn table(results: &[ScenarioResult]) -> String {
+    use std::fmt::Write;
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "{:<14} {:<46} {:>8} {:>10} {:>12} {:>8} {:>9}",
+        "scenario",
+        "the paper's measure",
+        "paper m",
+        "beacon-dr",
+        "uncorrected",
+        "cover %",
+        "rad/err"
+    );
+    for r in results {
+        let c = &r.claim;
+        let paper = c.paper_m.map_or("-".to_string(), |v| format!("{v:.1}"));
+        let _ = writeln!(
+            t,
+            "{:<14} {:<46} {:>8} {:>10.2} {:>12.1} {:>8.1} {:>9.2}",
+            r.scenario,
+            c.what,
+            paper,
+            c.corrected_m,
+            c.uncorrected_m,
+            100.0 * r.corrected.coverage,
+            r.corrected.radius_ratio
+        );
+    }
+    let _ = writeln!(t);
+    for r in results {
+        let fixes: Vec<String> = r
+            .corrected
+            .fixes
+            .iter()
+            .map(|f| format!("{:.2}", f.error_m))
+            .collect();
+        let _ = writeln!(
+            t,
+            "{:<14} {:.0} m in {:.0} s; error before each fix (m): {}; rms {:.2} m; {} implausible fixes and {} bad frames rejected",
+            r.scenario,
+            r.distance_m,
+            r.duration_s,
+            fixes.join(" "),
+            r.corrected.rms_m,
+            r.rejected_fixes,
+            r.rejected_frames
+        );
+    }
+    t
+}
+
 impl DemoArgs {
     pub fn run(self) -> anyhow::Result<()> {
-        anyhow::bail!("not yet built")
+        let cfg = Config::load(self.config.as_deref())?;
+        let names: Vec<String> = if self.scenario.is_empty() {
+            SCENARIOS.iter().map(|s| s.to_string()).collect()
+        } else {
+            self.scenario.clone()
+        };
+        let mut results = Vec::new();
+        for name in &names {
+            let (r, run) = run_scenario(&cfg, name, self.seed)?;
+            if let Some(dir) = &self.out {
+                let dir = dir.join(name);
+                write_files(&dir, &cfg, name, &run, &r)?;
+            }
+            results.push(r);
+        }
+        if self.json {
+            println!("{}", serde_json::to_string_pretty(&results)?);
+        } else {
+            println!("{}", table(&results));
+            println!(
+                "(beacon-dr: the corrected engine; uncorrected: nominal zero point and sensitivity, no stop correction;\n cover %: outputs whose true error is inside ErrorRadius; rad/err: median ErrorRadius / median true error)"
+            );
+        }
+        Ok(())
     }
+}
+
+/// The scenario's files, reproducible with `simulate`, `replay` and `evaluate`.
+fn write_files(
+    dir: &std::path::Path,
+    cfg: &Config,
+    name: &str,
+    run: &SimRun,
+    r: &ScenarioResult,
+) -> anyhow::Result<()> {
+    let sc = sim::scenarios::by_name(name).context("scenario")?;
+    sim::cli::write_run(dir, &sc, run).with_context(|| format!("writing {}", dir.display()))?;
+    let input = std::io::BufReader::new(std::fs::File::open(dir.join("input.log"))?);
+    let output = std::fs::File::create(dir.join("output.log"))?;
+    crate::gateway::replay::replay_stream(cfg, input, output, "can0", |_| {})?;
+    crate::analysis::plot::drive_plot(
+        &dir.join("drive.svg"),
+        &r.corrected,
+        &run.truth,
+        &run.beacons,
+    )
+    .with_context(|| format!("plotting {}", dir.display()))?;
+    Ok(())
 }

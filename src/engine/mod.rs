@@ -303,7 +303,11 @@ impl Engine {
     /// interval since the previous stop with the interpolated zero point, and start a
     /// new interval.
     fn finish_stop(&mut self) {
-        let measured = self.state.measure_stop(&self.cfg);
+        let measured = if self.cfg.stop.zero_point_correction {
+            self.state.measure_stop(&self.cfg)
+        } else {
+            None
+        };
         self.state.window.clear();
         let Some(m) = measured else { return };
 
@@ -315,8 +319,10 @@ impl Engine {
         // better integrated with the calibrated value than with the nominal one
         if self.state.sensitivity_valid {
             st.sensitivity = self.state.sensitivity;
-            st.accuracy
-                .on_sensitivity(st.sensitivity, self.cfg.accuracy.calibrated_sensitivity_sigma);
+            st.accuracy.on_sensitivity(
+                st.sensitivity,
+                self.cfg.accuracy.calibrated_sensitivity_sigma,
+            );
         }
         st.zero.set_bridge(Some((a, m)));
         st.accuracy.set_bridged(true);
@@ -928,6 +934,9 @@ impl State {
     /// (closed form of the paper's closure-error minimisation) and the heading error the
     /// loop accumulated, which is removed. Returns whether it calibrated.
     fn calibrate_sensitivity(&mut self, cfg: &Config, prev: Passage) -> bool {
+        if !cfg.gyro.calibrate_sensitivity {
+            return false;
+        }
         let dpsi = self.turn_rad - prev.turn_rad;
         let turns = (dpsi / TAU).round();
         if dpsi.abs() < cfg.gyro.min_calibration_turn_deg.to_radians() || turns == 0.0 {
@@ -954,7 +963,8 @@ impl State {
         let true_turn = dpsi / (1.0 + e);
         let s_new = (self.turn_mv_s - prev.turn_mv_s) / true_turn.to_degrees();
         let nominal = cfg.gyro.sensitivity_mv_per_dps;
-        if !s_new.is_finite() || (s_new / nominal - 1.0).abs() > cfg.gyro.max_sensitivity_correction {
+        if !s_new.is_finite() || (s_new / nominal - 1.0).abs() > cfg.gyro.max_sensitivity_correction
+        {
             self.counters.sensitivity_rejected += 1;
             return false;
         }
@@ -979,7 +989,11 @@ impl State {
         self.accuracy
             .on_sensitivity_calibrated(self.sensitivity, cfg.accuracy.calibrated_sensitivity_sigma);
         self.counters.sensitivity_calibrations += 1;
-        tracing::debug!(s_new, sensitivity = self.sensitivity, "gyro sensitivity calibrated");
+        tracing::debug!(
+            s_new,
+            sensitivity = self.sensitivity,
+            "gyro sensitivity calibrated"
+        );
         true
     }
 
