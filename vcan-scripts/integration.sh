@@ -136,17 +136,26 @@ status_of() {
     frames_of "$1" 301 | awk '{ printf "%s %d %d\n", $1, int($7 / 16), int($8 / 2) % 2 }'
 }
 
-# compare_tracks LIVE REPLAY: every live DR_LOCAL against the replay's positions of the same
-# moment. A live frame goes out at its deadline plus the loop's latency, the replay's frame is
-# stamped with the deadline itself, so the match is the nearest replay position stamped in
-# [t - 0.25 s, t + 0.02 s]. Prints "n=.. max_m=.. over=.. replay_n=..", exit 1 if any point
-# is off by more than TOL_M or nothing was compared.
+# Live and replay are compared through a dense replay: the same engine over the captured
+# input, with DR_LOCAL every 10 ms instead of 100 ms (the output period only decides when the
+# estimate is sampled, not what it is). A live output is the estimate at its engine deadline,
+# sent some milliseconds later; the engine's time of a frame is its kernel stamp to within the
+# read jitter, which under CPU load reaches tens of milliseconds. So the live position must
+# equal a dense replay position stamped within [t - LAG_S, t + 5 ms] of the live frame's stamp
+# t. Comparing with the 100 ms replay instead would measure the sampling phase (a frame
+# landing just before or after a deadline moves the estimate by a whole pulse, 0.39 m).
+LAG_S="${LAG_S:-0.15}"
+DENSE_PERIOD_MS=10
+
+# compare_tracks LIVE DENSE_REPLAY: prints "n=.. max_m=.. over=.. unmatched=.. replay_n=..";
+# exit 1 if any live point is further than TOL_M from every candidate, if more than 5 % of the
+# live points have no candidate, or if fewer than 50 points were compared.
 compare_tracks() {
-    awk -v tol="$TOL_M" '
+    awk -v tol="$TOL_M" -v lag="$LAG_S" '
         FNR == NR { rt[++rn] = $1; re[rn] = $2; rnn[rn] = $3; next }
         { t = $1; best = -1
-          for (; lo < rn && rt[lo + 1] < t - 0.25; lo++) ;
-          for (i = lo + 1; i <= rn && rt[i] <= t + 0.02; i++) {
+          for (; lo < rn && rt[lo + 1] < t - lag; lo++) ;
+          for (i = lo + 1; i <= rn && rt[i] <= t + 0.005; i++) {
               d = sqrt(($2 - re[i]) ^ 2 + ($3 - rnn[i]) ^ 2)
               if (best < 0 || d < best) best = d }
           n++
@@ -156,19 +165,27 @@ compare_tracks() {
         END { printf "n=%d max_m=%.3f over=%d unmatched=%d replay_n=%d\n", n, max, over, missing, rn
               exit !(n >= 50 && over == 0 && missing + 0 <= n / 20) }' "$2" "$1"
 }
-# compare_relative A B: two tracks of the same drive, each timed from its own first input
-# frame (A0, B0 given): the estimates must agree at the same drive time, within TOL_M plus
-# what 0.1 s of the grid phase can move (the grids of two plays are not in phase).
+# same_slot LIVE REPLAY100: how many live outputs carry exactly (1 cm) the value of the 100 ms
+# replay's output of their slot (the last replay stamp <= t). Information, not a criterion.
+same_slot() {
+    awk 'FNR == NR { rt[++rn] = $1; re[rn] = $2; rnn[rn] = $3; next }
+        { for (; k < rn && rt[k + 1] <= $1 + 0.001; k++) ;
+          n++; if (k > 0 && ($2 - re[k]) ^ 2 + ($3 - rnn[k]) ^ 2 < 0.0002) same++ }
+        END { printf "%d of %d live outputs equal the 100 ms replay of their slot\n", same, n }' "$2" "$1"
+}
+# compare_relative A DENSE_B A0 B0: two runs of the same drive, each timed from its own first
+# input frame (A0, B0): at the same drive time (within LAG_S, for the players' timing), the
+# estimates must agree within TOL_M.
 compare_relative() {
-    awk -v tol="$TOL_M" -v a0="$3" -v b0="$4" '
+    awk -v tol="$TOL_M" -v lag="$LAG_S" -v a0="$3" -v b0="$4" '
         FNR == NR { bt[++bn] = $1 - b0; be[bn] = $2; bno[bn] = $3; next }
         { t = $1 - a0; best = -1
-          for (; lo < bn && bt[lo + 1] < t - 0.15; lo++) ;
-          for (i = lo + 1; i <= bn && bt[i] <= t + 0.15; i++) {
+          for (; lo < bn && bt[lo + 1] < t - lag; lo++) ;
+          for (i = lo + 1; i <= bn && bt[i] <= t + lag; i++) {
               d = sqrt(($2 - be[i]) ^ 2 + ($3 - bno[i]) ^ 2)
               if (best < 0 || d < best) best = d }
           if (best < 0) next
-          n++; if (best > max) max = best; if (best > tol + 1.0) over++ }
+          n++; if (best > max) max = best; if (best > tol) over++ }
         END { printf "n=%d max_m=%.3f over=%d\n", n, max, over; exit !(n >= 50 && over == 0) }' "$2" "$1"
 }
 first_time() { awk '/^\(/ { print substr($1, 2, length($1) - 2); exit }' "$1"; }
@@ -257,7 +274,8 @@ cleanup() {
     local p
     [ -n "$GW_PID" ] && kill -9 "$GW_PID" 2>/dev/null
     for p in "${DUMPS[@]}" ${LOAD_PID:-}; do kill -9 "$p" 2>/dev/null; done
-    ip link set dev "$IFACE" up 2>/dev/null
+    ip link show dev "$IFACE" >/dev/null 2>&1 || ip link add dev "$IFACE" type vcan 2>/dev/null
+    ip link set dev "$IFACE" txqueuelen 1000 up 2>/dev/null
     cp -a "$WORK"/. "$ART"/ 2>/dev/null
     rm -rf "$WORK"
 }
@@ -265,7 +283,7 @@ trap cleanup EXIT
 
 # One live run: gateway + captures + canplayer of CLIP; NAME.in.log / NAME.out.log.
 # Returns 1 (with a reason in RUN_WHY) if the gateway did not start or did not exit cleanly.
-RUN_WHY=""
+RUN_WHY="" REPLAY_WHY=""
 live_run() { # NAME CONFIG CLIP
     local name="$1" rc=0
     RUN_WHY=""
@@ -291,6 +309,18 @@ live_run() { # NAME CONFIG CLIP
 replay() { # IN OUT CONFIG
     "$BEACON_DR" replay "$1" -o "$2" --config "$3" 2>"$2.stderr"
 }
+# dense_replay NAME CONFIG: NAME.replay.log (100 ms, as configured) and NAME.dense.log
+# (DR_LOCAL every 10 ms) of NAME.in.log, and their tracks; 1 with a message on failure.
+dense_replay() {
+    local name="$1" cfg="$2"
+    { cat "$cfg"; printf '[output]\nperiod_ms = %d\n' "$DENSE_PERIOD_MS"; } >"$WORK/$name.dense.toml"
+    replay "$WORK/$name.in.log" "$WORK/$name.replay.log" "$cfg" \
+        && replay "$WORK/$name.in.log" "$WORK/$name.dense.log" "$WORK/$name.dense.toml" \
+        || { REPLAY_WHY="beacon-dr replay of the capture failed: $(tail -n 3 "$WORK/$name".*.log.stderr)"; return 1; }
+    local_track "$WORK/$name.out.log" >"$WORK/$name.live.track"
+    local_track "$WORK/$name.replay.log" >"$WORK/$name.replay.track"
+    local_track "$WORK/$name.dense.log" >"$WORK/$name.dense.track"
+}
 
 CLIP="$WORK/drive.log"
 clip "$DATA/input.log" "$CLIP" "$START_S" "$((START_S + DRIVE_S))"
@@ -307,16 +337,12 @@ check_1() {
     local cfg="$WORK/c1.toml" r
     write_config "$cfg" "$WORK/c1.state" 30 false
     if ! live_run c1 "$cfg" "$CLIP"; then fail 1 "live run: $RUN_WHY"; return; fi
-    if ! replay "$WORK/c1.in.log" "$WORK/c1.replay.log" "$cfg"; then
-        fail 1 "beacon-dr replay of the capture failed: $(tail -n 3 "$WORK/c1.replay.log.stderr")"
-        return
-    fi
-    local_track "$WORK/c1.out.log" >"$WORK/c1.live.track"
-    local_track "$WORK/c1.replay.log" >"$WORK/c1.replay.track"
+    if ! dense_replay c1 "$cfg"; then fail 1 "$REPLAY_WHY"; return; fi
     local drops
     drops=$(dropped "$WORK/c1.in.raw" "$WORK/c1.out.raw")
     [ -z "$drops" ] || info "check 1: candump itself dropped frames: $drops"
-    if r=$(compare_tracks "$WORK/c1.live.track" "$WORK/c1.replay.track"); then
+    info "check 1: $(same_slot "$WORK/c1.live.track" "$WORK/c1.replay.track")"
+    if r=$(compare_tracks "$WORK/c1.live.track" "$WORK/c1.dense.track"); then
         pass 1 "live DR_LOCAL == replay of the captured input within $TOL_M m ($r; captured $(lines "$WORK/c1.in.log") of $CLIP_N input frames)"
     else
         fail 1 "live DR_LOCAL differs from the replay of its capture ($r; tolerance $TOL_M m; see $ART/c1.*.track)"
@@ -364,19 +390,15 @@ check_2() {
     fi
 
     # Estimates unchanged: live == replay of the capture, and == the unloaded run (check 1).
-    if ! replay "$WORK/c2.in.log" "$WORK/c2.replay.log" "$cfg"; then
-        fail 2 "beacon-dr replay of the capture failed: $(tail -n 3 "$WORK/c2.replay.log.stderr")"
-        return
-    fi
-    local_track "$WORK/c2.out.log" >"$WORK/c2.live.track"
-    local_track "$WORK/c2.replay.log" >"$WORK/c2.replay.track"
-    if r=$(compare_tracks "$WORK/c2.live.track" "$WORK/c2.replay.track"); then
+    if ! dense_replay c2 "$cfg"; then fail 2 "$REPLAY_WHY"; return; fi
+    info "check 2: $(same_slot "$WORK/c2.live.track" "$WORK/c2.replay.track")"
+    if r=$(compare_tracks "$WORK/c2.live.track" "$WORK/c2.dense.track"); then
         pass 2 "under load, live DR_LOCAL == replay of the capture within $TOL_M m ($r)"
     else
         fail 2 "under load, live DR_LOCAL differs from the replay of its capture ($r)"
     fi
-    if [ -s "$WORK/c1.live.track" ]; then
-        if r=$(compare_relative "$WORK/c2.live.track" "$WORK/c1.live.track" "$(first_time "$WORK/c2.in.log")" "$(first_time "$WORK/c1.in.log")"); then
+    if [ -s "$WORK/c1.dense.track" ]; then
+        if r=$(compare_relative "$WORK/c2.live.track" "$WORK/c1.dense.track" "$(first_time "$WORK/c2.in.log")" "$(first_time "$WORK/c1.in.log")"); then
             pass 2 "estimates under load == without load, at the same drive time ($r)"
         else
             fail 2 "estimates under load differ from the unloaded run ($r)"
@@ -388,49 +410,74 @@ check_2() {
 # Checks 3 and 4: link down/up mid-drive; SIGTERM + restart; kill -9 during state writes
 # ---------------------------------------------------------------------------------------------
 check_3_4() {
-    local cfg="$WORK/c34.toml" state="$WORK/c34.state" mid=$((DRIVE_S / 2)) down_s=3
+    local cfg="$WORK/c34.toml" state="$WORK/c34.state" gap_s=3
+    # the drive in three parts: [0, a) link down gap_s [a + gap_s, b) link deleted and
+    # re-created gap_s [b + gap_s, end); both faults come after the first beacon fix
+    local a=$((DRIVE_S * 2 / 5)) b=$((DRIVE_S * 2 / 5 + gap_s + DRIVE_S / 5))
     write_config "$cfg" "$state" 1 false
-    clip "$CLIP" "$WORK/c34.part1.log" 0 "$mid"
-    clip "$CLIP" "$WORK/c34.part2.log" $((mid + down_s)) "$DRIVE_S"
-    dump_start "$WORK/c34.in.raw" "$INPUT_FILTER"
+    clip "$CLIP" "$WORK/c34.part1.log" 0 "$a"
+    clip "$CLIP" "$WORK/c34.part2.log" $((a + gap_s)) "$b"
+    clip "$CLIP" "$WORK/c34.part3.log" $((b + gap_s)) "$DRIVE_S"
     dump_start "$WORK/c34.out.raw" "$OUTPUT_FILTER"
     sleep 0.3
     if ! gw_start c34 "$cfg"; then dump_stop_all; fail 3 "the gateway did not start"; wants 4 && fail 4 "the gateway did not start"; return; fi
-    local g1_log="$GW_LOG"
+    local g1_log="$GW_LOG" t_up t_del t_new alive=1
     canplayer -I "$WORK/c34.part1.log" "$IFACE=can0"
-    local t_down t_up
-    t_down=$(now)
     ip link set dev "$IFACE" down
-    sleep "$down_s"
+    sleep "$gap_s"
     ip link set dev "$IFACE" up
     t_up=$(now)
     canplayer -I "$WORK/c34.part2.log" "$IFACE=can0"
+    gw_alive || alive=0
+    # deleted and re-created: the capture must be reopened on the new interface too
+    dump_stop_all
+    t_del=$(now)
+    ip link del dev "$IFACE"
+    sleep "$gap_s"
+    ip link add dev "$IFACE" type vcan && ip link set dev "$IFACE" txqueuelen 1000 && ip link set dev "$IFACE" up
+    t_new=$(now)
+    dump_start "$WORK/c34.out2.raw" "$OUTPUT_FILTER"
+    canplayer -I "$WORK/c34.part3.log" "$IFACE=can0"
     sleep 0.5
-    local alive=0
-    gw_alive && alive=1
-    if [ "$alive" = 1 ]; then gw_stop; else wait "$GW_PID"; GW_STATUS=$?; GW_PID=""; GW_STOP_S="-"; fi
+    gw_alive || alive=0
+    if gw_alive; then gw_stop; else wait "$GW_PID"; GW_STATUS=$?; GW_PID=""; GW_STOP_S="-"; fi
     dump_stop_all
     frames_only "$WORK/c34.out.raw" >"$WORK/c34.out.log"
+    frames_only "$WORK/c34.out2.raw" >"$WORK/c34.out2.log"
     local g1_status="$GW_STATUS" g1_stop="$GW_STOP_S"
 
     if wants 3; then
-        # After the link came back: output frames again, a position (Mode >= 1) kept, and the
-        # service said so.
-        local after modes why=""
-        after=$(awk -v t="$t_up" '/^\(/ { if (substr($1, 2, length($1) - 2) + 0 > t + 0) n++ } END { print n + 0 }' "$WORK/c34.out.log")
+        # After each fault: output frames again, the position kept (Mode >= 1), the outage in
+        # the log.
+        local after modes why="" seen
+        after=$(awk -v t="$t_up" -v u="$t_del" '/^\(/ { x = substr($1, 2, length($1) - 2) + 0; if (x > t + 0 && x < u + 0) n++ } END { print n + 0 }' "$WORK/c34.out.log")
         modes=$(status_of "$WORK/c34.out.log" | awk -v t="$t_up" '$1 + 0 > t + 0 { print $2 }' | sort -u | tr '\n' ' ')
         [ "$alive" = 1 ] || why="the process died (status $g1_status)"
         [ -z "$why" ] && [ "$after" -lt 20 ] && why="only $after output frames after the link came back"
         [ -z "$why" ] && [[ " $modes" == *" 0 "* || -z "$modes" ]] && why="DR_STATUS Mode after the link came back: $modes(the position was lost)"
         # the outage must be visible in the log: the explicit line, or the transmit errors
-        local seen
         seen=$(plain "$g1_log" | grep -Eo "interface $IFACE down.*|$IFACE.*[Nn]etwork is down.*|.*BusDown.*" | head -n1)
         [ -z "$why" ] && [ -z "$seen" ] && why="the log does not mention the outage (no 'interface $IFACE down', no BusDown)"
-        plain "$g1_log" | grep -q "interface $IFACE back" || info "check 3: no 'interface $IFACE back' line in the log"
         if [ -z "$why" ]; then
-            pass 3 "link down ${down_s} s mid-drive: service alive, $after output frames after it came back, Mode $modes(kept); logged: ${seen:0:120}"
+            pass 3 "link down ${gap_s} s mid-drive: service alive, $after output frames after it came back, Mode $modes(kept); logged: ${seen:0:100}"
         else
             fail 3 "link down/up mid-drive: $why"
+        fi
+
+        local first resume
+        why=""
+        first=$(awk '/^\(/ { print substr($1, 2, length($1) - 2); exit }' "$WORK/c34.out2.log")
+        after=$(lines "$WORK/c34.out2.log")
+        modes=$(status_of "$WORK/c34.out2.log" | awk '{ print $2 }' | sort -u | tr '\n' ' ')
+        [ "$alive" = 1 ] || why="the process died (status $g1_status)"
+        [ -z "$why" ] && [ "$after" -lt 20 ] && why="only $after output frames on the re-created interface"
+        [ -z "$why" ] && [[ " $modes" == *" 0 "* || -z "$modes" ]] && why="DR_STATUS Mode on the re-created interface: $modes(the position was lost)"
+        [ -z "$why" ] && ! plain "$g1_log" | grep -q "interface $IFACE back" && why="no 'interface $IFACE back' in the log"
+        resume=$(elapsed "$t_new" "${first:-$t_new}")
+        if [ -z "$why" ]; then
+            pass 3 "link deleted ${gap_s} s and re-created mid-drive: outputs resumed ${resume} s after it came back ($after frames), Mode $modes(kept), logged 'interface $IFACE back'"
+        else
+            fail 3 "link deleted and re-created mid-drive: $why"
         fi
     fi
     wants 4 || return
@@ -441,8 +488,9 @@ check_3_4() {
     [ -z "$why" ] && ! lt "$g1_stop" "$TERM_LIMIT_S" && why="SIGTERM -> exit took ${g1_stop} s (limit ${TERM_LIMIT_S} s)"
     [ -z "$why" ] && [ ! -s "$state/state.json" ] && why="no $state/state.json after SIGTERM"
     local last_cal last_zpv
-    last_cal=$(calibration_of "$WORK/c34.out.log" | tail -n1)
-    last_zpv=$(status_of "$WORK/c34.out.log" | tail -n1 | awk '{ print $3 }')
+    cat "$WORK/c34.out.log" "$WORK/c34.out2.log" >"$WORK/c34.all.log"
+    last_cal=$(calibration_of "$WORK/c34.all.log" | tail -n1)
+    last_zpv=$(status_of "$WORK/c34.all.log" | tail -n1 | awk '{ print $3 }')
     [ -z "$why" ] && [ "$last_zpv" != 1 ] && why="precondition: the drive ended with ZeroPointValid=${last_zpv:-none} (no zero point measured, nothing to restore)"
     if [ -n "$why" ]; then fail 4 "first run: $why"; return; fi
 
