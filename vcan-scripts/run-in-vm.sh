@@ -19,6 +19,8 @@
 #                     which keeps the initramfs small; symbols stay, so backtraces name functions).
 #   --console FILE    keep the VM's serial console (kernel and init messages) in FILE.
 #   --keep            keep the VM's scratch directory (initramfs, console log) and say where.
+#   --no-lock         do not wait for other runs (by default runs take turns: they share vcan0
+#                     natively, and the machine's CPUs, which real-time checks need, in the VM).
 #   --check           only say whether a command could run here (natively or in the VM) and
 #                     exit 0, or list what is missing and exit 125. No COMMAND needed.
 #   -v, --verbose     show the VM's console on stderr as it boots.
@@ -49,7 +51,7 @@ CACHE="${BEACON_DR_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/beacon-dr}"
 KTREE="${BEACON_DR_KERNEL:-$CACHE/kernel/current}"
 QEMU="${QEMU:-qemu-system-x86_64}"
 
-timeout_s=300 mem=1024 smp=2 force_vm=0 strip=1 keep=0 verbose=0 console_copy="" out_dir="" check=0
+timeout_s=300 mem=1024 smp=2 force_vm=0 strip=1 keep=0 verbose=0 console_copy="" out_dir="" check=0 lock=1
 copies=() envs=()
 
 say() { printf 'run-in-vm: %s\n' "$*" >&2; }
@@ -69,6 +71,7 @@ while [ $# -gt 0 ]; do
     --console) console_copy="$2"; shift 2 ;;
     --keep) keep=1; shift ;;
     --check) check=1; shift ;;
+    --no-lock) lock=0; shift ;;
     -v | --verbose) verbose=1; shift ;;
     -h | --help) usage; exit 0 ;;
     --) shift; break ;;
@@ -82,6 +85,17 @@ if [ -n "$out_dir" ]; then mkdir -p "$out_dir" && out_dir="$(cd "$out_dir" && pw
 
 # Quote a word for a POSIX shell (busybox ash reads the command file inside the VM).
 shq() { printf "'%s'" "${1//\'/\'\\\'\'}"; }
+
+# One run at a time on this machine (see --no-lock). The lock is released when we exit.
+take_turn() {
+    [ "$lock" = 1 ] && command -v flock >/dev/null 2>&1 || return 0
+    local f="${TMPDIR:-/tmp}/beacon-dr-run-in-vm.lock"
+    exec 9>>"$f"
+    if ! flock -n 9; then
+        say "waiting for another run-in-vm.sh to finish ($f)"
+        flock 9
+    fi
+}
 
 host_has_vcan() {
     [ -d /sys/module/vcan ] && return 0
@@ -108,7 +122,7 @@ run_native() {
         export PATH="$work:$PATH"
         [ -n "$out_dir" ] && export OUT_DIR="$out_dir"
         for e in "${envs[@]}"; do export "${e?}"; done
-        exec timeout --kill-after=5 "$timeout_s" "$@" </dev/null
+        exec timeout --kill-after=5 "$timeout_s" "$@" </dev/null 9>&-
     ) || status=$?
     [ "$keep" = 1 ] && say "kept $work" || rm -rf "$work"
     if [ "$status" = 124 ]; then say "ERROR: TIMEOUT: the command ran longer than ${timeout_s}s"; fi
@@ -117,6 +131,7 @@ run_native() {
 
 if [ "$force_vm" = 0 ] && host_has_vcan; then
     if [ "$check" = 1 ]; then say "ready: this host has vcan, commands run natively"; exit 0; fi
+    take_turn
     run_native "$@"
 fi
 
@@ -139,6 +154,7 @@ KREL="${VMLINUZ##*/vmlinuz-}"
 MODROOT="$KTREE/lib/modules/$KREL"
 [ -d "$MODROOT/kernel" ] || die "no modules in $MODROOT. Run tools/install-test-deps.sh"
 if [ "$check" = 1 ]; then say "ready: no vcan here, commands run in the VM ($KREL, $QEMU)"; exit 0; fi
+take_turn
 
 # Under TCG the bzImage's own xz decompressor takes ~7 s. The uncompressed ELF vmlinux boots
 # straight through its PVH entry point instead (qemu's -kernel takes such an ELF), so it is
@@ -150,13 +166,13 @@ kernel_image() {
         for magic in '\xfd7zXZ\x00:xz -dc' '\x28\xb5\x2f\xfd:zstd -qdc' '\x1f\x8b\x08\x00:gzip -dc'; do
             off="$(LC_ALL=C grep -obUaP "${magic%%:*}" "$VMLINUZ" 2>/dev/null | head -n1 | cut -d: -f1)"
             [ -n "$off" ] || continue
-            tail -c +$((off + 1)) "$VMLINUZ" | ${magic#*:} >"$v.tmp" 2>/dev/null || true
-            if is_elf "$v.tmp" && LC_ALL=C readelf -n "$v.tmp" 2>/dev/null | grep -q 'Xen'; then
-                mv "$v.tmp" "$v"
+            tail -c +$((off + 1)) "$VMLINUZ" | ${magic#*:} >"$v.tmp.$$" 2>/dev/null || true
+            if is_elf "$v.tmp.$$" && LC_ALL=C readelf -n "$v.tmp.$$" 2>/dev/null | grep -q 'Xen'; then
+                mv "$v.tmp.$$" "$v"
                 break
             fi
         done
-        rm -f "$v.tmp"
+        rm -f "$v.tmp.$$"
         [ -s "$v" ] || : >"$v.none"
     fi
     if [ -s "$v" ]; then echo "$v"; else echo "$VMLINUZ"; fi
@@ -286,7 +302,7 @@ stty -F /dev/ttyS1 raw -echo 115200
 stty -F /dev/ttyS2 raw -echo 115200
 echo "@@beacon-dr-vm:$nonce:start@@" >/dev/console
 cd /work
-/bin/bash /work/.vm-command </dev/null >&3 2>&4
+/bin/bash /work/.vm-command </dev/null >&3 2>&4 3>&- 4>&-
 status=$?
 # Closing a tty waits until its output has gone out of the port.
 exec 3>&- 4>&-
@@ -333,8 +349,8 @@ build_base() {
     done
     echo "root:x:0:0:root:/root:/bin/sh" >"$root/etc/passwd"
     echo "root:x:0:" >"$root/etc/group"
-    (cd "$root" && find . -mindepth 1 | LC_ALL=C sort | cpio -o -H newc -R 0:0 --quiet) >"$out.tmp"
-    mv "$out.tmp" "$out"
+    (cd "$root" && find . -mindepth 1 | LC_ALL=C sort | cpio -o -H newc -R 0:0 --quiet) >"$out.tmp.$$"
+    mv "$out.tmp.$$" "$out"
 }
 
 mkdir -p "$CACHE/initramfs"
@@ -386,7 +402,7 @@ if [ -n "$out_dir" ]; then
     append="$append beacon_out=1"
 fi
 t0="$(date +%s.%N)"
-"$QEMU" "${qemu_args[@]}" -append "$append" </dev/null >"$scratch/qemu.out" 2>&1 &
+"$QEMU" "${qemu_args[@]}" -append "$append" </dev/null >"$scratch/qemu.out" 2>&1 9>&- &
 qemu_pid=$!
 
 # Stream the command's output while the VM runs.
