@@ -7,11 +7,16 @@
 //! - `candump/parse`: our `candump::Reader` over a ~100k-line in-memory log, against
 //!   `socketcan::dump::Reader` on the same bytes (why we do not use it: see `src/candump.rs`).
 //! - `candump/write`: our `candump::Writer`.
+//!
+//! The `decode`/`encode`/`candump` groups measure wall time; `*_cpu` groups repeat them with
+//! the thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), which a loaded machine (CI, parallel
+//! builds on 2 cores) does not inflate with time spent waiting for a core.
 
 use std::hint::black_box;
 
 use beacon_dr::candump::{Reader, Writer};
 use beacon_dr::frames::*;
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
 /// One second of input traffic: 100 gyro, 50 speed, 2 beacon pages, 1 passage.
@@ -103,9 +108,9 @@ fn log_text() -> (Vec<u8>, u64) {
     (w.into_inner().unwrap(), n)
 }
 
-fn bench_codec(c: &mut Criterion) {
+fn bench_codec<M: Measurement>(c: &mut Criterion<M>, suffix: &str) {
     let frames = input_mix();
-    let mut g = c.benchmark_group("decode");
+    let mut g = c.benchmark_group(format!("decode{suffix}"));
     g.throughput(Throughput::Elements(frames.len() as u64));
     g.bench_function("mix", |b| {
         let mut dec = Decoder::new();
@@ -125,7 +130,7 @@ fn bench_codec(c: &mut Criterion) {
     g.finish();
 
     let msgs = outputs();
-    let mut g = c.benchmark_group("encode");
+    let mut g = c.benchmark_group(format!("encode{suffix}"));
     g.throughput(Throughput::Elements(msgs.len() as u64));
     g.bench_function("outputs", |b| {
         let mut enc = Encoder::new();
@@ -138,9 +143,9 @@ fn bench_codec(c: &mut Criterion) {
     g.finish();
 }
 
-fn bench_candump(c: &mut Criterion) {
+fn bench_candump<M: Measurement>(c: &mut Criterion<M>, suffix: &str) {
     let (text, lines) = log_text();
-    let mut g = c.benchmark_group("candump");
+    let mut g = c.benchmark_group(format!("candump{suffix}"));
     g.sample_size(20);
     g.throughput(Throughput::Elements(lines));
     g.bench_function("parse", |b| {
@@ -172,5 +177,84 @@ fn bench_candump(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_codec, bench_candump);
-criterion_main!(benches);
+/// The calling thread's CPU time in ns.
+fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec to write to; the clock id is a constant of the platform.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID)");
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Criterion measurement: thread CPU time in ns.
+struct ThreadCpuTime;
+
+impl Measurement for ThreadCpuTime {
+    type Intermediate = u64;
+    type Value = u64;
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, start: u64) -> u64 {
+        thread_cpu_ns() - start
+    }
+    fn add(&self, a: &u64, b: &u64) -> u64 {
+        a + b
+    }
+    fn zero(&self) -> u64 {
+        0
+    }
+    fn to_f64(&self, v: &u64) -> f64 {
+        *v as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        &CpuNs
+    }
+}
+
+/// Prints CPU time in ns and throughput in millions per CPU second.
+struct CpuNs;
+
+impl ValueFormatter for CpuNs {
+    fn scale_values(&self, _typical: f64, _values: &mut [f64]) -> &'static str {
+        "ns(cpu)"
+    }
+    fn scale_throughputs(&self, _typical: f64, t: &Throughput, values: &mut [f64]) -> &'static str {
+        let n = match *t {
+            Throughput::Elements(n) | Throughput::Bytes(n) | Throughput::BytesDecimal(n) => {
+                n as f64
+            }
+        };
+        for v in values.iter_mut() {
+            *v = n * 1e3 / *v; // n per v ns = n / v * 1e9 per s = n / v * 1e3 millions per s
+        }
+        "M/s(cpu)"
+    }
+    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
+        "ns"
+    }
+}
+
+fn codec_wall(c: &mut Criterion<WallTime>) {
+    bench_codec(c, "");
+}
+fn candump_wall(c: &mut Criterion<WallTime>) {
+    bench_candump(c, "");
+}
+fn codec_cpu(c: &mut Criterion<ThreadCpuTime>) {
+    bench_codec(c, "_cpu");
+}
+fn candump_cpu(c: &mut Criterion<ThreadCpuTime>) {
+    bench_candump(c, "_cpu");
+}
+
+criterion_group!(wall, codec_wall, candump_wall);
+criterion_group! {
+    name = cpu;
+    config = Criterion::default().with_measurement(ThreadCpuTime);
+    targets = codec_cpu, candump_cpu
+}
+criterion_main!(wall, cpu);
