@@ -91,3 +91,18 @@ fn the_monte_carlo_and_analytic_optima_agree_within_25_percent() {
     // The simulated car's DR error is the paper's order (2.6 m per 1,500 m).
     assert!((1.5..=4.0).contains(&r.measured_dr_error_m_at_1500));
 }
+
+#[test]
+fn the_spacing_plot_shows_the_monte_carlo_beside_the_model() {
+    use beacon_dr::analysis::plot::spacing_plot_with_mc;
+    use beacon_dr::analysis::spacing::{SpacingInputs, plan};
+    let p = plan(&SpacingInputs::default(), 100.0, 3000.0, 50.0).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("spacing.svg");
+    spacing_plot_with_mc(&path, &p, Some(mc())).unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.trim_start().starts_with("<svg") || text.starts_with("<?xml"));
+    assert!(text.contains("simulator + engine, p95 of 20 runs"));
+    // One triangle marker per spacing plus the legend's.
+    assert!(text.matches("<polygon").count() >= mc().points.len() + 1);
+}

@@ -3,6 +3,7 @@
 
 use super::evaluate::Evaluation;
 use super::spacing::SpacingPlan;
+use super::spacing_mc::{McPoint, McResult};
 use super::truth::{BeaconSite, TruthRow};
 use crate::geo::LocalFrame;
 use plotters::coord::Shift;
@@ -322,17 +323,27 @@ fn draw_drive<DB: DrawingBackend>(
 /// The spacing curve (Fig. 22): direction error against spacing, the optimum marked, the
 /// variants' optima as thin markers.
 pub fn spacing_plot(path: &Path, plan: &SpacingPlan) -> Result<(), PlotError> {
+    spacing_plot_with_mc(path, plan, None)
+}
+
+/// The spacing curve with the Monte Carlo's median and 95th percentile per spacing.
+pub fn spacing_plot_with_mc(
+    path: &Path,
+    plan: &SpacingPlan,
+    mc: Option<&McResult>,
+) -> Result<(), PlotError> {
     if plan.curve.len() < 2 {
         return Err(PlotError::Empty("fewer than two spacings"));
     }
     with_backend!(path, (1000, 650), |root: &DrawingArea<_, Shift>| {
-        draw_spacing(root, plan)
+        draw_spacing(root, plan, mc)
     })
 }
 
 fn draw_spacing<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     plan: &SpacingPlan,
+    mc: Option<&McResult>,
 ) -> Result<(), PlotError> {
     root.fill(&WHITE).map_err(draw_err)?;
     let root = root
@@ -430,6 +441,58 @@ fn draw_spacing<DB: DrawingBackend>(
             ("sans-serif", 18),
         )))
         .map_err(draw_err)?;
+    if let Some(mc) = mc {
+        let q = (mc.config.quantile * 100.0).round();
+        let inside = |p: &&McPoint| p.spacing_m >= x0 && p.spacing_m <= x1;
+        let p95 = RGBColor(120, 0, 160);
+        chart
+            .draw_series(
+                mc.points
+                    .iter()
+                    .filter(inside)
+                    .filter(|p| p.quantile_deg.is_finite())
+                    .map(|p| {
+                        TriangleMarker::new((p.spacing_m, clip(p.quantile_deg)), 7, p95.filled())
+                    }),
+            )
+            .map_err(draw_err)?
+            .label(format!(
+                "simulator + engine, p{q} of {} runs (optimum {:.0} m)",
+                mc.config.runs, mc.mc_optimal_spacing_m
+            ))
+            .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, p95.filled()));
+        let measured = mc.measured_inputs();
+        let (m0, m1) = mc.points.iter().fold((f64::MAX, f64::MIN), |(a, b), p| {
+            (a.min(p.spacing_m), b.max(p.spacing_m))
+        });
+        chart
+            .draw_series(LineSeries::new(
+                (0..=200).map(|k| {
+                    let l = m0 + (m1 - m0) * k as f64 / 200.0;
+                    (l, clip(measured.point(l).direction_error_deg))
+                }),
+                p95.mix(0.6).stroke_width(1),
+            ))
+            .map_err(draw_err)?
+            .label(format!(
+                "the model with the simulated car's p{q} inputs (optimum {:.0} m)",
+                mc.analytic_optimal_spacing_m
+            ))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], p95.mix(0.6)));
+        chart
+            .draw_series(
+                mc.points
+                    .iter()
+                    .filter(inside)
+                    .filter(|p| p.median_deg.is_finite())
+                    .map(|p| {
+                        Circle::new((p.spacing_m, clip(p.median_deg)), 4, p95.stroke_width(2))
+                    }),
+            )
+            .map_err(draw_err)?
+            .label("simulator + engine, median")
+            .legend(move |(x, y)| Circle::new((x + 10, y), 4, p95.stroke_width(2)));
+    }
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))

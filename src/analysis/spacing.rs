@@ -59,6 +59,15 @@
 //! - Statistical instead of worst case (independent Gaussian fix errors with the 99 % bound at
 //!   `w`, the DR error's 2.6 m as the same quantile, RMS sum): `L* = D0 (w^2 / (2 E0^2))^(1/4)`,
 //!   682 m: the fix term then adds as `sqrt 2 w` rather than `2 w`, so spacing matters less.
+//!
+//! # Checked by simulation
+//! [`super::spacing_mc`] drives the straight road through the simulator and the engine and
+//! tests each claim above: the fix difference carries over undamped (v_a), the residual
+//! heading after the alignment makes as much error as the new drift (v_b = v_c), and the
+//! optimum of the runs' 95th-percentile curve matches this model fed with the simulated
+//! car's own inputs at that percentile (530 m against 595 m with 24 seeds; the worst case's
+//! 811 m is larger because at a percentile the two fix errors rarely sit at opposite lane
+//! edges together). The README section is `docs/spacing.md`.
 
 use super::stats;
 use serde::Serialize;
@@ -252,7 +261,9 @@ fn golden_min(f: impl Fn(f64) -> f64, mut lo: f64, mut hi: f64) -> f64 {
 
 #[derive(Debug, thiserror::Error)]
 pub enum SpacingError {
-    #[error("invalid range: from {from} to {to} step {step} (need 0 < from < to, step > 0)")]
+    #[error(
+        "invalid range: from {from} to {to} step {step} (need 0 < from < to, step > 0, at most a million points)"
+    )]
     Range { from: f64, to: f64, step: f64 },
     #[error("invalid input: {0}")]
     Input(&'static str),
@@ -265,7 +276,11 @@ pub fn plan(
     to: f64,
     step: f64,
 ) -> Result<SpacingPlan, SpacingError> {
-    if !(from > 0.0 && to > from && step > 0.0) || !from.is_finite() || !to.is_finite() {
+    // NaN fails every one of these, so it is rejected too.
+    let positive = |x: f64| x.is_finite() && x > 0.0;
+    let non_negative = |x: f64| x.is_finite() && x >= 0.0;
+    let points = (to - from) / step;
+    if !(positive(from) && positive(step) && to.is_finite() && to > from && points <= 1e6) {
         return Err(SpacingError::Range { from, to, step });
     }
     let chord_min = inputs.long_max_m - inputs.long_min_m;
@@ -274,11 +289,15 @@ pub fn plan(
             "spacing must exceed the longitudinal fix error range",
         ));
     }
-    if !(inputs.lateral_m >= 0.0 && inputs.dr_error_m >= 0.0 && inputs.dr_distance_m > 0.0)
-        || !(inputs.growth_exponent > 0.0)
-        || inputs.drive_on_m.is_some_and(|d| !(d > 0.0))
-        || inputs.long_min_m > inputs.long_max_m
-    {
+    let valid = non_negative(inputs.lateral_m)
+        && non_negative(inputs.dr_error_m)
+        && positive(inputs.dr_distance_m)
+        && positive(inputs.growth_exponent)
+        && inputs.drive_on_m.is_none_or(positive)
+        && inputs.long_min_m.is_finite()
+        && inputs.long_max_m.is_finite()
+        && inputs.long_min_m <= inputs.long_max_m;
+    if !valid {
         return Err(SpacingError::Input(
             "need lateral >= 0, dr-error >= 0, dr-distance > 0, growth exponent > 0, drive-on > 0, long-min <= long-max",
         ));
@@ -474,10 +493,6 @@ impl PlanSpacingArgs {
 
     pub fn run(self) -> anyhow::Result<()> {
         let plan = plan(&self.inputs(), self.from, self.to, self.step)?;
-        if let Some(path) = &self.plot {
-            super::plot::spacing_plot(path, &plan)?;
-            tracing::info!(path = %path.display(), "spacing plot written");
-        }
         let mc = self.monte_carlo.map(|runs| {
             let cfg = super::spacing_mc::McConfig {
                 runs: runs.max(2),
@@ -490,6 +505,10 @@ impl PlanSpacingArgs {
             );
             super::spacing_mc::monte_carlo(&cfg)
         });
+        if let Some(path) = &self.plot {
+            super::plot::spacing_plot_with_mc(path, &plan, mc.as_ref())?;
+            tracing::info!(path = %path.display(), "spacing plot written");
+        }
         if self.json {
             let mut v = serde_json::to_value(&plan)?;
             if let Some(mc) = &mc {
@@ -540,5 +559,12 @@ mod tests {
         assert!(plan(&i, 0.0, 100.0, 10.0).is_err());
         assert!(plan(&i, 200.0, 100.0, 10.0).is_err());
         assert!(plan(&i, 100.0, 200.0, 0.0).is_err());
+        assert!(plan(&i, f64::NAN, 200.0, 10.0).is_err());
+        assert!(plan(&i, 100.0, 200.0, 1e-9).is_err(), "a billion points");
+        let nan = SpacingInputs {
+            dr_error_m: f64::NAN,
+            ..SpacingInputs::default()
+        };
+        assert!(plan(&nan, 100.0, 200.0, 10.0).is_err());
     }
 }

@@ -304,13 +304,7 @@ fn summarise(cfg: &McConfig, runs: Vec<McRun>) -> McResult {
     let p = sxy / sxx;
     let e1500 = (my + p * (1500f64.ln() - mx)).exp();
 
-    let measured = SpacingInputs {
-        lateral_m: w,
-        dr_error_m: e1500,
-        dr_distance_m: 1500.0,
-        growth_exponent: p,
-        ..SpacingInputs::default()
-    };
+    let measured = measured_inputs(w, e1500, p);
     let lo = cfg.spacings_m.iter().copied().fold(f64::MAX, f64::min);
     let hi = cfg.spacings_m.iter().copied().fold(f64::MIN, f64::max);
     let analytic = spacing::plan(&measured, lo, hi, (hi - lo) / 100.0)
@@ -379,7 +373,27 @@ fn summarise(cfg: &McConfig, runs: Vec<McRun>) -> McResult {
     }
 }
 
+/// The planner's inputs as the simulated car measured them.
+fn measured_inputs(lateral_m: f64, dr_error_m_at_1500: f64, growth_exponent: f64) -> SpacingInputs {
+    SpacingInputs {
+        lateral_m,
+        dr_error_m: dr_error_m_at_1500,
+        dr_distance_m: 1500.0,
+        growth_exponent,
+        ..SpacingInputs::default()
+    }
+}
+
 impl McResult {
+    /// The planner's inputs measured in the Monte Carlo (see the module docs).
+    pub fn measured_inputs(&self) -> SpacingInputs {
+        measured_inputs(
+            self.measured_lateral_m,
+            self.measured_dr_error_m_at_1500,
+            self.measured_growth_exponent,
+        )
+    }
+
     pub fn table(&self) -> String {
         let mut s = String::new();
         let q = (self.config.quantile * 100.0).round();

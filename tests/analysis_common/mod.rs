@@ -159,7 +159,7 @@ pub fn beacons() -> Vec<BeaconSite> {
 pub fn three_fix_drive() -> (Vec<TruthRow>, Vec<(i64, Message)>) {
     let truth = straight_truth(100.0);
     let fixes = [10.05, 40.05, 70.05];
-    let last_fix = |t: f64| fixes.iter().copied().filter(|&f| f <= t + 1e-9).last();
+    let last_fix = |t: f64| fixes.iter().copied().rfind(|&f| f <= t + 1e-9);
     let since = move |t: f64| last_fix(t).map_or(0.0, |f| SPEED * (t - f));
     let pos = move |t: f64| (SPEED * t, 0.01 * since(t));
     let mut outs: Vec<(Out, bool)> = periodic(10.1, 99.0, pos, since, |t| 0.5 + 0.02 * since(t));
