@@ -104,5 +104,5 @@ fn the_spacing_plot_shows_the_monte_carlo_beside_the_model() {
     assert!(text.trim_start().starts_with("<svg") || text.starts_with("<?xml"));
     assert!(text.contains("simulator + engine, p95 of 20 runs"));
     // One triangle marker per spacing plus the legend's.
-    assert!(text.matches("<polygon").count() >= mc().points.len() + 1);
+    assert!(text.matches("<polygon").count() > mc().points.len());
 }
