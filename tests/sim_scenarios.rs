@@ -49,13 +49,19 @@ fn loops_close_and_turn_whole_circles() {
             assert!(d < 0.01, "{name}: beacon {} passages {d} m apart", p.id);
         }
     }
-    // the test course ends 10 m past the start line, where it started 15 m before it
+    // the test course ends 10 m past the start line, where it started 15 m before it,
+    // heading the same way after five whole turns
     let sc = scenarios::by_name("test-course").unwrap();
-    let end = sc.route.end_pose();
+    let (start, end) = (sc.route.start, sc.route.end_pose());
+    let (e, n) = (
+        start.east_m + 25.0 * start.psi_rad.cos(),
+        start.north_m + 25.0 * start.psi_rad.sin(),
+    );
     assert!(
-        end.east_m.abs() < 0.01 && (end.north_m - 10.0).abs() < 0.01,
+        (end.east_m - e).abs() < 0.01 && (end.north_m - n).abs() < 0.01,
         "{end:?}"
     );
+    assert!((end.psi_rad - start.psi_rad - 10.0 * std::f64::consts::PI).abs() < 1e-9);
 }
 
 #[test]

@@ -38,7 +38,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use route::Trajectory;
 pub use scenarios::Scenario;
-use sensors::{GyroModel, LaneWander, SpeedPulseModel};
+use sensors::{GyroModel, LaneWander, SpeedPulseModel, WanderTable};
 use serde::Serialize;
 pub use truth::{BeaconSite, TruthRow};
 
@@ -162,7 +162,10 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
     let mut rng_fault = stream(seed, 7);
     let mut rng_noise = stream(seed, 8);
 
-    let wander = LaneWander::new(&cfg.wander, &mut rng_wander);
+    let wander = WanderTable::new(
+        &LaneWander::new(&cfg.wander, &mut rng_wander),
+        route.length_m(),
+    );
     let mut gyro = GyroModel::new(&cfg.gyro, cfg.temperature.ambient_c, &mut rng_gyro);
     let pulses = SpeedPulseModel::new(&cfg.speed, &mut rng_speed);
     let gyro_period = i64::from(cfg.gyro.period_ms.max(1));
@@ -230,30 +233,39 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
     let mut psi_last_raw = f64::NAN;
     let mut psi_at_gyro = f64::NAN;
     let mut odometer = 0.0;
+    let (mut last_dx, mut last_dy) = (1.0, 0.0);
     for k in 0..n_ticks {
         let t_us = k * TICK_US;
         let t_s = t_us as f64 * 1e-6;
         let st = tcur.at(t_s);
-        let c = ccur.at(st.s_m);
-        let (d, dd) = wander.at(st.s_m);
-        let rho = if c.reverse { -1.0 } else { 1.0 };
-        let (ts, tc) = c.tangent_psi_rad.sin_cos();
-        let (mx, my) = (-ts * rho, tc * rho); // the car's left
-        let e = c.east_m + d * mx;
-        let n = c.north_m + d * my;
-        let stretch = 1.0 - rho * c.curvature * d;
-        let (dx, dy) = (tc * stretch + dd * mx, ts * stretch + dd * my);
-        let psi_raw = dy.atan2(dx) + if c.reverse { std::f64::consts::PI } else { 0.0 };
-        if psi_last_raw.is_nan() {
-            psi_unwrapped = psi_raw;
+        // Standing still: the pose is the previous tick's (no geometry to evaluate).
+        let moved = k == 0 || st.s_m != prev_s;
+        let (e, n, dx, dy) = if moved {
+            let c = ccur.at(st.s_m);
+            let (d, dd) = wander.at(st.s_m);
+            let rho = if c.reverse { -1.0 } else { 1.0 };
+            let (ts, tc) = c.tangent_psi_rad.sin_cos();
+            let (mx, my) = (-ts * rho, tc * rho); // the car's left
+            let e = c.east_m + d * mx;
+            let n = c.north_m + d * my;
+            let stretch = 1.0 - rho * c.curvature * d;
+            let (dx, dy) = (tc * stretch + dd * mx, ts * stretch + dd * my);
+            let psi_raw = dy.atan2(dx) + if c.reverse { std::f64::consts::PI } else { 0.0 };
+            if psi_last_raw.is_nan() {
+                psi_unwrapped = psi_raw;
+            } else {
+                psi_unwrapped += route::wrap_pi(psi_raw - psi_last_raw);
+            }
+            psi_last_raw = psi_raw;
+            if !prev_e.is_nan() {
+                odometer += (e - prev_e).hypot(n - prev_n);
+            }
+            (e, n, dx, dy)
         } else {
-            psi_unwrapped += route::wrap_pi(psi_raw - psi_last_raw);
-        }
-        psi_last_raw = psi_raw;
-        if !prev_e.is_nan() {
-            odometer += (e - prev_e).hypot(n - prev_n);
-        }
-        let temp_true = cfg.temperature.true_c(t_s);
+            (prev_e, prev_n, last_dx, last_dy)
+        };
+        last_dx = dx;
+        last_dy = dy;
 
         // truth rows
         if k % TRUTH_EVERY == 0 {
@@ -270,6 +282,7 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
             });
         }
         if k % 1000 == 0 {
+            let temp_true = cfg.temperature.true_c(t_s);
             gyro_truth.push(GyroTruthRow {
                 t_us: cfg.bus.t0_us + t_us,
                 zero_point_mv: gyro.zero_point_mv(t_s, temp_true),
@@ -280,6 +293,7 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
         // gyro: the mean yaw rate over the last sample interval
         if (k - gyro_phase) % gyro_period == 0 && k >= gyro_phase {
             if !psi_at_gyro.is_nan() {
+                let temp_true = cfg.temperature.true_c(t_s);
                 let yaw_dps =
                     (psi_unwrapped - psi_at_gyro).to_degrees() / (gyro_period as f64 * 1e-3);
                 let v = gyro.sample(t_s, temp_true, yaw_dps, &mut rng_gyro);

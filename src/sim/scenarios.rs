@@ -1,7 +1,7 @@
 //! The scenarios: the paper's three experiments and a long mixed drive.
 //!
 //! All start in Hamamatsu (34.7 N, 137.7 E, near Shizuoka University, the paper's second
-//! affiliation) with beacon A at the local origin, the car 15 m before it, heading north
+//! affiliation) with beacon A at the local origin, the car 15 m before it, heading 60 deg (north-east)
 //! and standing still (a cold start: the gyro warms up from here). Loops are built as
 //! rounded polygons ([`RouteBuilder::closed_loop`]), so each closes exactly and turns a net
 //! 360 deg. Signal stops are 20-40 s. Beacon ids: A = 101, B = 102, C = 103, D = 104.
@@ -50,8 +50,18 @@ pub fn by_name(name: &str) -> Option<Scenario> {
     r.ok()
 }
 
+/// Heading of every scenario's first leg. Not north: the engine knows no heading before
+/// two beacons and starts from 0 deg, and a scenario that happened to agree with that
+/// guess would flatter the unaligned phase.
+const START_HEADING_DEG: f64 = 60.0;
+
 fn start() -> RouteBuilder {
-    RouteBuilder::new(Pose::new(0.0, -15.0, 0.0))
+    let h = START_HEADING_DEG.to_radians();
+    RouteBuilder::new(Pose::new(
+        -15.0 * h.sin(),
+        -15.0 * h.cos(),
+        START_HEADING_DEG,
+    ))
 }
 
 fn scenario(

@@ -227,6 +227,47 @@ impl LaneWander {
     }
 }
 
+/// [`LaneWander`] tabulated on a 0.5 m grid of route coordinate and evaluated by cubic
+/// Hermite interpolation of the offset and its slope: the 1 kHz truth loop then needs no
+/// trigonometry for the wander. With wavelengths >= 80 m the interpolation error is below
+/// a micrometre, and the slope is the interpolant's own derivative, so the heading stays
+/// exactly consistent with the position.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WanderTable {
+    h: f64,
+    d: Vec<f64>,
+    dd: Vec<f64>,
+}
+
+impl WanderTable {
+    pub fn new(w: &LaneWander, length_m: f64) -> Self {
+        let h = 0.5;
+        let n = (length_m.max(0.0) / h).ceil() as usize + 2;
+        let (d, dd) = (0..n).map(|i| w.at(i as f64 * h)).unzip();
+        Self { h, d, dd }
+    }
+
+    /// (offset, slope) at `s` (clamped to the table).
+    #[inline]
+    pub fn at(&self, s: f64) -> (f64, f64) {
+        let x = (s / self.h).max(0.0);
+        let i = (x.floor() as usize).min(self.d.len() - 2);
+        let t = (x - i as f64).min(1.0);
+        let (p0, p1) = (self.d[i], self.d[i + 1]);
+        let (m0, m1) = (self.dd[i] * self.h, self.dd[i + 1] * self.h);
+        let (t2, t3) = (t * t, t * t * t);
+        let d = (2.0 * t3 - 3.0 * t2 + 1.0) * p0
+            + (t3 - 2.0 * t2 + t) * m0
+            + (-2.0 * t3 + 3.0 * t2) * p1
+            + (t3 - t2) * m1;
+        let dt = (6.0 * t2 - 6.0 * t) * p0
+            + (3.0 * t2 - 4.0 * t + 1.0) * m0
+            + (-6.0 * t2 + 6.0 * t) * p1
+            + (3.0 * t2 - 2.0 * t) * m1;
+        (d, dt / self.h)
+    }
+}
+
 /// The gyro's zero point and output, with its random state.
 #[derive(Debug, Clone)]
 pub struct GyroModel {
@@ -510,6 +551,20 @@ mod tests {
             assert!((-0.29..=0.11).contains(&d.longitudinal_m));
             assert!((0.0..=0.020).contains(&d.delay_s));
             assert!(((d.delay_s * 1e4).round() - d.delay_s * 1e4).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn the_wander_table_matches_the_sinusoids() {
+        let w = LaneWander::new(&LaneWanderConfig::default(), &mut rng(21));
+        let t = WanderTable::new(&w, 5000.0);
+        for i in 0..50_000 {
+            let s = i as f64 * 0.0997;
+            let (a, b) = (w.at(s), t.at(s));
+            assert!(
+                (a.0 - b.0).abs() < 1e-6 && (a.1 - b.1).abs() < 1e-6,
+                "at {s}: {a:?} vs {b:?}"
+            );
         }
     }
 }
