@@ -191,8 +191,8 @@ impl Default for AccuracyConfig {
         Self {
             fix_lateral_sigma_m: 0.30,
             fix_longitudinal_sigma_m: 0.12,
-            distance_scale_sigma: 0.0012,
-            zero_point_random_walk_mv_per_sqrt_s: 0.022,
+            distance_scale_sigma: 0.001,
+            zero_point_random_walk_mv_per_sqrt_s: 0.02,
             stop_zero_point_sigma_mv: 0.15,
             calibrated_sensitivity_sigma: 0.002,
         }

@@ -46,7 +46,7 @@ const SPEED_WINDOW_US: i64 = 1_000_000;
 /// the heading closure of a loop noisy.
 const PASSAGE_HEADING_SIGMA_RAD: f64 = 0.6 * DEG;
 /// Heading-alignment model error per 180 deg of turn on the chord path (1 sigma, rad).
-const CURVED_CHORD_SIGMA_RAD: f64 = 1.0 * DEG;
+const CURVED_CHORD_SIGMA_RAD: f64 = 0.6 * DEG;
 /// Positions kept for the detection-delay correction (50 Hz pulses: 5 s).
 const HISTORY: usize = 256;
 
