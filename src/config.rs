@@ -289,3 +289,22 @@ impl Config {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_commented_example_is_the_defaults() {
+        let text = include_str!("../config/beacon-dr.toml");
+        let cfg = Config::from_toml_str(text, "config/beacon-dr.toml").expect("example parses");
+        assert_eq!(cfg, Config::default());
+    }
+
+    #[test]
+    fn an_empty_file_is_the_defaults_and_unknown_keys_are_errors() {
+        assert_eq!(Config::from_toml_str("", "x").unwrap(), Config::default());
+        assert!(Config::from_toml_str("[gyro]\nzero_pint_mv = 1.0\n", "x").is_err());
+        assert!(Config::from_toml_str("[vehicle]\ndistance_per_pulse_m = -1.0\n", "x").is_err());
+    }
+}
