@@ -1,10 +1,65 @@
 //! The live service on SocketCAN, replay, persistence. OWNER: gateway helper (replay: lead).
+//!
+//! - [`live`]: the service loop (`beacon-dr run`): socket <-> [`crate::node::Node`], time.
+//! - [`socket`]: SocketCAN open/filters/stamps, non-blocking send, error classes, backoff.
+//! - [`clock`]: kernel receive stamps -> a monotonic engine clock.
+//! - [`persist`]: the state file (atomic save, checked load, corrupt files set aside).
+//! - [`notify`]: systemd readiness and watchdog.
+//! - [`diag`]: the exit summary and rate-limited rejected-frame warnings.
+//! - [`replay`]: `beacon-dr replay` (the same node, driven by a log).
+pub mod clock;
+pub mod diag;
+pub mod live;
+pub mod notify;
+pub mod persist;
 pub mod replay;
-#[derive(clap::Args)]
-pub struct RunArgs {}
+pub mod socket;
+
+use anyhow::Context;
+use std::path::PathBuf;
+
+/// `beacon-dr run --can IFACE [--config FILE] [--state-dir DIR]`.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// SocketCAN interface to serve (e.g. can0, vcan0).
+    #[arg(long, value_name = "IFACE", value_parser = parse_interface_name)]
+    pub can: String,
+    /// Configuration file (TOML); without it the built-in defaults are used.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Where the state is kept; overrides `[gateway] state_dir` of the configuration.
+    #[arg(long, value_name = "DIR")]
+    pub state_dir: Option<PathBuf>,
+}
+
 impl RunArgs {
     pub fn run(self) -> anyhow::Result<()> {
-        anyhow::bail!("not yet built")
+        let mut config = crate::config::Config::load(self.config.as_deref())
+            .context("loading the configuration")?;
+        if let Some(dir) = self.state_dir {
+            config.gateway.state_dir = dir;
+        }
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .context("building the tokio runtime")?;
+        runtime.block_on(live::serve(&self.can, config))
+    }
+}
+
+/// A Linux network interface name: 1..=15 bytes, no '/', no whitespace, not "." or "..".
+pub fn parse_interface_name(s: &str) -> Result<String, String> {
+    let bad = s.is_empty()
+        || s.len() >= libc::IFNAMSIZ
+        || s == "."
+        || s == ".."
+        || s.chars().any(|c| c == '/' || c == ':' || c.is_whitespace());
+    if bad {
+        Err(format!(
+            "not a network interface name: {s:?} (1..15 characters, no '/', ':' or spaces)"
+        ))
+    } else {
+        Ok(s.to_string())
     }
 }
 
@@ -14,14 +69,23 @@ impl RunArgs {
 pub struct GatewayConfig {
     /// Where calibration and the last position are kept across restarts.
     pub state_dir: std::path::PathBuf,
-    /// How often the state is written while running (seconds).
+    /// How often the state is written while running (seconds); 0: only at shutdown.
     pub persist_interval_s: u64,
+    /// At most one rejected-frame warning (counts by kind) per this many seconds;
+    /// 0: none (the counts stay in the exit summary and in DR_DIAG on the bus).
+    pub reject_log_interval_s: u64,
+    /// Receive every frame instead of kernel-filtering the four input IDs, so that frames
+    /// of unknown IDs reach the node and are counted (`unknown_id`). Costs CPU on a busy
+    /// bus; for diagnostics and tests.
+    pub receive_all_ids: bool,
 }
 impl Default for GatewayConfig {
     fn default() -> Self {
         Self {
             state_dir: "/var/lib/beacon-dr".into(),
             persist_interval_s: 30,
+            reject_log_interval_s: 10,
+            receive_all_ids: false,
         }
     }
 }

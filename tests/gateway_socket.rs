@@ -1,0 +1,113 @@
+//! The socket side of the live service, as pure functions: kernel filters, frame
+//! conversion, transmit-error classes, the reopen backoff.
+use beacon_dr::frames::RawFrame;
+use beacon_dr::gateway::socket::{
+    Backoff, INPUT_IDS, TxError, can_from_raw, classify_tx_error, input_filters, raw_from_can,
+    rx_error_needs_reopen,
+};
+use std::io;
+use std::time::Duration;
+
+/// The kernel's CAN_RAW filter rule: a frame passes if any filter matches.
+fn kernel_passes(can_id: u32) -> bool {
+    input_filters()
+        .iter()
+        .any(|&(id, mask)| can_id & mask == id & mask)
+}
+
+#[test]
+fn the_kernel_passes_exactly_the_four_input_messages() {
+    assert_eq!(INPUT_IDS, [0x120, 0x121, 0x130, 0x131]);
+    for id in INPUT_IDS {
+        assert!(kernel_passes(id), "{id:#x}");
+        assert!(!kernel_passes(id | libc::CAN_EFF_FLAG), "extended {id:#x}");
+        assert!(!kernel_passes(id | libc::CAN_RTR_FLAG), "remote {id:#x}");
+    }
+    for id in [
+        0x000, 0x122, 0x12F, 0x132, 0x300, 0x301, 0x304, 0x520, 0x7FF,
+    ] {
+        assert!(!kernel_passes(id), "{id:#x}");
+    }
+    // An extended id whose low 11 bits are an input id does not pass either.
+    assert!(!kernel_passes(0x1ABC_D120 | libc::CAN_EFF_FLAG));
+}
+
+#[test]
+fn frames_convert_both_ways_and_odd_frames_stay_odd() {
+    let f = RawFrame {
+        id: 0x301,
+        len: 8,
+        data: [1, 2, 3, 4, 5, 6, 7, 8],
+    };
+    let c = can_from_raw(&f);
+    assert_eq!((c.can_id, c.can_dlc, c.data), (0x301, 8, f.data));
+    assert_eq!(raw_from_can(&c), f);
+    // A short frame keeps its DLC (the node rejects it as a DLC error).
+    let short = RawFrame {
+        id: 0x120,
+        len: 5,
+        data: [9, 9, 9, 9, 9, 0, 0, 0],
+    };
+    assert_eq!(raw_from_can(&can_from_raw(&short)), short);
+    // Extended and remote frames keep their flags, so their id is > 0x7FF (unknown).
+    let mut ext = can_from_raw(&RawFrame {
+        id: 0x120,
+        len: 8,
+        data: [0; 8],
+    });
+    ext.can_id |= libc::CAN_EFF_FLAG;
+    assert!(raw_from_can(&ext).id > 0x7FF);
+    let mut rtr = ext;
+    rtr.can_id = 0x121 | libc::CAN_RTR_FLAG;
+    assert!(raw_from_can(&rtr).id > 0x7FF);
+    // A DLC above 8 (CAN FD length field misuse) is clamped to the 8 data bytes.
+    let mut long = can_from_raw(&f);
+    long.can_dlc = 15;
+    assert_eq!(raw_from_can(&long).len, 8);
+}
+
+#[test]
+fn transmit_errors_all_mean_drop_and_count_and_some_mean_reopen() {
+    let os = io::Error::from_raw_os_error;
+    assert_eq!(classify_tx_error(&os(libc::ENOBUFS)), TxError::QueueFull);
+    assert_eq!(classify_tx_error(&os(libc::EAGAIN)), TxError::QueueFull);
+    assert_eq!(
+        classify_tx_error(&io::Error::from(io::ErrorKind::WouldBlock)),
+        TxError::QueueFull
+    );
+    assert_eq!(classify_tx_error(&os(libc::ENETDOWN)), TxError::BusDown);
+    assert_eq!(classify_tx_error(&os(libc::EIO)), TxError::BusDown);
+    assert_eq!(classify_tx_error(&os(libc::ENODEV)), TxError::InterfaceGone);
+    assert_eq!(classify_tx_error(&os(libc::ENXIO)), TxError::InterfaceGone);
+    assert_eq!(
+        classify_tx_error(&os(libc::EINVAL)),
+        TxError::Other(libc::EINVAL)
+    );
+}
+
+#[test]
+fn receive_errors_other_than_try_again_reopen_the_socket() {
+    let os = io::Error::from_raw_os_error;
+    assert!(rx_error_needs_reopen(&os(libc::ENETDOWN)), "interface down");
+    assert!(
+        rx_error_needs_reopen(&os(libc::ENODEV)),
+        "interface deleted"
+    );
+    assert!(rx_error_needs_reopen(&os(libc::EIO)));
+    assert!(!rx_error_needs_reopen(&os(libc::EINTR)));
+    assert!(!rx_error_needs_reopen(&io::Error::from(
+        io::ErrorKind::WouldBlock
+    )));
+}
+
+#[test]
+fn reopening_backs_off_from_100_ms_doubling_to_5_s() {
+    let mut b = Backoff::reopen_policy();
+    let ms: Vec<u128> = (0..9).map(|_| b.next_delay().as_millis()).collect();
+    assert_eq!(ms, [100, 200, 400, 800, 1600, 3200, 5000, 5000, 5000]);
+    b.reset();
+    assert_eq!(b.next_delay(), Duration::from_millis(100));
+    let mut custom = Backoff::new(Duration::from_millis(30), Duration::from_millis(100));
+    let ms: Vec<u128> = (0..4).map(|_| custom.next_delay().as_millis()).collect();
+    assert_eq!(ms, [30, 60, 100, 100]);
+}
