@@ -3,9 +3,8 @@
 //! The engine works in metres on a plane tangent to the WGS84 ellipsoid at a local
 //! origin (the first beacon fixed, or a configured point). The conversion is the
 //! ellipsoidal one (geodetic -> ECEF -> ENU rotation at the origin, via `map_3d`), not a
-//! spherical approximation: over the few kilometres between beacons the horizontal
-//! difference between the tangent plane and the surface is below a millimetre.
-//! Heights are ignored (the road is taken at the ellipsoid, altitude 0).
+//! spherical approximation. Heights are ignored: the road is taken on the ellipsoid
+//! (altitude 0), and east/north are those of that surface point in the origin's frame.
 
 use map_3d::{Ellipsoid, enu2geodetic, geodetic2enu};
 
@@ -43,18 +42,27 @@ impl LocalFrame {
         (e, n)
     }
 
-    /// (east, north) metres -> WGS84 (latitude, longitude) degrees.
+    /// (east, north) metres -> WGS84 (latitude, longitude) degrees: the point on the
+    /// ellipsoid whose local east/north are these (the tangent plane lies above the
+    /// surface away from the origin, so the up coordinate is solved for altitude 0; two
+    /// steps reach a tenth of a millimetre at 10 km).
     pub fn to_wgs84(&self, east_m: f64, north_m: f64) -> (f64, f64) {
-        let (lat, lon, _alt) = enu2geodetic(
-            east_m,
-            north_m,
-            0.0,
-            self.lat0_rad,
-            self.lon0_rad,
-            0.0,
-            Ellipsoid::WGS84,
-        );
-        (lat.to_degrees(), lon.to_degrees())
+        let mut up = 0.0;
+        let mut lat_lon = (0.0, 0.0);
+        for _ in 0..3 {
+            let (lat, lon, alt) = enu2geodetic(
+                east_m,
+                north_m,
+                up,
+                self.lat0_rad,
+                self.lon0_rad,
+                0.0,
+                Ellipsoid::WGS84,
+            );
+            lat_lon = (lat.to_degrees(), lon.to_degrees());
+            up -= alt;
+        }
+        lat_lon
     }
 }
 
