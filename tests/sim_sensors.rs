@@ -264,3 +264,29 @@ fn frames_are_in_strictly_increasing_time_from_the_log_epoch() {
         );
     }
 }
+
+#[test]
+fn a_parked_car_sends_a_flat_gyro_and_a_constant_count() {
+    let route = RouteBuilder::new(Pose::new(0.0, 0.0, 123.0)).stop(60.0);
+    let sc = custom(route, |s| s.speed.initial_count = Some(5));
+    let run = simulate(&sc, 8);
+    let (n, _) = pulse_total(&run);
+    assert_eq!(n, 0);
+    assert!(
+        integrated_turn_deg(&run).abs() < 0.05,
+        "{}",
+        integrated_turn_deg(&run)
+    );
+    // it stands still, pointing (up to the lane wander's slope) where it was parked
+    let h0 = run.truth[0].heading_deg;
+    assert!(
+        run.truth
+            .iter()
+            .all(|r| r.speed_mps == 0.0 && r.heading_deg == h0)
+    );
+    assert!((h0 - 123.0).abs() < 5.0, "{h0}");
+    // an empty route is a zero-length drive, not a panic
+    let empty = custom(RouteBuilder::new(Pose::new(0.0, 0.0, 0.0)), |_| {});
+    let run = simulate(&empty, 1);
+    assert!(run.duration_s == 0.0 && run.truth.len() == 1);
+}

@@ -193,14 +193,11 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
     let mut upcoming: Vec<ActivePass> = route
         .passes
         .iter()
-        .map(|p| {
-            let site = beacons
-                .iter()
-                .find(|b| b.id == p.id)
-                .copied()
-                .unwrap_or(beacons[0]);
+        .filter_map(|p| {
+            // a pass without a site (a route edited after `build`) has nothing to announce
+            let site = beacons.iter().find(|b| b.id == p.id).copied()?;
             let draw = cfg.beacon.draw(&mut rng_beacon);
-            ActivePass {
+            Some(ActivePass {
                 id: p.id,
                 spoofed: false,
                 lat: site.latitude_deg,
@@ -210,7 +207,7 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
                 draw,
                 next_page_us: -1,
                 page: 0,
-            }
+            })
         })
         .collect();
     upcoming.reverse(); // pop() takes the next one

@@ -313,8 +313,21 @@ impl Route {
     /// The centre line at route coordinate `s` (clamped to the route). On the boundary of
     /// two pieces the later one wins.
     pub fn centre_at(&self, s: f64) -> CentrePoint {
-        let i = self.piece_index(s);
-        self.pieces[i].centre_at(s)
+        match self.pieces.get(self.piece_index(s)) {
+            Some(p) => p.centre_at(s),
+            None => self.standing_point(),
+        }
+    }
+
+    /// The start pose as a centre point: a route of stops only never moves.
+    fn standing_point(&self) -> CentrePoint {
+        CentrePoint {
+            east_m: self.start.east_m,
+            north_m: self.start.north_m,
+            tangent_psi_rad: self.start.psi_rad,
+            curvature: 0.0,
+            reverse: false,
+        }
     }
 
     fn piece_index(&self, s: f64) -> usize {
@@ -375,6 +388,9 @@ pub struct CentreCursor<'a> {
 impl CentreCursor<'_> {
     pub fn at(&mut self, s: f64) -> CentrePoint {
         let pieces = &self.route.pieces;
+        if pieces.is_empty() {
+            return self.route.standing_point();
+        }
         if self.i >= pieces.len() || pieces[self.i].s0 > s {
             self.i = self.route.piece_index(s);
         }
