@@ -2,8 +2,8 @@
 //! conversion, transmit-error classes, the reopen backoff.
 use beacon_dr::frames::RawFrame;
 use beacon_dr::gateway::socket::{
-    Backoff, INPUT_IDS, TxError, can_from_raw, classify_tx_error, input_filters, raw_from_can,
-    rx_error_needs_reopen,
+    Backoff, INPUT_IDS, TxError, can_from_raw, classify_tx_error, input_filters,
+    passes_input_filter, raw_from_can, rx_error_needs_reopen,
 };
 use std::io;
 use std::time::Duration;
@@ -30,6 +30,22 @@ fn the_kernel_passes_exactly_the_four_input_messages() {
     }
     // An extended id whose low 11 bits are an input id does not pass either.
     assert!(!kernel_passes(0x1ABC_D120 | libc::CAN_EFF_FLAG));
+}
+
+#[test]
+fn user_space_applies_the_same_filter_as_the_kernel() {
+    let probes = [0x120, 0x121, 0x130, 0x131, 0x122, 0x300, 0x7FF, 0x0];
+    for id in probes {
+        for flags in [0, libc::CAN_EFF_FLAG, libc::CAN_RTR_FLAG] {
+            assert_eq!(
+                passes_input_filter(id | flags),
+                kernel_passes(id | flags),
+                "{:#x}",
+                id | flags
+            );
+        }
+    }
+    assert!(passes_input_filter(0x131) && !passes_input_filter(0x132));
 }
 
 #[test]

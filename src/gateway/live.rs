@@ -38,6 +38,7 @@ pub async fn serve(iface: &str, config: Config) -> anyhow::Result<()> {
     let mut backoff = Backoff::reopen_policy();
     let mut reopen_at = Instant::now();
     let mut opened_once = false;
+    let mut waiting_logged = false;
     let mut persist_tick = ticker(gw.persist_interval_s);
     let mut reject_tick = ticker(gw.reject_log_interval_s);
     let mut reject_prev = svc.reject_counts();
@@ -84,6 +85,10 @@ pub async fn serve(iface: &str, config: Config) -> anyhow::Result<()> {
                     }
                     Err(e) => {
                         let delay = backoff.next_delay();
+                        if !opened_once && !waiting_logged {
+                            tracing::warn!("interface {iface} not available ({e}), retrying");
+                            waiting_logged = true;
+                        }
                         tracing::debug!("opening {iface} failed ({e}); next try in {delay:?}");
                         reopen_at = Instant::now() + delay;
                     }

@@ -25,6 +25,13 @@ pub fn input_filters() -> Vec<(u32, u32)> {
     INPUT_IDS.iter().map(|&id| (id, mask)).collect()
 }
 
+/// The kernel filter's rule for a received `can_id` (flags included), in user space.
+pub fn passes_input_filter(can_id: u32) -> bool {
+    input_filters()
+        .iter()
+        .any(|&(id, mask)| can_id & mask == id & mask)
+}
+
 /// Why a frame could not be sent. Every case means: drop it, count it, go on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TxError {
@@ -89,7 +96,11 @@ pub struct Bus {
     sock: CanSocket,
     /// Kernel receive stamps are enabled (else the service stamps on read).
     pub timestamps: bool,
+    all_ids: bool,
 }
+
+/// Requested receive buffer (bytes): about 10,000 queued frames.
+const RCVBUF_BYTES: libc::c_int = 1 << 20;
 
 impl Bus {
     /// Open `iface`: bind, check it is up, set the filters (unless `all_ids`) and enable
@@ -106,6 +117,9 @@ impl Bus {
                 .collect();
             sock.set_filters(&filters)?;
         }
+        // A deeper receive queue rides out a slow fsync of the state file; the kernel caps
+        // the request at net.core.rmem_max without error.
+        let _ = sock.set_socket_option(libc::SOL_SOCKET, libc::SO_RCVBUF, &RCVBUF_BYTES);
         let timestamps = match sock.set_recv_timestamp(true) {
             Ok(()) => true,
             Err(e) => {
@@ -113,17 +127,27 @@ impl Bus {
                 false
             }
         };
-        Ok(Bus { sock, timestamps })
+        Ok(Bus {
+            sock,
+            timestamps,
+            all_ids,
+        })
     }
 
-    /// Next frame and its kernel receive stamp (wall clock), if any.
+    /// Next frame and its kernel receive stamp (wall clock), if any. Frames the kernel
+    /// queued between bind and setting the filters are skipped here by the same rule.
     pub async fn recv(&self) -> io::Result<(RawFrame, Option<SystemTime>)> {
-        if self.timestamps {
-            let (frame, ts) = self.sock.read_frame_with_timestamps().await?;
-            Ok((raw_from_can(frame.as_ref()), ts.socket))
-        } else {
-            let frame = self.sock.read_frame().await?;
-            Ok((raw_from_can(frame.as_ref()), None))
+        loop {
+            let (frame, stamp) = if self.timestamps {
+                let (frame, ts) = self.sock.read_frame_with_timestamps().await?;
+                (raw_from_can(frame.as_ref()), ts.socket)
+            } else {
+                let frame = self.sock.read_frame().await?;
+                (raw_from_can(frame.as_ref()), None)
+            };
+            if self.all_ids || passes_input_filter(frame.id) {
+                return Ok((frame, stamp));
+            }
         }
     }
 
