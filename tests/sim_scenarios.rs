@@ -396,3 +396,22 @@ fn simulate_command_writes_the_four_files() {
         !st.status.success() && String::from_utf8_lossy(&st.stderr).contains("unknown scenario")
     );
 }
+
+#[test]
+fn the_long_drive_log_reads_back_as_the_frames_in_memory() {
+    let r = run("long-drive");
+    let sc = scenarios::by_name("long-drive").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    beacon_dr::sim::cli::write_run(dir.path(), &sc, r).unwrap();
+    let log = std::fs::File::open(dir.path().join("input.log")).unwrap();
+    let mut reader = beacon_dr::candump::Reader::new(std::io::BufReader::new(log));
+    let mut n = 0;
+    for (i, lf) in reader.by_ref().enumerate() {
+        assert_eq!(lf.unwrap(), r.frames[i], "frame {i}");
+        n += 1;
+    }
+    assert_eq!(n, r.frames.len());
+    assert_eq!(reader.parse_errors(), 0);
+    let beacons = truth::read_beacons_csv(&dir.path().join("beacons.csv")).unwrap();
+    assert_eq!(beacons.iter().filter(|b| b.spoofed).count(), 1);
+}

@@ -117,7 +117,11 @@ pub fn apply(frames: &mut Vec<Tagged>, f: &Faults, rng: &mut ChaCha8Rng, report:
     };
     let eligible: Vec<bool> = frames.iter().map(|t| t.eligible).collect();
     for i in pick(&|i| eligible[i], f.wrong_dlc_count, rng, &mut touched) {
-        frames[i].frame.len = rng.random_range(2..=7);
+        let len: u8 = rng.random_range(2..=7);
+        let f = &mut frames[i].frame;
+        f.len = len;
+        // bytes beyond the DLC are not on the wire (a log read back has zeros there)
+        f.data[usize::from(len)..].fill(0);
         report.wrong_dlc += 1;
     }
     let lat: Vec<bool> = frames.iter().map(|t| t.lat_page).collect();
