@@ -130,7 +130,10 @@ mod tests {
             (-900_000_000, 900_000_000, Some(0))
         );
         assert_eq!(sig::MESSAGES.len(), 9);
-        assert_eq!((sig::dr_position::HAS_TRAILER, sig::dr_diag::HAS_TRAILER), (false, true));
+        assert_eq!(
+            (sig::dr_position::HAS_TRAILER, sig::dr_diag::HAS_TRAILER),
+            (false, true)
+        );
     }
 
     #[test]
