@@ -6,7 +6,7 @@
 //! 3. `python3 -m cantools decode dbc/beacon_dr.dbc` reads a candump log the project wrote.
 //!
 //! This test needs python3 with cantools and FAILS without them (it is never skipped):
-//! run the test command of README.md, which installs cantools (`python3 -m pip install cantools`).
+//! run the test command of README.md (`tools/test.sh`), which installs cantools where missing.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -36,7 +36,7 @@ fn require_cantools() {
     assert!(
         ok,
         "python3 with the `cantools` package is required by this test (it is not skipped).\n\
-         Run the test command from README.md, which installs it (`python3 -m pip install cantools`),\n\
+         Run the test command from README.md, `tools/test.sh`, which installs it (or `python3 -m pip install cantools`),\n\
          or set PYTHON to an interpreter that has cantools."
     );
 }
