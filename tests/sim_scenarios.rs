@@ -415,3 +415,32 @@ fn the_long_drive_log_reads_back_as_the_frames_in_memory() {
     let beacons = truth::read_beacons_csv(&dir.path().join("beacons.csv")).unwrap();
     assert_eq!(beacons.iter().filter(|b| b.spoofed).count(), 1);
 }
+
+#[test]
+fn no_faults_gives_the_same_drive_without_the_faults() {
+    let dir = tempfile::tempdir().unwrap();
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_beacon-dr"))
+        .args([
+            "simulate",
+            "--scenario",
+            "long-drive",
+            "--no-faults",
+            "--out",
+        ])
+        .arg(dir.path())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let beacons = truth::read_beacons_csv(&dir.path().join("beacons.csv")).unwrap();
+    assert!(beacons.iter().all(|b| !b.spoofed));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("scenario.json")).unwrap())
+            .unwrap();
+    assert_eq!(json["injected"]["dropped"], 0);
+    assert_eq!(json["injected"]["unknown_ids"], 0);
+    // the same truth as the faulty drive: faults never change the car or its sensors' noise
+    let rows = truth::read_truth_csv(&dir.path().join("truth.csv")).unwrap();
+    let faulty = run("long-drive");
+    assert_eq!(rows.len(), faulty.truth.len());
+    assert!((rows[20_000].east_m - faulty.truth[20_000].east_m).abs() < 1e-3);
+}

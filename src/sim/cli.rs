@@ -26,6 +26,9 @@ pub struct SimulateArgs {
     /// List the scenarios and exit.
     #[arg(long)]
     pub list: bool,
+    /// Turn the scenario's bus faults off (a clean copy of the same drive and noise).
+    #[arg(long)]
+    pub no_faults: bool,
 }
 
 impl SimulateArgs {
@@ -52,12 +55,15 @@ impl SimulateArgs {
         }
         let name = self.scenario.context("--scenario is required")?;
         let out = self.out.context("--out is required")?;
-        let sc = scenarios::by_name(&name).with_context(|| {
+        let mut sc = scenarios::by_name(&name).with_context(|| {
             format!(
                 "unknown scenario `{name}`; known: {}",
                 scenarios::NAMES.join(", ")
             )
         })?;
+        if self.no_faults {
+            sc.faults = super::faults::Faults::default();
+        }
         let seed = self.seed.unwrap_or(sc.default_seed);
         let t = std::time::Instant::now();
         let run = simulate(&sc, seed);
