@@ -56,6 +56,10 @@ export LC_ALL=C
 ART="${OUT_DIR:-$PWD/integration-out}/integration"
 # Positions of a live run and of the replay of its capture must agree within this (m).
 TOL_M="${TOL_M:-0.2}"
+# Two plays of the same drive are not the same input: canplayer's timing (under load, tens of
+# ms) moves the frames' stamps, and with them the integrated heading. Measured in the VM: 0.27 m
+# after 50 s. So the loaded run is held to the unloaded one within this (m).
+TOL_RUNS_M="${TOL_RUNS_M:-1.0}"
 # SIGTERM to exit, seconds (issue 4: "exit 0 within a second").
 TERM_LIMIT_S="${TERM_LIMIT_S:-1.0}"
 # The configuration's nominal gyro zero point (the default; the test configs do not set it).
@@ -371,20 +375,25 @@ check_2() {
     info "check 2: load: about $(awk -v a="$tx0" -v b="$tx1" -v n="$CLIP_N" -v s="$(elapsed "$t0" "$t1")" 'BEGIN { printf "%d frames/s of 0x7FF (%d in %.0f s)", (b - a - n) / s, b - a - n, s }') beside the drive"
     [ "$ok" = 1 ] || { fail 2 "live run under load: $RUN_WHY"; return; }
 
-    # No input frame lost: the gateway's socket count and its per-input acceptance counts
-    # equal what canplayer sent (the clip), and no counter gap was seen.
-    local recv acc sp gy inf pa gaps lost
+    # No input frame lost: the gateway accepted, per input, exactly what canplayer sent (the
+    # clip), saw no alive-counter gap, and read every one of them from its socket (received
+    # minus the foreign frames it counted as unknown ids).
+    local recv acc sp gy inf pa gaps lost unk
     recv=$(summary_field "$GW_LOG" received) acc=$(summary_field "$GW_LOG" accepted)
+    unk=$(summary_field "$GW_LOG" unknown_id)
     sp=$(summary_field "$GW_LOG" speed) gy=$(summary_field "$GW_LOG" gyro)
     inf=$(summary_field "$GW_LOG" info) pa=$(summary_field "$GW_LOG" passage)
     gaps=$(summary_field "$GW_LOG" counter_gaps) lost=$(summary_field "$GW_LOG" lost)
     [ -n "$recv" ] || why="no 'summary:' line in $GW_LOG"
-    [ -z "$why" ] && [ "$recv" != "$CLIP_N" ] && why="received=$recv, canplayer sent $CLIP_N"
+    [ -z "$why" ] && [ "$((recv - unk))" != "$CLIP_N" ] && why="received=$recv unknown_id=$unk, canplayer sent $CLIP_N"
     [ -z "$why" ] && [ "$sp/$gy/$inf/$pa" != "$CLIP_BY_ID" ] \
         && why="accepted per input speed/gyro/info/passage=$sp/$gy/$inf/$pa, sent $CLIP_BY_ID"
     [ -z "$why" ] && [ "${gaps:-x}/${lost:-x}" != "0/0" ] && why="counter_gaps=$gaps lost=$lost"
     if [ -z "$why" ]; then
-        pass 2 "no input frame lost under load: received=$recv accepted=$acc (sent $CLIP_N), counter_gaps=0 lost=0"
+        pass 2 "no input frame lost under load: accepted=$acc of $CLIP_N sent (speed/gyro/info/passage $sp/$gy/$inf/$pa), counter_gaps=0 lost=0"
+        # With the kernel filter on, a foreign frame can only come in before the filter is set
+        # (between bind and setsockopt): worth knowing, not a loss.
+        [ "$unk" = 0 ] || info "check 2: $unk load frames reached the gateway although its kernel filter is on (received=$recv): frames queued between bind() and CAN_RAW_FILTER?"
     else
         fail 2 "input frames lost under load: $why"
     fi
@@ -398,8 +407,8 @@ check_2() {
         fail 2 "under load, live DR_LOCAL differs from the replay of its capture ($r)"
     fi
     if [ -s "$WORK/c1.dense.track" ]; then
-        if r=$(compare_relative "$WORK/c2.live.track" "$WORK/c1.dense.track" "$(first_time "$WORK/c2.in.log")" "$(first_time "$WORK/c1.in.log")"); then
-            pass 2 "estimates under load == without load, at the same drive time ($r)"
+        if r=$(TOL_M="$TOL_RUNS_M" compare_relative "$WORK/c2.live.track" "$WORK/c1.dense.track" "$(first_time "$WORK/c2.in.log")" "$(first_time "$WORK/c1.in.log")"); then
+            pass 2 "estimates under load == without load, at the same drive time, within $TOL_RUNS_M m ($r)"
         else
             fail 2 "estimates under load differ from the unloaded run ($r)"
         fi
