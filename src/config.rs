@@ -181,6 +181,9 @@ pub struct AccuracyConfig {
     pub distance_scale_sigma: f64,
     /// Zero-point random walk (mV/sqrt(s)) assumed between stops.
     pub zero_point_random_walk_mv_per_sqrt_s: f64,
+    /// Uncertainty of the predicted zero-point drift rate while driving (1 sigma, mV/s):
+    /// what the temperature and drift prediction cannot know until the next stop.
+    pub zero_point_drift_sigma_mv_per_s: f64,
     /// Zero-point uncertainty (1 sigma, mV) after a stop measurement.
     pub stop_zero_point_sigma_mv: f64,
     /// Sensitivity uncertainty (1 sigma, fraction) after a loop calibration.
@@ -193,6 +196,7 @@ impl Default for AccuracyConfig {
             fix_longitudinal_sigma_m: 0.12,
             distance_scale_sigma: 0.001,
             zero_point_random_walk_mv_per_sqrt_s: 0.02,
+            zero_point_drift_sigma_mv_per_s: 0.012,
             stop_zero_point_sigma_mv: 0.15,
             calibrated_sensitivity_sigma: 0.002,
         }

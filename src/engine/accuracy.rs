@@ -9,6 +9,7 @@
 //! | heading offset `d0` at the last boundary | `sigma_h0` | `d0 * J * D` (a rotation of the path) |
 //! | zero-point bias `b` (mV) since the last boundary | stop or nominal sigma | `b/S * integral(tau * J dD)` |
 //! | zero-point random walk | `q` mV/sqrt(s) | accumulated `q/S*sqrt(tau^3/3) * |dD|` |
+//! | unpredicted zero-point drift rate `r` (mV/s, live only) | `zero_point_drift_sigma` | `r/S * integral(tau^2/2 * J dD)` |
 //! | sensitivity error `e` (fraction) | nominal or calibrated sigma | `e * integral(psi * J dD)` |
 //! | distance-per-pulse error `k` | `distance_scale_sigma` | `k * D` |
 //!
@@ -26,6 +27,8 @@
 use crate::config::AccuracyConfig;
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
+/// Floor of the learnt drift-rate sigma (mV/s).
+const MIN_DRIFT_RATE_MV_PER_S: f64 = 0.003;
 
 /// A symmetric 2x2 covariance (east/north), m^2.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -97,6 +100,7 @@ pub struct Accuracy {
     sigma_h0_sq: Option<f64>,
     g0: [f64; 2],
     gb: [f64; 2],
+    gr: [f64; 2],
     gs: [f64; 2],
     gk: [f64; 2],
     rw_perp: f64,
@@ -107,6 +111,11 @@ pub struct Accuracy {
     /// Zero-point sigma (mV) in force now, and the random walk (mV/sqrt(s)).
     zero_sigma_mv: f64,
     random_walk: f64,
+    /// Drift-rate sigma (mV/s) in force now: 0 while re-integrating between two stops.
+    drift_rate: f64,
+    /// The live drift-rate sigma, learnt from how far each stop's measurement was from the
+    /// prediction (starts at the configured value).
+    drift_rate_live: f64,
     /// Sensitivity sigma (fraction) and value (mV per deg/s).
     sens_sigma: f64,
     sens_mv_per_dps: f64,
@@ -122,6 +131,7 @@ impl Accuracy {
             sigma_h0_sq: None,
             g0: [0.0; 2],
             gb: [0.0; 2],
+            gr: [0.0; 2],
             gs: [0.0; 2],
             gk: [0.0; 2],
             rw_perp: 0.0,
@@ -130,6 +140,8 @@ impl Accuracy {
             disp: [0.0; 2],
             zero_sigma_mv,
             random_walk: cfg.zero_point_random_walk_mv_per_sqrt_s,
+            drift_rate: cfg.zero_point_drift_sigma_mv_per_s,
+            drift_rate_live: cfg.zero_point_drift_sigma_mv_per_s,
             sens_sigma,
             sens_mv_per_dps: sens,
             fixed: false,
@@ -158,6 +170,7 @@ impl Accuracy {
         add2(&mut self.g0, j, 1.0);
         let k = self.tau_s * self.rad_per_mv_s();
         add2(&mut self.gb, j, k);
+        add2(&mut self.gr, j, 0.5 * self.tau_s * k);
         add2(&mut self.gs, j, self.psi_rad);
         add2(&mut self.gk, d, 1.0);
         add2(&mut self.disp, d, 1.0);
@@ -171,7 +184,8 @@ impl Accuracy {
         let bias = self.zero_sigma_mv * k * self.tau_s;
         let rw_sq = (self.random_walk * k).powi(2) * self.tau_s.powi(3) / 3.0;
         let sens = self.sens_sigma * self.psi_rad;
-        bias * bias + rw_sq + sens * sens
+        let drift = self.drift_rate * k * 0.5 * self.tau_s * self.tau_s;
+        bias * bias + rw_sq + sens * sens + drift * drift
     }
 
     /// Net turn since the last boundary (deg), for diagnostics.
@@ -190,6 +204,7 @@ impl Accuracy {
     pub fn cov_without_heading_offset(&self) -> Cov {
         self.carry
             .add(Cov::outer(self.gb, self.zero_sigma_mv.powi(2)))
+            .add(Cov::outer(self.gr, self.drift_rate.powi(2)))
             .add(Cov::outer(self.gs, self.sens_sigma.powi(2)))
             .add(Cov::outer(self.gk, self.cfg.distance_scale_sigma.powi(2)))
             .add(Cov::iso(0.5 * self.rw_perp * self.rw_perp))
@@ -227,6 +242,7 @@ impl Accuracy {
         }
         self.g0 = [0.0; 2];
         self.gb = [0.0; 2];
+        self.gr = [0.0; 2];
         self.gs = [0.0; 2];
         self.rw_perp = 0.0;
         self.tau_s = 0.0;
@@ -240,6 +256,21 @@ impl Accuracy {
         self.zero_sigma_mv = sigma_mv;
     }
 
+    /// A stop measured the zero point `error_mv` away from what was predicted `tau_s`
+    /// after the previous stop: learn how well the drift is predicted (a slowly forgetting
+    /// RMS of the rate error, floored: the warm-up drifts fast, a warm gyro slowly).
+    pub fn on_prediction_error(&mut self, error_mv: f64, tau_s: f64) {
+        if !(tau_s > 5.0) || !error_mv.is_finite() {
+            return;
+        }
+        // the random walk explains part of any error (its variance q^2 tau); the rest is drift
+        let q = self.cfg.zero_point_random_walk_mv_per_sqrt_s;
+        let rate_sq = (error_mv * error_mv - q * q * tau_s).max(0.0) / (tau_s * tau_s);
+        let var = 0.7 * self.drift_rate_live.powi(2) + 0.3 * rate_sq;
+        self.drift_rate_live = var.sqrt().max(MIN_DRIFT_RATE_MV_PER_S);
+        self.drift_rate = self.drift_rate_live;
+    }
+
     /// Re-integration mode: the zero point is interpolated between two measurements, so
     /// the random walk is pinned at both ends (a Brownian bridge has half the spread).
     pub fn set_bridged(&mut self, bridged: bool) {
@@ -248,6 +279,8 @@ impl Accuracy {
         } else {
             self.cfg.zero_point_random_walk_mv_per_sqrt_s
         };
+        // the interpolation knows the drift between the two stops
+        self.drift_rate = if bridged { 0.0 } else { self.drift_rate_live };
     }
 
     /// A loop calibrated the sensitivity and removed the heading error the old one caused:
@@ -364,7 +397,7 @@ mod tests {
         let mut a = acc();
         a.set_heading_sigma(0.002);
         for _ in 0..1000 {
-            a.on_time(0.1);
+            a.on_time(0.02); // 50 m/s: 20 s, so the zero-point terms stay small
             a.on_step([0.0, 1.0]);
         }
         // 1 km at 2 mrad = 2 m (1 sigma), across the path; plus the random walk and bias

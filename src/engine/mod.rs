@@ -337,6 +337,18 @@ impl Engine {
         st.counters.retro_corrections += 1;
         self.state = st;
 
+        if let Some(prev) = self.state.zero.last() {
+            let predicted = self.state.zero.at(m.t_us, m.temperature_c);
+            let tau = (m.t_us - prev.t_us) as f64 * 1e-6;
+            self.state
+                .accuracy
+                .on_prediction_error(m.mv - predicted, tau);
+            tracing::debug!(
+                err_mv = m.mv - predicted,
+                tau,
+                "zero-point prediction error"
+            );
+        }
         self.state.zero.add_measurement(m);
         self.state.zero_point_valid = true;
         self.state.counters.zero_point_measurements += 1;

@@ -7,7 +7,8 @@
 //! - **measure**: the robust mean (interquartile mean) of the voltage while standing,
 //!   after a settling time;
 //! - **interpolate**: once the next stop is measured, the zero point of the interval
-//!   between the two is the straight line between the measurements (in time), and the
+//!   between the two is the temperature term plus a straight line in time through both
+//!   measurements (with a zero coefficient: the plain linear interpolation), and the
 //!   engine re-integrates that interval with it;
 //! - **predict** (live, before the next stop is known): the last measurement moved by the
 //!   temperature coefficient fitted to the (temperature, zero point) pairs of all stops,
@@ -152,14 +153,27 @@ impl ZeroPoint {
     /// The zero point to use at time `t_us` with gyro temperature `temperature_c`.
     pub fn at(&self, t_us: i64, temperature_c: f64) -> f64 {
         if let Some((a, b)) = self.bridge {
-            if t_us <= a.t_us {
-                return a.mv;
-            }
-            if t_us >= b.t_us || b.t_us == a.t_us {
-                return b.mv;
-            }
-            let f = (t_us - a.t_us) as f64 / (b.t_us - a.t_us) as f64;
-            return a.mv + f * (b.mv - a.mv);
+            // the temperature term, plus the rest interpolated linearly in time so that the
+            // line passes through both measurements
+            let k = self.slope_mv_per_c;
+            let thermal = |temp: f64| {
+                if temp.is_finite() {
+                    k * (temp - a.temperature_c)
+                } else {
+                    0.0
+                }
+            };
+            let rest_at_b = b.mv - a.mv - thermal(b.temperature_c);
+            let f = if b.t_us > a.t_us {
+                ((t_us - a.t_us) as f64 / (b.t_us - a.t_us) as f64).clamp(0.0, 1.0)
+            } else {
+                1.0
+            };
+            let change = (thermal(temperature_c) + f * rest_at_b).clamp(
+                -self.max_prediction_mv - (b.mv - a.mv).abs(),
+                self.max_prediction_mv + (b.mv - a.mv).abs(),
+            );
+            return a.mv + change;
         }
         match self.last {
             None => self.nominal_mv,
@@ -278,7 +292,12 @@ mod tests {
             sigma_mv: 0.05,
         };
         z.set_bridge(Some((a, b)));
-        assert!((z.at(50_000_000, 0.0) - 2503.0).abs() < 1e-9);
+        // no temperature coefficient yet: linear in time between the two measurements
+        assert!((z.at(50_000_000, 21.0) - 2503.0).abs() < 1e-9);
+        assert!(
+            (z.at(0, 20.0) - 2502.0).abs() < 1e-9
+                && (z.at(100_000_000, 22.0) - 2504.0).abs() < 1e-9
+        );
         z.set_bridge(None);
         z.add_measurement(a);
         z.add_measurement(b);
