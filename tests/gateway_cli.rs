@@ -72,12 +72,13 @@ fn gateway_keys_have_defaults_and_unknown_keys_are_rejected() {
         (
             d.persist_interval_s,
             d.reject_log_interval_s,
-            d.receive_all_ids
+            d.receive_all_ids,
+            d.output_delay_ms
         ),
-        (30, 10, false)
+        (30, 10, false, 20)
     );
     let c = Config::from_toml_str(
-        "[gateway]\nstate_dir = \"/tmp/x\"\npersist_interval_s = 5\nreject_log_interval_s = 0\nreceive_all_ids = true\n",
+        "[gateway]\nstate_dir = \"/tmp/x\"\npersist_interval_s = 5\nreject_log_interval_s = 0\nreceive_all_ids = true\noutput_delay_ms = 5\n",
         "t",
     )
     .unwrap();
@@ -90,6 +91,7 @@ fn gateway_keys_have_defaults_and_unknown_keys_are_rejected() {
         (5, 0)
     );
     assert!(c.gateway.receive_all_ids);
+    assert_eq!(c.gateway.output_delay_ms, 5);
     assert!(Config::from_toml_str("[gateway]\nstate_dri = \"/tmp\"\n", "t").is_err());
 }
 

@@ -1,6 +1,6 @@
 //! The live engine clock: kernel receive stamps mapped onto a clock that never goes back,
 //! whatever the wall clock does (rule in `src/gateway/clock.rs`).
-use beacon_dr::gateway::clock::{EngineClock, MAX_RX_AGE_US, rx_time_us};
+use beacon_dr::gateway::clock::{EngineClock, MAX_RX_AGE_US, output_wake, rx_time_us};
 use std::time::{Duration, Instant, SystemTime};
 
 const ENGINE_NOW: i64 = 1_000_000_000;
@@ -102,5 +102,29 @@ fn a_started_clock_reads_like_a_candump_stamp() {
     assert!(
         (t - wall_us).abs() < 1_000_000,
         "engine {t} vs wall {wall_us}"
+    );
+}
+
+#[test]
+fn outputs_are_polled_at_their_due_time_after_waiting_the_delay() {
+    // Due at 1.0 s, 20 ms delay: wake at 1.020 s, poll as of 1.0 s.
+    assert_eq!(
+        output_wake(Some(1_000_000), Some(950_000), 20_000),
+        Some((1_000_000, 1_020_000))
+    );
+    assert_eq!(
+        output_wake(Some(1_000_000), None, 0),
+        Some((1_000_000, 1_000_000))
+    );
+    // Nothing scheduled yet (no frame seen): no wake-up.
+    assert_eq!(output_wake(None, Some(5), 20_000), None);
+    // A schedule that did not advance past the last poll cannot make the loop spin.
+    assert_eq!(
+        output_wake(Some(900_000), Some(1_000_000), 20_000),
+        Some((1_001_000, 1_021_000))
+    );
+    assert_eq!(
+        output_wake(Some(1_000_000), Some(1_000_000), 0),
+        Some((1_001_000, 1_001_000))
     );
 }

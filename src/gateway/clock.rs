@@ -99,3 +99,19 @@ impl EngineClock {
         self.advance(t)
     }
 }
+
+/// When the live timer wakes for the node's next outputs (pure): `(due, wake)` in engine
+/// microseconds, `wake = due + delay_us`. A due time at or before the last poll (a node
+/// that did not advance its schedule) is moved 1 ms past that poll, so the loop never spins.
+pub fn output_wake(
+    next_deadline: Option<i64>,
+    last_poll_us: Option<i64>,
+    delay_us: i64,
+) -> Option<(i64, i64)> {
+    let due = next_deadline?;
+    let due = match last_poll_us {
+        Some(last) if due <= last => last + 1_000,
+        _ => due,
+    };
+    Some((due, due + delay_us.max(0)))
+}

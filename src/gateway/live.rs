@@ -10,7 +10,7 @@
 //! drops the socket; the loop retries opening every 100 ms .. 5 s (doubling) and keeps
 //! the node, hence the estimate. While there is no socket the node keeps running on its
 //! timer; its outputs are dropped and counted (`tx_dropped`).
-use super::clock::EngineClock;
+use super::clock::{EngineClock, output_wake};
 use super::diag::{self, IoCounters, RejectCounts, ResourceUsage};
 use super::notify;
 use super::persist::{Loaded, StateStore};
@@ -30,7 +30,7 @@ pub async fn serve(iface: &str, config: Config) -> anyhow::Result<()> {
     let mut sigint = signal(SignalKind::interrupt())?;
     let gw = config.gateway.clone();
     let store = StateStore::new(&gw.state_dir);
-    let mut svc = Service::new(Node::new(&config));
+    let mut svc = Service::new(Node::new(&config), gw.output_delay_ms);
     restore(&store, &mut svc.node);
     log_startup(iface, &gw.state_dir, &svc.node.persisted_state());
 
@@ -62,8 +62,9 @@ pub async fn serve(iface: &str, config: Config) -> anyhow::Result<()> {
                 Err(e) if !socket::rx_error_needs_reopen(&e) => {}
                 Err(e) => interface_lost(iface, &e.to_string(), &mut bus, &mut backoff, &mut reopen_at),
             },
-            _ = sleep_until(deadline) => {
-                if svc.on_timer(bus.as_ref()) {
+            _ = sleep_until(deadline.map(|(_, wake)| wake)) => {
+                let due = deadline.map_or(0, |(due, _)| due);
+                if svc.on_timer(due, bus.as_ref()) {
                     interface_lost(iface, "transmit: interface gone", &mut bus, &mut backoff, &mut reopen_at);
                 }
             }
@@ -125,13 +126,19 @@ struct Service {
     last_poll_us: Option<i64>,
     last_tx_error: Option<TxError>,
     save_failing: bool,
+    /// The timer's wait past an output's due time (see `[gateway] output_delay_ms`).
+    output_delay_us: i64,
     /// BEACON_PASSAGE kernel stamp -> DR_POSITION written, microseconds.
     fix_latency_us: Vec<i64>,
+    /// Kernel receive stamp -> read by the service: (frames, sum, max), microseconds.
+    rx_age_us: (u64, u64, u64),
 }
 
 impl Service {
-    fn new(node: Node) -> Self {
+    fn new(node: Node, output_delay_ms: u32) -> Self {
         Self {
+            output_delay_us: i64::from(output_delay_ms) * 1000,
+            rx_age_us: (0, 0, 0),
             node,
             clock: EngineClock::start(),
             io: IoCounters::default(),
@@ -147,6 +154,14 @@ impl Service {
     /// Returns true if a send found the interface gone.
     fn on_frame(&mut self, frame: &RawFrame, stamp: Option<SystemTime>, bus: Option<&Bus>) -> bool {
         self.io.received += 1;
+        if let Some(age) = stamp.and_then(|s| SystemTime::now().duration_since(s).ok()) {
+            let age = age.as_micros() as u64;
+            self.rx_age_us = (
+                self.rx_age_us.0 + 1,
+                self.rx_age_us.1 + age,
+                self.rx_age_us.2.max(age),
+            );
+        }
         let t = self.clock.frame(stamp);
         let fixes_before = self.node.stats().fixes;
         self.node.handle_frame(t, frame, &mut self.out);
@@ -162,23 +177,24 @@ impl Service {
         gone
     }
 
-    /// The node's output deadline came.
-    fn on_timer(&mut self, bus: Option<&Bus>) -> bool {
-        let t = self.clock.tick();
+    /// The timer for the outputs due at `due_us` fired (`output_delay_ms` after it): poll
+    /// the node *at the due time*, so the outputs hold exactly the frames stamped up to
+    /// then, as in replay (a frame stamped later already made the node emit them).
+    fn on_timer(&mut self, due_us: i64, bus: Option<&Bus>) -> bool {
+        let t = self.clock.advance(due_us);
         self.node.poll(t, &mut self.out);
         self.last_poll_us = Some(t);
         self.flush(bus)
     }
 
-    /// When to wake for the node's next output. A deadline at or before the last poll
-    /// (the node did not advance it) is pushed 1 ms on, so the loop never spins.
-    fn deadline(&self) -> Option<Instant> {
-        let d = self.node.next_deadline()?;
-        let d = match self.last_poll_us {
-            Some(last) if d <= last => last + 1_000,
-            _ => d,
-        };
-        Some(Instant::from_std(self.clock.instant_at(d)))
+    /// The next outputs' due time and when to wake for them.
+    fn deadline(&self) -> Option<(i64, Instant)> {
+        let (due, wake) = output_wake(
+            self.node.next_deadline(),
+            self.last_poll_us,
+            self.output_delay_us,
+        )?;
+        Some((due, Instant::from_std(self.clock.instant_at(wake))))
     }
 
     /// Write every pending output without waiting; refused frames are dropped and counted.
@@ -237,6 +253,10 @@ impl Service {
             let mean = self.fix_latency_us.iter().sum::<i64>() / n as i64;
             let max = self.fix_latency_us.iter().max().copied().unwrap_or(0);
             tracing::info!("latency: passage_to_position n={n} mean_us={mean} max_us={max}");
+        }
+        let (n, sum, max) = self.rx_age_us;
+        if n > 0 {
+            tracing::info!("latency: rx_age n={n} mean_us={} max_us={max}", sum / n);
         }
     }
 }

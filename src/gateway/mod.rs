@@ -78,6 +78,10 @@ pub struct GatewayConfig {
     /// of unknown IDs reach the node and are counted (`unknown_id`). Costs CPU on a busy
     /// bus; for diagnostics and tests.
     pub receive_all_ids: bool,
+    /// The periodic outputs due at T are written at T + this delay, computed as of T, so
+    /// that frames stamped before T but delivered to the socket late (a loaded bus or CPU)
+    /// are still in them, as in replay. The outputs after a beacon fix are not delayed.
+    pub output_delay_ms: u32,
 }
 impl Default for GatewayConfig {
     fn default() -> Self {
@@ -86,6 +90,7 @@ impl Default for GatewayConfig {
             persist_interval_s: 30,
             reject_log_interval_s: 10,
             receive_all_ids: false,
+            output_delay_ms: 20,
         }
     }
 }
