@@ -255,8 +255,8 @@ impl Service {
             tracing::info!("latency: passage_to_position n={n} mean_us={mean} max_us={max}");
         }
         let (n, sum, max) = self.rx_age_us;
-        if n > 0 {
-            tracing::info!("latency: rx_age n={n} mean_us={} max_us={max}", sum / n);
+        if let Some(mean) = sum.checked_div(n) {
+            tracing::info!("latency: rx_age n={n} mean_us={mean} max_us={max}");
         }
     }
 }
