@@ -2,8 +2,10 @@
 //! it. Nothing here decodes or schedules; the node does all of that, exactly as in replay.
 //!
 //! One task, one `select!` loop, in priority order: signals, a received frame, the node's
-//! next output deadline, reopening the interface, the periodic save, the rejected-frame
-//! warning, the watchdog ping. The watchdog is pinged from this same loop, so a stuck loop
+//! next output deadline (polled as of the due time, `[gateway] output_delay_ms` after it),
+//! reopening the interface, the periodic save, the rejected-frame warning, the watchdog
+//! ping. Every send is non-blocking: a frame the kernel does not take at once is dropped
+//! and counted, so reading never waits for writing. The watchdog is pinged from this same loop, so a stuck loop
 //! stops the pings and systemd restarts the service.
 //!
 //! Interface faults (down, deleted, re-created): any receive error other than "try again"
