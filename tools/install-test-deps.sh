@@ -3,7 +3,8 @@
 # everything is already there; prints every action it takes.
 #
 # For a fresh Debian 12 (bookworm) machine, run as root:
-#   - apt: qemu-system-x86 (no recommends), busybox-static, can-utils, cpio, kmod, python3-pip
+#   - apt: qemu-system-x86 (no recommends), busybox-static, can-utils, cpio, kmod, python3-pip,
+#     and for the plots pkg-config, libfontconfig1-dev, fonts-dejavu-core
 #   - PyPI: cantools (only if `python3 -c 'import cantools'` fails)
 #   - a Debian kernel for the CAN test VM (vcan-scripts/run-in-vm.sh), downloaded once with
 #     `apt-get download` into $BEACON_DR_CACHE/kernel and unpacked with `dpkg -x`.
@@ -40,7 +41,7 @@ apt_update_once() {
 # package:command-that-proves-it (dpkg-query is the proof when the command is empty)
 need=()
 is_installed() { dpkg-query -W -f='${Status}' "$1" 2>/dev/null | grep -q 'install ok installed'; }
-for pkg in qemu-system-x86 busybox-static can-utils cpio kmod; do
+for pkg in qemu-system-x86 busybox-static can-utils cpio kmod pkg-config libfontconfig1-dev fonts-dejavu-core; do
     is_installed "$pkg" || need+=("$pkg")
 done
 # pip: any working `python3 -m pip` will do (pyenv, venv, Debian's python3-pip)
