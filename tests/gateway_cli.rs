@@ -3,7 +3,7 @@
 //! restore and save, exit code) with an interface that does not exist (it keeps retrying).
 use beacon_dr::config::Config;
 use beacon_dr::gateway::diag::{
-    IoCounters, RejectCounts, ResourceUsage, reject_summary, summary_line,
+    IoCounters, RejectCounts, ResourceUsage, RxAges, reject_summary, summary_line,
 };
 use beacon_dr::gateway::persist::{Loaded, StateStore};
 use beacon_dr::gateway::{GatewayConfig, RunArgs, parse_interface_name};
@@ -75,7 +75,7 @@ fn gateway_keys_have_defaults_and_unknown_keys_are_rejected() {
             d.receive_all_ids,
             d.output_delay_ms
         ),
-        (30, 10, false, 20)
+        (30, 10, false, 100)
     );
     let c = Config::from_toml_str(
         "[gateway]\nstate_dir = \"/tmp/x\"\npersist_interval_s = 5\nreject_log_interval_s = 0\nreceive_all_ids = true\noutput_delay_ms = 5\n",
@@ -127,6 +127,8 @@ fn the_exit_summary_has_the_fixed_keys_in_order() {
     };
     let usage = ResourceUsage {
         cpu_s: 1.25,
+        user_s: 1.0,
+        sys_s: 0.25,
         max_rss_kb: 4321,
     };
     let kv = parse_summary(&summary_line(&stats, &io, &usage));
@@ -198,11 +200,30 @@ fn rejected_frames_are_summarised_by_kind_only_when_they_grew() {
 }
 
 #[test]
+fn receive_ages_are_summarised_with_the_late_ones_counted() {
+    let mut a = RxAges::default();
+    assert_eq!(a.line(), None);
+    for age in [500, 1_500, 120_000, 1_000] {
+        a.record(age, 100_000);
+    }
+    assert_eq!(
+        a.line().as_deref(),
+        Some("latency: rx_age n=4 mean_us=30750 max_us=120000 late=1")
+    );
+}
+
+#[test]
 fn resource_usage_is_measured() {
     let burn: u64 = (0..3_000_000u64).fold(0, |a, b| a.wrapping_mul(31).wrapping_add(b));
     assert_ne!(burn, 1);
     let u = ResourceUsage::now();
     assert!(u.cpu_s > 0.0 && u.max_rss_kb > 1000, "{u:?}");
+    assert!((u.user_s + u.sys_s - u.cpu_s).abs() < 1e-9);
+    assert!(
+        u.line().starts_with("resources: cpu_user_s="),
+        "{}",
+        u.line()
+    );
 }
 
 /// The service binary with its stderr lines delivered through a channel.

@@ -18,6 +18,9 @@ pub struct IoCounters {
 pub struct ResourceUsage {
     /// user + system CPU seconds.
     pub cpu_s: f64,
+    /// The user and system parts of `cpu_s`.
+    pub user_s: f64,
+    pub sys_s: f64,
     /// Peak resident set size, kilobytes.
     pub max_rss_kb: i64,
 }
@@ -30,10 +33,21 @@ impl ResourceUsage {
             return Self::default();
         }
         let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+        let (user_s, sys_s) = (secs(ru.ru_utime), secs(ru.ru_stime));
         Self {
-            cpu_s: secs(ru.ru_utime) + secs(ru.ru_stime),
+            cpu_s: user_s + sys_s,
+            user_s,
+            sys_s,
             max_rss_kb: ru.ru_maxrss,
         }
+    }
+
+    /// `resources: cpu_user_s=.. cpu_sys_s=.. max_rss_kb=..`.
+    pub fn line(&self) -> String {
+        format!(
+            "resources: cpu_user_s={:.3} cpu_sys_s={:.3} max_rss_kb={}",
+            self.user_s, self.sys_s, self.max_rss_kb
+        )
     }
 }
 
@@ -121,6 +135,35 @@ pub fn reject_summary(prev: &RejectCounts, now: &RejectCounts, interval_s: u64) 
         Some(format!(
             "rejected in the last {interval_s} s: {}",
             parts.join(" ")
+        ))
+    }
+}
+
+/// Receive ages (kernel stamp -> read by the service) of the frames of a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RxAges {
+    pub frames: u64,
+    pub sum_us: u64,
+    pub max_us: u64,
+    /// Frames read later than `output_delay_ms` after their stamp: the outputs due
+    /// meanwhile may have been written without them (then live differs from replay).
+    pub late: u64,
+}
+
+impl RxAges {
+    pub fn record(&mut self, age_us: u64, late_after_us: u64) {
+        self.frames += 1;
+        self.sum_us += age_us;
+        self.max_us = self.max_us.max(age_us);
+        self.late += u64::from(age_us > late_after_us);
+    }
+
+    /// `latency: rx_age n=.. mean_us=.. max_us=.. late=..`, None before any stamped frame.
+    pub fn line(&self) -> Option<String> {
+        let mean = self.sum_us.checked_div(self.frames)?;
+        Some(format!(
+            "latency: rx_age n={} mean_us={mean} max_us={} late={}",
+            self.frames, self.max_us, self.late
         ))
     }
 }

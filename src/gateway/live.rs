@@ -132,15 +132,14 @@ struct Service {
     output_delay_us: i64,
     /// BEACON_PASSAGE kernel stamp -> DR_POSITION written, microseconds.
     fix_latency_us: Vec<i64>,
-    /// Kernel receive stamp -> read by the service: (frames, sum, max), microseconds.
-    rx_age_us: (u64, u64, u64),
+    rx_ages: diag::RxAges,
 }
 
 impl Service {
     fn new(node: Node, output_delay_ms: u32) -> Self {
         Self {
             output_delay_us: i64::from(output_delay_ms) * 1000,
-            rx_age_us: (0, 0, 0),
+            rx_ages: diag::RxAges::default(),
             node,
             clock: EngineClock::start(),
             io: IoCounters::default(),
@@ -157,12 +156,8 @@ impl Service {
     fn on_frame(&mut self, frame: &RawFrame, stamp: Option<SystemTime>, bus: Option<&Bus>) -> bool {
         self.io.received += 1;
         if let Some(age) = stamp.and_then(|s| SystemTime::now().duration_since(s).ok()) {
-            let age = age.as_micros() as u64;
-            self.rx_age_us = (
-                self.rx_age_us.0 + 1,
-                self.rx_age_us.1 + age,
-                self.rx_age_us.2.max(age),
-            );
+            let late_after = self.output_delay_us.max(0) as u64;
+            self.rx_ages.record(age.as_micros() as u64, late_after);
         }
         let t = self.clock.frame(stamp);
         let fixes_before = self.node.stats().fixes;
@@ -246,19 +241,17 @@ impl Service {
 
     fn log_summary(&self) {
         let stats = self.node.stats();
-        tracing::info!(
-            "{}",
-            diag::summary_line(&stats, &self.io, &ResourceUsage::now())
-        );
+        let usage = ResourceUsage::now();
+        tracing::info!("{}", diag::summary_line(&stats, &self.io, &usage));
+        tracing::info!("{}", usage.line());
         if !self.fix_latency_us.is_empty() {
             let n = self.fix_latency_us.len();
             let mean = self.fix_latency_us.iter().sum::<i64>() / n as i64;
             let max = self.fix_latency_us.iter().max().copied().unwrap_or(0);
             tracing::info!("latency: passage_to_position n={n} mean_us={mean} max_us={max}");
         }
-        let (n, sum, max) = self.rx_age_us;
-        if let Some(mean) = sum.checked_div(n) {
-            tracing::info!("latency: rx_age n={n} mean_us={mean} max_us={max}");
+        if let Some(line) = self.rx_ages.line() {
+            tracing::info!("{line}");
         }
     }
 }

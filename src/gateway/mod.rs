@@ -78,9 +78,10 @@ pub struct GatewayConfig {
     /// of unknown IDs reach the node and are counted (`unknown_id`). Costs CPU on a busy
     /// bus; for diagnostics and tests.
     pub receive_all_ids: bool,
-    /// The periodic outputs due at T are written at T + this delay, computed as of T, so
-    /// that frames stamped before T but delivered to the socket late (a loaded bus or CPU)
-    /// are still in them, as in replay. The outputs after a beacon fix are not delayed.
+    /// Outputs due at T are written by the first frame stamped after T (before it is
+    /// applied, exactly as replay does), so they hold every frame stamped up to T even if
+    /// the kernel delivered some late. If no such frame comes (a silent bus), a timer
+    /// writes them this long after T, computed as of T. Outputs after a fix: at once.
     pub output_delay_ms: u32,
 }
 impl Default for GatewayConfig {
@@ -90,7 +91,7 @@ impl Default for GatewayConfig {
             persist_interval_s: 30,
             reject_log_interval_s: 10,
             receive_all_ids: false,
-            output_delay_ms: 20,
+            output_delay_ms: 100,
         }
     }
 }
