@@ -2,7 +2,11 @@
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "beacon-dr", version, about = "Dead reckoning between infrared roadside beacons, on the CAN bus")]
+#[command(
+    name = "beacon-dr",
+    version,
+    about = "Dead reckoning between infrared roadside beacons, on the CAN bus"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -31,6 +35,7 @@ fn main() -> anyhow::Result<()> {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     match Cli::parse().command {
         Command::Demo(a) => a.run(),

@@ -260,7 +260,7 @@ impl Accuracy {
     /// after the previous stop: learn how well the drift is predicted (a slowly forgetting
     /// RMS of the rate error, floored: the warm-up drifts fast, a warm gyro slowly).
     pub fn on_prediction_error(&mut self, error_mv: f64, tau_s: f64) {
-        if !(tau_s > 5.0) || !error_mv.is_finite() {
+        if tau_s.is_nan() || tau_s <= 5.0 || !error_mv.is_finite() {
             return;
         }
         // the random walk explains part of any error (its variance q^2 tau); the rest is drift

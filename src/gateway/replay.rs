@@ -187,7 +187,11 @@ pub fn format_summary(s: &ReplaySummary) -> String {
     let e = &s.engine;
     let mut t = String::new();
     use std::fmt::Write;
-    let _ = writeln!(t, "replay: {} frames in, {} frames out", s.frames_in, s.frames_out);
+    let _ = writeln!(
+        t,
+        "replay: {} frames in, {} frames out",
+        s.frames_in, s.frames_out
+    );
     let inputs: Vec<String> = INPUT_NAMES
         .iter()
         .zip(st.accepted_by_input)
