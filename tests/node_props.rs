@@ -1,0 +1,75 @@
+//! A hostile bus never panics the node and never corrupts the estimate: frames that fail
+//! validation (unknown id, wrong DLC, bad CRC) are counted and change nothing, and even
+//! arbitrary frames that pass the CRC leave every output finite.
+
+use beacon_dr::config::Config;
+use beacon_dr::frames::{Message, RawFrame, decode_frame};
+use beacon_dr::node::Node;
+use proptest::prelude::*;
+use std::sync::OnceLock;
+
+/// The first ~100 s of the test-course drive (a fix, a stop, driving).
+fn drive() -> &'static [beacon_dr::candump::LogFrame] {
+    static D: OnceLock<Vec<beacon_dr::candump::LogFrame>> = OnceLock::new();
+    D.get_or_init(|| {
+        let sc = beacon_dr::sim::scenarios::by_name("test-course").unwrap();
+        let run = beacon_dr::sim::simulate(&sc, sc.default_seed);
+        run.frames.into_iter().take(15_000).collect()
+    })
+}
+
+fn replay(extra: &[(usize, RawFrame)]) -> (Vec<(i64, RawFrame)>, Node) {
+    let mut node = Node::new(&Config::default());
+    let mut out = Vec::new();
+    let mut k = 0;
+    for (i, f) in drive().iter().enumerate() {
+        while k < extra.len() && extra[k].0 <= i {
+            node.handle_frame(f.t_us, &extra[k].1, &mut out);
+            k += 1;
+        }
+        node.handle_frame(f.t_us, &f.frame, &mut out);
+    }
+    (out, node)
+}
+
+fn garbage() -> impl Strategy<Value = RawFrame> {
+    (0u32..0x900, 0u8..=15, any::<[u8; 8]>()).prop_map(|(id, len, data)| RawFrame { id, len, data })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 12, .. ProptestConfig::default() })]
+
+    #[test]
+    fn rejected_frames_change_nothing(mut extra in prop::collection::vec((0usize..15_000, garbage()), 1..400)) {
+        extra.sort_by_key(|e| e.0);
+        // keep only what validation rejects: those must leave the estimate bit-identical
+        extra.retain(|(_, f)| decode_frame(f).is_err());
+        let (clean, _) = replay(&[]);
+        let (dirty, node) = replay(&extra);
+        let s = node.stats();
+        prop_assert_eq!(s.unknown_id + s.dlc_errors + s.crc_errors + s.range_errors, extra.len() as u64);
+        // the same output frames, apart from DR_DIAG (which counts the rejections)
+        let strip = |v: &[(i64, RawFrame)]| -> Vec<(i64, RawFrame)> {
+            v.iter().filter(|(_, f)| f.id != beacon_dr::frames::ID_DR_DIAG).copied().collect()
+        };
+        prop_assert_eq!(strip(&clean), strip(&dirty));
+    }
+
+    #[test]
+    fn any_frames_leave_every_output_finite(extra in prop::collection::vec((0usize..15_000, garbage()), 1..300)) {
+        let mut extra = extra;
+        extra.sort_by_key(|e| e.0);
+        let (out, node) = replay(&extra);
+        prop_assert!(node.stats().received > 0);
+        for (_, f) in &out {
+            match decode_frame(f) {
+                Ok(Message::DrPosition(p)) => prop_assert!(p.latitude_deg.is_finite() && p.longitude_deg.is_finite()),
+                Ok(Message::DrLocal(l)) => prop_assert!(l.east_m.is_finite() && l.north_m.is_finite()),
+                Ok(_) => {}
+                Err(e) => prop_assert!(false, "the node sent an invalid frame: {e}"),
+            }
+        }
+        let e = node.estimate();
+        prop_assert!(e.east_m.is_finite() && e.north_m.is_finite() && e.heading_deg.is_finite());
+    }
+}
