@@ -140,6 +140,11 @@ impl Passages {
         self.list.iter().copied().find(|p| p.beacon_id == beacon_id)
     }
 
+    /// True if every recorded passage was made with sensitivity `s` (or none is recorded).
+    pub fn all_recorded_with(&self, s: f64) -> bool {
+        self.list.iter().all(|p| p.sensitivity == s)
+    }
+
     pub fn record(&mut self, p: Passage) {
         self.list.retain(|q| q.beacon_id != p.beacon_id);
         if self.list.len() == Self::CAPACITY {

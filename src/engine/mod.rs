@@ -316,8 +316,10 @@ impl Engine {
         let mut st = self.snapshot.clone();
         // re-integrate with the newest sensitivity too: a loop closed in this interval
         // calibrated it, and the path before that loop (a heading alignment on it) is
-        // better integrated with the calibrated value than with the nominal one
-        if self.state.sensitivity_valid {
+        // better integrated with the calibrated value than with the nominal one. Not if a
+        // loop still open at the snapshot began under another sensitivity: its closure
+        // would then mix two sensitivities (and lose the position closure).
+        if self.state.sensitivity_valid && st.passages.all_recorded_with(self.state.sensitivity) {
             st.sensitivity = self.state.sensitivity;
             st.accuracy.on_sensitivity(
                 st.sensitivity,
