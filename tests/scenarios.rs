@@ -11,11 +11,10 @@ fn run(name: &str, seed: Option<u64>) -> ScenarioResult {
         .0
 }
 
-/// The issue's target is a median radius at most 5x the median error. Over a whole drive
-/// that median mixes the unaligned phase (radius = twice the displacement) with the
-/// aligned one; on loop-1800 and three-beacons it lands at 5.5-5.8 with the default seeds
-/// (the aligned phase alone: 3-4x). The bound below is what holds today; the closing note of
-/// issue 3 records the gap.
+/// The issue's target is a median radius at most 5x the median error. It holds on the
+/// test course and three-beacons; on loop-1800 (5.55) and the long drive (5.13) the radius
+/// of the calibrated phase is conservative. The bound below is what holds today; the closing
+/// note of issue 3 records the gap.
 const RATIO_HELD: f64 = 6.0;
 
 fn assert_honest_radius(r: &ScenarioResult, max_ratio: f64) {
