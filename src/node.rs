@@ -47,7 +47,9 @@ pub struct NodeStats {
     pub unusable_passages: u64,
     pub rejected_fixes: u64,
     pub fixes: u64,
-    /// Time that went backwards or jumped (engine integration steps ended).
+    /// Frames stamped before the previous frame (taken at the previous time).
+    pub time_backwards: u64,
+    /// Engine integration steps ended by a time gap or a backward step of one sensor.
     pub time_warnings: u64,
     pub sent: u64,
     pub tx_dropped: u64,
@@ -63,6 +65,10 @@ struct Schedule {
 /// At most this many missed periods are caught up after an input gap; beyond it the
 /// schedule skips ahead (a log with an hour's gap must not emit 36,000 frames at once).
 const MAX_CATCH_UP: i64 = 50;
+
+/// Input times are clamped to +-2^61 us (73,000 years around the epoch), so that no time
+/// difference in the node or the engine can overflow.
+const MAX_TIME_US: i64 = 1 << 61;
 
 impl Schedule {
     fn new(period_ms: u32) -> Self {
@@ -85,7 +91,7 @@ impl Schedule {
         if next > t_us {
             return None;
         }
-        let behind = (t_us - next) / self.period_us;
+        let behind = t_us.saturating_sub(next) / self.period_us;
         let at = if behind > MAX_CATCH_UP {
             next + behind * self.period_us
         } else {
@@ -211,7 +217,7 @@ impl Node {
         }
         let mut p = self.engine.persisted_state();
         if let Some(pos) = p.position.as_mut() {
-            pos.pulse_count = self.last_pulse_count;
+            pos.pulse_count = self.last_pulse_count.or(pos.pulse_count);
         }
         p
     }
@@ -221,11 +227,16 @@ impl Node {
         self.pending_restore = Some(state);
     }
 
-    /// The node's clock never runs backwards, whatever the input stamps do (the engine
-    /// sees and counts the raw steps per sensor).
+    /// The node's clock never runs backwards, whatever the input stamps do: a frame
+    /// stamped before the previous one is taken at the previous time (and counted).
     fn advance_clock(&mut self, t_us: i64) -> i64 {
+        // a hostile log can stamp anything: keep every time difference far from overflow
+        let t_us = t_us.clamp(-MAX_TIME_US, MAX_TIME_US);
         let t = match self.last_t_us {
-            Some(last) if t_us < last => last,
+            Some(last) if t_us < last => {
+                self.stats.time_backwards += 1;
+                last
+            }
             _ => t_us,
         };
         self.last_t_us = Some(t);

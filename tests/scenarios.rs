@@ -12,8 +12,8 @@ fn run(name: &str, seed: Option<u64>) -> ScenarioResult {
 }
 
 /// The issue's target is a median radius at most 5x the median error. It holds on the
-/// test course and three-beacons; on loop-1800 (5.55) and the long drive (5.13) the radius
-/// of the calibrated phase is conservative. The bound below is what holds today; the closing
+/// test course, three-beacons and the long drive (5.00); on loop-1800 (5.55) the radius of
+/// the calibrated phase is conservative. The bound below is what holds today; the closing
 /// note of issue 3 records the gap.
 const RATIO_HELD: f64 = 6.0;
 

@@ -81,14 +81,14 @@ fn headline(scenario: &str, ev: &Evaluation) -> (&'static str, Option<f64>, f64)
                 .iter()
                 .skip(1)
                 .map(|f| f.error_m)
-                .fold(0.0, f64::max),
+                .fold(f64::NAN, f64::max),
         ),
         "loop-1800" => ("error at the end of the 1.8 km loop", Some(4.5), last),
         "three-beacons" => ("error at C, 1,797 m after B", Some(21.0), last),
         _ => (
             "max error before a fix",
             None,
-            ev.fixes.iter().map(|f| f.error_m).fold(0.0, f64::max),
+            ev.fixes.iter().map(|f| f.error_m).fold(f64::NAN, f64::max),
         ),
     }
 }

@@ -188,11 +188,6 @@ impl Accuracy {
         bias * bias + rw_sq + sens * sens + drift * drift
     }
 
-    /// Net turn since the last boundary (deg), for diagnostics.
-    pub fn psi_deg(&self) -> f64 {
-        self.psi_rad.to_degrees()
-    }
-
     /// Heading 1-sigma now (rad), `None` while the heading is unaligned.
     pub fn heading_sigma(&self) -> Option<f64> {
         self.sigma_h0_sq
@@ -332,11 +327,6 @@ impl Accuracy {
     pub fn forget_position(&mut self) {
         self.fixed = false;
         self.sigma_h0_sq = None;
-    }
-
-    /// Inflate the carried covariance by an isotropic 1-sigma `sigma_m` (restored state).
-    pub fn inflate(&mut self, sigma_m: f64) {
-        self.carry = self.carry.add(Cov::iso(sigma_m * sigma_m));
     }
 
     /// Restart from a known 95 % radius (a restored position).

@@ -47,8 +47,12 @@ const SPEED_WINDOW_US: i64 = 1_000_000;
 const PASSAGE_HEADING_SIGMA_RAD: f64 = 0.6 * DEG;
 /// Heading-alignment model error per 180 deg of turn on the chord path (1 sigma, rad).
 const CURVED_CHORD_SIGMA_RAD: f64 = 0.6 * DEG;
-/// Positions kept for the detection-delay correction (50 Hz pulses: 5 s).
-const HISTORY: usize = 256;
+/// Positions kept for the detection-delay correction (50 Hz pulses: 10 s, more than the
+/// longest DetectionDelay of 6.55 s).
+const HISTORY: usize = 512;
+/// Inputs per second the re-integration buffer is sized for (the contract's 150/s, with
+/// room for beacon pages and a faster bus).
+const MAX_INPUT_RATE_HZ: f64 = 400.0;
 
 /// One sensor event, independent of any frame layout.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -169,6 +173,8 @@ struct Fix {
     beacon_id: u16,
     /// Beacon position (local plane).
     pos: [f64; 2],
+    /// `turn_rad` at the fix: the turn along the chord to the next one.
+    turn_rad: f64,
 }
 
 /// A rejected fix, kept to recognise a consistent pair (the estimate was wrong, not the
@@ -214,9 +220,9 @@ struct State {
     turn_rad: f64,
     turn_mv_s: f64,
     track: beacons::LoopTrack,
-    /// `turn_rad` at the last heading alignment: the heading error integrated before it
-    /// was removed by it.
-    turn_at_alignment: Option<f64>,
+    /// (time, `turn_rad`) of the last heading alignment: the heading error integrated
+    /// before it was removed by it.
+    turn_at_alignment: Option<(i64, f64)>,
     // beacons
     pages: PageStore,
     passages: Passages,
@@ -280,9 +286,13 @@ impl Engine {
     /// buffered interval from now (the correction then covers the newest part only).
     fn bound_buffer(&mut self, t_us: i64) {
         let limit_us = (self.cfg.integration.buffer_minutes * 60e6) as i64;
+        // by count too: inputs whose time does not advance must not grow it forever
+        let limit_len = (self.cfg.integration.buffer_minutes * 60.0 * MAX_INPUT_RATE_HZ) as usize;
         match self.buffer_start_us {
             None => self.buffer_start_us = Some(t_us),
-            Some(start) if t_us - start > limit_us => {
+            Some(start)
+                if t_us.saturating_sub(start) > limit_us || self.buffer.len() >= limit_len =>
+            {
                 let temp = self.state.temperature_now();
                 self.bridge_start = Some(Measurement {
                     t_us,
@@ -290,10 +300,10 @@ impl Engine {
                     temperature_c: temp,
                     sigma_mv: 0.0,
                 });
+                self.state.counters.buffer_restarts += 1;
                 self.snapshot = self.state.clone();
                 self.buffer.clear();
                 self.buffer_start_us = Some(t_us);
-                self.state.counters.buffer_restarts += 1;
             }
             Some(_) => {}
         }
@@ -336,6 +346,9 @@ impl Engine {
         st.window.clear();
         let after = [st.east, st.north, st.heading];
         st.corrected |= self.state.corrected || before != after;
+        // counted outside the replayed inputs: carry them over
+        st.counters.zero_point_rejected = self.state.counters.zero_point_rejected;
+        st.counters.buffer_restarts = self.state.counters.buffer_restarts;
         st.counters.retro_corrections += 1;
         self.state = st;
 
@@ -416,7 +429,8 @@ impl Engine {
         let s = &self.state;
         let e = self.estimate();
         PersistedState {
-            zero_point_mv: e.zero_point_mv,
+            // the last stop's measurement: restore pairs it with that stop's temperature
+            zero_point_mv: s.zero.last().map_or(e.zero_point_mv, |m| m.mv),
             zero_point_valid: s.zero_point_valid,
             temperature_zero_points: s.zero.temperature_pairs().to_vec(),
             sensitivity_mv_per_dps: s.sensitivity,
@@ -434,7 +448,11 @@ impl Engine {
                         mode: m as u8,
                         error_radius_m: e.error_radius_m,
                         heading_sigma_deg: s.accuracy.heading_sigma().map(f64::to_degrees),
-                        pulse_count: s.last_pulse.map(|p| p.1),
+                        // a restored count not yet checked by a pulse frame stays the proof
+                        pulse_count: s
+                            .last_pulse
+                            .map(|p| p.1)
+                            .or(s.restored_pulse_count.flatten()),
                     })
                 }
                 _ => None,
@@ -497,6 +515,7 @@ impl Engine {
                 pos.longitude_deg,
                 pos.origin_latitude_deg,
                 pos.origin_longitude_deg,
+                pos.heading_deg,
             ]
             .iter()
             .all(|v| v.is_finite())
@@ -512,7 +531,11 @@ impl Engine {
                 s.heading = pos.heading_deg.to_radians();
                 s.aligned = pos.mode >= 2;
                 s.mode = s.mode_now();
-                let heading_sigma = pos.heading_sigma_deg.unwrap_or(1.0).to_radians();
+                let heading_sigma = pos
+                    .heading_sigma_deg
+                    .filter(|v| v.is_finite() && *v > 0.0 && *v <= 180.0)
+                    .unwrap_or(1.0)
+                    .to_radians();
                 let radius = if pos.error_radius_m.is_finite() {
                     pos.error_radius_m
                 } else {
@@ -735,17 +758,20 @@ impl State {
             self.frame_forget();
             self.counters.restored_positions_discarded += 1;
         }
-        let Some((tp, cp)) = self.last_pulse.replace((t_us, count)) else {
+        let Some((tp, cp)) = self.last_pulse else {
+            self.last_pulse = Some((t_us, count));
             self.last_motion_us = Some(t_us);
             return;
         };
         let dt = (t_us - tp) as f64 * 1e-6;
         if dt <= 0.0 {
+            // no time to integrate over: the count carries into the next frame's delta
             if dt < 0.0 {
                 self.counters.time_backwards += 1;
             }
             return;
         }
+        self.last_pulse = Some((t_us, count));
         let delta = count.wrapping_sub(cp) as f64;
         if delta > dt * MAX_SPEED_MPS / self.dpp + 5.0 {
             self.counters.pulse_jumps += 1;
@@ -831,7 +857,7 @@ impl State {
             self.counters.invalid_inputs += 1;
             return Outcome::default();
         }
-        let t_fix = t_us - (delay_s * 1e6).round() as i64;
+        let t_fix = t_us.saturating_sub((delay_s * 1e6).round() as i64);
         let max_age = (cfg.beacons.info_max_age_s * 1e6) as i64;
         let Some((lat, lon)) = self
             .pages
@@ -908,6 +934,7 @@ impl State {
         self.last_fix = Some(Fix {
             beacon_id,
             pos: bpos,
+            turn_rad: self.turn_rad,
         });
         self.passages.record(Passage {
             beacon_id,
@@ -986,7 +1013,7 @@ impl State {
         // (only what was integrated since the later of the first passage and the last
         // heading alignment: an alignment already removed the error before it)
         let since = match self.turn_at_alignment {
-            Some(t) if (t - prev.turn_rad) * dpsi.signum() > 0.0 => self.turn_rad - t,
+            Some((t_us, turn)) if t_us > prev.t_us => self.turn_rad - turn,
             _ => dpsi,
         };
         self.heading += since * (1.0 - 1.0 / (1.0 + e));
@@ -1050,17 +1077,24 @@ impl State {
         // Model error of a curved chord: the alignment treats the heading error as constant
         // along the path; errors that vary along a turning path are mis-attributed (seen in
         // simulation as up to ~1 deg after a U-turn between the two units).
-        let curve = CURVED_CHORD_SIGMA_RAD * (self.accuracy.psi_deg().abs() / 180.0);
+        let chord_turn_deg = (self.turn_rad - last.turn_rad).to_degrees();
+        // (seen with a chord integrated before the sensitivity was calibrated; after it the
+        // sensitivity term of the growth covers a curved chord)
+        let curve = if self.sensitivity_valid {
+            0.0
+        } else {
+            CURVED_CHORD_SIGMA_RAD * (chord_turn_deg.abs() / 180.0)
+        };
         let var_new = var_new + self.accuracy.heading_growth_sq() + curve * curve;
         self.heading -= w * theta;
-        self.turn_at_alignment = Some(self.turn_rad);
+        self.turn_at_alignment = Some((self.last_gyro_us.unwrap_or(0), self.turn_rad));
         self.aligned = true;
         self.counters.heading_alignments += 1;
         tracing::debug!(
             theta_deg = theta.to_degrees(),
             w,
             sigma_deg = var_theta.sqrt().to_degrees(),
-            psi = self.accuracy.psi_deg(),
+            chord_turn_deg,
             "heading aligned by two beacons"
         );
         Some(var_new.sqrt())

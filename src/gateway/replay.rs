@@ -205,8 +205,8 @@ pub fn format_summary(s: &ReplaySummary) -> String {
     );
     let _ = writeln!(
         t,
-        "  alive-counter gaps {} ({} frames lost); time warnings {}",
-        st.counter_gaps, st.lost_frames, st.time_warnings
+        "  alive-counter gaps {} ({} frames lost); frames stamped backwards {}; integration steps ended {}",
+        st.counter_gaps, st.lost_frames, st.time_backwards, st.time_warnings
     );
     let _ = writeln!(
         t,
