@@ -10,6 +10,7 @@ use std::time::Duration;
 fn calibrated_state() -> PersistedState {
     PersistedState {
         zero_point_mv: 2503.25,
+        zero_point_temperature_c: Some(30.0),
         zero_point_valid: true,
         temperature_zero_points: vec![(21.5, 2503.1), (34.0, 2506.9)],
         sensitivity_mv_per_dps: 24.31,

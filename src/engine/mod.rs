@@ -139,7 +139,11 @@ pub struct EngineCounters {
 /// What survives a restart (serialised by the gateway's persistence).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct PersistedState {
+    /// The zero point in use at save time (as in DR_CALIBRATION) ...
     pub zero_point_mv: f64,
+    /// ... and the gyro temperature it holds at (the restore predicts from there).
+    #[serde(default)]
+    pub zero_point_temperature_c: Option<f64>,
     pub zero_point_valid: bool,
     /// (temperature degC, zero point mV) pairs measured at stops, oldest first.
     pub temperature_zero_points: Vec<(f64, f64)>,
@@ -429,8 +433,8 @@ impl Engine {
         let s = &self.state;
         let e = self.estimate();
         PersistedState {
-            // the last stop's measurement: restore pairs it with that stop's temperature
-            zero_point_mv: s.zero.last().map_or(e.zero_point_mv, |m| m.mv),
+            zero_point_mv: e.zero_point_mv,
+            zero_point_temperature_c: Some(s.temperature_now()),
             zero_point_valid: s.zero_point_valid,
             temperature_zero_points: s.zero.temperature_pairs().to_vec(),
             sensitivity_mv_per_dps: s.sensitivity,
@@ -497,9 +501,9 @@ impl Engine {
         }
         if p.zero_point_mv.is_finite() && (p.zero_point_mv - cfg.gyro.zero_point_mv).abs() < 200.0 {
             let temp = p
-                .temperature_zero_points
-                .last()
-                .map(|q| q.0)
+                .zero_point_temperature_c
+                .filter(|t| t.is_finite())
+                .or(p.temperature_zero_points.last().map(|q| q.0))
                 .unwrap_or(20.0);
             let pairs: Vec<(f64, f64)> = p
                 .temperature_zero_points
