@@ -524,13 +524,15 @@ check_3_4() {
     plain "$g2_log" | grep -q "state restored from" || why="no 'state restored from' in the restart's log"
     [ -z "$why" ] && [ -z "$zp_log" ] && why="the restart's startup line has no measured zero point: $start_line"
     [ -z "$why" ] && ! awk -v a="$zp_log" -v b="$zp_bus1" 'BEGIN { exit !((a - b) * (a - b) <= 0.0036) }' && why="restored zero point $zp_log mV, the first run's last DR_CALIBRATION said $zp_bus1 mV"
-    # On the bus: the restart's first DR_CALIBRATION carries the restored zero point (within
-    # 1 mV: the temperature model may move it), not the nominal one. (ZeroPointValid in
+    # On the bus: the restart's first DR_CALIBRATION carries the restored zero point, not the
+    # nominal one. Within 3 mV: the engine predicts it at the gyro's temperature, and the
+    # restart replays the clip's start, about 2 degC cooler than where the first run ended
+    # (0.9 mV/degC). (ZeroPointValid in
     # DR_STATUS stays 0 after a restore by the engine's rule: it means "measured at a stop
     # since start".)
     [ -z "$why" ] && ! awk -v a="$zp_bus1" -v n="$NOMINAL_ZERO_MV" 'BEGIN { exit !((a - n) * (a - n) > 1.0) }' \
         && why="precondition: the drive's zero point $zp_bus1 mV is within 1 mV of the nominal $NOMINAL_ZERO_MV mV, a restore would not show"
-    [ -z "$why" ] && ! awk -v a="$zp_bus2" -v b="$zp_bus1" 'BEGIN { exit !(a != "" && (a - b) * (a - b) <= 1.0) }' \
+    [ -z "$why" ] && ! awk -v a="$zp_bus2" -v b="$zp_bus1" -v n="$NOMINAL_ZERO_MV" 'BEGIN { exit !(a != "" && (a - b) * (a - b) <= 9.0 && (a - n) * (a - n) > 1.0) }' \
         && why="the restart's first DR_CALIBRATION ZeroPoint ${zp_bus2:-none} mV, before the restart $zp_bus1 mV (nominal $NOMINAL_ZERO_MV)"
     [ -z "$why" ] && [ "$GW_STATUS" != 0 ] && why="the restart exited with $GW_STATUS after SIGTERM"
     if [ -z "$why" ]; then
