@@ -1,7 +1,7 @@
 //! Replay throughput: input frames per second through the whole node (decode, engine with
 //! the retrospective corrections, output scheduling and encoding, candump writing), on
 //! one core. Run: `cargo bench --bench replay`.
-use beacon_dr::candump::{Reader, Writer};
+use beacon_dr::candump::Writer;
 use beacon_dr::config::Config;
 use beacon_dr::node::Node;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
@@ -39,7 +39,6 @@ fn replay(c: &mut Criterion) {
         })
     });
     g.finish();
-    let _ = Reader::new(&log[..]);
 }
 
 criterion_group!(benches, replay);
