@@ -143,30 +143,37 @@ status_of() {
 # Live and replay are compared through a dense replay: the same engine over the captured
 # input, with DR_LOCAL every 10 ms instead of 100 ms (the output period only decides when the
 # estimate is sampled, not what it is). A live output is the estimate at its engine deadline,
-# sent some milliseconds later; the engine's time of a frame is its kernel stamp to within the
-# read jitter, which under CPU load reaches tens of milliseconds. So the live position must
-# equal a dense replay position stamped within [t - LAG_S, t + 5 ms] of the live frame's stamp
-# t. Comparing with the 100 ms replay instead would measure the sampling phase (a frame
-# landing just before or after a deadline moves the estimate by a whole pulse, 0.39 m).
-LAG_S="${LAG_S:-0.15}"
+# written when the first frame stamped after the deadline is read (or by the timer,
+# output_delay_ms after it): some milliseconds later unloaded, but under full bus load in the
+# VM the gateway waits for the CPU beside cangen, canplayer and two candumps, and a send
+# 150 ms late has been seen. So the live position must equal a dense replay position stamped
+# within [t - LAG_S, t + 5 ms] of the live frame's stamp t; the largest lag actually needed is
+# printed (lag_ms), so a slow gateway shows up as a number, not as a pass that hides it.
+# Comparing with the 100 ms replay instead would measure the sampling phase (a frame landing
+# just before or after a deadline moves the estimate by a whole pulse, 0.39 m).
+LAG_S="${LAG_S:-0.4}"
 DENSE_PERIOD_MS=10
 
-# compare_tracks LIVE DENSE_REPLAY: prints "n=.. max_m=.. over=.. unmatched=.. replay_n=..";
-# exit 1 if any live point is further than TOL_M from every candidate, if more than 5 % of the
-# live points have no candidate, or if fewer than 50 points were compared.
+# compare_tracks LIVE DENSE_REPLAY: prints "n=.. max_m=.. over=.. unmatched=.. replay_n=..
+# lag_ms=.."; exit 1 if any live point is further than TOL_M from every candidate, if more than
+# 5 % of the live points have no candidate, or if fewer than 50 points were compared. lag_ms is
+# the largest, over the live points, of the smallest lag at which a candidate matches (not
+# counting the outputs after the capture's last input, which repeat the final estimate).
 compare_tracks() {
     awk -v tol="$TOL_M" -v lag="$LAG_S" '
         FNR == NR { rt[++rn] = $1; re[rn] = $2; rnn[rn] = $3; next }
-        { t = $1; best = -1
+        { t = $1; best = -1; near = -1
           for (; lo < rn && rt[lo + 1] < t - lag; lo++) ;
           for (i = lo + 1; i <= rn && rt[i] <= t + 0.005; i++) {
               d = sqrt(($2 - re[i]) ^ 2 + ($3 - rnn[i]) ^ 2)
+              if (d <= tol) near = t - rt[i]
               if (best < 0 || d < best) best = d }
           n++
           if (best < 0) { missing++; next }
           if (best > max) max = best
-          if (best > tol) over++ }
-        END { printf "n=%d max_m=%.3f over=%d unmatched=%d replay_n=%d\n", n, max, over, missing, rn
+          if (best > tol) over++
+          else if (t <= rt[rn] && near > maxlag) maxlag = near }
+        END { printf "n=%d max_m=%.3f over=%d unmatched=%d replay_n=%d lag_ms=%.0f\n", n, max, over, missing, rn, maxlag * 1000
               exit !(n >= 50 && over == 0 && missing + 0 <= n / 20) }' "$2" "$1"
 }
 # same_slot LIVE REPLAY100: how many live outputs carry exactly (1 cm) the value of the 100 ms
@@ -178,10 +185,10 @@ same_slot() {
         END { printf "%d of %d live outputs equal the 100 ms replay of their slot\n", same, n }' "$2" "$1"
 }
 # compare_relative A DENSE_B A0 B0: two runs of the same drive, each timed from its own first
-# input frame (A0, B0): at the same drive time (within LAG_S, for the players' timing), the
+# input frame (A0, B0): at the same drive time (within RUNS_LAG_S, for the players' timing), the
 # estimates must agree within TOL_M.
 compare_relative() {
-    awk -v tol="$TOL_M" -v lag="$LAG_S" -v a0="$3" -v b0="$4" '
+    awk -v tol="$TOL_M" -v lag="${RUNS_LAG_S:-0.15}" -v a0="$3" -v b0="$4" '
         FNR == NR { bt[++bn] = $1 - b0; be[bn] = $2; bno[bn] = $3; next }
         { t = $1 - a0; best = -1
           for (; lo < bn && bt[lo + 1] < t - lag; lo++) ;
@@ -406,6 +413,7 @@ check_2() {
     else
         fail 2 "under load, live DR_LOCAL differs from the replay of its capture ($r)"
     fi
+    plain "$GW_LOG" | grep -o 'latency: .*' | sed 's/^/info: check 2: /'
     if [ -s "$WORK/c1.dense.track" ]; then
         if r=$(TOL_M="$TOL_RUNS_M" compare_relative "$WORK/c2.live.track" "$WORK/c1.dense.track" "$(first_time "$WORK/c2.in.log")" "$(first_time "$WORK/c1.in.log")"); then
             pass 2 "estimates under load == without load, at the same drive time, within $TOL_RUNS_M m ($r)"
