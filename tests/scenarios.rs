@@ -11,11 +11,8 @@ fn run(name: &str, seed: Option<u64>) -> ScenarioResult {
         .0
 }
 
-/// The issue's target is a median radius at most 5x the median error. It holds on the
-/// test course, three-beacons and the long drive (5.00); on loop-1800 (5.55) the radius of
-/// the calibrated phase is conservative. The bound below is what holds today; the closing
-/// note of issue 3 records the gap.
-const RATIO_HELD: f64 = 6.0;
+/// The issue's target: a median ErrorRadius at most 5x the median true error.
+const MAX_RATIO: f64 = 5.0;
 
 fn assert_honest_radius(r: &ScenarioResult, max_ratio: f64) {
     let e = &r.corrected;
@@ -47,7 +44,7 @@ fn test_course_every_lap_closes_within_the_papers_2_6_m_after_calibration() {
     for (i, e) in laps.iter().enumerate().skip(1) {
         assert!(*e <= 2.6, "lap {} closes with {e:.2} m", i + 1);
     }
-    assert_honest_radius(&r, 5.0);
+    assert_honest_radius(&r, MAX_RATIO);
 }
 
 #[test]
@@ -60,7 +57,7 @@ fn loop_1800_ends_within_4_5_m_and_the_uncorrected_baseline_is_ten_times_worse()
         "uncorrected {:.1} m vs corrected {end:.2} m",
         r.claim.uncorrected_m
     );
-    assert_honest_radius(&r, RATIO_HELD);
+    assert_honest_radius(&r, MAX_RATIO);
 }
 
 #[test]
@@ -68,7 +65,7 @@ fn three_beacons_error_at_c_is_within_the_papers_21_m() {
     let r = run("three-beacons", None);
     let at_c = r.claim.corrected_m;
     assert!(at_c <= 21.0, "error at C {at_c:.2} m after 1,797 m");
-    assert_honest_radius(&r, RATIO_HELD);
+    assert_honest_radius(&r, MAX_RATIO);
 }
 
 #[test]
@@ -118,5 +115,45 @@ fn long_drive_with_faults_counts_what_it_rejects_and_refuses_the_spoofed_beacon(
         "mode 3 max error {:.1} m",
         calibrated.max_m
     );
-    assert_honest_radius(&r, RATIO_HELD);
+    assert_honest_radius(&r, MAX_RATIO);
+}
+
+/// The fix at A that closes the 400 m loop also ends the chord from B: the chord is
+/// corrected by the sensitivity the loop measured before it aligns the heading. Without
+/// that correction the calibrated phase kept a heading error of 1.45 deg RMS (mean over
+/// seeds 1-40; 0.48 deg with it).
+#[test]
+fn loop_1800_heading_stays_within_a_degree_after_the_loop_and_the_chord_share_a_fix() {
+    for seed in [None, Some(11), Some(12)] {
+        let r = run("loop-1800", seed);
+        let calibrated = r
+            .corrected
+            .per_mode
+            .iter()
+            .find(|m| m.mode == 3)
+            .expect("mode 3 reached");
+        assert!(
+            calibrated.heading_rms_deg <= 1.0,
+            "seed {seed:?}: heading error {:.2} deg RMS once calibrated",
+            calibrated.heading_rms_deg
+        );
+    }
+}
+
+/// The ErrorRadius is a 95 % bound over drives: one drive is one draw of the fix errors
+/// and the calibration errors they cause, so its own coverage is all or nothing for long
+/// stretches. Pooled over seeds the true error is inside it in at least 95 % of outputs.
+#[test]
+fn error_radius_covers_95_percent_of_the_outputs_pooled_over_seeds() {
+    for name in ["loop-1800", "three-beacons"] {
+        let coverage: Vec<f64> = (1..=8)
+            .map(|seed| run(name, Some(seed)).corrected.coverage)
+            .collect();
+        let pooled = coverage.iter().sum::<f64>() / coverage.len() as f64;
+        assert!(
+            pooled >= 0.95,
+            "{name}: pooled coverage {:.1} % over seeds 1-8 ({coverage:?})",
+            100.0 * pooled
+        );
+    }
 }

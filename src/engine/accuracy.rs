@@ -180,12 +180,18 @@ impl Accuracy {
 
     /// Heading variance accumulated since the last boundary (rad^2), excluding `sigma_h0`.
     pub fn heading_growth_sq(&self) -> f64 {
+        let (other, sensitivity) = self.heading_growth_sq_parts();
+        other + sensitivity
+    }
+
+    /// [`Self::heading_growth_sq`] as (zero-point terms, sensitivity term).
+    pub fn heading_growth_sq_parts(&self) -> (f64, f64) {
         let k = self.rad_per_mv_s();
         let bias = self.zero_sigma_mv * k * self.tau_s;
         let rw_sq = (self.random_walk * k).powi(2) * self.tau_s.powi(3) / 3.0;
         let sens = self.sens_sigma * self.psi_rad;
         let drift = self.drift_rate * k * 0.5 * self.tau_s * self.tau_s;
-        bias * bias + rw_sq + sens * sens + drift * drift
+        (bias * bias + rw_sq + drift * drift, sens * sens)
     }
 
     /// Heading 1-sigma now (rad), `None` while the heading is unaligned.
@@ -197,10 +203,16 @@ impl Accuracy {
     /// Covariance of everything except the heading offset `d0` (which a two-beacon
     /// alignment measures).
     pub fn cov_without_heading_offset(&self) -> Cov {
+        self.cov_without_heading_offset_with_sensitivity(self.sens_sigma)
+    }
+
+    /// The same, as if the sensitivity since the last boundary had been known to
+    /// `sens_sigma` (a loop calibrated it and the path is corrected with it).
+    pub fn cov_without_heading_offset_with_sensitivity(&self, sens_sigma: f64) -> Cov {
         self.carry
             .add(Cov::outer(self.gb, self.zero_sigma_mv.powi(2)))
             .add(Cov::outer(self.gr, self.drift_rate.powi(2)))
-            .add(Cov::outer(self.gs, self.sens_sigma.powi(2)))
+            .add(Cov::outer(self.gs, sens_sigma.powi(2)))
             .add(Cov::outer(self.gk, self.cfg.distance_scale_sigma.powi(2)))
             .add(Cov::iso(0.5 * self.rw_perp * self.rw_perp))
     }

@@ -154,6 +154,12 @@ impl Passages {
     }
 }
 
+/// `v` turned counter-clockwise by `angle` (rad).
+pub fn rotate(v: [f64; 2], angle: f64) -> [f64; 2] {
+    let (s, c) = angle.sin_cos();
+    [c * v[0] - s * v[1], s * v[0] + c * v[1]]
+}
+
 /// The signed angle (rad, counter-clockwise) that turns `a` onto `b`:
 /// `atan2(a x b, a . b)`: the paper's eq. (1) gives only its cosine.
 pub fn rotation(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -182,6 +188,51 @@ mod tests {
             assert!((got - deg).abs() < 1e-9, "{b:?}: {got}");
         }
         assert!((rotation([0.0, 1.0], [-1.0, 0.0]) - FRAC_PI_2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rotate_turns_a_vector_counter_clockwise() {
+        let v = rotate([2.0, 0.0], FRAC_PI_2);
+        assert!((v[0]).abs() < 1e-12 && (v[1] - 2.0).abs() < 1e-12, "{v:?}");
+        let a = [3.0, -1.0];
+        assert!((rotation(a, rotate(a, 0.3)) - 0.3).abs() < 1e-12);
+    }
+
+    /// A sensitivity error bends a curved chord; the loop's `e` and the chord's gain `G`
+    /// straighten it (what the heading alignment does when a fix closes a loop too).
+    #[test]
+    fn a_chord_bent_by_a_sensitivity_error_is_straightened_by_the_loops_e() {
+        let e = 0.03; // integrated turn = true turn x (1 + e)
+        let start = LoopTrack::default();
+        let mut track = start;
+        let mut truth = [0.0; 2];
+        let step = 0.5;
+        // 500 m: a 90-degree left turn on a 100 m radius, then straight on
+        for i in 0..1000 {
+            let psi = (f64::from(i) * step / 100.0).min(FRAC_PI_2);
+            let psi_integrated = psi * (1.0 + e);
+            truth[0] += step * psi.cos();
+            truth[1] += step * psi.sin();
+            track.step(
+                [step * psi_integrated.cos(), step * psi_integrated.sin()],
+                psi_integrated,
+            );
+        }
+        let (chord, g) = track.closure_since(&start, 0.0);
+        let bent = rotation(chord, truth);
+        let phi = rotation(chord, [chord[0] + e * g[0], chord[1] + e * g[1]]);
+        let straightened = rotation(rotate(chord, phi), truth);
+        assert!(
+            bent.abs().to_degrees() > 1.0,
+            "bent by {}",
+            bent.to_degrees()
+        );
+        assert!(
+            straightened.abs() < 0.05 * bent.abs(),
+            "bent {} deg, straightened {} deg",
+            bent.to_degrees(),
+            straightened.to_degrees()
+        );
     }
 
     #[test]

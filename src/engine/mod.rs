@@ -31,10 +31,10 @@ use crate::geo::LocalFrame;
 use accuracy::Accuracy;
 use beacons::{PageStore, Passage, Passages};
 use serde::{Deserialize, Serialize};
-use std::f64::consts::TAU;
+use std::f64::consts::{PI, TAU};
 use zero_point::{Measurement, StopWindow, ZeroPoint};
 
-const DEG: f64 = std::f64::consts::PI / 180.0;
+const DEG: f64 = PI / 180.0;
 /// No car is faster: a larger pulse delta per time is a sensor reset, not distance.
 const MAX_SPEED_MPS: f64 = 100.0;
 /// Time constant of the temperature smoothing (the sensor has 0.01 degC steps and noise).
@@ -174,11 +174,24 @@ pub struct PersistedPosition {
 /// The last accepted fix.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Fix {
-    beacon_id: u16,
     /// Beacon position (local plane).
     pos: [f64; 2],
-    /// `turn_rad` at the fix: the turn along the chord to the next one.
-    turn_rad: f64,
+    /// The engine's integrals at the fix: the turn and the gyro-only path along the chord
+    /// to the next one start here.
+    at: Passage,
+}
+
+/// What a second passage of the same unit says about the sensitivity, before anything
+/// is changed (the heading alignment of the same fix uses it to correct its chord).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LoopClosure {
+    prev: Passage,
+    /// Relative error of the integrated turn (integrated = true x (1 + e)).
+    e: f64,
+    /// The sensitivity the loop measured (mV per deg/s).
+    s_new: f64,
+    /// Whole turns of the loop.
+    turns: f64,
 }
 
 /// A rejected fix, kept to recognise a consistent pair (the estimate was wrong, not the
@@ -915,14 +928,20 @@ impl State {
         // Two different units in a row align the heading; a second passage of the same
         // unit calibrates the sensitivity (its heading correction covers only what was
         // integrated after the last alignment, so it never repeats an alignment's).
+        // The loop is measured first: when the same fix also ends a chord from another
+        // unit, the chord is corrected by it before it aligns the heading.
         let mut heading_sigma = self.accuracy.heading_sigma();
+        let closure = self
+            .passages
+            .get(beacon_id)
+            .and_then(|prev| self.loop_closure(cfg, prev));
         if let Some(last) = self.last_fix
-            && last.beacon_id != beacon_id
+            && last.at.beacon_id != beacon_id
         {
-            heading_sigma = self.align_heading(cfg, last, bpos, dr, heading_sigma);
+            heading_sigma = self.align_heading(cfg, last, bpos, dr, heading_sigma, closure);
         }
-        if let Some(prev) = self.passages.get(beacon_id) {
-            self.calibrate_sensitivity(cfg, prev);
+        if let Some(c) = closure {
+            self.calibrate_sensitivity(cfg, c);
         }
 
         self.east = bpos[0] + moved[0];
@@ -935,19 +954,16 @@ impl State {
         self.distance_since_fix = moved[0].hypot(moved[1]);
         self.history.clear();
         self.push_history(t_us);
-        self.last_fix = Some(Fix {
-            beacon_id,
-            pos: bpos,
-            turn_rad: self.turn_rad,
-        });
-        self.passages.record(Passage {
+        let at = Passage {
             beacon_id,
             t_us: t_fix,
             turn_rad: self.turn_rad,
             turn_mv_s: self.turn_mv_s,
             track: self.track,
             sensitivity: self.sensitivity,
-        });
+        };
+        self.last_fix = Some(Fix { pos: bpos, at });
+        self.passages.record(at);
         self.counters.fixes += 1;
         Outcome { fixed: true }
     }
@@ -976,16 +992,16 @@ impl State {
 
     /// Second passage of the same unit: the heading change between the two passages is a
     /// whole number of turns. The gyro's integral over that loop gives the sensitivity
-    /// (closed form of the paper's closure-error minimisation) and the heading error the
-    /// loop accumulated, which is removed. Returns whether it calibrated.
-    fn calibrate_sensitivity(&mut self, cfg: &Config, prev: Passage) -> bool {
+    /// (closed form of the paper's closure-error minimisation). `None` if the loop is too
+    /// short or the correction beyond the guard (counted).
+    fn loop_closure(&mut self, cfg: &Config, prev: Passage) -> Option<LoopClosure> {
         if !cfg.gyro.calibrate_sensitivity {
-            return false;
+            return None;
         }
         let dpsi = self.turn_rad - prev.turn_rad;
         let turns = (dpsi / TAU).round();
         if dpsi.abs() < cfg.gyro.min_calibration_turn_deg.to_radians() || turns == 0.0 {
-            return false;
+            return None;
         }
         // two views of the same sensitivity error e: the heading closure (the integrated
         // turn should be whole turns; noisy by the heading in the lane at each passage)
@@ -1011,14 +1027,30 @@ impl State {
         if !s_new.is_finite() || (s_new / nominal - 1.0).abs() > cfg.gyro.max_sensitivity_correction
         {
             self.counters.sensitivity_rejected += 1;
-            return false;
+            return None;
         }
+        Some(LoopClosure {
+            prev,
+            e,
+            s_new,
+            turns,
+        })
+    }
+
+    /// Take a loop's sensitivity and remove the heading error the old one caused.
+    fn calibrate_sensitivity(&mut self, cfg: &Config, c: LoopClosure) {
+        let LoopClosure {
+            prev,
+            e,
+            s_new,
+            turns,
+        } = c;
         // the heading error the old sensitivity caused over the loop goes
         // (only what was integrated since the later of the first passage and the last
         // heading alignment: an alignment already removed the error before it)
         let since = match self.turn_at_alignment {
             Some((t_us, turn)) if t_us > prev.t_us => self.turn_rad - turn,
-            _ => dpsi,
+            _ => self.turn_rad - prev.turn_rad,
         };
         self.heading += since * (1.0 - 1.0 / (1.0 + e));
         // average with earlier loops, weighted by turns (capped so drift is followed)
@@ -1039,12 +1071,17 @@ impl State {
             sensitivity = self.sensitivity,
             "gyro sensitivity calibrated"
         );
-        true
     }
 
     /// Heading from two units: rotate the heading by the angle from A (dead-reckoned
     /// displacement last -> this) to B (map vector last -> this), weighted by how much
     /// better that angle is known than the current heading. Returns the heading sigma.
+    ///
+    /// When the same fix closes a loop (`closure`), A is first corrected for the
+    /// sensitivity error the loop measured: a sensitivity error bends a curved chord, and
+    /// an alignment by the bent chord leaves a heading error of up to a degree after a
+    /// U-turn. The sensitivity error integrated along the chord is then removed by the
+    /// calibration (the alignment counts as made at the chord's start).
     fn align_heading(
         &mut self,
         cfg: &Config,
@@ -1052,9 +1089,19 @@ impl State {
         bpos: [f64; 2],
         dr: [f64; 2],
         heading_sigma: Option<f64>,
+        closure: Option<LoopClosure>,
     ) -> Option<f64> {
-        let a = [dr[0] - last.pos[0], dr[1] - last.pos[1]];
+        let mut a = [dr[0] - last.pos[0], dr[1] - last.pos[1]];
         let b = [bpos[0] - last.pos[0], bpos[1] - last.pos[1]];
+        // the chord's correction applies only if it was integrated with one sensitivity
+        let chord_e = closure
+            .filter(|_| last.at.sensitivity == self.sensitivity)
+            .map(|c| c.e);
+        if let Some(e) = chord_e {
+            let (ag, g) = self.track.closure_since(&last.at.track, last.at.turn_rad);
+            let phi = beacons::rotation(ag, [ag[0] + e * g[0], ag[1] + e * g[1]]);
+            a = beacons::rotate(a, phi);
+        }
         let (la, lb) = (a[0].hypot(a[1]), b[0].hypot(b[1]));
         if lb < cfg.beacons.min_heading_baseline_m || la < 0.5 * lb || la > 2.0 * lb {
             self.counters.short_baselines += 1;
@@ -1062,9 +1109,15 @@ impl State {
         }
         let theta = beacons::rotation(a, b);
         let across = [b[1] / lb, -b[0] / lb];
-        let var_theta = (self.accuracy.cov_without_heading_offset().along(across)
-            + self.accuracy.fix_lateral_sigma().powi(2))
-            / (lb * lb);
+        let cal_sigma = cfg.accuracy.calibrated_sensitivity_sigma;
+        let dr_cov = match chord_e {
+            Some(_) => self
+                .accuracy
+                .cov_without_heading_offset_with_sensitivity(cal_sigma),
+            None => self.accuracy.cov_without_heading_offset(),
+        };
+        let var_theta =
+            (dr_cov.along(across) + self.accuracy.fix_lateral_sigma().powi(2)) / (lb * lb);
         let (w, var_new) = match heading_sigma.filter(|_| self.aligned) {
             None => (1.0, var_theta),
             Some(s) => {
@@ -1078,30 +1131,38 @@ impl State {
         // The chord gives the mean heading error along the path; the heading error at its
         // end differs from it by what grew along the way (a zero-point bias grows in time,
         // a sensitivity error with the turn: on a curved path they do not average out).
-        // Model error of a curved chord: the alignment treats the heading error as constant
-        // along the path; errors that vary along a turning path are mis-attributed (seen in
-        // simulation as up to ~1 deg after a U-turn between the two units).
-        let chord_turn_deg = (self.turn_rad - last.turn_rad).to_degrees();
-        // (seen with a chord integrated before the sensitivity was calibrated; after it the
-        // sensitivity term of the growth covers a curved chord)
-        let curve = if self.sensitivity_valid {
-            0.0
-        } else {
-            CURVED_CHORD_SIGMA_RAD * (chord_turn_deg.abs() / 180.0)
+        let chord_turn = self.turn_rad - last.at.turn_rad;
+        let (growth_other, growth_sensitivity) = self.accuracy.heading_growth_sq_parts();
+        let model = match chord_e {
+            // what is left of the sensitivity error after the calibration, over the chord
+            Some(_) => growth_other + (cal_sigma * chord_turn).powi(2),
+            // Model error of a curved chord: the alignment treats the heading error as
+            // constant along the path; errors that vary along a turning path are
+            // mis-attributed (seen in simulation as up to ~1 deg after a U-turn between
+            // the two units with an uncalibrated sensitivity; after a calibration the
+            // sensitivity term of the growth covers it).
+            None if self.sensitivity_valid => growth_other + growth_sensitivity,
+            None => {
+                let curve = CURVED_CHORD_SIGMA_RAD * (chord_turn.abs() / PI);
+                growth_other + growth_sensitivity + curve * curve
+            }
         };
-        let var_new = var_new + self.accuracy.heading_growth_sq() + curve * curve;
         self.heading -= w * theta;
-        self.turn_at_alignment = Some((self.last_gyro_us.unwrap_or(0), self.turn_rad));
+        self.turn_at_alignment = Some(match chord_e {
+            Some(_) => (last.at.t_us, last.at.turn_rad),
+            None => (self.last_gyro_us.unwrap_or(0), self.turn_rad),
+        });
         self.aligned = true;
         self.counters.heading_alignments += 1;
         tracing::debug!(
             theta_deg = theta.to_degrees(),
             w,
             sigma_deg = var_theta.sqrt().to_degrees(),
-            chord_turn_deg,
+            chord_turn_deg = chord_turn.to_degrees(),
+            chord_corrected = chord_e.is_some(),
             "heading aligned by two beacons"
         );
-        Some(var_new.sqrt())
+        Some((var_new + model).sqrt())
     }
 }
 
