@@ -137,8 +137,18 @@ pub fn write_truth_csv(path: &Path, rows: &[TruthRow]) -> Result<(), TruthFileEr
     write_truth(std::io::BufWriter::new(f), rows).map_err(|e| io_err(path, e))
 }
 
-/// Reads `truth.csv` (strict: the exact header, every row complete and finite).
-pub fn read_truth<R: BufRead>(r: R, path: &str) -> Result<Vec<TruthRow>, TruthFileError> {
+/// Makes a row's error (its path and line already filled in).
+type RowError<'a> = &'a dyn Fn(String) -> TruthFileError;
+
+/// Reads a CSV with the exact `header` and rows of `n_fields` comma-separated fields,
+/// each turned into a `T` by `parse`; blank lines are skipped, errors name the line.
+fn read_rows<R: BufRead, T>(
+    r: R,
+    path: &str,
+    header: &'static str,
+    n_fields: usize,
+    mut parse: impl FnMut(&[&str], RowError) -> Result<T, TruthFileError>,
+) -> Result<Vec<T>, TruthFileError> {
     let mut out = Vec::new();
     for (i, line) in r.lines().enumerate() {
         let line = line.map_err(|e| TruthFileError::Io {
@@ -147,11 +157,11 @@ pub fn read_truth<R: BufRead>(r: R, path: &str) -> Result<Vec<TruthRow>, TruthFi
         })?;
         let line = line.trim_end();
         if i == 0 {
-            if line != TRUTH_HEADER {
+            if line != header {
                 return Err(TruthFileError::Header {
                     path: path.into(),
                     found: line.into(),
-                    expected: TRUTH_HEADER,
+                    expected: header,
                 });
             }
             continue;
@@ -165,29 +175,36 @@ pub fn read_truth<R: BufRead>(r: R, path: &str) -> Result<Vec<TruthRow>, TruthFi
             message,
         };
         let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 8 {
-            return Err(bad(format!("{} fields, expected 8", f.len())));
+        if f.len() != n_fields {
+            return Err(bad(format!("{} fields, expected {n_fields}", f.len())));
         }
-        let t_us = parse_time_us(f[0]).ok_or_else(|| bad(format!("bad time `{}`", f[0])))?;
-        let mut v = [0.0f64; 7];
-        for (k, x) in v.iter_mut().enumerate() {
-            *x = f[k + 1]
-                .parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| bad(format!("bad number `{}`", f[k + 1])))?;
-        }
-        out.push(TruthRow {
-            t_us,
-            east_m: v[0],
-            north_m: v[1],
-            heading_deg: v[2],
-            speed_mps: v[3],
-            latitude_deg: v[4],
-            longitude_deg: v[5],
-            distance_m: v[6],
-        });
+        out.push(parse(&f, &bad)?);
     }
+    Ok(out)
+}
+
+/// A finite number, or the row's error.
+fn number(s: &str, bad: RowError) -> Result<f64, TruthFileError> {
+    s.parse::<f64>()
+        .ok()
+        .filter(|x| x.is_finite())
+        .ok_or_else(|| bad(format!("bad number `{s}`")))
+}
+
+/// Reads `truth.csv` (strict: the exact header, every row complete and finite).
+pub fn read_truth<R: BufRead>(r: R, path: &str) -> Result<Vec<TruthRow>, TruthFileError> {
+    let out = read_rows(r, path, TRUTH_HEADER, 8, |f, bad| {
+        Ok(TruthRow {
+            t_us: parse_time_us(f[0]).ok_or_else(|| bad(format!("bad time `{}`", f[0])))?,
+            east_m: number(f[1], bad)?,
+            north_m: number(f[2], bad)?,
+            heading_deg: number(f[3], bad)?,
+            speed_mps: number(f[4], bad)?,
+            latitude_deg: number(f[5], bad)?,
+            longitude_deg: number(f[6], bad)?,
+            distance_m: number(f[7], bad)?,
+        })
+    })?;
     if out.is_empty() && !path.is_empty() {
         // an empty truth is legal to write but useless to read; say so.
         return Err(TruthFileError::Row {
@@ -223,55 +240,20 @@ pub fn write_beacons_csv(path: &Path, sites: &[BeaconSite]) -> Result<(), TruthF
 }
 
 pub fn read_beacons<R: BufRead>(r: R, path: &str) -> Result<Vec<BeaconSite>, TruthFileError> {
-    let mut out = Vec::new();
-    for (i, line) in r.lines().enumerate() {
-        let line = line.map_err(|e| TruthFileError::Io {
-            path: path.into(),
-            source: e,
-        })?;
-        let line = line.trim_end();
-        if i == 0 {
-            if line != BEACONS_HEADER {
-                return Err(TruthFileError::Header {
-                    path: path.into(),
-                    found: line.into(),
-                    expected: BEACONS_HEADER,
-                });
-            }
-            continue;
-        }
-        if line.is_empty() {
-            continue;
-        }
-        let bad = |message: String| TruthFileError::Row {
-            path: path.into(),
-            line: i + 1,
-            message,
-        };
-        let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 6 {
-            return Err(bad(format!("{} fields, expected 6", f.len())));
-        }
-        let num = |s: &str| {
-            s.parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| bad(format!("bad number `{s}`")))
-        };
-        out.push(BeaconSite {
+    read_rows(r, path, BEACONS_HEADER, 6, |f, bad| {
+        Ok(BeaconSite {
             id: f[0]
                 .parse()
                 .map_err(|_| bad(format!("bad id `{}`", f[0])))?,
-            latitude_deg: num(f[1])?,
-            longitude_deg: num(f[2])?,
-            east_m: num(f[3])?,
-            north_m: num(f[4])?,
+            latitude_deg: number(f[1], bad)?,
+            longitude_deg: number(f[2], bad)?,
+            east_m: number(f[3], bad)?,
+            north_m: number(f[4], bad)?,
             spoofed: f[5]
                 .parse()
                 .map_err(|_| bad(format!("bad flag `{}`", f[5])))?,
-        });
-    }
-    Ok(out)
+        })
+    })
 }
 
 pub fn read_beacons_csv(path: &Path) -> Result<Vec<BeaconSite>, TruthFileError> {
