@@ -472,11 +472,12 @@ check_3_4() {
         [ "$alive" = 1 ] || why="the process died (status $g1_status)"
         [ -z "$why" ] && [ "$after" -lt 20 ] && why="only $after output frames after the link came back"
         [ -z "$why" ] && [[ " $modes" == *" 0 "* || -z "$modes" ]] && why="DR_STATUS Mode after the link came back: $modes(the position was lost)"
-        # the outage must be visible in the log: the explicit line, or the transmit errors
-        seen=$(plain "$g1_log" | grep -Eo "interface $IFACE down.*|$IFACE.*[Nn]etwork is down.*|.*BusDown.*" | head -n1)
-        [ -z "$why" ] && [ -z "$seen" ] && why="the log does not mention the outage (no 'interface $IFACE down', no BusDown)"
+        # the outage must be visible in the log, going down and coming back
+        seen=$(plain "$g1_log" | grep -Eo "interface $IFACE down.*" | head -n1)
+        [ -z "$why" ] && [ -z "$seen" ] && why="the log does not mention the outage (no 'interface $IFACE down')"
+        [ -z "$why" ] && ! plain "$g1_log" | grep -q "interface $IFACE up again" && why="no 'interface $IFACE up again' in the log"
         if [ -z "$why" ]; then
-            pass 3 "link down ${gap_s} s mid-drive: service alive, $after output frames after it came back, Mode $modes(kept); logged: ${seen:0:100}"
+            pass 3 "link down ${gap_s} s mid-drive: service alive, $after output frames after it came back, Mode $modes(kept); logged '${seen:0:60}' and 'interface $IFACE up again'"
         else
             fail 3 "link down/up mid-drive: $why"
         fi

@@ -32,7 +32,7 @@ pub async fn serve(iface: &str, config: Config) -> anyhow::Result<()> {
     let mut sigint = signal(SignalKind::interrupt())?;
     let gw = config.gateway.clone();
     let store = StateStore::new(&gw.state_dir);
-    let mut svc = Service::new(Node::new(&config), gw.output_delay_ms);
+    let mut svc = Service::new(iface, Node::new(&config), gw.output_delay_ms);
     restore(&store, &mut svc.node);
     log_startup(iface, &gw.state_dir, &svc.node.persisted_state());
 
@@ -127,6 +127,10 @@ struct Service {
     /// Engine time of the last `poll`, to detect a deadline that does not advance.
     last_poll_us: Option<i64>,
     last_tx_error: Option<TxError>,
+    /// The interface refuses to transmit (down, bus-off): logged once, and once when it
+    /// takes frames again.
+    bus_down: bool,
+    iface: String,
     save_failing: bool,
     /// The timer's wait past an output's due time (see `[gateway] output_delay_ms`).
     output_delay_us: i64,
@@ -136,8 +140,10 @@ struct Service {
 }
 
 impl Service {
-    fn new(node: Node, output_delay_ms: u32) -> Self {
+    fn new(iface: &str, node: Node, output_delay_ms: u32) -> Self {
         Self {
+            iface: iface.to_owned(),
+            bus_down: false,
             output_delay_us: i64::from(output_delay_ms) * 1000,
             rx_ages: diag::RxAges::default(),
             node,
@@ -203,8 +209,21 @@ impl Service {
                 None => Err(TxError::InterfaceGone),
             };
             match result {
-                Ok(()) => self.io.sent += 1,
+                Ok(()) => {
+                    self.io.sent += 1;
+                    if self.bus_down {
+                        tracing::info!("interface {} up again: transmitting", self.iface);
+                        self.bus_down = false;
+                    }
+                }
                 Err(e) => {
+                    if e == TxError::BusDown && !self.bus_down {
+                        tracing::warn!(
+                            "interface {} down or bus-off: outputs are dropped and counted until it is up",
+                            self.iface
+                        );
+                        self.bus_down = true;
+                    }
                     self.io.tx_dropped += 1;
                     self.node.note_tx_dropped();
                     self.last_tx_error = Some(e);
