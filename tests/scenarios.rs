@@ -3,6 +3,7 @@
 //! targets for the ErrorRadius.
 
 use beacon_dr::analysis::demo::{ScenarioResult, run_scenario};
+use beacon_dr::analysis::evaluate::ModeStats;
 use beacon_dr::config::Config;
 
 fn run(name: &str, seed: Option<u64>) -> ScenarioResult {
@@ -13,6 +14,15 @@ fn run(name: &str, seed: Option<u64>) -> ScenarioResult {
 
 /// The target: a median ErrorRadius at most 5x the median true error.
 const MAX_RATIO: f64 = 5.0;
+
+/// The outputs in Mode 3 (heading aligned, gyro calibrated).
+fn calibrated_phase(r: &ScenarioResult) -> &ModeStats {
+    r.corrected
+        .per_mode
+        .iter()
+        .find(|m| m.mode == 3)
+        .expect("mode 3 reached")
+}
 
 fn assert_honest_radius(r: &ScenarioResult, max_ratio: f64) {
     let e = &r.corrected;
@@ -104,12 +114,7 @@ fn long_drive_with_faults_counts_what_it_rejects_and_refuses_the_spoofed_beacon(
         r.corrected.max_m
     );
     // after the heading is aligned and the gyro calibrated the estimate stays tight
-    let calibrated = r
-        .corrected
-        .per_mode
-        .iter()
-        .find(|m| m.mode == 3)
-        .expect("mode 3 reached");
+    let calibrated = calibrated_phase(&r);
     assert!(
         calibrated.max_m < 10.0,
         "mode 3 max error {:.1} m",
@@ -126,12 +131,7 @@ fn long_drive_with_faults_counts_what_it_rejects_and_refuses_the_spoofed_beacon(
 fn loop_1800_heading_stays_within_a_degree_after_the_loop_and_the_chord_share_a_fix() {
     for seed in [None, Some(11), Some(12)] {
         let r = run("loop-1800", seed);
-        let calibrated = r
-            .corrected
-            .per_mode
-            .iter()
-            .find(|m| m.mode == 3)
-            .expect("mode 3 reached");
+        let calibrated = calibrated_phase(&r);
         assert!(
             calibrated.heading_rms_deg <= 1.0,
             "seed {seed:?}: heading error {:.2} deg RMS once calibrated",
