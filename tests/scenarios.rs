@@ -4,6 +4,7 @@
 
 use beacon_dr::analysis::demo::{ScenarioResult, run_scenario};
 use beacon_dr::analysis::evaluate::ModeStats;
+use beacon_dr::analysis::sweep::Sweep;
 use beacon_dr::config::Config;
 
 fn run(name: &str, seed: Option<u64>) -> ScenarioResult {
@@ -142,18 +143,19 @@ fn loop_1800_heading_stays_within_a_degree_after_the_loop_and_the_chord_share_a_
 
 /// The ErrorRadius is a 95 % bound over drives: one drive is one draw of the fix errors
 /// and the calibration errors they cause, so its own coverage is all or nothing for long
-/// stretches. Pooled over seeds the true error is inside it in at least 95 % of outputs.
+/// stretches. Pooled over seeds the true error is inside it in at least 95 % of outputs
+/// (`beacon-dr demo --seeds N` prints the same summary).
 #[test]
 fn error_radius_covers_95_percent_of_the_outputs_pooled_over_seeds() {
     for name in ["loop-1800", "three-beacons"] {
-        let coverage: Vec<f64> = (1..=8)
-            .map(|seed| run(name, Some(seed)).corrected.coverage)
-            .collect();
-        let pooled = coverage.iter().sum::<f64>() / coverage.len() as f64;
+        let results: Vec<ScenarioResult> = (1..=8).map(|seed| run(name, Some(seed))).collect();
+        let sweep = Sweep::of(name, &results);
+        assert_eq!(sweep.drives, 8);
+        assert_eq!(sweep.within_paper, 8, "{name}: {sweep:?}");
         assert!(
-            pooled >= 0.95,
-            "{name}: pooled coverage {:.1} % over seeds 1-8 ({coverage:?})",
-            100.0 * pooled
+            sweep.pooled_coverage >= 0.95,
+            "{name}: pooled coverage {:.1} % over seeds 1-8 ({sweep:?})",
+            100.0 * sweep.pooled_coverage
         );
     }
 }

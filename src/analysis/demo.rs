@@ -8,6 +8,7 @@
 //! plot) so the numbers can be reproduced with those commands.
 
 use crate::analysis::evaluate::{Evaluation, OutputLog, evaluate};
+use crate::analysis::sweep::Sweep;
 use crate::config::Config;
 use crate::gateway::replay::run_frames;
 use crate::node::Node;
@@ -22,8 +23,12 @@ pub struct DemoArgs {
     #[arg(long)]
     pub scenario: Vec<String>,
     /// Seed for every scenario (default: each scenario's own).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "seeds")]
     pub seed: Option<u64>,
+    /// Run every scenario on seeds 1..=N and summarise per scenario: how many drives
+    /// meet the paper's number and the ErrorRadius targets, and the pooled coverage.
+    #[arg(long, value_name = "N", conflicts_with = "out", value_parser = clap::value_parser!(u64).range(1..))]
+    pub seeds: Option<u64>,
     /// Configuration (TOML) of the corrected engine; the baseline is derived from it.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -191,6 +196,9 @@ impl DemoArgs {
         } else {
             self.scenario.clone()
         };
+        if let Some(n) = self.seeds {
+            return sweep(&cfg, &names, n, self.json);
+        }
         let mut results = Vec::new();
         for name in &names {
             let (r, run) = run_scenario(&cfg, name, self.seed)?;
@@ -210,6 +218,26 @@ impl DemoArgs {
         }
         Ok(())
     }
+}
+
+/// `--seeds N`: every scenario on seeds 1..=N, summarised.
+fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<()> {
+    let mut sweeps = Vec::new();
+    for name in names {
+        let results = (1..=n)
+            .map(|seed| run_scenario(cfg, name, Some(seed)).map(|(r, _)| r))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        sweeps.push(Sweep::of(name, &results));
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&sweeps)?);
+    } else {
+        println!("{}", crate::analysis::sweep::table(&sweeps));
+        println!(
+            "(seeds 1-{n}; within paper: drives whose headline number meets the paper's; pooled %: outputs inside\n ErrorRadius over all drives; cover>=95 % and rad/err<=5: drives that meet the ErrorRadius targets on their own)"
+        );
+    }
+    Ok(())
 }
 
 /// The scenario's files, reproducible with `simulate`, `replay` and `evaluate`.

@@ -3,6 +3,7 @@
 //! - [`evaluate`]: scores a replayed drive against the simulator's truth (`beacon-dr evaluate`).
 //! - [`spacing`]: the beacon spacing planner of the paper's sec. 4.4 (`beacon-dr plan-spacing`).
 //! - [`spacing_mc`]: the Monte Carlo check of the planner with the simulator and engine.
+//! - [`demo`], [`sweep`]: the paper's experiments, on their own seeds and over many.
 //! - [`plot`], [`geojson`]: seeing a drive and the spacing curve.
 //! - [`truth`]: readers for the simulator's `truth.csv` and `beacons.csv`.
 pub mod demo;
@@ -12,4 +13,5 @@ pub mod plot;
 pub mod spacing;
 pub mod spacing_mc;
 pub mod stats;
+pub mod sweep;
 pub mod truth;
