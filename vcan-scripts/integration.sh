@@ -147,8 +147,8 @@ status_of() {
 # output_delay_ms after it): some milliseconds later unloaded, but under full bus load in the
 # VM the gateway waits for the CPU beside cangen, canplayer and two candumps, and a send
 # 150 ms late has been seen. So the live position must equal a dense replay position stamped
-# within [t - LAG_S, t + 5 ms] of the live frame's stamp t; the largest lag actually needed is
-# printed (lag_ms), so a slow gateway shows up as a number, not as a pass that hides it.
+# within [t - LAG_S, t + 5 ms] of the live frame's stamp t. The largest lag actually needed
+# is printed (lag_ms; 5-8 ms on an idle machine), so a slow gateway is visible in the log.
 # Comparing with the 100 ms replay instead would measure the sampling phase (a frame landing
 # just before or after a deadline moves the estimate by a whole pulse, 0.39 m).
 LAG_S="${LAG_S:-0.4}"
@@ -158,7 +158,7 @@ DENSE_PERIOD_MS=10
 # lag_ms=.."; exit 1 if any live point is further than TOL_M from every candidate, if more than
 # 5 % of the live points have no candidate, or if fewer than 50 points were compared. lag_ms is
 # the largest, over the live points, of the smallest lag at which a candidate matches (not
-# counting the outputs after the capture's last input, which repeat the final estimate).
+# counting the outputs after the last dense replay sample, which repeat the final estimate).
 compare_tracks() {
     awk -v tol="$TOL_M" -v lag="$LAG_S" '
         FNR == NR { rt[++rn] = $1; re[rn] = $2; rnn[rn] = $3; next }
@@ -466,18 +466,21 @@ check_3_4() {
     if wants 3; then
         # After each fault: output frames again, the position kept (Mode >= 1), the outage in
         # the log.
-        local after modes why="" seen
+        local after modes why="" seen back
         after=$(awk -v t="$t_up" -v u="$t_del" '/^\(/ { x = substr($1, 2, length($1) - 2) + 0; if (x > t + 0 && x < u + 0) n++ } END { print n + 0 }' "$WORK/c34.out.log")
         modes=$(status_of "$WORK/c34.out.log" | awk -v t="$t_up" '$1 + 0 > t + 0 { print $2 }' | sort -u | tr '\n' ' ')
         [ "$alive" = 1 ] || why="the process died (status $g1_status)"
         [ -z "$why" ] && [ "$after" -lt 20 ] && why="only $after output frames after the link came back"
         [ -z "$why" ] && [[ " $modes" == *" 0 "* || -z "$modes" ]] && why="DR_STATUS Mode after the link came back: $modes(the position was lost)"
-        # the outage must be visible in the log, going down and coming back
+        # the outage must be visible in the log, going down and coming back: while the socket
+        # stays, the transmit errors say it ('down or bus-off' ... 'up again'); when the kernel
+        # reports it on the socket first, the socket is reopened ('down, retrying' ... 'back')
         seen=$(plain "$g1_log" | grep -Eo "interface $IFACE down.*" | head -n1)
+        back=$(plain "$g1_log" | grep -Eo "interface $IFACE (up again|back)" | head -n1)
         [ -z "$why" ] && [ -z "$seen" ] && why="the log does not mention the outage (no 'interface $IFACE down')"
-        [ -z "$why" ] && ! plain "$g1_log" | grep -q "interface $IFACE up again" && why="no 'interface $IFACE up again' in the log"
+        [ -z "$why" ] && [ -z "$back" ] && why="the log does not mention the recovery (no 'interface $IFACE up again' or 'back')"
         if [ -z "$why" ]; then
-            pass 3 "link down ${gap_s} s mid-drive: service alive, $after output frames after it came back, Mode $modes(kept); logged '${seen:0:60}' and 'interface $IFACE up again'"
+            pass 3 "link down ${gap_s} s mid-drive: service alive, $after output frames after it came back, Mode $modes(kept); logged '${seen:0:60}' and '$back'"
         else
             fail 3 "link down/up mid-drive: $why"
         fi

@@ -194,6 +194,15 @@ struct LoopClosure {
     turns: f64,
 }
 
+impl LoopClosure {
+    /// Relative turn error of what was integrated with `sensitivity` (integrated = true
+    /// x (1 + error)). Equals `e` for a loop integrated with one sensitivity; right also
+    /// for the part of a loop after a calibration changed it, where `e` is a mixture.
+    fn error_with(&self, sensitivity: f64) -> f64 {
+        self.s_new / sensitivity - 1.0
+    }
+}
+
 /// A rejected fix, kept to recognise a consistent pair (the estimate was wrong, not the
 /// beacons).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -1040,10 +1049,7 @@ impl State {
     /// Take a loop's sensitivity and remove the heading error the old one caused.
     fn calibrate_sensitivity(&mut self, cfg: &Config, c: LoopClosure) {
         let LoopClosure {
-            prev,
-            e,
-            s_new,
-            turns,
+            prev, s_new, turns, ..
         } = c;
         // the heading error the old sensitivity caused over the loop goes
         // (only what was integrated since the later of the first passage and the last
@@ -1052,6 +1058,9 @@ impl State {
             Some((t_us, turn)) if t_us > prev.t_us => self.turn_rad - turn,
             _ => self.turn_rad - prev.turn_rad,
         };
+        // (integrated with the sensitivity in use now: what the alignment left, or the loop
+        // since its start)
+        let e = c.error_with(self.sensitivity);
         self.heading += since * (1.0 - 1.0 / (1.0 + e));
         // average with earlier loops, weighted by turns (capped so drift is followed)
         let w = turns.abs();
@@ -1096,7 +1105,7 @@ impl State {
         // the chord's correction applies only if it was integrated with one sensitivity
         let chord_e = closure
             .filter(|_| last.at.sensitivity == self.sensitivity)
-            .map(|c| c.e);
+            .map(|c| c.error_with(self.sensitivity));
         if let Some(e) = chord_e {
             let (ag, g) = self.track.closure_since(&last.at.track, last.at.turn_rad);
             let phi = beacons::rotation(ag, [ag[0] + e * g[0], ag[1] + e * g[1]]);

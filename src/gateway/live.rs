@@ -84,6 +84,7 @@ pub async fn serve(iface: &str, config: Config) -> anyhow::Result<()> {
                             opened_once = true;
                         }
                         notify::status(&format!("listening on {iface}"));
+                        svc.bus_down = false;
                         bus = Some(b);
                     }
                     Err(e) => {
@@ -128,7 +129,7 @@ struct Service {
     last_poll_us: Option<i64>,
     last_tx_error: Option<TxError>,
     /// The interface refuses to transmit (down, bus-off): logged once, and once when it
-    /// takes frames again.
+    /// takes frames again (or when a reopened socket replaces this one: `... back`).
     bus_down: bool,
     iface: String,
     save_failing: bool,
