@@ -142,17 +142,22 @@ status_of() {
 
 # Live and replay are compared through a dense replay: the same engine over the captured
 # input, with DR_LOCAL every 10 ms instead of 100 ms (the output period only decides when the
-# estimate is sampled, not what it is). A live output is the estimate at its engine deadline,
-# written when the first frame stamped after the deadline is read (or by the timer,
-# output_delay_ms after it): some milliseconds later unloaded, but under full bus load in the
-# VM the gateway waits for the CPU beside cangen, canplayer and two candumps, and a send
-# 150 ms late has been seen. So the live position must equal a dense replay position stamped
-# within [t - LAG_S, t + 5 ms] of the live frame's stamp t. The largest lag actually needed
-# is printed (lag_ms; 5-8 ms on an idle machine), so a slow gateway is visible in the log.
+# estimate is sampled, not what it is). A live output is the estimate at its engine deadline
+# D, written when the first frame stamped after D is read, or by the timer output_delay_ms
+# (100 ms) after D on a silent bus, so its candump stamp t is D plus a few milliseconds, up
+# to 100 ms plus the scheduling delay. The live position must therefore equal a dense replay
+# position stamped within [t - LAG_S, t + AHEAD_S]: LAG_S covers the timer path with 150 ms of
+# scheduling slack for the loaded VM; AHEAD_S is one dense period and a millisecond, because D
+# falls between two dense samples and the frames stamped up to D are those of the sample
+# before D or of the one after it (seen in CI: a pulse frame stamped 0.5 ms before a live
+# deadline, so only the dense sample 9 ms after the live frame held it; the earlier bound
+# t + 5 ms missed it, twice, and read as a 0.39 m difference). The largest lag actually needed
+# is printed (lag_ms; 0-8 ms in the runs so far), so a slow gateway is visible in the log.
 # Comparing with the 100 ms replay instead would measure the sampling phase (a frame landing
 # just before or after a deadline moves the estimate by a whole pulse, 0.39 m).
-LAG_S="${LAG_S:-0.4}"
+LAG_S="${LAG_S:-0.25}"
 DENSE_PERIOD_MS=10
+AHEAD_S=$(awk -v p="$DENSE_PERIOD_MS" 'BEGIN { printf "%.3f", p / 1000 + 0.001 }')
 
 # compare_tracks LIVE DENSE_REPLAY: prints "n=.. max_m=.. over=.. unmatched=.. replay_n=..
 # lag_ms=.."; exit 1 if any live point is further than TOL_M from every candidate, if more than
@@ -160,11 +165,11 @@ DENSE_PERIOD_MS=10
 # the largest, over the live points, of the smallest lag at which a candidate matches (not
 # counting the outputs after the last dense replay sample, which repeat the final estimate).
 compare_tracks() {
-    awk -v tol="$TOL_M" -v lag="$LAG_S" '
+    awk -v tol="$TOL_M" -v lag="$LAG_S" -v ahead="$AHEAD_S" '
         FNR == NR { rt[++rn] = $1; re[rn] = $2; rnn[rn] = $3; next }
         { t = $1; best = -1; near = -1
           for (; lo < rn && rt[lo + 1] < t - lag; lo++) ;
-          for (i = lo + 1; i <= rn && rt[i] <= t + 0.005; i++) {
+          for (i = lo + 1; i <= rn && rt[i] <= t + ahead; i++) {
               d = sqrt(($2 - re[i]) ^ 2 + ($3 - rnn[i]) ^ 2)
               if (d <= tol) near = t - rt[i]
               if (best < 0 || d < best) best = d }
