@@ -41,14 +41,19 @@ fn big_state(marker: f64) -> PersistedState {
     s
 }
 
-fn corrupt_files(dir: &Path) -> Vec<String> {
+/// The names in `dir` that start with `prefix`, sorted.
+fn files_starting_with(dir: &Path, prefix: &str) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with("state.json.corrupt-"))
+        .filter(|n| n.starts_with(prefix))
         .collect();
     v.sort();
     v
+}
+
+fn corrupt_files(dir: &Path) -> Vec<String> {
+    files_starting_with(dir, "state.json.corrupt-")
 }
 
 #[test]
@@ -321,19 +326,10 @@ fn kill_9_during_saves_never_leaves_a_file_that_fails_to_load() {
             other => panic!("round {round}: state did not load after kill -9: {other:?}"),
         }
         assert!(corrupt_files(dir.path()).is_empty(), "round {round}");
-        let leftovers = std::fs::read_dir(dir.path())
-            .unwrap()
-            .filter(|e| {
-                e.as_ref()
-                    .unwrap()
-                    .file_name()
-                    .to_string_lossy()
-                    .starts_with(".state.json.tmp-")
-            })
-            .count();
-        assert_eq!(
-            leftovers, 0,
-            "round {round}: temp file of the killed save not cleaned up"
+        let leftovers = files_starting_with(dir.path(), ".state.json.tmp-");
+        assert!(
+            leftovers.is_empty(),
+            "round {round}: temp file of the killed save not cleaned up: {leftovers:?}"
         );
     }
     assert!(

@@ -4,7 +4,7 @@
 
 use beacon_dr::analysis::demo::{ScenarioResult, run_scenario};
 use beacon_dr::analysis::evaluate::ModeStats;
-use beacon_dr::analysis::sweep::Sweep;
+use beacon_dr::analysis::sweep::{Drive, Sweep};
 use beacon_dr::config::Config;
 
 fn run(name: &str, seed: Option<u64>) -> ScenarioResult {
@@ -126,8 +126,8 @@ fn long_drive_with_faults_counts_what_it_rejects_and_refuses_the_spoofed_beacon(
 
 /// The fix at A that closes the 400 m loop also ends the chord from B: the chord is
 /// corrected by the sensitivity the loop measured before it aligns the heading. Without
-/// that correction the calibrated phase kept a heading error of 1.45 deg RMS (mean over
-/// seeds 1-40; 0.48 deg with it).
+/// that correction (commit ba5e221) the calibrated phase kept a heading error of 1.45 deg
+/// RMS, mean over seeds 1-40; with it 0.48 deg (`beacon-dr demo --seeds 40`, hdg3).
 #[test]
 fn loop_1800_heading_stays_within_a_degree_after_the_loop_and_the_chord_share_a_fix() {
     for seed in [None, Some(11), Some(12)] {
@@ -148,8 +148,10 @@ fn loop_1800_heading_stays_within_a_degree_after_the_loop_and_the_chord_share_a_
 #[test]
 fn error_radius_covers_95_percent_of_the_outputs_pooled_over_seeds() {
     for name in ["loop-1800", "three-beacons"] {
-        let results: Vec<ScenarioResult> = (1..=8).map(|seed| run(name, Some(seed))).collect();
-        let sweep = Sweep::of(name, &results);
+        let drives: Vec<Drive> = (1..=8)
+            .map(|seed| Drive::of(&run(name, Some(seed))))
+            .collect();
+        let sweep = Sweep::of(name, &drives);
         assert_eq!(sweep.drives, 8);
         assert_eq!(sweep.within_paper, 8, "{name}: {sweep:?}");
         assert!(

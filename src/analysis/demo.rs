@@ -8,7 +8,7 @@
 //! plot) so the numbers can be reproduced with those commands.
 
 use crate::analysis::evaluate::{Evaluation, OutputLog, evaluate};
-use crate::analysis::sweep::Sweep;
+use crate::analysis::sweep::{Drive, Sweep};
 use crate::config::Config;
 use crate::gateway::replay::run_frames;
 use crate::node::Node;
@@ -224,17 +224,17 @@ impl DemoArgs {
 fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<()> {
     let mut sweeps = Vec::new();
     for name in names {
-        let results = (1..=n)
-            .map(|seed| run_scenario(cfg, name, Some(seed)).map(|(r, _)| r))
+        let drives = (1..=n)
+            .map(|seed| run_scenario(cfg, name, Some(seed)).map(|(r, _)| Drive::of(&r)))
             .collect::<anyhow::Result<Vec<_>>>()?;
-        sweeps.push(Sweep::of(name, &results));
+        sweeps.push(Sweep::of(name, &drives));
     }
     if json {
         println!("{}", serde_json::to_string_pretty(&sweeps)?);
     } else {
         println!("{}", crate::analysis::sweep::table(&sweeps));
         println!(
-            "(seeds 1-{n}; within paper: drives whose headline number meets the paper's; pooled %: outputs inside\n ErrorRadius over all drives; cover>=95 % and rad/err<=5: drives that meet the ErrorRadius targets on their own)"
+            "(seeds 1-{n}; within paper: drives whose headline number meets the paper's; pooled %: outputs inside\n ErrorRadius over all drives; cover>=95 % and rad/err<=5: drives that meet the ErrorRadius targets on their own;\n hdg3 deg: heading error RMS once aligned and calibrated, mean over the drives)"
         );
     }
     Ok(())

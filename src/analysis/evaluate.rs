@@ -219,6 +219,13 @@ pub struct ScoredSample {
     pub heading_error_deg: Option<f64>,
 }
 
+impl ScoredSample {
+    /// Whether the true error is inside the reported ErrorRadius (`None` without DR_STATUS).
+    pub fn covered(&self) -> Option<bool> {
+        self.status.map(|st| self.error_m <= st.error_radius_m)
+    }
+}
+
 /// Everything `evaluate` found. NaN means "no data" (e.g. coverage with no DR_STATUS).
 #[derive(Debug, Clone, Serialize)]
 pub struct Evaluation {
@@ -369,10 +376,8 @@ fn stats_of<'a>(mode: u8, it: impl Iterator<Item = &'a ScoredSample>) -> ModeSta
         if let Some(st) = s.status {
             with_status.push(s.error_m);
             radii.push(st.error_radius_m);
-            if s.error_m <= st.error_radius_m {
-                covered += 1;
-            }
         }
+        covered += usize::from(s.covered() == Some(true));
         if let Some(h) = s.heading_error_deg {
             headings.push(h);
         }

@@ -11,6 +11,40 @@ use serde::Serialize;
 pub const MIN_COVERAGE: f64 = 0.95;
 pub const MAX_RADIUS_RATIO: f64 = 5.0;
 
+/// What the sweep keeps of one drive (not its samples: memory stays flat in the seeds).
+#[derive(Debug, Clone, Copy)]
+pub struct Drive {
+    pub claim_m: f64,
+    pub paper_m: Option<f64>,
+    /// Outputs with an ErrorRadius, and those whose true error is inside it.
+    pub outputs: usize,
+    pub covered: usize,
+    pub coverage: f64,
+    pub radius_ratio: f64,
+    /// Heading error RMS in Mode 3 (aligned and calibrated); NaN if never reached.
+    pub calibrated_heading_rms_deg: f64,
+}
+
+impl Drive {
+    pub fn of(r: &ScenarioResult) -> Drive {
+        let ev = &r.corrected;
+        let covered: Vec<bool> = ev.samples.iter().filter_map(|s| s.covered()).collect();
+        Drive {
+            claim_m: r.claim.corrected_m,
+            paper_m: r.claim.paper_m,
+            outputs: covered.len(),
+            covered: covered.iter().filter(|c| **c).count(),
+            coverage: ev.coverage,
+            radius_ratio: ev.radius_ratio,
+            calibrated_heading_rms_deg: ev
+                .per_mode
+                .iter()
+                .find(|m| m.mode == 3)
+                .map_or(f64::NAN, |m| m.heading_rms_deg),
+        }
+    }
+}
+
 /// One scenario over many seeds.
 #[derive(Debug, Clone, Serialize)]
 pub struct Sweep {
@@ -28,24 +62,26 @@ pub struct Sweep {
     pub drives_covered: usize,
     pub drives_ratio_ok: usize,
     pub ratio_median: f64,
+    /// Mean over the drives that reached Mode 3 of their heading error RMS in it.
+    pub calibrated_heading_rms_deg: f64,
 }
 
 impl Sweep {
-    /// Summarise `results` (all of one scenario).
-    pub fn of(scenario: &str, results: &[ScenarioResult]) -> Sweep {
-        let claims: Vec<f64> = results.iter().map(|r| r.claim.corrected_m).collect();
-        let paper_m = results.first().and_then(|r| r.claim.paper_m);
-        let (mut outputs, mut covered) = (0usize, 0usize);
-        for s in results.iter().flat_map(|r| &r.corrected.samples) {
-            if let Some(st) = s.status {
-                outputs += 1;
-                covered += usize::from(s.error_m <= st.error_radius_m);
-            }
-        }
-        let ratios: Vec<f64> = results.iter().map(|r| r.corrected.radius_ratio).collect();
+    /// Summarise `drives` (all of one scenario).
+    pub fn of(scenario: &str, drives: &[Drive]) -> Sweep {
+        let claims: Vec<f64> = drives.iter().map(|d| d.claim_m).collect();
+        let ratios: Vec<f64> = drives.iter().map(|d| d.radius_ratio).collect();
+        let paper_m = drives.first().and_then(|d| d.paper_m);
+        let outputs: usize = drives.iter().map(|d| d.outputs).sum();
+        let covered: usize = drives.iter().map(|d| d.covered).sum();
+        let headings: Vec<f64> = drives
+            .iter()
+            .map(|d| d.calibrated_heading_rms_deg)
+            .filter(|h| h.is_finite())
+            .collect();
         Sweep {
             scenario: scenario.to_string(),
-            drives: results.len(),
+            drives: drives.len(),
             paper_m,
             within_paper: paper_m.map_or(0, |p| claims.iter().filter(|c| **c <= p).count()),
             claim_median_m: median(&claims),
@@ -55,12 +91,14 @@ impl Sweep {
             } else {
                 f64::NAN
             },
-            drives_covered: results
-                .iter()
-                .filter(|r| r.corrected.coverage >= MIN_COVERAGE)
-                .count(),
+            drives_covered: drives.iter().filter(|d| d.coverage >= MIN_COVERAGE).count(),
             drives_ratio_ok: ratios.iter().filter(|q| **q <= MAX_RADIUS_RATIO).count(),
             ratio_median: median(&ratios),
+            calibrated_heading_rms_deg: if headings.is_empty() {
+                f64::NAN
+            } else {
+                headings.iter().sum::<f64>() / headings.len() as f64
+            },
         }
     }
 }
@@ -71,7 +109,7 @@ pub fn table(sweeps: &[Sweep]) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
-        "{:<14} {:>6} {:>13} {:>10} {:>9} {:>9} {:>12} {:>11} {:>10}",
+        "{:<14} {:>6} {:>13} {:>10} {:>9} {:>9} {:>12} {:>11} {:>10} {:>9}",
         "scenario",
         "drives",
         "within paper",
@@ -80,7 +118,8 @@ pub fn table(sweeps: &[Sweep]) -> String {
         "pooled %",
         "cover>=95 %",
         "rad/err<=5",
-        "rad/err md"
+        "rad/err md",
+        "hdg3 deg"
     );
     for s in sweeps {
         let within = match s.paper_m {
@@ -89,7 +128,7 @@ pub fn table(sweeps: &[Sweep]) -> String {
         };
         let _ = writeln!(
             t,
-            "{:<14} {:>6} {:>13} {:>10.2} {:>9.2} {:>9.1} {:>12} {:>11} {:>10.2}",
+            "{:<14} {:>6} {:>13} {:>10.2} {:>9.2} {:>9.1} {:>12} {:>11} {:>10.2} {:>9.2}",
             s.scenario,
             s.drives,
             within,
@@ -98,7 +137,8 @@ pub fn table(sweeps: &[Sweep]) -> String {
             100.0 * s.pooled_coverage,
             format!("{}/{}", s.drives_covered, s.drives),
             format!("{}/{}", s.drives_ratio_ok, s.drives),
-            s.ratio_median
+            s.ratio_median,
+            s.calibrated_heading_rms_deg
         );
     }
     t

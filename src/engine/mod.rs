@@ -186,8 +186,6 @@ struct Fix {
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct LoopClosure {
     prev: Passage,
-    /// Relative error of the integrated turn (integrated = true x (1 + e)).
-    e: f64,
     /// The sensitivity the loop measured (mV per deg/s).
     s_new: f64,
     /// Whole turns of the loop.
@@ -196,8 +194,9 @@ struct LoopClosure {
 
 impl LoopClosure {
     /// Relative turn error of what was integrated with `sensitivity` (integrated = true
-    /// x (1 + error)). Equals `e` for a loop integrated with one sensitivity; right also
-    /// for the part of a loop after a calibration changed it, where `e` is a mixture.
+    /// x (1 + error)). For a loop integrated with one sensitivity this is the loop's own
+    /// `e`; it is right also for the part of a loop after a calibration changed the
+    /// sensitivity, where the loop's `e` is a mixture of two.
     fn error_with(&self, sensitivity: f64) -> f64 {
         self.s_new / sensitivity - 1.0
     }
@@ -1038,19 +1037,12 @@ impl State {
             self.counters.sensitivity_rejected += 1;
             return None;
         }
-        Some(LoopClosure {
-            prev,
-            e,
-            s_new,
-            turns,
-        })
+        Some(LoopClosure { prev, s_new, turns })
     }
 
     /// Take a loop's sensitivity and remove the heading error the old one caused.
     fn calibrate_sensitivity(&mut self, cfg: &Config, c: LoopClosure) {
-        let LoopClosure {
-            prev, s_new, turns, ..
-        } = c;
+        let LoopClosure { prev, s_new, turns } = c;
         // the heading error the old sensitivity caused over the loop goes
         // (only what was integrated since the later of the first passage and the last
         // heading alignment: an alignment already removed the error before it)
