@@ -22,4 +22,5 @@ pub mod frames;
 pub mod gateway;
 pub mod geo;
 pub mod node;
+pub mod odometer;
 pub mod sim;

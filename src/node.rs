@@ -20,6 +20,7 @@ use crate::frames::{
     BeaconInfoPage, Decoder, DrCalibration, DrDiag, DrLocal, DrPosition, DrStatus, Encoder,
     FrameError, Message, RawFrame,
 };
+use crate::odometer::CounterTracker;
 
 pub use crate::engine::{PersistedPosition, PersistedState};
 
@@ -51,6 +52,8 @@ pub struct NodeStats {
     pub time_backwards: u64,
     /// Engine integration steps ended by a time gap or a backward step of one sensor.
     pub time_warnings: u64,
+    /// Odometer counter increments dropped as implausible (sensor reset, corrupt value).
+    pub odometer_jumps: u64,
     pub sent: u64,
     pub tx_dropped: u64,
 }
@@ -110,9 +113,84 @@ pub struct Node {
     slow: Schedule,
     last_t_us: Option<i64>,
     pending_restore: Option<PersistedState>,
-    last_pulse_count: Option<u16>,
+    contract: ContractInputs,
+    /// The pulse count saved with a restored position, checked against the first pulse
+    /// frame (`Some(None)`: a position was restored without a count: it cannot be proven).
+    restored_pulse_count: Option<Option<u16>>,
     stats: NodeStats,
 }
+
+/// The contract's sensor frames as physical engine inputs.
+#[derive(Debug, Clone)]
+struct ContractInputs {
+    zero_point_mv: f64,
+    sensitivity_mv_per_dps: f64,
+    distance_per_pulse_m: f64,
+    pulses: CounterTracker,
+}
+
+impl ContractInputs {
+    fn new(config: &Config) -> Self {
+        Self {
+            zero_point_mv: config.gyro.zero_point_mv,
+            sensitivity_mv_per_dps: config.gyro.sensitivity_mv_per_dps,
+            distance_per_pulse_m: config.vehicle.distance_per_pulse_m,
+            pulses: CounterTracker::new(16),
+        }
+    }
+
+    /// A decoded message as an engine input (and its slot in the counters), or `None` for
+    /// the contract's other messages and for a pulse frame that gives no increment (the
+    /// first one, an implausible jump). The gateway's own outputs are not inputs.
+    fn to_input(&mut self, t_us: i64, m: &Message) -> Option<(usize, Option<Input>)> {
+        Some(match *m {
+            Message::VehicleSpeedPulse(p) => {
+                let max_counts_per_s = MAX_SPEED_MPS / self.distance_per_pulse_m;
+                let input = self
+                    .pulses
+                    .advance(t_us, u64::from(p.pulse_count), max_counts_per_s)
+                    .map(|delta| {
+                        let m = delta as f64 * self.distance_per_pulse_m;
+                        Input::Odometer {
+                            metres: if p.reverse { -m } else { m },
+                        }
+                    });
+                (0, input)
+            }
+            Message::GyroYaw(g) => (
+                1,
+                Some(Input::YawRate {
+                    deg_s: (g.rate_voltage_mv - self.zero_point_mv) / self.sensitivity_mv_per_dps,
+                    temperature_c: Some(g.temperature_c),
+                }),
+            ),
+            Message::BeaconInfo(b) => (
+                2,
+                Some(match b.page {
+                    BeaconInfoPage::LatitudeDeg(v) => Input::BeaconLatitude {
+                        beacon_id: b.beacon_id,
+                        latitude_deg: v,
+                    },
+                    BeaconInfoPage::LongitudeDeg(v) => Input::BeaconLongitude {
+                        beacon_id: b.beacon_id,
+                        longitude_deg: v,
+                    },
+                }),
+            ),
+            Message::BeaconPassage(p) => (
+                3,
+                Some(Input::BeaconPassage {
+                    beacon_id: p.beacon_id,
+                    detection_delay_s: p.detection_delay_s,
+                }),
+            ),
+            _ => return None,
+        })
+    }
+}
+
+/// No car is faster (m/s): a larger pulse increment per time is a sensor reset.
+const MAX_SPEED_MPS: f64 = 100.0;
 
 impl Node {
     pub fn new(config: &Config) -> Self {
@@ -124,7 +202,8 @@ impl Node {
             slow: Schedule::new(config.output.slow_period_ms),
             last_t_us: None,
             pending_restore: None,
-            last_pulse_count: None,
+            contract: ContractInputs::new(config),
+            restored_pulse_count: None,
             stats: NodeStats::default(),
         }
     }
@@ -135,6 +214,9 @@ impl Node {
         let t_us = self.advance_clock(t_us);
         if let Some(p) = self.pending_restore.take() {
             self.engine.restore(&p, t_us);
+            if self.engine.estimate().mode != Mode::NoPosition {
+                self.restored_pulse_count = Some(p.position.and_then(|q| q.pulse_count));
+            }
         }
         self.emit_due(t_us, out);
         self.stats.received += 1;
@@ -155,14 +237,19 @@ impl Node {
             self.stats.counter_gaps += 1;
             self.stats.lost_frames += u64::from(decoded.lost);
         }
-        let Some((slot, input)) = to_input(&decoded.message) else {
+        let Some((slot, input)) = self.contract.to_input(t_us, &decoded.message) else {
             self.stats.ignored += 1;
             return;
         };
         self.stats.accepted_by_input[slot] += 1;
-        if let Input::Pulses { count, .. } = input {
-            self.last_pulse_count = Some(count);
+        if let Message::VehicleSpeedPulse(p) = decoded.message
+            && let Some(saved) = self.restored_pulse_count.take()
+            && saved != Some(p.pulse_count)
+        {
+            // the car moved while the gateway was off: the restored position is void
+            self.engine.discard_restored_position();
         }
+        let Some(input) = input else { return };
         let outcome = self.engine.handle(t_us, input);
         if outcome.fixed {
             let e = self.engine.estimate();
@@ -193,6 +280,7 @@ impl Node {
         s.rejected_fixes = c.rejected_fixes;
         s.fixes = c.fixes;
         s.time_warnings = c.time_backwards + c.time_gaps;
+        s.odometer_jumps = self.contract.pulses.jumps;
         s
     }
 
@@ -217,7 +305,9 @@ impl Node {
         }
         let mut p = self.engine.persisted_state();
         if let Some(pos) = p.position.as_mut() {
-            pos.pulse_count = self.last_pulse_count.or(pos.pulse_count);
+            // a restored count not yet checked by a pulse frame stays the proof
+            let last = self.contract.pulses.last_raw().map(|c| c as u16);
+            pos.pulse_count = last.or(self.restored_pulse_count.flatten());
         }
         p
     }
@@ -343,46 +433,4 @@ impl Node {
             out,
         );
     }
-}
-
-/// A decoded message as a layout-free engine input (and its slot in the counters).
-/// The gateway's own outputs are not inputs.
-pub fn to_input(m: &Message) -> Option<(usize, Input)> {
-    Some(match *m {
-        Message::VehicleSpeedPulse(p) => (
-            0,
-            Input::Pulses {
-                count: p.pulse_count,
-                reverse: p.reverse,
-            },
-        ),
-        Message::GyroYaw(g) => (
-            1,
-            Input::Gyro {
-                rate_mv: g.rate_voltage_mv,
-                temperature_c: g.temperature_c,
-            },
-        ),
-        Message::BeaconInfo(b) => (
-            2,
-            match b.page {
-                BeaconInfoPage::LatitudeDeg(v) => Input::BeaconLatitude {
-                    beacon_id: b.beacon_id,
-                    latitude_deg: v,
-                },
-                BeaconInfoPage::LongitudeDeg(v) => Input::BeaconLongitude {
-                    beacon_id: b.beacon_id,
-                    longitude_deg: v,
-                },
-            },
-        ),
-        Message::BeaconPassage(p) => (
-            3,
-            Input::BeaconPassage {
-                beacon_id: p.beacon_id,
-                detection_delay_s: p.detection_delay_s,
-            },
-        ),
-        _ => return None,
-    })
 }

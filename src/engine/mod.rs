@@ -57,10 +57,17 @@ const MAX_INPUT_RATE_HZ: f64 = 400.0;
 /// One sensor event, independent of any frame layout.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Input {
-    /// Cumulative speed-pulse counter (mod 2^16) and the reverse flag.
-    Pulses { count: u16, reverse: bool },
-    /// Raw gyro output voltage and case temperature.
-    Gyro { rate_mv: f64, temperature_c: f64 },
+    /// Measured yaw rate, deg/s, positive counter-clockwise (left), before the
+    /// estimator's bias and scale; the sensor temperature if it reports one.
+    YawRate {
+        deg_s: f64,
+        temperature_c: Option<f64>,
+    },
+    /// Distance travelled since the previous odometer input, metres, measured with the
+    /// nominal distance per count (before the estimator's scale); negative while
+    /// reversing. Sent for every odometer frame, 0.0 while standing (that is how a stop
+    /// is seen).
+    Odometer { metres: f64 },
     /// A roadside unit's surveyed latitude (BEACON_INFO page 0).
     BeaconLatitude { beacon_id: u16, latitude_deg: f64 },
     /// ... and longitude (page 1).
@@ -131,7 +138,6 @@ pub struct EngineCounters {
     pub buffer_restarts: u64,
     pub time_backwards: u64,
     pub time_gaps: u64,
-    pub pulse_jumps: u64,
     pub invalid_inputs: u64,
     pub restored_positions_discarded: u64,
 }
@@ -224,7 +230,8 @@ struct State {
     motion: std::collections::VecDeque<(i64, f64)>,
     odometer_m: f64,
     // sensors
-    last_pulse: Option<(i64, u16)>,
+    /// Time of the last odometer input.
+    last_pulse: Option<i64>,
     last_motion_us: Option<i64>,
     stopped: bool,
     stop_detected_us: i64,
@@ -256,8 +263,6 @@ struct State {
     aligned: bool,
     last_fix: Option<Fix>,
     rejected: Option<Rejected>,
-    /// Pulse count saved with a restored position, checked against the first pulse frame.
-    restored_pulse_count: Option<Option<u16>>,
     history: Vec<(i64, f64, f64)>,
     accuracy: Accuracy,
     distance_since_fix: f64,
@@ -292,8 +297,8 @@ impl Engine {
 
     /// Process one input at time `t_us`.
     pub fn handle(&mut self, t_us: i64, input: Input) -> Outcome {
-        if let Input::Pulses { count, .. } = input
-            && self.state.starts_moving(count)
+        if let Input::Odometer { metres } = input
+            && self.state.starts_moving(metres)
         {
             self.finish_stop();
         }
@@ -436,6 +441,16 @@ impl Engine {
         }
     }
 
+    /// The car moved while the gateway was off (the node's odometer proof failed): a
+    /// restored position is void; the gateway waits for a beacon.
+    pub fn discard_restored_position(&mut self) {
+        if self.state.mode != Mode::NoPosition {
+            self.state.frame_forget();
+            self.state.counters.restored_positions_discarded += 1;
+            self.snapshot = self.state.clone();
+        }
+    }
+
     /// True once after a retrospective correction changed the estimate.
     pub fn take_corrected(&mut self) -> bool {
         std::mem::take(&mut self.state.corrected)
@@ -473,11 +488,8 @@ impl Engine {
                         mode: m as u8,
                         error_radius_m: e.error_radius_m,
                         heading_sigma_deg: s.accuracy.heading_sigma().map(f64::to_degrees),
-                        // a restored count not yet checked by a pulse frame stays the proof
-                        pulse_count: s
-                            .last_pulse
-                            .map(|p| p.1)
-                            .or(s.restored_pulse_count.flatten()),
+                        // the node fills in its odometer counter (the proof of no motion)
+                        pulse_count: None,
                     })
                 }
                 _ => None,
@@ -568,7 +580,6 @@ impl Engine {
                 };
                 s.accuracy
                     .restart_from_radius(radius, s.aligned, heading_sigma);
-                s.restored_pulse_count = Some(pos.pulse_count);
             }
         }
         self.snapshot = self.state.clone();
@@ -616,7 +627,6 @@ impl State {
             aligned: false,
             last_fix: None,
             rejected: None,
-            restored_pulse_count: None,
             history: Vec::with_capacity(HISTORY),
             accuracy: Accuracy::new(
                 &cfg.accuracy,
@@ -646,9 +656,9 @@ impl State {
         }
     }
 
-    /// True if this pulse count means the standing car moves again.
-    fn starts_moving(&self, count: u16) -> bool {
-        self.stopped && self.last_pulse.is_some_and(|(_, c)| c != count)
+    /// True if this odometer increment means the standing car moves again.
+    fn starts_moving(&self, metres: f64) -> bool {
+        self.stopped && self.last_pulse.is_some() && metres != 0.0 && metres.is_finite()
     }
 
     fn update_stopped(&mut self, cfg: &Config, t_us: i64) {
@@ -689,15 +699,18 @@ impl State {
     fn apply(&mut self, cfg: &Config, t_us: i64, input: Input) -> Outcome {
         self.update_stopped(cfg, t_us);
         match input {
-            Input::Gyro {
-                rate_mv,
+            Input::YawRate {
+                deg_s,
                 temperature_c,
             } => {
-                self.gyro(cfg, t_us, rate_mv, temperature_c);
+                // this engine works on the contract gyro's voltage scale
+                let mv = cfg.gyro.zero_point_mv + cfg.gyro.sensitivity_mv_per_dps * deg_s;
+                let temp = temperature_c.unwrap_or_else(|| self.temperature_now());
+                self.gyro(cfg, t_us, mv, temp);
                 Outcome::default()
             }
-            Input::Pulses { count, reverse } => {
-                self.pulses(cfg, t_us, count, reverse);
+            Input::Odometer { metres } => {
+                self.odometer(cfg, t_us, metres);
                 Outcome::default()
             }
             Input::BeaconLatitude {
@@ -775,37 +788,26 @@ impl State {
         self.accuracy.on_turn(dpsi);
     }
 
-    fn pulses(&mut self, cfg: &Config, t_us: i64, count: u16, reverse: bool) {
-        if let Some(saved) = self.restored_pulse_count.take()
-            && saved != Some(count)
-        {
-            // the car moved while the gateway was off: the restored position is void
-            self.frame_forget();
-            self.counters.restored_positions_discarded += 1;
+    fn odometer(&mut self, cfg: &Config, t_us: i64, metres: f64) {
+        if !metres.is_finite() || metres.abs() > MAX_SPEED_MPS * cfg.integration.max_gap_s {
+            self.counters.invalid_inputs += 1;
+            return;
         }
-        let Some((tp, cp)) = self.last_pulse else {
-            self.last_pulse = Some((t_us, count));
+        let Some(tp) = self.last_pulse else {
+            self.last_pulse = Some(t_us);
             self.last_motion_us = Some(t_us);
             return;
         };
-        let dt = (t_us - tp) as f64 * 1e-6;
-        if dt <= 0.0 {
-            // no time to integrate over: the count carries into the next frame's delta
-            if dt < 0.0 {
-                self.counters.time_backwards += 1;
-            }
+        if t_us < tp {
+            self.counters.time_backwards += 1;
+        }
+        let t_us = t_us.max(tp);
+        self.last_pulse = Some(t_us);
+        if metres == 0.0 {
             return;
         }
-        self.last_pulse = Some((t_us, count));
-        let delta = count.wrapping_sub(cp) as f64;
-        if delta > dt * MAX_SPEED_MPS / self.dpp + 5.0 {
-            self.counters.pulse_jumps += 1;
-            return;
-        }
-        let ds = delta * self.dpp;
-        if delta == 0.0 {
-            return;
-        }
+        let reverse = metres < 0.0;
+        let ds = metres.abs() * self.dpp / cfg.vehicle.distance_per_pulse_m;
         self.odometer_m += ds;
         self.update_speed(t_us);
         self.last_motion_us = Some(t_us);

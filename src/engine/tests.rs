@@ -40,19 +40,17 @@ impl Car {
             self.t_us += 10_000;
             self.engine.handle(
                 self.t_us,
-                Input::Gyro {
-                    rate_mv: self.zero_mv + self.sens * rate_dps,
-                    temperature_c: self.temperature,
-                },
+                gyro(self.zero_mv + self.sens * rate_dps, self.temperature),
             );
             self.distance += speed * 0.01;
             if i % 2 == 1 {
+                let before = self.pulses;
                 self.pulses = (self.distance / DPP).floor() as u64;
+                let m = (self.pulses - before) as f64 * DPP;
                 self.engine.handle(
                     self.t_us + 1,
-                    Input::Pulses {
-                        count: (self.pulses % 65536) as u16,
-                        reverse: self.reverse,
+                    Input::Odometer {
+                        metres: if self.reverse { -m } else { m },
                     },
                 );
             }
@@ -89,6 +87,14 @@ impl Car {
 
     fn est(&self) -> Estimate {
         self.engine.estimate()
+    }
+}
+
+/// The contract gyro's voltage as the engine's input (nominal zero point and sensitivity).
+fn gyro(mv: f64, temperature_c: f64) -> Input {
+    Input::YawRate {
+        deg_s: (mv - 2500.0) / 25.0,
+        temperature_c: Some(temperature_c),
     }
 }
 
@@ -142,27 +148,6 @@ fn straight_distance_is_pulses_times_distance_per_pulse() {
     );
     assert!(e.east_m.abs() < 1e-9);
     assert!((e.speed_mps - 7.0).abs() < 0.3, "speed {}", e.speed_mps);
-}
-
-#[test]
-fn the_pulse_counter_wraps_without_losing_distance() {
-    let mut car = Car::new(&cfg());
-    car.beacon(1, LAT0, LON0);
-    // start just below the wrap
-    car.distance = 65_530.0 * DPP;
-    car.pulses = 65_530;
-    car.engine.handle(
-        car.t_us,
-        Input::Pulses {
-            count: 65_530,
-            reverse: false,
-        },
-    );
-    car.drive(2.0, 10.0, 0.0);
-    assert!(car.pulses > 65_536, "the counter must have wrapped");
-    let travelled = (car.pulses - 65_530) as f64 * DPP;
-    assert!((car.est().north_m - travelled).abs() < 1e-6);
-    assert_eq!(car.engine.counters().pulse_jumps, 0);
 }
 
 #[test]
@@ -387,20 +372,8 @@ fn time_going_backwards_or_jumping_is_counted_and_harmless() {
     car.beacon(1, LAT0, LON0);
     car.drive(1.0, 10.0, 0.0);
     let t = car.t_us;
-    car.engine.handle(
-        t - 5_000_000,
-        Input::Gyro {
-            rate_mv: 2500.0,
-            temperature_c: 25.0,
-        },
-    );
-    car.engine.handle(
-        t + 60_000_000,
-        Input::Gyro {
-            rate_mv: 2600.0,
-            temperature_c: 25.0,
-        },
-    );
+    car.engine.handle(t - 5_000_000, gyro(2500.0, 25.0));
+    car.engine.handle(t + 60_000_000, gyro(2600.0, 25.0));
     car.t_us += 60_000_000;
     car.drive(1.0, 10.0, 0.0);
     let c = car.engine.counters();
@@ -425,42 +398,28 @@ fn the_error_radius_grows_with_distance_and_resets_at_a_fix() {
 }
 
 #[test]
-fn persisted_state_round_trips_and_the_pulse_count_guards_the_position() {
+fn persisted_state_round_trips_and_a_discarded_position_waits_for_a_beacon() {
     let mut car = Car::new(&cfg());
     car.zero_mv = 2503.0;
     car.beacon(1, LAT0, LON0);
     car.stand(5.0);
     car.drive(10.0, 10.0, 0.0);
-    let mut saved = car.engine.persisted_state();
-    let count = (car.pulses % 65536) as u16;
-    saved.position.as_mut().unwrap().pulse_count = Some(count);
+    let saved = car.engine.persisted_state();
     assert!((saved.zero_point_mv - 2503.0).abs() < 0.01);
 
-    // parked: the same count -> kept
+    // parked: kept
     let mut e = Engine::new(&cfg());
     e.restore(&saved, 0);
-    e.handle(
-        10_000,
-        Input::Pulses {
-            count,
-            reverse: false,
-        },
-    );
+    e.handle(10_000, Input::Odometer { metres: 0.0 });
     let est = e.estimate();
     assert_eq!(est.mode, Mode::Fixed);
     assert!((est.north_m - car.est().north_m).abs() < 0.01);
     assert!(!est.zero_point_valid && (est.zero_point_mv - 2503.0).abs() < 0.01);
 
-    // moved while off: discarded
+    // moved while off (the node's odometer proof failed): discarded
     let mut e = Engine::new(&cfg());
     e.restore(&saved, 0);
-    e.handle(
-        10_000,
-        Input::Pulses {
-            count: count.wrapping_add(40),
-            reverse: false,
-        },
-    );
+    e.discard_restored_position();
     assert_eq!(e.estimate().mode, Mode::NoPosition);
     assert_eq!(e.counters().restored_positions_discarded, 1);
 }
