@@ -4,7 +4,8 @@
 //! dead-reckoning engine that is recalibrated at every stop and reset at every
 //! beacon, and re-broadcasts position frames. See `ARCHITECTURE.md` for the map.
 //!
-//! Layers, from the wire inwards:
+//! The sans-IO core (frames, candump, engine, node, geo, config) is the crate
+//! `beacon-dr-core`, re-exported here. Layers, from the wire inwards:
 //! - [`frames`]: the DBC messages, alive counter, CRC and validation.
 //! - [`candump`]: streaming read/write of `candump -l` logs.
 //! - [`node`]: the sans-IO gateway core: raw frames and time in, frames out.
@@ -14,13 +15,8 @@
 //! - [`analysis`]: evaluation against truth, the beacon spacing planner, plots.
 //! - [`gateway`]: the live tokio service on SocketCAN and persistence.
 
+pub use beacon_dr_core::{candump, config, engine, frames, geo, node, odometer};
+
 pub mod analysis;
-pub mod candump;
-pub mod config;
-pub mod engine;
-pub mod frames;
 pub mod gateway;
-pub mod geo;
-pub mod node;
-pub mod odometer;
 pub mod sim;

@@ -1,12 +1,11 @@
 //! `beacon-dr run` on a host without CAN: the command line, the `[gateway]` keys, the log
 //! lines the integration tests parse, and the process around the loop (signals, state
 //! restore and save, exit code) with an interface that does not exist (it keeps retrying).
-use beacon_dr::config::Config;
 use beacon_dr::gateway::diag::{
     IoCounters, RejectCounts, ResourceUsage, RxAges, reject_summary, summary_line,
 };
 use beacon_dr::gateway::persist::{Loaded, StateStore};
-use beacon_dr::gateway::{GatewayConfig, RunArgs, parse_interface_name};
+use beacon_dr::gateway::{GatewayConfig, RunArgs, ServiceConfig, parse_interface_name};
 use beacon_dr::node::{NodeStats, PersistedState};
 use clap::Parser;
 use std::collections::BTreeMap;
@@ -77,7 +76,7 @@ fn gateway_keys_have_defaults_and_unknown_keys_are_rejected() {
         ),
         (30, 10, false, 100)
     );
-    let c = Config::from_toml_str(
+    let c = ServiceConfig::from_toml_str(
         "[gateway]\nstate_dir = \"/tmp/x\"\npersist_interval_s = 5\nreject_log_interval_s = 0\nreceive_all_ids = true\noutput_delay_ms = 5\n",
         "t",
     )
@@ -92,7 +91,7 @@ fn gateway_keys_have_defaults_and_unknown_keys_are_rejected() {
     );
     assert!(c.gateway.receive_all_ids);
     assert_eq!(c.gateway.output_delay_ms, 5);
-    assert!(Config::from_toml_str("[gateway]\nstate_dri = \"/tmp\"\n", "t").is_err());
+    assert!(ServiceConfig::from_toml_str("[gateway]\nstate_dri = \"/tmp\"\n", "t").is_err());
 }
 
 fn parse_summary(line: &str) -> Vec<(String, String)> {

@@ -6,4 +6,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/install-test-deps.sh
-cargo test --all-targets --no-fail-fast "$@"
+bash tools/check-core.sh
+cargo test --workspace --all-targets --no-fail-fast "$@"

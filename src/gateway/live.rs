@@ -26,11 +26,10 @@ use tokio::signal::unix::{SignalKind, signal};
 use tokio::time::{Instant, MissedTickBehavior};
 
 /// Run the service on `iface` until SIGTERM/SIGINT; then save the state and return.
-pub async fn serve(iface: &str, config: Config) -> anyhow::Result<()> {
+pub async fn serve(iface: &str, config: Config, gw: super::GatewayConfig) -> anyhow::Result<()> {
     // Handlers first: a SIGTERM during the restore must still be a clean shutdown.
     let mut sigterm = signal(SignalKind::terminate())?;
     let mut sigint = signal(SignalKind::interrupt())?;
-    let gw = config.gateway.clone();
     let store = StateStore::new(&gw.state_dir);
     let mut svc = Service::new(iface, Node::new(&config), gw.output_delay_ms);
     restore(&store, &mut svc.node);

@@ -15,8 +15,9 @@ pub mod persist;
 pub mod replay;
 pub mod socket;
 
+use crate::config::{Config, ConfigError};
 use anyhow::Context;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// `beacon-dr run --can IFACE [--config FILE] [--state-dir DIR]`.
 #[derive(Debug, clap::Args)]
@@ -34,16 +35,18 @@ pub struct RunArgs {
 
 impl RunArgs {
     pub fn run(self) -> anyhow::Result<()> {
-        let mut config = crate::config::Config::load(self.config.as_deref())
-            .context("loading the configuration")?;
+        let ServiceConfig {
+            core: config,
+            gateway: mut gw,
+        } = ServiceConfig::load(self.config.as_deref()).context("loading the configuration")?;
         if let Some(dir) = self.state_dir {
-            config.gateway.state_dir = dir;
+            gw.state_dir = dir;
         }
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
             .context("building the tokio runtime")?;
-        runtime.block_on(live::serve(&self.can, config))
+        runtime.block_on(live::serve(&self.can, config, gw))
     }
 }
 
@@ -60,6 +63,47 @@ pub fn parse_interface_name(s: &str) -> Result<String, String> {
         ))
     } else {
         Ok(s.to_string())
+    }
+}
+
+/// The configuration file as the service reads it: the core's sections (engine, outputs)
+/// and the service's own `[gateway]` section, parsed from the same text. The core lets
+/// `[gateway]` through unread, so that the core knows nothing of the service.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ServiceConfig {
+    pub core: Config,
+    pub gateway: GatewayConfig,
+}
+
+impl ServiceConfig {
+    pub fn from_toml_str(text: &str, path: &str) -> Result<Self, ConfigError> {
+        /// The service's sections; the core's are checked by `Config`.
+        #[derive(serde::Deserialize)]
+        struct Sections {
+            #[serde(default)]
+            gateway: GatewayConfig,
+        }
+        let core = Config::from_toml_str(text, path)?;
+        let s: Sections = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_string(),
+            source: Box::new(e),
+        })?;
+        Ok(Self {
+            core,
+            gateway: s.gateway,
+        })
+    }
+
+    /// Load `path` if given, else the defaults.
+    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        let Some(path) = path else {
+            return Ok(Self::default());
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            path: path.display().to_string(),
+            source: e,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
     }
 }
 

@@ -31,7 +31,12 @@ pub struct Config {
     pub beacons: BeaconConfig,
     pub accuracy: AccuracyConfig,
     pub output: OutputConfig,
-    pub gateway: crate::gateway::GatewayConfig,
+    /// `[gateway]` and `[nmea]` belong to the live service, which parses them from the same
+    /// file (`beacon_dr::gateway`); the core only lets them through.
+    #[serde(skip_serializing)]
+    pub gateway: serde::de::IgnoredAny,
+    #[serde(skip_serializing)]
+    pub nmea: serde::de::IgnoredAny,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -300,7 +305,7 @@ mod tests {
 
     #[test]
     fn the_commented_example_is_the_defaults() {
-        let text = include_str!("../config/beacon-dr.toml");
+        let text = include_str!("../../../config/beacon-dr.toml");
         let cfg = Config::from_toml_str(text, "config/beacon-dr.toml").expect("example parses");
         assert_eq!(cfg, Config::default());
     }

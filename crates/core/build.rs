@@ -14,7 +14,8 @@ use std::{env, fs, path::Path};
 
 use can_dbc::{AttributeValue, ByteOrder, Dbc, MultiplexIndicator, NumericValue, ValueType};
 
-const DBC_PATH: &str = "dbc/beacon_dr.dbc";
+/// The bus contract, at the workspace root (the single source of truth for frames).
+const DBC_PATH: &str = "../../dbc/beacon_dr.dbc";
 
 fn main() {
     println!("cargo:rerun-if-changed={DBC_PATH}");
