@@ -116,6 +116,18 @@ fn signals_of(m: &Message) -> BTreeMap<&'static str, f64> {
             ("RejectedFixes", s.rejected_fixes.into()),
             ("DistanceSinceFix", s.distance_since_fix_m),
         ],
+        Message::DrAccuracy(s) => vec![
+            ("SigmaEast", s.sigma_east_m),
+            ("SigmaNorth", s.sigma_north_m),
+            ("Correlation", s.correlation),
+            ("HeadingSigma", s.heading_sigma_deg),
+        ],
+        Message::DrFilter(s) => vec![
+            ("YawBias", s.yaw_bias_dps),
+            ("YawScaleError", s.yaw_scale_error),
+            ("OdometerScaleError", s.odometer_scale_error),
+            ("FixNis", s.fix_nis),
+        ],
     };
     v.into_iter().collect()
 }
@@ -230,6 +242,30 @@ fn cases() -> Vec<Message> {
             unusable_passages: 15,
             rejected_fixes: 4,
             distance_since_fix_m: 8190.0,
+        }),
+        Message::DrAccuracy(DrAccuracy {
+            sigma_east_m: 655.35,
+            sigma_north_m: 0.01,
+            correlation: -1.0,
+            heading_sigma_deg: 40.95,
+        }),
+        Message::DrAccuracy(DrAccuracy {
+            sigma_east_m: 0.37,
+            sigma_north_m: 1.25,
+            correlation: 0.42,
+            heading_sigma_deg: 0.31,
+        }),
+        Message::DrFilter(DrFilter {
+            yaw_bias_dps: -0.4104,
+            yaw_scale_error: 0.08,
+            odometer_scale_error: -0.0123,
+            fix_nis: 25.5,
+        }),
+        Message::DrFilter(DrFilter {
+            yaw_bias_dps: -3.2768,
+            yaw_scale_error: 0.32767,
+            odometer_scale_error: 0.2047,
+            fix_nis: 0.0,
         }),
     ]
 }

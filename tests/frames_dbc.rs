@@ -167,6 +167,54 @@ fn contract() -> Vec<(&'static str, u32, u64, Vec<Sig>)> {
                 crc,
             ],
         ),
+        // the project's own outputs beyond the contract's list: the estimator's
+        // uncertainty and calibration
+        (
+            "DR_ACCURACY",
+            0x305,
+            100,
+            vec![
+                ("SigmaEast", 0, 16, U, 0.01, 0.0, 0.0, 655.35, "m"),
+                ("SigmaNorth", 16, 16, U, 0.01, 0.0, 0.0, 655.35, "m"),
+                ("Correlation", 32, 8, S, 0.01, 0.0, -1.0, 1.0, ""),
+                ("HeadingSigma", 40, 12, U, 0.01, 0.0, 0.0, 40.95, "deg"),
+                counter,
+                crc,
+            ],
+        ),
+        (
+            "DR_FILTER",
+            0x306,
+            1000,
+            vec![
+                ("YawBias", 0, 16, S, 0.0001, 0.0, -3.2768, 3.2767, "deg/s"),
+                (
+                    "YawScaleError",
+                    16,
+                    16,
+                    S,
+                    0.00001,
+                    0.0,
+                    -0.32768,
+                    0.32767,
+                    "",
+                ),
+                (
+                    "OdometerScaleError",
+                    32,
+                    12,
+                    S,
+                    0.0001,
+                    0.0,
+                    -0.2048,
+                    0.2047,
+                    "",
+                ),
+                ("FixNis", 44, 8, U, 0.1, 0.0, 0.0, 25.5, ""),
+                counter,
+                crc,
+            ],
+        ),
     ]
 }
 
@@ -311,6 +359,8 @@ fn nodes_senders_and_mode_values() {
         "DR_LOCAL",
         "DR_CALIBRATION",
         "DR_DIAG",
+        "DR_ACCURACY",
+        "DR_FILTER",
     ] {
         assert_eq!(sender(out).as_deref(), Some("DR_GATEWAY"), "{out}");
     }

@@ -1,5 +1,6 @@
 //! The state file: what is saved loads back, damage is set aside (never fatal), and a
 //! `kill -9` at any moment of a save leaves a file that loads.
+use beacon_dr::engine::PersistedCalibration;
 use beacon_dr::gateway::persist::{self, Loaded, Rejected, StateStore};
 use beacon_dr::node::{PersistedPosition, PersistedState};
 use std::io::{BufRead, BufReader};
@@ -10,12 +11,21 @@ use std::time::Duration;
 fn calibrated_state() -> PersistedState {
     PersistedState {
         zero_point_mv: 2503.25,
-        zero_point_temperature_c: Some(30.0),
         zero_point_valid: true,
-        temperature_zero_points: vec![(21.5, 2503.1), (34.0, 2506.9)],
         sensitivity_mv_per_dps: 24.31,
         sensitivity_valid: true,
         distance_per_pulse_m: 0.39385,
+        calibration: Some(PersistedCalibration {
+            yaw_bias_dps: 0.13,
+            bias_drift_dps_per_s: 1e-5,
+            temperature_coefficient_dps_per_c: 0.036,
+            reference_temperature_c: Some(30.0),
+            yaw_scale_error: -0.0276,
+            odometer_scale_error: 0.0015,
+            covariance: (0..25)
+                .map(|i| if i % 6 == 0 { 1e-4 } else { 0.0 })
+                .collect(),
+        }),
         position: Some(PersistedPosition {
             latitude_deg: 35.6812362,
             longitude_deg: 139.7671248,
@@ -35,9 +45,8 @@ fn calibrated_state() -> PersistedState {
 fn big_state(marker: f64) -> PersistedState {
     let mut s = calibrated_state();
     s.distance_per_pulse_m = marker;
-    s.temperature_zero_points = (0..25_000)
-        .map(|i| (i as f64 * 0.001, 2500.0 + i as f64 * 1e-4))
-        .collect();
+    // a covariance of the wrong length is ignored by a restore, but saved and loaded whole
+    s.calibration.as_mut().unwrap().covariance = (0..50_000).map(|i| i as f64 * 1e-4).collect();
     s
 }
 
@@ -286,7 +295,7 @@ fn at_every_instant_of_a_save_the_file_on_disk_is_complete() {
         let bytes = std::fs::read(store.path()).unwrap();
         let s = persist::decode(&bytes)
             .unwrap_or_else(|e| panic!("read {reads}: a reader saw a broken file: {e}"));
-        assert_eq!(s.temperature_zero_points.len(), 25_000);
+        assert_eq!(s.calibration.as_ref().unwrap().covariance.len(), 50_000);
         markers.insert(s.distance_per_pulse_m.to_bits());
         reads += 1;
     }
@@ -317,8 +326,8 @@ fn kill_9_during_saves_never_leaves_a_file_that_fails_to_load() {
         match store.load().unwrap() {
             Loaded::Restored(s) => {
                 assert_eq!(
-                    s.temperature_zero_points.len(),
-                    25_000,
+                    s.calibration.as_ref().unwrap().covariance.len(),
+                    50_000,
                     "round {round}: complete state"
                 );
                 markers.push(s.distance_per_pulse_m);

@@ -18,13 +18,19 @@
 //!   and *median radius / median error* says whether the bound is useful (a huge radius
 //!   always covers). Both overall and per Mode.
 //! - **Heading.** DR_STATUS.Heading against the truth heading, wrapped to +-180 degrees.
+//! - **Consistency.** Once the heading is aligned (Mode >= 2) DR_ACCURACY carries the
+//!   estimator's position covariance: the *NEES* `e^T P^-1 e` of each output (2 degrees of
+//!   freedom) lies in its central 95 % chi-square band [0.0506, 7.378] for 95 % of the
+//!   outputs when the filter is consistent (below it: too cautious; above: overconfident).
+//!   DR_FILTER's FixNis at each fix burst is the fix's normalised innovation squared, the
+//!   same test on what the filter predicted before the fix.
 //!
 //! The computation is a library function, [`evaluate`], so tests and the demo run it in
 //! process on frames they hold ([`OutputLog::from_frames`]); the command is a thin wrapper.
 
 use super::stats::{max, median, rms};
 use super::truth::{self, BeaconSite, TruthRow};
-use crate::frames::{DrStatus, Message, RawFrame};
+use crate::frames::{DrAccuracy, DrStatus, Message, RawFrame};
 use crate::geo::LocalFrame;
 use anyhow::Context as _;
 use serde::Serialize;
@@ -44,6 +50,8 @@ pub struct OutputSample {
     pub latitude_deg: f64,
     pub longitude_deg: f64,
     pub status: Option<DrStatus>,
+    /// DR_ACCURACY sent at the same timestamp, if any.
+    pub accuracy: Option<DrAccuracy>,
 }
 
 /// The gateway's outputs, reduced to what evaluation needs.
@@ -53,6 +61,8 @@ pub struct OutputLog {
     pub samples: Vec<OutputSample>,
     /// Timestamps of the fix bursts, in time order.
     pub fix_times_us: Vec<i64>,
+    /// DR_FILTER.FixNis of each fix burst (the filter's normalised innovation of the fix).
+    pub fix_nis: Vec<f64>,
     /// Frames seen, frames that did not decode (bad CRC, DLC, range) and log lines that did
     /// not parse. Decoding failures are counted and skipped, never fatal.
     pub frames: u64,
@@ -67,6 +77,8 @@ struct Grouper {
     t_us: Option<i64>,
     position: Option<(f64, f64)>,
     status: Option<DrStatus>,
+    accuracy: Option<DrAccuracy>,
+    nis: Option<f64>,
     diag_distance: Option<f64>,
     last_diag_distance: Option<f64>,
     seen_position: bool,
@@ -81,6 +93,8 @@ impl Grouper {
         match msg {
             Message::DrPosition(p) => self.position = Some((p.latitude_deg, p.longitude_deg)),
             Message::DrStatus(s) => self.status = Some(*s),
+            Message::DrAccuracy(a) => self.accuracy = Some(*a),
+            Message::DrFilter(f) => self.nis = Some(f.fix_nis),
             Message::DrDiag(d) => self.diag_distance = Some(d.distance_since_fix_m),
             _ => {}
         }
@@ -92,6 +106,8 @@ impl Grouper {
         };
         let position = self.position.take();
         let status = self.status.take();
+        let accuracy = self.accuracy.take();
+        let nis = self.nis.take();
         if let Some(d) = self.diag_distance.take() {
             let dropped = self
                 .last_diag_distance
@@ -101,6 +117,10 @@ impl Grouper {
             let first = position.is_some() && !self.seen_position;
             if d < FIX_DISTANCE_MAX_M && position.is_some() && (dropped || first) {
                 self.log.fix_times_us.push(t_us);
+                // the first fix has no innovation (it starts the estimate)
+                if let Some(nis) = nis.filter(|_| !first) {
+                    self.log.fix_nis.push(nis);
+                }
             }
             self.last_diag_distance = Some(d);
         }
@@ -111,6 +131,7 @@ impl Grouper {
                 latitude_deg: lat,
                 longitude_deg: lon,
                 status,
+                accuracy,
             });
         }
     }
@@ -217,6 +238,8 @@ pub struct ScoredSample {
     pub status: Option<DrStatus>,
     /// Estimated minus true heading, wrapped to (-180, 180].
     pub heading_error_deg: Option<f64>,
+    /// `e^T P^-1 e` of the position error with DR_ACCURACY's covariance (Mode >= 2).
+    pub nees: Option<f64>,
 }
 
 impl ScoredSample {
@@ -249,6 +272,9 @@ pub struct Evaluation {
     pub heading_rms_deg: f64,
     pub heading_max_deg: f64,
     pub per_mode: Vec<ModeStats>,
+    /// The outputs with the heading aligned (Mode >= 2) together (`mode` = 2).
+    pub aligned: Option<ModeStats>,
+    pub consistency: Consistency,
     /// Truth distance covered by the scored outputs, and their time span.
     pub distance_m: f64,
     pub duration_s: f64,
@@ -260,6 +286,71 @@ pub struct Evaluation {
     pub origin_longitude_deg: f64,
     #[serde(skip)]
     pub samples: Vec<ScoredSample>,
+}
+
+/// The chi-square band of a consistent filter: central 95 % for 2 degrees of freedom.
+pub const NEES_BAND: (f64, f64) = (0.050_636, 7.377_759);
+
+/// How well the estimator's own covariance describes its errors (Mode >= 2 outputs).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Consistency {
+    /// Outputs with a covariance (DR_ACCURACY, Mode >= 2), and their mean NEES (2 when
+    /// consistent).
+    pub nees_outputs: usize,
+    pub nees_mean: f64,
+    /// Fractions of those outputs inside [`NEES_BAND`], below it and above it.
+    pub nees_in_band: f64,
+    pub nees_below: f64,
+    pub nees_above: f64,
+    /// Fixes with an innovation (all but the first), their mean NIS (2 when consistent) and
+    /// the fraction inside the band.
+    pub nis_fixes: usize,
+    pub nis_mean: f64,
+    pub nis_in_band: f64,
+}
+
+impl Consistency {
+    fn of(samples: &[ScoredSample], nis: &[f64]) -> Self {
+        let nees: Vec<f64> = samples.iter().filter_map(|s| s.nees).collect();
+        let frac = |v: &[f64], f: &dyn Fn(f64) -> bool| {
+            if v.is_empty() {
+                f64::NAN
+            } else {
+                v.iter().filter(|&&x| f(x)).count() as f64 / v.len() as f64
+            }
+        };
+        let mean = |v: &[f64]| {
+            if v.is_empty() {
+                f64::NAN
+            } else {
+                v.iter().sum::<f64>() / v.len() as f64
+            }
+        };
+        let (lo, hi) = NEES_BAND;
+        Self {
+            nees_outputs: nees.len(),
+            nees_mean: mean(&nees),
+            nees_in_band: frac(&nees, &|x| (lo..=hi).contains(&x)),
+            nees_below: frac(&nees, &|x| x < lo),
+            nees_above: frac(&nees, &|x| x > hi),
+            nis_fixes: nis.len(),
+            nis_mean: mean(nis),
+            // DR_FILTER saturates at 25.5: a saturated value is above the band either way
+            nis_in_band: frac(nis, &|x| (lo..=hi).contains(&x)),
+        }
+    }
+}
+
+/// `e^T P^-1 e` for an east/north error and DR_ACCURACY's covariance.
+fn nees(de: f64, dn: f64, a: &DrAccuracy) -> Option<f64> {
+    let (se, sn, r) = (a.sigma_east_m, a.sigma_north_m, a.correlation);
+    let det = se * se * sn * sn * (1.0 - r * r);
+    if !(det > 0.0) {
+        return None;
+    }
+    // inverse of [[se^2, r se sn], [r se sn, sn^2]]
+    let q = (de * de * sn * sn - 2.0 * de * dn * r * se * sn + dn * dn * se * se) / det;
+    Some(q)
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -309,6 +400,10 @@ pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, E
             heading_error_deg: o
                 .status
                 .map(|s| truth::wrap_deg(s.heading_deg - tr.heading_deg)),
+            nees: o
+                .accuracy
+                .filter(|_| o.status.is_some_and(|st| st.mode >= 2))
+                .and_then(|a| nees(e - tr.east_m, n - tr.north_m, &a)),
         });
     }
     let (Some(s0), Some(sn)) = (samples.first(), samples.last()) else {
@@ -338,6 +433,13 @@ pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, E
         .iter()
         .filter_map(|s| s.heading_error_deg.map(f64::abs))
         .collect();
+    let aligned_samples = || {
+        samples
+            .iter()
+            .filter(|s| s.status.is_some_and(|st| st.mode >= 2))
+    };
+    let aligned = (aligned_samples().next().is_some()).then(|| stats_of(2, aligned_samples()));
+    let consistency = Consistency::of(&samples, &outputs.fix_nis);
 
     Ok(Evaluation {
         outputs: samples.len(),
@@ -354,6 +456,8 @@ pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, E
         heading_rms_deg: overall.heading_rms_deg,
         heading_max_deg: max(&headings),
         per_mode,
+        aligned,
+        consistency,
         distance_m: sn.distance_m - s0.distance_m,
         duration_s: (sn.t_us - s0.t_us) as f64 * 1e-6,
         frames: outputs.frames,
@@ -467,6 +571,30 @@ impl Evaluation {
             self.median_error_m,
             self.radius_ratio
         );
+        if let Some(a) = &self.aligned {
+            let _ = writeln!(
+                s,
+                "heading aligned (mode >= 2): coverage {:.1} %, median radius {:.3} m / median error {:.3} m = {:.2}",
+                100.0 * a.coverage,
+                a.median_radius_m,
+                a.median_error_m,
+                a.radius_ratio
+            );
+        }
+        let c = &self.consistency;
+        if c.nees_outputs > 0 {
+            let _ = writeln!(
+                s,
+                "consistency: NEES mean {:.2} (2 if consistent), {:.1} % of {} outputs in the 95 % band ({:.1} % below, {:.1} % above); fix NIS mean {:.2} over {} fixes",
+                c.nees_mean,
+                100.0 * c.nees_in_band,
+                c.nees_outputs,
+                100.0 * c.nees_below,
+                100.0 * c.nees_above,
+                c.nis_mean,
+                c.nis_fixes
+            );
+        }
         if !self.fixes.is_empty() {
             let t0 = self.samples.first().map_or(0, |x| x.t_us);
             let _ = writeln!(s, "\nerror before each fix (time from the first output):");

@@ -309,7 +309,7 @@ fn log_startup(iface: &str, state_dir: &std::path::Path, s: &PersistedState) {
     };
     tracing::info!(
         "starting on interface {iface} (state dir {}): zero_point={:.1} mV ({}), \
-         temperature_points={}, sensitivity={:.3} mV/(deg/s) ({}), distance_per_pulse={:.5} m, \
+         sensitivity={:.3} mV/(deg/s) ({}), distance_per_pulse={:.5} m, \
          position={position}",
         state_dir.display(),
         s.zero_point_mv,
@@ -318,7 +318,6 @@ fn log_startup(iface: &str, state_dir: &std::path::Path, s: &PersistedState) {
         } else {
             "nominal"
         },
-        s.temperature_zero_points.len(),
         s.sensitivity_mv_per_dps,
         if s.sensitivity_valid {
             "calibrated"

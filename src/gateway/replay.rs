@@ -210,18 +210,13 @@ pub fn format_summary(s: &ReplaySummary) -> String {
     );
     let _ = writeln!(
         t,
-        "  beacons: {} fixes, {} rejected as implausible, {} unusable passages, {} heading alignments, {} sensitivity calibrations ({} rejected)",
-        e.fixes,
-        e.rejected_fixes,
-        e.unusable_passages,
-        e.heading_alignments,
-        e.sensitivity_calibrations,
-        e.sensitivity_rejected
+        "  beacons: {} fixes, {} rejected as implausible, {} unusable passages, {} heading alignments, {} re-anchored",
+        e.fixes, e.rejected_fixes, e.unusable_passages, e.heading_alignments, e.reanchors
     );
     let _ = writeln!(
         t,
-        "  stops: {} zero-point measurements ({} rejected), {} retrospective corrections",
-        e.zero_point_measurements, e.zero_point_rejected, e.retro_corrections
+        "  stops: {} bias observations ({} rejected), {} retrospective corrections; scale bounds reached {}",
+        e.zero_point_measurements, e.zero_point_rejected, e.retro_corrections, e.scale_limited
     );
     t
 }

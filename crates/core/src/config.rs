@@ -26,10 +26,10 @@ pub enum ConfigError {
 pub struct Config {
     pub vehicle: VehicleConfig,
     pub gyro: GyroConfig,
+    pub filter: FilterConfig,
     pub stop: StopConfig,
     pub integration: IntegrationConfig,
     pub beacons: BeaconConfig,
-    pub accuracy: AccuracyConfig,
     pub output: OutputConfig,
     /// `[gateway]` and `[nmea]` belong to the live service, which parses them from the same
     /// file (`beacon_dr::gateway`); the core only lets them through.
@@ -39,10 +39,12 @@ pub struct Config {
     pub nmea: serde::de::IgnoredAny,
 }
 
+/// The contract's speed sensor (0x120 VEHICLE_SPEED_PULSE).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
 pub struct VehicleConfig {
-    /// Distance per speed pulse, pre-calibrated (paper: 70 m / 178 pulses).
+    /// Nominal distance per speed pulse (m), pre-calibrated (paper: 70 m / 178 pulses); the
+    /// estimator refines it (its odometer scale state).
     pub distance_per_pulse_m: f64,
 }
 impl Default for VehicleConfig {
@@ -53,30 +55,26 @@ impl Default for VehicleConfig {
     }
 }
 
+/// The contract's yaw-rate gyro (0x121 GYRO_YAW): its voltage becomes a yaw rate
+/// `(V - zero_point_mv) / sensitivity_mv_per_dps` deg/s, whose bias and scale the estimator
+/// then learns; and what the estimator may assume about it.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
 pub struct GyroConfig {
-    /// Nominal zero point, used until the first stop measures it.
+    /// Nominal zero point (mV): the yaw rate is 0 deg/s at this voltage until the filter
+    /// learns the bias.
     pub zero_point_mv: f64,
-    /// Nominal sensitivity, used until a loop calibrates it.
+    /// Nominal sensitivity (mV per deg/s), until the filter learns the scale.
     pub sensitivity_mv_per_dps: f64,
-    /// Calibrate the sensitivity when a beacon is passed again (false: keep the nominal).
+    /// Learn the gyro scale (sensitivity) from the fixes (false: keep the nominal; the
+    /// uncorrected baseline of `beacon-dr demo`).
     pub calibrate_sensitivity: bool,
-    /// Sensitivity corrections beyond this fraction of nominal are rejected.
+    /// A learnt scale beyond +- this fraction of nominal is not believed: the estimate is
+    /// held at the bound and the event counted.
     pub max_sensitivity_correction: f64,
-    /// Minimum total turn (degrees, absolute) between two passages of one beacon for a
-    /// sensitivity calibration (at least one full turn).
-    pub min_calibration_turn_deg: f64,
-    /// Bound on the predicted zero-point change while driving, per stop interval (mV).
-    pub max_zero_point_prediction_mv: f64,
-    /// Prior temperature coefficient of the zero point (mV/degC), used for the prediction
-    /// while driving until the stops span enough temperature to fit it (the paper's Fig. 6
-    /// gyro: about +0.9 mV/degC). 0 disables the prior.
+    /// Prior mean of the zero point's temperature coefficient (mV/degC; the paper's Fig. 6
+    /// gyro: about +0.9). Its uncertainty is `[filter] temperature_coefficient_sigma_dps_per_c`.
     pub temperature_coefficient_mv_per_c: f64,
-    /// Zero-point uncertainty (1 sigma, mV) of the nominal value, before any stop.
-    pub nominal_zero_point_sigma_mv: f64,
-    /// Sensitivity uncertainty (1 sigma, fraction) of the nominal value, before calibration.
-    pub nominal_sensitivity_sigma: f64,
 }
 impl Default for GyroConfig {
     fn default() -> Self {
@@ -85,11 +83,70 @@ impl Default for GyroConfig {
             sensitivity_mv_per_dps: 25.0,
             calibrate_sensitivity: true,
             max_sensitivity_correction: 0.10,
-            min_calibration_turn_deg: 330.0,
-            max_zero_point_prediction_mv: 10.0,
             temperature_coefficient_mv_per_c: 0.9,
-            nominal_zero_point_sigma_mv: 5.0,
-            nominal_sensitivity_sigma: 0.03,
+        }
+    }
+}
+
+/// The estimator's model of the yaw-rate sensor and the odometer, in physical units,
+/// whichever sensors feed it (the contract's or a car's own through `[vehicle_bus]`):
+/// initial uncertainties of the calibration states and the process noise that lets them
+/// (and the pose) drift. Defaults describe a typical automotive yaw-rate sensor and a
+/// wheel odometer; none is fitted to a particular drive. See `engine::noise`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct FilterConfig {
+    /// White rate noise of the yaw-rate sensor (deg/sqrt(s), i.e. deg/s/sqrt(Hz)).
+    pub angle_random_walk_deg_per_sqrt_s: f64,
+    /// Initial bias uncertainty of the nominal zero point (deg/s, 1 sigma).
+    pub bias_sigma_dps: f64,
+    /// Bias random walk (deg/s per sqrt(s)).
+    pub bias_random_walk_dps_per_sqrt_s: f64,
+    /// Initial uncertainty of the bias drift rate (deg/s per s, 1 sigma).
+    pub bias_drift_sigma_dps_per_s: f64,
+    /// Random walk of the bias drift rate (deg/s per s per sqrt(s)): how fast the drift
+    /// itself may change (warm-up, ageing).
+    pub bias_drift_random_walk_dps_per_s_per_sqrt_s: f64,
+    /// Uncertainty of the bias temperature coefficient around `[gyro]
+    /// temperature_coefficient_mv_per_c` (deg/s per degC, 1 sigma); used only with a sensor
+    /// that reports its temperature.
+    pub temperature_coefficient_sigma_dps_per_c: f64,
+    /// Initial uncertainty of the yaw-rate scale (fraction, 1 sigma).
+    pub scale_sigma: f64,
+    /// Scale random walk (fraction per sqrt(s)).
+    pub scale_random_walk_per_sqrt_s: f64,
+    /// Initial uncertainty of the odometer scale (fraction, 1 sigma): tyre wear, pressure.
+    pub odometer_scale_sigma: f64,
+    /// Odometer scale random walk (fraction per sqrt(m)).
+    pub odometer_scale_random_walk_per_sqrt_m: f64,
+    /// White along-track odometer noise: quantisation, wheel slip (m per sqrt(m)).
+    pub odometer_noise_m_per_sqrt_m: f64,
+    /// White cross-track noise: side slip, the heading's sampling between yaw frames
+    /// (m per sqrt(m)).
+    pub lateral_noise_m_per_sqrt_m: f64,
+    /// DR_STATUS.ZeroPointValid once the bias is known within this (deg/s, 1 sigma).
+    pub bias_valid_sigma_dps: f64,
+    /// DR_STATUS.SensitivityValid (and Mode 3) once the scale is known within this
+    /// (fraction, 1 sigma).
+    pub scale_valid_sigma: f64,
+}
+impl Default for FilterConfig {
+    fn default() -> Self {
+        Self {
+            angle_random_walk_deg_per_sqrt_s: 0.02,
+            bias_sigma_dps: 0.2,
+            bias_random_walk_dps_per_sqrt_s: 0.001,
+            bias_drift_sigma_dps_per_s: 0.0005,
+            bias_drift_random_walk_dps_per_s_per_sqrt_s: 2e-5,
+            temperature_coefficient_sigma_dps_per_c: 0.01,
+            scale_sigma: 0.05,
+            scale_random_walk_per_sqrt_s: 1e-5,
+            odometer_scale_sigma: 0.03,
+            odometer_scale_random_walk_per_sqrt_m: 1e-5,
+            odometer_noise_m_per_sqrt_m: 0.02,
+            lateral_noise_m_per_sqrt_m: 0.01,
+            bias_valid_sigma_dps: 0.02,
+            scale_valid_sigma: 0.005,
         }
     }
 }
@@ -97,14 +154,19 @@ impl Default for GyroConfig {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
 pub struct StopConfig {
-    /// The car is standing when no pulse has arrived for this long.
+    /// The car is standing when the odometer has not moved for this long (s).
     pub no_pulse_time_s: f64,
-    /// Gyro samples this long after the stop is detected are discarded (suspension settling).
+    /// Yaw-rate samples this long after the stop is detected are not used (s):
+    /// suspension settling.
     pub settling_time_s: f64,
-    /// A stop shorter than this (after settling) gives no zero-point measurement.
+    /// A standstill shorter than this (after settling) gives no bias observation (s).
     pub min_measure_time_s: f64,
-    /// Measure the zero point at stops and re-integrate between them (false: keep the
-    /// nominal zero point; the uncorrected baseline of `beacon-dr demo`).
+    /// A long standstill is observed in batches of at most this long (s): each batch's mean
+    /// rate is one observation of the bias, so a bias that drifts while the car waits is
+    /// followed.
+    pub batch_time_s: f64,
+    /// Observe the bias at stops (false: no stop correction at all; with
+    /// `[gyro] calibrate_sensitivity = false` the uncorrected baseline of `beacon-dr demo`).
     pub zero_point_correction: bool,
 }
 impl Default for StopConfig {
@@ -113,6 +175,7 @@ impl Default for StopConfig {
             no_pulse_time_s: 0.5,
             settling_time_s: 0.5,
             min_measure_time_s: 1.0,
+            batch_time_s: 10.0,
             zero_point_correction: true,
         }
     }
@@ -121,16 +184,20 @@ impl Default for StopConfig {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
 pub struct IntegrationConfig {
-    /// A gap between two samples longer than this ends the integration step (counted warning).
+    /// A gap between two samples longer than this ends the integration step (counted).
     pub max_gap_s: f64,
-    /// Minutes of samples kept for the retrospective re-integration between stops.
+    /// Minutes of inputs kept for the retrospective correction (bounded memory).
     pub buffer_minutes: f64,
+    /// The smoother keeps the filter's state this often (s of input time) over the
+    /// buffered stretch.
+    pub smoother_interval_s: f64,
 }
 impl Default for IntegrationConfig {
     fn default() -> Self {
         Self {
             max_gap_s: 1.0,
             buffer_minutes: 30.0,
+            smoother_interval_s: 1.0,
         }
     }
 }
@@ -147,14 +214,24 @@ pub struct BeaconEntry {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
 pub struct BeaconConfig {
-    /// BEACON_INFO pages older than this at the passage are stale and not used.
+    /// BEACON_INFO pages older than this at the passage are stale and not used (s).
     pub info_max_age_s: f64,
-    /// Minimum beacon-to-beacon baseline for a heading alignment.
+    /// Shortest beacon-to-beacon baseline for the first heading alignment (m).
     pub min_heading_baseline_m: f64,
-    /// A fix implying a jump larger than this multiple of the current ErrorRadius is rejected.
-    pub gate_factor: f64,
-    /// ... but a jump smaller than this is always accepted (m).
+    /// A fix is rejected when its innovation is this improbable under the filter's own
+    /// covariance (chi-square test of the normalised innovation squared, 2 degrees of
+    /// freedom): probability of the acceptance region.
+    pub gate_probability: f64,
+    /// ... but a fix within this distance of the estimate is never rejected (m): protects
+    /// against a covariance that has become too confident.
     pub gate_floor_m: f64,
+    /// Fix error across the lane, 1 sigma (m; paper Fig. 19: 99 % within +-0.76 m).
+    pub fix_lateral_sigma_m: f64,
+    /// Fix error along the road, 1 sigma (m; paper: -0.29..+0.11 m, a uniform spread).
+    pub fix_longitudinal_sigma_m: f64,
+    /// Mean of the fix error along the road (m, positive ahead of the unit; paper: the
+    /// middle of -0.29..+0.11 m).
+    pub fix_longitudinal_offset_m: f64,
     /// Local origin (lat, lon); default: the first beacon fixed.
     pub origin_latitude_deg: Option<f64>,
     pub origin_longitude_deg: Option<f64>,
@@ -166,44 +243,14 @@ impl Default for BeaconConfig {
         Self {
             info_max_age_s: 5.0,
             min_heading_baseline_m: 100.0,
-            gate_factor: 3.0,
+            gate_probability: 0.9999,
             gate_floor_m: 5.0,
+            fix_lateral_sigma_m: 0.30,
+            fix_longitudinal_sigma_m: 0.12,
+            fix_longitudinal_offset_m: -0.09,
             origin_latitude_deg: None,
             origin_longitude_deg: None,
             table: Vec::new(),
-        }
-    }
-}
-
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(default, deny_unknown_fields)]
-pub struct AccuracyConfig {
-    /// Beacon fix error, 1 sigma across the lane (paper: 99 % within +-0.76 m).
-    pub fix_lateral_sigma_m: f64,
-    /// Beacon fix error, 1 sigma along the road (paper: -0.29..+0.11 m).
-    pub fix_longitudinal_sigma_m: f64,
-    /// Relative distance-per-pulse uncertainty (1 sigma).
-    pub distance_scale_sigma: f64,
-    /// Zero-point random walk (mV/sqrt(s)) assumed between stops.
-    pub zero_point_random_walk_mv_per_sqrt_s: f64,
-    /// Uncertainty of the predicted zero-point drift rate while driving (1 sigma, mV/s):
-    /// what the temperature and drift prediction cannot know until the next stop.
-    pub zero_point_drift_sigma_mv_per_s: f64,
-    /// Zero-point uncertainty (1 sigma, mV) after a stop measurement.
-    pub stop_zero_point_sigma_mv: f64,
-    /// Sensitivity uncertainty (1 sigma, fraction) after a loop calibration.
-    pub calibrated_sensitivity_sigma: f64,
-}
-impl Default for AccuracyConfig {
-    fn default() -> Self {
-        Self {
-            fix_lateral_sigma_m: 0.30,
-            fix_longitudinal_sigma_m: 0.12,
-            distance_scale_sigma: 0.001,
-            zero_point_random_walk_mv_per_sqrt_s: 0.02,
-            zero_point_drift_sigma_mv_per_s: 0.012,
-            stop_zero_point_sigma_mv: 0.15,
-            calibrated_sensitivity_sigma: 0.002,
         }
     }
 }
@@ -227,7 +274,8 @@ impl Default for OutputConfig {
 
 impl Config {
     /// The paper's "uncorrected" dead reckoning: nominal zero point and sensitivity, no
-    /// stop correction, no temperature prediction (beacon fixes still apply).
+    /// stop correction, no temperature prediction (beacon fixes still apply; the filter
+    /// learns nothing about the gyro).
     pub fn uncorrected(&self) -> Config {
         let mut c = self.clone();
         c.stop.zero_point_correction = false;

@@ -17,8 +17,8 @@
 use crate::config::Config;
 use crate::engine::{Engine, Estimate, Input, Mode};
 use crate::frames::{
-    BeaconInfoPage, Decoder, DrCalibration, DrDiag, DrLocal, DrPosition, DrStatus, Encoder,
-    FrameError, Message, RawFrame,
+    BeaconInfoPage, Decoder, DrAccuracy, DrCalibration, DrDiag, DrFilter, DrLocal, DrPosition,
+    DrStatus, Encoder, FrameError, Message, RawFrame,
 };
 use crate::odometer::CounterTracker;
 
@@ -255,6 +255,7 @@ impl Node {
             let e = self.engine.estimate();
             self.emit_fast(t_us, &e, out);
             self.emit_diag(t_us, &e, out);
+            self.emit_filter(t_us, &e, out);
         }
     }
 
@@ -350,6 +351,7 @@ impl Node {
                     let e = self.engine.estimate();
                     self.emit_calibration(at, &e, out);
                     self.emit_diag(at, &e, out);
+                    self.emit_filter(at, &e, out);
                 }
                 _ => break,
             }
@@ -401,7 +403,21 @@ impl Node {
                 }),
                 out,
             );
+            self.push(t_us, Message::DrAccuracy(accuracy(e)), out);
         }
+    }
+
+    fn emit_filter(&mut self, t_us: i64, e: &Estimate, out: &mut Vec<(i64, RawFrame)>) {
+        self.push(
+            t_us,
+            Message::DrFilter(DrFilter {
+                yaw_bias_dps: e.yaw_bias_dps,
+                yaw_scale_error: e.yaw_scale_error,
+                odometer_scale_error: e.odometer_scale_error,
+                fix_nis: e.last_fix_nis.unwrap_or(0.0),
+            }),
+            out,
+        );
     }
 
     fn emit_calibration(&mut self, t_us: i64, e: &Estimate, out: &mut Vec<(i64, RawFrame)>) {
@@ -432,5 +448,34 @@ impl Node {
             }),
             out,
         );
+    }
+}
+
+/// DR_ACCURACY of an estimate: the filter's position covariance once the heading is
+/// aligned; before, a circle of the ErrorRadius (the covariance of the unaligned frame does
+/// not hold the unknown rotation).
+pub fn accuracy(e: &Estimate) -> DrAccuracy {
+    let [pee, pen, pnn] = e.covariance_m2;
+    if e.mode >= Mode::Aligned {
+        let (se, sn) = (pee.max(0.0).sqrt(), pnn.max(0.0).sqrt());
+        DrAccuracy {
+            sigma_east_m: se,
+            sigma_north_m: sn,
+            correlation: if se > 0.0 && sn > 0.0 {
+                (pen / (se * sn)).clamp(-1.0, 1.0)
+            } else {
+                0.0
+            },
+            heading_sigma_deg: e.heading_sigma_deg,
+        }
+    } else {
+        // a circular error whose 95 % radius is the ErrorRadius
+        let s = e.error_radius_m / crate::engine::radius::radius95(1.0, 0.0, 1.0);
+        DrAccuracy {
+            sigma_east_m: s,
+            sigma_north_m: s,
+            correlation: 0.0,
+            heading_sigma_deg: e.heading_sigma_deg,
+        }
     }
 }

@@ -1,5 +1,5 @@
 //! What the engine knows about roadside units: positions learnt from BEACON_INFO pages
-//! (or the configured table), and the record of each unit's last passage.
+//! (or the configured table); and the plane geometry of chords (signed rotation).
 
 use crate::config::BeaconEntry;
 
@@ -70,90 +70,6 @@ pub fn from_table(table: &[BeaconEntry], beacon_id: u16) -> Option<(f64, f64)> {
         .map(|b| (b.latitude_deg, b.longitude_deg))
 }
 
-/// The path as integrated from the gyro alone (never reset by fixes, never rotated by
-/// alignments), with the integrals that say how a sensitivity error would bend it: for the
-/// paper's closure-error minimisation in closed form.
-///
-/// A relative sensitivity error `e` scales every integrated turn `psi_i` by `1 + e`;
-/// undoing it moves each step `d_i` by `e * psi_i * J d_i`, so the closure of a loop is
-/// `C(e) = C0 + e * G` with `G = sum (psi_i - psi_0) J d_i`, and `|C|` is smallest at
-/// `e = -(C0 . G) / |G|^2`.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct LoopTrack {
-    pub pos: [f64; 2],
-    /// sum of psi_i * J d_i
-    m: [f64; 2],
-    /// sum of J d_i
-    q: [f64; 2],
-}
-
-impl LoopTrack {
-    /// A step `d` (east, north in the gyro-only frame) taken at integrated turn `psi`.
-    pub fn step(&mut self, d: [f64; 2], psi: f64) {
-        let jd = [d[1], -d[0]];
-        self.pos[0] += d[0];
-        self.pos[1] += d[1];
-        self.q[0] += jd[0];
-        self.q[1] += jd[1];
-        self.m[0] += psi * jd[0];
-        self.m[1] += psi * jd[1];
-    }
-
-    /// The closure `C0` since `earlier` (taken at turn `psi0`) and its gain `G`.
-    pub fn closure_since(&self, earlier: &LoopTrack, psi0: f64) -> ([f64; 2], [f64; 2]) {
-        let c0 = [self.pos[0] - earlier.pos[0], self.pos[1] - earlier.pos[1]];
-        let g = [
-            self.m[0] - earlier.m[0] - psi0 * (self.q[0] - earlier.q[0]),
-            self.m[1] - earlier.m[1] - psi0 * (self.q[1] - earlier.q[1]),
-        ];
-        (c0, g)
-    }
-}
-
-/// The engine's integrals at a passage of a unit, for the sensitivity calibration when
-/// the same unit is passed again.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Passage {
-    pub beacon_id: u16,
-    pub t_us: i64,
-    /// Integrated turn (rad, counter-clockwise), alignment rotations excluded.
-    pub turn_rad: f64,
-    /// Integral of (voltage - zero point) over time (mV s).
-    pub turn_mv_s: f64,
-    /// The gyro-only path at the passage.
-    pub track: LoopTrack,
-    /// The sensitivity in use at the passage: the position closure assumes one
-    /// sensitivity over the whole loop.
-    pub sensitivity: f64,
-}
-
-/// The last passage of each recently passed unit (bounded).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Passages {
-    list: Vec<Passage>,
-}
-
-impl Passages {
-    pub const CAPACITY: usize = 32;
-
-    pub fn get(&self, beacon_id: u16) -> Option<Passage> {
-        self.list.iter().copied().find(|p| p.beacon_id == beacon_id)
-    }
-
-    /// True if every recorded passage was made with sensitivity `s` (or none is recorded).
-    pub fn all_recorded_with(&self, s: f64) -> bool {
-        self.list.iter().all(|p| p.sensitivity == s)
-    }
-
-    pub fn record(&mut self, p: Passage) {
-        self.list.retain(|q| q.beacon_id != p.beacon_id);
-        if self.list.len() == Self::CAPACITY {
-            self.list.remove(0);
-        }
-        self.list.push(p);
-    }
-}
-
 /// `v` turned counter-clockwise by `angle` (rad).
 pub fn rotate(v: [f64; 2], angle: f64) -> [f64; 2] {
     let (s, c) = angle.sin_cos();
@@ -196,43 +112,6 @@ mod tests {
         assert!((v[0]).abs() < 1e-12 && (v[1] - 2.0).abs() < 1e-12, "{v:?}");
         let a = [3.0, -1.0];
         assert!((rotation(a, rotate(a, 0.3)) - 0.3).abs() < 1e-12);
-    }
-
-    /// A sensitivity error bends a curved chord; the loop's `e` and the chord's gain `G`
-    /// straighten it (what the heading alignment does when a fix closes a loop too).
-    #[test]
-    fn a_chord_bent_by_a_sensitivity_error_is_straightened_by_the_loops_e() {
-        let e = 0.03; // integrated turn = true turn x (1 + e)
-        let start = LoopTrack::default();
-        let mut track = start;
-        let mut truth = [0.0; 2];
-        let step = 0.5;
-        // 500 m: a 90-degree left turn on a 100 m radius, then straight on
-        for i in 0..1000 {
-            let psi = (f64::from(i) * step / 100.0).min(FRAC_PI_2);
-            let psi_integrated = psi * (1.0 + e);
-            truth[0] += step * psi.cos();
-            truth[1] += step * psi.sin();
-            track.step(
-                [step * psi_integrated.cos(), step * psi_integrated.sin()],
-                psi_integrated,
-            );
-        }
-        let (chord, g) = track.closure_since(&start, 0.0);
-        let bent = rotation(chord, truth);
-        let phi = rotation(chord, [chord[0] + e * g[0], chord[1] + e * g[1]]);
-        let straightened = rotation(rotate(chord, phi), truth);
-        assert!(
-            bent.abs().to_degrees() > 1.0,
-            "bent by {}",
-            bent.to_degrees()
-        );
-        assert!(
-            straightened.abs() < 0.05 * bent.abs(),
-            "bent {} deg, straightened {} deg",
-            bent.to_degrees(),
-            straightened.to_degrees()
-        );
     }
 
     #[test]

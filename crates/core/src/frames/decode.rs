@@ -2,8 +2,9 @@
 
 use super::spec::{SignalSpec, sig};
 use super::{
-    BeaconInfo, BeaconInfoPage, BeaconPassage, DrCalibration, DrDiag, DrLocal, DrPosition,
-    DrStatus, GyroYaw, Message, RawFrame, VehicleSpeedPulse, message_index, trailer_crc,
+    BeaconInfo, BeaconInfoPage, BeaconPassage, DrAccuracy, DrCalibration, DrDiag, DrFilter,
+    DrLocal, DrPosition, DrStatus, GyroYaw, Message, RawFrame, VehicleSpeedPulse, message_index,
+    trailer_crc,
 };
 
 /// Why a frame was rejected. Every rejection is counted in [`RxStats`].
@@ -54,7 +55,7 @@ pub struct RxStats {
 /// never the alive-counter tracking (so a corrupted frame cannot fake or hide a gap).
 #[derive(Debug, Clone, Default)]
 pub struct Decoder {
-    last_counter: [Option<u8>; 9],
+    last_counter: [Option<u8>; super::N_MESSAGES],
     stats: RxStats,
 }
 
@@ -104,7 +105,7 @@ impl Decoder {
     /// Forgets every message's last counter (e.g. after a bus-off or a jump in a replayed log):
     /// the next frame of each message then reports `lost == 0`. Statistics are kept.
     pub fn reset_counters(&mut self) {
-        self.last_counter = [None; 9];
+        self.last_counter = [None; super::N_MESSAGES];
     }
 }
 
@@ -247,6 +248,24 @@ fn unpack(id: u32, w: u64) -> Result<Message, FrameError> {
                 unusable_passages: int(raw(id, w, &s::UNUSABLE_PASSAGES)?),
                 rejected_fixes: int(raw(id, w, &s::REJECTED_FIXES)?),
                 distance_since_fix_m: phys(id, w, &s::DISTANCE_SINCE_FIX)?,
+            })
+        }
+        sig::dr_accuracy::ID => {
+            use sig::dr_accuracy as s;
+            Message::DrAccuracy(DrAccuracy {
+                sigma_east_m: phys(id, w, &s::SIGMA_EAST)?,
+                sigma_north_m: phys(id, w, &s::SIGMA_NORTH)?,
+                correlation: phys(id, w, &s::CORRELATION)?,
+                heading_sigma_deg: phys(id, w, &s::HEADING_SIGMA)?,
+            })
+        }
+        sig::dr_filter::ID => {
+            use sig::dr_filter as s;
+            Message::DrFilter(DrFilter {
+                yaw_bias_dps: phys(id, w, &s::YAW_BIAS)?,
+                yaw_scale_error: phys(id, w, &s::YAW_SCALE_ERROR)?,
+                odometer_scale_error: phys(id, w, &s::ODOMETER_SCALE_ERROR)?,
+                fix_nis: phys(id, w, &s::FIX_NIS)?,
             })
         }
         _ => return Err(FrameError::UnknownId { id }),

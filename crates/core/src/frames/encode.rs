@@ -13,7 +13,7 @@ use super::{Message, RawFrame, message_index, trailer_crc};
 #[derive(Debug, Clone, Default)]
 pub struct Encoder {
     /// Next `Counter` value per message (index from [`message_index`]).
-    counters: [u8; 9],
+    counters: [u8; super::N_MESSAGES],
 }
 
 impl Encoder {
@@ -154,6 +154,20 @@ fn pack(msg: &Message) -> (u32, u64) {
                 s::ID,
                 put(w, &s::DISTANCE_SINCE_FIX, m.distance_since_fix_m),
             )
+        }
+        Message::DrAccuracy(m) => {
+            use sig::dr_accuracy as s;
+            let w = put(0, &s::SIGMA_EAST, m.sigma_east_m);
+            let w = put(w, &s::SIGMA_NORTH, m.sigma_north_m);
+            let w = put(w, &s::CORRELATION, m.correlation);
+            (s::ID, put(w, &s::HEADING_SIGMA, m.heading_sigma_deg))
+        }
+        Message::DrFilter(m) => {
+            use sig::dr_filter as s;
+            let w = put(0, &s::YAW_BIAS, m.yaw_bias_dps);
+            let w = put(w, &s::YAW_SCALE_ERROR, m.yaw_scale_error);
+            let w = put(w, &s::ODOMETER_SCALE_ERROR, m.odometer_scale_error);
+            (s::ID, put(w, &s::FIX_NIS, m.fix_nis))
         }
     }
 }

@@ -78,10 +78,10 @@ const fn index_of(id: u32) -> usize {
     panic!("a contract message id is missing from dbc/beacon_dr.dbc");
 }
 
-const N_MESSAGES: usize = 9;
+pub(crate) const N_MESSAGES: usize = 11;
 const _: () = assert!(
     sig::MESSAGES.len() == N_MESSAGES,
-    "the DBC must have exactly 9 messages"
+    "the DBC must have exactly 11 messages"
 );
 
 /// Index of a known 11-bit id into [`sig::MESSAGES`] (and the codec's per-message state).
@@ -97,6 +97,8 @@ pub(crate) fn message_index(id: u32) -> Option<usize> {
         index_of(ID_DR_LOCAL),
         index_of(ID_DR_CALIBRATION),
         index_of(ID_DR_DIAG),
+        index_of(ID_DR_ACCURACY),
+        index_of(ID_DR_FILTER),
     ];
     Some(match id {
         ID_VEHICLE_SPEED_PULSE => I[0],
@@ -108,6 +110,8 @@ pub(crate) fn message_index(id: u32) -> Option<usize> {
         ID_DR_LOCAL => I[6],
         ID_DR_CALIBRATION => I[7],
         ID_DR_DIAG => I[8],
+        ID_DR_ACCURACY => I[9],
+        ID_DR_FILTER => I[10],
         _ => return None,
     })
 }
@@ -144,6 +148,8 @@ impl Message {
             Message::DrLocal(_) => ID_DR_LOCAL,
             Message::DrCalibration(_) => ID_DR_CALIBRATION,
             Message::DrDiag(_) => ID_DR_DIAG,
+            Message::DrAccuracy(_) => ID_DR_ACCURACY,
+            Message::DrFilter(_) => ID_DR_FILTER,
         }
     }
 
@@ -177,6 +183,8 @@ pub const ID_DR_STATUS: u32 = 0x301;
 pub const ID_DR_LOCAL: u32 = 0x302;
 pub const ID_DR_CALIBRATION: u32 = 0x303;
 pub const ID_DR_DIAG: u32 = 0x304;
+pub const ID_DR_ACCURACY: u32 = 0x305;
+pub const ID_DR_FILTER: u32 = 0x306;
 
 /// 0x120, every 20 ms.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -262,6 +270,24 @@ pub struct DrDiag {
     pub distance_since_fix_m: f64,
 }
 
+/// 0x305, with DR_STATUS: the position and heading uncertainty (1 sigma).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DrAccuracy {
+    pub sigma_east_m: f64,
+    pub sigma_north_m: f64,
+    pub correlation: f64,
+    pub heading_sigma_deg: f64,
+}
+
+/// 0x306, every 1 s and with the burst after a fix: the estimator's sensor calibration.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DrFilter {
+    pub yaw_bias_dps: f64,
+    pub yaw_scale_error: f64,
+    pub odometer_scale_error: f64,
+    pub fix_nis: f64,
+}
+
 /// Any message of the contract.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Message {
@@ -274,4 +300,6 @@ pub enum Message {
     DrLocal(DrLocal),
     DrCalibration(DrCalibration),
     DrDiag(DrDiag),
+    DrAccuracy(DrAccuracy),
+    DrFilter(DrFilter),
 }

@@ -129,7 +129,7 @@ mod tests {
             (lat.raw_min, lat.raw_max, lat.mux),
             (-900_000_000, 900_000_000, Some(0))
         );
-        assert_eq!(sig::MESSAGES.len(), 9);
+        assert_eq!(sig::MESSAGES.len(), 11);
         assert_eq!(
             (sig::dr_position::HAS_TRAILER, sig::dr_diag::HAS_TRAILER),
             (false, true)

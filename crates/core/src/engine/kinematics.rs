@@ -1,0 +1,311 @@
+//! The nominal trajectory: dead reckoning of the pose from the sensor inputs with the
+//! calibration the filter currently believes, plus what the filter needs to know about
+//! each step (its length, the heading it was taken at, whether the car stood still).
+//!
+//! This is the "nominal state" of the error-state filter: the filter never integrates the
+//! pose itself; it keeps the covariance of this trajectory's errors and corrects it
+//! (`east`, `north`, `heading`) when an observation says how wrong it is. Everything here
+//! is a deterministic function of the inputs and the calibration, so the retrospective
+//! correction can re-run it from a snapshot over the buffered inputs
+//! (`super::smoother`).
+//!
+//! Conventions: east/north metres on the local plane; `heading` clockwise from north in
+//! radians, not wrapped; yaw rates counter-clockwise positive (the sensors' convention), so
+//! a positive rate turns the heading down.
+
+use super::noise::TEMPERATURE_TAU_S;
+use super::state::Calibration;
+use crate::config::Config;
+use std::collections::VecDeque;
+
+/// The reported speed is the distance between odometer changes within this window, over
+/// their time difference (a 20 ms frame holds only a fraction of a pulse at low speed).
+const SPEED_WINDOW_US: i64 = 1_000_000;
+/// Poses kept for the detection-delay correction: at 50 Hz odometer frames 10 s, more
+/// than the longest DetectionDelay the contract can carry (6.55 s).
+const HISTORY: usize = 512;
+
+/// What one yaw-rate sample did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum YawStep {
+    /// The first sample, or one that ends no integration step.
+    None,
+    /// Time ran backwards (counted by the engine).
+    Backwards,
+    /// A gap longer than `max_gap_s` (counted; not integrated).
+    Gap,
+    /// A non-finite value (counted).
+    Invalid,
+    /// The moving car turned: `dt` seconds at `rate` rad/s (the corrected, true rate), the
+    /// sensor `dtemp` degC from the calibration's reference temperature.
+    Turn { dt: f64, rate: f64, dtemp: f64 },
+    /// The standing car: the heading is frozen. `measured` is the raw rate (rad/s), an
+    /// observation of the bias once `settled`.
+    Standing {
+        dt: f64,
+        measured: f64,
+        dtemp: f64,
+        settled: bool,
+    },
+}
+
+/// One odometer increment applied to the pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// Measured distance (m, signed: negative backwards), before the odometer scale.
+    pub measured: f64,
+    /// True distance (`(1 + odometer scale) x measured`).
+    pub distance: f64,
+    /// Heading the step was taken at (the middle of the odometer interval).
+    pub heading: f64,
+}
+
+/// The nominal pose and the sensors' running state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Kinematics {
+    pub east: f64,
+    pub north: f64,
+    pub heading: f64,
+    pub speed: f64,
+    pub stopped: bool,
+    pub distance_since_fix: f64,
+    /// The sum of every step (never reset, never corrected): the displacement between two
+    /// instants is the difference of its values, whatever corrections happened meanwhile.
+    track: [f64; 2],
+    /// (time, track, heading) of recent steps.
+    history: VecDeque<(i64, [f64; 2], f64)>,
+    odometer_m: f64,
+    motion: VecDeque<(i64, f64)>,
+    last_yaw_us: Option<i64>,
+    /// Clockwise rate of the last moving sample (rad/s), for the mid-interval heading.
+    rate_cw: f64,
+    temperature: Option<f64>,
+    last_odometer_us: Option<i64>,
+    last_motion_us: Option<i64>,
+    stop_detected_us: i64,
+}
+
+impl Default for Kinematics {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Kinematics {
+    pub fn new() -> Self {
+        Self {
+            east: 0.0,
+            north: 0.0,
+            heading: 0.0,
+            speed: 0.0,
+            stopped: false,
+            distance_since_fix: 0.0,
+            track: [0.0; 2],
+            history: VecDeque::with_capacity(HISTORY),
+            odometer_m: 0.0,
+            motion: VecDeque::with_capacity(64),
+            last_yaw_us: None,
+            rate_cw: 0.0,
+            temperature: None,
+            last_odometer_us: None,
+            last_motion_us: None,
+            stop_detected_us: 0,
+        }
+    }
+
+    /// The smoothed sensor temperature, if the sensor reports one.
+    pub fn temperature(&self) -> Option<f64> {
+        self.temperature
+    }
+
+    /// Time of the last yaw-rate sample.
+    pub fn last_yaw_us(&self) -> Option<i64> {
+        self.last_yaw_us
+    }
+
+    /// Has the standing car been still long enough? Returns true when it just stopped.
+    pub fn update_stopped(&mut self, cfg: &Config, t_us: i64) -> bool {
+        if self.stopped {
+            return false;
+        }
+        match self.last_motion_us {
+            Some(last) if (t_us - last) as f64 * 1e-6 >= cfg.stop.no_pulse_time_s => {
+                self.stopped = true;
+                self.stop_detected_us = t_us;
+                self.speed = 0.0;
+                self.motion.clear();
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// A yaw-rate sample: `rate` rad/s counter-clockwise as measured, the sensor's
+    /// temperature if known. Integrates the heading with `cal` while moving.
+    pub fn yaw(
+        &mut self,
+        cfg: &Config,
+        cal: &mut Calibration,
+        t_us: i64,
+        rate: f64,
+        temperature_c: Option<f64>,
+    ) -> YawStep {
+        if !rate.is_finite() || temperature_c.is_some_and(|t| !t.is_finite()) {
+            return YawStep::Invalid;
+        }
+        let Some(prev) = self.last_yaw_us.replace(t_us) else {
+            self.temperature = temperature_c;
+            if cal.temp_ref.is_none() {
+                cal.temp_ref = temperature_c;
+            }
+            return YawStep::None;
+        };
+        let dt = (t_us - prev) as f64 * 1e-6;
+        if dt < 0.0 {
+            self.last_yaw_us = Some(prev);
+            return YawStep::Backwards;
+        }
+        if dt == 0.0 {
+            return YawStep::None;
+        }
+        if let Some(t) = temperature_c {
+            let smoothed = match self.temperature {
+                Some(t0) => t0 + (t - t0) * dt / (TEMPERATURE_TAU_S + dt),
+                None => t,
+            };
+            self.temperature = Some(smoothed);
+            if cal.temp_ref.is_none() {
+                cal.temp_ref = Some(smoothed);
+            }
+        }
+        if dt > cfg.integration.max_gap_s {
+            return YawStep::Gap;
+        }
+        let dtemp = cal.dtemp(self.temperature);
+        if self.stopped {
+            // a standing car does not turn: the heading is frozen and the sample observes
+            // the bias once the car has settled
+            self.rate_cw = 0.0;
+            let settled = (t_us - self.stop_detected_us) as f64 * 1e-6 >= cfg.stop.settling_time_s;
+            return YawStep::Standing {
+                dt,
+                measured: rate,
+                dtemp,
+                settled,
+            };
+        }
+        let true_rate = cal.true_rate(rate, dtemp);
+        self.heading -= true_rate * dt;
+        self.rate_cw = -true_rate;
+        YawStep::Turn {
+            dt,
+            rate: true_rate,
+            dtemp,
+        }
+    }
+
+    /// True if this odometer increment means the standing car moves again.
+    pub fn starts_moving(&self, metres: f64) -> bool {
+        self.stopped && metres != 0.0 && metres.is_finite()
+    }
+
+    /// An odometer increment (`metres` as measured, signed). Moves the pose along the
+    /// heading at the middle of the odometer interval.
+    pub fn odometer(
+        &mut self,
+        cfg: &Config,
+        cal: &Calibration,
+        t_us: i64,
+        metres: f64,
+    ) -> Option<Step> {
+        let Some(tp) = self.last_odometer_us.replace(t_us) else {
+            self.last_motion_us = Some(t_us);
+            return None;
+        };
+        let t_us = t_us.max(tp);
+        self.last_odometer_us = Some(t_us);
+        if metres == 0.0 {
+            return None;
+        }
+        let distance = metres * (1.0 + cal.odo_scale);
+        self.odometer_m += distance.abs();
+        self.update_speed(t_us);
+        self.last_motion_us = Some(t_us);
+        self.stopped = false;
+        // heading at the middle of the odometer interval (the gyro ran ahead of it)
+        let t_mid = tp + (t_us - tp) / 2;
+        let back = (self.last_yaw_us.unwrap_or(t_us) - t_mid) as f64 * 1e-6;
+        let heading = self.heading - self.rate_cw * back.clamp(0.0, cfg.integration.max_gap_s);
+        let d = [distance * heading.sin(), distance * heading.cos()];
+        self.east += d[0];
+        self.north += d[1];
+        self.track[0] += d[0];
+        self.track[1] += d[1];
+        self.distance_since_fix += distance.abs();
+        self.push_history(t_us);
+        Some(Step {
+            measured: metres,
+            distance,
+            heading,
+        })
+    }
+
+    fn update_speed(&mut self, t_us: i64) {
+        if self.motion.len() == 64 {
+            self.motion.pop_front();
+        }
+        self.motion.push_back((t_us, self.odometer_m));
+        while self.motion.len() > 2
+            && self
+                .motion
+                .front()
+                .is_some_and(|m| t_us - m.0 > SPEED_WINDOW_US)
+        {
+            self.motion.pop_front();
+        }
+        if let (Some(a), Some(b)) = (self.motion.front(), self.motion.back())
+            && b.0 > a.0
+        {
+            self.speed = (b.1 - a.1) / ((b.0 - a.0) as f64 * 1e-6);
+        }
+    }
+
+    fn push_history(&mut self, t_us: i64) {
+        if self.history.len() == HISTORY {
+            self.history.pop_front();
+        }
+        self.history.push_back((t_us, self.track, self.heading));
+    }
+
+    /// Forget the recent steps (after the pose was reset or rotated: displacements
+    /// across that instant mean nothing). The current pose starts the history.
+    pub fn restart_history(&mut self, t_us: i64) {
+        self.history.clear();
+        self.push_history(t_us);
+    }
+
+    /// The displacement from `t_us` to now and the heading at `t_us` (interpolated in the
+    /// recent history; before it, the oldest entry).
+    pub fn since(&self, t_us: i64) -> ([f64; 2], f64) {
+        let h = &self.history;
+        let (track, heading) = match h.iter().rposition(|p| p.0 <= t_us) {
+            None => h.front().map_or((self.track, self.heading), |p| (p.1, p.2)),
+            Some(i) if i + 1 == h.len() => (self.track, self.heading),
+            Some(i) => {
+                let (a, b) = (h[i], h[i + 1]);
+                let f = (t_us - a.0) as f64 / (b.0 - a.0).max(1) as f64;
+                (
+                    [
+                        a.1[0] + f * (b.1[0] - a.1[0]),
+                        a.1[1] + f * (b.1[1] - a.1[1]),
+                    ],
+                    a.2 + f * (b.2 - a.2),
+                )
+            }
+        };
+        (
+            [self.track[0] - track[0], self.track[1] - track[1]],
+            heading,
+        )
+    }
+}

@@ -1,0 +1,171 @@
+//! The noise model: every number the filter assumes about its sensors and the world, in
+//! one place. What a user may want to change for another sensor or car is configuration
+//! (`[filter]`, `[beacons]`, `[stop]`; `config/beacon-dr.toml` documents each key with its
+//! unit); what follows from physics or from the way the filter is built is a constant
+//! here, with its unit and its reason.
+//!
+//! Internally the filter works in SI: metres, seconds, radians.
+
+use crate::config::Config;
+
+const DEG: f64 = std::f64::consts::PI / 180.0;
+
+/// Time constant of the temperature smoothing (s): the contract's sensor has 0.01 degC
+/// steps and reading noise, the gyro case warms over minutes.
+pub const TEMPERATURE_TAU_S: f64 = 2.0;
+
+/// Floor of a stop's bias observation noise (rad/s, 1 sigma): however many samples a
+/// standstill averages, a bias is not known better than a few thousandths of a degree per
+/// second (the contract gyro's 0.1 mV step is 0.004 deg/s; the bias drifts while the car
+/// waits; engine and passengers shake the car).
+pub const ZERO_RATE_FLOOR_RAD_S: f64 = 0.002 * DEG;
+
+/// A stop's mean rate is rejected when its normalised innovation exceeds this (chi-square,
+/// 1 degree of freedom, probability 1e-6): the car was not standing still (ferry,
+/// turntable, a tow), or the sensor failed. A bias that really changed passes easily: the
+/// prior bias sigma is ten to a hundred times the stop's noise.
+pub const ZERO_RATE_GATE_CHI2: f64 = 23.9;
+
+/// At a restart, time and temperature have passed while the gateway was off: the saved
+/// bias is a prediction base, not a measurement. Its uncertainty grows by this (rad/s,
+/// 1 sigma), half the nominal tolerance of the contract gyro.
+pub const RESTART_BIAS_SIGMA_RAD_S: f64 = 0.1 * DEG;
+
+/// Before two beacons the heading is unknown: the position is only known up to a rotation
+/// about the first fix. The 95 % radius is then bounded by the chord's full swing
+/// (`2 x` the distance from that fix, the largest a rotation can move it) plus the
+/// covariance's own radius.
+pub const UNALIGNED_RADIUS_FACTOR: f64 = 2.0;
+
+/// Heading uncertainty shown while the heading is unknown (rad): half a turn.
+pub const UNKNOWN_HEADING_SIGMA_RAD: f64 = std::f64::consts::PI;
+
+/// The filter's noise model in SI units, derived once from the configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Noise {
+    /// Angle random walk, rad/sqrt(s): heading variance grows by `arw^2 dt`.
+    pub arw: f64,
+    /// Initial bias sigma, rad/s.
+    pub bias0: f64,
+    /// Bias random walk, rad/s/sqrt(s).
+    pub bias_rw: f64,
+    /// Initial drift-rate sigma, rad/s^2.
+    pub drift0: f64,
+    /// Drift-rate random walk, rad/s^2/sqrt(s).
+    pub drift_rw: f64,
+    /// Temperature-coefficient sigma, rad/s/degC (0 when not learnt).
+    pub temp_coeff0: f64,
+    /// Initial scale sigma (fraction; 0 when not learnt).
+    pub scale0: f64,
+    /// Scale random walk, 1/sqrt(s).
+    pub scale_rw: f64,
+    /// Initial odometer-scale sigma (fraction).
+    pub odo_scale0: f64,
+    /// Odometer-scale random walk, 1/sqrt(m).
+    pub odo_scale_rw: f64,
+    /// Along-track white noise, m/sqrt(m).
+    pub along: f64,
+    /// Cross-track white noise, m/sqrt(m).
+    pub cross: f64,
+    /// Fix error across the lane, along the road (m, 1 sigma), and the mean along the road.
+    pub fix_lateral: f64,
+    pub fix_longitudinal: f64,
+    pub fix_offset: f64,
+    /// Chi-square threshold of the fix gate (2 degrees of freedom).
+    pub gate_chi2: f64,
+    /// The 1-degree-of-freedom threshold of the same probability (chord-length gate).
+    pub gate_chi2_1d: f64,
+}
+
+impl Noise {
+    pub fn from_config(cfg: &Config) -> Self {
+        let f = &cfg.filter;
+        let p = cfg.beacons.gate_probability.clamp(0.5, 1.0 - 1e-15);
+        Self {
+            arw: f.angle_random_walk_deg_per_sqrt_s * DEG,
+            bias0: f.bias_sigma_dps * DEG,
+            bias_rw: f.bias_random_walk_dps_per_sqrt_s * DEG,
+            drift0: f.bias_drift_sigma_dps_per_s * DEG,
+            drift_rw: f.bias_drift_random_walk_dps_per_s_per_sqrt_s * DEG,
+            temp_coeff0: f.temperature_coefficient_sigma_dps_per_c * DEG,
+            scale0: f.scale_sigma,
+            scale_rw: f.scale_random_walk_per_sqrt_s,
+            odo_scale0: f.odometer_scale_sigma,
+            odo_scale_rw: f.odometer_scale_random_walk_per_sqrt_m,
+            along: f.odometer_noise_m_per_sqrt_m,
+            cross: f.lateral_noise_m_per_sqrt_m,
+            fix_lateral: cfg.beacons.fix_lateral_sigma_m,
+            fix_longitudinal: cfg.beacons.fix_longitudinal_sigma_m,
+            fix_offset: cfg.beacons.fix_longitudinal_offset_m,
+            // chi-square quantiles: 2 dof in closed form, 1 dof through the normal quantile
+            gate_chi2: -2.0 * (1.0 - p).ln(),
+            gate_chi2_1d: normal_quantile(0.5 + p / 2.0).powi(2),
+        }
+    }
+}
+
+/// The standard normal quantile (Acklam's rational approximation, relative error below
+/// 1.2e-9 over (0, 1)).
+pub fn normal_quantile(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    let p = p.clamp(1e-300, 1.0 - 1e-16);
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    if p < 0.02425 {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p > 1.0 - 0.02425 {
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_gate_thresholds_are_chi_square_quantiles() {
+        let mut cfg = Config::default();
+        cfg.beacons.gate_probability = 0.95;
+        let n = Noise::from_config(&cfg);
+        assert!((n.gate_chi2 - 5.991).abs() < 1e-3, "{}", n.gate_chi2);
+        assert!((n.gate_chi2_1d - 3.841).abs() < 1e-3, "{}", n.gate_chi2_1d);
+        assert!((normal_quantile(0.975) - 1.959_964).abs() < 1e-6);
+        assert!((normal_quantile(0.025) + 1.959_964).abs() < 1e-6);
+        assert!((normal_quantile(1.0 - 1e-6) - 4.753_424).abs() < 1e-5);
+    }
+}

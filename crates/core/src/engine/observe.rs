@@ -1,0 +1,395 @@
+//! Observations: one function per kind of measurement, each giving the innovation `y`
+//! (measured minus predicted), its Jacobian `H` with respect to the error state and its
+//! noise `R`; [`Innovation::apply`] is the Kalman update shared by all of them.
+//!
+//! - [`fix`]: a beacon passage measures the car's position at the cut-off instant, which
+//!   lies `DetectionDelay` in the past: `h(x) = p - delta(psi, odo)` with `delta` the
+//!   displacement since then. The noise is the paper's error area (Fig. 20) turned with
+//!   the heading: across the lane `fix_lateral_sigma_m`, along the road
+//!   `fix_longitudinal_sigma_m` around a mean offset `fix_longitudinal_offset_m`.
+//! - [`zero_rate`]: a standstill's mean yaw rate measures the bias (its temperature term
+//!   and, for the batch's mean instant, its drift): every settled sample of the stop,
+//!   averaged, one observation per batch. A standing car also has zero velocity; with the
+//!   odometer driving the position that holds by construction (no odometer increment, no
+//!   motion), so it needs no observation of its own.
+//! - [`chord_length`]: the distance between the first two beacons against the dead-reckoned
+//!   one, used (with [`align`]) when the heading is still unknown.
+//!
+//! Heading alignment, loop closure (the same beacon twice) and the scale of the gyro and
+//! the odometer from successive chords are not separate cases: every fix updates the whole
+//! state through the correlations the propagation built (a loop's closure error is
+//! correlated with the gyro scale, a chord's with the heading and the bias, its length with
+//! the odometer scale).
+
+use super::noise::Noise;
+use super::state::{BIAS, DIM, DRIFT, E, Filter, Matrix, N, ODO, PSI, TEMP, Vector};
+use nalgebra::{SMatrix, SVector};
+
+/// An innovation ready for the update: `M` measured components.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Innovation<const M: usize> {
+    pub y: SVector<f64, M>,
+    pub h: SMatrix<f64, M, DIM>,
+    pub r: SMatrix<f64, M, M>,
+    /// `H P H^T + R`.
+    pub s: SMatrix<f64, M, M>,
+    s_inv: SMatrix<f64, M, M>,
+    /// Normalised innovation squared, `y^T S^-1 y`: chi-square with `M` degrees of freedom
+    /// when the filter is consistent.
+    pub nis: f64,
+}
+
+impl<const M: usize> Innovation<M> {
+    /// `None` when `S` is not invertible or anything is not finite.
+    pub fn new(
+        p: &Matrix,
+        y: SVector<f64, M>,
+        h: SMatrix<f64, M, DIM>,
+        r: SMatrix<f64, M, M>,
+    ) -> Option<Self> {
+        let s = h * p * h.transpose() + r;
+        let s_inv = s.try_inverse()?;
+        let nis = (y.transpose() * s_inv * y)[(0, 0)];
+        (nis.is_finite() && y.iter().all(|v| v.is_finite())).then_some(Self {
+            y,
+            h,
+            r,
+            s,
+            s_inv,
+            nis,
+        })
+    }
+
+    /// The Kalman update of `filter`'s covariance (Joseph form, which stays symmetric and
+    /// positive under rounding, and is right for the consider states' zero gain too). Returns the error-state correction `dx` for the caller
+    /// to inject into the nominal state.
+    pub fn apply(&self, filter: &mut Filter) -> Vector {
+        let mut k = filter.p * self.h.transpose() * self.s_inv;
+        // consider states: no gain (the Joseph form holds for any gain)
+        for (i, &learn) in filter.learn.iter().enumerate() {
+            if !learn {
+                k.row_mut(i).fill(0.0);
+            }
+        }
+        let ikh = Matrix::identity() - k * self.h;
+        filter.p = ikh * filter.p * ikh.transpose() + k * self.r * k.transpose();
+        filter.tidy();
+        k * self.y
+    }
+}
+
+/// The covariance of the fix error for a car heading `heading` (rad, clockwise from
+/// north): `lateral` across, `longitudinal` along.
+pub fn fix_noise(noise: &Noise, heading: f64) -> SMatrix<f64, 2, 2> {
+    let (s, c) = heading.sin_cos();
+    let (la, lo) = (noise.fix_longitudinal.powi(2), noise.fix_lateral.powi(2));
+    // along u = (s, c), across v = (c, -s): R = la u u^T + lo v v^T
+    SMatrix::<f64, 2, 2>::new(
+        la * s * s + lo * c * c,
+        (la - lo) * s * c,
+        (la - lo) * s * c,
+        la * c * c + lo * s * s,
+    )
+}
+
+/// Where the car was at the cut-off, as the beacon says: the unit's point plus the mean
+/// longitudinal offset along the heading then.
+pub fn fix_point(noise: &Noise, beacon: [f64; 2], heading: f64) -> [f64; 2] {
+    let (s, c) = heading.sin_cos();
+    [
+        beacon[0] + noise.fix_offset * s,
+        beacon[1] + noise.fix_offset * c,
+    ]
+}
+
+/// `dp / dx` of the position at the cut-off, `p - delta`, where `delta` (nominal) is the
+/// displacement since then: a heading error turns it, an odometer scale error stretches it.
+pub fn position_then_jacobian(filter: &Filter, delta: [f64; 2]) -> SMatrix<f64, 2, DIM> {
+    let mut h = SMatrix::<f64, 2, DIM>::zeros();
+    h[(0, E)] = 1.0;
+    h[(1, N)] = 1.0;
+    // d delta / d psi = (delta_n, -delta_e); the observation is p - delta
+    h[(0, PSI)] = -delta[1];
+    h[(1, PSI)] = delta[0];
+    let g = 1.0 / (1.0 + filter.cal.odo_scale);
+    h[(0, ODO)] = -delta[0] * g;
+    h[(1, ODO)] = -delta[1] * g;
+    h
+}
+
+/// A beacon fix: the car was at `z` (see [`fix_point`]) when the pose was `p_then =
+/// p_now - delta` with heading `heading_then`.
+pub fn fix(
+    noise: &Noise,
+    filter: &Filter,
+    p_now: [f64; 2],
+    delta: [f64; 2],
+    z: [f64; 2],
+    heading_then: f64,
+) -> Option<Innovation<2>> {
+    let y = SVector::<f64, 2>::new(z[0] - (p_now[0] - delta[0]), z[1] - (p_now[1] - delta[1]));
+    Innovation::new(
+        &filter.p,
+        y,
+        position_then_jacobian(filter, delta),
+        fix_noise(noise, heading_then),
+    )
+}
+
+/// What a standstill measured: the settled samples, accumulated.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ZeroRateBatch {
+    pub n: u64,
+    sum: f64,
+    sum_sq: f64,
+    sum_dtemp: f64,
+    /// Sum of (t - first) in seconds, for the mean instant.
+    sum_t: f64,
+    pub first_us: Option<i64>,
+    pub last_us: i64,
+}
+
+impl ZeroRateBatch {
+    pub fn push(&mut self, t_us: i64, measured: f64, dtemp: f64) {
+        let first = *self.first_us.get_or_insert(t_us);
+        self.n += 1;
+        self.sum += measured;
+        self.sum_sq += measured * measured;
+        self.sum_dtemp += dtemp;
+        self.sum_t += (t_us - first) as f64 * 1e-6;
+        self.last_us = t_us;
+    }
+
+    pub fn duration_s(&self) -> f64 {
+        self.first_us
+            .map_or(0.0, |f| (self.last_us - f) as f64 * 1e-6)
+    }
+
+    pub fn clear(&mut self) {
+        *self = Self::default();
+    }
+}
+
+/// A stop's mean rate as an observation of the bias at `now_us`: measured mean minus
+/// `bias + temp_coeff dT - drift (now - t_mean)` (the bias drifts on after the mean
+/// instant). The noise is the samples' own spread over `sqrt(n)`, floored.
+pub fn zero_rate(
+    filter: &Filter,
+    batch: &ZeroRateBatch,
+    now_us: i64,
+    floor: f64,
+) -> Option<Innovation<1>> {
+    let first = batch.first_us?;
+    if batch.n < 2 {
+        return None;
+    }
+    let n = batch.n as f64;
+    let mean = batch.sum / n;
+    let var = ((batch.sum_sq - n * mean * mean) / (n - 1.0)).max(0.0);
+    let dtemp = batch.sum_dtemp / n;
+    let tau = (now_us - first) as f64 * 1e-6 - batch.sum_t / n;
+    let cal = &filter.cal;
+    let predicted = cal.bias + cal.temp_coeff * dtemp - cal.drift * tau;
+    let mut h = SMatrix::<f64, 1, DIM>::zeros();
+    h[(0, BIAS)] = 1.0;
+    h[(0, TEMP)] = dtemp;
+    h[(0, DRIFT)] = -tau;
+    let r = (var / n).max(floor * floor);
+    Innovation::new(
+        &filter.p,
+        SVector::<f64, 1>::new(mean - predicted),
+        h,
+        SMatrix::<f64, 1, 1>::new(r),
+    )
+}
+
+/// The length of the chord from the anchor `a` to the fix point `z` against the
+/// dead-reckoned one (from `a` to `p_then = p_now - delta`): the scalar observation that
+/// remains of a fix once its direction has been used to align the heading.
+pub fn chord_length(
+    noise: &Noise,
+    filter: &Filter,
+    a: [f64; 2],
+    p_now: [f64; 2],
+    delta: [f64; 2],
+    z: [f64; 2],
+    heading_then: f64,
+) -> Option<Innovation<1>> {
+    let d = [p_now[0] - delta[0] - a[0], p_now[1] - delta[1] - a[1]];
+    let len = d[0].hypot(d[1]);
+    if len <= 0.0 {
+        return None;
+    }
+    let u = SMatrix::<f64, 1, 2>::new(d[0] / len, d[1] / len);
+    let h = u * position_then_jacobian(filter, delta);
+    let r = u * fix_noise(noise, heading_then) * u.transpose();
+    let m = (z[0] - a[0]).hypot(z[1] - a[1]);
+    Innovation::new(&filter.p, SVector::<f64, 1>::new(m - len), h, r)
+}
+
+/// The heading alignment from the first chord (`a` -> `z`, the second beacon): the pose was
+/// dead-reckoned in a frame of its own, turned by an unknown angle about the first fix
+/// `a`. Turn it (position about `a`, heading with it) by the angle `theta` between the
+/// dead-reckoned chord and the map's, and carry the covariance through the same
+/// transformation to first order: `P' = J P J^T + J_z R J_z^T`, `J` (with respect to the
+/// error state) and `J_z` (to the fix error) by central differences of the exact
+/// transformation. The fix's direction is used up by `theta`; its length is left for
+/// [`chord_length`]. Returns `theta` (rad, counter-clockwise), or `None` for a degenerate
+/// chord.
+pub fn align(
+    noise: &Noise,
+    filter: &mut Filter,
+    pose: &mut [f64; 3],
+    a: [f64; 2],
+    delta: [f64; 2],
+    z: [f64; 2],
+    heading_then: f64,
+) -> Option<f64> {
+    let odo0 = filter.cal.odo_scale;
+    // the transformation, for an error `dx` of the state and `dz` of the fix
+    let turn = |dx: &Vector, dz: [f64; 2]| -> Option<([f64; 3], f64)> {
+        let (e, n, psi) = (pose[0] + dx[E], pose[1] + dx[N], pose[2] + dx[PSI]);
+        // the displacement since the cut-off, as that error would have made it
+        let stretch = (1.0 + odo0 + dx[ODO]) / (1.0 + odo0);
+        let dv = super::beacons::rotate(delta, -dx[PSI]);
+        let then = [e - dv[0] * stretch, n - dv[1] * stretch];
+        let d = [then[0] - a[0], then[1] - a[1]];
+        let m = [z[0] + dz[0] - a[0], z[1] + dz[1] - a[1]];
+        if d[0].hypot(d[1]) <= 0.0 || m[0].hypot(m[1]) <= 0.0 {
+            return None;
+        }
+        let theta = super::beacons::rotation(d, m);
+        let q = super::beacons::rotate([e - a[0], n - a[1]], theta);
+        Some(([a[0] + q[0], a[1] + q[1], psi - theta], theta))
+    };
+    let (centre, theta) = turn(&Vector::zeros(), [0.0; 2])?;
+    let mut j = Matrix::identity();
+    for (i, step) in [(E, 1e-3), (N, 1e-3), (PSI, 1e-6), (ODO, 1e-6)] {
+        let mut dx = Vector::zeros();
+        dx[i] = step;
+        let (plus, _) = turn(&dx, [0.0; 2])?;
+        dx[i] = -step;
+        let (minus, _) = turn(&dx, [0.0; 2])?;
+        for (r, row) in [E, N, PSI].into_iter().enumerate() {
+            j[(row, i)] = (plus[r] - minus[r]) / (2.0 * step);
+        }
+    }
+    let mut jz = SMatrix::<f64, DIM, 2>::zeros();
+    for c in 0..2 {
+        let mut dz = [0.0; 2];
+        dz[c] = 1e-3;
+        let (plus, _) = turn(&Vector::zeros(), dz)?;
+        dz[c] = -1e-3;
+        let (minus, _) = turn(&Vector::zeros(), dz)?;
+        for (r, row) in [E, N, PSI].into_iter().enumerate() {
+            jz[(row, c)] = (plus[r] - minus[r]) / 2e-3;
+        }
+    }
+    filter.p = j * filter.p * j.transpose() + jz * fix_noise(noise, heading_then) * jz.transpose();
+    filter.tidy();
+    *pose = centre;
+    Some(theta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::engine::state::{Calibration, SCALE};
+
+    fn filter() -> (Noise, Filter) {
+        let noise = Noise::from_config(&Config::default());
+        let f = Filter::new(Calibration::nominal(0.0), &noise);
+        (noise, f)
+    }
+
+    #[test]
+    fn the_fix_noise_is_the_error_area_turned_with_the_heading() {
+        let (noise, _) = filter();
+        // heading east: along the road = east
+        let r = fix_noise(&noise, std::f64::consts::FRAC_PI_2);
+        assert!((r[(0, 0)] - 0.12f64.powi(2)).abs() < 1e-12);
+        assert!((r[(1, 1)] - 0.30f64.powi(2)).abs() < 1e-12);
+        assert!(r[(0, 1)].abs() < 1e-12);
+        // the mean offset is behind the unit (negative: before it) along the heading
+        let z = fix_point(&noise, [0.0, 0.0], 0.0);
+        assert!((z[1] + 0.09).abs() < 1e-12 && z[0].abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_fix_pulls_the_position_by_the_ratio_of_the_variances() {
+        let (noise, mut f) = filter();
+        f.p[(E, E)] = 1.0;
+        f.p[(N, N)] = 1.0;
+        // heading north: the fix's east sigma is the lateral 0.3 m
+        let inn = fix(&noise, &f, [0.0, 0.0], [0.0, 0.0], [1.0, 0.0], 0.0).unwrap();
+        let dx = inn.apply(&mut f);
+        let w = 1.0 / (1.0 + 0.09);
+        assert!((dx[E] - w).abs() < 1e-9, "{}", dx[E]);
+        assert!((f.p[(E, E)] - 0.09 * w).abs() < 1e-9);
+        assert!((inn.nis - 1.0 / 1.09).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_stop_measures_the_bias_and_corrects_the_heading_it_turned() {
+        let (noise, mut f) = filter();
+        // 60 s of driving: the heading is correlated with the bias
+        for _ in 0..6000 {
+            f.predict_turn(&noise, 0.01, 0.0, 0.0);
+        }
+        let mut b = ZeroRateBatch::default();
+        let true_bias = 0.1f64.to_radians();
+        for i in 0..500 {
+            b.push(i * 10_000, true_bias, 0.0);
+        }
+        let inn = zero_rate(&f, &b, 5_000_000, noise::ZERO_FLOOR).unwrap();
+        let dx = inn.apply(&mut f);
+        assert!(
+            (dx[BIAS] - true_bias).abs() < 0.01 * true_bias,
+            "{}",
+            dx[BIAS]
+        );
+        // the heading error the bias caused: 60 s x 0.1 deg/s = 6 deg (heading clockwise:
+        // a positive bias turned the estimate too far left, the correction turns it right)
+        assert!(
+            (dx[PSI].to_degrees() - 6.0).abs() < 0.2,
+            "{}",
+            dx[PSI].to_degrees()
+        );
+        assert!(f.sigma(SCALE) > 0.0);
+    }
+
+    mod noise {
+        pub const ZERO_FLOOR: f64 = crate::engine::noise::ZERO_RATE_FLOOR_RAD_S;
+    }
+
+    #[test]
+    fn alignment_turns_the_chord_onto_the_map() {
+        let (noise, mut f) = filter();
+        f.p[(E, E)] = 0.09;
+        f.p[(N, N)] = 0.09;
+        // dead reckoned 200 m north of the anchor, the map says 200 m east
+        let mut pose = [0.0, 200.0, 0.0];
+        let theta = align(
+            &noise,
+            &mut f,
+            &mut pose,
+            [0.0, 0.0],
+            [0.0, 0.0],
+            [200.0, 0.0],
+            std::f64::consts::FRAC_PI_2,
+        )
+        .unwrap();
+        assert!(
+            (theta.to_degrees() + 90.0).abs() < 1e-9,
+            "{}",
+            theta.to_degrees()
+        );
+        assert!((pose[0] - 200.0).abs() < 1e-9 && pose[1].abs() < 1e-9);
+        assert!((pose[2].to_degrees() - 90.0).abs() < 1e-9);
+        // heading sigma from the chord: the first fix's 0.3 m and the second's 0.3 m across
+        // the lane (the car heads east, along the chord), over 200 m
+        let s = f.sigma(PSI);
+        assert!((s - (0.09f64 + 0.09).sqrt() / 200.0).abs() < 2e-4, "{s}");
+    }
+}

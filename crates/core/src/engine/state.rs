@@ -1,0 +1,464 @@
+//! The filter's state and its propagation.
+//!
+//! An error-state Kalman filter: the nominal trajectory ([`super::kinematics`]) and the
+//! nominal [`Calibration`] are dead-reckoned from the sensors; the filter keeps the
+//! covariance `P` of their errors
+//!
+//! | index | error state | unit |
+//! |---|---|---|
+//! | [`E`], [`N`] | position east, north | m |
+//! | [`PSI`] | heading (clockwise) | rad |
+//! | [`BIAS`] | yaw-rate bias | rad/s |
+//! | [`DRIFT`] | bias drift rate | rad/s^2 |
+//! | [`TEMP`] | bias temperature coefficient | rad/s/degC |
+//! | [`SCALE`] | yaw-rate scale error | 1 |
+//! | [`ODO`] | odometer scale error | 1 |
+//!
+//! and propagates it with each sensor step. The yaw-rate sensor model is
+//! `measured = (1 + scale) x true + bias + temp_coeff x (T - T_ref) + white noise`, the
+//! bias an integrated random walk (`d bias/dt = drift`, both with white noise); the
+//! odometer `true distance = (1 + odo) x measured + white noise`.
+//!
+//! Linearised per step (`x' = F x + w`, `Q = E[w w^T]`):
+//! - a moving yaw step of `dt` at true rate `w`: `psi' = psi + dt/(1+s) (bias + dT temp +
+//!   w scale)`, `bias' = bias + dt drift`; `Q`: angle random walk on `psi`, random walks on
+//!   `bias`, `drift`, `scale`;
+//! - a standing yaw step: only the calibration drifts (the heading is frozen);
+//! - an odometer step of true length `d` at heading `h`: `e' = e + d cos(h) psi + m sin(h)
+//!   odo`, `n' = n - d sin(h) psi + m cos(h) odo` (`m` the measured length); `Q`:
+//!   along- and cross-track white noise and the odometer-scale random walk, per metre.
+//!
+//! Each `F` is the identity plus one or two sparse rows, so `P <- F P F^T + Q` is done as
+//! rank-one "shears" in O(n^2) without building `F` (no allocation per step; fixed-size
+//! `nalgebra` matrices). The same shears accumulate the transition matrix between the
+//! smoother's nodes ([`NodeLog`]).
+
+use super::noise::Noise;
+use nalgebra::{SMatrix, SVector};
+
+pub const DIM: usize = 8;
+pub const E: usize = 0;
+pub const N: usize = 1;
+pub const PSI: usize = 2;
+pub const BIAS: usize = 3;
+pub const DRIFT: usize = 4;
+pub const TEMP: usize = 5;
+pub const SCALE: usize = 6;
+pub const ODO: usize = 7;
+
+pub type Vector = SVector<f64, DIM>;
+pub type Matrix = SMatrix<f64, DIM, DIM>;
+
+/// Smallest variance kept on the diagonal (in each state's unit squared): keeps `P`
+/// positive definite when a state is pinned (a reset pose, a calibration state the
+/// configuration does not learn), so the smoother can always solve with it.
+pub const VARIANCE_FLOOR: f64 = 1e-18;
+
+/// The nominal calibration of the sensors (the part of the nominal state that the
+/// kinematics does not carry).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Calibration {
+    /// Yaw-rate bias (rad/s, in measured units).
+    pub bias: f64,
+    /// Its drift rate (rad/s^2).
+    pub drift: f64,
+    /// Temperature coefficient of the bias (rad/s per degC).
+    pub temp_coeff: f64,
+    /// Yaw-rate scale error: measured = (1 + scale) x true.
+    pub scale: f64,
+    /// Odometer scale error: true = (1 + odo_scale) x measured.
+    pub odo_scale: f64,
+    /// The temperature the bias refers to (the first one seen; None without a sensor
+    /// temperature).
+    pub temp_ref: Option<f64>,
+}
+
+impl Calibration {
+    /// The nominal calibration: no bias, the prior temperature coefficient, no scale errors.
+    pub fn nominal(temp_coeff: f64) -> Self {
+        Self {
+            bias: 0.0,
+            drift: 0.0,
+            temp_coeff,
+            scale: 0.0,
+            odo_scale: 0.0,
+            temp_ref: None,
+        }
+    }
+
+    /// Temperature difference from the reference (0 without a temperature).
+    pub fn dtemp(&self, temperature: Option<f64>) -> f64 {
+        match (temperature, self.temp_ref) {
+            (Some(t), Some(r)) => t - r,
+            _ => 0.0,
+        }
+    }
+
+    /// The true yaw rate (rad/s) of a measured one.
+    pub fn true_rate(&self, measured: f64, dtemp: f64) -> f64 {
+        (measured - self.bias - self.temp_coeff * dtemp) / (1.0 + self.scale)
+    }
+
+    /// The bias the sensor has now at `dtemp` (rad/s), temperature term included.
+    pub fn total_bias(&self, dtemp: f64) -> f64 {
+        self.bias + self.temp_coeff * dtemp
+    }
+
+    /// Add an error-state correction.
+    pub fn inject(&mut self, dx: &Vector) {
+        self.bias += dx[BIAS];
+        self.drift += dx[DRIFT];
+        self.temp_coeff += dx[TEMP];
+        self.scale += dx[SCALE];
+        self.odo_scale += dx[ODO];
+    }
+
+    /// Linear interpolation between two calibrations (`w` = 0: `self`).
+    pub fn lerp(&self, other: &Calibration, w: f64) -> Calibration {
+        let l = |a: f64, b: f64| a + (b - a) * w;
+        Calibration {
+            bias: l(self.bias, other.bias),
+            drift: l(self.drift, other.drift),
+            temp_coeff: l(self.temp_coeff, other.temp_coeff),
+            scale: l(self.scale, other.scale),
+            odo_scale: l(self.odo_scale, other.odo_scale),
+            temp_ref: self.temp_ref,
+        }
+    }
+}
+
+/// `M <- (I + e_i a^T) M (I + a e_i^T)` for a sparse row `a` (without entry `i`): the
+/// covariance after a transition whose row `i` is the identity's plus `a`.
+#[inline]
+fn shear(p: &mut Matrix, i: usize, a: &[(usize, f64)]) {
+    let mut w = [0.0; DIM];
+    for &(j, aj) in a {
+        for (r, wr) in w.iter_mut().enumerate() {
+            *wr += p[(r, j)] * aj;
+        }
+    }
+    let awa: f64 = a.iter().map(|&(j, aj)| aj * w[j]).sum();
+    for (r, &wr) in w.iter().enumerate() {
+        p[(i, r)] += wr;
+    }
+    for (r, &wr) in w.iter().enumerate() {
+        p[(r, i)] += wr;
+    }
+    p[(i, i)] += awa;
+}
+
+/// `Phi <- (I + e_i a^T) Phi`: the same transition, accumulated.
+#[inline]
+fn shear_left(phi: &mut Matrix, i: usize, a: &[(usize, f64)]) {
+    let mut row = [0.0; DIM];
+    for &(j, aj) in a {
+        for (c, rc) in row.iter_mut().enumerate() {
+            *rc += aj * phi[(j, c)];
+        }
+    }
+    for (c, &rc) in row.iter().enumerate() {
+        phi[(i, c)] += rc;
+    }
+}
+
+/// The covariance, the nominal calibration and the smoother's record of both.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Filter {
+    pub cal: Calibration,
+    pub p: Matrix,
+    pub log: NodeLog,
+    /// The states observations may correct. A state not learnt is a "consider" state
+    /// (Schmidt-Kalman): its uncertainty is carried in `P` and widens everything it
+    /// affects, but no update moves it (the uncorrected baseline: the gyro's zero point and
+    /// sensitivity stay nominal, and the covariance stays honest about it).
+    pub learn: [bool; DIM],
+}
+
+impl Filter {
+    /// The prior: the nominal calibration with the configured uncertainties; the pose
+    /// unknown until the first fix resets it.
+    pub fn new(cal: Calibration, noise: &Noise) -> Self {
+        let mut p = Matrix::zeros();
+        p[(E, E)] = VARIANCE_FLOOR;
+        p[(N, N)] = VARIANCE_FLOOR;
+        p[(PSI, PSI)] = VARIANCE_FLOOR;
+        p[(BIAS, BIAS)] = noise.bias0.powi(2);
+        p[(DRIFT, DRIFT)] = noise.drift0.powi(2);
+        p[(TEMP, TEMP)] = noise.temp_coeff0.powi(2);
+        p[(SCALE, SCALE)] = noise.scale0.powi(2);
+        p[(ODO, ODO)] = noise.odo_scale0.powi(2);
+        for i in 0..DIM {
+            p[(i, i)] = p[(i, i)].max(VARIANCE_FLOOR);
+        }
+        Self {
+            cal,
+            p,
+            log: NodeLog::default(),
+            learn: [true; DIM],
+        }
+    }
+
+    fn apply(&mut self, i: usize, a: &[(usize, f64)]) {
+        shear(&mut self.p, i, a);
+        shear_left(&mut self.log.phi, i, a);
+    }
+
+    /// A moving yaw step: `dt` s at true rate `rate` (rad/s ccw), `dtemp` degC from the
+    /// reference.
+    pub fn predict_turn(&mut self, noise: &Noise, dt: f64, rate: f64, dtemp: f64) {
+        let g = dt / (1.0 + self.cal.scale);
+        self.apply(PSI, &[(BIAS, g), (TEMP, g * dtemp), (SCALE, g * rate)]);
+        self.p[(PSI, PSI)] += noise.arw.powi(2) * dt;
+        self.predict_calibration(noise, dt);
+    }
+
+    /// A standing yaw step: the heading is frozen; only the calibration drifts.
+    pub fn predict_idle(&mut self, noise: &Noise, dt: f64) {
+        self.predict_calibration(noise, dt);
+    }
+
+    fn predict_calibration(&mut self, noise: &Noise, dt: f64) {
+        self.apply(BIAS, &[(DRIFT, dt)]);
+        self.p[(BIAS, BIAS)] += noise.bias_rw.powi(2) * dt;
+        self.p[(DRIFT, DRIFT)] += noise.drift_rw.powi(2) * dt;
+        self.p[(SCALE, SCALE)] += noise.scale_rw.powi(2) * dt;
+        self.cal.bias += self.cal.drift * dt;
+    }
+
+    /// An odometer step of `measured` m (true `distance`) at heading `heading`.
+    pub fn predict_step(&mut self, noise: &Noise, measured: f64, distance: f64, heading: f64) {
+        let (s, c) = heading.sin_cos();
+        self.apply(E, &[(PSI, distance * c), (ODO, measured * s)]);
+        self.apply(N, &[(PSI, -distance * s), (ODO, measured * c)]);
+        let len = distance.abs();
+        let (qa, qc) = (noise.along.powi(2) * len, noise.cross.powi(2) * len);
+        // along u = (s, c), across v = (c, -s)
+        self.p[(E, E)] += qa * s * s + qc * c * c;
+        self.p[(N, N)] += qa * c * c + qc * s * s;
+        self.p[(E, N)] += (qa - qc) * s * c;
+        self.p[(N, E)] += (qa - qc) * s * c;
+        self.p[(ODO, ODO)] += noise.odo_scale_rw.powi(2) * len;
+    }
+
+    /// Forget the pose: position known to `r` (the fix noise), heading exactly in a frame of
+    /// its own (the unaligned frame), no correlation with the calibration.
+    pub fn reset_pose(&mut self, r: &SMatrix<f64, 2, 2>) {
+        for i in [E, N, PSI] {
+            for j in 0..DIM {
+                self.p[(i, j)] = 0.0;
+                self.p[(j, i)] = 0.0;
+            }
+        }
+        self.p[(E, E)] = r[(0, 0)].max(VARIANCE_FLOOR);
+        self.p[(E, N)] = r[(0, 1)];
+        self.p[(N, E)] = r[(1, 0)];
+        self.p[(N, N)] = r[(1, 1)].max(VARIANCE_FLOOR);
+        self.p[(PSI, PSI)] = VARIANCE_FLOOR;
+    }
+
+    /// Keep `P` symmetric and its diagonal at or above the floor.
+    pub fn tidy(&mut self) {
+        self.p = (self.p + self.p.transpose()) * 0.5;
+        for i in 0..DIM {
+            if !(self.p[(i, i)] >= VARIANCE_FLOOR) {
+                self.p[(i, i)] = VARIANCE_FLOOR;
+            }
+        }
+    }
+
+    pub fn sigma(&self, i: usize) -> f64 {
+        self.p[(i, i)].max(0.0).sqrt()
+    }
+}
+
+/// One node of the smoother's record: the filter at `t_us` and the transition to the next.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Node {
+    pub t_us: i64,
+    pub cal: Calibration,
+    /// Filtered covariance at the node.
+    pub p: Matrix,
+    /// Transition to the next node, and the covariance predicted there (before any update
+    /// at it).
+    pub phi: Matrix,
+    pub p_next: Matrix,
+}
+
+/// The filter's states since the start of the buffered stretch, one node every
+/// `interval_us` (and one at the stretch's end), for the fixed-interval smoother.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeLog {
+    nodes: Vec<Node>,
+    /// Transition accumulated since the last node.
+    phi: Matrix,
+    interval_us: i64,
+    max_nodes: usize,
+}
+
+impl Default for NodeLog {
+    fn default() -> Self {
+        Self {
+            nodes: Vec::new(),
+            phi: Matrix::identity(),
+            interval_us: 1_000_000,
+            max_nodes: 1,
+        }
+    }
+}
+
+impl NodeLog {
+    pub fn configure(&mut self, interval_us: i64, max_nodes: usize) {
+        self.interval_us = interval_us.max(1);
+        self.max_nodes = max_nodes.max(2);
+    }
+
+    pub fn nodes(&self) -> &[Node] {
+        &self.nodes
+    }
+
+    pub fn is_full(&self) -> bool {
+        self.nodes.len() >= self.max_nodes
+    }
+}
+
+impl Filter {
+    /// Start a new stretch at `t_us` with the filter as it is now.
+    pub fn start_stretch(&mut self, t_us: i64) {
+        self.log.nodes.clear();
+        self.log.phi = Matrix::identity();
+        self.log.nodes.push(Node {
+            t_us,
+            cal: self.cal,
+            p: self.p,
+            phi: Matrix::identity(),
+            p_next: self.p,
+        });
+    }
+
+    /// A node at `t_us` if the interval has passed since the last one (and the log has
+    /// room: a full log stops recording until the engine restarts the stretch).
+    pub fn record(&mut self, t_us: i64) {
+        let due = self
+            .log
+            .nodes
+            .last()
+            .is_some_and(|n| t_us - n.t_us >= self.log.interval_us);
+        if due && !self.log.is_full() {
+            self.close_node(t_us);
+        }
+    }
+
+    /// Close the interval at `t_us` (the predicted covariance there is `P` now) and open a
+    /// node with the filter as it is.
+    pub fn close_node(&mut self, t_us: i64) {
+        let p = self.p;
+        if let Some(last) = self.log.nodes.last_mut() {
+            last.phi = self.log.phi;
+            last.p_next = p;
+        }
+        self.log.phi = Matrix::identity();
+        self.log.nodes.push(Node {
+            t_us,
+            cal: self.cal,
+            p,
+            phi: Matrix::identity(),
+            p_next: p,
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    /// The dense `F P F^T` of the same transition.
+    fn dense(p: &Matrix, i: usize, a: &[(usize, f64)]) -> Matrix {
+        let mut f = Matrix::identity();
+        for &(j, aj) in a {
+            f[(i, j)] += aj;
+        }
+        f * p * f.transpose()
+    }
+
+    fn some_covariance() -> Matrix {
+        let mut l = Matrix::zeros();
+        for r in 0..DIM {
+            for c in 0..=r {
+                l[(r, c)] = ((r * 7 + c * 3) % 5) as f64 * 0.1 + if r == c { 1.0 } else { 0.0 };
+            }
+        }
+        l * l.transpose()
+    }
+
+    #[test]
+    fn a_shear_is_the_dense_transition() {
+        let p0 = some_covariance();
+        let a = [(BIAS, 0.01), (TEMP, -0.3), (SCALE, 0.2)];
+        let mut p = p0;
+        shear(&mut p, PSI, &a);
+        assert!((p - dense(&p0, PSI, &a)).abs().max() < 1e-12);
+        let mut phi = Matrix::identity();
+        shear_left(&mut phi, PSI, &a);
+        assert!((phi * p0 * phi.transpose() - p).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn a_bias_error_turns_the_heading_by_its_integral() {
+        // 100 s at 0.1 deg/s of bias uncertainty: heading sigma 10 deg, fully correlated
+        let mut cfg = Config::default();
+        cfg.filter.bias_sigma_dps = 0.1;
+        cfg.filter.bias_random_walk_dps_per_sqrt_s = 0.0;
+        cfg.filter.bias_drift_sigma_dps_per_s = 0.0;
+        cfg.filter.bias_drift_random_walk_dps_per_s_per_sqrt_s = 0.0;
+        cfg.filter.angle_random_walk_deg_per_sqrt_s = 0.0;
+        let noise = Noise::from_config(&cfg);
+        let mut f = Filter::new(Calibration::nominal(0.0), &noise);
+        for _ in 0..10_000 {
+            f.predict_turn(&noise, 0.01, 0.0, 0.0);
+        }
+        assert!(
+            (f.sigma(PSI).to_degrees() - 10.0).abs() < 1e-3,
+            "{}",
+            f.sigma(PSI).to_degrees()
+        );
+        let rho = f.p[(PSI, BIAS)] / (f.sigma(PSI) * f.sigma(BIAS));
+        assert!((rho - 1.0).abs() < 1e-6, "{rho}");
+    }
+
+    #[test]
+    fn a_heading_error_moves_the_position_across_the_track() {
+        // 1 deg of heading sigma, then 100 m north: 1.745 m of east sigma, no north
+        let mut cfg = Config::default();
+        cfg.filter.odometer_noise_m_per_sqrt_m = 0.0;
+        cfg.filter.lateral_noise_m_per_sqrt_m = 0.0;
+        cfg.filter.odometer_scale_sigma = 0.0;
+        cfg.filter.odometer_scale_random_walk_per_sqrt_m = 0.0;
+        let noise = Noise::from_config(&cfg);
+        let mut f = Filter::new(Calibration::nominal(0.0), &noise);
+        f.p[(PSI, PSI)] = 1f64.to_radians().powi(2);
+        for _ in 0..100 {
+            f.predict_step(&noise, 1.0, 1.0, 0.0);
+        }
+        assert!(
+            (f.sigma(E) - 100.0 * 1f64.to_radians()).abs() < 1e-6,
+            "{}",
+            f.sigma(E)
+        );
+        assert!(f.sigma(N) < 1e-6);
+    }
+
+    #[test]
+    fn odometer_noise_grows_with_the_square_root_of_distance_along_the_track() {
+        let mut cfg = Config::default();
+        cfg.filter.odometer_scale_random_walk_per_sqrt_m = 0.0;
+        let noise = Noise::from_config(&cfg);
+        let mut f = Filter::new(Calibration::nominal(0.0), &noise);
+        f.p[(ODO, ODO)] = 0.0;
+        for _ in 0..400 {
+            f.predict_step(&noise, 1.0, 1.0, std::f64::consts::FRAC_PI_2); // east
+        }
+        assert!((f.sigma(E) - noise.along * 20.0).abs() < 1e-9);
+        assert!((f.sigma(N) - noise.cross * 20.0).abs() < 1e-9);
+    }
+}
