@@ -14,9 +14,11 @@
 //! - [`sim`]: routes, sensor models and the paper's scenarios.
 //! - [`analysis`]: evaluation against truth, the beacon spacing planner, plots.
 //! - [`gateway`]: the live tokio service on SocketCAN and persistence.
+//! - [`outfile`]: output files that never harm the inputs (atomic, same-file refusal).
 
 pub use beacon_dr_core::{candump, config, engine, frames, geo, node, odometer};
 
 pub mod analysis;
 pub mod gateway;
+pub mod outfile;
 pub mod sim;

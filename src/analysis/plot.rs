@@ -12,7 +12,7 @@ use std::path::Path;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {
-    #[error("unknown plot format {0:?}: use .svg or .png")]
+    #[error("unknown plot format {0:?}: name the file .svg or .png")]
     Format(String),
     #[error("drawing failed: {0}")]
     Draw(String),
@@ -22,6 +22,11 @@ pub enum PlotError {
 
 fn draw_err<E: std::fmt::Debug>(e: E) -> PlotError {
     PlotError::Draw(format!("{e:?}"))
+}
+
+/// Whether `path` names a format the plots can be drawn in (`.svg`, `.png`).
+pub fn check_format(path: &Path) -> Result<(), PlotError> {
+    format_of(path).map(|_| ())
 }
 
 /// Which backend a path asks for.

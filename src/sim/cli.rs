@@ -1,14 +1,22 @@
 //! `beacon-dr simulate --scenario NAME --out DIR [--seed N] [--list]`.
 //!
 //! Writes into DIR:
-//! - `input.log`: the sensor frames, `candump -l` format, iface `can0`, clock from 1700000000.000000;
+//! - `input.log`: the sensor frames, `candump -l` format, iface `can0`, on a clock that starts
+//!   at an instant of the scenario and seed ([`super::start_instant_us`]), so that one drive's
+//!   truth cannot score another drive's outputs;
 //! - `truth.csv`: the true track at 20 Hz (see [`super::truth`]);
 //! - `beacons.csv`: the roadside units (the spoofer flagged);
 //! - `scenario.json`: name, seed, description, origin, route length, duration, the sensor and
 //!   fault settings, and every passage with its true errors.
 
+//!
+//! The four files are written together ([`crate::outfile`]): each to a temporary file, all
+//! renamed into place only when all were written; a failure leaves DIR as it was.
+
 use super::{Scenario, SimRun, scenarios, simulate, truth};
+use crate::outfile::{self, OutFile, OutputError};
 use anyhow::Context;
+use std::fmt::Write as _;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -34,15 +42,16 @@ pub struct SimulateArgs {
 impl SimulateArgs {
     pub fn run(self) -> anyhow::Result<()> {
         if self.list {
-            println!(
-                "{:<14} {:>9} {:>9} {:>6}  description",
+            let mut t = format!(
+                "{:<14} {:>9} {:>9} {:>6}  description\n",
                 "scenario", "route_m", "drive_s", "seed"
             );
             for n in scenarios::NAMES {
                 let sc = scenarios::by_name(n)
                     .with_context(|| format!("scenario {n} does not build"))?;
                 let dur = super::route::Trajectory::new(&sc.route).duration_s();
-                println!(
+                let _ = writeln!(
+                    t,
                     "{:<14} {:>9.1} {:>9.1} {:>6}  {}",
                     n,
                     sc.route.length_m(),
@@ -51,6 +60,7 @@ impl SimulateArgs {
                     sc.description
                 );
             }
+            outfile::print(&t)?;
             return Ok(());
         }
         let name = self.scenario.context("--scenario is required")?;
@@ -68,7 +78,7 @@ impl SimulateArgs {
         let t = std::time::Instant::now();
         let run = simulate(&sc, seed);
         let sim_time = t.elapsed();
-        write_run(&out, &sc, &run).with_context(|| format!("writing {}", out.display()))?;
+        write_run(&out, &sc, &run)?;
         tracing::info!(
             scenario = %name,
             seed,
@@ -84,23 +94,32 @@ impl SimulateArgs {
     }
 }
 
-/// Writes a run's four files into `dir` (created if missing).
-pub fn write_run(dir: &Path, sc: &Scenario, run: &SimRun) -> std::io::Result<()> {
-    std::fs::create_dir_all(dir)?;
-    let f = std::fs::File::create(dir.join("input.log"))?;
-    let mut w = crate::candump::Writer::new(f, "can0");
-    for lf in &run.frames {
-        w.write(lf.t_us, &lf.frame)?;
-    }
-    w.flush()?;
-    let to_io = |e: truth::TruthFileError| std::io::Error::other(e.to_string());
-    truth::write_truth_csv(&dir.join("truth.csv"), &run.truth).map_err(to_io)?;
-    truth::write_beacons_csv(&dir.join("beacons.csv"), &run.beacons).map_err(to_io)?;
-    let json = scenario_json(sc, run);
-    let mut f = std::io::BufWriter::new(std::fs::File::create(dir.join("scenario.json"))?);
-    serde_json::to_writer_pretty(&mut f, &json).map_err(std::io::Error::other)?;
-    writeln!(f)?;
-    f.flush()
+/// The files [`write_run`] writes into its directory.
+pub const RUN_FILES: [&str; 4] = ["input.log", "truth.csv", "beacons.csv", "scenario.json"];
+
+/// Writes a run's four files into `dir` (created if missing), all or none.
+pub fn write_run(dir: &Path, sc: &Scenario, run: &SimRun) -> Result<(), OutputError> {
+    OutFile::create_dir(dir)?;
+    let [log, truth_csv, beacons_csv, json] = RUN_FILES.map(|n| OutFile::create(&dir.join(n), &[]));
+    let (mut log, mut truth_csv, mut beacons_csv, mut json) =
+        (log?, truth_csv?, beacons_csv?, json?);
+    let mut w = crate::candump::Writer::new(&mut log, "can0");
+    let written: std::io::Result<()> = run
+        .frames
+        .iter()
+        .try_for_each(|lf| w.write(lf.t_us, &lf.frame))
+        .and_then(|()| w.flush());
+    drop(w);
+    written.map_err(|e| log.error(e))?;
+    truth::write_truth(std::io::BufWriter::new(&mut truth_csv), &run.truth)
+        .map_err(|e| truth_csv.error(e))?;
+    truth::write_beacons(std::io::BufWriter::new(&mut beacons_csv), &run.beacons)
+        .map_err(|e| beacons_csv.error(e))?;
+    let doc = scenario_json(sc, run);
+    let mut text = serde_json::to_string_pretty(&doc).map_err(|e| json.error(e.into()))?;
+    text.push('\n');
+    json.write_all(text.as_bytes()).map_err(|e| json.error(e))?;
+    outfile::commit_all(vec![log, truth_csv, beacons_csv, json])
 }
 
 /// The content of `scenario.json`.

@@ -49,11 +49,13 @@ pub struct BeaconSite {
 
 #[derive(Debug, thiserror::Error)]
 pub enum TruthFileError {
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: String,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Output(#[from] crate::outfile::OutputError),
     #[error("{path}: header is `{found}`, expected `{expected}`")]
     Header {
         path: String,
@@ -132,9 +134,18 @@ fn io_err(path: &Path, source: std::io::Error) -> TruthFileError {
     }
 }
 
+/// Writes a file through [`crate::outfile::OutFile`]: complete or not at all.
+fn write_file(
+    path: &Path,
+    write: impl FnOnce(std::io::BufWriter<&mut crate::outfile::OutFile>) -> std::io::Result<()>,
+) -> Result<(), TruthFileError> {
+    let mut out = crate::outfile::OutFile::create(path, &[])?;
+    write(std::io::BufWriter::new(&mut out)).map_err(|e| out.error(e))?;
+    Ok(out.commit()?)
+}
+
 pub fn write_truth_csv(path: &Path, rows: &[TruthRow]) -> Result<(), TruthFileError> {
-    let f = std::fs::File::create(path).map_err(|e| io_err(path, e))?;
-    write_truth(std::io::BufWriter::new(f), rows).map_err(|e| io_err(path, e))
+    write_file(path, |w| write_truth(w, rows))
 }
 
 /// Makes a row's error (its path and line already filled in).
@@ -158,9 +169,13 @@ fn read_rows<R: BufRead, T>(
         let line = line.trim_end();
         if i == 0 {
             if line != header {
+                let mut found: String = line.chars().take(80).collect();
+                if found.len() < line.len() {
+                    found.push_str("...");
+                }
                 return Err(TruthFileError::Header {
                     path: path.into(),
-                    found: line.into(),
+                    found,
                     expected: header,
                 });
             }
@@ -235,8 +250,7 @@ pub fn write_beacons<W: Write>(mut w: W, sites: &[BeaconSite]) -> std::io::Resul
 }
 
 pub fn write_beacons_csv(path: &Path, sites: &[BeaconSite]) -> Result<(), TruthFileError> {
-    let f = std::fs::File::create(path).map_err(|e| io_err(path, e))?;
-    write_beacons(std::io::BufWriter::new(f), sites).map_err(|e| io_err(path, e))
+    write_file(path, |w| write_beacons(w, sites))
 }
 
 pub fn read_beacons<R: BufRead>(r: R, path: &str) -> Result<Vec<BeaconSite>, TruthFileError> {

@@ -1,0 +1,669 @@
+//! Output files that never harm the user's data: every command that writes a file goes
+//! through [`OutFile`] (or [`Output`], which also takes `-` for standard output).
+//!
+//! - **Refused before anything is opened for writing**: an output that is one of the
+//!   command's inputs (the same file by device and inode, so also through symbolic and hard
+//!   links, and `-`: standard input or output redirected to or from that file), an output
+//!   that is a directory, whose directory does not exist, or that two outputs share.
+//! - **Atomic**: a regular file is written to a temporary file in its own directory
+//!   (`.NAME.PID-N.tmp.EXT`, created exclusively), synced, and renamed onto the final path
+//!   only by [`OutFile::commit`]; the directory is synced after the rename. Until then the
+//!   old file, if any, is untouched; an `OutFile` dropped without a commit (an error, a
+//!   panic) removes its temporary file, so a failed command leaves no partial output.
+//! - A symbolic link as the output is followed: the file it points to is replaced (as a
+//!   plain write through the link would), the link stays. An existing output that is not a
+//!   regular file (`/dev/null`, a FIFO, a terminal) is written in place: renaming onto it
+//!   would replace the device node.
+//! - The replaced file keeps its permission bits.
+//!
+//! Standard output: [`print`] writes to it and returns an error on a closed pipe instead
+//! of panicking (as `print!` does); [`is_broken_pipe`] tells the command line to end quietly.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::{self, Write};
+use std::os::unix::fs::{MetadataExt, PermissionsExt};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Why an output was refused or could not be written. Every variant names the path.
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    #[error("refusing to write {output}: it is the input {input} (the same file)")]
+    SameAsInput { output: PathBuf, input: PathBuf },
+    #[error("refusing to write {first} and {second}: they are the same file")]
+    SameOutputs { first: PathBuf, second: PathBuf },
+    #[error("cannot write {path}: it is a directory")]
+    IsDirectory { path: PathBuf },
+    #[error("cannot write {path}: the directory {dir} does not exist")]
+    NoDirectory { path: PathBuf, dir: PathBuf },
+    #[error("cannot write {path}: {dir} is not a directory")]
+    NotADirectory { path: PathBuf, dir: PathBuf },
+    #[error("cannot write {path}: it is a symbolic link to {target}, which does not exist")]
+    DanglingLink { path: PathBuf, target: PathBuf },
+    #[error("cannot write an output with an empty name")]
+    EmptyPath,
+    #[error("cannot check {path}")]
+    Stat {
+        path: PathBuf,
+        #[source]
+        source: io::Error,
+    },
+    #[error("cannot create a file in {dir} (for {path})")]
+    Create {
+        path: PathBuf,
+        dir: PathBuf,
+        #[source]
+        source: io::Error,
+    },
+    #[error("cannot create the directory {dir}")]
+    CreateDir {
+        dir: PathBuf,
+        #[source]
+        source: io::Error,
+    },
+    #[error("cannot write {path}")]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: io::Error,
+    },
+}
+
+impl OutputError {
+    fn write(path: &Path, source: io::Error) -> Self {
+        OutputError::Write {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+}
+
+/// A file's identity: device and inode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FileId {
+    dev: u64,
+    ino: u64,
+    regular: bool,
+}
+
+impl FileId {
+    fn of(m: &fs::Metadata) -> Self {
+        FileId {
+            dev: m.dev(),
+            ino: m.ino(),
+            regular: m.is_file(),
+        }
+    }
+}
+
+fn is_dash(p: &Path) -> bool {
+    p == Path::new("-")
+}
+
+/// The metadata of file descriptor 0 or 1 (what `-` reads or writes).
+fn std_stream_id(stdout: bool) -> Option<FileId> {
+    use std::os::fd::AsFd;
+    let fd = if stdout {
+        io::stdout().as_fd().try_clone_to_owned()
+    } else {
+        io::stdin().as_fd().try_clone_to_owned()
+    };
+    let m = File::from(fd.ok()?).metadata().ok()?;
+    Some(FileId::of(&m))
+}
+
+/// The identity of an input (`-`: standard input); `None` if it cannot be found (the
+/// command's own open reports that).
+fn input_id(p: &Path) -> Option<FileId> {
+    if is_dash(p) {
+        std_stream_id(false)
+    } else {
+        fs::metadata(p).ok().map(|m| FileId::of(&m))
+    }
+}
+
+/// Refuses `output` if it is the same regular file as one of `inputs`.
+fn refuse_inputs(output: &Path, id: FileId, inputs: &[&Path]) -> Result<(), OutputError> {
+    if !id.regular {
+        return Ok(());
+    }
+    for input in inputs {
+        if input_id(input) == Some(id) {
+            return Err(OutputError::SameAsInput {
+                output: output.to_path_buf(),
+                input: input.to_path_buf(),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Where an output goes, found before anything is opened.
+#[derive(Debug)]
+enum Target {
+    /// A regular file (existing or not) at this resolved path, replaced atomically;
+    /// with the existing file's permission bits.
+    Atomic { path: PathBuf, mode: Option<u32> },
+    /// An existing special file (device, FIFO), written in place.
+    InPlace { path: PathBuf },
+}
+
+impl Target {
+    fn path(&self) -> &Path {
+        match self {
+            Target::Atomic { path, .. } | Target::InPlace { path } => path,
+        }
+    }
+}
+
+fn stat_err(path: &Path, source: io::Error) -> OutputError {
+    OutputError::Stat {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Resolves `path` (following a symbolic link) and checks it can be an output.
+fn resolve(path: &Path, inputs: &[&Path]) -> Result<Target, OutputError> {
+    if path.as_os_str().is_empty() {
+        return Err(OutputError::EmptyPath);
+    }
+    match fs::symlink_metadata(path) {
+        Ok(lm) => {
+            let resolved = if lm.file_type().is_symlink() {
+                match fs::canonicalize(path) {
+                    Ok(p) => p,
+                    Err(e) if e.kind() == io::ErrorKind::NotFound => {
+                        let target = fs::read_link(path).unwrap_or_default();
+                        return Err(OutputError::DanglingLink {
+                            path: path.to_path_buf(),
+                            target,
+                        });
+                    }
+                    Err(e) => return Err(stat_err(path, e)),
+                }
+            } else {
+                path.to_path_buf()
+            };
+            let m = fs::metadata(&resolved).map_err(|e| stat_err(path, e))?;
+            if m.is_dir() {
+                return Err(OutputError::IsDirectory {
+                    path: path.to_path_buf(),
+                });
+            }
+            refuse_inputs(path, FileId::of(&m), inputs)?;
+            if m.is_file() {
+                Ok(Target::Atomic {
+                    path: resolved,
+                    mode: Some(m.permissions().mode() & 0o7777),
+                })
+            } else {
+                Ok(Target::InPlace { path: resolved })
+            }
+        }
+        Err(e)
+            if e.kind() == io::ErrorKind::NotFound || e.raw_os_error() == Some(libc::ENOTDIR) =>
+        {
+            // A new file: its directory must exist (and be one).
+            let dir = parent_of(path);
+            match fs::metadata(&dir) {
+                Ok(m) if m.is_dir() => {}
+                Ok(_) => {
+                    return Err(OutputError::NotADirectory {
+                        path: path.to_path_buf(),
+                        dir,
+                    });
+                }
+                Err(e) if e.kind() == io::ErrorKind::NotFound => {
+                    return Err(OutputError::NoDirectory {
+                        path: path.to_path_buf(),
+                        dir,
+                    });
+                }
+                Err(e) if e.raw_os_error() == Some(libc::ENOTDIR) => {
+                    return Err(OutputError::NotADirectory {
+                        path: path.to_path_buf(),
+                        dir,
+                    });
+                }
+                Err(e) => return Err(stat_err(&dir, e)),
+            }
+            if path.file_name().is_none() {
+                // `dir/..` or `/`: a directory after all
+                return Err(OutputError::IsDirectory {
+                    path: path.to_path_buf(),
+                });
+            }
+            Ok(Target::Atomic {
+                path: path.to_path_buf(),
+                mode: None,
+            })
+        }
+        Err(e) => Err(stat_err(path, e)),
+    }
+}
+
+/// The directory a path's file is in (`.` for a bare name).
+fn parent_of(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// Checks `path` as [`OutFile::create`] would, creating nothing: for a command that refuses
+/// its outputs before it starts its work.
+pub fn check(path: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
+    if is_dash(path) {
+        if let Some(id) = std_stream_id(true) {
+            refuse_inputs(Path::new("standard output"), id, inputs)?;
+        }
+        return Ok(());
+    }
+    resolve(path, inputs).map(|_| ())
+}
+
+/// Only the data-safety part of [`check`]: refuses `path` if it is one of `inputs`.
+pub fn refuse_input(path: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
+    if is_dash(path) {
+        return check(path, inputs);
+    }
+    match fs::metadata(path) {
+        Ok(m) => refuse_inputs(path, FileId::of(&m), inputs),
+        Err(_) => Ok(()),
+    }
+}
+
+/// What makes two outputs the same: the file, or for a new one its directory and name.
+fn output_key(path: &Path) -> Option<Result<FileId, PathBuf>> {
+    if let Ok(m) = fs::metadata(path) {
+        return Some(Ok(FileId::of(&m)));
+    }
+    let dir = fs::canonicalize(parent_of(path)).ok()?;
+    Some(Err(dir.join(path.file_name()?)))
+}
+
+/// Refuses two of `outputs` that are the same file (`-` is standard output, and only
+/// one `-` makes sense: the caller checks that).
+pub fn refuse_same_outputs(outputs: &[&Path]) -> Result<(), OutputError> {
+    let keys: Vec<_> = outputs
+        .iter()
+        .map(|p| if is_dash(p) { None } else { output_key(p) })
+        .collect();
+    for (i, a) in keys.iter().enumerate() {
+        for (j, b) in keys.iter().enumerate().skip(i + 1) {
+            if a.is_some() && a == b {
+                return Err(OutputError::SameOutputs {
+                    first: outputs[i].to_path_buf(),
+                    second: outputs[j].to_path_buf(),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// `.NAME.PID-N.tmp.EXT` beside `path` (the extension kept: plot backends choose their
+/// format by it). Long names are shortened so the result stays a valid file name.
+fn temp_path_for(path: &Path) -> PathBuf {
+    use std::os::unix::ffi::OsStrExt;
+    let name = path.file_name().map(|n| n.as_bytes()).unwrap_or(b"out");
+    let name = String::from_utf8_lossy(&name[..name.len().min(120)]).into_owned();
+    let ext = path
+        .extension()
+        .map(|e| format!(".{}", e.to_string_lossy()))
+        .filter(|e| e.len() <= 16)
+        .unwrap_or_default();
+    let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+    parent_of(path).join(format!(".{name}.{}-{n}.tmp{ext}", std::process::id()))
+}
+
+/// An output file being written; see the module docs.
+#[derive(Debug)]
+pub struct OutFile {
+    /// The path the user gave (for messages).
+    shown: PathBuf,
+    target: Target,
+    /// The temporary file (atomic targets), removed on drop unless committed.
+    temp: Option<PathBuf>,
+    file: File,
+}
+
+impl OutFile {
+    /// Checks `path` against `inputs` (which may contain `-`) and opens it for writing.
+    /// Nothing is created or changed when this fails.
+    pub fn create(path: &Path, inputs: &[&Path]) -> Result<Self, OutputError> {
+        let target = resolve(path, inputs)?;
+        match &target {
+            Target::InPlace { path: p } => {
+                let file = OpenOptions::new()
+                    .write(true)
+                    .open(p)
+                    .map_err(|e| OutputError::write(path, e))?;
+                Ok(OutFile {
+                    shown: path.to_path_buf(),
+                    target,
+                    temp: None,
+                    file,
+                })
+            }
+            Target::Atomic { path: p, mode } => {
+                let temp = temp_path_for(p);
+                let mode = *mode;
+                let mut opts = OpenOptions::new();
+                opts.write(true).create_new(true);
+                let file = opts.open(&temp).map_err(|e| OutputError::Create {
+                    path: path.to_path_buf(),
+                    dir: parent_of(p),
+                    source: e,
+                })?;
+                let out = OutFile {
+                    shown: path.to_path_buf(),
+                    temp: Some(temp),
+                    file,
+                    target,
+                };
+                if let Some(mode) = mode {
+                    out.file
+                        .set_permissions(fs::Permissions::from_mode(mode))
+                        .map_err(|e| OutputError::write(path, e))?;
+                }
+                Ok(out)
+            }
+        }
+    }
+
+    /// Creates `dir` (and its parents) if missing: the directory of several outputs.
+    pub fn create_dir(dir: &Path) -> Result<(), OutputError> {
+        match fs::metadata(dir) {
+            Ok(m) if m.is_dir() => Ok(()),
+            Ok(_) => Err(OutputError::NotADirectory {
+                path: dir.to_path_buf(),
+                dir: dir.to_path_buf(),
+            }),
+            Err(_) => fs::create_dir_all(dir).map_err(|e| OutputError::CreateDir {
+                dir: dir.to_path_buf(),
+                source: e,
+            }),
+        }
+    }
+
+    /// The path the user asked for.
+    pub fn path(&self) -> &Path {
+        &self.shown
+    }
+
+    /// The path being written now (the temporary file), for writers that open a path
+    /// themselves (the plot backends). It keeps the final path's extension.
+    pub fn write_path(&self) -> &Path {
+        self.temp.as_deref().unwrap_or(self.target.path())
+    }
+
+    /// An error writing this output, naming it.
+    pub fn error(&self, source: io::Error) -> OutputError {
+        OutputError::write(&self.shown, source)
+    }
+
+    /// Syncs the data; renames the temporary file onto the final path.
+    pub fn commit(self) -> Result<(), OutputError> {
+        commit_all(vec![self])
+    }
+}
+
+impl Write for OutFile {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        self.file.write(buf)
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        self.file.flush()
+    }
+}
+
+impl Drop for OutFile {
+    fn drop(&mut self) {
+        if let Some(t) = self.temp.take() {
+            let _ = fs::remove_file(t);
+        }
+    }
+}
+
+/// Commits several outputs together: all are synced before the first is renamed, so a
+/// failure to write any of them leaves every final path as it was.
+pub fn commit_all(files: Vec<OutFile>) -> Result<(), OutputError> {
+    for f in &files {
+        let Some(temp) = &f.temp else {
+            continue;
+        };
+        // Sync through the path: a backend may have replaced the file we created.
+        File::open(temp)
+            .and_then(|t| t.sync_all())
+            .map_err(|e| f.error(e))?;
+    }
+    let mut dirs = Vec::new();
+    for mut f in files {
+        let Some(temp) = f.temp.take() else {
+            continue;
+        };
+        let dest = f.target.path().to_path_buf();
+        if let Err(e) = fs::rename(&temp, &dest) {
+            let _ = fs::remove_file(&temp);
+            return Err(f.error(e));
+        }
+        let dir = parent_of(&dest);
+        if !dirs.contains(&dir) {
+            dirs.push(dir);
+        }
+    }
+    for dir in dirs {
+        // The rename is durable once the directory is synced (not every file system
+        // supports that; the data itself is already synced).
+        let _ = File::open(&dir).and_then(|d| d.sync_all());
+    }
+    Ok(())
+}
+
+/// An output that may be `-` (standard output, written as it comes) or a file.
+pub enum Output {
+    Stdout(io::StdoutLock<'static>),
+    File(OutFile),
+}
+
+impl Output {
+    /// Like [`OutFile::create`]; `-` is standard output, refused if it is redirected to one
+    /// of `inputs`.
+    pub fn create(path: &Path, inputs: &[&Path]) -> Result<Self, OutputError> {
+        if is_dash(path) {
+            if let Some(id) = std_stream_id(true) {
+                refuse_inputs(Path::new("standard output"), id, inputs)?;
+            }
+            return Ok(Output::Stdout(io::stdout().lock()));
+        }
+        OutFile::create(path, inputs).map(Output::File)
+    }
+
+    /// Flushes standard output, or commits the file.
+    pub fn commit(self) -> Result<(), OutputError> {
+        match self {
+            Output::Stdout(mut s) => s.flush().map_err(|e| OutputError::Write {
+                path: "standard output".into(),
+                source: e,
+            }),
+            Output::File(f) => f.commit(),
+        }
+    }
+}
+
+impl Write for Output {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        match self {
+            Output::Stdout(s) => s.write(buf),
+            Output::File(f) => f.write(buf),
+        }
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        match self {
+            Output::Stdout(s) => s.flush(),
+            Output::File(f) => f.flush(),
+        }
+    }
+}
+
+/// Writes `text` to standard output and flushes it: a closed pipe is an error
+/// (see [`is_broken_pipe`]), not a panic.
+pub fn print(text: &str) -> io::Result<()> {
+    let mut out = io::stdout().lock();
+    out.write_all(text.as_bytes())?;
+    out.flush()
+}
+
+/// Writes `text` to standard error, ignoring failures (a closed stderr must not stop a
+/// command that is doing its job).
+pub fn eprint(text: &str) {
+    let _ = io::stderr().lock().write_all(text.as_bytes());
+}
+
+/// Whether an error (or one of its causes) is a closed pipe.
+pub fn is_broken_pipe(e: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cur = Some(e);
+    while let Some(err) = cur {
+        if let Some(io) = err.downcast_ref::<io::Error>()
+            && io.kind() == io::ErrorKind::BrokenPipe
+        {
+            return true;
+        }
+        cur = err.source();
+    }
+    false
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn names(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn a_commit_replaces_the_file_and_a_drop_leaves_it_untouched() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("out.log");
+        fs::write(&p, "old").unwrap();
+        let mut f = OutFile::create(&p, &[]).unwrap();
+        f.write_all(b"new").unwrap();
+        assert_eq!(fs::read(&p).unwrap(), b"old");
+        drop(f);
+        assert_eq!(fs::read(&p).unwrap(), b"old");
+        assert_eq!(names(d.path()), ["out.log"]);
+        let mut f = OutFile::create(&p, &[]).unwrap();
+        f.write_all(b"new").unwrap();
+        f.commit().unwrap();
+        assert_eq!(fs::read(&p).unwrap(), b"new");
+        assert_eq!(names(d.path()), ["out.log"]);
+    }
+
+    #[test]
+    fn the_input_is_refused_by_inode_through_links() {
+        let d = tempfile::tempdir().unwrap();
+        let input = d.path().join("in.log");
+        fs::write(&input, "drive").unwrap();
+        let hard = d.path().join("hard.log");
+        fs::hard_link(&input, &hard).unwrap();
+        let soft = d.path().join("soft.log");
+        std::os::unix::fs::symlink(&input, &soft).unwrap();
+        for out in [&input, &hard, &soft] {
+            let e = OutFile::create(out, &[input.as_path()]).unwrap_err();
+            assert!(matches!(e, OutputError::SameAsInput { .. }), "{e}");
+            let e = OutFile::create(&input, &[out.as_path()]).unwrap_err();
+            assert!(matches!(e, OutputError::SameAsInput { .. }), "{e}");
+        }
+        assert_eq!(fs::read(&input).unwrap(), b"drive");
+        assert_eq!(names(d.path()), ["hard.log", "in.log", "soft.log"]);
+    }
+
+    #[test]
+    fn a_symlinked_output_replaces_its_target_and_keeps_the_link() {
+        let d = tempfile::tempdir().unwrap();
+        let target = d.path().join("target.log");
+        fs::write(&target, "old").unwrap();
+        fs::set_permissions(&target, fs::Permissions::from_mode(0o640)).unwrap();
+        let link = d.path().join("link.log");
+        std::os::unix::fs::symlink(&target, &link).unwrap();
+        let mut f = OutFile::create(&link, &[]).unwrap();
+        f.write_all(b"new").unwrap();
+        f.commit().unwrap();
+        assert!(
+            fs::symlink_metadata(&link)
+                .unwrap()
+                .file_type()
+                .is_symlink()
+        );
+        assert_eq!(fs::read(&target).unwrap(), b"new");
+        assert_eq!(
+            fs::metadata(&target).unwrap().permissions().mode() & 0o777,
+            0o640
+        );
+    }
+
+    #[test]
+    fn bad_places_are_named_and_nothing_is_created() {
+        let d = tempfile::tempdir().unwrap();
+        let e = OutFile::create(d.path(), &[]).unwrap_err();
+        assert!(matches!(e, OutputError::IsDirectory { .. }), "{e}");
+        let e = OutFile::create(&d.path().join("no/such/out.log"), &[]).unwrap_err();
+        assert!(matches!(e, OutputError::NoDirectory { .. }), "{e}");
+        fs::write(d.path().join("file"), "x").unwrap();
+        let e = OutFile::create(&d.path().join("file/out.log"), &[]).unwrap_err();
+        assert!(matches!(e, OutputError::NotADirectory { .. }), "{e}");
+        std::os::unix::fs::symlink(d.path().join("gone"), d.path().join("dangling")).unwrap();
+        let e = OutFile::create(&d.path().join("dangling"), &[]).unwrap_err();
+        assert!(matches!(e, OutputError::DanglingLink { .. }), "{e}");
+        assert!(matches!(
+            OutFile::create(Path::new(""), &[]),
+            Err(OutputError::EmptyPath)
+        ));
+        assert_eq!(names(d.path()), ["dangling", "file"]);
+    }
+
+    #[test]
+    fn a_device_is_written_in_place() {
+        let mut f = OutFile::create(Path::new("/dev/null"), &[]).unwrap();
+        f.write_all(b"gone").unwrap();
+        f.commit().unwrap();
+        use std::os::unix::fs::FileTypeExt;
+        assert!(
+            fs::metadata("/dev/null")
+                .unwrap()
+                .file_type()
+                .is_char_device()
+        );
+    }
+
+    #[test]
+    fn two_outputs_on_one_file_are_refused() {
+        let d = tempfile::tempdir().unwrap();
+        let a = d.path().join("a.svg");
+        let b = d.path().join(".").join("a.svg");
+        let e = refuse_same_outputs(&[&a, &b]).unwrap_err();
+        assert!(matches!(e, OutputError::SameOutputs { .. }), "{e}");
+        refuse_same_outputs(&[&a, &d.path().join("b.svg")]).unwrap();
+    }
+
+    #[test]
+    fn the_temporary_file_keeps_the_extension() {
+        let t = temp_path_for(Path::new("dir/drive.PNG"));
+        assert!(t.to_string_lossy().starts_with("dir/.drive.PNG."));
+        assert_eq!(t.extension().unwrap(), "PNG");
+        let long = "x".repeat(250) + ".svg";
+        let t = temp_path_for(Path::new(&long));
+        assert!(t.file_name().unwrap().len() < 200);
+        assert_eq!(t.extension().unwrap(), "svg");
+    }
+}
