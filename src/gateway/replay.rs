@@ -4,11 +4,18 @@
 //! the log's timestamps as the clock: output frames are stamped on the log's clock and
 //! emitted every output period on it. The log is streamed (one line in memory), so the
 //! memory use is flat in the log's length.
+//!
+//! A replay that could not use its input fails (non-zero exit, the output not written):
+//! no frame could be read (an empty or binary file, plain `candump` output without
+//! timestamps), or more than `--max-bad-lines-ratio` of the lines could not be read
+//! ([`check_usable`]). The first unreadable lines are logged one by one, the rest are
+//! counted by kind and summed up at the end ("N more lines like this").
 
 use crate::candump::{self, LogFrame};
 use crate::config::Config;
 use crate::frames::RawFrame;
 use crate::node::{INPUT_NAMES, Node, NodeStats};
+use crate::outfile::{self, Output};
 use anyhow::Context;
 use std::fs::File;
 use std::io::{self, BufReader, IsTerminal, Read};
@@ -32,12 +39,44 @@ pub struct ReplayArgs {
     /// Print the summary as JSON on standard output.
     #[arg(long)]
     pub json: bool,
+    /// Fail when more than this share of the log's lines cannot be read (0 to 1; 1: replay
+    /// whatever can be read). A single bad line (a log cut off mid-line) is always allowed.
+    #[arg(long, value_name = "RATIO", default_value_t = DEFAULT_MAX_BAD_LINES_RATIO, value_parser = parse_ratio)]
+    pub max_bad_lines_ratio: f64,
+}
+
+/// The default of `--max-bad-lines-ratio`.
+pub const DEFAULT_MAX_BAD_LINES_RATIO: f64 = 0.01;
+
+/// Unreadable lines logged one by one; the rest are counted by kind.
+pub const BAD_LINES_SHOWN: u64 = 10;
+
+/// Reading stops when this many lines in a row from the start are unreadable (a binary
+/// file, a log of another format): a replay without a single frame is an error anyway.
+pub const GIVE_UP_AFTER_BAD_LINES: u64 = 1000;
+
+fn parse_ratio(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(r) if (0.0..=1.0).contains(&r) => Ok(r),
+        _ => Err(format!("{s:?} is not a ratio between 0 and 1")),
+    }
 }
 
 /// What a replay saw.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct ReplaySummary {
     pub lines_unparsed: u64,
+    /// The first unreadable line and why (`None`: every line was read).
+    pub first_bad_line: Option<(u64, String)>,
+    /// Lines read in plain `candump` format (with timestamps), and of them those stamped
+    /// before the line before (a `candump -td` delta log does that every other line).
+    pub lines_plain: u64,
+    pub plain_time_backwards: u64,
+    /// Unreadable lines in plain `candump` format without timestamps, or with `-tA` dates.
+    pub lines_plain_without_time: u64,
+    pub lines_plain_date: u64,
+    /// Reading stopped early: only unreadable lines from the start.
+    pub gave_up: bool,
     pub frames_in: u64,
     pub frames_out: u64,
     pub stats: NodeStats,
@@ -76,7 +115,7 @@ pub fn replay_stream<R: io::BufRead, W: io::Write>(
     let mut writer = candump::Writer::new(output, iface);
     let mut out = Vec::with_capacity(16);
     let mut summary = ReplaySummary::default();
-    let mut reported_errors = 0u64;
+    let mut bad = BadLines::default();
     for item in reader.by_ref() {
         let f = match item {
             Ok(f) => f,
@@ -84,10 +123,9 @@ pub fn replay_stream<R: io::BufRead, W: io::Write>(
                 if let candump::ParseError::Io { .. } = e {
                     return Err(e).context("reading the input log");
                 }
-                summary.lines_unparsed += 1;
-                if reported_errors < 10 {
-                    tracing::warn!("{e}");
-                    reported_errors += 1;
+                if bad.record(&e, summary.frames_in) {
+                    summary.gave_up = true;
+                    break;
                 }
                 continue;
             }
@@ -103,9 +141,180 @@ pub fn replay_stream<R: io::BufRead, W: io::Write>(
         }
     }
     writer.flush().context("writing the output log")?;
+    bad.finish(&mut summary);
+    summary.lines_plain = reader.plain_lines();
+    summary.plain_time_backwards = reader.plain_time_backwards();
     summary.stats = node.stats();
     summary.engine = node.engine_counters().clone();
     Ok(summary)
+}
+
+/// The unreadable lines of a log: the first [`BAD_LINES_SHOWN`] are logged, the rest
+/// counted by kind (kinds are few: the parser's fixed reasons). Until a frame has been
+/// read the warnings are held back: a log without any frame is one error, not a page of
+/// warnings before it.
+#[derive(Default)]
+struct BadLines {
+    total: u64,
+    held: Vec<String>,
+    first: Option<(u64, String)>,
+    plain_without_time: u64,
+    plain_date: u64,
+    /// (kind, lines not logged, the last of them)
+    hidden: Vec<(&'static str, u64, u64)>,
+}
+
+impl BadLines {
+    /// Records one; `true` when reading should stop (nothing but bad lines so far).
+    #[cold]
+    #[inline(never)]
+    fn record(&mut self, e: &candump::ParseError, frames_so_far: u64) -> bool {
+        self.total += 1;
+        match e {
+            candump::ParseError::PlainWithoutTime { .. } => self.plain_without_time += 1,
+            candump::ParseError::PlainDateTime { .. } => self.plain_date += 1,
+            _ => {}
+        }
+        if self.first.is_none() {
+            self.first = Some((e.line(), e.reason().to_string()));
+        }
+        if frames_so_far > 0 {
+            self.release();
+        }
+        if self.total <= BAD_LINES_SHOWN {
+            if frames_so_far > 0 {
+                tracing::warn!("{e}");
+            } else {
+                self.held.push(e.to_string());
+            }
+        } else {
+            let kind = e.reason();
+            match self.hidden.iter_mut().find(|h| h.0 == kind) {
+                Some(h) => {
+                    h.1 += 1;
+                    h.2 = e.line();
+                }
+                None => self.hidden.push((kind, 1, e.line())),
+            }
+        }
+        frames_so_far == 0 && self.total >= GIVE_UP_AFTER_BAD_LINES
+    }
+
+    fn release(&mut self) {
+        for w in self.held.drain(..) {
+            tracing::warn!("{w}");
+        }
+    }
+
+    /// Logs the lines not logged, by kind, and fills the summary's counts (without any
+    /// frame: nothing, the error says it).
+    fn finish(mut self, summary: &mut ReplaySummary) {
+        if summary.frames_in == 0 {
+            self.hidden.clear();
+            self.held.clear();
+        }
+        self.release();
+        for (kind, n, last) in &self.hidden {
+            let s = if *n == 1 { "" } else { "s" };
+            tracing::warn!("{n} more line{s} like this ({kind}; the last: line {last})");
+        }
+        summary.lines_unparsed = self.total;
+        summary.first_bad_line = self.first;
+        summary.lines_plain_without_time = self.plain_without_time;
+        summary.lines_plain_date = self.plain_date;
+    }
+}
+
+/// Why a replay's input was not usable.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("{input} is empty: no CAN frame to replay")]
+    Empty { input: String },
+    #[error(
+        "{input} is plain `candump` output without timestamps (line {line}); the engine needs the time of every frame: record with `candump -l IFACE` (a candump-<date>.log file) or `candump -ta IFACE`"
+    )]
+    PlainWithoutTime { input: String, line: u64 },
+    #[error(
+        "{input} is plain `candump -tA` output (local date and time, line {line}): record with `candump -l IFACE` or `candump -ta IFACE`"
+    )]
+    PlainDateTime { input: String, line: u64 },
+    #[error(
+        "no CAN frame could be read from {input}{stopped}: line {line}: {reason} (expected `candump -l` lines such as `(1700000000.000500) can0 121#8561980800000087`)"
+    )]
+    NoFrames {
+        input: String,
+        line: u64,
+        reason: String,
+        stopped: &'static str,
+    },
+    #[error(
+        "{bad} of {lines} lines of {input} ({percent:.1} %) could not be read, more than --max-bad-lines-ratio {max} allows (the first: line {line}: {reason}); pass --max-bad-lines-ratio 1 to replay the frames that could be read"
+    )]
+    TooManyBadLines {
+        input: String,
+        bad: u64,
+        lines: u64,
+        percent: f64,
+        max: f64,
+        line: u64,
+        reason: String,
+    },
+    #[error(
+        "{input}: {backwards} of {lines} plain `candump` lines are stamped before the line before them: `candump -td` (delta) timestamps? Record with `candump -l IFACE` or `candump -ta IFACE`"
+    )]
+    DeltaTimestamps {
+        input: String,
+        backwards: u64,
+        lines: u64,
+    },
+}
+
+/// Whether a replay's input was usable: at least one frame read, at most `max_ratio` of
+/// the lines unreadable (one bad line is always allowed), plain `candump` timestamps that
+/// move forwards. `input` names the log in the messages.
+pub fn check_usable(s: &ReplaySummary, input: &str, max_ratio: f64) -> Result<(), ReplayError> {
+    let input = input.to_string();
+    let lines = s.frames_in + s.lines_unparsed;
+    let (line, reason) = s.first_bad_line.clone().unwrap_or((0, String::new()));
+    if s.frames_in == 0 {
+        return Err(if lines == 0 {
+            ReplayError::Empty { input }
+        } else if s.lines_plain_without_time > 0 {
+            ReplayError::PlainWithoutTime { input, line }
+        } else if s.lines_plain_date > 0 {
+            ReplayError::PlainDateTime { input, line }
+        } else {
+            ReplayError::NoFrames {
+                input,
+                line,
+                reason,
+                stopped: if s.gave_up {
+                    " (stopped after 1000 unreadable lines)"
+                } else {
+                    ""
+                },
+            }
+        });
+    }
+    if s.lines_unparsed > 1 && s.lines_unparsed as f64 > max_ratio * lines as f64 {
+        return Err(ReplayError::TooManyBadLines {
+            input,
+            bad: s.lines_unparsed,
+            lines,
+            percent: 100.0 * s.lines_unparsed as f64 / lines as f64,
+            max: max_ratio,
+            line,
+            reason,
+        });
+    }
+    if s.plain_time_backwards * 10 > s.lines_plain {
+        return Err(ReplayError::DeltaTimestamps {
+            input,
+            backwards: s.plain_time_backwards,
+            lines: s.lines_plain,
+        });
+    }
+    Ok(())
 }
 
 /// Counts the bytes read, for the progress bar.
@@ -126,15 +335,23 @@ fn open_input(path: &Path) -> anyhow::Result<(Box<dyn Read>, Option<u64>)> {
     if path == Path::new("-") {
         return Ok((Box::new(io::stdin().lock()), None));
     }
-    let f = File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    let len = f.metadata().ok().map(|m| m.len());
-    Ok((Box::new(f), len))
+    let f = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let meta = f
+        .metadata()
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    if meta.is_dir() {
+        anyhow::bail!("{} is a directory, not a candump log", path.display());
+    }
+    Ok((Box::new(f), meta.is_file().then_some(meta.len())))
 }
 
 impl ReplayArgs {
     pub fn run(self) -> anyhow::Result<()> {
         let cfg = Config::load(self.config.as_deref())?;
         let (input, len) = open_input(&self.input)?;
+        let mut inputs = vec![self.input.as_path()];
+        inputs.extend(self.config.as_deref());
+        let mut output = Output::create(&self.output, &inputs)?;
         let read = Arc::new(AtomicU64::new(0));
         let input = BufReader::with_capacity(
             1 << 20,
@@ -143,14 +360,6 @@ impl ReplayArgs {
                 read: read.clone(),
             },
         );
-        let output: Box<dyn io::Write> = if self.output == Path::new("-") {
-            Box::new(io::stdout().lock())
-        } else {
-            Box::new(
-                File::create(&self.output)
-                    .with_context(|| format!("creating {}", self.output.display()))?,
-            )
-        };
         let bar = match len {
             Some(len) if io::stderr().is_terminal() && len > 8 << 20 => {
                 let bar = indicatif::ProgressBar::new(len);
@@ -164,18 +373,32 @@ impl ReplayArgs {
             }
             _ => None,
         };
-        let summary = replay_stream(&cfg, input, output, &self.iface, |_| {
+        let summary = replay_stream(&cfg, input, &mut output, &self.iface, |_| {
             if let Some(b) = &bar {
                 b.set_position(read.load(Ordering::Relaxed));
             }
-        })?;
+        });
         if let Some(b) = bar {
             b.finish_and_clear();
         }
-        if self.json {
-            println!("{}", serde_json::to_string_pretty(&summary)?);
+        let summary = summary?;
+        let shown = if self.input == Path::new("-") {
+            "standard input".to_string()
         } else {
-            eprint!("{}", format_summary(&summary));
+            self.input.display().to_string()
+        };
+        check_usable(&summary, &shown, self.max_bad_lines_ratio)?;
+        output.commit()?;
+        if summary.lines_plain > 0 {
+            tracing::info!(
+                "{shown}: {} lines in plain `candump` format with timestamps, read as such",
+                summary.lines_plain
+            );
+        }
+        if self.json {
+            outfile::print(&format!("{}\n", serde_json::to_string_pretty(&summary)?))?;
+        } else {
+            outfile::eprint(&format_summary(&summary));
         }
         Ok(())
     }

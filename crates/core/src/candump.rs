@@ -17,6 +17,18 @@
 //! CAN FD lines (`123##1...`) are a [`ParseError::CanFd`]: this contract is classic CAN, so an
 //! FD frame in the log is reported and counted like any other bad line, and reading goes on.
 //!
+//! Plain `candump` output (what `candump can0` prints on a terminal, no `-l`:
+//! `  can0  121   [8]  85 61 98 08 00 00 00 87`) is tried only for a line that is not in the
+//! log format, so it costs the log format nothing. With timestamps (`candump -ta` absolute,
+//! `-tz` since the start) it is read like the log format ([`Reader::plain_lines`] counts
+//! such lines; also `-x` direction columns, `-a` ASCII, remote requests). Without them
+//! ([`ParseError::PlainWithoutTime`]) or with local dates (`-tA`,
+//! [`ParseError::PlainDateTime`]) it is named, not guessed: the engine integrates over
+//! each frame's time, and inventing it from the nominal periods would hide every bus
+//! delay and lost frame. `-td` (delta) timestamps cannot be told from `-tz` on one line;
+//! [`Reader::plain_time_backwards`] counts the plain lines stamped before their predecessor,
+//! which a delta log does about every other line.
+//!
 //! Why a parser of our own and not `socketcan::dump` (measured in `benches/frames.rs`,
 //! `cargo bench --bench frames -- candump`): socketcan's reader allocates a `String` for the
 //! interface and a `Vec` for the payload on every line, rejects timestamps without exactly six
@@ -55,7 +67,13 @@ pub enum ParseError {
     Malformed { line: u64, reason: &'static str },
     #[error("line {line}: CAN FD frame (`##`), not part of this classic CAN bus")]
     CanFd { line: u64 },
-    #[error("line {line}: read error: {source}")]
+    #[error("line {line}: plain `candump` output without timestamps (record with `candump -l`)")]
+    PlainWithoutTime { line: u64 },
+    #[error(
+        "line {line}: plain `candump -tA` output (local date and time; record with `candump -l` or `-ta`)"
+    )]
+    PlainDateTime { line: u64 },
+    #[error("line {line}: read error")]
     Io {
         line: u64,
         #[source]
@@ -69,7 +87,20 @@ impl ParseError {
         match self {
             ParseError::Malformed { line, .. }
             | ParseError::CanFd { line }
+            | ParseError::PlainWithoutTime { line }
+            | ParseError::PlainDateTime { line }
             | ParseError::Io { line, .. } => *line,
+        }
+    }
+
+    /// What kind of problem this is, without the line (to count lines alike).
+    pub fn reason(&self) -> &'static str {
+        match self {
+            ParseError::Malformed { reason, .. } => reason,
+            ParseError::CanFd { .. } => "CAN FD frame",
+            ParseError::PlainWithoutTime { .. } => "plain `candump` output without timestamps",
+            ParseError::PlainDateTime { .. } => "plain `candump -tA` output",
+            ParseError::Io { .. } => "read error",
         }
     }
 }
@@ -78,6 +109,8 @@ impl ParseError {
 enum Bad {
     Malformed(&'static str),
     CanFd,
+    PlainWithoutTime,
+    PlainDateTime,
 }
 
 /// Streaming log reader: one line in memory at a time, in a reused buffer.
@@ -87,6 +120,15 @@ pub struct Reader<R: BufRead> {
     line: u64,
     errors: u64,
     done: bool,
+    plain: PlainStats,
+}
+
+/// What the reader saw of plain `candump` lines with timestamps.
+#[derive(Debug, Default, Clone, Copy)]
+struct PlainStats {
+    lines: u64,
+    backwards: u64,
+    last_t_us: Option<i64>,
 }
 
 impl<R: BufRead> Reader<R> {
@@ -97,7 +139,36 @@ impl<R: BufRead> Reader<R> {
             line: 0,
             errors: 0,
             done: false,
+            plain: PlainStats::default(),
         }
+    }
+
+    /// Lines read so far in plain `candump` format with timestamps (see the module docs).
+    pub fn plain_lines(&self) -> u64 {
+        self.plain.lines
+    }
+
+    /// Plain `candump` lines stamped before the plain line before them.
+    pub fn plain_time_backwards(&self) -> u64 {
+        self.plain.backwards
+    }
+
+    /// A line that is not in the log format: plain `candump` output, or the error.
+    #[cold]
+    #[inline(never)]
+    fn not_log_format(&mut self, bad: Bad) -> Result<LogFrame, Bad> {
+        let frame = match parse_plain(&self.buf) {
+            Some(Ok(frame)) => frame,
+            Some(Err(plain_bad)) => return Err(plain_bad),
+            None => return Err(bad),
+        };
+        let p = &mut self.plain;
+        p.lines += 1;
+        if p.last_t_us.is_some_and(|t| frame.t_us < t) {
+            p.backwards += 1;
+        }
+        p.last_t_us = Some(frame.t_us);
+        Ok(frame)
     }
 
     /// Number of the line read last (1-based; 0 before the first).
@@ -173,10 +244,16 @@ impl<R: BufRead> Iterator for Reader<R> {
                 Ok(Some(frame)) => return Some(Ok(frame)),
                 Ok(None) => continue, // blank or comment
                 Err(bad) => {
+                    let bad = match self.not_log_format(bad) {
+                        Ok(frame) => return Some(Ok(frame)),
+                        Err(bad) => bad,
+                    };
                     self.errors += 1;
                     return Some(Err(match bad {
                         Bad::Malformed(reason) => ParseError::Malformed { line, reason },
                         Bad::CanFd => ParseError::CanFd { line },
+                        Bad::PlainWithoutTime => ParseError::PlainWithoutTime { line },
+                        Bad::PlainDateTime => ParseError::PlainDateTime { line },
                     }));
                 }
             }
@@ -190,6 +267,102 @@ pub fn parse_log_line(line: &str) -> Result<Option<LogFrame>, String> {
     parse_line(line.as_bytes()).map_err(|b| match b {
         Bad::Malformed(r) => r.to_string(),
         Bad::CanFd => "CAN FD frame".to_string(),
+        Bad::PlainWithoutTime => "plain candump output without timestamps".to_string(),
+        Bad::PlainDateTime => "plain candump -tA output".to_string(),
+    })
+}
+
+/// Reads one line of plain `candump` output (`[(TIME)]  IFACE  [RX - -]  ID   [LEN]  XX XX
+/// ...`): `None` if it is not that format, else the frame or why it cannot be used.
+fn parse_plain(raw: &[u8]) -> Option<Result<LogFrame, Bad>> {
+    /// The timestamp column of a plain line.
+    enum Time {
+        Absent,
+        LocalDate,
+        At(i64),
+    }
+    let line = raw.trim_ascii();
+    let mut c = Cur { s: line, i: 0 };
+    let time = if c.peek() == Some(b'(') {
+        match parse_timestamp(&mut c) {
+            Ok(t) => Time::At(t),
+            Err(_) => {
+                // `(2023-11-14 22:13:20.000500)`: candump -tA
+                let rest = &line[1..];
+                let date = rest.len() > 11
+                    && rest[..4].iter().all(u8::is_ascii_digit)
+                    && rest[4] == b'-'
+                    && rest[7] == b'-';
+                if !date {
+                    return None;
+                }
+                c.i = line.iter().position(|&b| b == b')')? + 1;
+                Time::LocalDate
+            }
+        }
+    } else {
+        Time::Absent
+    };
+    if !matches!(time, Time::Absent) && c.blanks() == 0 {
+        return None;
+    }
+    let mut tokens = line[c.i..]
+        .split(|b| *b == b' ' || *b == b'\t')
+        .filter(|t| !t.is_empty());
+    let _iface = tokens.next()?;
+    let mut id_token = tokens.next()?;
+    if id_token == b"RX" || id_token == b"TX" {
+        // candump -x: direction and two flag columns
+        tokens.next()?;
+        tokens.next()?;
+        id_token = tokens.next()?;
+    }
+    let len_token = tokens.next()?;
+    if !matches!(id_token.len(), 3 | 8) || !id_token.iter().all(|b| hex(*b).is_some()) {
+        return None;
+    }
+    let id = id_token
+        .iter()
+        .fold(0u32, |a, b| (a << 4) | u32::from(hex(*b).unwrap_or(0)));
+    let id = if id_token.len() == 8 {
+        id | CAN_EFF_FLAG
+    } else if id <= 0x7FF {
+        id
+    } else {
+        return None;
+    };
+    let digits = len_token.strip_prefix(b"[")?.strip_suffix(b"]")?;
+    if digits.is_empty() || !digits.iter().all(u8::is_ascii_digit) {
+        return None;
+    }
+    if digits.len() > 1 {
+        // `[08]`, `[64]`: CAN FD
+        return Some(Err(Bad::CanFd));
+    }
+    let len = digits[0] - b'0';
+    if len > 8 {
+        return None;
+    }
+    let mut data = [0u8; 8];
+    let mut id = id;
+    let mut rest = tokens.peekable();
+    if rest.peek() == Some(&&b"remote"[..]) {
+        id |= CAN_RTR_FLAG;
+    } else {
+        for d in data.iter_mut().take(usize::from(len)) {
+            match rest.next()? {
+                &[hi, lo] => *d = (hex(hi)? << 4) | hex(lo)?,
+                _ => return None,
+            }
+        }
+    }
+    Some(match time {
+        Time::Absent => Err(Bad::PlainWithoutTime),
+        Time::LocalDate => Err(Bad::PlainDateTime),
+        Time::At(t_us) => Ok(LogFrame {
+            t_us,
+            frame: RawFrame { id, len, data },
+        }),
     })
 }
 
@@ -549,6 +722,62 @@ garbage
             "line 2: expected `(` and a timestamp"
         );
         assert_eq!(items[6].as_ref().unwrap().t_us, 6_000_000);
+    }
+
+    #[test]
+    fn plain_candump_with_timestamps_is_read_and_without_them_named() {
+        let text = "\
+(1700000000.000500)  can0  121   [8]  85 61 98 08 00 00 00 87
+(1700000000.010000)  vcan0  RX - -  120   [2]  01 02   '..'
+(0000000000.020000)  can0  123   [0]  remote request
+(1700000000.030000)  can0  12345678   [1]  AB
+";
+        let mut r = Reader::new(text.as_bytes());
+        let got: Vec<_> = r.by_ref().map(Result::unwrap).collect();
+        assert_eq!(got.len(), 4);
+        assert_eq!(
+            got[0],
+            LogFrame {
+                t_us: 1_700_000_000_000_500,
+                frame: RawFrame::new(0x121, &[0x85, 0x61, 0x98, 0x08, 0, 0, 0, 0x87])
+            }
+        );
+        assert_eq!(got[1].frame, RawFrame::new(0x120, &[1, 2]));
+        assert_eq!(got[2].frame.id, 0x123 | CAN_RTR_FLAG);
+        assert_eq!(
+            got[3].frame,
+            RawFrame::new(0x1234_5678 | CAN_EFF_FLAG, &[0xAB])
+        );
+        assert_eq!((r.plain_lines(), r.plain_time_backwards()), (4, 1));
+        assert_eq!(r.parse_errors(), 0);
+
+        let (items, errors) = read_all(
+            "  can0  121   [8]  85 61 98 08 00 00 00 87\n\
+             (2023-11-14 22:13:20.000500)  can0  121   [2]  85 61\n\
+             (1.0)  can0  121  [12]  85 61 98 08 00 00 00 87 00 00 00 00\n\
+             (1.0)  can0  121   [3]  85 61\n",
+        );
+        assert_eq!(errors, 4);
+        assert!(matches!(
+            items[0],
+            Err(ParseError::PlainWithoutTime { line: 1 })
+        ));
+        assert!(matches!(
+            items[1],
+            Err(ParseError::PlainDateTime { line: 2 })
+        ));
+        assert!(matches!(items[2], Err(ParseError::CanFd { line: 3 })));
+        assert!(matches!(
+            items[3],
+            Err(ParseError::Malformed { line: 4, .. })
+        ));
+        assert!(
+            items[0]
+                .as_ref()
+                .unwrap_err()
+                .to_string()
+                .contains("candump -l")
+        );
     }
 
     #[test]
