@@ -1,24 +1,72 @@
 //! Configuration, read from TOML. Every key has a default, so an empty file (or none)
 //! is a working configuration; unknown keys are an error (`deny_unknown_fields`).
 //! The commented example with every key is `config/beacon-dr.toml`.
+//!
+//! Every numeric key is checked after parsing ([`Config::validate`]): finite, and in its
+//! range, which is one line of the table [`CHECKS`] (a key without a line there fails the
+//! test `every_numeric_key_has_a_check`); rules between keys are [`CROSS_CHECKS`]; the beacon
+//! table's entries are checked in [`Config::validate`]. Each problem names the file, the key
+//! as `[section] key`, the value and what is allowed; all of them are reported at once.
 
 use serde::{Deserialize, Serialize};
+use std::fmt;
 use std::path::Path;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read configuration {path}: {source}")]
+    #[error("cannot read configuration {path}")]
     Read {
         path: String,
         source: std::io::Error,
     },
-    #[error("invalid configuration {path}: {source}")]
+    /// Not TOML, a key of the wrong type, an unknown key: the line and the key when known.
+    #[error("invalid configuration {path}{}: {}{message}", line.map(|l| format!(":{l}")).unwrap_or_default(), key.as_ref().map(|k| format!("{k}: ")).unwrap_or_default())]
     Parse {
         path: String,
-        source: Box<toml::de::Error>,
+        line: Option<usize>,
+        key: Option<String>,
+        message: String,
     },
-    #[error("invalid configuration: {0}")]
-    Invalid(String),
+    /// Values out of their range (every one found).
+    #[error("invalid configuration {path}: {}", list(problems))]
+    Invalid {
+        path: String,
+        problems: Vec<Problem>,
+    },
+}
+
+fn list(problems: &[Problem]) -> String {
+    match problems {
+        [one] => one.to_string(),
+        many => many.iter().map(|p| format!("\n  {p}")).collect(),
+    }
+}
+
+impl ConfigError {
+    /// The problems of an [`ConfigError::Invalid`] (none for the other variants).
+    pub fn problems(&self) -> &[Problem] {
+        match self {
+            ConfigError::Invalid { problems, .. } => problems,
+            _ => &[],
+        }
+    }
+}
+
+/// One value the configuration must not have.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Problem {
+    /// `[section] key` (`[[beacons.table]] entry 2 latitude_deg` for a table entry).
+    pub key: String,
+    /// The value as written back (`NaN`, `inf`, `-3`).
+    pub value: String,
+    /// What is allowed instead.
+    pub allowed: String,
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} = {}: allowed {}", self.key, self.value, self.allowed)
+    }
 }
 
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
@@ -236,12 +284,13 @@ impl Config {
         c
     }
 
+    /// Parses and checks `text`; `path` names it in the errors.
     pub fn from_toml_str(text: &str, path: &str) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        let cfg: Config = toml::from_str(text).map_err(|e| parse_error(text, path, &e))?;
+        cfg.validate().map_err(|problems| ConfigError::Invalid {
             path: path.to_string(),
-            source: Box::new(e),
+            problems,
         })?;
-        cfg.validate()?;
         Ok(cfg)
     }
 
@@ -261,43 +310,326 @@ impl Config {
         }
     }
 
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let pos = |v: f64, name: &str| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(ConfigError::Invalid(format!(
-                    "{name} must be a positive number, got {v}"
-                )))
+    /// Every problem of the values: [`CHECKS`], [`CROSS_CHECKS`] and the beacon table.
+    pub fn validate(&self) -> Result<(), Vec<Problem>> {
+        let mut problems: Vec<Problem> = CHECKS.iter().filter_map(|c| c.check(self)).collect();
+        for x in CROSS_CHECKS {
+            if !(x.holds)(self) {
+                problems.push(Problem {
+                    key: x.keys.to_string(),
+                    value: (x.values)(self),
+                    allowed: x.rule.to_string(),
+                });
             }
-        };
-        pos(
-            self.vehicle.distance_per_pulse_m,
-            "vehicle.distance_per_pulse_m",
-        )?;
-        pos(
-            self.gyro.sensitivity_mv_per_dps,
-            "gyro.sensitivity_mv_per_dps",
-        )?;
-        pos(self.gyro.zero_point_mv, "gyro.zero_point_mv")?;
-        pos(self.stop.no_pulse_time_s, "stop.no_pulse_time_s")?;
-        pos(self.integration.max_gap_s, "integration.max_gap_s")?;
-        pos(
-            self.integration.buffer_minutes,
-            "integration.buffer_minutes",
-        )?;
-        if self.output.period_ms == 0 || self.output.slow_period_ms == 0 {
-            return Err(ConfigError::Invalid("output periods must be > 0".into()));
         }
-        if self.beacons.origin_latitude_deg.is_some() != self.beacons.origin_longitude_deg.is_some()
-        {
-            return Err(ConfigError::Invalid(
-                "beacons.origin_latitude_deg and origin_longitude_deg go together".into(),
-            ));
+        for (i, b) in self.beacons.table.iter().enumerate() {
+            let key = |k: &str| format!("[[beacons.table]] entry {} (id {}) {k}", i + 1, b.id);
+            for (k, v, r) in [
+                ("latitude_deg", b.latitude_deg, LATITUDE),
+                ("longitude_deg", b.longitude_deg, LONGITUDE),
+            ] {
+                if !r.contains(v) {
+                    problems.push(Problem {
+                        key: key(k),
+                        value: v.to_string(),
+                        allowed: r.to_string(),
+                    });
+                }
+            }
+            if self.beacons.table[..i].iter().any(|o| o.id == b.id) {
+                problems.push(Problem {
+                    key: key("id"),
+                    value: b.id.to_string(),
+                    allowed: "once: another entry has this id".into(),
+                });
+            }
         }
-        Ok(())
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(problems)
+        }
     }
 }
+
+/// A toml error with the file, line and `[section] key` it is about.
+fn parse_error(text: &str, path: &str, e: &toml::de::Error) -> ConfigError {
+    let located = e.span().filter(|s| s.start <= text.len()).map(|span| {
+        let before = &text[..span.start];
+        let line_no = before.matches('\n').count() + 1;
+        let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+        let line = text[line_start..].lines().next().unwrap_or("");
+        let section = before[..line_start]
+            .lines()
+            .rev()
+            .map(str::trim)
+            .find(|l| l.starts_with('['))
+            .and_then(|l| l.split('#').next())
+            .map(|l| l.trim().to_string());
+        let key = line
+            .split_once('=')
+            .map(|(k, _)| k.trim())
+            .filter(|k| !k.is_empty() && !k.starts_with('['))
+            .map(|k| match &section {
+                Some(s) => format!("{s} {k}"),
+                None => k.to_string(),
+            });
+        (line_no, key)
+    });
+    ConfigError::Parse {
+        path: path.to_string(),
+        line: located.as_ref().map(|l| l.0),
+        key: located.and_then(|l| l.1),
+        message: e
+            .message()
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .collect::<Vec<_>>()
+            .join(", "),
+    }
+}
+
+/// The values a numeric key may take: a finite number between two bounds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Range {
+    pub min: f64,
+    /// `min` itself is allowed.
+    pub min_inclusive: bool,
+    pub max: f64,
+    pub max_inclusive: bool,
+}
+
+impl Range {
+    /// `min <= v <= max`.
+    pub const fn from(min: f64) -> RangeFrom {
+        RangeFrom(min, true)
+    }
+    /// `min < v <= max`.
+    pub const fn above(min: f64) -> RangeFrom {
+        RangeFrom(min, false)
+    }
+    pub fn contains(&self, v: f64) -> bool {
+        v.is_finite()
+            && if self.min_inclusive {
+                v >= self.min
+            } else {
+                v > self.min
+            }
+            && if self.max_inclusive {
+                v <= self.max
+            } else {
+                v < self.max
+            }
+    }
+}
+
+/// The lower half of a [`Range`]: `Range::above(0.0).to(10.0)`.
+pub struct RangeFrom(f64, bool);
+
+impl RangeFrom {
+    /// ... `<= max`.
+    pub const fn to(self, max: f64) -> Range {
+        Range {
+            min: self.0,
+            min_inclusive: self.1,
+            max,
+            max_inclusive: true,
+        }
+    }
+    /// ... `< max`.
+    pub const fn below(self, max: f64) -> Range {
+        Range {
+            min: self.0,
+            min_inclusive: self.1,
+            max,
+            max_inclusive: false,
+        }
+    }
+}
+
+impl fmt::Display for Range {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let lo = if self.min_inclusive { ">=" } else { ">" };
+        let hi = if self.max_inclusive { "<=" } else { "<" };
+        write!(f, "a number {lo} {} and {hi} {}", self.min, self.max)
+    }
+}
+
+/// The range of one numeric key.
+pub struct Check {
+    pub section: &'static str,
+    pub key: &'static str,
+    /// The value, `None` when an optional key is not set.
+    pub get: fn(&Config) -> Option<f64>,
+    pub range: Range,
+}
+
+impl Check {
+    /// `[section] key`.
+    pub fn name(&self) -> String {
+        format!("[{}] {}", self.section, self.key)
+    }
+
+    fn check(&self, cfg: &Config) -> Option<Problem> {
+        let v = (self.get)(cfg)?;
+        (!self.range.contains(v)).then(|| Problem {
+            key: self.name(),
+            value: v.to_string(),
+            allowed: self.range.to_string(),
+        })
+    }
+}
+
+/// A rule between keys.
+pub struct CrossCheck {
+    /// The keys, as the message shows them.
+    pub keys: &'static str,
+    /// What must hold, in words.
+    pub rule: &'static str,
+    pub holds: fn(&Config) -> bool,
+    /// The values, as the message shows them.
+    pub values: fn(&Config) -> String,
+}
+
+/// `check!(section.key, range)`: one line of [`CHECKS`]; `check!(section.key?, range)` for an
+/// optional key (checked when set).
+macro_rules! check {
+    ($section:ident . $key:ident ?, $range:expr) => {
+        Check {
+            section: stringify!($section),
+            key: stringify!($key),
+            get: |c| c.$section.$key.map(|v| v as f64),
+            range: $range,
+        }
+    };
+    ($section:ident . $key:ident, $range:expr) => {
+        Check {
+            section: stringify!($section),
+            key: stringify!($key),
+            get: |c| Some(c.$section.$key as f64),
+            range: $range,
+        }
+    };
+}
+
+/// WGS84 latitude and longitude, degrees.
+pub const LATITUDE: Range = Range::from(-90.0).to(90.0);
+pub const LONGITUDE: Range = Range::from(-180.0).to(180.0);
+
+use crate::frames::sig::{dr_calibration as cal, gyro_yaw as gyro};
+
+/// Every numeric key and its range. The bounds are what the engine and the bus can carry
+/// (the DBC's signal ranges where a key ends up in a frame), not what is typical.
+pub const CHECKS: &[Check] = &[
+    // the value is sent in DR_CALIBRATION.DistancePerPulse
+    check!(
+        vehicle.distance_per_pulse_m,
+        Range::above(0.0).to(cal::DISTANCE_PER_PULSE.max)
+    ),
+    // a GYRO_YAW.RateVoltage, sent in DR_CALIBRATION.ZeroPoint
+    check!(
+        gyro.zero_point_mv,
+        Range::above(0.0).to(gyro::RATE_VOLTAGE.max)
+    ),
+    check!(
+        gyro.sensitivity_mv_per_dps,
+        Range::above(0.0).to(cal::SENSITIVITY.max)
+    ),
+    // a fraction of the nominal; 1 would allow a sensitivity of 0
+    check!(gyro.max_sensitivity_correction, Range::above(0.0).to(0.5)),
+    check!(gyro.min_calibration_turn_deg, Range::from(0.0).to(3600.0)),
+    check!(
+        gyro.max_zero_point_prediction_mv,
+        Range::from(0.0).to(1000.0)
+    ),
+    check!(
+        gyro.temperature_coefficient_mv_per_c,
+        Range::from(-100.0).to(100.0)
+    ),
+    check!(
+        gyro.nominal_zero_point_sigma_mv,
+        Range::above(0.0).to(1000.0)
+    ),
+    check!(gyro.nominal_sensitivity_sigma, Range::above(0.0).to(0.5)),
+    // pulse frames come every 20 ms: a shorter time would see a stop between two frames
+    check!(stop.no_pulse_time_s, Range::from(0.05).to(60.0)),
+    check!(stop.settling_time_s, Range::from(0.0).to(60.0)),
+    check!(stop.min_measure_time_s, Range::from(0.0).to(3600.0)),
+    // gyro frames come every 10 ms, pulse frames every 20 ms
+    check!(integration.max_gap_s, Range::from(0.05).to(60.0)),
+    // memory: up to 400 inputs per second are kept
+    check!(integration.buffer_minutes, Range::above(0.0).to(120.0)),
+    check!(beacons.info_max_age_s, Range::above(0.0).to(3600.0)),
+    check!(
+        beacons.min_heading_baseline_m,
+        Range::from(1.0).to(100_000.0)
+    ),
+    // below 1 a fix inside the claimed ErrorRadius would be rejected
+    check!(beacons.gate_factor, Range::from(1.0).to(1000.0)),
+    check!(beacons.gate_floor_m, Range::from(0.0).to(100_000.0)),
+    check!(beacons.origin_latitude_deg?, LATITUDE),
+    check!(beacons.origin_longitude_deg?, LONGITUDE),
+    // error sources of the ErrorRadius: a zero sigma makes the covariance singular
+    check!(accuracy.fix_lateral_sigma_m, Range::above(0.0).to(100.0)),
+    check!(
+        accuracy.fix_longitudinal_sigma_m,
+        Range::above(0.0).to(100.0)
+    ),
+    check!(accuracy.distance_scale_sigma, Range::above(0.0).to(0.5)),
+    check!(
+        accuracy.zero_point_random_walk_mv_per_sqrt_s,
+        Range::above(0.0).to(100.0)
+    ),
+    check!(
+        accuracy.zero_point_drift_sigma_mv_per_s,
+        Range::above(0.0).to(100.0)
+    ),
+    check!(
+        accuracy.stop_zero_point_sigma_mv,
+        Range::above(0.0).to(1000.0)
+    ),
+    check!(
+        accuracy.calibrated_sensitivity_sigma,
+        Range::above(0.0).to(0.5)
+    ),
+    // no faster than the gyro's 10 ms
+    check!(output.period_ms, Range::from(10.0).to(60_000.0)),
+    check!(output.slow_period_ms, Range::from(10.0).to(60_000.0)),
+    // the service's timers
+    check!(
+        gateway.persist_interval_s,
+        Range::from(0.0).to(7.0 * 86_400.0)
+    ),
+    check!(
+        gateway.reject_log_interval_s,
+        Range::from(0.0).to(7.0 * 86_400.0)
+    ),
+    check!(gateway.output_delay_ms, Range::from(0.0).to(10_000.0)),
+];
+
+/// Rules between keys.
+pub const CROSS_CHECKS: &[CrossCheck] = &[
+    CrossCheck {
+        keys: "[beacons] origin_latitude_deg, origin_longitude_deg",
+        rule: "both set or neither",
+        holds: |c| {
+            c.beacons.origin_latitude_deg.is_some() == c.beacons.origin_longitude_deg.is_some()
+        },
+        values: |c| {
+            format!(
+                "{:?}, {:?}",
+                c.beacons.origin_latitude_deg, c.beacons.origin_longitude_deg
+            )
+        },
+    },
+    CrossCheck {
+        keys: "[output] period_ms, slow_period_ms",
+        rule: "period_ms <= slow_period_ms (DR_CALIBRATION and DR_DIAG are the slow outputs)",
+        holds: |c| c.output.period_ms <= c.output.slow_period_ms,
+        values: |c| format!("{}, {}", c.output.period_ms, c.output.slow_period_ms),
+    },
+];
 
 #[cfg(test)]
 mod tests {
@@ -315,5 +647,108 @@ mod tests {
         assert_eq!(Config::from_toml_str("", "x").unwrap(), Config::default());
         assert!(Config::from_toml_str("[gyro]\nzero_pint_mv = 1.0\n", "x").is_err());
         assert!(Config::from_toml_str("[vehicle]\ndistance_per_pulse_m = -1.0\n", "x").is_err());
+    }
+
+    fn error(text: &str) -> String {
+        Config::from_toml_str(text, "cfg.toml")
+            .expect_err(text)
+            .to_string()
+    }
+
+    #[test]
+    fn a_value_out_of_range_names_the_file_the_key_the_value_and_the_range() {
+        for (v, shown) in [
+            ("nan", "NaN"),
+            ("inf", "inf"),
+            ("-3.0", "-3"),
+            ("0.5", "0.5"),
+        ] {
+            assert_eq!(
+                error(&format!("[beacons]\ngate_factor = {v}\n")),
+                format!(
+                    "invalid configuration cfg.toml: [beacons] gate_factor = {shown}: allowed a number >= 1 and <= 1000"
+                )
+            );
+        }
+        let e = error("[beacons]\norigin_latitude_deg = 200.0\norigin_longitude_deg = 900.0\n");
+        assert!(
+            e.contains("[beacons] origin_latitude_deg = 200: allowed a number >= -90 and <= 90"),
+            "{e}"
+        );
+        assert!(e.contains("[beacons] origin_longitude_deg = 900"), "{e}");
+        let e = error(
+            "[stop]\nsettling_time_s = nan\nmin_measure_time_s = inf\n[gyro]\nmax_sensitivity_correction = -1\ntemperature_coefficient_mv_per_c = 1e300\n[accuracy]\nfix_lateral_sigma_m = nan\n[beacons]\ninfo_max_age_s = nan\n",
+        );
+        for key in [
+            "[stop] settling_time_s = NaN",
+            "[stop] min_measure_time_s = inf",
+            "[gyro] max_sensitivity_correction = -1",
+            "[gyro] temperature_coefficient_mv_per_c = 1000000",
+            "[accuracy] fix_lateral_sigma_m = NaN",
+            "[beacons] info_max_age_s = NaN",
+        ] {
+            assert!(e.contains(key), "{key} in {e}");
+        }
+        assert_eq!(e.lines().count(), 7, "every problem on its own line: {e}");
+    }
+
+    #[test]
+    fn negative_zero_is_zero_and_where_zero_is_not_allowed_it_is_refused() {
+        let c = Config::from_toml_str("[stop]\nsettling_time_s = -0.0\n", "x").unwrap();
+        assert_eq!(c.stop.settling_time_s, 0.0);
+        assert!(
+            error("[vehicle]\ndistance_per_pulse_m = -0.0\n")
+                .contains("= -0: allowed a number > 0")
+        );
+    }
+
+    #[test]
+    fn cross_key_rules_and_table_entries_are_checked() {
+        let e = error("[beacons]\norigin_latitude_deg = 34.7\n");
+        assert!(e.contains("[beacons] origin_latitude_deg, origin_longitude_deg = Some(34.7), None: allowed both set or neither"), "{e}");
+        let e = error("[output]\nperiod_ms = 2000\nslow_period_ms = 1000\n");
+        assert!(
+            e.contains("[output] period_ms, slow_period_ms = 2000, 1000"),
+            "{e}"
+        );
+        let e = error(
+            "[[beacons.table]]\nid = 7\nlatitude_deg = 91.0\nlongitude_deg = nan\n[[beacons.table]]\nid = 7\nlatitude_deg = 1.0\nlongitude_deg = 2.0\n",
+        );
+        assert!(
+            e.contains("[[beacons.table]] entry 1 (id 7) latitude_deg = 91"),
+            "{e}"
+        );
+        assert!(
+            e.contains("[[beacons.table]] entry 1 (id 7) longitude_deg = NaN"),
+            "{e}"
+        );
+        assert!(
+            e.contains("[[beacons.table]] entry 2 (id 7) id = 7: allowed once"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn wrong_types_and_unknown_keys_name_the_line_and_the_key() {
+        let e = error("# c\n[beacons]\ngate_factor = \"3\"\n");
+        assert!(e.starts_with("invalid configuration cfg.toml:3: [beacons] gate_factor: invalid type: string \"3\""), "{e}");
+        let e = error("[gyro]\nzero_pint_mv = 1.0\n");
+        assert!(e.starts_with("invalid configuration cfg.toml:2: [gyro] zero_pint_mv: unknown field `zero_pint_mv`"), "{e}");
+        let e = error("[output]\nperiod_ms = -5\n");
+        assert!(e.contains("cfg.toml:2: [output] period_ms: "), "{e}");
+        let e = error("[output\n");
+        assert!(e.starts_with("invalid configuration cfg.toml:1: "), "{e}");
+        assert_eq!(e.lines().count(), 1, "{e}");
+    }
+
+    #[test]
+    fn every_check_reads_a_key_that_exists() {
+        let text = toml::to_string(&Config::default()).unwrap();
+        let doc: toml::Table = text.parse().unwrap();
+        for c in CHECKS {
+            let section = doc[c.section].as_table().expect(c.section);
+            let optional = (c.get)(&Config::default()).is_none();
+            assert!(optional || section.contains_key(c.key), "{}", c.name());
+        }
     }
 }
