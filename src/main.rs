@@ -1,5 +1,12 @@
 //! The `beacon-dr` command line: clap only; every subcommand lives in its module.
+//!
+//! Errors: one line, `error: ` and the chain of causes once (`{:#}`), exit code 1. No
+//! backtrace unless asked for with `--backtrace` or `RUST_LOG=debug` (`RUST_BACKTRACE=1`
+//! alone is for panics, i.e. bugs, not for a user's mistake). A closed standard output
+//! (`beacon-dr simulate --list | head -1`) ends the command quietly with 141, the status
+//! of a process ended by SIGPIPE; a closed standard error is ignored.
 use clap::{Parser, Subcommand};
+use std::process::ExitCode;
 
 #[derive(Parser)]
 #[command(
@@ -8,6 +15,9 @@ use clap::{Parser, Subcommand};
     about = "Dead reckoning between infrared roadside beacons, on the CAN bus"
 )]
 struct Cli {
+    /// Print a backtrace with an error (also with RUST_LOG=debug).
+    #[arg(long, global = true)]
+    backtrace: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -28,7 +38,24 @@ enum Command {
     Run(beacon_dr::gateway::RunArgs),
 }
 
-fn main() -> anyhow::Result<()> {
+/// The exit status of a process killed by SIGPIPE (128 + 13), what shells expect.
+const EXIT_BROKEN_PIPE: u8 = 141;
+
+/// Whether `RUST_LOG` asks for debug output.
+fn debug_logging() -> bool {
+    std::env::var("RUST_LOG").is_ok_and(|v| {
+        let v = v.to_ascii_lowercase();
+        v.contains("debug") || v.contains("trace")
+    })
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let backtrace = cli.backtrace || debug_logging();
+    // anyhow captures a backtrace per error when RUST_LIB_BACKTRACE (else RUST_BACKTRACE)
+    // says so; decide here, before any error exists and before any thread.
+    // SAFETY: single-threaded at this point; nothing reads the environment concurrently.
+    unsafe { std::env::set_var("RUST_LIB_BACKTRACE", if backtrace { "1" } else { "0" }) };
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -36,13 +63,32 @@ fn main() -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        // a closed stderr: drop the lines, do not complain on it (which would panic)
+        .log_internal_errors(false)
         .init();
-    match Cli::parse().command {
+    let result = match cli.command {
         Command::Demo(a) => a.run(),
         Command::Simulate(a) => a.run(),
         Command::Replay(a) => a.run(),
         Command::Evaluate(a) => a.run(),
         Command::PlanSpacing(a) => a.run(),
         Command::Run(a) => a.run(),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if beacon_dr::outfile::is_broken_pipe(e.as_ref()) => {
+            ExitCode::from(EXIT_BROKEN_PIPE)
+        }
+        Err(e) => {
+            let mut text = format!("error: {e:#}\n");
+            if backtrace {
+                use std::backtrace::BacktraceStatus;
+                if e.backtrace().status() == BacktraceStatus::Captured {
+                    text += &format!("\nbacktrace:\n{}\n", e.backtrace());
+                }
+            }
+            beacon_dr::outfile::eprint(&text);
+            ExitCode::FAILURE
+        }
     }
 }
