@@ -358,7 +358,8 @@ fn simulate_command_writes_the_four_files() {
         "time_s,east_m,north_m,heading_deg,speed_mps,latitude_deg,longitude_deg,distance_m"
     );
     let rows = truth::read_truth_csv(&out.join("truth.csv")).unwrap();
-    assert_eq!(rows[0].t_us, 1_700_000_000_000_000);
+    let t0 = beacon_dr::sim::start_instant_us(1_700_000_000_000_000, "test-course", 9);
+    assert_eq!(rows[0].t_us, t0);
     assert!(
         rows.windows(2).all(|w| w[1].t_us - w[0].t_us == 50_000),
         "20 Hz rows"
@@ -377,7 +378,12 @@ fn simulate_command_writes_the_four_files() {
     let mem = simulate(&scenarios::by_name("test-course").unwrap(), 9);
     assert_eq!(frames, mem.frames);
     let first = std::fs::read_to_string(out.join("input.log")).unwrap();
-    assert!(first.starts_with("(1700000000.0"), "{}", &first[..40]);
+    let second = t0 / 1_000_000;
+    assert!(
+        first.starts_with(&format!("({second}.")),
+        "{}",
+        &first[..40]
+    );
     assert!(first.lines().next().unwrap().contains(" can0 "));
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("scenario.json")).unwrap()).unwrap();

@@ -243,18 +243,17 @@ fn the_same_seed_gives_the_same_log_and_another_seed_other_noise() {
 }
 
 #[test]
-fn frames_are_in_strictly_increasing_time_from_the_log_epoch() {
+fn frames_are_in_strictly_increasing_time_from_the_drive_start() {
     for name in ["test-course", "long-drive"] {
         let run = simulate(&scenarios::by_name(name).unwrap(), 5);
         assert!(
             run.frames.windows(2).all(|w| w[0].t_us < w[1].t_us),
             "{name}"
         );
-        assert!(
-            run.frames[0].t_us >= 1_700_000_000_000_000
-                && run.frames[0].t_us < 1_700_000_000_100_000
-        );
-        assert_eq!(run.truth[0].t_us, 1_700_000_000_000_000);
+        let t0 = beacon_dr::sim::start_instant_us(1_700_000_000_000_000, name, 5);
+        assert_eq!(run.t0_us, t0);
+        assert!(run.frames[0].t_us >= t0 && run.frames[0].t_us < t0 + 100_000);
+        assert_eq!(run.truth[0].t_us, t0);
         // gyro every 10 ms: about 100 per second of drive
         let gyros = run.frames.iter().filter(|f| f.frame.id == 0x121).count() as f64;
         assert!(
@@ -289,4 +288,26 @@ fn a_parked_car_sends_a_flat_gyro_and_a_constant_count() {
     let empty = custom(RouteBuilder::new(Pose::new(0.0, 0.0, 0.0)), |_| {});
     let run = simulate(&empty, 1);
     assert!(run.duration_s == 0.0 && run.truth.len() == 1);
+}
+
+#[test]
+fn each_scenario_and_seed_starts_at_its_own_instant() {
+    let mut starts = Vec::new();
+    for name in scenarios::NAMES {
+        for seed in 1..=20 {
+            let t0 = beacon_dr::sim::start_instant_us(1_700_000_000_000_000, name, seed);
+            assert!(
+                (1_700_000_000_000_000..1_700_000_000_000_000 + 10 * 365 * 86_400_000_000)
+                    .contains(&t0)
+            );
+            assert_eq!(t0 % 1000, 0, "whole milliseconds");
+            starts.push(t0);
+        }
+    }
+    starts.sort_unstable();
+    // the longest drive is under an hour: no two of these drives overlap in time
+    assert!(
+        starts.windows(2).all(|w| w[1] - w[0] > 3_600_000_000),
+        "{starts:?}"
+    );
 }

@@ -7,7 +7,9 @@
 //!   [`crate::geo`]; the truth rows are re-projected from their lat/lon into the same plane, so
 //!   both sides share one projection whatever origin the simulator used) and compared with
 //!   the truth linearly interpolated at the output's timestamp. Outputs outside the truth's
-//!   time span are counted, not scored.
+//!   time span are counted, not scored; but a truth that covers less than half of the
+//!   outputs' time span is an error ([`EvaluateError::SpansApart`]): it is the truth of another
+//!   drive (every simulated drive starts at its own instant).
 //! - **Fixes.** A beacon fix shows in the output log as a burst (DR_POSITION, DR_STATUS,
 //!   DR_LOCAL, DR_DIAG at one timestamp) whose DR_DIAG `distance_since_fix_m` has dropped to
 //!   about zero. The *error before a fix* is the error of the last output before that burst:
@@ -22,14 +24,15 @@
 //! The computation is a library function, [`evaluate`], so tests and the demo run it in
 //! process on frames they hold ([`OutputLog::from_frames`]); the command is a thin wrapper.
 
-use super::stats::{max, median, rms};
+use super::stats::{cell, max, median, rms};
 use super::truth::{self, BeaconSite, TruthRow};
 use crate::frames::{DrStatus, Message, RawFrame};
 use crate::geo::LocalFrame;
+use crate::outfile::{self, OutFile};
 use anyhow::Context as _;
 use serde::Serialize;
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// A DR_DIAG `distance_since_fix_m` below this (metres) can be a fix burst.
 pub const FIX_DISTANCE_MAX_M: f64 = 1.0;
@@ -58,6 +61,9 @@ pub struct OutputLog {
     pub frames: u64,
     pub decode_errors: u64,
     pub parse_errors: u64,
+    /// Frames of the gateway's inputs (speed, gyro, beacons): a log of only these is the
+    /// gateway's input, not its output.
+    pub input_frames: u64,
 }
 
 /// Accumulates the messages of one timestamp, then emits a sample and maybe a fix.
@@ -82,6 +88,10 @@ impl Grouper {
             Message::DrPosition(p) => self.position = Some((p.latitude_deg, p.longitude_deg)),
             Message::DrStatus(s) => self.status = Some(*s),
             Message::DrDiag(d) => self.diag_distance = Some(d.distance_since_fix_m),
+            Message::VehicleSpeedPulse(_)
+            | Message::GyroYaw(_)
+            | Message::BeaconInfo(_)
+            | Message::BeaconPassage(_) => self.log.input_frames += 1,
             _ => {}
         }
     }
@@ -149,6 +159,9 @@ impl OutputLog {
     pub fn read(path: &std::path::Path) -> anyhow::Result<Self> {
         let file = std::fs::File::open(path)
             .with_context(|| format!("cannot open output log {}", path.display()))?;
+        if file.metadata().is_ok_and(|m| m.is_dir()) {
+            anyhow::bail!("{} is a directory, not a candump log", path.display());
+        }
         let reader = crate::candump::Reader::new(std::io::BufReader::new(file));
         let mut g = Grouper::default();
         for item in reader {
@@ -159,6 +172,9 @@ impl OutputLog {
                         Ok(m) => g.push(lf.t_us, &m),
                         Err(_) => g.log.decode_errors += 1,
                     }
+                }
+                Err(e @ crate::candump::ParseError::Io { .. }) => {
+                    return Err(e).with_context(|| format!("cannot read {}", path.display()));
                 }
                 Err(_) => g.log.parse_errors += 1,
             }
@@ -266,13 +282,78 @@ pub struct Evaluation {
 pub enum EvaluateError {
     #[error("the truth is empty")]
     EmptyTruth,
+    #[error(
+        "this log has no DR_POSITION frames (is it the gateway's input? {input_frames} of its {frames} frames are input frames; `beacon-dr replay` it first)"
+    )]
+    NoPositionsInput { frames: u64, input_frames: u64 },
+    #[error(
+        "this log has no DR_POSITION frames ({frames} frames, {parse_errors} lines that are not candump frames): is it the gateway's output?"
+    )]
+    NoPositions { frames: u64, parse_errors: u64 },
+    #[error(
+        "the truth covers {truth_start} .. {truth_end} ({truth_s:.1} s) and the outputs {output_start} .. {output_end} ({output_s:.1} s): they overlap {overlap_s:.1} s, less than half of the outputs' span; is it the truth of another drive?"
+    )]
+    SpansApart {
+        truth_start: String,
+        truth_end: String,
+        truth_s: f64,
+        output_start: String,
+        output_end: String,
+        output_s: f64,
+        overlap_s: f64,
+    },
     #[error("no DR_POSITION output lies inside the truth's time span ({outside} outside it)")]
     NoOutputs { outside: usize },
+}
+
+/// The truth must cover at least half of the outputs' time span (a single output: be in it).
+fn check_spans(truth: &[TruthRow], outputs: &OutputLog) -> Result<(), EvaluateError> {
+    let (Some(t0), Some(t1), Some(o0), Some(o1)) = (
+        truth.first().map(|r| r.t_us),
+        truth.last().map(|r| r.t_us),
+        outputs.samples.first().map(|o| o.t_us),
+        outputs.samples.last().map(|o| o.t_us),
+    ) else {
+        return Ok(());
+    };
+    let overlap = (t1.min(o1) - t0.max(o0)).max(0);
+    let inside = if o1 > o0 {
+        2 * overlap >= o1 - o0
+    } else {
+        (t0..=t1).contains(&o0)
+    };
+    if inside {
+        return Ok(());
+    }
+    let time = crate::sim::truth::format_time_us;
+    Err(EvaluateError::SpansApart {
+        truth_start: time(t0),
+        truth_end: time(t1),
+        truth_s: (t1 - t0) as f64 * 1e-6,
+        output_start: time(o0),
+        output_end: time(o1),
+        output_s: (o1 - o0) as f64 * 1e-6,
+        overlap_s: overlap as f64 * 1e-6,
+    })
 }
 
 /// Scores the outputs against the truth (see the module docs for every definition).
 pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, EvaluateError> {
     let first = truth.first().ok_or(EvaluateError::EmptyTruth)?;
+    if outputs.samples.is_empty() {
+        return Err(if outputs.input_frames > 0 {
+            EvaluateError::NoPositionsInput {
+                frames: outputs.frames,
+                input_frames: outputs.input_frames,
+            }
+        } else {
+            EvaluateError::NoPositions {
+                frames: outputs.frames,
+                parse_errors: outputs.parse_errors,
+            }
+        });
+    }
+    check_spans(truth, outputs)?;
     let frame = LocalFrame::new(first.latitude_deg, first.longitude_deg);
     // Re-project the truth into the evaluation plane once.
     let plane: Vec<TruthRow> = truth
@@ -456,16 +537,20 @@ impl Evaluation {
         }
         let _ = writeln!(
             s,
-            "error: rms {:.3} m, max {:.3} m, final {:.3} m; heading rms {:.3} deg, max {:.3} deg",
-            self.rms_m, self.max_m, self.final_error_m, self.heading_rms_deg, self.heading_max_deg
+            "error: rms {} m, max {} m, final {} m; heading rms {} deg, max {} deg",
+            cell(self.rms_m, 3),
+            cell(self.max_m, 3),
+            cell(self.final_error_m, 3),
+            cell(self.heading_rms_deg, 3),
+            cell(self.heading_max_deg, 3)
         );
         let _ = writeln!(
             s,
-            "ErrorRadius: coverage {:.1} %, median radius {:.3} m / median error {:.3} m = {:.2}",
-            100.0 * self.coverage,
-            self.median_radius_m,
-            self.median_error_m,
-            self.radius_ratio
+            "ErrorRadius: coverage {} %, median radius {} m / median error {} m = {}",
+            cell(100.0 * self.coverage, 1),
+            cell(self.median_radius_m, 3),
+            cell(self.median_error_m, 3),
+            cell(self.radius_ratio, 2)
         );
         if !self.fixes.is_empty() {
             let t0 = self.samples.first().map_or(0, |x| x.t_us);
@@ -478,12 +563,12 @@ impl Evaluation {
             for f in &self.fixes {
                 let _ = writeln!(
                     s,
-                    "{:>10.2} {:>10.3} {:>12.1} {:>8.3} {:>10.1} {:>5}",
+                    "{:>10.2} {:>10} {:>12} {:>8} {:>10} {:>5}",
                     (f.t_us - t0) as f64 * 1e-6,
-                    f.error_m,
-                    f.distance_since_prev_fix_m,
-                    f.percent,
-                    f.radius_m,
+                    cell(f.error_m, 3),
+                    cell(f.distance_since_prev_fix_m, 1),
+                    cell(f.percent, 3),
+                    cell(f.radius_m, 1),
                     f.mode
                 );
             }
@@ -506,16 +591,16 @@ impl Evaluation {
             for m in &self.per_mode {
                 let _ = writeln!(
                     s,
-                    "{:>4} {:>8} {:>9.3} {:>9.3} {:>9.1} {:>10.3} {:>10.3} {:>7.2} {:>9.3}",
+                    "{:>4} {:>8} {:>9} {:>9} {:>9} {:>10} {:>10} {:>7} {:>9}",
                     m.mode,
                     m.outputs,
-                    m.rms_m,
-                    m.max_m,
-                    100.0 * m.coverage,
-                    m.median_radius_m,
-                    m.median_error_m,
-                    m.radius_ratio,
-                    m.heading_rms_deg
+                    cell(m.rms_m, 3),
+                    cell(m.max_m, 3),
+                    cell(100.0 * m.coverage, 1),
+                    cell(m.median_radius_m, 3),
+                    cell(m.median_error_m, 3),
+                    cell(m.radius_ratio, 2),
+                    cell(m.heading_rms_deg, 3)
                 );
             }
         }
@@ -548,38 +633,94 @@ pub struct EvaluateArgs {
 
 impl EvaluateArgs {
     pub fn run(self) -> anyhow::Result<()> {
+        // Data safety first: an optional output that is one of the inputs, or two that
+        // are one file, are refused before any work. Any other problem with an optional
+        // file (its directory, its format) shows after the report, which it must not hide.
+        let outputs_asked: Vec<&Path> = [self.plot.as_deref(), self.geojson.as_deref()]
+            .into_iter()
+            .flatten()
+            .collect();
+        let beacons_path = self.beacons_path();
+        let mut inputs = vec![self.truth.as_path(), self.output.as_path()];
+        inputs.extend(beacons_path.as_deref());
+        for out in &outputs_asked {
+            outfile::refuse_input(out, &inputs)?;
+        }
+        outfile::refuse_same_outputs(&outputs_asked)?;
+
         let truth = truth::read_truth_csv(&self.truth)?;
         let outputs = OutputLog::read(&self.output)?;
-        let eval = evaluate(&truth, &outputs)?;
-        let beacons = self.load_beacons()?;
+        let eval = evaluate(&truth, &outputs).with_context(|| {
+            format!(
+                "cannot evaluate {} against {}",
+                self.output.display(),
+                self.truth.display()
+            )
+        })?;
+        let beacons = match &beacons_path {
+            Some(p) => truth::read_beacons_csv(p)?,
+            None => Vec::new(),
+        };
+        // The report first: an optional file that fails must not hide it.
+        if self.json {
+            outfile::print(&format!("{}\n", serde_json::to_string_pretty(&eval)?))?;
+        } else {
+            outfile::print(&eval.table())?;
+        }
+        let mut failed = Vec::new();
         if let Some(path) = &self.plot {
-            super::plot::drive_plot(path, &eval, &truth, &beacons)
-                .with_context(|| format!("cannot draw {}", path.display()))?;
-            tracing::info!(path = %path.display(), "drive plot written");
+            match write_plot(path, &inputs, &eval, &truth, &beacons) {
+                Ok(()) => tracing::info!(path = %path.display(), "drive plot written"),
+                Err(e) => failed.push(e),
+            }
         }
         if let Some(path) = &self.geojson {
             let doc = super::geojson::drive_geojson(&eval, &truth, &beacons);
-            std::fs::write(path, serde_json::to_string_pretty(&doc)?)
-                .with_context(|| format!("cannot write {}", path.display()))?;
-            tracing::info!(path = %path.display(), "GeoJSON written");
+            match write_geojson(path, &inputs, &doc) {
+                Ok(()) => tracing::info!(path = %path.display(), "GeoJSON written"),
+                Err(e) => failed.push(e),
+            }
         }
-        if self.json {
-            println!("{}", serde_json::to_string_pretty(&eval)?);
-        } else {
-            print!("{}", eval.table());
+        match failed.len() {
+            0 => Ok(()),
+            1 => Err(failed.remove(0)),
+            _ => Err(anyhow::anyhow!(
+                "{}",
+                failed
+                    .iter()
+                    .map(|e| format!("{e:#}"))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )),
         }
-        Ok(())
     }
 
-    fn load_beacons(&self) -> anyhow::Result<Vec<BeaconSite>> {
+    /// `--beacons`, else `beacons.csv` beside the truth if there is one.
+    fn beacons_path(&self) -> Option<PathBuf> {
         if let Some(p) = &self.beacons {
-            return Ok(truth::read_beacons_csv(p)?);
+            return Some(p.clone());
         }
         let beside = self.truth.with_file_name("beacons.csv");
-        if beside.exists() {
-            Ok(truth::read_beacons_csv(&beside)?)
-        } else {
-            Ok(Vec::new())
-        }
+        beside.exists().then_some(beside)
     }
+}
+
+fn write_plot(
+    path: &Path,
+    inputs: &[&Path],
+    eval: &Evaluation,
+    truth: &[TruthRow],
+    beacons: &[BeaconSite],
+) -> anyhow::Result<()> {
+    let out = OutFile::create(path, inputs)?;
+    super::plot::drive_plot(out.write_path(), eval, truth, beacons)
+        .with_context(|| format!("cannot draw {}", path.display()))?;
+    Ok(out.commit()?)
+}
+
+fn write_geojson(path: &Path, inputs: &[&Path], doc: &serde_json::Value) -> anyhow::Result<()> {
+    let mut out = OutFile::create(path, inputs)?;
+    let text = serde_json::to_string_pretty(doc)? + "\n";
+    std::io::Write::write_all(&mut out, text.as_bytes()).map_err(|e| out.error(e))?;
+    Ok(out.commit()?)
 }

@@ -92,7 +92,7 @@ pub struct GyroTruthRow {
 pub struct SimRun {
     pub scenario: String,
     pub seed: u64,
-    /// Log clock at simulation time 0 (us since the Unix epoch; 1700000000.000000).
+    /// Log clock at simulation time 0 (us since the Unix epoch): [`start_instant_us`].
     pub t0_us: i64,
     /// Sensor frames in strictly increasing log time (candump -l content, iface can0).
     pub frames: Vec<LogFrame>,
@@ -147,9 +147,26 @@ struct ActivePass {
     page: u8,
 }
 
+/// The span of [`start_instant_us`]'s offsets: ten years, in whole milliseconds.
+pub const START_SPAN_MS: u64 = 10 * 365 * 86_400_000;
+
+/// When a simulated drive starts on the log clock: the bus's `t0_us` plus an offset below
+/// ten years (whole milliseconds) drawn from the scenario's name and the seed (FNV-1a,
+/// the same on every platform). Each drive has its own instant, so the truth of one drive
+/// cannot silently score another drive's outputs: their time spans do not overlap
+/// (`evaluate` refuses a truth that covers less than half of the outputs).
+pub fn start_instant_us(bus_t0_us: i64, scenario: &str, seed: u64) -> i64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in scenario.bytes().chain(seed.to_le_bytes()) {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    bus_t0_us + ((h % START_SPAN_MS) * 1000) as i64
+}
+
 /// Simulates `sc` with `seed`. Deterministic: the same scenario and seed give the same run.
 pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
     let cfg = &sc.sensors;
+    let t0_us = start_instant_us(cfg.bus.t0_us, sc.name, seed);
     let route = &sc.route;
     let plane = LocalFrame::new(sc.origin.0, sc.origin.1);
     let traj = Trajectory::new(route);
@@ -268,7 +285,7 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
         if k % TRUTH_EVERY == 0 {
             let (lat, lon) = plane.to_wgs84(e, n);
             truth.push(TruthRow {
-                t_us: cfg.bus.t0_us + t_us,
+                t_us: t0_us + t_us,
                 east_m: e,
                 north_m: n,
                 heading_deg: route::heading_deg_from_psi(psi_unwrapped),
@@ -281,7 +298,7 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
         if k % 1000 == 0 {
             let temp_true = cfg.temperature.true_c(t_s);
             gyro_truth.push(GyroTruthRow {
-                t_us: cfg.bus.t0_us + t_us,
+                t_us: t0_us + t_us,
                 zero_point_mv: gyro.zero_point_mv(t_s, temp_true),
                 temperature_c: temp_true,
             });
@@ -360,8 +377,8 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
             passages.push(PassageTruth {
                 beacon_id: sp.id,
                 spoofed: true,
-                t_cutoff_us: cfg.bus.t0_us + t_us,
-                t_frame_us: cfg.bus.t0_us + t_frame,
+                t_cutoff_us: t0_us + t_us,
+                t_frame_us: t0_us + t_frame,
                 detection_delay_s: draw.delay_s,
                 beacon_s_m: sp.at_s_m,
                 longitudinal_error_m: 0.0,
@@ -389,8 +406,8 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
                 passages.push(PassageTruth {
                     beacon_id: p.id,
                     spoofed: p.spoofed,
-                    t_cutoff_us: cfg.bus.t0_us + t_cut_us,
-                    t_frame_us: cfg.bus.t0_us + t_frame,
+                    t_cutoff_us: t0_us + t_cut_us,
+                    t_frame_us: t0_us + t_frame,
                     detection_delay_s: p.draw.delay_s,
                     beacon_s_m: p.beacon_s,
                     longitudinal_error_m: p.target_s - p.beacon_s,
@@ -470,7 +487,7 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
         } else {
             b.next().expect("peeked")
         };
-        let mut t_us = cfg.bus.t0_us + t;
+        let mut t_us = t0_us + t;
         if let Some(last) = frames.last()
             && t_us <= last.t_us
         {
@@ -488,8 +505,8 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
             let rho = if c.reverse { -1.0 } else { 1.0 };
             let (ts, tc) = c.tangent_psi_rad.sin_cos();
             StopTruth {
-                t_start_us: cfg.bus.t0_us + (a * 1e6).round() as i64,
-                t_end_us: cfg.bus.t0_us + (b * 1e6).round() as i64,
+                t_start_us: t0_us + (a * 1e6).round() as i64,
+                t_end_us: t0_us + (b * 1e6).round() as i64,
                 east_m: c.east_m - d * ts * rho,
                 north_m: c.north_m + d * tc * rho,
             }
@@ -499,7 +516,7 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
     SimRun {
         scenario: sc.name.to_string(),
         seed,
-        t0_us: cfg.bus.t0_us,
+        t0_us,
         frames,
         truth,
         beacons,

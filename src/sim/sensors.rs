@@ -159,7 +159,8 @@ impl Default for BeaconReceiverConfig {
 pub struct BusConfig {
     /// Each frame is stamped U(0, max) after its nominal instant (arbitration, queueing).
     pub jitter_max_us: u32,
-    /// The log clock at simulation time 0 (microseconds since the Unix epoch).
+    /// The base of the log clock (microseconds since the Unix epoch): a drive starts at
+    /// this plus an offset of its scenario and seed ([`crate::sim::start_instant_us`]).
     pub t0_us: i64,
 }
 
