@@ -8,10 +8,12 @@
 //! plot) so the numbers can be reproduced with those commands.
 
 use crate::analysis::evaluate::{Evaluation, OutputLog, evaluate};
+use crate::analysis::stats::cell;
 use crate::analysis::sweep::{Drive, Sweep};
 use crate::config::Config;
 use crate::gateway::replay::run_frames;
 use crate::node::Node;
+use crate::outfile::{self, OutFile};
 use crate::sim::{self, SimRun};
 use anyhow::Context;
 use serde::Serialize;
@@ -104,7 +106,7 @@ pub fn run_scenario(
     name: &str,
     seed: Option<u64>,
 ) -> anyhow::Result<(ScenarioResult, SimRun)> {
-    let sc = sim::scenarios::by_name(name).with_context(|| format!("no scenario {name}"))?;
+    let sc = sim::scenarios::by_name(name).with_context(|| unknown_scenario(name))?;
     let seed = seed.unwrap_or(sc.default_seed);
     let run = sim::simulate(&sc, seed);
     let (corrected, node) = replay_and_evaluate(cfg, &run)?;
@@ -135,6 +137,14 @@ pub fn run_scenario(
 
 pub const SCENARIOS: [&str; 4] = ["test-course", "loop-1800", "three-beacons", "long-drive"];
 
+/// The message for a scenario name that is not one, with the names that are.
+pub fn unknown_scenario(name: &str) -> String {
+    format!(
+        "unknown scenario `{name}`; the scenarios are: {}",
+        SCENARIOS.join(", ")
+    )
+}
+
 /// The demo's table.
 pub fn table(results: &[ScenarioResult]) -> String {
     use std::fmt::Write;
@@ -155,14 +165,14 @@ pub fn table(results: &[ScenarioResult]) -> String {
         let paper = c.paper_m.map_or("-".to_string(), |v| format!("{v:.1}"));
         let _ = writeln!(
             t,
-            "{:<14} {:<46} {:>8} {:>10.2} {:>12.1} {:>8.1} {:>9.2}",
+            "{:<14} {:<46} {:>8} {:>10} {:>12} {:>8} {:>9}",
             r.scenario,
             c.what,
             paper,
-            c.corrected_m,
-            c.uncorrected_m,
-            100.0 * r.corrected.coverage,
-            r.corrected.radius_ratio
+            cell(c.corrected_m, 2),
+            cell(c.uncorrected_m, 1),
+            cell(100.0 * r.corrected.coverage, 1),
+            cell(r.corrected.radius_ratio, 2)
         );
     }
     let _ = writeln!(t);
@@ -171,16 +181,16 @@ pub fn table(results: &[ScenarioResult]) -> String {
             .corrected
             .fixes
             .iter()
-            .map(|f| format!("{:.2}", f.error_m))
+            .map(|f| cell(f.error_m, 2))
             .collect();
         let _ = writeln!(
             t,
-            "{:<14} {:.0} m in {:.0} s; error before each fix (m): {}; rms {:.2} m; {} implausible fixes and {} bad frames rejected",
+            "{:<14} {:.0} m in {:.0} s; error before each fix (m): {}; rms {} m; {} implausible fixes and {} bad frames rejected",
             r.scenario,
             r.distance_m,
             r.duration_s,
             fixes.join(" "),
-            r.corrected.rms_m,
+            cell(r.corrected.rms_m, 2),
             r.rejected_fixes,
             r.rejected_frames
         );
@@ -196,6 +206,17 @@ impl DemoArgs {
         } else {
             self.scenario.clone()
         };
+        // Refused before minutes of work: a name that is not a scenario, an output
+        // directory that cannot be one.
+        if let Some(bad) = names.iter().find(|n| !SCENARIOS.contains(&n.as_str())) {
+            anyhow::bail!(unknown_scenario(bad));
+        }
+        if let Some(dir) = &self.out
+            && dir.exists()
+            && !dir.is_dir()
+        {
+            anyhow::bail!("--out {}: not a directory", dir.display());
+        }
         if let Some(n) = self.seeds {
             return sweep(&cfg, &names, n, self.json);
         }
@@ -204,17 +225,17 @@ impl DemoArgs {
             let (r, run) = run_scenario(&cfg, name, self.seed)?;
             if let Some(dir) = &self.out {
                 let dir = dir.join(name);
-                write_files(&dir, &cfg, name, &run, &r)?;
+                write_files(&dir, self.config.as_deref(), &cfg, name, &run, &r)?;
             }
             results.push(r);
         }
         if self.json {
-            println!("{}", serde_json::to_string_pretty(&results)?);
+            outfile::print(&format!("{}\n", serde_json::to_string_pretty(&results)?))?;
         } else {
-            println!("{}", table(&results));
-            println!(
-                "(beacon-dr: the corrected engine; uncorrected: nominal zero point and sensitivity, no stop correction;\n cover %: outputs whose true error is inside ErrorRadius; rad/err: median ErrorRadius / median true error)"
-            );
+            outfile::print(&format!(
+                "{}\n(beacon-dr: the corrected engine; uncorrected: nominal zero point and sensitivity, no stop correction;\n cover %: outputs whose true error is inside ErrorRadius; rad/err: median ErrorRadius / median true error)\n",
+                table(&results)
+            ))?;
         }
         Ok(())
     }
@@ -230,12 +251,12 @@ fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<(
         sweeps.push(Sweep::of(name, &drives));
     }
     if json {
-        println!("{}", serde_json::to_string_pretty(&sweeps)?);
+        outfile::print(&format!("{}\n", serde_json::to_string_pretty(&sweeps)?))?;
     } else {
-        println!("{}", crate::analysis::sweep::table(&sweeps));
-        println!(
-            "(seeds 1-{n}; within paper: drives whose headline number meets the paper's; pooled %: outputs inside\n ErrorRadius over all drives; cover>=95 % and rad/err<=5: drives that meet the ErrorRadius targets on their own;\n hdg3 deg: heading error RMS once aligned and calibrated, mean over the drives)"
-        );
+        outfile::print(&format!(
+            "{}\n(seeds 1-{n}; within paper: drives whose headline number meets the paper's; pooled %: outputs inside\n ErrorRadius over all drives; cover>=95 % and rad/err<=5: drives that meet the ErrorRadius targets on their own;\n hdg3 deg: heading error RMS once aligned and calibrated, mean over the drives; -: no value)\n",
+            crate::analysis::sweep::table(&sweeps)
+        ))?;
     }
     Ok(())
 }
@@ -243,22 +264,26 @@ fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<(
 /// The scenario's files, reproducible with `simulate`, `replay` and `evaluate`.
 fn write_files(
     dir: &std::path::Path,
+    config: Option<&std::path::Path>,
     cfg: &Config,
     name: &str,
     run: &SimRun,
     r: &ScenarioResult,
 ) -> anyhow::Result<()> {
-    let sc = sim::scenarios::by_name(name).context("scenario")?;
-    sim::cli::write_run(dir, &sc, run).with_context(|| format!("writing {}", dir.display()))?;
-    let input = std::io::BufReader::new(std::fs::File::open(dir.join("input.log"))?);
-    let output = std::fs::File::create(dir.join("output.log"))?;
-    crate::gateway::replay::replay_stream(cfg, input, output, "can0", |_| {})?;
-    crate::analysis::plot::drive_plot(
-        &dir.join("drive.svg"),
-        &r.corrected,
-        &run.truth,
-        &run.beacons,
-    )
-    .with_context(|| format!("plotting {}", dir.display()))?;
+    let sc = sim::scenarios::by_name(name).with_context(|| unknown_scenario(name))?;
+    sim::cli::write_run(dir, &sc, run)?;
+    let input_path = dir.join("input.log");
+    let input = std::io::BufReader::new(
+        std::fs::File::open(&input_path)
+            .with_context(|| format!("cannot open {}", input_path.display()))?,
+    );
+    let mut inputs = vec![input_path.as_path()];
+    inputs.extend(config);
+    let mut output = OutFile::create(&dir.join("output.log"), &inputs)?;
+    crate::gateway::replay::replay_stream(cfg, input, &mut output, "can0", |_| {})?;
+    let plot = OutFile::create(&dir.join("drive.svg"), &inputs)?;
+    crate::analysis::plot::drive_plot(plot.write_path(), &r.corrected, &run.truth, &run.beacons)
+        .with_context(|| format!("cannot draw {}", plot.path().display()))?;
+    outfile::commit_all(vec![output, plot])?;
     Ok(())
 }

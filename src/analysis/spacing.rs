@@ -70,6 +70,7 @@
 //! edges together). The README section is `docs/spacing.md`.
 
 use super::stats;
+use anyhow::Context as _;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -492,6 +493,10 @@ impl PlanSpacingArgs {
     }
 
     pub fn run(self) -> anyhow::Result<()> {
+        if let Some(path) = &self.plot {
+            super::plot::check_format(path)?;
+            crate::outfile::check(path, &[])?;
+        }
         let plan = plan(&self.inputs(), self.from, self.to, self.step)?;
         let mc = self.monte_carlo.map(|runs| {
             let cfg = super::spacing_mc::McConfig {
@@ -505,21 +510,25 @@ impl PlanSpacingArgs {
             );
             super::spacing_mc::monte_carlo(&cfg)
         });
-        if let Some(path) = &self.plot {
-            super::plot::spacing_plot_with_mc(path, &plan, mc.as_ref())?;
-            tracing::info!(path = %path.display(), "spacing plot written");
-        }
         if self.json {
             let mut v = serde_json::to_value(&plan)?;
             if let Some(mc) = &mc {
                 v["monte_carlo"] = serde_json::to_value(mc)?;
             }
-            println!("{}", serde_json::to_string_pretty(&v)?);
+            crate::outfile::print(&format!("{}\n", serde_json::to_string_pretty(&v)?))?;
         } else {
-            print!("{}", plan.table());
+            let mut text = plan.table();
             if let Some(mc) = &mc {
-                print!("\n{}", mc.table());
+                text = format!("{text}\n{}", mc.table());
             }
+            crate::outfile::print(&text)?;
+        }
+        if let Some(path) = &self.plot {
+            let out = crate::outfile::OutFile::create(path, &[])?;
+            super::plot::spacing_plot_with_mc(out.write_path(), &plan, mc.as_ref())
+                .with_context(|| format!("cannot draw {}", path.display()))?;
+            out.commit()?;
+            tracing::info!(path = %path.display(), "spacing plot written");
         }
         Ok(())
     }

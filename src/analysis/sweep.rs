@@ -4,7 +4,7 @@
 //! on drives the project has not seen. This is where both are measured.
 
 use crate::analysis::demo::ScenarioResult;
-use crate::analysis::stats::median;
+use crate::analysis::stats::{cell, median};
 use serde::Serialize;
 
 /// The honesty targets for one drive.
@@ -128,17 +128,17 @@ pub fn table(sweeps: &[Sweep]) -> String {
         };
         let _ = writeln!(
             t,
-            "{:<14} {:>6} {:>13} {:>10.2} {:>9.2} {:>9.1} {:>12} {:>11} {:>10.2} {:>9.2}",
+            "{:<14} {:>6} {:>13} {:>10} {:>9} {:>9} {:>12} {:>11} {:>10} {:>9}",
             s.scenario,
             s.drives,
             within,
-            s.claim_median_m,
-            s.claim_max_m,
-            100.0 * s.pooled_coverage,
+            cell(s.claim_median_m, 2),
+            cell(s.claim_max_m, 2),
+            cell(100.0 * s.pooled_coverage, 1),
             format!("{}/{}", s.drives_covered, s.drives),
             format!("{}/{}", s.drives_ratio_ok, s.drives),
-            s.ratio_median,
-            s.calibrated_heading_rms_deg
+            cell(s.ratio_median, 2),
+            cell(s.calibrated_heading_rms_deg, 2)
         );
     }
     t
