@@ -83,11 +83,17 @@ impl ServiceConfig {
             #[serde(default)]
             gateway: GatewayConfig,
         }
-        let core = Config::from_toml_str(text, path)?;
-        let s: Sections = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            path: path.to_string(),
-            source: Box::new(e),
-        })?;
+        let core = Config::from_toml_str_unchecked(text, path)?;
+        let s: Sections = toml::from_str(text).map_err(|e| ConfigError::toml(text, path, &e))?;
+        // every problem of both at once
+        let mut problems = core.validate().err().unwrap_or_default();
+        problems.extend(crate::config::problems(&s.gateway, GATEWAY_CHECKS, &[]));
+        if !problems.is_empty() {
+            return Err(ConfigError::Invalid {
+                path: path.to_string(),
+                problems,
+            });
+        }
         Ok(Self {
             core,
             gateway: s.gateway,
@@ -106,6 +112,18 @@ impl ServiceConfig {
         Self::from_toml_str(&text, &path.display().to_string())
     }
 }
+
+/// The ranges of the `[gateway]` keys (see [`crate::config::CHECKS`] for the core's).
+pub const GATEWAY_CHECKS: &[crate::config::Check<GatewayConfig>] = {
+    use crate::config::Range;
+    use beacon_dr_core::config_check as check;
+    &[
+        // the service's timers (a week at most: a timer far in the future overflows)
+        check!([gateway] persist_interval_s, Range::from(0.0).to(7.0 * 86_400.0)),
+        check!([gateway] reject_log_interval_s, Range::from(0.0).to(7.0 * 86_400.0)),
+        check!([gateway] output_delay_ms, Range::from(0.0).to(10_000.0)),
+    ]
+};
 
 /// `[gateway]` section of the configuration: settings of the live service.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]

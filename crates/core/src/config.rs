@@ -286,12 +286,18 @@ impl Config {
 
     /// Parses and checks `text`; `path` names it in the errors.
     pub fn from_toml_str(text: &str, path: &str) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| parse_error(text, path, &e))?;
+        let cfg = Self::from_toml_str_unchecked(text, path)?;
         cfg.validate().map_err(|problems| ConfigError::Invalid {
             path: path.to_string(),
             problems,
         })?;
         Ok(cfg)
+    }
+
+    /// Parses `text` without [`Config::validate`] (for a caller that checks more sections
+    /// and reports every problem at once).
+    pub fn from_toml_str_unchecked(text: &str, path: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| parse_error(text, path, &e))
     }
 
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
@@ -312,16 +318,7 @@ impl Config {
 
     /// Every problem of the values: [`CHECKS`], [`CROSS_CHECKS`] and the beacon table.
     pub fn validate(&self) -> Result<(), Vec<Problem>> {
-        let mut problems: Vec<Problem> = CHECKS.iter().filter_map(|c| c.check(self)).collect();
-        for x in CROSS_CHECKS {
-            if !(x.holds)(self) {
-                problems.push(Problem {
-                    key: x.keys.to_string(),
-                    value: (x.values)(self),
-                    allowed: x.rule.to_string(),
-                });
-            }
-        }
+        let mut problems = problems(self, CHECKS, CROSS_CHECKS);
         for (i, b) in self.beacons.table.iter().enumerate() {
             let key = |k: &str| format!("[[beacons.table]] entry {} (id {}) {k}", i + 1, b.id);
             for (k, v, r) in [
@@ -349,6 +346,13 @@ impl Config {
         } else {
             Err(problems)
         }
+    }
+}
+
+impl ConfigError {
+    /// A toml error of `text` (read from `path`), with its line and `[section] key`.
+    pub fn toml(text: &str, path: &str, e: &toml::de::Error) -> Self {
+        parse_error(text, path, e)
     }
 }
 
@@ -456,22 +460,38 @@ impl fmt::Display for Range {
     }
 }
 
-/// The range of one numeric key.
-pub struct Check {
+/// The range of one numeric key of a `C` (the configuration, or a section a service parses).
+pub struct Check<C = Config> {
     pub section: &'static str,
     pub key: &'static str,
     /// The value, `None` when an optional key is not set.
-    pub get: fn(&Config) -> Option<f64>,
+    pub get: fn(&C) -> Option<f64>,
     pub range: Range,
 }
 
-impl Check {
+/// Every problem of `c` by `checks` and `cross`.
+pub fn problems<C>(c: &C, checks: &[Check<C>], cross: &[CrossCheck<C>]) -> Vec<Problem> {
+    let mut out: Vec<Problem> = checks.iter().filter_map(|k| k.check(c)).collect();
+    for x in cross {
+        if !(x.holds)(c) {
+            out.push(Problem {
+                key: x.keys.to_string(),
+                value: (x.values)(c),
+                allowed: x.rule.to_string(),
+            });
+        }
+    }
+    out
+}
+
+impl<C> Check<C> {
     /// `[section] key`.
     pub fn name(&self) -> String {
         format!("[{}] {}", self.section, self.key)
     }
 
-    fn check(&self, cfg: &Config) -> Option<Problem> {
+    /// The problem of `cfg`'s value, if it has one.
+    pub fn check(&self, cfg: &C) -> Option<Problem> {
         let v = (self.get)(cfg)?;
         (!self.range.contains(v)).then(|| Problem {
             key: self.name(),
@@ -482,21 +502,28 @@ impl Check {
 }
 
 /// A rule between keys.
-pub struct CrossCheck {
+pub struct CrossCheck<C = Config> {
     /// The keys, as the message shows them.
     pub keys: &'static str,
     /// What must hold, in words.
     pub rule: &'static str,
-    pub holds: fn(&Config) -> bool,
+    pub holds: fn(&C) -> bool,
     /// The values, as the message shows them.
-    pub values: fn(&Config) -> String,
+    pub values: fn(&C) -> String,
 }
 
-/// `check!(section.key, range)`: one line of [`CHECKS`]; `check!(section.key?, range)` for an
-/// optional key (checked when set).
-macro_rules! check {
+/// One line of a table of [`Check`]s:
+/// - `config_check!(section.key, range)`: the key `key` of the field `section` of the checked
+///   struct (`[section] key`); `config_check!(section.key?, range)` for an `Option` (checked
+///   when set);
+/// - `config_check!([section] key, range)`: the field `key` of the checked struct, which is
+///   the section itself (how a service checks its own section).
+///
+/// The value is read `as f64` (integers too).
+#[macro_export]
+macro_rules! config_check {
     ($section:ident . $key:ident ?, $range:expr) => {
-        Check {
+        $crate::config::Check {
             section: stringify!($section),
             key: stringify!($key),
             get: |c| c.$section.$key.map(|v| v as f64),
@@ -504,14 +531,23 @@ macro_rules! check {
         }
     };
     ($section:ident . $key:ident, $range:expr) => {
-        Check {
+        $crate::config::Check {
             section: stringify!($section),
             key: stringify!($key),
             get: |c| Some(c.$section.$key as f64),
             range: $range,
         }
     };
+    ([$section:ident] $key:ident, $range:expr) => {
+        $crate::config::Check {
+            section: stringify!($section),
+            key: stringify!($key),
+            get: |c| Some(c.$key as f64),
+            range: $range,
+        }
+    };
 }
+use crate::config_check as check;
 
 /// WGS84 latitude and longitude, degrees.
 pub const LATITUDE: Range = Range::from(-90.0).to(90.0);
@@ -596,16 +632,6 @@ pub const CHECKS: &[Check] = &[
     // no faster than the gyro's 10 ms
     check!(output.period_ms, Range::from(10.0).to(60_000.0)),
     check!(output.slow_period_ms, Range::from(10.0).to(60_000.0)),
-    // the service's timers
-    check!(
-        gateway.persist_interval_s,
-        Range::from(0.0).to(7.0 * 86_400.0)
-    ),
-    check!(
-        gateway.reject_log_interval_s,
-        Range::from(0.0).to(7.0 * 86_400.0)
-    ),
-    check!(gateway.output_delay_ms, Range::from(0.0).to(10_000.0)),
 ];
 
 /// Rules between keys.
