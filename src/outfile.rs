@@ -28,7 +28,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// Why an output was refused or could not be written. Every variant names the path.
 #[derive(Debug, thiserror::Error)]
 pub enum OutputError {
-    #[error("refusing to write {output}: it is the input {input} (the same file)")]
+    #[error("refusing to write {output}: it is the same file as the input {input}")]
     SameAsInput { output: PathBuf, input: PathBuf },
     #[error("refusing to write {first} and {second}: they are the same file")]
     SameOutputs { first: PathBuf, second: PathBuf },
@@ -129,9 +129,14 @@ fn refuse_inputs(output: &Path, id: FileId, inputs: &[&Path]) -> Result<(), Outp
     }
     for input in inputs {
         if input_id(input) == Some(id) {
+            let input = if is_dash(input) {
+                PathBuf::from("standard input")
+            } else {
+                input.to_path_buf()
+            };
             return Err(OutputError::SameAsInput {
                 output: output.to_path_buf(),
-                input: input.to_path_buf(),
+                input,
             });
         }
     }

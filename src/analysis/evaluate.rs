@@ -712,6 +712,7 @@ fn write_plot(
     truth: &[TruthRow],
     beacons: &[BeaconSite],
 ) -> anyhow::Result<()> {
+    super::plot::check_format(path).with_context(|| format!("cannot draw {}", path.display()))?;
     let out = OutFile::create(path, inputs)?;
     super::plot::drive_plot(out.write_path(), eval, truth, beacons)
         .with_context(|| format!("cannot draw {}", path.display()))?;

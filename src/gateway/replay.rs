@@ -41,7 +41,7 @@ pub struct ReplayArgs {
     pub json: bool,
     /// Fail when more than this share of the log's lines cannot be read (0 to 1; 1: replay
     /// whatever can be read). A single bad line (a log cut off mid-line) is always allowed.
-    #[arg(long, value_name = "RATIO", default_value_t = DEFAULT_MAX_BAD_LINES_RATIO, value_parser = parse_ratio)]
+    #[arg(long, value_name = "RATIO", default_value_t = DEFAULT_MAX_BAD_LINES_RATIO, value_parser = parse_ratio, allow_negative_numbers = true)]
     pub max_bad_lines_ratio: f64,
 }
 

@@ -28,7 +28,7 @@ pub enum ConfigError {
         message: String,
     },
     /// Values out of their range (every one found).
-    #[error("invalid configuration {path}: {}", list(problems))]
+    #[error("invalid configuration {path}:{}", list(problems))]
     Invalid {
         path: String,
         problems: Vec<Problem>,
@@ -37,7 +37,7 @@ pub enum ConfigError {
 
 fn list(problems: &[Problem]) -> String {
     match problems {
-        [one] => one.to_string(),
+        [one] => format!(" {one}"),
         many => many.iter().map(|p| format!("\n  {p}")).collect(),
     }
 }
@@ -568,9 +568,11 @@ pub const CHECKS: &[Check] = &[
         gyro.zero_point_mv,
         Range::above(0.0).to(gyro::RATE_VOLTAGE.max)
     ),
+    // a gyro below 0.1 mV per deg/s cannot be read at RateVoltage's 0.1 mV resolution
+    // (and a near-zero one turns every sample into an infinite rate)
     check!(
         gyro.sensitivity_mv_per_dps,
-        Range::above(0.0).to(cal::SENSITIVITY.max)
+        Range::from(0.1).to(cal::SENSITIVITY.max)
     ),
     // a fraction of the nominal; 1 would allow a sensitivity of 0
     check!(gyro.max_sensitivity_correction, Range::above(0.0).to(0.5)),

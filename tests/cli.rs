@@ -1,0 +1,862 @@
+//! The command line as a careless or hostile user meets it. Every case runs the real
+//! binary and checks the exit code, the message, and that no input was harmed and no
+//! partial output left behind (the input's bytes unchanged, no stray temporary files).
+//!
+//! - outputs: the input as the output (by name, hard link, symbolic link, `-`), a missing
+//!   or read-only directory, a directory as the output, an existing output kept on failure;
+//! - replay's input: empty, binary, a directory, plain `candump` output, too many bad
+//!   lines, a truncated last line, CRLF, NUL bytes, a gigantic line;
+//! - the configuration: nan, inf, -0, out of range, unknown keys, wrong types;
+//! - errors: one message, no backtrace unless asked, closed pipes;
+//! - evaluate: the wrong log, the wrong truth, a failing optional file;
+//! - demo: an unknown scenario, no value printed as "-".
+
+use std::fs;
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_beacon-dr"));
+    c.env_remove("RUST_LOG").env_remove("RUST_BACKTRACE");
+    c
+}
+
+/// What a run of the binary did.
+#[derive(Debug)]
+struct Ran {
+    code: Option<i32>,
+    stdout: String,
+    stderr: String,
+}
+
+fn run_in(dir: &Path, args: &[&str]) -> Ran {
+    run_cmd(bin().current_dir(dir).args(args))
+}
+
+fn run_cmd(c: &mut Command) -> Ran {
+    let out = c.output().expect("the binary runs");
+    Ran {
+        code: out.status.code(),
+        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    }
+}
+
+impl Ran {
+    /// Failed with exit 1 and exactly one error line containing every one of `parts`
+    /// (and no panic, no backtrace).
+    fn fails_with(&self, parts: &[&str]) {
+        assert_eq!(self.code, Some(1), "{self:#?}");
+        let errors: Vec<&str> = self
+            .stderr
+            .lines()
+            .filter(|l| l.starts_with("error: "))
+            .collect();
+        assert_eq!(errors.len(), 1, "one error line: {self:#?}");
+        for p in parts {
+            assert!(errors[0].contains(p), "`{p}` in {:?}", errors[0]);
+        }
+        self.no_panic();
+    }
+
+    fn succeeds(&self) {
+        assert_eq!(self.code, Some(0), "{self:#?}");
+        self.no_panic();
+    }
+
+    fn no_panic(&self) {
+        for bad in ["panicked", "backtrace", "RUST_BACKTRACE"] {
+            assert!(!self.stderr.contains(bad), "{bad}: {}", self.stderr);
+        }
+    }
+}
+
+/// One simulated drive and its replay, made once: `input.log`, `truth.csv`, `beacons.csv`,
+/// `scenario.json`, `out.log`; and `other-truth.csv`, the truth of another seed.
+fn drive() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let sc = beacon_dr::sim::scenarios::by_name("test-course").unwrap();
+        let run = beacon_dr::sim::simulate(&sc, 1);
+        beacon_dr::sim::cli::write_run(dir.path(), &sc, &run).unwrap();
+        let input = fs::File::open(dir.path().join("input.log")).unwrap();
+        let out = fs::File::create(dir.path().join("out.log")).unwrap();
+        let cfg = beacon_dr::config::Config::default();
+        beacon_dr::gateway::replay::replay_stream(
+            &cfg,
+            std::io::BufReader::new(input),
+            out,
+            "can0",
+            |_| {},
+        )
+        .unwrap();
+        let other = beacon_dr::sim::simulate(&sc, 2);
+        beacon_dr::sim::truth::write_truth_csv(&dir.path().join("other-truth.csv"), &other.truth)
+            .unwrap();
+        dir
+    })
+    .path()
+}
+
+/// A fresh directory with a copy of the drive's `input.log` (and the other files named).
+fn workdir(files: &[&str]) -> tempfile::TempDir {
+    let d = tempfile::tempdir().unwrap();
+    for f in ["input.log"].iter().chain(files) {
+        fs::copy(drive().join(f), d.path().join(f)).unwrap();
+    }
+    d
+}
+
+/// The directory's entries with their contents, to compare before and after.
+fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<_> = fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            let name = e.file_name().to_string_lossy().into_owned();
+            let ft = fs::symlink_metadata(e.path()).unwrap().file_type();
+            let content = if ft.is_file() {
+                fs::read(e.path()).unwrap()
+            } else if ft.is_symlink() {
+                format!("-> {}", fs::read_link(e.path()).unwrap().display()).into_bytes()
+            } else {
+                b"<dir>".to_vec()
+            };
+            (name, content)
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+fn no_temp_files(dir: &Path) {
+    for (name, _) in snapshot(dir) {
+        assert!(!name.contains(".tmp"), "stray temporary file {name}");
+    }
+}
+
+fn write(path: &Path, text: &[u8]) {
+    fs::write(path, text).unwrap();
+}
+
+/// A directory this process cannot create files in (root ignores permission bits, then
+/// /sys serves: it refuses new files to everyone); `None` if there is none.
+fn unwritable_dir(base: &Path) -> Option<PathBuf> {
+    let ro = base.join("ro");
+    fs::create_dir(&ro).unwrap();
+    fs::set_permissions(&ro, fs::Permissions::from_mode(0o555)).unwrap();
+    let probe = |d: &Path| {
+        let p = d.join(".probe");
+        let ok = fs::File::create(&p).is_ok();
+        let _ = fs::remove_file(&p);
+        !ok
+    };
+    [ro, PathBuf::from("/sys")].into_iter().find(|d| probe(d))
+}
+
+// ---------------------------------------------------------------------------------------
+// 1. Never lose a user's data
+
+#[test]
+fn replay_refuses_to_write_its_input_by_name_hard_link_or_symbolic_link() {
+    let d = workdir(&[]);
+    fs::hard_link(d.path().join("input.log"), d.path().join("hard.log")).unwrap();
+    std::os::unix::fs::symlink("input.log", d.path().join("soft.log")).unwrap();
+    let before = snapshot(d.path());
+    for (input, output) in [
+        ("input.log", "input.log"),
+        ("input.log", "./input.log"),
+        ("input.log", "hard.log"),
+        ("input.log", "soft.log"),
+        ("soft.log", "input.log"),
+        ("hard.log", "soft.log"),
+    ] {
+        run_in(d.path(), &["replay", input, "-o", output]).fails_with(&[
+            "refusing to write",
+            output,
+            "it is the same file as the input",
+        ]);
+        assert_eq!(snapshot(d.path()), before, "{input} -> {output}");
+    }
+}
+
+#[test]
+fn replay_refuses_standard_input_or_output_redirected_to_its_files() {
+    let d = workdir(&[]);
+    let input = d.path().join("input.log");
+    let before = snapshot(d.path());
+    // `beacon-dr replay - -o input.log < input.log`
+    run_cmd(
+        bin()
+            .current_dir(d.path())
+            .args(["replay", "-", "-o", "input.log"])
+            .stdin(fs::File::open(&input).unwrap()),
+    )
+    .fails_with(&["refusing to write input.log: it is the same file as the input standard input"]);
+    // `beacon-dr replay input.log -o - >> input.log`
+    let append = fs::OpenOptions::new().append(true).open(&input).unwrap();
+    run_cmd(
+        bin()
+            .current_dir(d.path())
+            .args(["replay", "input.log", "-o", "-"])
+            .stdout(append),
+    )
+    .fails_with(&["refusing to write standard output: it is the same file as the input input.log"]);
+    // the configuration is an input too
+    write(&d.path().join("c.toml"), b"");
+    let before_cfg = snapshot(d.path());
+    run_in(
+        d.path(),
+        &["replay", "input.log", "-o", "c.toml", "--config", "c.toml"],
+    )
+    .fails_with(&["refusing to write c.toml: it is the same file as the input c.toml"]);
+    assert_eq!(snapshot(d.path()), before_cfg);
+    assert_eq!(&snapshot(d.path())[1..], &before[..], "input.log as it was");
+}
+
+#[test]
+fn a_failed_replay_leaves_the_existing_output_as_it_was_and_no_partial_file() {
+    let d = workdir(&[]);
+    write(&d.path().join("out.log"), b"precious\n");
+    write(&d.path().join("empty.log"), b"");
+    let before = snapshot(d.path());
+    run_in(d.path(), &["replay", "empty.log", "-o", "out.log"]).fails_with(&["empty.log is empty"]);
+    assert_eq!(snapshot(d.path()), before);
+    // a new output is not created either
+    run_in(d.path(), &["replay", "empty.log", "-o", "new.log"]).fails_with(&["empty"]);
+    assert_eq!(snapshot(d.path()), before);
+}
+
+#[test]
+fn outputs_that_cannot_be_are_named_and_nothing_is_created() {
+    let d = workdir(&[]);
+    fs::create_dir(d.path().join("adir")).unwrap();
+    write(&d.path().join("afile"), b"x");
+    std::os::unix::fs::symlink("gone/nowhere.log", d.path().join("dangling.log")).unwrap();
+    let before = snapshot(d.path());
+    let cases: [(&str, &[&str]); 5] = [
+        (
+            "no/such/dir/out.log",
+            &["the directory no/such/dir does not exist"],
+        ),
+        ("adir", &["cannot write adir: it is a directory"]),
+        ("adir/", &["it is a directory"]),
+        ("afile/out.log", &["afile is not a directory"]),
+        (
+            "dangling.log",
+            &["symbolic link to gone/nowhere.log, which does not exist"],
+        ),
+    ];
+    for (out, msg) in cases {
+        run_in(d.path(), &["replay", "input.log", "-o", out]).fails_with(msg);
+        assert_eq!(snapshot(d.path()), before, "{out}");
+    }
+    assert!(!d.path().join("no").exists());
+}
+
+#[test]
+fn an_unwritable_directory_is_an_error_naming_it() {
+    let d = workdir(&[]);
+    let Some(ro) = unwritable_dir(d.path()) else {
+        eprintln!("no unwritable directory here: skipped");
+        return;
+    };
+    let out = ro.join("out.log");
+    let before = snapshot(d.path());
+    run_in(
+        d.path(),
+        &["replay", "input.log", "-o", out.to_str().unwrap()],
+    )
+    .fails_with(&["cannot create a file in", ro.to_str().unwrap()]);
+    assert_eq!(snapshot(d.path()), before);
+    assert!(!out.exists());
+}
+
+#[test]
+fn a_replay_replaces_its_output_whole_through_a_link_keeping_its_mode() {
+    let d = workdir(&[]);
+    let real = d.path().join("real.log");
+    write(&real, b"old\n");
+    fs::set_permissions(&real, fs::Permissions::from_mode(0o640)).unwrap();
+    std::os::unix::fs::symlink("real.log", d.path().join("link.log")).unwrap();
+    run_in(d.path(), &["replay", "input.log", "-o", "link.log"]).succeeds();
+    assert_eq!(
+        fs::read(&real).unwrap(),
+        fs::read(drive().join("out.log")).unwrap()
+    );
+    assert!(
+        fs::symlink_metadata(d.path().join("link.log"))
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    assert_eq!(
+        fs::metadata(&real).unwrap().permissions().mode() & 0o777,
+        0o640
+    );
+    assert_eq!(
+        fs::read(d.path().join("input.log")).unwrap(),
+        fs::read(drive().join("input.log")).unwrap()
+    );
+    no_temp_files(d.path());
+    // a device is written in place, not replaced
+    run_in(d.path(), &["replay", "input.log", "-o", "/dev/null"]).succeeds();
+    use std::os::unix::fs::FileTypeExt;
+    assert!(
+        fs::metadata("/dev/null")
+            .unwrap()
+            .file_type()
+            .is_char_device()
+    );
+}
+
+#[test]
+fn simulate_writes_its_four_files_all_or_none() {
+    let d = tempfile::tempdir().unwrap();
+    write(&d.path().join("afile"), b"x");
+    run_in(
+        d.path(),
+        &["simulate", "--scenario", "test-course", "--out", "afile"],
+    )
+    .fails_with(&["afile", "not a directory"]);
+    if let Some(ro) = unwritable_dir(d.path()) {
+        let target = ro.join("sim");
+        let r = run_in(
+            d.path(),
+            &[
+                "simulate",
+                "--scenario",
+                "test-course",
+                "--out",
+                target.to_str().unwrap(),
+            ],
+        );
+        assert_eq!(r.code, Some(1), "{r:#?}");
+        if ro.starts_with(d.path()) {
+            assert_eq!(
+                fs::read_dir(&ro).unwrap().count(),
+                0,
+                "nothing in {}",
+                ro.display()
+            );
+        }
+    }
+    // an existing directory: the old files are replaced, nothing else is left
+    let out = d.path().join("sim");
+    fs::create_dir(&out).unwrap();
+    write(&out.join("truth.csv"), b"old");
+    run_in(
+        d.path(),
+        &["simulate", "--scenario", "test-course", "--out", "sim"],
+    )
+    .succeeds();
+    let names: Vec<String> = snapshot(&out).into_iter().map(|(n, _)| n).collect();
+    assert_eq!(
+        names,
+        ["beacons.csv", "input.log", "scenario.json", "truth.csv"]
+    );
+    assert!(
+        fs::read(out.join("truth.csv"))
+            .unwrap()
+            .starts_with(b"time_s,")
+    );
+}
+
+#[test]
+fn evaluate_refuses_an_optional_output_that_is_an_input_or_both_on_one_file() {
+    let d = workdir(&["truth.csv", "beacons.csv", "out.log"]);
+    let before = snapshot(d.path());
+    for (flag, target) in [
+        ("--plot", "truth.csv"),
+        ("--geojson", "out.log"),
+        ("--geojson", "beacons.csv"),
+    ] {
+        run_in(
+            d.path(),
+            &["evaluate", "--truth", "truth.csv", "out.log", flag, target],
+        )
+        .fails_with(&[
+            "refusing to write",
+            target,
+            "it is the same file as the input",
+        ]);
+    }
+    run_in(
+        d.path(),
+        &[
+            "evaluate",
+            "--truth",
+            "truth.csv",
+            "out.log",
+            "--plot",
+            "a.svg",
+            "--geojson",
+            "./a.svg",
+        ],
+    )
+    .fails_with(&["refusing to write a.svg and ./a.svg: they are the same file"]);
+    assert_eq!(snapshot(d.path()), before);
+}
+
+// ---------------------------------------------------------------------------------------
+// 2. Fail loudly on input that cannot be used
+
+#[test]
+fn replay_fails_on_an_empty_file_a_binary_file_and_a_directory() {
+    let d = tempfile::tempdir().unwrap();
+    write(&d.path().join("empty.log"), b"");
+    fs::copy("/bin/ls", d.path().join("ls")).unwrap();
+    fs::create_dir(d.path().join("adir")).unwrap();
+    let before = snapshot(d.path());
+    run_in(d.path(), &["replay", "empty.log", "-o", "o.log"]).fails_with(&["empty.log is empty"]);
+    let r = run_in(d.path(), &["replay", "ls", "-o", "o.log"]);
+    r.fails_with(&["no CAN frame could be read from ls", "candump -l"]);
+    assert!(
+        !r.stderr.contains("WARN"),
+        "one message, no warnings before it: {}",
+        r.stderr
+    );
+    run_in(d.path(), &["replay", "adir", "-o", "o.log"]).fails_with(&["adir is a directory"]);
+    run_in(d.path(), &["replay", "missing.log", "-o", "o.log"])
+        .fails_with(&["cannot open missing.log", "No such file"]);
+    assert_eq!(snapshot(d.path()), before);
+}
+
+/// The drive's log in plain `candump` format: `  can0  121   [8]  85 61 ...`, with the
+/// timestamp column of `-ta` when given.
+fn plain(lines: usize, timestamps: bool) -> String {
+    let text = fs::read_to_string(drive().join("input.log")).unwrap();
+    let mut out = String::new();
+    for l in text.lines().take(lines) {
+        let mut f = l.split_whitespace();
+        let (t, iface, frame) = (f.next().unwrap(), f.next().unwrap(), f.next().unwrap());
+        let (id, data) = frame.split_once('#').unwrap();
+        let bytes: Vec<&str> = (0..data.len())
+            .step_by(2)
+            .map(|i| &data[i..i + 2])
+            .collect();
+        if timestamps {
+            out += &format!("{t}  ");
+        }
+        out += &format!("  {iface}  {id}   [{}]  {}\n", bytes.len(), bytes.join(" "));
+    }
+    out
+}
+
+#[test]
+fn plain_candump_without_timestamps_is_named_with_the_fix() {
+    let d = tempfile::tempdir().unwrap();
+    write(&d.path().join("plain.log"), plain(500, false).as_bytes());
+    let r = run_in(d.path(), &["replay", "plain.log", "-o", "o.log"]);
+    r.fails_with(&[
+        "plain.log is plain `candump` output without timestamps",
+        "candump -l",
+    ]);
+    assert!(!d.path().join("o.log").exists());
+}
+
+#[test]
+fn plain_candump_with_timestamps_replays_like_the_log() {
+    let d = workdir(&[]);
+    write(
+        &d.path().join("plain.log"),
+        plain(usize::MAX, true).as_bytes(),
+    );
+    let r = run_in(d.path(), &["replay", "plain.log", "-o", "plain-out.log"]);
+    r.succeeds();
+    assert!(
+        r.stderr.contains("plain `candump` format with timestamps"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(
+        fs::read(d.path().join("plain-out.log")).unwrap(),
+        fs::read(drive().join("out.log")).unwrap()
+    );
+    // `candump -td` (deltas): the stamps go back every other line
+    let deltas: String = plain(2000, true)
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let rest = &l[l.find(')').unwrap() + 1..];
+            format!(
+                "(000.{:06}){rest}\n",
+                if i % 2 == 0 { 10_000 } else { 1_000 }
+            )
+        })
+        .collect();
+    write(&d.path().join("delta.log"), deltas.as_bytes());
+    run_in(d.path(), &["replay", "delta.log", "-o", "o.log"])
+        .fails_with(&["`candump -td` (delta) timestamps?", "candump -l"]);
+    assert!(!d.path().join("o.log").exists());
+}
+
+#[test]
+fn too_many_bad_lines_fail_the_replay_and_the_message_says_how_to_override() {
+    let d = tempfile::tempdir().unwrap();
+    let good = fs::read_to_string(drive().join("input.log")).unwrap();
+    let mut text = String::new();
+    for (i, l) in good.lines().take(3000).enumerate() {
+        text += l;
+        text += "\n";
+        if i % 60 == 0 {
+            text += "garbage that is not a frame\n"; // 50 of 3050 lines: 1.6 %
+        }
+    }
+    write(&d.path().join("bad.log"), text.as_bytes());
+    let r = run_in(d.path(), &["replay", "bad.log", "-o", "o.log"]);
+    r.fails_with(&[
+        "50 of 3050 lines of bad.log (1.6 %)",
+        "--max-bad-lines-ratio 0.01",
+        "pass --max-bad-lines-ratio 1",
+    ]);
+    assert!(!d.path().join("o.log").exists());
+    let r = run_in(
+        d.path(),
+        &[
+            "replay",
+            "bad.log",
+            "-o",
+            "o.log",
+            "--max-bad-lines-ratio",
+            "1",
+        ],
+    );
+    r.succeeds();
+    // rate-limited: ten lines, then the rest as one count
+    let warned = r
+        .stderr
+        .lines()
+        .filter(|l| l.contains("expected `(` and a timestamp"))
+        .count();
+    assert_eq!(warned, 11, "{}", r.stderr);
+    assert!(
+        r.stderr
+            .contains("40 more lines like this (expected `(` and a timestamp; the last: line"),
+        "{}",
+        r.stderr
+    );
+    for bad in ["2", "nan", "-0.5"] {
+        let r = run_in(
+            d.path(),
+            &[
+                "replay",
+                "bad.log",
+                "-o",
+                "o.log",
+                "--max-bad-lines-ratio",
+                bad,
+            ],
+        );
+        assert_eq!(r.code, Some(2), "the command line refuses it: {r:#?}");
+        assert!(
+            r.stderr.contains("not a ratio between 0 and 1"),
+            "{}",
+            r.stderr
+        );
+    }
+}
+
+#[test]
+fn a_truncated_last_line_crlf_nul_bytes_and_a_gigantic_line_are_survived() {
+    let d = tempfile::tempdir().unwrap();
+    let good = fs::read(drive().join("input.log")).unwrap();
+    let expected = fs::read(drive().join("out.log")).unwrap();
+    // CRLF: the same frames
+    let crlf: Vec<u8> = good
+        .split(|b| *b == b'\n')
+        .filter(|l| !l.is_empty())
+        .flat_map(|l| [l, b"\r\n"].concat())
+        .collect();
+    write(&d.path().join("crlf.log"), &crlf);
+    run_in(d.path(), &["replay", "crlf.log", "-o", "o.log"]).succeeds();
+    assert_eq!(fs::read(d.path().join("o.log")).unwrap(), expected);
+    // a log cut off in the middle of its last line: one bad line is allowed
+    write(&d.path().join("cut.log"), &good[..good.len() - 7]);
+    let r = run_in(d.path(), &["replay", "cut.log", "-o", "o.log"]);
+    r.succeeds();
+    // NUL bytes and a 10 MB line without a newline: bad lines, memory bounded
+    let mut hostile = good.clone();
+    hostile.extend_from_slice(b"(1.0) can0 121#\0\0\0\0\n\0\0\0\0\0\n");
+    hostile.extend(std::iter::repeat_n(b'7', 10 << 20));
+    write(&d.path().join("hostile.log"), &hostile);
+    let r = run_in(d.path(), &["replay", "hostile.log", "-o", "o.log"]);
+    r.succeeds();
+    assert!(r.stderr.contains("line too long"), "{}", r.stderr);
+    no_temp_files(d.path());
+}
+
+// ---------------------------------------------------------------------------------------
+// 3. The configuration
+
+#[test]
+fn a_bad_configuration_names_the_file_the_key_the_value_and_the_range() {
+    let d = workdir(&[]);
+    let cases: [(&str, &[&str]); 7] = [
+        (
+            "[beacons]\ngate_factor = nan\n",
+            &["bad.toml: [beacons] gate_factor = NaN: allowed a number >= 1 and <= 1000"],
+        ),
+        (
+            "[beacons]\ngate_factor = -3\n",
+            &["[beacons] gate_factor = -3"],
+        ),
+        (
+            "[accuracy]\nfix_lateral_sigma_m = inf\n",
+            &["[accuracy] fix_lateral_sigma_m = inf: allowed a number > 0"],
+        ),
+        (
+            "[vehicle]\ndistance_per_pulse_m = -0.0\n",
+            &["[vehicle] distance_per_pulse_m = -0: allowed a number > 0"],
+        ),
+        (
+            "[beacons]\norigin_latitude_deg = 200.0\norigin_longitude_deg = 900.0\n",
+            &[
+                "[beacons] origin_latitude_deg = 200",
+                "[beacons] origin_longitude_deg = 900",
+            ],
+        ),
+        (
+            "[gyro]\nzero_pint_mv = 2500.0\n",
+            &["bad.toml:2: [gyro] zero_pint_mv: unknown field `zero_pint_mv`"],
+        ),
+        (
+            "[stop]\nsettling_time_s = \"half a second\"\n",
+            &["bad.toml:2: [stop] settling_time_s: invalid type: string"],
+        ),
+    ];
+    for (text, parts) in cases {
+        write(&d.path().join("bad.toml"), text.as_bytes());
+        let before = snapshot(d.path());
+        let r = run_in(
+            d.path(),
+            &["replay", "input.log", "-o", "o.log", "--config", "bad.toml"],
+        );
+        assert!(
+            r.stderr
+                .starts_with("error: invalid configuration bad.toml"),
+            "{}",
+            r.stderr
+        );
+        if parts.len() > 1 {
+            // several problems: all of them, one per line under the error
+            assert_eq!(r.code, Some(1), "{r:#?}");
+            for p in parts {
+                assert!(r.stderr.contains(p), "{p} in {}", r.stderr);
+            }
+            r.no_panic();
+        } else {
+            r.fails_with(parts);
+        }
+        assert_eq!(snapshot(d.path()), before, "{text}");
+    }
+    // the service checks it too, before anything else (and its own [gateway] keys)
+    write(
+        &d.path().join("bad.toml"),
+        b"[beacons]\ngate_factor = nan\n[gateway]\npersist_interval_s = 99999999999\n",
+    );
+    let r = run_in(
+        d.path(),
+        &["run", "--can", "nonexistent0", "--config", "bad.toml"],
+    );
+    assert_eq!(r.code, Some(1), "{r:#?}");
+    assert!(
+        r.stderr.contains("[beacons] gate_factor = NaN"),
+        "{}",
+        r.stderr
+    );
+    assert!(
+        r.stderr
+            .contains("[gateway] persist_interval_s = 99999999999"),
+        "{}",
+        r.stderr
+    );
+}
+
+// ---------------------------------------------------------------------------------------
+// 5. One message per error; closed pipes
+
+#[test]
+fn an_error_is_one_line_without_a_backtrace_unless_asked_for() {
+    let d = tempfile::tempdir().unwrap();
+    let r = run_cmd(
+        bin()
+            .current_dir(d.path())
+            .env("RUST_BACKTRACE", "1")
+            .args(["replay", "missing.log", "-o", "o.log"]),
+    );
+    r.fails_with(&["cannot open missing.log: No such file or directory"]);
+    assert_eq!(r.stderr.lines().count(), 1, "{}", r.stderr);
+    write(&d.path().join("c.toml"), b"[stop]\nsettling_time_s = nan\n");
+    let r = run_cmd(
+        bin()
+            .current_dir(d.path())
+            .env("RUST_BACKTRACE", "full")
+            .args(["demo", "--config", "c.toml"]),
+    );
+    r.fails_with(&["c.toml"]);
+    assert_eq!(
+        r.stderr.matches("c.toml").count(),
+        1,
+        "the cause once: {}",
+        r.stderr
+    );
+    assert_eq!(
+        r.stderr.matches("settling_time_s").count(),
+        1,
+        "{}",
+        r.stderr
+    );
+    let r = run_in(
+        d.path(),
+        &["replay", "missing.log", "-o", "o.log", "--backtrace"],
+    );
+    assert_eq!(r.code, Some(1));
+    assert!(r.stderr.contains("backtrace:"), "{}", r.stderr);
+}
+
+/// A pipe whose reading end is closed: every write to it fails with EPIPE.
+fn closed_pipe() -> std::io::PipeWriter {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    writer
+}
+
+#[test]
+fn a_closed_standard_output_ends_the_command_quietly() {
+    let d = workdir(&[]);
+    for args in [
+        &["simulate", "--list"][..],
+        &["replay", "input.log", "-o", "-"][..],
+        &["replay", "input.log", "-o", "o.log", "--json"][..],
+        &["plan-spacing"][..],
+    ] {
+        let r = run_cmd(bin().current_dir(d.path()).args(args).stdout(closed_pipe()));
+        assert!(matches!(r.code, Some(0 | 141)), "{args:?}: {r:#?}");
+        assert!(!r.stderr.contains("error"), "{args:?}: {}", r.stderr);
+        r.no_panic();
+    }
+    no_temp_files(d.path());
+}
+
+#[test]
+fn a_closed_standard_error_does_not_stop_the_work() {
+    let d = workdir(&[]);
+    let mut text = fs::read(d.path().join("input.log")).unwrap();
+    text.extend_from_slice(b"garbage\n".repeat(20).as_slice());
+    write(&d.path().join("warns.log"), &text);
+    let r = run_cmd(
+        bin()
+            .current_dir(d.path())
+            .args([
+                "replay",
+                "warns.log",
+                "-o",
+                "o.log",
+                "--max-bad-lines-ratio",
+                "1",
+            ])
+            .stderr(closed_pipe()),
+    );
+    assert_eq!(r.code, Some(0), "{r:#?}");
+    assert!(fs::metadata(d.path().join("o.log")).unwrap().len() > 0);
+    no_temp_files(d.path());
+}
+
+// ---------------------------------------------------------------------------------------
+// 6. evaluate
+
+#[test]
+fn evaluate_given_the_input_log_says_so() {
+    let d = workdir(&["truth.csv"]);
+    run_in(d.path(), &["evaluate", "--truth", "truth.csv", "input.log"])
+        .fails_with(&["this log has no DR_POSITION frames (is it the gateway's input?"]);
+}
+
+#[test]
+fn evaluate_refuses_the_truth_of_another_drive_naming_both_spans() {
+    let d = workdir(&["other-truth.csv", "out.log"]);
+    let r = run_in(
+        d.path(),
+        &["evaluate", "--truth", "other-truth.csv", "out.log"],
+    );
+    r.fails_with(&[
+        "the truth covers",
+        "and the outputs",
+        "less than half",
+        "another drive",
+    ]);
+    assert!(r.stdout.is_empty());
+}
+
+#[test]
+fn evaluate_prints_the_report_before_the_optional_files_and_a_failing_one_does_not_hide_it() {
+    let d = workdir(&["truth.csv", "beacons.csv", "out.log"]);
+    let r = run_in(
+        d.path(),
+        &[
+            "evaluate",
+            "--truth",
+            "truth.csv",
+            "out.log",
+            "--plot",
+            "p.svg",
+            "--geojson",
+            "/dev/full",
+        ],
+    );
+    r.fails_with(&["cannot write /dev/full", "No space left on device"]);
+    assert!(r.stdout.contains("ErrorRadius: coverage"), "{}", r.stdout);
+    assert!(
+        fs::read_to_string(d.path().join("p.svg"))
+            .unwrap()
+            .contains("<svg")
+    );
+    let r = run_in(
+        d.path(),
+        &[
+            "evaluate",
+            "--truth",
+            "truth.csv",
+            "out.log",
+            "--geojson",
+            "no/such/d.json",
+            "--plot",
+            "x.pdf",
+        ],
+    );
+    r.fails_with(&["unknown plot format", "no/such"]);
+    assert!(r.stdout.contains("ErrorRadius: coverage"), "{}", r.stdout);
+    no_temp_files(d.path());
+}
+
+// ---------------------------------------------------------------------------------------
+// 7. demo
+
+#[test]
+fn demo_lists_the_scenarios_for_an_unknown_one() {
+    let r = run_cmd(bin().args(["demo", "--scenario", "test-course", "--scenario", "bogus"]));
+    r.fails_with(&[
+        "unknown scenario `bogus`",
+        "test-course, loop-1800, three-beacons, long-drive",
+    ]);
+    let r = run_cmd(bin().args(["simulate", "--scenario", "bogus", "--out", "/nonexistent"]));
+    r.fails_with(&["unknown scenario `bogus`", "long-drive"]);
+}
+
+#[test]
+fn demo_over_seeds_prints_a_dash_where_there_is_no_value() {
+    // test-course has one beacon: the heading is never aligned, there is no Mode-3 RMS
+    let r = run_cmd(bin().args(["demo", "--scenario", "test-course", "--seeds", "1"]));
+    r.succeeds();
+    assert!(!r.stdout.contains("NaN"), "{}", r.stdout);
+    let row = r
+        .stdout
+        .lines()
+        .find(|l| l.starts_with("test-course"))
+        .unwrap();
+    assert!(row.trim_end().ends_with(" -"), "{row}");
+}
