@@ -1,4 +1,4 @@
-//! The DBC against the contract (`../shared/frame-contract.md`), written out here by hand and
+//! The DBC against the contract (`docs/frame-contract.md`), written out here by hand and
 //! independently of `build.rs`: a wrong edit of `dbc/beacon_dr.dbc` fails this test, and so
 //! does a codec constant that drifted from the DBC.
 
