@@ -65,15 +65,24 @@ pub struct ScenarioResult {
     pub rejected_frames: u64,
 }
 
+/// Why a scenario could not be run.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    #[error("{}", unknown_scenario(.0))]
+    UnknownScenario(String),
+    #[error("evaluating the replay")]
+    Evaluate(#[from] crate::analysis::evaluate::EvaluateError),
+}
+
 /// Replay `run` through a node with `cfg` and evaluate it against the truth.
-pub fn replay_and_evaluate(cfg: &Config, run: &SimRun) -> anyhow::Result<(Evaluation, Node)> {
+pub fn replay_and_evaluate(cfg: &Config, run: &SimRun) -> Result<(Evaluation, Node), DemoError> {
     let mut node = Node::new(cfg);
     let mut out = Vec::new();
     run_frames(&mut node, run.frames.iter().copied(), |t, f| {
         out.push((t, *f))
     });
     let outputs = OutputLog::from_frames(out.iter());
-    let ev = evaluate(&run.truth, &outputs).context("evaluating the replay")?;
+    let ev = evaluate(&run.truth, &outputs)?;
     Ok((ev, node))
 }
 
@@ -105,8 +114,9 @@ pub fn run_scenario(
     cfg: &Config,
     name: &str,
     seed: Option<u64>,
-) -> anyhow::Result<(ScenarioResult, SimRun)> {
-    let sc = sim::scenarios::by_name(name).with_context(|| unknown_scenario(name))?;
+) -> Result<(ScenarioResult, SimRun), DemoError> {
+    let sc =
+        sim::scenarios::by_name(name).ok_or_else(|| DemoError::UnknownScenario(name.into()))?;
     let seed = seed.unwrap_or(sc.default_seed);
     let run = sim::simulate(&sc, seed);
     let (corrected, node) = replay_and_evaluate(cfg, &run)?;
@@ -247,7 +257,7 @@ fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<(
     for name in names {
         let drives = (1..=n)
             .map(|seed| run_scenario(cfg, name, Some(seed)).map(|(r, _)| Drive::of(&r)))
-            .collect::<anyhow::Result<Vec<_>>>()?;
+            .collect::<Result<Vec<_>, _>>()?;
         sweeps.push(Sweep::of(name, &drives));
     }
     if json {

@@ -156,11 +156,15 @@ impl OutputLog {
     }
 
     /// Streams a candump output log from disk (memory: the samples only, not the frames).
-    pub fn read(path: &std::path::Path) -> anyhow::Result<Self> {
-        let file = std::fs::File::open(path)
-            .with_context(|| format!("cannot open output log {}", path.display()))?;
+    pub fn read(path: &std::path::Path) -> Result<Self, EvaluateError> {
+        let file = std::fs::File::open(path).map_err(|source| EvaluateError::Open {
+            path: path.to_path_buf(),
+            source,
+        })?;
         if file.metadata().is_ok_and(|m| m.is_dir()) {
-            anyhow::bail!("{} is a directory, not a candump log", path.display());
+            return Err(EvaluateError::Directory {
+                path: path.to_path_buf(),
+            });
         }
         let reader = crate::candump::Reader::new(std::io::BufReader::new(file));
         let mut g = Grouper::default();
@@ -173,8 +177,11 @@ impl OutputLog {
                         Err(_) => g.log.decode_errors += 1,
                     }
                 }
-                Err(e @ crate::candump::ParseError::Io { .. }) => {
-                    return Err(e).with_context(|| format!("cannot read {}", path.display()));
+                Err(source @ crate::candump::ParseError::Io { .. }) => {
+                    return Err(EvaluateError::Read {
+                        path: path.to_path_buf(),
+                        source,
+                    });
                 }
                 Err(_) => g.log.parse_errors += 1,
             }
@@ -280,6 +287,18 @@ pub struct Evaluation {
 
 #[derive(Debug, thiserror::Error)]
 pub enum EvaluateError {
+    #[error("cannot open output log {path}")]
+    Open {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path} is a directory, not a candump log")]
+    Directory { path: PathBuf },
+    #[error("cannot read {path}")]
+    Read {
+        path: PathBuf,
+        source: crate::candump::ParseError,
+    },
     #[error("the truth is empty")]
     EmptyTruth,
     #[error(

@@ -109,7 +109,7 @@ pub fn replay_stream<R: io::BufRead, W: io::Write>(
     output: W,
     iface: &str,
     mut progress: impl FnMut(u64),
-) -> anyhow::Result<ReplaySummary> {
+) -> Result<ReplaySummary, ReplayError> {
     let mut node = Node::new(cfg);
     let mut reader = candump::Reader::new(input);
     let mut writer = candump::Writer::new(output, iface);
@@ -121,7 +121,7 @@ pub fn replay_stream<R: io::BufRead, W: io::Write>(
             Ok(f) => f,
             Err(e) => {
                 if let candump::ParseError::Io { .. } = e {
-                    return Err(e).context("reading the input log");
+                    return Err(ReplayError::Read(e));
                 }
                 if bad.record(&e, summary.frames_in) {
                     summary.gave_up = true;
@@ -132,7 +132,7 @@ pub fn replay_stream<R: io::BufRead, W: io::Write>(
         };
         node.handle_frame(f.t_us, &f.frame, &mut out);
         for (t, o) in out.drain(..) {
-            writer.write(t, &o).context("writing the output log")?;
+            writer.write(t, &o).map_err(ReplayError::Write)?;
             summary.frames_out += 1;
         }
         summary.frames_in += 1;
@@ -140,7 +140,7 @@ pub fn replay_stream<R: io::BufRead, W: io::Write>(
             progress(summary.frames_in);
         }
     }
-    writer.flush().context("writing the output log")?;
+    writer.flush().map_err(ReplayError::Write)?;
     bad.finish(&mut summary);
     summary.lines_plain = reader.plain_lines();
     summary.plain_time_backwards = reader.plain_time_backwards();
@@ -225,9 +225,14 @@ impl BadLines {
     }
 }
 
-/// Why a replay's input was not usable.
+/// Why a replay failed: its input could not be read or was not usable, or its output
+/// could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
+    #[error("cannot read the input log")]
+    Read(#[source] candump::ParseError),
+    #[error("cannot write the output log")]
+    Write(#[source] io::Error),
     #[error("{input} is empty: no CAN frame to replay")]
     Empty { input: String },
     #[error(
@@ -381,7 +386,13 @@ impl ReplayArgs {
         if let Some(b) = bar {
             b.finish_and_clear();
         }
-        let summary = summary?;
+        let summary = summary.with_context(|| {
+            format!(
+                "replaying {} into {}",
+                self.input.display(),
+                self.output.display()
+            )
+        })?;
         let shown = if self.input == Path::new("-") {
             "standard input".to_string()
         } else {
