@@ -42,6 +42,12 @@ pub enum OutputError {
     DanglingLink { path: PathBuf, target: PathBuf },
     #[error("cannot write an output with an empty name")]
     EmptyPath,
+    #[error(
+        "`-` (standard output) is not possible for this output: name a file (`./-` for a file called -)"
+    )]
+    DashNotAllowed,
+    #[error("cannot write {path}: it is read-only (not replaced)")]
+    ReadOnly { path: PathBuf },
     #[error("cannot check {path}")]
     Stat {
         path: PathBuf,
@@ -197,6 +203,12 @@ fn resolve(path: &Path, inputs: &[&Path]) -> Result<Target, OutputError> {
                 });
             }
             refuse_inputs(path, FileId::of(&m), inputs)?;
+            if m.is_file() && !writable(&resolved) {
+                // renaming onto it would work, but the user made it read-only
+                return Err(OutputError::ReadOnly {
+                    path: path.to_path_buf(),
+                });
+            }
             if m.is_file() {
                 Ok(Target::Atomic {
                     path: resolved,
@@ -246,6 +258,16 @@ fn resolve(path: &Path, inputs: &[&Path]) -> Result<Target, OutputError> {
         }
         Err(e) => Err(stat_err(path, e)),
     }
+}
+
+/// Whether this process may write `path` (its permission bits, for the user we run as).
+fn writable(path: &Path) -> bool {
+    use std::os::unix::ffi::OsStrExt;
+    let Ok(c) = std::ffi::CString::new(path.as_os_str().as_bytes()) else {
+        return false;
+    };
+    // SAFETY: a valid NUL-terminated path; access(2) only reads it.
+    unsafe { libc::access(c.as_ptr(), libc::W_OK) == 0 }
 }
 
 /// The directory a path's file is in (`.` for a bare name).
@@ -340,6 +362,9 @@ impl OutFile {
     /// Checks `path` against `inputs` (which may contain `-`) and opens it for writing.
     /// Nothing is created or changed when this fails.
     pub fn create(path: &Path, inputs: &[&Path]) -> Result<Self, OutputError> {
+        if is_dash(path) {
+            return Err(OutputError::DashNotAllowed);
+        }
         let target = resolve(path, inputs)?;
         match &target {
             Target::InPlace { path: p } => {
@@ -633,6 +658,10 @@ mod tests {
         assert!(matches!(
             OutFile::create(Path::new(""), &[]),
             Err(OutputError::EmptyPath)
+        ));
+        assert!(matches!(
+            OutFile::create(Path::new("-"), &[]),
+            Err(OutputError::DashNotAllowed)
         ));
         assert_eq!(names(d.path()), ["dangling", "file"]);
     }

@@ -205,6 +205,9 @@ fn replay_refuses_standard_input_or_output_redirected_to_its_files() {
             .stdout(append),
     )
     .fails_with(&["refusing to write standard output: it is the same file as the input input.log"]);
+    // the summary and the frames cannot share standard output
+    run_in(d.path(), &["replay", "input.log", "-o", "-", "--json"])
+        .fails_with(&["--json and -o - would both write to standard output"]);
     // the configuration is an input too
     write(&d.path().join("c.toml"), b"");
     let before_cfg = snapshot(d.path());
@@ -311,6 +314,22 @@ fn a_replay_replaces_its_output_whole_through_a_link_keeping_its_mode() {
             .file_type()
             .is_char_device()
     );
+}
+
+#[test]
+fn a_read_only_output_is_not_replaced() {
+    let d = workdir(&[]);
+    let out = d.path().join("out.log");
+    write(&out, b"keep me\n");
+    fs::set_permissions(&out, fs::Permissions::from_mode(0o444)).unwrap();
+    if fs::OpenOptions::new().write(true).open(&out).is_ok() {
+        eprintln!("running as root: permission bits do not bind, skipped");
+        return;
+    }
+    let before = snapshot(d.path());
+    run_in(d.path(), &["replay", "input.log", "-o", "out.log"])
+        .fails_with(&["cannot write out.log: it is read-only"]);
+    assert_eq!(snapshot(d.path()), before);
 }
 
 #[test]
@@ -774,6 +793,10 @@ fn evaluate_given_the_input_log_says_so() {
     let d = workdir(&["truth.csv"]);
     run_in(d.path(), &["evaluate", "--truth", "truth.csv", "input.log"])
         .fails_with(&["this log has no DR_POSITION frames (is it the gateway's input?"]);
+    // the log given as the truth: its first line is not the header (shown shortened)
+    let r = run_in(d.path(), &["evaluate", "--truth", "input.log", "truth.csv"]);
+    r.fails_with(&["input.log: header is `(", "expected `time_s,east_m,"]);
+    assert!(r.stderr.len() < 400, "{}", r.stderr);
 }
 
 #[test]
@@ -829,6 +852,19 @@ fn evaluate_prints_the_report_before_the_optional_files_and_a_failing_one_does_n
         ],
     );
     r.fails_with(&["unknown plot format", "no/such"]);
+    assert!(r.stdout.contains("ErrorRadius: coverage"), "{}", r.stdout);
+    let r = run_in(
+        d.path(),
+        &[
+            "evaluate",
+            "--truth",
+            "truth.csv",
+            "out.log",
+            "--geojson",
+            "-",
+        ],
+    );
+    r.fails_with(&["`-` (standard output) is not possible for this output"]);
     assert!(r.stdout.contains("ErrorRadius: coverage"), "{}", r.stdout);
     no_temp_files(d.path());
 }

@@ -352,6 +352,11 @@ fn open_input(path: &Path) -> anyhow::Result<(Box<dyn Read>, Option<u64>)> {
 
 impl ReplayArgs {
     pub fn run(self) -> anyhow::Result<()> {
+        if self.json && self.output == Path::new("-") {
+            anyhow::bail!(
+                "--json and -o - would both write to standard output: write the frames to a file, or drop --json"
+            );
+        }
         let cfg = Config::load(self.config.as_deref())?;
         let (input, len) = open_input(&self.input)?;
         let mut inputs = vec![self.input.as_path()];
