@@ -254,17 +254,37 @@ impl DemoArgs {
 /// `--seeds N`: every scenario on seeds 1..=N, summarised.
 fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<()> {
     let mut sweeps = Vec::new();
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(8) as u64;
     for name in names {
-        let drives = (1..=n)
-            .map(|seed| run_scenario(cfg, name, Some(seed)).map(|(r, _)| Drive::of(&r)))
-            .collect::<Result<Vec<_>, _>>()?;
+        // the drives in parallel, each thread taking every `threads`-th seed
+        let mut drives: Vec<(u64, Drive)> = std::thread::scope(|scope| {
+            let workers: Vec<_> = (0..threads)
+                .map(|k| {
+                    scope.spawn(move || {
+                        ((1 + k)..=n)
+                            .step_by(threads as usize)
+                            .map(|seed| {
+                                run_scenario(cfg, name, Some(seed)).map(|(r, _)| (seed, Drive::of(&r)))
+                            })
+                            .collect::<Result<Vec<_>, _>>()
+                    })
+                })
+                .collect();
+            workers
+                .into_iter()
+                .map(|w| w.join().expect("a sweep worker panicked"))
+                .collect::<Result<Vec<Vec<_>>, _>>()
+                .map(|v| v.into_iter().flatten().collect())
+        })?;
+        drives.sort_by_key(|d| d.0);
+        let drives: Vec<Drive> = drives.into_iter().map(|d| d.1).collect();
         sweeps.push(Sweep::of(name, &drives));
     }
     if json {
         outfile::print(&format!("{}\n", serde_json::to_string_pretty(&sweeps)?))?;
     } else {
         outfile::print(&format!(
-            "{}\n(seeds 1-{n}; within paper: drives whose headline number meets the paper's; pooled %: outputs inside\n ErrorRadius over all drives; cover>=95 % and rad/err<=5: drives that meet the ErrorRadius targets on their own;\n hdg3 deg: heading error RMS once aligned and calibrated, mean over the drives; -: no value)\n",
+            "{}\n(seeds 1-{n}; within paper: drives whose headline number meets the paper's; pooled over all drives:\n cover %: outputs inside ErrorRadius, rad/err: median ErrorRadius / median error with the heading aligned\n (Mode >= 2), NEES %: outputs whose NEES is inside its 95 % band; cover>=95 and rad/err<=3: drives that meet\n the targets on their own; hdg3 deg: heading error RMS once aligned and calibrated, mean over the drives; -: no value)\n",
             crate::analysis::sweep::table(&sweeps)
         ))?;
     }

@@ -32,6 +32,13 @@
 //!    model says equals `v_c` under a constant drift: the table shows both.
 //!
 //! They agree when the model's way of combining the terms is right.
+//!
+//! **The engine.** The paper's model has the drift unknown between beacons: nothing measures
+//! it. The project's filter would learn a constant drift from the chords themselves (a
+//! heading error that grows along a chord bends it), which is a better system but not the
+//! one the planner models; so the check runs the engine uncorrected ([`mc_engine_config`]:
+//! the gyro's calibration a consider state, its uncertainty in the covariance but never
+//! updated), the paper's dead reckoning between beacons.
 
 use super::evaluate::{OutputLog, evaluate};
 use super::spacing::{self, SpacingInputs};
@@ -176,7 +183,7 @@ pub fn scenario(spacing_m: f64, cfg: &McConfig, with_fix_errors: bool) -> Scenar
 pub fn run_one(spacing_m: f64, seed: u64, cfg: &McConfig, with_fix_errors: bool) -> Option<McRun> {
     let sc = scenario(spacing_m, cfg, with_fix_errors);
     let run = sim::simulate(&sc, seed);
-    let mut node = Node::new(&Config::default());
+    let mut node = Node::new(&mc_engine_config());
     let mut outs = Vec::new();
     run_frames(&mut node, run.frames.iter().copied(), |t, f| {
         outs.push((t, *f))
@@ -453,4 +460,11 @@ impl McResult {
         );
         s
     }
+}
+
+/// The engine of the Monte Carlo: the paper's uncorrected dead reckoning between beacons
+/// (the gyro's zero point and sensitivity consider states, never updated; no temperature
+/// model: the simulated car does not warm up), as the spacing model assumes.
+pub fn mc_engine_config() -> Config {
+    Config::default().uncorrected()
 }

@@ -2,17 +2,25 @@
 //! drive is one draw of the errors (the fixes' lateral errors, the calibration errors they
 //! cause); the ErrorRadius is a 95 % bound over drives, and the paper's numbers are judged
 //! on drives the project has not seen. This is where both are measured.
+//!
+//! Pooled over the drives: the coverage of every output (Mode >= 1), the median radius over
+//! the median error of the outputs with the heading aligned (Mode >= 2), and the NEES band
+//! (see [`crate::analysis::evaluate`]). The drives are summarised as they finish (fixed-size
+//! histograms), so memory stays flat in the seeds.
 
 use crate::analysis::demo::ScenarioResult;
-use crate::analysis::stats::{cell, median};
+use crate::analysis::evaluate::NEES_BAND;
+use crate::analysis::stats::{LogHistogram, cell, median};
 use serde::Serialize;
 
-/// The honesty targets for one drive.
+/// The honesty targets: coverage of the 95 % radius (Mode >= 1), median radius over
+/// median error once aligned (Mode >= 2), NEES inside its 95 % band.
 pub const MIN_COVERAGE: f64 = 0.95;
-pub const MAX_RADIUS_RATIO: f64 = 5.0;
+pub const MAX_RADIUS_RATIO: f64 = 3.0;
+pub const MIN_NEES_IN_BAND: f64 = 0.90;
 
-/// What the sweep keeps of one drive (not its samples: memory stays flat in the seeds).
-#[derive(Debug, Clone, Copy)]
+/// What the sweep keeps of one drive (not its samples).
+#[derive(Debug, Clone)]
 pub struct Drive {
     pub claim_m: f64,
     pub paper_m: Option<f64>,
@@ -20,7 +28,13 @@ pub struct Drive {
     pub outputs: usize,
     pub covered: usize,
     pub coverage: f64,
-    pub radius_ratio: f64,
+    /// Mode >= 2: radius and error histograms, the drive's own ratio.
+    pub aligned_radius: LogHistogram,
+    pub aligned_error: LogHistogram,
+    pub aligned_ratio: f64,
+    /// Outputs with a NEES, and those inside the band.
+    pub nees_outputs: usize,
+    pub nees_in_band: usize,
     /// Heading error RMS in Mode 3 (aligned and calibrated); NaN if never reached.
     pub calibrated_heading_rms_deg: f64,
 }
@@ -29,13 +43,26 @@ impl Drive {
     pub fn of(r: &ScenarioResult) -> Drive {
         let ev = &r.corrected;
         let covered: Vec<bool> = ev.samples.iter().filter_map(|s| s.covered()).collect();
+        let (mut radius, mut error) = (LogHistogram::default(), LogHistogram::default());
+        for s in &ev.samples {
+            if let Some(st) = s.status.filter(|st| st.mode >= 2) {
+                radius.add(st.error_radius_m);
+                error.add(s.error_m);
+            }
+        }
+        let (lo, hi) = NEES_BAND;
+        let nees: Vec<f64> = ev.samples.iter().filter_map(|s| s.nees).collect();
         Drive {
             claim_m: r.claim.corrected_m,
             paper_m: r.claim.paper_m,
             outputs: covered.len(),
             covered: covered.iter().filter(|c| **c).count(),
             coverage: ev.coverage,
-            radius_ratio: ev.radius_ratio,
+            aligned_ratio: ev.aligned.map_or(f64::NAN, |a| a.radius_ratio),
+            aligned_radius: radius,
+            aligned_error: error,
+            nees_outputs: nees.len(),
+            nees_in_band: nees.iter().filter(|n| (lo..=hi).contains(*n)).count(),
             calibrated_heading_rms_deg: ev
                 .per_mode
                 .iter()
@@ -56,9 +83,15 @@ pub struct Sweep {
     pub within_paper: usize,
     pub claim_median_m: f64,
     pub claim_max_m: f64,
-    /// Outputs inside the ErrorRadius, over all drives together.
+    /// Outputs inside the ErrorRadius, over all drives together (Mode >= 1).
     pub pooled_coverage: f64,
-    /// Drives with coverage >= 95 %, and with median radius <= 5x the median error.
+    /// Mode >= 2 over all drives together: median radius, median error, their ratio.
+    pub pooled_aligned_median_radius_m: f64,
+    pub pooled_aligned_median_error_m: f64,
+    pub pooled_aligned_ratio: f64,
+    /// Outputs whose NEES is inside its 95 % band, over all drives together (Mode >= 2).
+    pub pooled_nees_in_band: f64,
+    /// Drives with coverage >= 95 %, and with their own ratio <= 3 (Mode >= 2).
     pub drives_covered: usize,
     pub drives_ratio_ok: usize,
     pub ratio_median: f64,
@@ -70,15 +103,24 @@ impl Sweep {
     /// Summarise `drives` (all of one scenario).
     pub fn of(scenario: &str, drives: &[Drive]) -> Sweep {
         let claims: Vec<f64> = drives.iter().map(|d| d.claim_m).collect();
-        let ratios: Vec<f64> = drives.iter().map(|d| d.radius_ratio).collect();
+        let ratios: Vec<f64> = drives.iter().map(|d| d.aligned_ratio).collect();
         let paper_m = drives.first().and_then(|d| d.paper_m);
         let outputs: usize = drives.iter().map(|d| d.outputs).sum();
         let covered: usize = drives.iter().map(|d| d.covered).sum();
+        let (mut radius, mut error) = (LogHistogram::default(), LogHistogram::default());
+        for d in drives {
+            radius.merge(&d.aligned_radius);
+            error.merge(&d.aligned_error);
+        }
+        let nees: usize = drives.iter().map(|d| d.nees_outputs).sum();
+        let in_band: usize = drives.iter().map(|d| d.nees_in_band).sum();
+        let frac = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { f64::NAN };
         let headings: Vec<f64> = drives
             .iter()
             .map(|d| d.calibrated_heading_rms_deg)
             .filter(|h| h.is_finite())
             .collect();
+        let (mr, me) = (radius.quantile(0.5), error.quantile(0.5));
         Sweep {
             scenario: scenario.to_string(),
             drives: drives.len(),
@@ -86,11 +128,11 @@ impl Sweep {
             within_paper: paper_m.map_or(0, |p| claims.iter().filter(|c| **c <= p).count()),
             claim_median_m: median(&claims),
             claim_max_m: claims.iter().copied().fold(f64::NAN, f64::max),
-            pooled_coverage: if outputs > 0 {
-                covered as f64 / outputs as f64
-            } else {
-                f64::NAN
-            },
+            pooled_coverage: frac(covered, outputs),
+            pooled_aligned_median_radius_m: mr,
+            pooled_aligned_median_error_m: me,
+            pooled_aligned_ratio: mr / me,
+            pooled_nees_in_band: frac(in_band, nees),
             drives_covered: drives.iter().filter(|d| d.coverage >= MIN_COVERAGE).count(),
             drives_ratio_ok: ratios.iter().filter(|q| **q <= MAX_RADIUS_RATIO).count(),
             ratio_median: median(&ratios),
@@ -109,16 +151,17 @@ pub fn table(sweeps: &[Sweep]) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
-        "{:<14} {:>6} {:>13} {:>10} {:>9} {:>9} {:>12} {:>11} {:>10} {:>9}",
+        "{:<14} {:>6} {:>13} {:>9} {:>8} {:>8} {:>8} {:>8} {:>10} {:>11} {:>9}",
         "scenario",
         "drives",
         "within paper",
         "median m",
         "max m",
-        "pooled %",
-        "cover>=95 %",
-        "rad/err<=5",
-        "rad/err md",
+        "cover %",
+        "rad/err",
+        "NEES %",
+        "cover>=95",
+        "rad/err<=3",
         "hdg3 deg"
     );
     for s in sweeps {
@@ -128,16 +171,17 @@ pub fn table(sweeps: &[Sweep]) -> String {
         };
         let _ = writeln!(
             t,
-            "{:<14} {:>6} {:>13} {:>10} {:>9} {:>9} {:>12} {:>11} {:>10} {:>9}",
+            "{:<14} {:>6} {:>13} {:>9} {:>8} {:>8} {:>8} {:>8} {:>10} {:>11} {:>9}",
             s.scenario,
             s.drives,
             within,
             cell(s.claim_median_m, 2),
             cell(s.claim_max_m, 2),
             cell(100.0 * s.pooled_coverage, 1),
+            cell(s.pooled_aligned_ratio, 2),
+            cell(100.0 * s.pooled_nees_in_band, 1),
             format!("{}/{}", s.drives_covered, s.drives),
             format!("{}/{}", s.drives_ratio_ok, s.drives),
-            cell(s.ratio_median, 2),
             cell(s.calibrated_heading_rms_deg, 2)
         );
     }

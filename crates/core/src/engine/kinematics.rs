@@ -13,7 +13,7 @@
 //! radians, not wrapped; yaw rates counter-clockwise positive (the sensors' convention), so
 //! a positive rate turns the heading down.
 
-use super::noise::TEMPERATURE_TAU_S;
+use super::noise::{TEMPERATURE_SETTLED_TAUS, TEMPERATURE_TAU_S};
 use super::state::Calibration;
 use crate::config::Config;
 use std::collections::VecDeque;
@@ -80,6 +80,7 @@ pub struct Kinematics {
     /// Clockwise rate of the last moving sample (rad/s), for the mid-interval heading.
     rate_cw: f64,
     temperature: Option<f64>,
+    first_temperature_us: Option<i64>,
     last_odometer_us: Option<i64>,
     last_motion_us: Option<i64>,
     stop_detected_us: i64,
@@ -107,6 +108,7 @@ impl Kinematics {
             last_yaw_us: None,
             rate_cw: 0.0,
             temperature: None,
+            first_temperature_us: None,
             last_odometer_us: None,
             last_motion_us: None,
             stop_detected_us: 0,
@@ -155,9 +157,7 @@ impl Kinematics {
         }
         let Some(prev) = self.last_yaw_us.replace(t_us) else {
             self.temperature = temperature_c;
-            if cal.temp_ref.is_none() {
-                cal.temp_ref = temperature_c;
-            }
+            self.first_temperature_us = temperature_c.map(|_| t_us);
             return YawStep::None;
         };
         let dt = (t_us - prev) as f64 * 1e-6;
@@ -174,7 +174,12 @@ impl Kinematics {
                 None => t,
             };
             self.temperature = Some(smoothed);
-            if cal.temp_ref.is_none() {
+            let first = *self.first_temperature_us.get_or_insert(t_us);
+            // the reference is the smoothed temperature once the smoothing has settled (a
+            // single reading's noise would otherwise become a bias)
+            if cal.temp_ref.is_none()
+                && (t_us - first) as f64 * 1e-6 >= TEMPERATURE_SETTLED_TAUS * TEMPERATURE_TAU_S
+            {
                 cal.temp_ref = Some(smoothed);
             }
         }

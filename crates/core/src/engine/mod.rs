@@ -141,6 +141,8 @@ pub struct Estimate {
     pub yaw_bias_dps: f64,
     pub yaw_scale_error: f64,
     pub odometer_scale_error: f64,
+    /// Their 1-sigma uncertainties (deg/s, fraction, fraction).
+    pub calibration_sigma: [f64; 3],
     /// The same on the contract gyro's and speed sensor's scales (DR_CALIBRATION).
     pub zero_point_mv: f64,
     pub sensitivity_mv_per_dps: f64,
@@ -738,6 +740,7 @@ impl Engine {
     /// Start the unaligned frame at a fix: the position is the fix's, the heading
     /// continues in a frame of its own that pivots about this point.
     fn start_frame(&mut self, f: &Fix) {
+        tracing::trace!(z = ?f.z, delta = ?f.delta, p_then = ?f.p_then, "unaligned frame starts at a fix");
         self.kin.east = f.z[0] + f.delta[0];
         self.kin.north = f.z[1] + f.delta[1];
         self.filter
@@ -817,6 +820,11 @@ impl Engine {
             yaw_bias_dps: bias_dps,
             yaw_scale_error: cal.scale,
             odometer_scale_error: cal.odo_scale,
+            calibration_sigma: [
+                self.filter.sigma(BIAS) / DEG,
+                self.filter.sigma(SCALE),
+                self.filter.sigma(ODO),
+            ],
             zero_point_mv: g.zero_point_mv + g.sensitivity_mv_per_dps * bias_dps,
             sensitivity_mv_per_dps: g.sensitivity_mv_per_dps * (1.0 + cal.scale),
             distance_per_pulse_m: self.cfg.vehicle.distance_per_pulse_m * (1.0 + cal.odo_scale),

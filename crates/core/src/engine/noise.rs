@@ -13,6 +13,9 @@ const DEG: f64 = std::f64::consts::PI / 180.0;
 /// Time constant of the temperature smoothing (s): the contract's sensor has 0.01 degC
 /// steps and reading noise, the gyro case warms over minutes.
 pub const TEMPERATURE_TAU_S: f64 = 2.0;
+/// The bias's reference temperature is the smoothed one this many time constants after
+/// the first reading (by then the smoothing averages about 20 readings' noise away).
+pub const TEMPERATURE_SETTLED_TAUS: f64 = 3.0;
 
 /// Floor of a stop's bias observation noise (rad/s, 1 sigma): however many samples a
 /// standstill averages, a bias is not known better than a few thousandths of a degree per
