@@ -46,6 +46,8 @@ pub struct DemoArgs {
 #[derive(Debug, Clone, Serialize)]
 pub struct Claim {
     pub what: &'static str,
+    /// "m", or "%" (of the distance driven since the previous fix).
+    pub unit: &'static str,
     pub paper_m: Option<f64>,
     pub corrected_m: f64,
     pub uncorrected_m: f64,
@@ -86,25 +88,61 @@ pub fn replay_and_evaluate(cfg: &Config, run: &SimRun) -> Result<(Evaluation, No
     Ok((ev, node))
 }
 
-/// The paper's headline number for `scenario`, from an evaluation.
-fn headline(scenario: &str, ev: &Evaluation) -> (&'static str, Option<f64>, f64) {
-    let last = ev.fixes.last().map_or(f64::NAN, |f| f.error_m);
+/// The error of the last output before each real passage (the drive's truth, so that an
+/// engine that rejected a fix is measured where the fix was), and the truth distance since
+/// the previous passage.
+fn errors_at_passages(ev: &Evaluation, run: &SimRun) -> Vec<(f64, f64)> {
+    let distance_at = |t: i64| {
+        let k = run
+            .truth
+            .partition_point(|r| r.t_us < t)
+            .min(run.truth.len().saturating_sub(1));
+        run.truth.get(k).map_or(f64::NAN, |r| r.distance_m)
+    };
+    let real: Vec<_> = run.passages.iter().filter(|p| !p.spoofed).collect();
+    real.iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let k = ev.samples.partition_point(|s| s.t_us < p.t_frame_us);
+            let err = k.checked_sub(1).map_or(f64::NAN, |k| ev.samples[k].error_m);
+            let leg = i.checked_sub(1).map_or(f64::NAN, |j| {
+                distance_at(p.t_cutoff_us) - distance_at(real[j].t_cutoff_us)
+            });
+            (err, leg)
+        })
+        .collect()
+}
+
+/// The paper's headline number for `scenario` (what, the paper's value, the unit), and
+/// its value for an evaluation of the drive `run`.
+fn headline(
+    scenario: &str,
+    ev: &Evaluation,
+    run: &SimRun,
+) -> (&'static str, Option<f64>, &'static str, f64) {
+    let at = errors_at_passages(ev, run);
+    let max = |it: &mut dyn Iterator<Item = f64>| it.fold(f64::NAN, f64::max);
+    let last = at.last().map_or(f64::NAN, |p| p.0);
     match scenario {
         "test-course" => (
             "max lap closure after calibration (laps 2-5)",
             Some(2.6),
-            ev.fixes
-                .iter()
-                .skip(1)
-                .map(|f| f.error_m)
-                .fold(f64::NAN, f64::max),
+            "m",
+            max(&mut at.iter().skip(2).map(|p| p.0)),
         ),
-        "loop-1800" => ("error at the end of the 1.8 km loop", Some(4.5), last),
-        "three-beacons" => ("error at C, 1,797 m after B", Some(21.0), last),
+        "loop-1800" => ("error at the end of the 1.8 km loop", Some(4.5), "m", last),
+        "three-beacons" => ("error at C, 1,797 m after B", Some(21.0), "m", last),
+        "no-stop-bias" | "scale-chords" => (
+            "max error before fixes 4-10 (% of the leg)",
+            None,
+            "%",
+            max(&mut at.iter().skip(3).map(|p| 100.0 * p.0 / p.1)),
+        ),
         _ => (
             "max error before a fix",
             None,
-            ev.fixes.iter().map(|f| f.error_m).fold(f64::NAN, f64::max),
+            "m",
+            max(&mut at.iter().skip(1).map(|p| p.0)),
         ),
     }
 }
@@ -121,8 +159,8 @@ pub fn run_scenario(
     let run = sim::simulate(&sc, seed);
     let (corrected, node) = replay_and_evaluate(cfg, &run)?;
     let (uncorrected, _) = replay_and_evaluate(&cfg.uncorrected(), &run)?;
-    let (what, paper_m, corrected_m) = headline(name, &corrected);
-    let (_, _, uncorrected_m) = headline(name, &uncorrected);
+    let (what, paper_m, unit, corrected_m) = headline(name, &corrected, &run);
+    let (_, _, _, uncorrected_m) = headline(name, &uncorrected, &run);
     let s = node.stats();
     Ok((
         ScenarioResult {
@@ -132,6 +170,7 @@ pub fn run_scenario(
             duration_s: run.duration_s,
             claim: Claim {
                 what,
+                unit,
                 paper_m,
                 corrected_m,
                 uncorrected_m,
@@ -145,7 +184,7 @@ pub fn run_scenario(
     ))
 }
 
-pub const SCENARIOS: [&str; 4] = ["test-course", "loop-1800", "three-beacons", "long-drive"];
+pub const SCENARIOS: [&str; 6] = sim::scenarios::NAMES;
 
 /// The message for a scenario name that is not one, with the names that are.
 pub fn unknown_scenario(name: &str) -> String {
@@ -164,7 +203,7 @@ pub fn table(results: &[ScenarioResult]) -> String {
         "{:<14} {:<46} {:>8} {:>10} {:>12} {:>8} {:>9}",
         "scenario",
         "the paper's measure",
-        "paper m",
+        "paper",
         "beacon-dr",
         "uncorrected",
         "cover %",
@@ -254,7 +293,9 @@ impl DemoArgs {
 /// `--seeds N`: every scenario on seeds 1..=N, summarised.
 fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<()> {
     let mut sweeps = Vec::new();
-    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(8) as u64;
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |t| t.get())
+        .min(8) as u64;
     for name in names {
         // the drives in parallel, each thread taking every `threads`-th seed
         let mut drives: Vec<(u64, Drive)> = std::thread::scope(|scope| {
@@ -264,7 +305,8 @@ fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<(
                         ((1 + k)..=n)
                             .step_by(threads as usize)
                             .map(|seed| {
-                                run_scenario(cfg, name, Some(seed)).map(|(r, _)| (seed, Drive::of(&r)))
+                                run_scenario(cfg, name, Some(seed))
+                                    .map(|(r, _)| (seed, Drive::of(&r)))
                             })
                             .collect::<Result<Vec<_>, _>>()
                     })

@@ -11,7 +11,14 @@ use super::route::{Pose, Route, RouteBuilder, RouteError};
 use super::sensors::SensorConfig;
 
 /// Names accepted by [`by_name`], in the order `--list` shows them.
-pub const NAMES: [&str; 4] = ["test-course", "loop-1800", "three-beacons", "long-drive"];
+pub const NAMES: [&str; 6] = [
+    "test-course",
+    "loop-1800",
+    "three-beacons",
+    "long-drive",
+    "no-stop-bias",
+    "scale-chords",
+];
 
 pub const BEACON_A: u16 = 101;
 pub const BEACON_B: u16 = 102;
@@ -44,6 +51,8 @@ pub fn by_name(name: &str) -> Option<Scenario> {
         "loop-1800" => loop_1800(),
         "three-beacons" => three_beacons(),
         "long-drive" => long_drive(),
+        "no-stop-bias" => no_stop_bias(),
+        "scale-chords" => scale_chords(),
         _ => return None,
     };
     // The routes are constant; tests build every one, so an error here is a bug caught there.
@@ -307,6 +316,82 @@ pub fn long_drive() -> Result<Scenario, RouteError> {
     })
 }
 
+/// A 5.3 km road through a grid, turning both ways (vehicle frame at the start).
+const ZIGZAG: [(f64, f64); 9] = [
+    (600.0, 0.0),
+    (600.0, -400.0),
+    (1100.0, -400.0),
+    (1100.0, 300.0),
+    (1700.0, 300.0),
+    (1700.0, -200.0),
+    (2300.0, -200.0),
+    (2300.0, 500.0),
+    (3000.0, 500.0),
+];
+/// Where the units stand on [`ZIGZAG`] (m along the road from the start): every 330 to
+/// 790 m, in no regular pattern.
+const ZIGZAG_BEACONS: [f64; 10] = [
+    30.0, 480.0, 1200.0, 1580.0, 2190.0, 2710.0, 3500.0, 3830.0, 4390.0, 5070.0,
+];
+
+/// Units 301.. on the road at `ZIGZAG_BEACONS`.
+fn zigzag_beacons(mut b: RouteBuilder, s0: f64) -> RouteBuilder {
+    for (k, s) in ZIGZAG_BEACONS.iter().enumerate() {
+        b = b.beacon_at(301 + k as u16, s0 + s);
+    }
+    b
+}
+
+/// No stop at all (the gateway starts with the car already rolling) and a gyro whose zero
+/// point is 10 mV (0.4 deg/s) off nominal: nothing but the fixes can tell the bias. Ten
+/// units 330-790 m apart on a road that turns both ways, at 50 km/h.
+pub fn no_stop_bias() -> Result<Scenario, RouteError> {
+    let b = start().speed_kmh(50.0);
+    let s0 = b.s();
+    let b = zigzag_beacons(b.polyline(&ZIGZAG, &[20.0; 8]), s0);
+    let route = b.straight(60.0).build()?;
+    let mut sensors = SensorConfig::default();
+    sensors.gyro.zero_offset_mv = 10.0;
+    sensors.gyro.zero_offset_max_mv = 0.0;
+    Ok(Scenario {
+        name: "no-stop-bias",
+        description: "No stop at all and a 0.4 deg/s gyro bias (10 mV): 5.3 km at 50 km/h on a road that \
+                      turns both ways, ten beacons 330-790 m apart; only the fixes can tell the bias",
+        default_seed: 5100,
+        origin: ORIGIN,
+        route,
+        sensors,
+        faults: Faults::default(),
+    })
+}
+
+/// A gyro 8 % less sensitive than nominal and pulses 3 % longer, and no loop (no unit is
+/// passed twice): the scales can only be learnt from the chords between units. The road
+/// turns both ways, with three signal stops, ten units 330-790 m apart, at 40 km/h.
+pub fn scale_chords() -> Result<Scenario, RouteError> {
+    let b = start().speed_kmh(40.0).stop(30.0).straight(10.0);
+    let s0 = b.s();
+    let b = zigzag_beacons(b.polyline(&ZIGZAG, &[20.0; 8]), s0)
+        .insert_stop(s0 + 900.0, 25.0)
+        .insert_stop(s0 + 2500.0, 30.0)
+        .insert_stop(s0 + 4100.0, 20.0);
+    let route = b.straight(60.0).stop(20.0).build()?;
+    let mut sensors = SensorConfig::default();
+    sensors.gyro.sensitivity_mv_per_dps = 25.0 * 0.92;
+    sensors.speed.scale_error = 0.03;
+    Ok(Scenario {
+        name: "scale-chords",
+        description: "Gyro sensitivity 8 % below nominal, distance per pulse 3 % long, no unit passed twice: \
+                      5.3 km at 40 km/h on a road that turns both ways with 3 signal stops, ten beacons \
+                      330-790 m apart; the scales can only be learnt from the chords",
+        default_seed: 5200,
+        origin: ORIGIN,
+        route,
+        sensors,
+        faults: Faults::default(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -327,6 +412,8 @@ mod tests {
             "test-course" => test_course(),
             "loop-1800" => loop_1800(),
             "three-beacons" => three_beacons(),
+            "no-stop-bias" => no_stop_bias(),
+            "scale-chords" => scale_chords(),
             _ => long_drive(),
         }
     }

@@ -58,7 +58,8 @@ pub struct GyroConfig {
     pub period_ms: u32,
     /// Nominal zero point (mV).
     pub nominal_zero_mv: f64,
-    /// The unit's own zero point is nominal + U(-max, +max) (mV).
+    /// The unit's own zero point is nominal + this + U(-max, +max) (mV).
+    pub zero_offset_mv: f64,
     pub zero_offset_max_mv: f64,
     /// Zero point temperature coefficient (mV/degC), relative to the power-up temperature.
     pub temp_coeff_mv_per_c: f64,
@@ -84,6 +85,7 @@ impl Default for GyroConfig {
         Self {
             period_ms: 10,
             nominal_zero_mv: 2500.0,
+            zero_offset_mv: 0.0,
             zero_offset_max_mv: 4.0,
             temp_coeff_mv_per_c: 0.9,
             drift_mv: 6.0,
@@ -282,11 +284,12 @@ pub struct GyroModel {
 impl GyroModel {
     pub fn new(cfg: &GyroConfig, ambient_c: f64, rng: &mut ChaCha8Rng) -> Self {
         let m = cfg.zero_offset_max_mv;
-        let offset_mv = if m > 0.0 {
-            rng.random_range(-m..=m)
-        } else {
-            0.0
-        };
+        let offset_mv = cfg.zero_offset_mv
+            + if m > 0.0 {
+                rng.random_range(-m..=m)
+            } else {
+                0.0
+            };
         let drift_sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
         Self {
             cfg: cfg.clone(),

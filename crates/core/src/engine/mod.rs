@@ -52,6 +52,7 @@ use kinematics::{Kinematics, YawStep};
 use noise::Noise;
 use observe::{Innovation, ZeroRateBatch};
 use serde::{Deserialize, Serialize};
+use smoother::{StopEvent, Stretch};
 use state::{BIAS, Calibration, DRIFT, E, Filter, N, ODO, PSI, SCALE, TEMP, Vector};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
@@ -166,6 +167,8 @@ pub struct EngineCounters {
     pub zero_point_measurements: u64,
     pub zero_point_rejected: u64,
     pub retro_corrections: u64,
+    /// Fixes whose innovation said the covariance had become too confident (inflated).
+    pub covariance_inflations: u64,
     /// Smoother passes that could not factor a covariance (the filter's result stands).
     pub smoother_failures: u64,
     pub buffer_restarts: u64,
@@ -240,15 +243,6 @@ struct Rejected {
     dr: [f64; 2],
 }
 
-/// The buffered stretch since the last anchor: the nominal trajectory at its start and
-/// the motion inputs since, for the re-integration after smoothing.
-#[derive(Debug, Clone, PartialEq)]
-struct Stretch {
-    start: Kinematics,
-    inputs: Vec<(i64, Input)>,
-    max_inputs: usize,
-}
-
 /// The engine.
 #[derive(Debug, Clone)]
 pub struct Engine {
@@ -293,7 +287,9 @@ impl Engine {
             noise,
             stretch: Stretch {
                 start: kin.clone(),
+                lin_offset: Vector::zeros(),
                 inputs: Vec::new(),
+                stops: Vec::new(),
                 max_inputs: (minutes * 60.0 * MAX_INPUT_RATE_HZ) as usize,
             },
             kin,
@@ -426,7 +422,9 @@ impl Engine {
 
     fn start_stretch(&mut self, t_us: i64) {
         self.stretch.start = self.kin.clone();
+        self.stretch.lin_offset = Vector::zeros();
         self.stretch.inputs.clear();
+        self.stretch.stops.clear();
         self.filter.start_stretch(t_us);
     }
 
@@ -444,7 +442,7 @@ impl Engine {
                 )
             })
             .flatten();
-        self.batch.clear();
+        let batch = std::mem::take(&mut self.batch);
         let Some(inn) = inn else { return };
         if inn.nis > noise::ZERO_RATE_GATE_CHI2 {
             self.counters.zero_point_rejected += 1;
@@ -457,33 +455,122 @@ impl Engine {
             "bias observed at a stop"
         );
         self.counters.zero_point_measurements += 1;
-        self.update(t_us, &inn, true);
+        self.update(t_us, &inn, Some(batch), |_, _, f| {
+            observe::zero_rate(f, &batch, t_us, noise::ZERO_RATE_FLOOR_RAD_S)
+        });
     }
 
-    /// Apply an observation at `t_us`, the end of the stretch: the filter's update, then
-    /// (`retro`) the smoother and the re-integration; a new stretch starts.
-    fn update<const M: usize>(&mut self, t_us: i64, inn: &Innovation<M>, retro: bool) {
+    /// Apply an observation at `t_us`, the end of the stretch so far, as an iterated
+    /// smoother: the filter's update (`inn`, linearised along the nominal trajectory), then
+    /// Gauss-Newton iterations of the smoother over the stretch with the same observation
+    /// (`observe`, evaluated on each re-run). A stop's observation (`stop`) stays in the
+    /// stretch, to be re-applied by later iterations, and a pose change it makes is a
+    /// retrospective correction (DR_STATUS.Corrected); a fix ends the stretch.
+    fn update<const M: usize>(
+        &mut self,
+        t_us: i64,
+        inn: &Innovation<M>,
+        stop: Option<ZeroRateBatch>,
+        observe: impl Fn(&Noise, &Kinematics, &Filter) -> Option<Innovation<M>>,
+    ) {
         self.filter.close_node(t_us);
+        let before = [self.kin.east, self.kin.north, self.kin.heading];
         let dx = inn.apply(&mut self.filter);
+        let relinearised = self.relinearise(&dx, &observe);
+        match relinearised {
+            Some((r, offset, m, delta)) => {
+                let distance_since_fix = self.kin.distance_since_fix;
+                self.kin = r.kin;
+                // the distance since the last fix is the live one (the re-run started mid-way)
+                self.kin.distance_since_fix = distance_since_fix;
+                let lin = r.filter.cal;
+                self.filter.cal = lin;
+                self.filter.p = r.filter.p;
+                self.filter.log = r.filter.log;
+                self.stretch.lin_offset = offset;
+                self.inject(&delta);
+                self.filter
+                    .log
+                    .settle_last(&self.filter.p, &delta, &m, &lin);
+                self.counters.retro_corrections += 1;
+            }
+            None => {
+                self.counters.smoother_failures += 1;
+                let pre = self.filter.cal;
+                self.inject(&dx);
+                self.filter
+                    .log
+                    .settle_last(&self.filter.p, &dx, &Vector::zeros(), &pre);
+            }
+        }
         tracing::trace!(
             y = ?inn.y.as_slice(),
             nis = inn.nis,
-            de = dx[E],
-            dn = dx[N],
-            dpsi_deg = dx[PSI] / DEG,
-            dbias_dps = dx[BIAS] / DEG,
-            ddrift = dx[DRIFT] / DEG,
-            dtemp = dx[TEMP] / DEG,
-            dscale = dx[SCALE],
-            dodo = dx[ODO],
+            de = self.kin.east - before[0],
+            dn = self.kin.north - before[1],
+            dpsi_deg = (self.kin.heading - before[2]) / DEG,
+            bias_dps = self.filter.cal.bias / DEG,
+            scale = self.filter.cal.scale,
+            odo = self.filter.cal.odo_scale,
             "update"
         );
-        let before = [self.kin.east, self.kin.north, self.kin.heading];
-        self.inject(&dx);
-        if retro {
-            self.retrospective(&dx, before);
+        match stop {
+            Some(batch) => {
+                let moved = (self.kin.east - before[0])
+                    .hypot(self.kin.north - before[1])
+                    .max((self.kin.heading - before[2]).abs());
+                self.corrected |= moved > CORRECTED_EPSILON;
+                self.stretch.stops.push(StopEvent {
+                    at: self.stretch.inputs.len(),
+                    t_us,
+                    batch,
+                });
+            }
+            None => self.start_stretch(t_us),
         }
-        self.start_stretch(t_us);
+    }
+
+    /// Gauss-Newton iterations of the smoother about the trajectory the last one found,
+    /// from the filter's update `dx` (see `smoother`): the last re-run, its start offset
+    /// from the stretch's start, the estimate's offset from it at the end before the
+    /// observation, and the correction the observation makes there; `None` when a
+    /// covariance could not be factored.
+    fn relinearise<const M: usize>(
+        &mut self,
+        dx: &Vector,
+        observe: &impl Fn(&Noise, &Kinematics, &Filter) -> Option<Innovation<M>>,
+    ) -> Option<(smoother::Rerun, Vector, Vector, Vector)> {
+        let learn = self.filter.learn;
+        let nodes = self.filter.log.nodes();
+        let node0 = nodes.first()?.clone();
+        let mut end_dx = *dx;
+        let mut offset = self.stretch.lin_offset;
+        let mut last: Option<(smoother::Rerun, Vector, Vector, Vector)> = None;
+        for _ in 0..noise::SMOOTHER_ITERATIONS {
+            let nodes = last.as_ref().map_or(nodes, |(r, ..)| r.filter.log.nodes());
+            let start = smoother::smooth(nodes, &end_dx, &learn, &mut self.smoothed)?;
+            offset += start;
+            let mut r = smoother::rerun(
+                &self.cfg,
+                &self.noise,
+                &self.stretch,
+                &node0,
+                &self.filter.log,
+                &learn,
+                &offset,
+                &self.smoothed,
+            )?;
+            let again = observe(&self.noise, &r.kin, &r.filter)?;
+            let m = r.filter.dx;
+            end_dx = again.apply_about(&mut r.filter, &m);
+            let converged = start[E].hypot(start[N]) < noise::SMOOTHER_CONVERGED_M
+                && start[PSI].abs() < noise::SMOOTHER_CONVERGED_RAD;
+            last = Some((r, offset, m, end_dx));
+            if converged {
+                break;
+            }
+        }
+        last
     }
 
     /// Add an error-state correction to the nominal state (pose and calibration), holding
@@ -505,46 +592,6 @@ impl Engine {
                 .clamp(-MAX_ODOMETER_SCALE_ERROR, MAX_ODOMETER_SCALE_ERROR);
             self.counters.scale_limited += 1;
         }
-    }
-
-    /// Smooth the stretch that `dx` ended and re-integrate it: the pose at its end becomes
-    /// the non-linear result of the smoothed start and calibration.
-    fn retrospective(&mut self, dx: &Vector, before: [f64; 3]) {
-        let Some(start) = smoother::smooth(self.filter.log.nodes(), dx, &mut self.smoothed) else {
-            self.counters.smoother_failures += 1;
-            return;
-        };
-        let mut kin = self.stretch.start.clone();
-        kin.east += start[E];
-        kin.north += start[N];
-        kin.heading += start[PSI];
-        for &(t_us, input) in &self.stretch.inputs {
-            let Some(mut cal) = smoother::calibration_at(&self.smoothed, t_us) else {
-                break;
-            };
-            kin.update_stopped(&self.cfg, t_us);
-            match input {
-                Input::YawRate {
-                    deg_s,
-                    temperature_c,
-                } => {
-                    kin.yaw(&self.cfg, &mut cal, t_us, deg_s * DEG, temperature_c);
-                }
-                Input::Odometer { metres } => {
-                    kin.odometer(&self.cfg, &cal, t_us, metres);
-                }
-                _ => {}
-            }
-        }
-        let after = [kin.east, kin.north, kin.heading];
-        let moved = (after[0] - before[0])
-            .hypot(after[1] - before[1])
-            .max((after[2] - before[2]).abs());
-        self.corrected |= moved > CORRECTED_EPSILON;
-        self.counters.retro_corrections += 1;
-        // the distance since the last fix is the live one (the re-run started mid-way)
-        kin.distance_since_fix = self.kin.distance_since_fix;
-        self.kin = kin;
     }
 
     /// A passage below roadside unit `beacon_id`.
@@ -577,7 +624,9 @@ impl Engine {
         let p_then = [p_now[0] - delta[0], p_now[1] - delta[1]];
         let fix = Fix {
             t_us,
+            t_fix,
             beacon_id,
+            beacon: [be, bn],
             z,
             delta,
             heading_then,
@@ -628,8 +677,69 @@ impl Engine {
             return self.reject(f);
         }
         self.last_fix_nis = Some(inn.nis);
-        self.update(f.t_us, &inn, false);
+        let (t_fix, beacon) = (f.t_fix, f.beacon);
+        let observe = |noise: &Noise, kin: &Kinematics, filter: &Filter| {
+            let (delta, heading_then) = kin.since(t_fix);
+            let z = observe::fix_point(noise, beacon, heading_then);
+            observe::fix(noise, filter, [kin.east, kin.north], delta, z, heading_then)
+        };
+        let inn = match self.inflate(&inn) {
+            Some(factor) => {
+                tracing::debug!(
+                    beacon_id = f.beacon_id,
+                    nis = inn.nis,
+                    factor,
+                    "covariance too confident: inflated"
+                );
+                match observe(&self.noise, &self.kin, &self.filter) {
+                    Some(again) => again,
+                    None => inn,
+                }
+            }
+            None => inn,
+        };
+        self.update(f.t_us, &inn, None, |noise, kin, filter| {
+            let (delta, heading_then) = kin.since(t_fix);
+            let z = observe::fix_point(noise, beacon, heading_then);
+            observe::fix(noise, filter, [kin.east, kin.north], delta, z, heading_then)
+        });
         true
+    }
+
+    /// Covariance matching: an accepted fix whose innovation is improbable under the
+    /// filter's own covariance (NIS above [`noise::INFLATE_ABOVE_CHI2`]) says the covariance
+    /// has become too confident (a sensor further from nominal than the prior allowed, an
+    /// unmodelled effect). The covariance of the stretch, at its start and now, is scaled up
+    /// by the factor that makes this innovation typical (NIS = 2, its mean); the caller
+    /// re-evaluates the observation. Returns the factor when it inflated.
+    fn inflate(&mut self, inn: &Innovation<2>) -> Option<f64> {
+        if inn.nis <= noise::INFLATE_ABOVE_CHI2 {
+            return None;
+        }
+        let hph = inn.s - inn.r;
+        let nis = |l: f64| {
+            (hph * l + inn.r)
+                .try_inverse()
+                .map_or(0.0, |si| (inn.y.transpose() * si * inn.y)[(0, 0)])
+        };
+        // NIS falls with the factor: bisect in log space between 1 and the largest allowed
+        let (mut lo, mut hi) = (1.0f64, noise::INFLATE_MAX_FACTOR);
+        if nis(hi) > 2.0 {
+            lo = hi;
+        } else {
+            for _ in 0..40 {
+                let mid = (lo * hi).sqrt();
+                if nis(mid) > 2.0 {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+        }
+        self.filter.p *= lo;
+        self.filter.log.inflate(lo);
+        self.counters.covariance_inflations += 1;
+        Some(lo)
     }
 
     /// Unaligned, a second unit: align the heading by the chord from the pivot if it is
@@ -688,6 +798,8 @@ impl Engine {
             chord_m = map,
             "heading aligned by two beacons"
         );
+        // the stretch so far was dead-reckoned in the unaligned frame: it ends here
+        self.start_stretch(f.t_us);
         if let Some(inn) = observe::chord_length(
             &self.noise,
             &self.filter,
@@ -698,9 +810,18 @@ impl Engine {
             heading_then,
         ) {
             self.last_fix_nis = Some(inn.nis);
-            self.update(f.t_us, &inn, false);
-        } else {
-            self.start_stretch(f.t_us);
+            let z = f.z;
+            self.update(f.t_us, &inn, None, |noise, kin, filter| {
+                observe::chord_length(
+                    noise,
+                    filter,
+                    a.pos,
+                    [kin.east, kin.north],
+                    delta,
+                    z,
+                    heading_then,
+                )
+            });
         }
         true
     }
@@ -1046,7 +1167,11 @@ impl Engine {
 #[derive(Debug, Clone, Copy)]
 struct Fix {
     t_us: i64,
+    /// The cut-off instant.
+    t_fix: i64,
     beacon_id: u16,
+    /// The unit's point on the local plane.
+    beacon: [f64; 2],
     /// Where the car was at the cut-off, as the beacon says.
     z: [f64; 2],
     /// Displacement from the cut-off to now, and the heading then.

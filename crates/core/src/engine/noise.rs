@@ -43,6 +43,23 @@ pub const UNALIGNED_RADIUS_FACTOR: f64 = 2.0;
 /// Heading uncertainty shown while the heading is unknown (rad): half a turn.
 pub const UNKNOWN_HEADING_SIGMA_RAD: f64 = std::f64::consts::PI;
 
+/// A fix whose normalised innovation squared exceeds this (chi-square, 2 degrees of
+/// freedom, probability 0.99) but passes the gate says the covariance is too confident:
+/// the filter inflates it so that the innovation is typical (covariance matching). A
+/// consistent filter sees one such fix in a hundred, and then inflates a little.
+pub const INFLATE_ABOVE_CHI2: f64 = 9.21;
+/// ... by at most this factor at one fix (variance).
+pub const INFLATE_MAX_FACTOR: f64 = 100.0;
+
+/// At most this many Gauss-Newton iterations of the smoother per observation: from the
+/// filter's first-order update, each re-linearises the stretch about the trajectory the
+/// previous one found; a heading error of tens of degrees converges in two or three.
+pub const SMOOTHER_ITERATIONS: usize = 12;
+/// ... and the iterations stop once the start of the stretch moves less than this
+/// (m, rad): a millimetre, a thousandth of a degree.
+pub const SMOOTHER_CONVERGED_M: f64 = 1e-3;
+pub const SMOOTHER_CONVERGED_RAD: f64 = 1.7e-5;
+
 /// The filter's noise model in SI units, derived once from the configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Noise {

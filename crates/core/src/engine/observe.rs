@@ -64,6 +64,13 @@ impl<const M: usize> Innovation<M> {
     /// positive under rounding, and is right for the consider states' zero gain too). Returns the error-state correction `dx` for the caller
     /// to inject into the nominal state.
     pub fn apply(&self, filter: &mut Filter) -> Vector {
+        self.apply_about(filter, &Vector::zeros())
+    }
+
+    /// The same update when the prior's error mean is `m` rather than zero (the
+    /// innovation was taken at a linearisation point `m` away from the prior): the
+    /// Gauss-Newton step `dx = m + K (y - H m)`.
+    pub fn apply_about(&self, filter: &mut Filter, m: &Vector) -> Vector {
         let mut k = filter.p * self.h.transpose() * self.s_inv;
         // consider states: no gain (the Joseph form holds for any gain)
         for (i, &learn) in filter.learn.iter().enumerate() {
@@ -74,7 +81,7 @@ impl<const M: usize> Innovation<M> {
         let ikh = Matrix::identity() - k * self.h;
         filter.p = ikh * filter.p * ikh.transpose() + k * self.r * k.transpose();
         filter.tidy();
-        k * self.y
+        m + k * (self.y - self.h * m)
     }
 }
 

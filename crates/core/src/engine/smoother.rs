@@ -1,47 +1,223 @@
 //! The retrospective correction: a fixed-interval (Rauch-Tung-Striebel) smoother over the
-//! buffered stretch, and the re-integration of the stretch with what it learnt.
+//! buffered stretch, iterated about the trajectory it finds (an iterated extended Kalman
+//! smoother, Gauss-Newton).
 //!
-//! A stretch runs from one anchor (a fix, or a stop's bias observation) to the next, with
-//! no observation inside it; the filter records a [`Node`] every
-//! `[integration] smoother_interval_s`. At the next anchor the update corrects the state
-//! at the stretch's end by `dx`; the smoother carries that correction back through the
-//! nodes,
+//! A [`Stretch`] runs from one fix to the next: the nominal trajectory at its start, the
+//! motion inputs since, and the stops' bias observations applied on the way. The filter
+//! records a [`Node`] every `[integration] smoother_interval_s` and at every observation.
+//! At an observation the update corrects the state at the stretch's end by `dx`; the
+//! smoother carries that correction back through the nodes,
 //!
 //! ```text
-//! dx_k = P_k Phi_k^T (P_{k+1}^-)^-1 dx_{k+1}
+//! x_s,k = x_k + C_k (x_s,k+1 - x-_k+1),   C_k = P_k Phi_k^T (P-_k+1)^-1
 //! ```
 //!
-//! (the RTS gain applied to the smoothed correction of the next node; with no update
-//! between the nodes the filtered and predicted means coincide there), which gives the
-//! calibration over the whole stretch as the end's observation implies it, and the pose at
-//! its start. The engine then re-runs the nominal trajectory over the buffered inputs from
-//! that start with the smoothed calibration interpolated in time: the first-order
-//! correction the update made through the correlations becomes the exact non-linear one.
+//! (`x_k` filtered at node k, `x-_k+1` predicted at the next one, before an observation
+//! there), which gives the calibration over the whole stretch as the observations imply it,
+//! and the pose at its start.
+//!
+//! The filter's update linearised the stretch about its nominal trajectory, which a large
+//! error makes wrong (a bias nobody has measured turns the heading by tens of degrees
+//! between two beacons; an 8 % scale error bends every turn). [`rerun`] linearises again
+//! about the smoothed trajectory: it re-integrates the buffered inputs from the smoothed
+//! start with the smoothed calibration, propagates the covariance from the stretch's start
+//! along that trajectory, re-applies the stops' observations, and carries the estimate's
+//! offset from the trajectory (the error mean `m`); the new observation is then applied at
+//! the end about that point, `dx = m + K (z - h(x_lin) - H m)`. Iterated, this is the exact
+//! non-linear estimate (Gauss-Newton on the whole stretch) where the filter alone had a
+//! first-order one, with a covariance that belongs to it.
 //!
 //! For two stops and a bias random walk the smoothed bias between them is the linear
 //! interpolation of the two measurements: the paper's interpolated zero point, a special
-//! case. A drift rate, a temperature term or an anchor that is a fix give what the model
-//! says instead.
+//! case. A drift rate, a temperature term or a fix give what the model says instead.
 
-use super::state::{Calibration, DIM, Matrix, Node, Vector};
+use super::Input;
+use super::kinematics::{Kinematics, YawStep};
+use super::noise::{self, Noise};
+use super::observe::{self, ZeroRateBatch};
+use super::state::{
+    BIAS, Calibration, DIM, DRIFT, E, Filter, Matrix, N, Node, NodeLog, ODO, PSI, SCALE, TEMP,
+    Vector,
+};
+use crate::config::Config;
+
+const DEG: f64 = std::f64::consts::PI / 180.0;
+
+/// A stop's bias observation inside the stretch, re-applied by every re-run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StopEvent {
+    /// Applied before `inputs[at]` (after the last input when `at` is their count).
+    pub at: usize,
+    pub t_us: i64,
+    pub batch: ZeroRateBatch,
+}
+
+/// The buffered stretch since the last fix: the nominal trajectory at its start, the
+/// motion inputs since and the stops' observations among them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stretch {
+    /// The estimate at the start (the prior of every re-run) ...
+    pub start: Kinematics,
+    /// ... and where the last re-linearisation put it: the first node's reference.
+    pub lin_offset: Vector,
+    pub inputs: Vec<(i64, Input)>,
+    pub stops: Vec<StopEvent>,
+    pub max_inputs: usize,
+}
+
+/// The stretch re-run about its smoothed trajectory: the nominal pose (`kin`) and the
+/// filter at the stretch's end, linearised along that trajectory: `filter.p` the predicted
+/// covariance, `filter.cal` the smoothed calibration there, `filter.dx` the estimate's
+/// offset from this linearisation point (apply the end's observation with
+/// [`super::observe::Innovation::apply_about`]); `filter.log` the nodes of this
+/// linearisation.
+pub struct Rerun {
+    pub kin: Kinematics,
+    pub filter: Filter,
+}
+
+/// Re-runs `stretch` (whose first node is `node0`) from the smoothed start
+/// `stretch.start + start_dx` with the smoothed calibration `smoothed` (from
+/// [`smooth`]), re-applying the stops' observations, up to the end at the last smoothed
+/// node's time.
+#[allow(clippy::too_many_arguments)]
+pub fn rerun(
+    cfg: &Config,
+    noise: &Noise,
+    stretch: &Stretch,
+    node0: &Node,
+    node_log: &NodeLog,
+    learn: &[bool; DIM],
+    start_dx: &Vector,
+    smoothed: &[(i64, Calibration)],
+) -> Option<Rerun> {
+    let mut kin = stretch.start.clone();
+    kin.east += start_dx[E];
+    kin.north += start_dx[N];
+    kin.heading += start_dx[PSI];
+    let mut filter = Filter {
+        cal: smoothed.first()?.1,
+        p: node0.p,
+        log: node_log.empty_like(),
+        learn: *learn,
+        dx: Vector::zeros(),
+    };
+    filter.dx[E] = -start_dx[E];
+    filter.dx[N] = -start_dx[N];
+    filter.dx[PSI] = -start_dx[PSI];
+    // the estimate's calibration (absolute): the start's, drifting, moved by the stops
+    let mut mean = node0.cal;
+    mean.inject(&node0.dx);
+    let offset = |dx: &mut Vector, mean: &Calibration, lin: &Calibration| {
+        for (i, d) in [
+            (BIAS, mean.bias - lin.bias),
+            (DRIFT, mean.drift - lin.drift),
+            (TEMP, mean.temp_coeff - lin.temp_coeff),
+            (SCALE, mean.scale - lin.scale),
+            (ODO, mean.odo_scale - lin.odo_scale),
+        ] {
+            dx[i] = if learn[i] { d } else { 0.0 };
+        }
+    };
+    let lin_at = |filter: &mut Filter, mean: &Calibration, t_us: i64| -> Option<()> {
+        let lin = calibration_at(smoothed, t_us)?;
+        filter.cal = Calibration {
+            temp_ref: filter.cal.temp_ref.or(lin.temp_ref),
+            ..lin
+        };
+        offset(&mut filter.dx, mean, &filter.cal);
+        Some(())
+    };
+    lin_at(&mut filter, &mean, node0.t_us)?;
+    filter.start_stretch(node0.t_us);
+    let mut stops = stretch.stops.iter().peekable();
+    let observe_stop =
+        |filter: &mut Filter, mean: &mut Calibration, ev: &StopEvent| -> Option<()> {
+            lin_at(filter, mean, ev.t_us)?;
+            filter.close_node(ev.t_us);
+            let inn = observe::zero_rate(filter, &ev.batch, ev.t_us, noise::ZERO_RATE_FLOOR_RAD_S)?;
+            let m = filter.dx;
+            let d = inn.apply_about(filter, &m);
+            let lin = filter.cal;
+            *mean = lin;
+            mean.inject(&d);
+            filter.dx = d;
+            filter.log.settle_last(&filter.p, &d, &m, &lin);
+            Some(())
+        };
+    for (i, &(t_us, input)) in stretch.inputs.iter().enumerate() {
+        while let Some(ev) = stops.next_if(|e| e.at == i) {
+            observe_stop(&mut filter, &mut mean, ev)?;
+        }
+        lin_at(&mut filter, &mean, t_us)?;
+        kin.update_stopped(cfg, t_us);
+        match input {
+            Input::YawRate {
+                deg_s,
+                temperature_c,
+            } => match kin.yaw(cfg, &mut filter.cal, t_us, deg_s * DEG, temperature_c) {
+                YawStep::Turn { dt, rate, dtemp } => {
+                    filter.predict_turn(noise, dt, rate, dtemp);
+                    mean.bias += mean.drift * dt;
+                }
+                YawStep::Standing { dt, .. } => {
+                    filter.predict_idle(noise, dt);
+                    mean.bias += mean.drift * dt;
+                }
+                _ => {}
+            },
+            Input::Odometer { metres } => {
+                if let Some(step) = kin.odometer(cfg, &filter.cal, t_us, metres) {
+                    filter.predict_step(noise, step.measured, step.distance, step.heading);
+                }
+            }
+            _ => {}
+        }
+        filter.record(t_us);
+    }
+    for ev in stops {
+        observe_stop(&mut filter, &mut mean, ev)?;
+    }
+    let (t_end, _) = *smoothed.last()?;
+    lin_at(&mut filter, &mean, t_end)?;
+    filter.close_node(t_end);
+    (filter.dx.iter().all(|v| v.is_finite()) && filter.p.iter().all(|v| v.is_finite()))
+        .then_some(Rerun { kin, filter })
+}
 
 /// The smoothed correction of the first node (the stretch's start), and the smoothed
-/// calibration at every node into `out` (time, calibration). `None` when a predicted
-/// covariance cannot be factored (the caller keeps the filter's first-order result).
+/// calibration at every node into `out` (time, calibration), given the correction `dx_end`
+/// at the last node; all relative to the nodes' linearisation point (each node's `dx` is
+/// the prior's mean there). `None` when a predicted covariance cannot be factored (the
+/// caller keeps the filter's first-order result).
 pub fn smooth(
     nodes: &[Node],
     dx_end: &Vector,
+    learn: &[bool; DIM],
     out: &mut Vec<(i64, Calibration)>,
 ) -> Option<Vector> {
     out.clear();
     let last = nodes.last()?;
-    let mut dx = *dx_end;
+    // a consider state is never corrected, at no node
+    let keep = |mut v: Vector| {
+        for (i, &l) in learn.iter().enumerate() {
+            if !l {
+                v[i] = 0.0;
+            }
+        }
+        v
+    };
+    let mut dx = keep(*dx_end);
     let mut smoothed = last.cal;
     smoothed.inject(&dx);
     out.push((last.t_us, smoothed));
+    let mut next_predicted = last.dx_pred;
     for node in nodes[..nodes.len() - 1].iter().rev() {
-        let v = solve_scaled(&node.p_next, &dx)?;
-        dx = node.p * node.phi.transpose() * v;
+        // x_s,k = x_k + C_k (x_s,k+1 - x-_k+1), each relative to the node's own
+        // linearisation point (its filtered mean is `dx`, the predicted one `dx_pred`)
+        let v = solve_scaled(&node.p_next, &(dx - next_predicted))?;
+        dx = keep(node.dx + node.p * node.phi.transpose() * v);
+        next_predicted = node.dx_pred;
         if dx.iter().any(|x| !x.is_finite()) {
             return None;
         }
@@ -120,7 +296,7 @@ mod tests {
         let step = 0.1f64.to_radians();
         let dx = f.p.column(BIAS) * (step / f.p[(BIAS, BIAS)]);
         let mut out = Vec::new();
-        let start = smooth(f.log.nodes(), &dx, &mut out).unwrap();
+        let start = smooth(f.log.nodes(), &dx, &[true; DIM], &mut out).unwrap();
         assert!(
             start[BIAS].abs() < 1e-9 && start[PSI].abs() < 1e-6,
             "{start:?}"

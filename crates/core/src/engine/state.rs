@@ -122,7 +122,7 @@ impl Calibration {
             temp_coeff: l(self.temp_coeff, other.temp_coeff),
             scale: l(self.scale, other.scale),
             odo_scale: l(self.odo_scale, other.odo_scale),
-            temp_ref: self.temp_ref,
+            temp_ref: self.temp_ref.or(other.temp_ref),
         }
     }
 }
@@ -145,6 +145,12 @@ fn shear(p: &mut Matrix, i: usize, a: &[(usize, f64)]) {
         p[(r, i)] += wr;
     }
     p[(i, i)] += awa;
+}
+
+/// `v <- (I + e_i a^T) v`: the same transition applied to a vector (the error mean).
+#[inline]
+fn shear_vec(v: &mut Vector, i: usize, a: &[(usize, f64)]) {
+    v[i] += a.iter().map(|&(j, aj)| aj * v[j]).sum::<f64>();
 }
 
 /// `Phi <- (I + e_i a^T) Phi`: the same transition, accumulated.
@@ -172,6 +178,11 @@ pub struct Filter {
     /// affects, but no update moves it (the uncorrected baseline: the gyro's zero point and
     /// sensitivity stay nominal, and the covariance stays honest about it).
     pub learn: [bool; DIM],
+    /// The mean of the error state. Zero in the running filter (every correction is put
+    /// into the nominal state at once); the smoother's re-linearised pass carries the
+    /// difference between the prior and its linearisation point here
+    /// (`super::smoother::rerun`).
+    pub dx: Vector,
 }
 
 impl Filter {
@@ -195,12 +206,14 @@ impl Filter {
             p,
             log: NodeLog::default(),
             learn: [true; DIM],
+            dx: Vector::zeros(),
         }
     }
 
     fn apply(&mut self, i: usize, a: &[(usize, f64)]) {
         shear(&mut self.p, i, a);
         shear_left(&mut self.log.phi, i, a);
+        shear_vec(&mut self.dx, i, a);
     }
 
     /// A moving yaw step: `dt` s at true rate `rate` (rad/s ccw), `dtemp` degC from the
@@ -276,6 +289,13 @@ impl Filter {
 pub struct Node {
     pub t_us: i64,
     pub cal: Calibration,
+    /// The error means at the node, filtered and predicted (before an observation at the
+    /// node), relative to its `cal` and the trajectory's pose there: zero in the running
+    /// filter but at an observation inside a stretch (the prediction was `-u` from the
+    /// corrected nominal); the estimate's offset from the linearisation point in a
+    /// re-linearised pass.
+    pub dx: Vector,
+    pub dx_pred: Vector,
     /// Filtered covariance at the node.
     pub p: Matrix,
     /// Transition to the next node, and the covariance predicted there (before any update
@@ -312,6 +332,44 @@ impl NodeLog {
         self.max_nodes = max_nodes.max(2);
     }
 
+    /// Scale every recorded covariance by `factor` (covariance matching after an
+    /// improbable innovation: the whole stretch was too confident).
+    pub fn inflate(&mut self, factor: f64) {
+        for n in &mut self.nodes {
+            n.p *= factor;
+            n.p_next *= factor;
+        }
+    }
+
+    /// An observation was applied at the last node (closed before it): the node holds the
+    /// filtered covariance `p` and, relative to its new reference `cal`, the filtered mean
+    /// `dx_after` and the predicted one (`dx_before - delta`, the correction `delta` having
+    /// moved the reference by its calibration part).
+    pub fn settle_last(
+        &mut self,
+        p: &Matrix,
+        delta: &Vector,
+        dx_before: &Vector,
+        cal: &Calibration,
+    ) {
+        if let Some(n) = self.nodes.last_mut() {
+            n.p = *p;
+            n.dx_pred = dx_before - delta;
+            n.dx = Vector::zeros();
+            n.cal = *cal;
+            n.cal.inject(delta);
+        }
+    }
+
+    /// An empty log with the same interval and bound.
+    pub fn empty_like(&self) -> Self {
+        Self {
+            nodes: Vec::new(),
+            phi: Matrix::identity(),
+            ..*self
+        }
+    }
+
     pub fn nodes(&self) -> &[Node] {
         &self.nodes
     }
@@ -329,6 +387,8 @@ impl Filter {
         self.log.nodes.push(Node {
             t_us,
             cal: self.cal,
+            dx: self.dx,
+            dx_pred: self.dx,
             p: self.p,
             phi: Matrix::identity(),
             p_next: self.p,
@@ -360,6 +420,8 @@ impl Filter {
         self.log.nodes.push(Node {
             t_us,
             cal: self.cal,
+            dx: self.dx,
+            dx_pred: self.dx,
             p,
             phi: Matrix::identity(),
             p_next: p,
