@@ -16,7 +16,7 @@
 //! - [`gateway`]: the live tokio service on SocketCAN and persistence.
 //! - [`outfile`]: output files that never harm the inputs (atomic, same-file refusal).
 
-pub use beacon_dr_core::{candump, config, engine, frames, geo, node, odometer};
+pub use beacon_dr_core::{candump, config, engine, frames, geo, nmea, node, odometer};
 
 pub mod analysis;
 pub mod gateway;

@@ -281,6 +281,41 @@ impl Service {
     }
 }
 
+/// `run` on a host without CAN support exits at once with 69 and says what to load; on a
+/// host with CAN a missing interface is waited for instead (issue 8 item 4). The other
+/// permanent errors (not a CAN interface: 68, permission: 77) are tested through the
+/// in-memory bus (`tests/gateway_live.rs`) and, for `lo`, on the VM's kernel.
+#[test]
+fn without_can_support_run_exits_69_and_names_the_modules() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut svc = Service::start(&[
+        "run",
+        "--can",
+        "bdrnone9",
+        "--state-dir",
+        dir.path().to_str().unwrap(),
+    ]);
+    let can_in_kernel = std::path::Path::new("/proc/net/can").exists();
+    if can_in_kernel {
+        svc.wait_for("interface bdrnone9 not available");
+        let (code, _) = svc.signal_and_wait(libc::SIGTERM);
+        assert_eq!(code, Some(0));
+        return;
+    }
+    let line = svc.wait_for("no CAN support");
+    assert!(
+        line.contains("ERROR") && line.contains("modprobe can can_raw"),
+        "{line}"
+    );
+    assert!(line.contains("vcan"), "{line}");
+    let status = svc.child.wait().unwrap();
+    assert_eq!(
+        status.code(),
+        Some(69),
+        "EAFNOSUPPORT is permanent: exit 69"
+    );
+}
+
 fn saved(store: &StateStore) -> PersistedState {
     match store.load().unwrap() {
         Loaded::Restored(s) => s,
@@ -294,6 +329,7 @@ fn sigterm_saves_the_state_prints_the_summary_and_exits_0_within_a_second() {
     let state_dir = dir.path().join("state");
     let mut svc = Service::start(&[
         "run",
+        "--test-bus",
         "--can",
         "bdrnone0",
         "--state-dir",
@@ -319,6 +355,7 @@ fn sigint_is_a_clean_shutdown_too() {
     let dir = tempfile::tempdir().unwrap();
     let mut svc = Service::start(&[
         "run",
+        "--test-bus",
         "--can",
         "bdrnone1",
         "--state-dir",
@@ -337,6 +374,7 @@ fn a_saved_state_is_restored_and_reported() {
     store.save(&PersistedState::default()).unwrap();
     let mut svc = Service::start(&[
         "run",
+        "--test-bus",
         "--can",
         "bdrnone2",
         "--state-dir",
@@ -359,6 +397,7 @@ fn a_corrupt_state_file_is_reported_set_aside_and_replaced() {
     .unwrap();
     let mut svc = Service::start(&[
         "run",
+        "--test-bus",
         "--can",
         "bdrnone3",
         "--state-dir",

@@ -45,10 +45,15 @@ pub struct EngineClock {
 impl EngineClock {
     /// Start now; engine time = the wall clock at this moment, then monotonic.
     pub fn start() -> Self {
-        let wall_us = SystemTime::now()
+        Self::start_at(Instant::now(), SystemTime::now())
+    }
+
+    /// Start at the monotonic instant `now`, reading the wall clock's `wall_now` there.
+    pub fn start_at(now: Instant, wall_now: SystemTime) -> Self {
+        let wall_us = wall_now
             .duration_since(UNIX_EPOCH)
             .map_or(0, |d| d.as_micros() as i64);
-        Self::with_base(Instant::now(), wall_us)
+        Self::with_base(now, wall_us)
     }
 
     /// A clock that reads `base_us` at `base`.
@@ -94,8 +99,18 @@ impl EngineClock {
 
     /// Engine time for a frame just read with kernel stamp `stamp` (clamped).
     pub fn frame(&mut self, stamp: Option<SystemTime>) -> i64 {
-        let engine_now = self.us_at(Instant::now());
-        let t = rx_time_us(engine_now, SystemTime::now(), stamp);
+        self.frame_at(Instant::now(), SystemTime::now(), stamp)
+    }
+
+    /// [`EngineClock::frame`] with the two clocks' readings given (the live loop reads
+    /// them from its own clocks, which tests run in virtual time).
+    pub fn frame_at(
+        &mut self,
+        now: Instant,
+        wall_now: SystemTime,
+        stamp: Option<SystemTime>,
+    ) -> i64 {
+        let t = rx_time_us(self.us_at(now), wall_now, stamp);
         self.advance(t)
     }
 }

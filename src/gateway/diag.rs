@@ -167,3 +167,54 @@ impl RxAges {
         ))
     }
 }
+
+/// Latencies of a run in constant memory: count, sum, max and a log2 histogram (bucket
+/// `k` holds values in `[2^(k-1), 2^k)` us, bucket 0 the zeros, the last everything from
+/// 2^30 us = 18 min up), whatever the uptime.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LatencyStats {
+    pub n: u64,
+    pub sum_us: u64,
+    pub max_us: u64,
+    pub buckets: [u64; 32],
+}
+
+impl LatencyStats {
+    pub fn record(&mut self, us: u64) {
+        self.n += 1;
+        self.sum_us = self.sum_us.saturating_add(us);
+        self.max_us = self.max_us.max(us);
+        let k = (64 - us.leading_zeros() as usize).min(self.buckets.len() - 1);
+        self.buckets[k] += 1;
+    }
+
+    /// An upper bound of the `q` quantile (0..=1): the top of the bucket it falls in
+    /// (at most twice the true value), never above the maximum.
+    pub fn quantile_upper_us(&self, q: f64) -> Option<u64> {
+        if self.n == 0 {
+            return None;
+        }
+        let rank = ((q.clamp(0.0, 1.0) * self.n as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (k, &c) in self.buckets.iter().enumerate() {
+            seen += c;
+            if seen >= rank {
+                let top = if k == 0 { 0 } else { (1u64 << k) - 1 };
+                return Some(top.min(self.max_us));
+            }
+        }
+        Some(self.max_us)
+    }
+
+    /// `latency: NAME n=.. mean_us=.. max_us=.. p50_us<=.. p99_us<=..`, None when empty.
+    pub fn line(&self, name: &str) -> Option<String> {
+        let mean = self.sum_us.checked_div(self.n)?;
+        Some(format!(
+            "latency: {name} n={} mean_us={mean} max_us={} p50_us<={} p99_us<={}",
+            self.n,
+            self.max_us,
+            self.quantile_upper_us(0.5)?,
+            self.quantile_upper_us(0.99)?,
+        ))
+    }
+}

@@ -1,100 +1,310 @@
-//! The live service loop: moves frames between the socket and the [`Node`], and time into
-//! it. Nothing here decodes or schedules; the node does all of that, exactly as in replay.
+//! The live service loop: moves frames between the CAN interfaces and the [`Node`], and
+//! time into it. Nothing here decodes or schedules; the node does all of that, exactly as
+//! in replay.
 //!
-//! One task, one `select!` loop, in priority order: signals, a received frame, the node's
-//! next output deadline (polled as of the due time, `[gateway] output_delay_ms` after it),
-//! reopening the interface, the periodic save, the rejected-frame warning, the watchdog
-//! ping. Every send is non-blocking: a frame the kernel does not take at once is dropped
-//! and counted, so reading never waits for writing. The watchdog is pinged from this same loop, so a stuck loop
-//! stops the pings and systemd restarts the service.
+//! The loop is driven by its caller (as tokio's mini-redis `run(listener, shutdown)`):
+//! [`run`] takes a [`CanBackend`] that opens the interfaces (SocketCAN in `beacon-dr run`,
+//! the in-memory bus of [`super::membus`] in the host tests), a [`WallClock`], and a
+//! shutdown future (SIGTERM/SIGINT in `beacon-dr run`). Its monotonic time is tokio's, so
+//! tests run it in paused, virtual time.
+//!
+//! One task, one `select!` loop, in priority order: shutdown, a received frame (from any of
+//! the 1..=3 interfaces), the node's next output deadline (polled as of the due time,
+//! `[gateway] output_delay_ms` after it), reopening interfaces, the periodic save, the
+//! rejected-frame warning, the watchdog ping. Every send is non-blocking: a frame the kernel
+//! does not take at once is dropped and counted, so reading never waits for writing. The
+//! watchdog is pinged from this same loop, so a stuck loop stops the pings and systemd
+//! restarts the service.
 //!
 //! Interface faults (down, deleted, re-created): any receive error other than "try again"
-//! drops the socket; the loop retries opening every 100 ms .. 5 s (doubling) and keeps
-//! the node, hence the estimate. While there is no socket the node keeps running on its
-//! timer; its outputs are dropped and counted (`tx_dropped`).
+//! drops that interface's socket; the loop retries opening it every 100 ms .. 5 s
+//! (doubling), logs `still waiting for IFACE (N s)` every 10 s meanwhile, and keeps the
+//! node, hence the estimate. While the output interface has no socket the node keeps
+//! running on its timer; its outputs are dropped and counted (`tx_dropped`). A permanent
+//! error (no CAN in the kernel, a name that is not a CAN interface, no permission) ends
+//! the loop with a [`Fatal`] error, whose [`Fatal::exit_code`] `beacon-dr run` exits with.
+//!
+//! Nothing here grows with uptime: the output batch is drained at every flush, latencies
+//! are a fixed-size histogram ([`LatencyStats`]), the NMEA clients' queues are bounded.
+use super::GatewayConfig;
 use super::clock::{EngineClock, output_wake};
-use super::diag::{self, IoCounters, RejectCounts, ResourceUsage};
+use super::diag::{self, IoCounters, LatencyStats, RejectCounts, ResourceUsage, RxAges};
+use super::nmea_server::{NmeaCounters, NmeaServer};
 use super::notify;
 use super::persist::{Loaded, StateStore};
-use super::socket::{self, Backoff, Bus, TxError};
+use super::port::{CanBackend, CanPort, Filter, OpenError, OpenErrorKind, WallClock};
+use super::socket::{Backoff, INPUT_IDS, TxError};
 use crate::config::Config;
 use crate::frames::{ID_BEACON_PASSAGE, ID_DR_POSITION, RawFrame};
-use crate::node::{Node, PersistedState};
+use crate::node::{Node, NodeStats, PersistedState};
+use std::future::Future;
 use std::io;
 use std::time::{Duration, SystemTime};
-use tokio::signal::unix::{SignalKind, signal};
 use tokio::time::{Instant, MissedTickBehavior};
 
-/// Run the service on `iface` until SIGTERM/SIGINT; then save the state and return.
-pub async fn serve(iface: &str, config: Config, gw: super::GatewayConfig) -> anyhow::Result<()> {
-    // Handlers first: a SIGTERM during the restore must still be a clean shutdown.
-    let mut sigterm = signal(SignalKind::terminate())?;
-    let mut sigint = signal(SignalKind::interrupt())?;
-    let store = StateStore::new(&gw.state_dir);
-    let mut svc = Service::new(iface, Node::new(&config), gw.output_delay_ms);
-    restore(&store, &mut svc.node);
-    log_startup(iface, &gw.state_dir, &svc.node.persisted_state());
+/// What each interface is for (several roles may share one interface).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Roles {
+    /// The car's own frames are read here.
+    pub vehicle: bool,
+    /// The beacon receiver's contract frames are read here.
+    pub beacon: bool,
+    /// The DR_* outputs are sent here.
+    pub output: bool,
+}
 
-    let mut bus: Option<Bus> = None;
-    let mut backoff = Backoff::reopen_policy();
-    let mut reopen_at = Instant::now();
-    let mut opened_once = false;
-    let mut waiting_logged = false;
+/// One interface to open: its name, roles and kernel filter.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IfaceSpec {
+    pub name: String,
+    pub roles: Roles,
+    pub filter: Filter,
+}
+
+/// The interfaces the service opens: 1..=3 distinct names, exactly one of them the output.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InterfacePlan {
+    pub ifaces: Vec<IfaceSpec>,
+}
+
+impl InterfacePlan {
+    /// Everything on one interface (`--can IFACE`): the four contract inputs are read
+    /// there (every id with `receive_all_ids`) and the outputs sent there.
+    pub fn single(name: &str, receive_all_ids: bool) -> Self {
+        let filter = if receive_all_ids {
+            Filter::All
+        } else {
+            Filter::standard_ids(INPUT_IDS)
+        };
+        Self::from_roles(&[
+            (name, true, true, false, filter),
+            (name, false, false, true, Filter::Nothing),
+        ])
+    }
+
+    /// From `(name, vehicle, beacon, output, filter)` entries: entries of one name are
+    /// merged (roles or-ed, filters united), so a bus serving several roles is opened once.
+    pub fn from_roles(entries: &[(&str, bool, bool, bool, Filter)]) -> Self {
+        let mut ifaces: Vec<IfaceSpec> = Vec::new();
+        for (name, vehicle, beacon, output, filter) in entries {
+            let spec = match ifaces.iter_mut().find(|s| s.name == *name) {
+                Some(s) => s,
+                None => {
+                    ifaces.push(IfaceSpec {
+                        name: name.to_string(),
+                        roles: Roles::default(),
+                        filter: Filter::Nothing,
+                    });
+                    ifaces.last_mut().expect("just pushed")
+                }
+            };
+            spec.roles.vehicle |= vehicle;
+            spec.roles.beacon |= beacon;
+            spec.roles.output |= output;
+            spec.filter = union(&spec.filter, filter);
+        }
+        Self { ifaces }
+    }
+
+    /// Where the outputs go.
+    pub fn output_index(&self) -> Option<usize> {
+        self.ifaces.iter().position(|s| s.roles.output)
+    }
+
+    /// The names, comma-separated (for log lines).
+    pub fn names(&self) -> String {
+        let names: Vec<&str> = self.ifaces.iter().map(|s| s.name.as_str()).collect();
+        names.join(",")
+    }
+
+    fn check(&self) -> Result<usize, String> {
+        if self.ifaces.is_empty() || self.ifaces.len() > MAX_INTERFACES {
+            return Err(format!(
+                "1..={MAX_INTERFACES} interfaces are served, not {}",
+                self.ifaces.len()
+            ));
+        }
+        match self.ifaces.iter().filter(|s| s.roles.output).count() {
+            1 => Ok(self.output_index().expect("counted one")),
+            n => Err(format!("exactly one output interface is needed, not {n}")),
+        }
+    }
+}
+
+/// Vehicle bus, beacon bus, output bus.
+pub const MAX_INTERFACES: usize = 3;
+
+fn union(a: &Filter, b: &Filter) -> Filter {
+    match (a, b) {
+        (Filter::All, _) | (_, Filter::All) => Filter::All,
+        (Filter::Nothing, x) | (x, Filter::Nothing) => x.clone(),
+        (Filter::Ids(x), Filter::Ids(y)) => {
+            let mut v = x.clone();
+            v.extend(y.iter().filter(|p| !x.contains(p)));
+            Filter::Ids(v)
+        }
+    }
+}
+
+/// Everything `run` needs besides the bus, the clock and the shutdown.
+pub struct LiveSetup {
+    pub config: Config,
+    pub gateway: GatewayConfig,
+    pub plan: InterfacePlan,
+    /// The NMEA 0183 TCP server (`[nmea] listen`), already bound, if configured.
+    pub nmea: Option<NmeaServer>,
+}
+
+/// A permanent error: the service stops and `beacon-dr run` exits with [`Fatal::exit_code`].
+#[derive(Debug, thiserror::Error)]
+#[error("{message}")]
+pub struct Fatal {
+    pub kind: OpenErrorKind,
+    pub iface: String,
+    pub message: String,
+}
+
+/// Exit codes of `beacon-dr run` on a permanent error (documented in deploy/INSTALL.md;
+/// the systemd unit does not restart on them: `RestartPreventExitStatus=`).
+pub const EXIT_NOT_CAN_INTERFACE: i32 = 68;
+pub const EXIT_NO_CAN_SUPPORT: i32 = 69;
+pub const EXIT_PERMISSION_DENIED: i32 = 77;
+
+impl Fatal {
+    pub fn exit_code(&self) -> i32 {
+        match self.kind {
+            OpenErrorKind::NoCanSupport => EXIT_NO_CAN_SUPPORT,
+            OpenErrorKind::NotCan => EXIT_NOT_CAN_INTERFACE,
+            OpenErrorKind::PermissionDenied => EXIT_PERMISSION_DENIED,
+            _ => 1,
+        }
+    }
+
+    /// The message for a permanent open error: what is wrong and what to do about it.
+    pub fn of(iface: &str, e: &OpenError) -> Self {
+        let message = match e.kind {
+            OpenErrorKind::NoCanSupport => format!(
+                "cannot open a CAN socket for {iface}: this kernel has no CAN support ({e}). \
+                 Load the modules: `modprobe can can_raw` (and `modprobe vcan` for a virtual \
+                 bus); `lsmod | grep can` shows what is loaded. Under systemd, \
+                 RestrictAddressFamilies= must include AF_CAN. Exit code {EXIT_NO_CAN_SUPPORT}."
+            ),
+            OpenErrorKind::NotCan => format!(
+                "{iface} is not a CAN interface ({e}). `ip -details link show type can` (and \
+                 `type vcan`) lists the CAN interfaces; point --can (or the configuration's \
+                 interface keys) at one of them. Exit code {EXIT_NOT_CAN_INTERFACE}."
+            ),
+            OpenErrorKind::PermissionDenied => format!(
+                "not allowed to open a CAN socket on {iface} ({e}). CAN_RAW needs no \
+                 capability; a security policy (seccomp, SELinux/AppArmor, systemd's \
+                 RestrictAddressFamilies=) refuses it. Exit code {EXIT_PERMISSION_DENIED}."
+            ),
+            _ => format!("cannot open {iface}: {e}"),
+        };
+        Self {
+            kind: e.kind,
+            iface: iface.to_string(),
+            message,
+        }
+    }
+}
+
+/// What a run did, for the caller (the exit summary is also logged).
+#[derive(Debug, Clone, Default)]
+pub struct LiveReport {
+    pub io: IoCounters,
+    pub stats: NodeStats,
+    pub fix_latency: LatencyStats,
+    pub rx_ages: RxAges,
+    pub nmea: NmeaCounters,
+    /// Successful opens of any interface (the first ones included).
+    pub opens: u64,
+}
+
+/// Run the service until `shutdown` completes or a permanent error; then save the state,
+/// log the exit summary and return it.
+pub async fn run<B: CanBackend, W: WallClock>(
+    mut backend: B,
+    wall: W,
+    setup: LiveSetup,
+    shutdown: impl Future<Output = ()>,
+) -> Result<LiveReport, Fatal> {
+    let LiveSetup {
+        config,
+        gateway: gw,
+        plan,
+        mut nmea,
+    } = setup;
+    let output = plan.check().map_err(|message| Fatal {
+        kind: OpenErrorKind::Transient,
+        iface: plan.names(),
+        message,
+    })?;
+    let store = StateStore::new(&gw.state_dir);
+    let clock = EngineClock::start_at(Instant::now().into_std(), wall.now());
+    let mut svc = Service::new(Node::new(&config), clock, gw.output_delay_ms, output);
+    restore(&store, &mut svc.node);
+    log_startup(&plan.names(), &gw.state_dir, &svc.node.persisted_state());
+
+    let started = Instant::now();
+    let mut slots: Vec<Slot<B::Port>> = plan
+        .ifaces
+        .iter()
+        .map(|spec| Slot::new(spec.clone(), started))
+        .collect();
+    let mut ready = false;
     let mut persist_tick = ticker(gw.persist_interval_s);
     let mut reject_tick = ticker(gw.reject_log_interval_s);
     let mut reject_prev = svc.reject_counts();
     let watchdog = notify::watchdog_period();
     let mut watchdog_tick = tokio::time::interval(watchdog.unwrap_or(Duration::from_secs(3600)));
     watchdog_tick.set_missed_tick_behavior(MissedTickBehavior::Delay);
+    let mut shutdown = std::pin::pin!(shutdown);
+    let mut fatal = None;
 
-    loop {
+    while fatal.is_none() {
         let deadline = svc.deadline();
+        let reopen_at = slots
+            .iter()
+            .filter(|s| s.port.is_none())
+            .map(|s| s.reopen_at)
+            .min();
         tokio::select! {
             biased;
-            _ = sigterm.recv() => { tracing::info!("SIGTERM: saving state and exiting"); break; }
-            _ = sigint.recv() => { tracing::info!("SIGINT: saving state and exiting"); break; }
-            r = recv(bus.as_ref()) => match r {
+            _ = &mut shutdown => break,
+            (i, r) = recv_any(&slots) => match r {
                 Ok((frame, stamp)) => {
-                    backoff.reset();
-                    if svc.on_frame(&frame, stamp, bus.as_ref()) {
-                        interface_lost(iface, "transmit: interface gone", &mut bus, &mut backoff, &mut reopen_at);
+                    slots[i].backoff.reset();
+                    let from = slots[i].spec.roles;
+                    let gone = svc.on_frame(from, &frame, stamp, &wall, &mut slots, nmea.as_mut());
+                    if gone {
+                        slots[output].lost("transmit: interface gone");
                     }
                 }
-                Err(e) if !socket::rx_error_needs_reopen(&e) => {}
-                Err(e) => interface_lost(iface, &e.to_string(), &mut bus, &mut backoff, &mut reopen_at),
+                Err(e) if !super::socket::rx_error_needs_reopen(&e) => {}
+                Err(e) => slots[i].lost(&e.to_string()),
             },
             _ = sleep_until(deadline.map(|(_, wake)| wake)) => {
                 let due = deadline.map_or(0, |(due, _)| due);
-                if svc.on_timer(due, bus.as_ref()) {
-                    interface_lost(iface, "transmit: interface gone", &mut bus, &mut backoff, &mut reopen_at);
+                if svc.on_timer(due, &mut slots, nmea.as_mut()) {
+                    slots[output].lost("transmit: interface gone");
                 }
             }
-            _ = tokio::time::sleep_until(reopen_at), if bus.is_none() => {
-                match Bus::open(iface, gw.receive_all_ids) {
-                    Ok(b) => {
-                        if opened_once {
-                            tracing::info!("interface {iface} back");
-                        } else {
-                            tracing::info!(
-                                "listening on {iface} (kernel receive timestamps: {}, kernel filter: {})",
-                                b.timestamps, !gw.receive_all_ids
-                            );
-                            notify::ready(&format!("listening on {iface}"));
-                            opened_once = true;
-                        }
-                        notify::status(&format!("listening on {iface}"));
-                        svc.bus_down = false;
-                        bus = Some(b);
+            _ = sleep_until(reopen_at) => {
+                let now = Instant::now();
+                for slot in slots.iter_mut().filter(|s| s.port.is_none() && s.reopen_at <= now) {
+                    if let Err(f) = slot.try_open(&mut backend, now) {
+                        fatal = Some(f);
+                        break;
                     }
-                    Err(e) => {
-                        let delay = backoff.next_delay();
-                        if !opened_once && !waiting_logged {
-                            tracing::warn!("interface {iface} not available ({e}), retrying");
-                            waiting_logged = true;
-                        }
-                        tracing::debug!("opening {iface} failed ({e}); next try in {delay:?}");
-                        reopen_at = Instant::now() + delay;
-                    }
+                    svc.opens += u64::from(slot.port.is_some());
+                }
+                if !ready && slots.iter().all(|s| s.opened_once) {
+                    notify::ready(&format!("listening on {}", plan.names()));
+                    ready = true;
+                }
+                if slots.iter().all(|s| s.port.is_some()) {
+                    notify::status(&format!("listening on {}", plan.names()));
                 }
             }
             _ = tick(&mut persist_tick) => svc.save(&store),
@@ -113,9 +323,126 @@ pub async fn serve(iface: &str, config: Config, gw: super::GatewayConfig) -> any
     }
 
     notify::stopping();
-    svc.save(&store);
+    if let Some(f) = &fatal {
+        tracing::error!("{}", f.message);
+    }
+    // A permanent error before any frame leaves the restored state as it was.
+    if fatal.is_none() || svc.io.received > 0 {
+        svc.save(&store);
+    }
+    if let Some(server) = &nmea {
+        svc.nmea = server.counters();
+    }
     svc.log_summary();
-    Ok(())
+    match fatal {
+        Some(f) => Err(f),
+        None => Ok(svc.report()),
+    }
+}
+
+/// One interface: its socket (if open) and its reopen state.
+struct Slot<P> {
+    spec: IfaceSpec,
+    port: Option<P>,
+    backoff: Backoff,
+    reopen_at: Instant,
+    opened_once: bool,
+    /// Since when it has been unavailable (for "still waiting for IFACE (N s)").
+    waiting_since: Instant,
+    next_wait_log: Instant,
+    warned: bool,
+    /// The interface refuses to transmit (down, bus-off): logged once, and once when it
+    /// takes frames again (or when a reopened socket replaces this one: `... back`).
+    tx_refused: bool,
+}
+
+/// How often "still waiting for IFACE (N s)" is logged while an interface is unavailable.
+const WAIT_LOG_PERIOD: Duration = Duration::from_secs(10);
+
+impl<P: CanPort> Slot<P> {
+    fn new(spec: IfaceSpec, now: Instant) -> Self {
+        Self {
+            spec,
+            port: None,
+            backoff: Backoff::reopen_policy(),
+            reopen_at: now,
+            opened_once: false,
+            waiting_since: now,
+            next_wait_log: now + WAIT_LOG_PERIOD,
+            warned: false,
+            tx_refused: false,
+        }
+    }
+
+    fn name(&self) -> &str {
+        &self.spec.name
+    }
+
+    /// Try to open; a permanent error is fatal, any other is retried with backoff.
+    fn try_open<B: CanBackend<Port = P>>(
+        &mut self,
+        backend: &mut B,
+        now: Instant,
+    ) -> Result<(), Fatal> {
+        match backend.open(&self.spec.name, &self.spec.filter) {
+            Ok(port) => {
+                let iface = &self.spec.name;
+                if self.opened_once {
+                    tracing::info!("interface {iface} back");
+                } else {
+                    tracing::info!(
+                        "listening on {iface} (kernel receive timestamps: {}, kernel filter: {})",
+                        port.kernel_timestamps(),
+                        describe(&self.spec.filter)
+                    );
+                    self.opened_once = true;
+                }
+                self.tx_refused = false;
+                self.warned = false;
+                self.port = Some(port);
+                Ok(())
+            }
+            Err(e) if e.kind.is_permanent() => Err(Fatal::of(&self.spec.name, &e)),
+            Err(e) => {
+                let delay = self.backoff.next_delay();
+                let iface = &self.spec.name;
+                if !self.opened_once && !self.warned {
+                    tracing::warn!("interface {iface} not available ({e}), retrying");
+                    self.warned = true;
+                }
+                if now >= self.next_wait_log {
+                    let waited = now.duration_since(self.waiting_since).as_secs();
+                    tracing::info!("still waiting for {iface} ({waited} s): {e}");
+                    notify::status(&format!("waiting for {iface} ({waited} s)"));
+                    self.next_wait_log = now + WAIT_LOG_PERIOD;
+                }
+                tracing::debug!("opening {iface} failed ({e}); next try in {delay:?}");
+                // one try falls on each "still waiting" instant, so the line says it as is
+                self.reopen_at = (now + delay).min(self.next_wait_log);
+                Ok(())
+            }
+        }
+    }
+
+    /// The socket failed: drop it and retry opening after the backoff.
+    fn lost(&mut self, why: &str) {
+        let iface = &self.spec.name;
+        tracing::warn!("interface {iface} down, retrying ({why})");
+        notify::status(&format!("interface {iface} down, retrying"));
+        self.port = None;
+        let now = Instant::now();
+        self.reopen_at = now + self.backoff.next_delay();
+        self.waiting_since = now;
+        self.next_wait_log = now + WAIT_LOG_PERIOD;
+    }
+}
+
+fn describe(f: &Filter) -> String {
+    match f {
+        Filter::All => "none (every id)".into(),
+        Filter::Nothing => "receive nothing (output only)".into(),
+        Filter::Ids(p) => format!("{} ids", p.len()),
+    }
 }
 
 /// The node and the service's own counters.
@@ -127,55 +454,66 @@ struct Service {
     /// Engine time of the last `poll`, to detect a deadline that does not advance.
     last_poll_us: Option<i64>,
     last_tx_error: Option<TxError>,
-    /// The interface refuses to transmit (down, bus-off): logged once, and once when it
-    /// takes frames again (or when a reopened socket replaces this one: `... back`).
-    bus_down: bool,
-    iface: String,
+    output: usize,
     save_failing: bool,
     /// The timer's wait past an output's due time (see `[gateway] output_delay_ms`).
     output_delay_us: i64,
     /// BEACON_PASSAGE kernel stamp -> DR_POSITION written, microseconds.
-    fix_latency_us: Vec<i64>,
-    rx_ages: diag::RxAges,
+    fix_latency: LatencyStats,
+    rx_ages: RxAges,
+    nmea: NmeaCounters,
+    opens: u64,
 }
 
 impl Service {
-    fn new(iface: &str, node: Node, output_delay_ms: u32) -> Self {
+    fn new(node: Node, clock: EngineClock, output_delay_ms: u32, output: usize) -> Self {
         Self {
-            iface: iface.to_owned(),
-            bus_down: false,
             output_delay_us: i64::from(output_delay_ms) * 1000,
-            rx_ages: diag::RxAges::default(),
+            rx_ages: RxAges::default(),
             node,
-            clock: EngineClock::start(),
+            clock,
             io: IoCounters::default(),
-            out: Vec::new(),
+            out: Vec::with_capacity(16),
             last_poll_us: None,
             last_tx_error: None,
+            output,
             save_failing: false,
-            fix_latency_us: Vec::new(),
+            fix_latency: LatencyStats::default(),
+            nmea: NmeaCounters::default(),
+            opens: 0,
         }
     }
 
     /// A received frame, exactly as replay feeds it (the node emits what became due).
-    /// Returns true if a send found the interface gone.
-    fn on_frame(&mut self, frame: &RawFrame, stamp: Option<SystemTime>, bus: Option<&Bus>) -> bool {
+    /// Returns true if a send found the output interface gone.
+    fn on_frame<P: CanPort>(
+        &mut self,
+        from: Roles,
+        frame: &RawFrame,
+        stamp: Option<SystemTime>,
+        wall: &impl WallClock,
+        slots: &mut [Slot<P>],
+        nmea: Option<&mut NmeaServer>,
+    ) -> bool {
         self.io.received += 1;
-        if let Some(age) = stamp.and_then(|s| SystemTime::now().duration_since(s).ok()) {
+        let wall_now = wall.now();
+        if let Some(age) = stamp.and_then(|s| wall_now.duration_since(s).ok()) {
             let late_after = self.output_delay_us.max(0) as u64;
             self.rx_ages.record(age.as_micros() as u64, late_after);
         }
-        let t = self.clock.frame(stamp);
+        let t = self
+            .clock
+            .frame_at(Instant::now().into_std(), wall_now, stamp);
         let fixes_before = self.node.stats().fixes;
-        self.node.handle_frame(t, frame, &mut self.out);
+        feed(&mut self.node, from, t, frame, &mut self.out);
         self.last_poll_us = Some(t);
         let fix = frame.id == ID_BEACON_PASSAGE
             && self.node.stats().fixes > fixes_before
             && self.out.iter().any(|(_, f)| f.id == ID_DR_POSITION);
-        let gone = self.flush(bus);
+        let gone = self.flush(slots, nmea);
         if fix {
-            let done = self.clock.us_at(std::time::Instant::now());
-            self.fix_latency_us.push(done - t);
+            let done = self.clock.us_at(Instant::now().into_std());
+            self.fix_latency.record((done - t).max(0) as u64);
         }
         gone
     }
@@ -183,11 +521,16 @@ impl Service {
     /// The timer for the outputs due at `due_us` fired (`output_delay_ms` after it): poll
     /// the node *at the due time*, so the outputs hold exactly the frames stamped up to
     /// then, as in replay (a frame stamped later already made the node emit them).
-    fn on_timer(&mut self, due_us: i64, bus: Option<&Bus>) -> bool {
+    fn on_timer<P: CanPort>(
+        &mut self,
+        due_us: i64,
+        slots: &mut [Slot<P>],
+        nmea: Option<&mut NmeaServer>,
+    ) -> bool {
         let t = self.clock.advance(due_us);
         self.node.poll(t, &mut self.out);
         self.last_poll_us = Some(t);
-        self.flush(bus)
+        self.flush(slots, nmea)
     }
 
     /// The next outputs' due time and when to wake for them.
@@ -201,33 +544,42 @@ impl Service {
     }
 
     /// Write every pending output without waiting; refused frames are dropped and counted.
-    fn flush(&mut self, bus: Option<&Bus>) -> bool {
+    /// The NMEA server sees the same frames (sent or not: the estimate is the same).
+    fn flush<P: CanPort>(
+        &mut self,
+        slots: &mut [Slot<P>],
+        mut nmea: Option<&mut NmeaServer>,
+    ) -> bool {
+        let slot = &mut slots[self.output];
         let mut gone = false;
-        for (_, frame) in self.out.drain(..) {
-            let result = match bus {
-                Some(b) => b.send(&frame),
+        for (t, frame) in self.out.drain(..) {
+            if let Some(n) = nmea.as_deref_mut() {
+                n.observe(t, &frame);
+            }
+            let result = match &slot.port {
+                Some(p) => p.send(&frame),
                 None => Err(TxError::InterfaceGone),
             };
             match result {
                 Ok(()) => {
                     self.io.sent += 1;
-                    if self.bus_down {
-                        tracing::info!("interface {} up again: transmitting", self.iface);
-                        self.bus_down = false;
+                    if slot.tx_refused {
+                        tracing::info!("interface {} up again: transmitting", slot.name());
+                        slot.tx_refused = false;
                     }
                 }
                 Err(e) => {
-                    if e == TxError::BusDown && !self.bus_down {
+                    if e == TxError::BusDown && !slot.tx_refused {
                         tracing::warn!(
                             "interface {} down or bus-off: outputs are dropped and counted until it is up",
-                            self.iface
+                            slot.name()
                         );
-                        self.bus_down = true;
+                        slot.tx_refused = true;
                     }
                     self.io.tx_dropped += 1;
                     self.node.note_tx_dropped();
                     self.last_tx_error = Some(e);
-                    gone |= bus.is_some() && e == TxError::InterfaceGone;
+                    gone |= slot.port.is_some() && e == TxError::InterfaceGone;
                 }
             }
         }
@@ -258,21 +610,45 @@ impl Service {
         }
     }
 
+    fn report(&self) -> LiveReport {
+        LiveReport {
+            io: self.io,
+            stats: self.node.stats(),
+            fix_latency: self.fix_latency,
+            rx_ages: self.rx_ages,
+            nmea: self.nmea,
+            opens: self.opens,
+        }
+    }
+
     fn log_summary(&self) {
         let stats = self.node.stats();
         let usage = ResourceUsage::now();
         tracing::info!("{}", diag::summary_line(&stats, &self.io, &usage));
         tracing::info!("{}", usage.line());
-        if !self.fix_latency_us.is_empty() {
-            let n = self.fix_latency_us.len();
-            let mean = self.fix_latency_us.iter().sum::<i64>() / n as i64;
-            let max = self.fix_latency_us.iter().max().copied().unwrap_or(0);
-            tracing::info!("latency: passage_to_position n={n} mean_us={mean} max_us={max}");
+        if let Some(line) = self.fix_latency.line("passage_to_position") {
+            tracing::info!("{line}");
         }
         if let Some(line) = self.rx_ages.line() {
             tracing::info!("{line}");
         }
+        if self.nmea != NmeaCounters::default() {
+            tracing::info!("{}", self.nmea.line());
+        }
     }
+}
+
+/// Hand a received frame to the node. The interface it came from decides how it is read
+/// (vehicle mapping, contract frames only from the beacon bus) once the node routes by
+/// interface; until then every interface carries the contract's frames.
+fn feed(
+    node: &mut Node,
+    _from: Roles,
+    t_us: i64,
+    frame: &RawFrame,
+    out: &mut Vec<(i64, RawFrame)>,
+) {
+    node.handle_frame(t_us, frame, out);
 }
 
 /// Load the saved state into the node (never fatal).
@@ -328,22 +704,22 @@ fn log_startup(iface: &str, state_dir: &std::path::Path, s: &PersistedState) {
     );
 }
 
-fn interface_lost(
-    iface: &str,
-    why: &str,
-    bus: &mut Option<Bus>,
-    backoff: &mut Backoff,
-    reopen_at: &mut Instant,
-) {
-    tracing::warn!("interface {iface} down, retrying ({why})");
-    notify::status(&format!("interface {iface} down, retrying"));
-    *bus = None;
-    *reopen_at = Instant::now() + backoff.next_delay();
+/// The next frame of any open interface (fair between them: tokio picks the branch order
+/// at random), with its index.
+async fn recv_any<P: CanPort>(
+    slots: &[Slot<P>],
+) -> (usize, io::Result<(RawFrame, Option<SystemTime>)>) {
+    let port = |i: usize| slots.get(i).and_then(|s| s.port.as_ref());
+    tokio::select! {
+        r = recv(port(0)) => (0, r),
+        r = recv(port(1)) => (1, r),
+        r = recv(port(2)) => (2, r),
+    }
 }
 
-async fn recv(bus: Option<&Bus>) -> io::Result<(RawFrame, Option<SystemTime>)> {
-    match bus {
-        Some(b) => b.recv().await,
+async fn recv<P: CanPort>(port: Option<&P>) -> io::Result<(RawFrame, Option<SystemTime>)> {
+    match port {
+        Some(p) => p.recv().await,
         None => std::future::pending().await,
     }
 }

@@ -1,7 +1,11 @@
 //! The live service on SocketCAN, replay, persistence. OWNER: gateway helper (replay: lead).
 //!
-//! - [`live`]: the service loop (`beacon-dr run`): socket <-> [`crate::node::Node`], time.
+//! - [`live`]: the service loop (`beacon-dr run`): interfaces <-> [`crate::node::Node`],
+//!   time; driven by its caller (bus backend, wall clock, shutdown future).
+//! - [`port`]: the two traits the loop needs of a bus (open, recv, send) and error classes.
 //! - [`socket`]: SocketCAN open/filters/stamps, non-blocking send, error classes, backoff.
+//! - [`membus`]: an in-memory bus for host tests of the loop (no kernel CAN needed).
+//! - [`nmea_server`]: `[nmea] listen`: the NMEA 0183 sentences over TCP.
 //! - [`clock`]: kernel receive stamps -> a monotonic engine clock.
 //! - [`persist`]: the state file (atomic save, checked load, corrupt files set aside).
 //! - [`notify`]: systemd readiness and watchdog.
@@ -10,8 +14,11 @@
 pub mod clock;
 pub mod diag;
 pub mod live;
+pub mod membus;
+pub mod nmea_server;
 pub mod notify;
 pub mod persist;
+pub mod port;
 pub mod replay;
 pub mod socket;
 
@@ -31,13 +38,21 @@ pub struct RunArgs {
     /// Where the state is kept; overrides `[gateway] state_dir` of the configuration.
     #[arg(long, value_name = "DIR")]
     pub state_dir: Option<PathBuf>,
+    /// Serve an empty in-memory bus instead of SocketCAN (the interface never appears):
+    /// for tests of the binary's start, signals, state and summary on hosts without CAN.
+    #[arg(long, hide = true)]
+    pub test_bus: bool,
 }
 
 impl RunArgs {
+    /// Wire the live loop to SocketCAN, the system clock and SIGTERM/SIGINT. A permanent
+    /// error (no CAN support, not a CAN interface, permission) exits the process with its
+    /// code ([`live::Fatal::exit_code`]) after the loop has logged what to do.
     pub fn run(self) -> anyhow::Result<()> {
         let ServiceConfig {
             core: config,
             gateway: mut gw,
+            nmea,
         } = ServiceConfig::load(self.config.as_deref()).context("loading the configuration")?;
         if let Some(dir) = self.state_dir {
             gw.state_dir = dir;
@@ -46,8 +61,44 @@ impl RunArgs {
             .enable_all()
             .build()
             .context("building the tokio runtime")?;
-        runtime.block_on(live::serve(&self.can, config, gw))
+        let result = runtime.block_on(async {
+            // Handlers first: a SIGTERM during the restore must still be a clean shutdown.
+            let shutdown = shutdown_signal().context("installing the signal handlers")?;
+            let nmea = nmea_server::NmeaServer::bind(&nmea)
+                .await
+                .with_context(|| format!("[nmea] listen = {:?}", nmea.listen))?;
+            let setup = live::LiveSetup {
+                plan: live::InterfacePlan::single(&self.can, gw.receive_all_ids),
+                gateway: gw,
+                config,
+                nmea,
+            };
+            let wall = port::SystemWallClock;
+            anyhow::Ok(if self.test_bus {
+                live::run(membus::MemBus::new(), wall, setup, shutdown).await
+            } else {
+                live::run(socket::SocketCan, wall, setup, shutdown).await
+            })
+        })?;
+        drop(runtime);
+        match result {
+            Ok(_) => Ok(()),
+            Err(fatal) => std::process::exit(fatal.exit_code()),
+        }
     }
+}
+
+/// Completes at the first SIGTERM or SIGINT (the handlers are installed at once).
+pub fn shutdown_signal() -> std::io::Result<impl std::future::Future<Output = ()>> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut sigterm = signal(SignalKind::terminate())?;
+    let mut sigint = signal(SignalKind::interrupt())?;
+    Ok(async move {
+        tokio::select! {
+            _ = sigterm.recv() => tracing::info!("SIGTERM: saving state and exiting"),
+            _ = sigint.recv() => tracing::info!("SIGINT: saving state and exiting"),
+        }
+    })
 }
 
 /// A Linux network interface name: 1..=15 bytes, no '/', no whitespace, not "." or "..".
@@ -73,6 +124,8 @@ pub fn parse_interface_name(s: &str) -> Result<String, String> {
 pub struct ServiceConfig {
     pub core: Config,
     pub gateway: GatewayConfig,
+    /// `[nmea]`: the NMEA 0183 TCP server (off by default).
+    pub nmea: nmea_server::NmeaConfig,
 }
 
 impl ServiceConfig {
@@ -82,12 +135,15 @@ impl ServiceConfig {
         struct Sections {
             #[serde(default)]
             gateway: GatewayConfig,
+            #[serde(default)]
+            nmea: nmea_server::NmeaConfig,
         }
         let core = Config::from_toml_str_unchecked(text, path)?;
         let s: Sections = toml::from_str(text).map_err(|e| ConfigError::toml(text, path, &e))?;
         // every problem of both at once
         let mut problems = core.validate().err().unwrap_or_default();
         problems.extend(crate::config::problems(&s.gateway, GATEWAY_CHECKS, &[]));
+        problems.extend(s.nmea.problems());
         if !problems.is_empty() {
             return Err(ConfigError::Invalid {
                 path: path.to_string(),
@@ -97,6 +153,7 @@ impl ServiceConfig {
         Ok(Self {
             core,
             gateway: s.gateway,
+            nmea: s.nmea,
         })
     }
 

@@ -1,12 +1,12 @@
 //! The SocketCAN side: open with kernel filters and receive stamps, non-blocking send,
 //! error classification and the reopen backoff. No engine logic here.
+use super::port::{CanBackend, CanPort, Filter, OpenError, OpenErrorKind};
 use crate::frames::{
     ID_BEACON_INFO, ID_BEACON_PASSAGE, ID_GYRO_YAW, ID_VEHICLE_SPEED_PULSE, RawFrame,
 };
 use socketcan::SocketOptions;
 use socketcan::tokio::CanSocket;
 use std::io;
-use std::os::fd::AsRawFd;
 use std::time::{Duration, SystemTime};
 
 /// The four input messages the kernel lets through to us.
@@ -21,15 +21,15 @@ pub const INPUT_IDS: [u32; 4] = [
 /// frames (the mask includes the EFF and RTR flags, so an extended or remote frame with
 /// the same number does not pass).
 pub fn input_filters() -> Vec<(u32, u32)> {
-    let mask = libc::CAN_SFF_MASK | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG;
-    INPUT_IDS.iter().map(|&id| (id, mask)).collect()
+    match Filter::standard_ids(INPUT_IDS) {
+        Filter::Ids(pairs) => pairs,
+        _ => unreachable!("standard_ids gives ids"),
+    }
 }
 
 /// The kernel filter's rule for a received `can_id` (flags included), in user space.
 pub fn passes_input_filter(can_id: u32) -> bool {
-    input_filters()
-        .iter()
-        .any(|&(id, mask)| can_id & mask == id & mask)
+    Filter::standard_ids(INPUT_IDS).passes(can_id)
 }
 
 /// Why a frame could not be sent. Every case means: drop it, count it, go on.
@@ -96,26 +96,123 @@ pub struct Bus {
     sock: CanSocket,
     /// Kernel receive stamps are enabled (else the service stamps on read).
     pub timestamps: bool,
-    all_ids: bool,
+    filter: Filter,
 }
 
 /// Requested receive buffer (bytes): about 10,000 queued frames.
 const RCVBUF_BYTES: libc::c_int = 1 << 20;
 
-impl Bus {
-    /// Open `iface`: bind, check it is up, set the filters (unless `all_ids`) and enable
-    /// `SO_TIMESTAMPNS`. An interface that exists but is down is an error (ENETDOWN).
-    pub fn open(iface: &str, all_ids: bool) -> io::Result<Bus> {
-        let sock = CanSocket::open(iface)?;
-        if !interface_is_up(sock.as_raw_fd(), iface)? {
-            return Err(io::Error::from_raw_os_error(libc::ENETDOWN));
+/// `ARPHRD_CAN`: the link type of every CAN interface (can, vcan, vxcan, slcan).
+const ARPHRD_CAN: u32 = 280;
+
+/// What sysfs says of an interface name (`/sys/class/net/NAME/{type,flags}`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkInfo {
+    /// sysfs is not there or unreadable: the socket calls decide.
+    Unknown,
+    Missing,
+    /// It exists: its ARPHRD link type and whether it is administratively up.
+    Present {
+        link_type: u32,
+        up: bool,
+    },
+}
+
+/// Look an interface up in sysfs (no ioctl, no netlink: plain files any user can read).
+pub fn link_info(iface: &str) -> LinkInfo {
+    link_info_in(std::path::Path::new("/sys/class/net"), iface)
+}
+
+/// [`link_info`] under another sysfs root (tests).
+pub fn link_info_in(root: &std::path::Path, iface: &str) -> LinkInfo {
+    if !root.is_dir() {
+        return LinkInfo::Unknown;
+    }
+    let dir = root.join(iface);
+    let read = |name: &str| std::fs::read_to_string(dir.join(name));
+    match (read("type"), read("flags")) {
+        (Ok(t), Ok(f)) => {
+            let link_type = t.trim().parse().unwrap_or(0);
+            let flags = u32::from_str_radix(f.trim().trim_start_matches("0x"), 16).unwrap_or(0);
+            LinkInfo::Present {
+                link_type,
+                up: flags & libc::IFF_UP as u32 != 0,
+            }
         }
-        if !all_ids {
-            let filters: Vec<socketcan::CanFilter> = input_filters()
-                .into_iter()
-                .map(|(id, mask)| socketcan::CanFilter::new(id, mask))
-                .collect();
-            sock.set_filters(&filters)?;
+        (Err(e), _) | (_, Err(e)) if e.kind() == io::ErrorKind::NotFound => LinkInfo::Missing,
+        _ => LinkInfo::Unknown,
+    }
+}
+
+/// Open `iface` with `filter`: first a CAN socket at all (so a kernel without CAN support
+/// is told apart from a missing interface), then the name (missing / not CAN / down, from
+/// sysfs), then bind, filters and `SO_TIMESTAMPNS`.
+pub fn open_bus(iface: &str, filter: &Filter) -> Result<Bus, OpenError> {
+    // Interface index 0: any CAN interface. Fails with EAFNOSUPPORT / EPROTONOSUPPORT
+    // without the `can` / `can_raw` modules, EACCES / EPERM when not allowed.
+    drop(<socketcan::CanSocket as socketcan::Socket>::open_iface(0).map_err(OpenError::from_io)?);
+    let not = |kind, msg: String| OpenError::new(kind, io::Error::other(msg));
+    match link_info(iface) {
+        LinkInfo::Missing => {
+            return Err(not(
+                OpenErrorKind::Missing,
+                format!("no interface named {iface}"),
+            ));
+        }
+        LinkInfo::Present { link_type, .. } if link_type != ARPHRD_CAN => {
+            return Err(not(
+                OpenErrorKind::NotCan,
+                format!(
+                    "{iface} is not a CAN interface (link type {link_type}, CAN is {ARPHRD_CAN})"
+                ),
+            ));
+        }
+        LinkInfo::Present { up: false, .. } => {
+            return Err(OpenError::new(
+                OpenErrorKind::Down,
+                io::Error::from_raw_os_error(libc::ENETDOWN),
+            ));
+        }
+        _ => {}
+    }
+    Bus::open_filtered(iface, filter).map_err(OpenError::from_io)
+}
+
+/// The real bus: SocketCAN, through [`open_bus`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SocketCan;
+
+impl CanBackend for SocketCan {
+    type Port = Bus;
+    fn open(&mut self, iface: &str, filter: &Filter) -> Result<Bus, OpenError> {
+        open_bus(iface, filter)
+    }
+}
+
+impl Bus {
+    /// Open `iface` with the four contract inputs (or every id if `all_ids`).
+    pub fn open(iface: &str, all_ids: bool) -> io::Result<Bus> {
+        let filter = if all_ids {
+            Filter::All
+        } else {
+            Filter::standard_ids(INPUT_IDS)
+        };
+        Self::open_filtered(iface, &filter)
+    }
+
+    /// Open `iface`: bind, set the filter and enable `SO_TIMESTAMPNS`.
+    pub fn open_filtered(iface: &str, filter: &Filter) -> io::Result<Bus> {
+        let sock = CanSocket::open(iface)?;
+        match filter {
+            Filter::All => {}
+            Filter::Nothing => sock.set_filter_drop_all()?,
+            Filter::Ids(pairs) => {
+                let filters: Vec<socketcan::CanFilter> = pairs
+                    .iter()
+                    .map(|&(id, mask)| socketcan::CanFilter::new(id, mask))
+                    .collect();
+                sock.set_filters(&filters)?;
+            }
         }
         // A deeper receive queue rides out a slow fsync of the state file; the kernel caps
         // the request at net.core.rmem_max without error.
@@ -130,7 +227,7 @@ impl Bus {
         Ok(Bus {
             sock,
             timestamps,
-            all_ids,
+            filter: filter.clone(),
         })
     }
 
@@ -145,7 +242,7 @@ impl Bus {
                 let frame = self.sock.read_frame().await?;
                 (raw_from_can(frame.as_ref()), None)
             };
-            if self.all_ids || passes_input_filter(frame.id) {
+            if self.filter.passes(frame.id) {
                 return Ok((frame, stamp));
             }
         }
@@ -160,25 +257,16 @@ impl Bus {
     }
 }
 
-/// SIOCGIFFLAGS: is `iface` administratively up?
-fn interface_is_up(fd: i32, iface: &str) -> io::Result<bool> {
-    // SAFETY: ifreq is plain old data; zeroed is valid; the name is NUL-terminated below.
-    let mut req: libc::ifreq = unsafe { std::mem::zeroed() };
-    let name = iface.as_bytes();
-    if name.len() >= req.ifr_name.len() {
-        return Err(io::Error::from_raw_os_error(libc::ENAMETOOLONG));
+impl CanPort for Bus {
+    async fn recv(&self) -> io::Result<(RawFrame, Option<SystemTime>)> {
+        Bus::recv(self).await
     }
-    for (dst, &src) in req.ifr_name.iter_mut().zip(name) {
-        *dst = src as libc::c_char;
+    fn send(&self, frame: &RawFrame) -> Result<(), TxError> {
+        Bus::send(self, frame)
     }
-    // SAFETY: SIOCGIFFLAGS reads ifr_name and writes ifr_flags of our local ifreq.
-    let rc = unsafe { libc::ioctl(fd, libc::SIOCGIFFLAGS as _, &mut req) };
-    if rc < 0 {
-        return Err(io::Error::last_os_error());
+    fn kernel_timestamps(&self) -> bool {
+        self.timestamps
     }
-    // SAFETY: the kernel filled the flags member of the union.
-    let flags = unsafe { req.ifr_ifru.ifru_flags };
-    Ok(i32::from(flags) & libc::IFF_UP != 0)
 }
 
 /// Exponential backoff for reopening the interface: `initial`, doubling, capped at `max`.

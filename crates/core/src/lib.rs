@@ -17,5 +17,6 @@ pub mod config;
 pub mod engine;
 pub mod frames;
 pub mod geo;
+pub mod nmea;
 pub mod node;
 pub mod odometer;

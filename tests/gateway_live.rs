@@ -1,0 +1,508 @@
+//! The live loop on an in-memory bus, in virtual time (no kernel CAN, no VM, seconds):
+//! the same frames give the same outputs as replay, and link faults, ENOBUFS, a deleted
+//! and re-created interface, permanent errors and shutdown behave as specified. The real
+//! kernel is tested by `tests/vcan_gateway.rs` in the VM.
+use beacon_dr::candump::LogFrame;
+use beacon_dr::config::Config;
+use beacon_dr::frames::{ID_DR_POSITION, ID_DR_STATUS, RawFrame};
+use beacon_dr::gateway::GatewayConfig;
+use beacon_dr::gateway::live::{self, Fatal, InterfacePlan, LiveReport, LiveSetup};
+use beacon_dr::gateway::membus::{MemBus, TxMode};
+use beacon_dr::gateway::persist::{Loaded, StateStore};
+use beacon_dr::gateway::port::{Filter, TokioWallClock};
+use beacon_dr::gateway::replay::run_frames;
+use beacon_dr::gateway::socket::INPUT_IDS;
+use beacon_dr::node::Node;
+use std::io::Write;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tokio::time::Instant;
+
+/// The test course from 30 s to 30 s + `secs` (the end of the first stop, then the first fix).
+fn drive(secs: f64) -> Vec<LogFrame> {
+    let sc = beacon_dr::sim::scenarios::by_name("test-course").unwrap();
+    let run = beacon_dr::sim::simulate(&sc, sc.default_seed);
+    let t0 = run.t0_us + 30_000_000;
+    let t1 = t0 + (secs * 1e6) as i64;
+    run.frames
+        .into_iter()
+        .filter(|f| f.t_us >= t0 && f.t_us < t1)
+        .collect()
+}
+
+fn gateway(dir: &std::path::Path) -> GatewayConfig {
+    GatewayConfig {
+        state_dir: dir.to_path_buf(),
+        persist_interval_s: 0,
+        ..GatewayConfig::default()
+    }
+}
+
+fn setup(dir: &std::path::Path, plan: InterfacePlan) -> LiveSetup {
+    LiveSetup {
+        config: Config::default(),
+        gateway: gateway(dir),
+        plan,
+        nmea: None,
+    }
+}
+
+fn stamp(t_us: i64) -> SystemTime {
+    UNIX_EPOCH + Duration::from_micros(t_us as u64)
+}
+
+/// The virtual instant of log time `t_us`, the wall clock reading `t0_us` at `start`.
+fn at(start: Instant, t0_us: i64, t_us: i64) -> Instant {
+    start + Duration::from_micros((t_us - t0_us) as u64)
+}
+
+/// Runs the service on `bus` while `script` plays; `script` ends the run by returning.
+async fn serve<F: std::future::Future<Output = ()>>(
+    bus: &MemBus,
+    t0_us: i64,
+    setup: LiveSetup,
+    script: impl FnOnce(Instant) -> F,
+) -> Result<LiveReport, Fatal> {
+    let start = Instant::now();
+    let wall = TokioWallClock {
+        base: stamp(t0_us),
+        at: start,
+    };
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let svc = live::run(bus.clone(), wall, setup, async {
+        let _ = rx.await;
+    });
+    let driver = async {
+        script(start).await;
+        // let the loop read what was delivered last before it is told to stop
+        tokio::time::sleep(Duration::from_millis(1)).await;
+        let _ = tx.send(());
+    };
+    let (report, ()) = tokio::join!(svc, driver);
+    report
+}
+
+/// Plays `frames` on `iface` at their log times (each stamped with it by the "kernel").
+async fn play(bus: &MemBus, iface: &str, frames: &[LogFrame], start: Instant, t0_us: i64) {
+    for f in frames {
+        tokio::time::sleep_until(at(start, t0_us, f.t_us)).await;
+        bus.deliver(iface, f.frame, Some(stamp(f.t_us)));
+    }
+}
+
+fn replay(frames: &[LogFrame]) -> Vec<RawFrame> {
+    let mut node = Node::new(&Config::default());
+    let mut out = Vec::new();
+    run_frames(&mut node, frames.iter().copied(), |_, f| out.push(*f));
+    out
+}
+
+fn sent(bus: &MemBus, iface: &str) -> Vec<RawFrame> {
+    bus.sent(iface).into_iter().map(|(_, f)| f).collect()
+}
+
+/// Log lines written while `f` runs (the tracing output of this thread).
+#[derive(Clone, Default)]
+struct Logs(Arc<Mutex<Vec<u8>>>);
+impl Write for Logs {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap().extend_from_slice(b);
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+impl Logs {
+    fn capture() -> (Self, tracing::subscriber::DefaultGuard) {
+        let logs = Logs::default();
+        let l = logs.clone();
+        let sub = tracing_subscriber::fmt()
+            .with_writer(move || l.clone())
+            .with_ansi(false)
+            .with_max_level(tracing::Level::INFO)
+            .finish();
+        (logs, tracing::subscriber::set_default(sub))
+    }
+    fn text(&self) -> String {
+        String::from_utf8_lossy(&self.0.lock().unwrap()).into_owned()
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn live_outputs_are_replays_outputs_for_the_same_frames() {
+    let frames = drive(40.0);
+    let t0 = frames[0].t_us;
+    let dir = tempfile::tempdir().unwrap();
+    let bus = MemBus::new();
+    bus.add_can("can0");
+    let report = serve(
+        &bus,
+        t0,
+        setup(dir.path(), InterfacePlan::single("can0", false)),
+        |start| {
+            let (bus, frames) = (bus.clone(), frames.clone());
+            async move {
+                play(&bus, "can0", &frames, start, t0).await;
+                // the last outputs are due within a period; the timer writes them after 100 ms
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+        },
+    )
+    .await
+    .unwrap();
+
+    let want = replay(&frames);
+    let got = sent(&bus, "can0");
+    assert!(
+        want.len() > 500,
+        "a 40 s drive gives hundreds of outputs: {}",
+        want.len()
+    );
+    assert_eq!(report.io.received, frames.len() as u64);
+    assert_eq!(report.io.tx_dropped, 0);
+    assert!(report.stats.fixes >= 1, "the drive has a beacon fix");
+    assert_eq!(&got[..want.len()], &want[..], "live and replay differ");
+    assert!(
+        got.len() - want.len() <= 8,
+        "after the last frame at most one timer epoch: {}",
+        got.len() - want.len()
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn enobufs_drops_and_counts_the_outputs_and_never_the_inputs() {
+    let frames = drive(20.0);
+    let t0 = frames[0].t_us;
+    let dir = tempfile::tempdir().unwrap();
+    let bus = MemBus::new();
+    bus.add_can("can0");
+    let report = serve(
+        &bus,
+        t0,
+        setup(dir.path(), InterfacePlan::single("can0", false)),
+        |start| {
+            let bus = bus.clone();
+            async move {
+                let (a, rest) = frames.split_at(frames.len() / 3);
+                let (b, c) = rest.split_at(rest.len() / 2);
+                play(&bus, "can0", a, start, t0).await;
+                bus.set_tx_mode("can0", TxMode::QueueFull);
+                play(&bus, "can0", b, start, t0).await;
+                bus.set_tx_mode("can0", TxMode::Accept);
+                play(&bus, "can0", c, start, t0).await;
+            }
+        },
+    )
+    .await
+    .unwrap();
+    let want = replay(&drive(20.0));
+    let (taken, refused) = bus.send_counts("can0");
+    assert_eq!(
+        report.io.received,
+        drive(20.0).len() as u64,
+        "every input frame read"
+    );
+    assert!(refused > 50, "a third of the drive refused: {refused}");
+    assert_eq!(report.io.tx_dropped, refused);
+    assert_eq!(report.stats.tx_dropped, refused);
+    assert_eq!(report.io.sent, taken);
+    // what went out is replay's outputs less the refused ones, in order
+    let got = sent(&bus, "can0");
+    let mut it = want.iter();
+    assert!(
+        got.iter().all(|g| it.any(|w| w == g)),
+        "sent frames are a subsequence of replay's"
+    );
+    assert_eq!(bus.opens(), 1, "ENOBUFS does not reopen the socket");
+}
+
+#[tokio::test(start_paused = true)]
+async fn link_down_then_up_reopens_and_resumes() {
+    let frames = drive(20.0);
+    let t0 = frames[0].t_us;
+    let dir = tempfile::tempdir().unwrap();
+    let bus = MemBus::new();
+    bus.add_can("can0");
+    let (logs, _g) = Logs::capture();
+    let half = frames.len() / 2;
+    let report = serve(
+        &bus,
+        t0,
+        setup(dir.path(), InterfacePlan::single("can0", false)),
+        |start| {
+            let bus = bus.clone();
+            let frames = frames.clone();
+            async move {
+                play(&bus, "can0", &frames[..half], start, t0).await;
+                tokio::time::sleep(Duration::from_millis(1)).await;
+                bus.set_up("can0", false);
+                // frames on a downed link are lost; the service retries opening meanwhile
+                tokio::time::sleep(Duration::from_secs(2)).await;
+                bus.set_up("can0", true);
+                // reopened within the backoff's cap (5 s); frames before that have no socket
+                tokio::time::sleep(Duration::from_secs(5)).await;
+                assert_eq!(bus.open_sockets("can0"), 1);
+                let later: Vec<LogFrame> = frames[half..]
+                    .iter()
+                    .map(|f| LogFrame {
+                        t_us: f.t_us + 7_000_000,
+                        frame: f.frame,
+                    })
+                    .collect();
+                play(&bus, "can0", &later, start, t0).await;
+            }
+        },
+    )
+    .await
+    .unwrap();
+    let text = logs.text();
+    assert!(text.contains("interface can0 down, retrying"), "{text}");
+    assert!(text.contains("interface can0 back"), "{text}");
+    assert_eq!(bus.opens(), 2);
+    assert_eq!(report.io.received, frames.len() as u64);
+    let after_up = bus
+        .sent("can0")
+        .iter()
+        .filter(|(t, f)| f.id == ID_DR_POSITION && *t > Instant::now() - Duration::from_secs(5))
+        .count();
+    assert!(
+        after_up > 20,
+        "DR_POSITION flows again after the link is up: {after_up}"
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_deleted_and_recreated_interface_is_waited_for_and_reopened() {
+    let frames = drive(10.0);
+    let t0 = frames[0].t_us;
+    let dir = tempfile::tempdir().unwrap();
+    let bus = MemBus::new();
+    bus.add_can("vcan0");
+    let (logs, _g) = Logs::capture();
+    let report = serve(
+        &bus,
+        t0,
+        setup(dir.path(), InterfacePlan::single("vcan0", false)),
+        |start| {
+            let bus = bus.clone();
+            async move {
+                play(&bus, "vcan0", &frames, start, t0).await;
+                bus.delete("vcan0");
+                tokio::time::sleep(Duration::from_secs(25)).await;
+                assert_eq!(bus.open_sockets("vcan0"), 0);
+                bus.add_can("vcan0");
+                tokio::time::sleep(Duration::from_secs(6)).await;
+                assert_eq!(
+                    bus.open_sockets("vcan0"),
+                    1,
+                    "reopened within the 5 s backoff cap"
+                );
+            }
+        },
+    )
+    .await
+    .unwrap();
+    let text = logs.text();
+    assert!(text.contains("interface vcan0 down, retrying"), "{text}");
+    assert!(text.contains("still waiting for vcan0 (10 s)"), "{text}");
+    assert!(text.contains("still waiting for vcan0 (20 s)"), "{text}");
+    assert!(text.contains("interface vcan0 back"), "{text}");
+    assert_eq!(report.opens, 2);
+    assert!(
+        report.io.tx_dropped > 0,
+        "outputs while it was gone are dropped and counted"
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_missing_interface_is_waited_for_with_a_periodic_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let bus = MemBus::new();
+    let (logs, _g) = Logs::capture();
+    let report = serve(
+        &bus,
+        1_700_000_000_000_000,
+        setup(dir.path(), InterfacePlan::single("can0", false)),
+        |_| {
+            let bus = bus.clone();
+            async move {
+                tokio::time::sleep(Duration::from_secs(31)).await;
+                bus.add_can("can0");
+                tokio::time::sleep(Duration::from_secs(6)).await;
+            }
+        },
+    )
+    .await
+    .expect("a missing interface is not fatal");
+    let text = logs.text();
+    assert!(text.contains("interface can0 not available"), "{text}");
+    for n in [10, 20, 30] {
+        assert!(
+            text.contains(&format!("still waiting for can0 ({n} s)")),
+            "{n}: {text}"
+        );
+    }
+    assert!(text.contains("listening on can0"), "{text}");
+    assert_eq!(report.opens, 1);
+}
+
+async fn fatal_of(bus: MemBus, iface: &str) -> (Fatal, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let (logs, _g) = Logs::capture();
+    let r = serve(
+        &bus,
+        1_700_000_000_000_000,
+        setup(dir.path(), InterfacePlan::single(iface, false)),
+        |_| async {
+            tokio::time::sleep(Duration::from_secs(3600)).await;
+        },
+    )
+    .await;
+    assert!(Instant::now().elapsed() < Duration::from_secs(3600));
+    (
+        r.expect_err("a permanent error ends the service"),
+        logs.text(),
+    )
+}
+
+#[tokio::test(start_paused = true)]
+async fn permanent_errors_end_the_service_with_their_own_exit_code_and_advice() {
+    let bus = MemBus::new();
+    bus.add_can("can0");
+    bus.set_no_can_support(true);
+    let (f, text) = fatal_of(bus, "can0").await;
+    assert_eq!(f.exit_code(), 69);
+    assert!(
+        f.message.contains("modprobe can can_raw") && f.message.contains("vcan"),
+        "{}",
+        f.message
+    );
+    assert!(
+        text.contains("ERROR") && text.contains("no CAN support"),
+        "{text}"
+    );
+
+    let bus = MemBus::new();
+    bus.add_other("lo");
+    let (f, _) = fatal_of(bus, "lo").await;
+    assert_eq!(f.exit_code(), 68);
+    assert!(
+        f.message.contains("lo is not a CAN interface") && f.message.contains("ip -details link"),
+        "{}",
+        f.message
+    );
+
+    let bus = MemBus::new();
+    bus.add_can("can0");
+    bus.set_permission_denied(true);
+    let (f, _) = fatal_of(bus, "can0").await;
+    assert_eq!(f.exit_code(), 77);
+    assert!(f.message.contains("not allowed"), "{}", f.message);
+}
+
+#[tokio::test(start_paused = true)]
+async fn shutdown_saves_the_state_and_a_restart_restores_it() {
+    let frames = drive(20.0);
+    let t0 = frames[0].t_us;
+    let dir = tempfile::tempdir().unwrap();
+    let bus = MemBus::new();
+    bus.add_can("can0");
+    serve(
+        &bus,
+        t0,
+        setup(dir.path(), InterfacePlan::single("can0", false)),
+        |start| {
+            let bus = bus.clone();
+            let frames = frames.clone();
+            async move { play(&bus, "can0", &frames, start, t0).await }
+        },
+    )
+    .await
+    .unwrap();
+    let store = StateStore::new(dir.path());
+    let Ok(Loaded::Restored(saved)) = store.load() else {
+        panic!("no state saved at shutdown");
+    };
+    assert!(
+        saved.zero_point_valid,
+        "the stop before the clip measured the zero point: {saved:?}"
+    );
+    assert!(saved.position.is_some(), "the fix gave a position");
+
+    let (logs, _g) = Logs::capture();
+    serve(
+        &bus,
+        t0,
+        setup(dir.path(), InterfacePlan::single("can0", false)),
+        |_| async {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        },
+    )
+    .await
+    .unwrap();
+    assert!(
+        logs.text().contains("state restored from"),
+        "{}",
+        logs.text()
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn three_interfaces_each_filtered_outputs_only_on_the_output_bus() {
+    let frames = drive(20.0);
+    let t0 = frames[0].t_us;
+    let dir = tempfile::tempdir().unwrap();
+    let bus = MemBus::new();
+    for i in ["can0", "can1", "can2"] {
+        bus.add_can(i);
+    }
+    let speed_gyro = Filter::standard_ids([0x120, 0x121]);
+    let beacons = Filter::standard_ids([0x130, 0x131]);
+    let plan = InterfacePlan::from_roles(&[
+        ("can0", true, false, false, speed_gyro),
+        ("can1", false, true, false, beacons),
+        ("can2", false, false, true, Filter::Nothing),
+    ]);
+    let report = serve(&bus, t0, setup(dir.path(), plan), |start| {
+        let bus = bus.clone();
+        let frames = frames.clone();
+        async move {
+            for f in &frames {
+                tokio::time::sleep_until(at(start, t0, f.t_us)).await;
+                let on = if f.frame.id >= 0x130 { "can1" } else { "can0" };
+                bus.deliver(on, f.frame, Some(stamp(f.t_us)));
+                // a foreign frame on each input bus is filtered out by its socket
+                assert_eq!(
+                    bus.deliver(
+                        on,
+                        RawFrame {
+                            id: 0x7DF,
+                            len: 8,
+                            data: [0; 8]
+                        },
+                        None
+                    ),
+                    0
+                );
+                // contract ids of the other bus are not read here
+                let other = if on == "can0" { "can1" } else { "can0" };
+                assert_eq!(bus.deliver(other, f.frame, None), 0);
+            }
+        }
+    })
+    .await
+    .unwrap();
+    assert_eq!(report.io.received, frames.len() as u64);
+    assert!(sent(&bus, "can0").is_empty() && sent(&bus, "can1").is_empty());
+    let want = replay(&frames);
+    let got = sent(&bus, "can2");
+    assert_eq!(
+        &got[..want.len()],
+        &want[..],
+        "three buses, the same estimate as one"
+    );
+    assert_eq!(bus.open_sockets("can2"), 0, "closed at exit");
+    let _ = INPUT_IDS;
+    let _ = ID_DR_STATUS;
+}
