@@ -4,7 +4,8 @@
 #
 # For a fresh Debian 12 (bookworm) machine, run as root:
 #   - apt: qemu-system-x86 (no recommends), busybox-static, can-utils, cpio, kmod, python3-pip,
-#     and for the plots pkg-config, libfontconfig1-dev, fonts-dejavu-core
+#     and for the plots pkg-config, libfontconfig1-dev, fonts-dejavu-core; gpsd and
+#     gpsd-clients for the NMEA test (tests/nmea_gpsd.rs: gpsd reads the service's NMEA)
 #   - PyPI: cantools (only if `python3 -c 'import cantools'` fails)
 #   - a Debian kernel for the CAN test VM (vcan-scripts/run-in-vm.sh), downloaded once with
 #     `apt-get download` into $BEACON_DR_CACHE/kernel and unpacked with `dpkg -x`.
@@ -41,7 +42,7 @@ apt_update_once() {
 # package:command-that-proves-it (dpkg-query is the proof when the command is empty)
 need=()
 is_installed() { dpkg-query -W -f='${Status}' "$1" 2>/dev/null | grep -q 'install ok installed'; }
-for pkg in qemu-system-x86 busybox-static can-utils cpio kmod pkg-config libfontconfig1-dev fonts-dejavu-core; do
+for pkg in qemu-system-x86 busybox-static can-utils cpio kmod pkg-config libfontconfig1-dev fonts-dejavu-core gpsd gpsd-clients; do
     is_installed "$pkg" || need+=("$pkg")
 done
 # pip: any working `python3 -m pip` will do (pyenv, venv, Debian's python3-pip)

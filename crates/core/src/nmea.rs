@@ -8,7 +8,7 @@
 //!
 //! | sentence | what | dead reckoning, as u-blox's DR receivers flag it |
 //! |---|---|---|
-//! | GGA | time, position | quality 6 (estimated); 0 and empty position before the first fix |
+//! | GGA | time, position, HDOP | quality 6 (estimated); 0 and empty position before the first fix; HDOP = ErrorRadius / [`UERE_95_M`] |
 //! | RMC | time, status, position, speed, course, date | mode indicator E; status A once the heading is aligned, V while it is not (one beacon only: "user limits exceeded") or before any fix (mode N) |
 //! | VTG | course, speed | mode E (N without a position) |
 //! | HDT | true heading | empty before the heading is aligned |
@@ -107,6 +107,12 @@ impl Fix {
     }
 }
 
+/// GGA's HDOP: a dead-reckoned position has no satellite geometry, so HDOP carries the
+/// ErrorRadius divided by this 95 % range error, the UERE gpsd multiplies HDOP by for its
+/// `eph` (gpsd 3.22: eph = HDOP x 19 m). gpsd's eph is then ErrorRadius (to 0.02 m);
+/// GST carries the standard deviations themselves.
+pub const UERE_95_M: f64 = 19.0;
+
 /// DR_STATUS.ErrorRadius saturates here (12 bits x 0.1 m): "unknown, large".
 pub const MAX_RADIUS_M: f64 = 409.5;
 
@@ -178,7 +184,9 @@ impl SentenceWriter {
                 Some((lat, lon)) => {
                     b.push(',');
                     lat_lon(b, lat, lon);
-                    b.push_str(",6,00,,,M,,M,,");
+                    b.push_str(",6,00,");
+                    num(b, fix.error_radius_m / UERE_95_M, 3);
+                    b.push_str(",,M,,M,,");
                 }
                 None => b.push_str(",,,,,0,00,,,M,,M,,"),
             }
@@ -409,7 +417,7 @@ mod tests {
         // 2023-11-14 22:15:23.45 UTC
         assert_eq!(
             strip(s[0]),
-            "$GPGGA,221523.45,3540.874202,N,13946.027518,E,6,00,,,M,,M,,"
+            "$GPGGA,221523.45,3540.874202,N,13946.027518,E,6,00,0.129,,M,,M,,"
         );
         assert_eq!(
             strip(s[1]),
