@@ -242,3 +242,75 @@ fn replay_nmea_writes_the_same_sentences_for_a_recorded_drive() {
         "DR quality and mode"
     );
 }
+
+/// A stuck client (never reads) and a slow one never delay the sender: it only puts epochs
+/// on a bounded ring; the stuck one loses the oldest (counted), a reader gets every epoch,
+/// clients come and go.
+#[test]
+fn a_stuck_client_never_delays_the_loop_and_its_drops_are_counted() {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let (got, c, epochs, worst) = rt.block_on(async {
+        let cfg = NmeaConfig {
+            listen: Some("127.0.0.1:0".into()),
+            queue_epochs: 16,
+            stall_timeout_s: 600,
+            ..NmeaConfig::default()
+        };
+        let mut server = NmeaServer::bind(&cfg).await.unwrap().unwrap();
+        let addr = server.local_addr();
+        let stuck = std::net::TcpStream::connect(addr).unwrap();
+        stuck.set_nonblocking(true).unwrap();
+        let reader = std::net::TcpStream::connect(addr).unwrap();
+        let got = std::thread::spawn(move || {
+            BufReader::new(reader)
+                .lines()
+                .map_while(Result::ok)
+                .filter(|l| l.starts_with("$GPGGA"))
+                .count()
+        });
+        while server.connected() < 2 {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let (out, _) = drive_outputs();
+        let mut worst = Duration::ZERO;
+        let mut epochs = 0u64;
+        for round in 0..40 {
+            for (t, f) in &out[..out.len().min(4000)] {
+                let t0 = std::time::Instant::now();
+                server.observe(*t + round * 1_000_000_000, f);
+                worst = worst.max(t0.elapsed());
+                epochs += u64::from(f.id == beacon_dr::frames::ID_DR_STATUS);
+                if f.id == beacon_dr::frames::ID_DR_STATUS && epochs % 8 == 0 {
+                    tokio::task::yield_now().await;
+                    tokio::time::sleep(Duration::from_micros(200)).await;
+                }
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let c = server.counters();
+        assert_eq!(c.epochs, epochs);
+        assert!(
+            c.dropped > 0,
+            "the stuck client lost the oldest epochs: {c:?}"
+        );
+        assert!(
+            worst < Duration::from_millis(20),
+            "observe took {worst:?}: it must never wait for a client"
+        );
+        drop(stuck);
+        (got, c, epochs, worst)
+    });
+    drop(rt); // the client tasks end: the reader's stream closes
+    let read = got.join().unwrap() as u64;
+    assert!(
+        read >= epochs * 9 / 10,
+        "the reading client got {read} of {epochs} epochs"
+    );
+    eprintln!(
+        "nmea: {} epochs, {} dropped (the stuck client), reader got {read}, worst observe {worst:?}",
+        c.epochs, c.dropped
+    );
+}

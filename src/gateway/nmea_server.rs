@@ -2,21 +2,22 @@
 //! output epoch, as a TCP stream to any number of clients (gpsd: `gpsd -N
 //! tcp://127.0.0.1:10110`; `nc 127.0.0.1 10110`).
 //!
-//! The CAN loop never waits for a client: it formats an epoch once and puts it on a
-//! broadcast ring of `queue_epochs` entries (tokio's `broadcast`), which never blocks the
-//! sender. Each client has its own task that writes from the ring; a client that falls
-//! `queue_epochs` behind loses the oldest epochs (counted: `dropped`), one that cannot take
-//! anything for `stall_timeout_s` is disconnected (its queued epochs counted as dropped).
+//! The CAN loop never waits for a client: it formats an epoch once (only while someone is
+//! connected) and pushes it onto each client's queue of at most `queue_epochs` entries,
+//! dropping that queue's oldest epoch when it is full (counted: `dropped`). Each client has
+//! its own task that writes from its queue; one that cannot take anything for
+//! `stall_timeout_s` is disconnected (`stalled`).
 //! At most `max_clients` at once; more are refused (counted). Clients come and go.
 use crate::frames::RawFrame;
 use crate::nmea::{FixAssembler, SentenceWriter};
+use std::collections::VecDeque;
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::io::AsyncWriteExt;
 use tokio::net::{TcpListener, TcpStream};
-use tokio::sync::broadcast;
+use tokio::sync::Notify;
 
 /// `[nmea]` section of the configuration (parsed by the service; off by default).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
@@ -100,14 +101,30 @@ struct Shared {
     refused: AtomicU64,
     stalled: AtomicU64,
     dropped: AtomicU64,
+    /// Each connected client's queue (the loop pushes, the client's task pops).
+    queues: Mutex<Vec<Arc<ClientQueue>>>,
+}
+
+/// One client's bounded queue of epochs: full, the oldest is dropped (and counted).
+#[derive(Debug, Default)]
+struct ClientQueue {
+    epochs: Mutex<(VecDeque<Arc<[u8]>>, bool)>,
+    ready: Notify,
+}
+
+impl ClientQueue {
+    fn close(&self) {
+        self.epochs.lock().expect("queue lock").1 = true;
+        self.ready.notify_one();
+    }
 }
 
 /// The server: the epoch formatter on the CAN loop's side, the clients on their tasks.
 pub struct NmeaServer {
     assembler: FixAssembler,
     writer: SentenceWriter,
-    tx: broadcast::Sender<Arc<[u8]>>,
     shared: Arc<Shared>,
+    queue_epochs: usize,
     epochs: u64,
     local: SocketAddr,
     accept: tokio::task::JoinHandle<()>,
@@ -116,6 +133,9 @@ pub struct NmeaServer {
 impl Drop for NmeaServer {
     fn drop(&mut self) {
         self.accept.abort();
+        for q in self.shared.queues.lock().expect("queues lock").drain(..) {
+            q.close();
+        }
     }
 }
 
@@ -127,11 +147,9 @@ impl NmeaServer {
         };
         let listener = TcpListener::bind(addr.as_str()).await?;
         let local = listener.local_addr()?;
-        let (tx, _) = broadcast::channel(cfg.queue_epochs.max(1) as usize);
         let shared = Arc::new(Shared::default());
         let accept = tokio::spawn(accept_loop(
             listener,
-            tx.clone(),
             shared.clone(),
             u64::from(cfg.max_clients),
             Duration::from_secs(u64::from(cfg.stall_timeout_s)),
@@ -140,8 +158,8 @@ impl NmeaServer {
         Ok(Some(NmeaServer {
             assembler: FixAssembler::new(),
             writer: SentenceWriter::new(),
-            tx,
             shared,
+            queue_epochs: cfg.queue_epochs.max(1) as usize,
             epochs: 0,
             local,
             accept,
@@ -153,15 +171,27 @@ impl NmeaServer {
         self.local
     }
 
-    /// An output frame of the node: at each epoch's DR_STATUS the sentences go out.
+    /// An output frame of the node: at each epoch's DR_STATUS the sentences go out. Never
+    /// waits: each client's queue takes the epoch, dropping its oldest when full.
     pub fn observe(&mut self, t_us: i64, frame: &RawFrame) {
-        if let Some(fix) = self.assembler.observe(t_us, frame) {
-            self.epochs += 1;
-            if self.tx.receiver_count() > 0 {
-                let text = self.writer.epoch(&fix);
-                // Err only when no receiver is left: nothing to do.
-                let _ = self.tx.send(Arc::from(text.as_bytes()));
+        let Some(fix) = self.assembler.observe(t_us, frame) else {
+            return;
+        };
+        self.epochs += 1;
+        let queues = self.shared.queues.lock().expect("queues lock");
+        if queues.is_empty() {
+            return;
+        }
+        let epoch: Arc<[u8]> = Arc::from(self.writer.epoch(&fix).as_bytes());
+        for q in queues.iter() {
+            let mut e = q.epochs.lock().expect("queue lock");
+            if e.0.len() >= self.queue_epochs {
+                e.0.pop_front();
+                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
             }
+            e.0.push_back(epoch.clone());
+            drop(e);
+            q.ready.notify_one();
         }
     }
 
@@ -184,7 +214,6 @@ impl NmeaServer {
 
 async fn accept_loop(
     listener: TcpListener,
-    tx: broadcast::Sender<Arc<[u8]>>,
     shared: Arc<Shared>,
     max_clients: u64,
     stall: Duration,
@@ -206,42 +235,51 @@ async fn accept_loop(
         }
         shared.clients.fetch_add(1, Ordering::Relaxed);
         shared.connected.fetch_add(1, Ordering::Relaxed);
+        let queue = Arc::new(ClientQueue::default());
+        shared
+            .queues
+            .lock()
+            .expect("queues lock")
+            .push(queue.clone());
         tracing::info!("NMEA client {peer} connected");
-        tokio::spawn(serve_client(
-            stream,
-            peer,
-            tx.subscribe(),
-            shared.clone(),
-            stall,
-        ));
+        tokio::spawn(serve_client(stream, peer, queue, shared.clone(), stall));
     }
 }
 
 async fn serve_client(
     mut stream: TcpStream,
     peer: SocketAddr,
-    mut rx: broadcast::Receiver<Arc<[u8]>>,
+    queue: Arc<ClientQueue>,
     shared: Arc<Shared>,
     stall: Duration,
 ) {
     let _ = stream.set_nodelay(true);
     let why = loop {
-        match rx.recv().await {
+        let next = {
+            let mut e = queue.epochs.lock().expect("queue lock");
+            match e.0.pop_front() {
+                Some(epoch) => Ok(epoch),
+                None => Err(e.1),
+            }
+        };
+        match next {
             Ok(epoch) => match tokio::time::timeout(stall, stream.write_all(&epoch)).await {
                 Ok(Ok(())) => {}
                 Ok(Err(e)) => break format!("{e}"),
                 Err(_) => {
                     shared.stalled.fetch_add(1, Ordering::Relaxed);
-                    shared.dropped.fetch_add(rx.len() as u64, Ordering::Relaxed);
                     break format!("took nothing for {} s", stall.as_secs());
                 }
             },
-            Err(broadcast::error::RecvError::Lagged(n)) => {
-                shared.dropped.fetch_add(n, Ordering::Relaxed);
-            }
-            Err(broadcast::error::RecvError::Closed) => break "service stopping".into(),
+            Err(true) => break "service stopping".into(),
+            Err(false) => queue.ready.notified().await,
         }
     };
+    shared
+        .queues
+        .lock()
+        .expect("queues lock")
+        .retain(|q| !Arc::ptr_eq(q, &queue));
     shared.connected.fetch_sub(1, Ordering::Relaxed);
     tracing::info!("NMEA client {peer} gone ({why})");
 }
