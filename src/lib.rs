@@ -18,7 +18,9 @@
 
 pub use beacon_dr_core::{candump, config, engine, frames, geo, nmea, node, odometer};
 
+#[cfg(feature = "tools")]
 pub mod analysis;
 pub mod gateway;
 pub mod outfile;
+#[cfg(feature = "tools")]
 pub mod sim;

@@ -25,14 +25,18 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Simulate the paper's scenarios and compare with the paper and an uncorrected baseline (no hardware needed).
+    #[cfg(feature = "tools")]
     Demo(beacon_dr::analysis::demo::DemoArgs),
     /// Write a simulated drive: a candump log of sensor frames and a truth CSV.
+    #[cfg(feature = "tools")]
     Simulate(beacon_dr::sim::cli::SimulateArgs),
     /// Run the engine over a recorded candump log; write the output frames as a candump log.
     Replay(beacon_dr::gateway::replay::ReplayArgs),
     /// Compare a replayed output log with the truth: errors before each fix, RMS, coverage.
+    #[cfg(feature = "tools")]
     Evaluate(beacon_dr::analysis::evaluate::EvaluateArgs),
     /// The beacon spacing planner (paper sec. 4.4).
+    #[cfg(feature = "tools")]
     PlanSpacing(beacon_dr::analysis::spacing::PlanSpacingArgs),
     /// The live gateway service on a SocketCAN interface.
     Run(beacon_dr::gateway::RunArgs),
@@ -67,10 +71,14 @@ fn main() -> ExitCode {
         .log_internal_errors(false)
         .init();
     let result = match cli.command {
+        #[cfg(feature = "tools")]
         Command::Demo(a) => a.run(),
+        #[cfg(feature = "tools")]
         Command::Simulate(a) => a.run(),
         Command::Replay(a) => a.run(),
+        #[cfg(feature = "tools")]
         Command::Evaluate(a) => a.run(),
+        #[cfg(feature = "tools")]
         Command::PlanSpacing(a) => a.run(),
         Command::Run(a) => a.run(),
     };

@@ -283,7 +283,7 @@ fn a_stuck_client_never_delays_the_loop_and_its_drops_are_counted() {
                 server.observe(*t + round * 1_000_000_000, f);
                 worst = worst.max(t0.elapsed());
                 epochs += u64::from(f.id == beacon_dr::frames::ID_DR_STATUS);
-                if f.id == beacon_dr::frames::ID_DR_STATUS && epochs % 8 == 0 {
+                if f.id == beacon_dr::frames::ID_DR_STATUS && epochs.is_multiple_of(8) {
                     tokio::task::yield_now().await;
                     tokio::time::sleep(Duration::from_micros(200)).await;
                 }

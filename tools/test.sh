@@ -7,4 +7,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/install-test-deps.sh
 bash tools/check-core.sh
+bash tools/check-service.sh
 cargo test --workspace --all-targets --no-fail-fast "$@"

@@ -20,6 +20,7 @@
 //! change the sensor noise.
 
 pub mod cli;
+pub mod day;
 pub mod faults;
 pub mod route;
 pub mod scenarios;
