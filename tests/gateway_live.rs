@@ -506,3 +506,31 @@ async fn three_interfaces_each_filtered_outputs_only_on_the_output_bus() {
     let _ = INPUT_IDS;
     let _ = ID_DR_STATUS;
 }
+
+#[test]
+fn the_example_configuration_holds_the_service_defaults() {
+    let text = include_str!("../config/beacon-dr.toml");
+    let cfg =
+        beacon_dr::gateway::ServiceConfig::from_toml_str(text, "config/beacon-dr.toml").unwrap();
+    assert_eq!(cfg.gateway, GatewayConfig::default());
+    assert_eq!(
+        cfg.nmea,
+        beacon_dr::gateway::nmea_server::NmeaConfig::default()
+    );
+    let on = beacon_dr::gateway::ServiceConfig::from_toml_str(
+        "[nmea]\nlisten = \"127.0.0.1:10110\"\n",
+        "x",
+    )
+    .unwrap();
+    assert_eq!(on.nmea.listen.as_deref(), Some("127.0.0.1:10110"));
+    for bad in [
+        "[nmea]\nlisten = \"localhost\"\n",
+        "[nmea]\nlisten = \"127.0.0.1:10110\"\nqueue_epochs = 0\n",
+        "[nmea]\nlisten_on = \"127.0.0.1:1\"\n",
+    ] {
+        assert!(
+            beacon_dr::gateway::ServiceConfig::from_toml_str(bad, "x").is_err(),
+            "{bad}"
+        );
+    }
+}

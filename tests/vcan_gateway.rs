@@ -10,7 +10,8 @@
 //!   2. the same under full bus load (`cangen -g 0`): no input frame lost, estimates unchanged;
 //!   3. `ip link set vcan0 down`, then up, mid-drive: the service resumes;
 //!   4. SIGTERM + restart restores the calibration; `kill -9` during state writes, restart: it starts;
-//!   5. corrupted and unknown frames are counted, never fatal.
+//!   5. corrupted and unknown frames are counted, never fatal;
+//!   6. permanent errors: `run --can lo` exits 68 with advice, a missing interface is waited for.
 //!
 //! It takes 3-5 minutes (the drive is played in real time, the VM runs under TCG). Missing VM
 //! prerequisites are a failure, not a skip: run `tools/install-test-deps.sh`. Everything the
@@ -20,7 +21,7 @@ use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_beacon-dr");
 /// The checks integration.sh runs; each must print at least one PASS line and no FAIL line.
-const CHECKS: [u32; 5] = [1, 2, 3, 4, 5];
+const CHECKS: [u32; 6] = [1, 2, 3, 4, 5, 6];
 /// The VM is killed after this long (the checks take about 4 minutes under TCG).
 const VM_TIMEOUT_S: u32 = 480;
 

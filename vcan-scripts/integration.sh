@@ -6,7 +6,8 @@
 #
 #   --data DIR    a simulated drive: DIR/input.log (candump -l, interface can0), as written
 #                 by `beacon-dr simulate --scenario test-course --out DIR`.
-#   --checks      which checks to run (default all: 1,2,3,4,5).
+#   --checks      which checks to run (default all: 1,2,3,4,5,6; 6: permanent errors on the
+#                 real kernel: `--can lo` exits 68, a missing interface is waited for).
 #   --start S     where the played clip starts in input.log, seconds (default 32: the last 8 s of
 #                 the initial stop, so the zero point is measured, then the first beacon fix).
 #   --drive S     length of the played clip, seconds (default 50). Played in real time.
@@ -37,7 +38,7 @@ set -u
 # ---------------------------------------------------------------------------------------------
 # Options and environment
 # ---------------------------------------------------------------------------------------------
-DATA="" CHECKS="1,2,3,4,5" START_S=32 DRIVE_S=50
+DATA="" CHECKS="1,2,3,4,5,6" START_S=32 DRIVE_S=50
 while [ $# -gt 0 ]; do
     case "$1" in
     --data) DATA="$2"; shift 2 ;;
@@ -676,10 +677,39 @@ check_5() {
 
 # ---------------------------------------------------------------------------------------------
 t_all=$(now)
+# ---------------------------------------------------------------------------------------------
+# Check 6: permanent errors on a CAN-capable kernel: `lo` is not a CAN interface (exit 68 with
+# the advice), a missing interface is waited for (info line every 10 s) and SIGTERM still
+# exits 0.
+# ---------------------------------------------------------------------------------------------
+check_6() {
+    local log="$WORK/c6.lo.log" st rc why=""
+    mkdir -p "$WORK/c6"
+    timeout 10 "$BEACON_DR" run --can lo --state-dir "$WORK/c6" 2>"$log" >/dev/null
+    rc=$?
+    [ "$rc" = 68 ] || why="run --can lo exited $rc, want 68"
+    [ -z "$why" ] && ! plain "$log" | grep -q 'lo is not a CAN interface' && why="no 'lo is not a CAN interface' line"
+    [ -z "$why" ] && ! plain "$log" | grep -q 'ip -details link show type can' && why="no ip link advice"
+    GW_LOG="$WORK/c6.missing.log"
+    "$BEACON_DR" run --can bdrmissing0 --state-dir "$WORK/c6" 2>"$GW_LOG" >/dev/null &
+    GW_PID=$!
+    if [ -z "$why" ] && ! wait_line "$GW_LOG" 'still waiting for bdrmissing0 \(10 s\)' 14; then
+        why="no 'still waiting for bdrmissing0 (10 s)' within 14 s"
+    fi
+    if gw_alive; then gw_stop; st="$GW_STATUS"; else wait "$GW_PID"; st=$?; GW_PID=""; fi
+    [ -z "$why" ] && [ "$st" != 0 ] && why="the waiting service exited $st on SIGTERM"
+    if [ -z "$why" ]; then
+        pass 6 "run --can lo: exit 68 ($(plain "$log" | grep -o 'lo is not a CAN interface[^.]*')); a missing interface is waited for ('still waiting for bdrmissing0 (10 s)'), SIGTERM exit 0"
+    else
+        fail 6 "$why"
+    fi
+}
+
 wants 1 && check_1
 wants 2 && check_2
 { wants 3 || wants 4; } && check_3_4
 wants 5 && check_5
+wants 6 && check_6
 info "integration checks took $(elapsed "$t_all" "$(now)") s; artifacts in $ART"
 echo "integration: $passed passed, $failed failed"
 [ "$failed" = 0 ] && [ "$passed" -gt 0 ]
