@@ -534,3 +534,66 @@ fn the_example_configuration_holds_the_service_defaults() {
         );
     }
 }
+
+/// `[nmea] listen`: a client of the live service gets exactly the sentences that
+/// `replay --nmea` writes for the same frames (both format the same output frames).
+#[tokio::test(start_paused = true)]
+async fn the_live_nmea_stream_is_replays_nmea_for_the_same_frames() {
+    use std::io::Read;
+    let frames = drive(20.0);
+    let t0 = frames[0].t_us;
+    let dir = tempfile::tempdir().unwrap();
+    let bus = MemBus::new();
+    bus.add_can("can0");
+    let cfg = beacon_dr::gateway::nmea_server::NmeaConfig {
+        listen: Some("127.0.0.1:0".into()),
+        queue_epochs: 100_000,
+        ..Default::default()
+    };
+    let server = beacon_dr::gateway::nmea_server::NmeaServer::bind(&cfg)
+        .await
+        .unwrap()
+        .unwrap();
+    let client = std::net::TcpStream::connect(server.local_addr()).unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut text = String::new();
+        let mut c = client;
+        let _ = c.read_to_string(&mut text);
+        text
+    });
+    let mut s = setup(dir.path(), InterfacePlan::single("can0", false));
+    s.nmea = Some(server);
+    let report = serve(&bus, t0, s, |start| {
+        let (bus, frames) = (bus.clone(), frames.clone());
+        async move {
+            // the accept task takes the client before the drive starts
+            tokio::task::yield_now().await;
+            tokio::time::sleep(Duration::from_millis(1)).await;
+            play(&bus, "can0", &frames, start, t0).await;
+        }
+    })
+    .await
+    .unwrap();
+    // the server went with the loop: let the client's task see it and close the stream
+    tokio::time::sleep(Duration::from_millis(10)).await;
+    let text = reader.join().unwrap();
+    // replay's NMEA for the same frames
+    let mut node = Node::new(&Config::default());
+    let mut fixes = beacon_dr::nmea::FixAssembler::new();
+    let mut w = beacon_dr::nmea::SentenceWriter::new();
+    let mut want = String::new();
+    run_frames(&mut node, frames.iter().copied(), |t, f| {
+        if let Some(fix) = fixes.observe(t, f) {
+            want.push_str(w.epoch(&fix));
+        }
+    });
+    assert_eq!(report.nmea.clients, 1);
+    assert_eq!(report.nmea.dropped, 0);
+    assert!(want.len() > 10_000);
+    assert!(
+        text.starts_with(&want),
+        "live NMEA differs from replay's: {} vs {} bytes",
+        text.len(),
+        want.len()
+    );
+}
