@@ -234,7 +234,14 @@ fn replay_nmea_writes_the_same_sentences_for_a_recorded_drive() {
             want.push_str(writer.epoch(&fix));
         }
     });
+    if let Some(fix) = fixes.finish() {
+        want.push_str(writer.epoch(&fix));
+    }
     assert_eq!(text, want);
+    assert!(
+        text.lines().any(|l| l.starts_with("$GPGST")),
+        "GST from DR_ACCURACY"
+    );
     let ggas = text.lines().filter(|l| l.starts_with("$GPGGA")).count();
     assert!(ggas > 1000, "one GGA per 100 ms epoch: {ggas}");
     assert!(
@@ -289,6 +296,7 @@ fn a_stuck_client_never_delays_the_loop_and_its_drops_are_counted() {
                 }
             }
         }
+        server.end_batch();
         tokio::time::sleep(Duration::from_millis(300)).await;
         let c = server.counters();
         assert_eq!(c.epochs, epochs);

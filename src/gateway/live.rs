@@ -583,6 +583,9 @@ impl Service {
                 }
             }
         }
+        if let Some(n) = nmea {
+            n.end_batch();
+        }
         gone
     }
 

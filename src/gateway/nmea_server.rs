@@ -171,18 +171,28 @@ impl NmeaServer {
         self.local
     }
 
-    /// An output frame of the node: at each epoch's DR_STATUS the sentences go out. Never
-    /// waits: each client's queue takes the epoch, dropping its oldest when full.
+    /// An output frame of the node; a completed epoch's sentences go out. Never waits: each
+    /// client's queue takes the epoch, dropping its oldest when full.
     pub fn observe(&mut self, t_us: i64, frame: &RawFrame) {
-        let Some(fix) = self.assembler.observe(t_us, frame) else {
-            return;
-        };
+        if let Some(fix) = self.assembler.observe(t_us, frame) {
+            self.publish(&fix);
+        }
+    }
+
+    /// The end of the node's output batch: the last epoch in it is complete.
+    pub fn end_batch(&mut self) {
+        if let Some(fix) = self.assembler.finish() {
+            self.publish(&fix);
+        }
+    }
+
+    fn publish(&mut self, fix: &crate::nmea::Fix) {
         self.epochs += 1;
         let queues = self.shared.queues.lock().expect("queues lock");
         if queues.is_empty() {
             return;
         }
-        let epoch: Arc<[u8]> = Arc::from(self.writer.epoch(&fix).as_bytes());
+        let epoch: Arc<[u8]> = Arc::from(self.writer.epoch(fix).as_bytes());
         for q in queues.iter() {
             let mut e = q.epochs.lock().expect("queue lock");
             if e.0.len() >= self.queue_epochs {

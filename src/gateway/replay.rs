@@ -135,6 +135,12 @@ pub fn replay_stream<R: io::BufRead, W: io::Write>(
             writer.write(t, &o).map_err(ReplayError::Write)?;
             summary.frames_out += 1;
         }
+        if let Some(n) = nmea.as_mut()
+            && let Some(fix) = fixes.finish()
+        {
+            n.write_all(sentences.epoch(&fix).as_bytes())
+                .context("writing the NMEA file")?;
+        }
         summary.frames_in += 1;
         if summary.frames_in % 65_536 == 0 {
             progress(summary.frames_in);

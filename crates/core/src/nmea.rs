@@ -12,7 +12,7 @@
 //! | RMC | time, status, position, speed, course, date | mode indicator E; status A once the heading is aligned, V while it is not (one beacon only: "user limits exceeded") or before any fix (mode N) |
 //! | VTG | course, speed | mode E (N without a position) |
 //! | HDT | true heading | empty before the heading is aligned |
-//! | GST | position standard deviations | from the estimator's covariance when it has one, else from ErrorRadius (see [`PositionSigma`]) |
+//! | GST | position standard deviations | from the estimator's covariance (DR_ACCURACY) when the epoch has one, else from ErrorRadius (see [`PositionSigma`]) |
 //!
 //! UTC is the input clock (the node's time, Unix microseconds): the kernel's receive stamps
 //! live, the log's stamps in replay. Talker `GP`; checksums per NMEA 0183 (XOR of the bytes
@@ -116,11 +116,14 @@ pub const UERE_95_M: f64 = 19.0;
 /// DR_STATUS.ErrorRadius saturates here (12 bits x 0.1 m): "unknown, large".
 pub const MAX_RADIUS_M: f64 = 409.5;
 
-/// Builds one [`Fix`] per output epoch from the node's output frames (DR_POSITION, then
-/// DR_STATUS, stamped alike): the NMEA sentences say exactly what the CAN frames say.
+/// Builds one [`Fix`] per output epoch from the node's output frames (DR_POSITION,
+/// DR_STATUS, DR_ACCURACY, stamped alike): the NMEA sentences say exactly what the CAN
+/// frames say. An epoch is complete when a frame of another instant comes, or at
+/// [`FixAssembler::finish`] (the end of the node's output batch).
 #[derive(Debug, Clone, Default)]
 pub struct FixAssembler {
     position: Option<(i64, f64, f64)>,
+    pending: Option<Fix>,
 }
 
 impl FixAssembler {
@@ -128,12 +131,17 @@ impl FixAssembler {
         Self::default()
     }
 
-    /// One output frame stamped `t_us`; returns the epoch's fix at its DR_STATUS.
+    /// One output frame stamped `t_us`; returns the previous epoch's fix once a frame of a
+    /// later epoch shows it is complete.
     pub fn observe(&mut self, t_us: i64, frame: &RawFrame) -> Option<Fix> {
-        match decode_frame(frame).ok()? {
+        let msg = decode_frame(frame).ok()?;
+        let done = match &self.pending {
+            Some(p) if p.t_us != t_us => self.pending.take(),
+            _ => None,
+        };
+        match msg {
             Message::DrPosition(p) => {
                 self.position = Some((t_us, p.latitude_deg, p.longitude_deg));
-                None
             }
             Message::DrStatus(s) => {
                 let position = self
@@ -141,7 +149,7 @@ impl FixAssembler {
                     .take()
                     .filter(|&(t, _, _)| t == t_us)
                     .map(|(_, lat, lon)| (lat, lon));
-                Some(Fix {
+                self.pending = Some(Fix {
                     t_us,
                     position,
                     heading_deg: s.heading_deg,
@@ -149,10 +157,26 @@ impl FixAssembler {
                     mode: s.mode,
                     error_radius_m: s.error_radius_m,
                     sigma: None,
-                })
+                });
             }
-            _ => None,
+            Message::DrAccuracy(a) => {
+                if let Some(p) = self.pending.as_mut().filter(|p| p.t_us == t_us) {
+                    let (se, sn) = (a.sigma_east_m, a.sigma_north_m);
+                    p.sigma = Some(PositionSigma::from_covariance(
+                        se * se,
+                        a.correlation * se * sn,
+                        sn * sn,
+                    ));
+                }
+            }
+            _ => {}
         }
+        done
+    }
+
+    /// The epoch still being assembled (call at the end of each output batch).
+    pub fn finish(&mut self) -> Option<Fix> {
+        self.pending.take()
     }
 }
 
@@ -483,6 +507,57 @@ mod tests {
             (u.year, u.month, u.day, u.hour, u.minute, u.second, u.centi),
             (1969, 12, 31, 23, 59, 59, 99)
         );
+    }
+
+    #[test]
+    fn an_epoch_is_assembled_from_position_status_and_accuracy() {
+        use crate::frames::{DrAccuracy, DrPosition, DrStatus, Encoder};
+        let mut enc = Encoder::new();
+        let mut a = FixAssembler::new();
+        let t = 1_700_000_000_100_000;
+        let status = DrStatus {
+            heading_deg: 10.0,
+            speed_mps: 5.0,
+            error_radius_m: 4.9,
+            mode: 2,
+            stopped: false,
+            zero_point_valid: true,
+            sensitivity_valid: false,
+            corrected: false,
+        };
+        let frames = [
+            enc.encode(&Message::DrPosition(DrPosition {
+                latitude_deg: 34.7,
+                longitude_deg: 137.7,
+            })),
+            enc.encode(&Message::DrStatus(status)),
+            enc.encode(&Message::DrAccuracy(DrAccuracy {
+                sigma_east_m: 2.0,
+                sigma_north_m: 1.0,
+                correlation: 0.0,
+                heading_sigma_deg: 0.5,
+            })),
+        ];
+        for f in &frames {
+            assert!(a.observe(t, f).is_none(), "the epoch is not complete yet");
+        }
+        // the next epoch's first frame completes it
+        let fix = a.observe(t + 100_000, &frames[0]).expect("complete");
+        assert_eq!(
+            fix.position.map(|p| (p.0 * 1e7).round()),
+            Some(347_000_000.0)
+        );
+        let s = fix.position_sigma();
+        assert!(
+            (s.east_m - 2.0).abs() < 1e-9 && (s.north_m - 1.0).abs() < 1e-9,
+            "{s:?}"
+        );
+        assert!((s.orientation_deg - 90.0).abs() < 1e-9);
+        // without DR_ACCURACY: from the radius, at the end of the batch
+        a.observe(t + 100_000, &frames[1]);
+        let fix = a.finish().expect("finished by the batch end");
+        assert!(fix.sigma.is_none());
+        assert!((fix.position_sigma().east_m - 4.9 / R95_PER_SIGMA).abs() < 1e-3);
     }
 
     #[test]
