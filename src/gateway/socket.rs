@@ -162,9 +162,7 @@ pub fn open_bus(iface: &str, filter: &Filter) -> Result<Bus, OpenError> {
         LinkInfo::Present { link_type, .. } if link_type != ARPHRD_CAN => {
             return Err(not(
                 OpenErrorKind::NotCan,
-                format!(
-                    "{iface} is not a CAN interface (link type {link_type}, CAN is {ARPHRD_CAN})"
-                ),
+                format!("link type {link_type}; CAN interfaces are {ARPHRD_CAN}"),
             ));
         }
         LinkInfo::Present { up: false, .. } => {
