@@ -18,7 +18,7 @@ use crate::node::{INPUT_NAMES, Node, NodeStats};
 use crate::outfile::{self, Output};
 use anyhow::Context;
 use std::fs::File;
-use std::io::{self, BufReader, IsTerminal, Read};
+use std::io::{self, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -43,6 +43,10 @@ pub struct ReplayArgs {
     /// whatever can be read). A single bad line (a log cut off mid-line) is always allowed.
     #[arg(long, value_name = "RATIO", default_value_t = DEFAULT_MAX_BAD_LINES_RATIO, value_parser = parse_ratio, allow_negative_numbers = true)]
     pub max_bad_lines_ratio: f64,
+    /// Also write the NMEA 0183 sentences of every output epoch (what `[nmea] listen`
+    /// serves live) to this file (`-`: standard output).
+    #[arg(long, value_name = "FILE")]
+    pub nmea: Option<PathBuf>,
 }
 
 /// The default of `--max-bad-lines-ratio`.
@@ -108,8 +112,23 @@ pub fn replay_stream<R: io::BufRead, W: io::Write>(
     input: R,
     output: W,
     iface: &str,
+    progress: impl FnMut(u64),
+) -> Result<ReplaySummary, ReplayError> {
+    replay_stream_nmea(cfg, input, output, iface, None::<io::Sink>, progress)
+}
+
+/// [`replay_stream`], and the NMEA sentences of the outputs into `nmea` if given (the same
+/// [`crate::nmea`] formatting the live server uses, from the same output frames).
+pub fn replay_stream_nmea<R: io::BufRead, W: io::Write, N: io::Write>(
+    cfg: &Config,
+    input: R,
+    output: W,
+    iface: &str,
+    mut nmea: Option<N>,
     mut progress: impl FnMut(u64),
 ) -> Result<ReplaySummary, ReplayError> {
+    let mut fixes = crate::nmea::FixAssembler::new();
+    let mut sentences = crate::nmea::SentenceWriter::new();
     let mut node = Node::new(cfg);
     let mut reader = candump::Reader::new(input);
     let mut writer = candump::Writer::new(output, iface);
@@ -134,12 +153,19 @@ pub fn replay_stream<R: io::BufRead, W: io::Write>(
         for (t, o) in out.drain(..) {
             writer.write(t, &o).map_err(ReplayError::Write)?;
             summary.frames_out += 1;
+            if let Some(n) = nmea.as_mut()
+                && let Some(fix) = fixes.observe(t, &o)
+            {
+                n.write_all(sentences.epoch(&fix).as_bytes())
+                    .map_err(ReplayError::WriteNmea)?;
+            }
         }
+        // the batch's last epoch is complete
         if let Some(n) = nmea.as_mut()
             && let Some(fix) = fixes.finish()
         {
             n.write_all(sentences.epoch(&fix).as_bytes())
-                .context("writing the NMEA file")?;
+                .map_err(ReplayError::WriteNmea)?;
         }
         summary.frames_in += 1;
         if summary.frames_in % 65_536 == 0 {
@@ -147,6 +173,9 @@ pub fn replay_stream<R: io::BufRead, W: io::Write>(
         }
     }
     writer.flush().map_err(ReplayError::Write)?;
+    if let Some(n) = nmea.as_mut() {
+        n.flush().map_err(ReplayError::WriteNmea)?;
+    }
     bad.finish(&mut summary);
     summary.lines_plain = reader.plain_lines();
     summary.plain_time_backwards = reader.plain_time_backwards();
@@ -239,6 +268,8 @@ pub enum ReplayError {
     Read(#[source] candump::ParseError),
     #[error("cannot write the output log")]
     Write(#[source] io::Error),
+    #[error("cannot write the NMEA file")]
+    WriteNmea(#[source] io::Error),
     #[error("{input} is empty: no CAN frame to replay")]
     Empty { input: String },
     #[error(
@@ -367,6 +398,16 @@ impl ReplayArgs {
         let (input, len) = open_input(&self.input)?;
         let mut inputs = vec![self.input.as_path()];
         inputs.extend(self.config.as_deref());
+        let mut nmea = None;
+        if let Some(p) = &self.nmea {
+            if p == Path::new("-") && self.output == Path::new("-") {
+                anyhow::bail!(
+                    "-o - and --nmea - would both write to standard output: write one to a file"
+                );
+            }
+            outfile::refuse_same_outputs(&[self.output.as_path(), p.as_path()])?;
+            nmea = Some(Output::create(p, &inputs)?);
+        }
         let mut output = Output::create(&self.output, &inputs)?;
         let read = Arc::new(AtomicU64::new(0));
         let input = BufReader::with_capacity(
@@ -376,27 +417,16 @@ impl ReplayArgs {
                 read: read.clone(),
             },
         );
-        let bar = match len {
-            Some(len) if io::stderr().is_terminal() && len > 8 << 20 => {
-                let bar = indicatif::ProgressBar::new(len);
-                bar.set_style(
-                    indicatif::ProgressStyle::with_template(
-                        "{bar:40} {bytes}/{total_bytes} {bytes_per_sec} eta {eta}",
-                    )
-                    .expect("static template"),
-                );
-                Some(bar)
-            }
-            _ => None,
-        };
-        let summary = replay_stream(&cfg, input, &mut output, &self.iface, |_| {
-            if let Some(b) = &bar {
-                b.set_position(read.load(Ordering::Relaxed));
-            }
-        });
-        if let Some(b) = bar {
-            b.finish_and_clear();
-        }
+        let bar = Progress::new(len);
+        let summary = replay_stream_nmea(
+            &cfg,
+            input,
+            &mut output,
+            &self.iface,
+            nmea.as_mut().map(io::BufWriter::new),
+            |_| bar.set(read.load(Ordering::Relaxed)),
+        );
+        bar.finish();
         let summary = summary.with_context(|| {
             format!(
                 "replaying {} into {}",
@@ -411,6 +441,9 @@ impl ReplayArgs {
         };
         check_usable(&summary, &shown, self.max_bad_lines_ratio)?;
         output.commit()?;
+        if let Some(n) = nmea {
+            n.commit()?;
+        }
         if summary.lines_plain > 0 {
             tracing::info!(
                 "{shown}: {} lines in plain `candump` format with timestamps, read as such",
@@ -464,4 +497,50 @@ pub fn format_summary(s: &ReplaySummary) -> String {
         e.zero_point_measurements, e.zero_point_rejected, e.retro_corrections, e.scale_limited
     );
     t
+}
+
+/// A progress bar on a terminal for inputs over 8 MB (`tools` builds; the service build
+/// has none, and needs no indicatif).
+struct Progress {
+    #[cfg(feature = "tools")]
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl Progress {
+    #[cfg(feature = "tools")]
+    fn new(len: Option<u64>) -> Self {
+        let bar = match len {
+            Some(len) if io::IsTerminal::is_terminal(&io::stderr()) && len > 8 << 20 => {
+                let bar = indicatif::ProgressBar::new(len);
+                bar.set_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{bar:40} {bytes}/{total_bytes} {bytes_per_sec} eta {eta}",
+                    )
+                    .expect("static template"),
+                );
+                Some(bar)
+            }
+            _ => None,
+        };
+        Self { bar }
+    }
+
+    #[cfg(not(feature = "tools"))]
+    fn new(_len: Option<u64>) -> Self {
+        Self {}
+    }
+
+    fn set(&self, _bytes: u64) {
+        #[cfg(feature = "tools")]
+        if let Some(b) = &self.bar {
+            b.set_position(_bytes);
+        }
+    }
+
+    fn finish(self) {
+        #[cfg(feature = "tools")]
+        if let Some(b) = self.bar {
+            b.finish_and_clear();
+        }
+    }
 }
