@@ -617,9 +617,7 @@ fn a_bad_configuration_names_the_file_the_key_the_value_and_the_range() {
     let cases: [(&str, &[&str]); 7] = [
         (
             "[beacons]\ngate_probability = nan\n",
-            &[
-                "bad.toml: [beacons] gate_probability = NaN: allowed a number >= 0.5 and <= 0.999999999",
-            ],
+            &["bad.toml: [beacons] gate_probability = NaN: allowed a number >= 0.5 and <= 0.999999999"],
         ),
         (
             "[beacons]\ngate_probability = -3\n",

@@ -254,9 +254,7 @@ impl DemoArgs {
 /// `--seeds N`: every scenario on seeds 1..=N, summarised.
 fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<()> {
     let mut sweeps = Vec::new();
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |t| t.get())
-        .min(8) as u64;
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(8) as u64;
     for name in names {
         // the drives in parallel, each thread taking every `threads`-th seed
         let mut drives: Vec<(u64, Drive)> = std::thread::scope(|scope| {
@@ -266,8 +264,7 @@ fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<(
                         ((1 + k)..=n)
                             .step_by(threads as usize)
                             .map(|seed| {
-                                run_scenario(cfg, name, Some(seed))
-                                    .map(|(r, _)| (seed, Drive::of(&r)))
+                                run_scenario(cfg, name, Some(seed)).map(|(r, _)| (seed, Drive::of(&r)))
                             })
                             .collect::<Result<Vec<_>, _>>()
                     })

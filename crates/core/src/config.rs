@@ -636,10 +636,7 @@ pub const CHECKS: &[Check] = &[
         Range::above(0.0).to(10.0)
     ),
     check!(filter.bias_sigma_dps, Range::from(0.0).to(20.0)),
-    check!(
-        filter.bias_random_walk_dps_per_sqrt_s,
-        Range::from(0.0).to(1.0)
-    ),
+    check!(filter.bias_random_walk_dps_per_sqrt_s, Range::from(0.0).to(1.0)),
     check!(filter.bias_drift_sigma_dps_per_s, Range::from(0.0).to(1.0)),
     check!(
         filter.bias_drift_random_walk_dps_per_s_per_sqrt_s,
@@ -650,19 +647,13 @@ pub const CHECKS: &[Check] = &[
         Range::from(0.0).to(1.0)
     ),
     check!(filter.scale_sigma, Range::from(0.0).to(0.5)),
-    check!(
-        filter.scale_random_walk_per_sqrt_s,
-        Range::from(0.0).to(0.01)
-    ),
+    check!(filter.scale_random_walk_per_sqrt_s, Range::from(0.0).to(0.01)),
     check!(filter.odometer_scale_sigma, Range::from(0.0).to(0.5)),
     check!(
         filter.odometer_scale_random_walk_per_sqrt_m,
         Range::from(0.0).to(0.01)
     ),
-    check!(
-        filter.odometer_noise_m_per_sqrt_m,
-        Range::from(0.0).to(10.0)
-    ),
+    check!(filter.odometer_noise_m_per_sqrt_m, Range::from(0.0).to(10.0)),
     check!(filter.lateral_noise_m_per_sqrt_m, Range::from(0.0).to(10.0)),
     check!(filter.bias_valid_sigma_dps, Range::above(0.0).to(20.0)),
     check!(filter.scale_valid_sigma, Range::above(0.0).to(0.5)),
@@ -691,14 +682,8 @@ pub const CHECKS: &[Check] = &[
     check!(beacons.origin_longitude_deg?, LONGITUDE),
     // fix noise: a zero sigma makes the innovation covariance singular
     check!(beacons.fix_lateral_sigma_m, Range::above(0.0).to(100.0)),
-    check!(
-        beacons.fix_longitudinal_sigma_m,
-        Range::above(0.0).to(100.0)
-    ),
-    check!(
-        beacons.fix_longitudinal_offset_m,
-        Range::from(-100.0).to(100.0)
-    ),
+    check!(beacons.fix_longitudinal_sigma_m, Range::above(0.0).to(100.0)),
+    check!(beacons.fix_longitudinal_offset_m, Range::from(-100.0).to(100.0)),
     // no faster than the gyro's 10 ms
     check!(output.period_ms, Range::from(10.0).to(60_000.0)),
     check!(output.slow_period_ms, Range::from(10.0).to(60_000.0)),
