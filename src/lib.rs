@@ -16,9 +16,11 @@
 //! - [`gateway`]: the live tokio service on SocketCAN and persistence.
 //! - [`outfile`]: output files that never harm the inputs (atomic, same-file refusal).
 
-pub use beacon_dr_core::{candump, config, engine, frames, geo, node, odometer};
+pub use beacon_dr_core::{candump, config, engine, frames, geo, nmea, node, odometer};
 
+#[cfg(feature = "tools")]
 pub mod analysis;
 pub mod gateway;
 pub mod outfile;
+#[cfg(feature = "tools")]
 pub mod sim;
