@@ -244,7 +244,7 @@ impl Default for IntegrationConfig {
     fn default() -> Self {
         Self {
             max_gap_s: 1.0,
-            buffer_minutes: 30.0,
+            buffer_minutes: 10.0,
             smoother_interval_s: 1.0,
         }
     }
@@ -291,7 +291,7 @@ impl Default for BeaconConfig {
         Self {
             info_max_age_s: 5.0,
             min_heading_baseline_m: 100.0,
-            gate_probability: 0.9999,
+            gate_probability: 0.999999,
             gate_floor_m: 5.0,
             fix_lateral_sigma_m: 0.30,
             fix_longitudinal_sigma_m: 0.12,

@@ -65,6 +65,9 @@ const MAX_SPEED_MPS: f64 = 100.0;
 /// The odometer scale error is held within this fraction: a larger one is a wrong
 /// `metres_per_count`, not tyre wear (counted like the gyro scale's bound).
 const MAX_ODOMETER_SCALE_ERROR: f64 = 0.2;
+/// At most this many standing samples wait to join a stop's batch (`[stop]
+/// no_pulse_time_s` of them at up to 400 samples per second, bounded).
+const MAX_PENDING_SAMPLES: usize = 4096;
 /// A retrospective correction that moves the estimate less than this (m, rad) is not
 /// reported as one.
 const CORRECTED_EPSILON: f64 = 1e-3;
@@ -256,6 +259,8 @@ pub struct Engine {
     rejected: Option<Rejected>,
     pages: PageStore,
     batch: ZeroRateBatch,
+    /// Standing samples waiting to join the batch (see `yaw`).
+    pending: std::collections::VecDeque<(i64, f64, f64)>,
     stretch: Stretch,
     /// Reused buffer of the smoother's output.
     smoothed: Vec<(i64, Calibration)>,
@@ -300,6 +305,7 @@ impl Engine {
             rejected: None,
             pages: PageStore::default(),
             batch: ZeroRateBatch::default(),
+            pending: std::collections::VecDeque::new(),
             smoothed: Vec::new(),
             counters: EngineCounters::default(),
             corrected: false,
@@ -313,6 +319,7 @@ impl Engine {
     pub fn handle(&mut self, t_us: i64, input: Input) -> Outcome {
         if self.kin.update_stopped(&self.cfg, t_us) {
             self.batch.clear();
+            self.pending.clear();
         }
         match input {
             Input::YawRate {
@@ -333,6 +340,8 @@ impl Engine {
                     return Outcome::default();
                 }
                 if self.kin.starts_moving(metres) {
+                    // the samples still pending may be of the car starting off
+                    self.pending.clear();
                     self.observe_stop(t_us);
                     self.batch.clear();
                 }
@@ -379,6 +388,7 @@ impl Engine {
     pub fn tick(&mut self, t_us: i64) {
         if self.kin.update_stopped(&self.cfg, t_us) {
             self.batch.clear();
+            self.pending.clear();
         }
     }
 
@@ -402,7 +412,19 @@ impl Engine {
             } => {
                 self.filter.predict_idle(&self.noise, dt);
                 if settled && self.cfg.stop.zero_point_correction {
-                    self.batch.push(t_us, measured, dtemp);
+                    // a sample joins the batch only once the odometer has had the time to
+                    // show that the car did not move meanwhile (a car starting off turns
+                    // before its first count arrives)
+                    if self.pending.len() == MAX_PENDING_SAMPLES {
+                        self.pending.pop_front();
+                    }
+                    self.pending.push_back((t_us, measured, dtemp));
+                    let wait = (self.cfg.stop.no_pulse_time_s * 1e6) as i64;
+                    while let Some(&(t, m, d)) = self.pending.front().filter(|p| t_us - p.0 >= wait)
+                    {
+                        self.batch.push(t, m, d);
+                        self.pending.pop_front();
+                    }
                 }
             }
         }
@@ -443,11 +465,24 @@ impl Engine {
             })
             .flatten();
         let batch = std::mem::take(&mut self.batch);
-        let Some(inn) = inn else { return };
+        let Some(mut inn) = inn else { return };
         if inn.nis > noise::ZERO_RATE_GATE_CHI2 {
-            self.counters.zero_point_rejected += 1;
-            tracing::debug!(nis = inn.nis, "stop observation rejected");
-            return;
+            if inn.y[0].abs() > noise::ZERO_RATE_MAX_CHANGE_RAD_S {
+                self.counters.zero_point_rejected += 1;
+                tracing::debug!(nis = inn.nis, "stop observation rejected");
+                return;
+            }
+            // a real change of the bias, larger than the model allowed for
+            let factor = self.inflate(&inn);
+            tracing::debug!(
+                nis = inn.nis,
+                factor,
+                "bias uncertainty too small: inflated"
+            );
+            match observe::zero_rate(&self.filter, &batch, t_us, noise::ZERO_RATE_FLOOR_RAD_S) {
+                Some(again) => inn = again,
+                None => return,
+            }
         }
         tracing::debug!(
             innovation_dps = inn.y[0] / DEG,
@@ -683,40 +718,31 @@ impl Engine {
             let z = observe::fix_point(noise, beacon, heading_then);
             observe::fix(noise, filter, [kin.east, kin.north], delta, z, heading_then)
         };
-        let inn = match self.inflate(&inn) {
-            Some(factor) => {
-                tracing::debug!(
-                    beacon_id = f.beacon_id,
-                    nis = inn.nis,
-                    factor,
-                    "covariance too confident: inflated"
-                );
-                match observe(&self.noise, &self.kin, &self.filter) {
-                    Some(again) => again,
-                    None => inn,
-                }
-            }
-            None => inn,
+        let inn = if inn.nis > noise::INFLATE_ABOVE_CHI2 {
+            let factor = self.inflate(&inn);
+            tracing::debug!(
+                beacon_id = f.beacon_id,
+                nis = inn.nis,
+                factor,
+                "covariance too confident: inflated"
+            );
+            observe(&self.noise, &self.kin, &self.filter).unwrap_or(inn)
+        } else {
+            inn
         };
-        self.update(f.t_us, &inn, None, |noise, kin, filter| {
-            let (delta, heading_then) = kin.since(t_fix);
-            let z = observe::fix_point(noise, beacon, heading_then);
-            observe::fix(noise, filter, [kin.east, kin.north], delta, z, heading_then)
-        });
+        self.update(f.t_us, &inn, None, observe);
         true
     }
 
-    /// Covariance matching: an accepted fix whose innovation is improbable under the
-    /// filter's own covariance (NIS above [`noise::INFLATE_ABOVE_CHI2`]) says the covariance
-    /// has become too confident (a sensor further from nominal than the prior allowed, an
-    /// unmodelled effect). The covariance of the stretch, at its start and now, is scaled up
-    /// by the factor that makes this innovation typical (NIS = 2, its mean); the caller
-    /// re-evaluates the observation. Returns the factor when it inflated.
-    fn inflate(&mut self, inn: &Innovation<2>) -> Option<f64> {
-        if inn.nis <= noise::INFLATE_ABOVE_CHI2 {
-            return None;
-        }
+    /// Covariance matching: an accepted observation whose innovation is improbable under
+    /// the filter's own covariance says the covariance has become too confident (a sensor
+    /// further from nominal than the prior allowed, an unmodelled effect). The covariance,
+    /// over the whole stretch (so that the smoother's recursion still holds), is scaled up by
+    /// the factor that makes this innovation typical (its NIS the chi-square mean `M`); the
+    /// caller re-evaluates the observation. Returns the factor.
+    fn inflate<const M: usize>(&mut self, inn: &Innovation<M>) -> f64 {
         let hph = inn.s - inn.r;
+        let target = M as f64;
         let nis = |l: f64| {
             (hph * l + inn.r)
                 .try_inverse()
@@ -724,12 +750,12 @@ impl Engine {
         };
         // NIS falls with the factor: bisect in log space between 1 and the largest allowed
         let (mut lo, mut hi) = (1.0f64, noise::INFLATE_MAX_FACTOR);
-        if nis(hi) > 2.0 {
+        if nis(hi) > target {
             lo = hi;
         } else {
             for _ in 0..40 {
                 let mid = (lo * hi).sqrt();
-                if nis(mid) > 2.0 {
+                if nis(mid) > target {
                     lo = mid;
                 } else {
                     hi = mid;
@@ -739,19 +765,29 @@ impl Engine {
         self.filter.p *= lo;
         self.filter.log.inflate(lo);
         self.counters.covariance_inflations += 1;
-        Some(lo)
+        lo
     }
 
     /// Unaligned, a second unit: align the heading by the chord from the pivot if it is
     /// long enough and its length agrees with the dead reckoning; else start the
     /// unaligned frame afresh here.
     fn first_chord(&mut self, f: &Fix, a: Anchor) -> bool {
-        let map = (f.z[0] - a.pos[0]).hypot(f.z[1] - a.pos[1]);
+        let map = (f.beacon[0] - a.pos[0]).hypot(f.beacon[1] - a.pos[1]);
         if map < self.cfg.beacons.min_heading_baseline_m {
             self.counters.short_baselines += 1;
             self.start_frame(f);
             return true;
         }
+        // the car's offset from the unit is along its heading on the map, which is the
+        // unaligned heading turned by the chord's angle
+        let theta0 = beacons::rotation(
+            [f.p_then[0] - a.pos[0], f.p_then[1] - a.pos[1]],
+            [f.beacon[0] - a.pos[0], f.beacon[1] - a.pos[1]],
+        );
+        let f = &Fix {
+            z: observe::fix_point(&self.noise, f.beacon, f.heading_then - theta0),
+            ..*f
+        };
         let p_now = [self.kin.east, self.kin.north];
         let Some(length) = observe::chord_length(
             &self.noise,
@@ -866,9 +902,11 @@ impl Engine {
         self.kin.north = f.z[1] + f.delta[1];
         self.filter
             .reset_pose(&observe::fix_noise(&self.noise, f.heading_then));
+        // the frame pivots about the unit's point: the car's offset from it turns with
+        // the frame (it is along the car's heading in either frame)
         self.anchor = Some(Anchor {
             beacon_id: Some(f.beacon_id),
-            pos: f.z,
+            pos: f.beacon,
         });
         self.mode = Mode::Fixed;
         self.last_fix_nis = None;

@@ -23,11 +23,15 @@ pub const TEMPERATURE_SETTLED_TAUS: f64 = 3.0;
 /// waits; engine and passengers shake the car).
 pub const ZERO_RATE_FLOOR_RAD_S: f64 = 0.002 * DEG;
 
-/// A stop's mean rate is rejected when its normalised innovation exceeds this (chi-square,
-/// 1 degree of freedom, probability 1e-6): the car was not standing still (ferry,
-/// turntable, a tow), or the sensor failed. A bias that really changed passes easily: the
-/// prior bias sigma is ten to a hundred times the stop's noise.
+/// A stop's mean rate whose normalised innovation exceeds this (chi-square, 1 degree of
+/// freedom, probability 1e-6) is not what the filter expected: ...
 pub const ZERO_RATE_GATE_CHI2: f64 = 23.9;
+/// ... if it is within this of the prediction (rad/s) the bias really changed by more than
+/// the model allowed, and the bias's uncertainty is inflated to match (covariance
+/// matching); beyond it the car was not standing still (ferry, turntable, a tow) or the
+/// sensor failed, and the stop is rejected. Half a degree per second: ten times the bias
+/// change of the contract gyro's full warm-up without a temperature model.
+pub const ZERO_RATE_MAX_CHANGE_RAD_S: f64 = 0.5 * DEG;
 
 /// At a restart, time and temperature have passed while the gateway was off: the saved
 /// bias is a prediction base, not a measurement. Its uncertainty grows by this (rad/s,

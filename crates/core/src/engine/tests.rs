@@ -1,1 +1,549 @@
+//! The engine's physics, pinned: integration, stops, the unaligned start and the alignment,
+//! what the fixes teach (heading, bias, scales), the gate, the radius, persistence.
 
+use super::*;
+use crate::config::Config;
+
+const DPP: f64 = 70.0 / 178.0;
+
+/// A noiseless test vehicle: drives at `speed` with yaw rate `rate_dps` (ccw), feeding the
+/// engine 100 Hz yaw-rate and 50 Hz odometer inputs from the contract gyro (true zero point
+/// `zero_mv`, true sensitivity `sens`).
+struct Car {
+    engine: Engine,
+    t_us: i64,
+    distance: f64,
+    pulses: u64,
+    zero_mv: f64,
+    sens: f64,
+    /// True distance per pulse (the engine assumes the nominal `DPP`).
+    dpp: f64,
+    temperature: f64,
+    reverse: bool,
+}
+
+impl Car {
+    fn new(cfg: &Config) -> Self {
+        Self {
+            engine: Engine::new(cfg),
+            t_us: 1_000_000,
+            distance: 0.0,
+            pulses: 0,
+            zero_mv: 2500.0,
+            sens: 25.0,
+            dpp: DPP,
+            temperature: 25.0,
+            reverse: false,
+        }
+    }
+
+    /// Drive for `secs` at `speed` m/s turning at `rate_dps` (positive = left).
+    fn drive(&mut self, secs: f64, speed: f64, rate_dps: f64) {
+        let steps = (secs * 100.0).round() as i64;
+        for i in 0..steps {
+            self.t_us += 10_000;
+            self.engine.handle(
+                self.t_us,
+                gyro(self.zero_mv + self.sens * rate_dps, self.temperature),
+            );
+            self.distance += speed * 0.01;
+            if i % 2 == 1 {
+                let before = self.pulses;
+                self.pulses = (self.distance / self.dpp).floor() as u64;
+                let m = (self.pulses - before) as f64 * DPP;
+                self.engine.handle(
+                    self.t_us + 1,
+                    Input::Odometer {
+                        metres: if self.reverse { -m } else { m },
+                    },
+                );
+            }
+        }
+    }
+
+    fn stand(&mut self, secs: f64) {
+        self.drive(secs, 0.0, 0.0);
+    }
+
+    /// The car passes unit `id` at (`lat`, `lon`) now (pages first, no detection delay).
+    fn beacon(&mut self, id: u16, lat: f64, lon: f64) -> Outcome {
+        self.beacon_delayed(id, lat, lon, 0.0)
+    }
+
+    fn beacon_delayed(&mut self, id: u16, lat: f64, lon: f64, delay_s: f64) -> Outcome {
+        self.engine.handle(
+            self.t_us,
+            Input::BeaconLatitude {
+                beacon_id: id,
+                latitude_deg: lat,
+            },
+        );
+        self.engine.handle(
+            self.t_us,
+            Input::BeaconLongitude {
+                beacon_id: id,
+                longitude_deg: lon,
+            },
+        );
+        self.engine.handle(
+            self.t_us,
+            Input::BeaconPassage {
+                beacon_id: id,
+                detection_delay_s: delay_s,
+            },
+        )
+    }
+
+    /// The car passes a unit at `east`, `north` m of the first one.
+    fn beacon_at(&mut self, id: u16, east: f64, north: f64) -> Outcome {
+        let (lat, lon) = at(east, north);
+        self.beacon(id, lat, lon)
+    }
+
+    fn est(&self) -> Estimate {
+        self.engine.estimate()
+    }
+}
+
+/// The contract gyro's voltage as the engine's input (nominal zero point and sensitivity).
+fn gyro(mv: f64, temperature_c: f64) -> Input {
+    Input::YawRate {
+        deg_s: (mv - 2500.0) / 25.0,
+        temperature_c: Some(temperature_c),
+    }
+}
+
+fn cfg() -> Config {
+    Config::default()
+}
+
+const LAT0: f64 = 34.7;
+const LON0: f64 = 137.7;
+/// The fix's mean longitudinal offset (the car is this far ahead of the unit on average).
+const OFFSET: f64 = -0.09;
+
+/// A point `east`, `north` metres from the origin beacon.
+fn at(east: f64, north: f64) -> (f64, f64) {
+    LocalFrame::new(LAT0, LON0).to_wgs84(east, north)
+}
+
+#[test]
+fn no_position_before_the_first_beacon() {
+    let mut car = Car::new(&cfg());
+    car.drive(5.0, 10.0, 0.0);
+    let e = car.est();
+    assert_eq!(e.mode, Mode::NoPosition);
+    assert!(e.error_radius_m.is_infinite());
+}
+
+#[test]
+fn a_constant_rate_turn_integrates_to_the_right_heading() {
+    // 10 deg/s to the left for 9 s: heading 0 (north) -> 270 (west)
+    let mut car = Car::new(&cfg());
+    car.drive(0.5, 5.0, 0.0);
+    car.beacon(1, LAT0, LON0);
+    car.drive(9.0, 5.0, 10.0);
+    let e = car.est();
+    assert!((e.heading_deg - 270.0).abs() < 0.05, "{}", e.heading_deg);
+    // a quarter circle of radius v/omega = 5 / (10 deg/s) = 28.65 m to the left of north
+    let r = 5.0 / 10f64.to_radians();
+    assert!((e.east_m + r).abs() < 0.5, "east {}", e.east_m);
+    assert!((e.north_m - OFFSET - r).abs() < 0.5, "north {}", e.north_m);
+}
+
+#[test]
+fn straight_distance_is_counts_times_distance_per_count() {
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(10.0, 7.0, 0.0);
+    let e = car.est();
+    let expected = OFFSET + car.pulses as f64 * DPP;
+    assert!(
+        (e.north_m - expected).abs() < 1e-6,
+        "{} vs {expected}",
+        e.north_m
+    );
+    assert!(e.east_m.abs() < 1e-9);
+    assert!((e.speed_mps - 7.0).abs() < 0.3, "speed {}", e.speed_mps);
+}
+
+#[test]
+fn reverse_counts_distance_backwards_without_turning_the_car() {
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(5.0, 5.0, 0.0);
+    let forward = car.est().north_m;
+    car.reverse = true;
+    car.drive(2.0, 2.0, 0.0);
+    let back = forward - car.est().north_m;
+    assert!((back - 4.0).abs() < 0.5, "reversed {back} m");
+    let h = car.est().heading_deg;
+    assert!(h.abs() < 1e-6 || (h - 360.0).abs() < 1e-6, "{h}");
+}
+
+#[test]
+fn a_stop_observes_the_bias_and_corrects_the_path_before_it() {
+    let mut car = Car::new(&cfg());
+    car.zero_mv = 2503.0; // 3 mV = 0.12 deg/s of false turn
+    car.beacon(1, LAT0, LON0);
+    car.drive(30.0, 10.0, 0.0);
+    let before = car.est();
+    assert!(
+        before.east_m.abs() > 5.0,
+        "the bias bends the path: {}",
+        before.east_m
+    );
+    assert!(!before.zero_point_valid);
+    car.stand(5.0);
+    assert!(car.est().stopped);
+    car.drive(0.1, 10.0, 0.0);
+    let after = car.est();
+    assert!(after.zero_point_valid);
+    assert!(
+        (after.zero_point_mv - 2503.0).abs() < 0.02,
+        "{}",
+        after.zero_point_mv
+    );
+    assert!(
+        (after.yaw_bias_dps - 0.12).abs() < 1e-3,
+        "{}",
+        after.yaw_bias_dps
+    );
+    // smoothed and re-integrated with the observed bias, the straight is straight again
+    assert!(
+        after.east_m.abs() < 0.05,
+        "east after correction {}",
+        after.east_m
+    );
+    assert!(car.engine.take_corrected());
+    assert!(!car.engine.take_corrected(), "Corrected is reported once");
+    assert!(car.engine.counters().zero_point_measurements >= 1);
+}
+
+#[test]
+fn between_two_stops_a_drifting_bias_is_smoothed_out() {
+    let mut car = Car::new(&cfg());
+    car.zero_mv = 2502.0;
+    car.beacon(1, LAT0, LON0);
+    car.stand(5.0);
+    car.drive(0.5, 10.0, 0.0);
+    assert!(car.est().zero_point_valid);
+    // the zero point drifts 2 mV over a 60 s straight, linearly in time
+    let start = car.est().east_m;
+    for _ in 0..60 {
+        car.zero_mv += 2.0 / 60.0;
+        car.drive(1.0, 10.0, 0.0);
+    }
+    let live = car.est().east_m - start;
+    car.stand(5.0);
+    car.drive(0.5, 10.0, 0.0);
+    let corrected = car.est().east_m - start;
+    assert!(live.abs() > 5.0, "uncorrected drift bends the path: {live}");
+    // the paper's interpolated zero point, as the smoother's special case
+    assert!(
+        corrected.abs() < 0.3,
+        "smoothed bias keeps it straight: {corrected}"
+    );
+}
+
+#[test]
+fn a_standing_car_keeps_its_heading_and_its_buffers_bounded() {
+    let mut car = Car::new(&cfg());
+    car.zero_mv = 2510.0; // 10 mV off: 0.4 deg/s if it were integrated
+    car.beacon(1, LAT0, LON0);
+    car.stand(1.0);
+    let h0 = car.est().heading_deg;
+    car.stand(600.0);
+    // frozen, but for the turn the bias made before the stop was seen (0.5 s without
+    // pulses), which the stop's observation takes back
+    let h = car.est().heading_deg;
+    assert!(
+        (h0 - 360.0).abs() < 0.3 && (h - 360.0).abs().min(h) < 0.001,
+        "{h0} -> {h}"
+    );
+    // a standstill is observed in batches: the bias is known, the buffer bounded
+    assert!(car.est().zero_point_valid);
+    assert!(car.engine.buffered_inputs() < 200_000);
+}
+
+#[test]
+fn two_beacons_align_the_heading() {
+    // the engine starts believing north; the road really goes east. The car has stood
+    // first: with the bias known, the chord is what limits the heading
+    let mut car = Car::new(&cfg());
+    car.stand(5.0);
+    car.beacon(1, LAT0, LON0);
+    car.drive(30.0, 10.0, 0.0);
+    let travelled = car.pulses as f64 * DPP;
+    assert!(car.beacon_at(2, travelled, 0.0).fixed);
+    let e = car.est();
+    assert_eq!(e.mode, Mode::Aligned);
+    assert!((e.heading_deg - 90.0).abs() < 0.05, "{}", e.heading_deg);
+    assert!((e.east_m - travelled - OFFSET).abs() < 0.05 && e.north_m.abs() < 0.05);
+    // a 300 m chord between two 0.3 m fixes: the heading is known to about 0.1 deg
+    assert!(e.heading_sigma_deg < 0.2, "{}", e.heading_sigma_deg);
+    // heading aligned: driving on goes east
+    car.drive(10.0, 10.0, 0.0);
+    assert!(car.est().north_m.abs() < 0.05);
+    assert_eq!(car.engine.counters().heading_alignments, 1);
+}
+
+#[test]
+fn a_short_baseline_starts_the_unaligned_frame_afresh() {
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(5.0, 10.0, 0.0);
+    assert!(car.beacon_at(2, 50.0, 0.0).fixed);
+    assert_eq!(car.est().mode, Mode::Fixed);
+    assert_eq!(car.engine.counters().short_baselines, 1);
+}
+
+#[test]
+fn a_loop_back_to_the_same_beacon_calibrates_the_sensitivity() {
+    // unaligned, one unit: a full circle (12 deg/s for 30 s) comes back to it heading as it
+    // left; a gyro 2.3 % less sensitive than nominal turned the estimate 8 deg short
+    let mut car = Car::new(&cfg());
+    car.sens = 24.434;
+    car.stand(5.0); // the bias is observed first: only the scale is left for the loop
+    car.drive(1.0, 8.0, 0.0);
+    car.beacon(1, LAT0, LON0);
+    car.drive(30.0, 8.0, 12.0);
+    assert!(
+        (car.est().heading_deg - 8.0).abs() < 0.3,
+        "{}",
+        car.est().heading_deg
+    );
+    car.beacon(1, LAT0, LON0);
+    let e = car.est();
+    let truth = 24.434 / 25.0 - 1.0;
+    assert!(
+        (e.yaw_scale_error - truth).abs() < 0.002,
+        "scale {} vs {truth}",
+        e.yaw_scale_error
+    );
+    assert!(
+        (e.sensitivity_mv_per_dps - 24.434).abs() < 0.05,
+        "{}",
+        e.sensitivity_mv_per_dps
+    );
+    // the heading error the uncalibrated loop built up is taken out with it
+    assert!(
+        e.heading_deg < 0.3 || e.heading_deg > 359.7,
+        "{}",
+        e.heading_deg
+    );
+}
+
+#[test]
+fn successive_chords_teach_the_odometer_scale() {
+    let mut car = Car::new(&cfg());
+    car.dpp = DPP * 1.03; // the pulses are 3 % longer than configured
+    car.beacon(1, LAT0, LON0);
+    car.drive(40.0, 10.0, 0.0);
+    // the map says 3 % farther than the pulses counted (the road goes east)
+    let travelled = car.pulses as f64 * DPP * 1.03;
+    assert!(car.beacon_at(2, travelled, 0.0).fixed);
+    let e = car.est();
+    assert!(
+        (e.odometer_scale_error - 0.03).abs() < 0.002,
+        "{}",
+        e.odometer_scale_error
+    );
+    assert!((e.distance_per_pulse_m / DPP - 1.03).abs() < 0.002);
+}
+
+#[test]
+fn an_implausible_beacon_is_rejected_and_two_that_agree_re_anchor() {
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(30.0, 10.0, 0.0);
+    let d = car.pulses as f64 * DPP;
+    car.beacon_at(2, d, 0.0); // aligned: the road goes east
+    car.drive(20.0, 10.0, 0.0);
+    let before = car.est();
+    // a unit 2 km away cannot be where the car is
+    assert!(!car.beacon_at(99, 2000.0, 1500.0).fixed);
+    assert_eq!(car.engine.counters().rejected_fixes, 1);
+    let after = car.est();
+    assert!((after.east_m - before.east_m).abs() < 1.0);
+    // ... but if the next unit agrees with that one (its distance from it is what the car
+    // drove), the estimate was wrong, not the beacons: start afresh there
+    car.drive(20.0, 10.0, 0.0);
+    assert!(car.beacon_at(98, 2000.0 + 200.0, 1500.0).fixed);
+    assert_eq!(car.engine.counters().reanchors, 1);
+    let e = car.est();
+    assert_eq!(e.mode, Mode::Fixed);
+    assert!((e.east_m - 2200.0).abs() < 1.0, "{}", e.east_m);
+}
+
+#[test]
+fn a_passage_without_position_is_unusable_and_the_table_stands_in() {
+    let mut car = Car::new(&cfg());
+    let passage = Input::BeaconPassage {
+        beacon_id: 5,
+        detection_delay_s: 0.01,
+    };
+    assert!(!car.engine.handle(car.t_us, passage).fixed);
+    assert_eq!(car.engine.counters().unusable_passages, 1);
+    let mut c = cfg();
+    c.beacons.table.push(crate::config::BeaconEntry {
+        id: 5,
+        latitude_deg: LAT0,
+        longitude_deg: LON0,
+    });
+    let mut car = Car::new(&c);
+    assert!(car.engine.handle(car.t_us, passage).fixed);
+    assert_eq!(car.est().mode, Mode::Fixed);
+}
+
+#[test]
+fn the_detection_delay_places_the_fix_in_the_past() {
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(2.0, 10.0, 0.0);
+    // straight north, 98 m in: the car passed a unit at 100 m half a second ago (5 m back)
+    car.drive(8.3, 10.0, 0.0);
+    let (lat, lon) = at(0.0, 100.0);
+    car.beacon_delayed(2, lat, lon, 0.5);
+    let e = car.est();
+    // unaligned (the chord is straight north, the frame's own guess): 100 + 5 m
+    assert!((e.north_m - (105.0 + OFFSET)).abs() < 0.3, "{}", e.north_m);
+}
+
+#[test]
+fn time_going_backwards_or_jumping_is_counted_and_harmless() {
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(1.0, 10.0, 0.0);
+    let t = car.t_us;
+    car.engine.handle(t - 5_000_000, gyro(2500.0, 25.0));
+    car.engine.handle(t + 60_000_000, gyro(2600.0, 25.0));
+    car.t_us += 60_000_000;
+    car.drive(1.0, 10.0, 0.0);
+    let c = car.engine.counters();
+    assert!(c.time_backwards >= 1 && c.time_gaps >= 1, "{c:?}");
+    let e = car.est();
+    assert!(e.east_m.is_finite() && e.north_m.is_finite() && e.heading_deg.is_finite());
+}
+
+#[test]
+fn non_finite_and_absurd_inputs_are_counted_and_change_nothing() {
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(5.0, 10.0, 0.0);
+    let before = car.est();
+    for input in [
+        Input::YawRate {
+            deg_s: f64::NAN,
+            temperature_c: Some(25.0),
+        },
+        Input::YawRate {
+            deg_s: 0.0,
+            temperature_c: Some(f64::INFINITY),
+        },
+        Input::Odometer { metres: f64::NAN },
+        Input::Odometer { metres: 1e9 },
+        Input::BeaconLatitude {
+            beacon_id: 3,
+            latitude_deg: 91.0,
+        },
+        Input::BeaconPassage {
+            beacon_id: 1,
+            detection_delay_s: f64::NAN,
+        },
+    ] {
+        car.engine.handle(car.t_us, input);
+    }
+    assert_eq!(car.engine.counters().invalid_inputs, 6);
+    assert_eq!(car.est(), before);
+}
+
+#[test]
+fn the_radius_is_the_covariance_s_once_aligned_and_a_bound_before() {
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    let r0 = car.est().error_radius_m;
+    // the fix's own error: 0.3 m across, 0.12 m along
+    assert!((0.5..0.9).contains(&r0), "{r0}");
+    car.drive(10.0, 10.0, 0.0);
+    // unaligned: the chord may point anywhere, up to twice the distance off
+    let e = car.est();
+    let d = e.north_m - OFFSET;
+    assert!(e.error_radius_m >= 2.0 * d, "{} vs {d}", e.error_radius_m);
+    car.drive(20.0, 10.0, 0.0);
+    let travelled = car.pulses as f64 * DPP;
+    car.beacon_at(2, 0.0, travelled);
+    let e = car.est();
+    let [pee, pen, pnn] = e.covariance_m2;
+    assert!((e.error_radius_m - radius::radius95(pee, pen, pnn)).abs() < 1e-12);
+    let r1 = e.error_radius_m;
+    car.drive(30.0, 10.0, 0.0);
+    let r2 = car.est().error_radius_m;
+    assert!(r1 < 1.0 && r2 > r1, "{r1} {r2}");
+}
+
+#[test]
+fn the_uncorrected_baseline_keeps_its_calibration_and_its_honesty() {
+    let c = cfg().uncorrected();
+    let mut car = Car::new(&c);
+    car.zero_mv = 2503.0;
+    car.beacon(1, LAT0, LON0);
+    car.stand(5.0);
+    car.drive(30.0, 10.0, 0.0);
+    let e = car.est();
+    // no stop correction, no learning: the nominal zero point ...
+    assert_eq!(e.zero_point_mv, 2500.0);
+    assert!(!e.zero_point_valid);
+    // ... but its uncertainty is in the covariance (a consider state)
+    let mut learnt = Car::new(&cfg());
+    learnt.beacon(1, LAT0, LON0);
+    learnt.drive(30.0, 10.0, 0.0);
+    assert!(e.error_radius_m >= 0.99 * learnt.est().error_radius_m);
+}
+
+#[test]
+fn persisted_state_round_trips_and_a_discarded_position_waits_for_a_beacon() {
+    let mut car = Car::new(&cfg());
+    car.zero_mv = 2503.0;
+    car.beacon(1, LAT0, LON0);
+    car.stand(5.0);
+    car.drive(10.0, 10.0, 0.0);
+    let saved = car.engine.persisted_state();
+    assert!((saved.zero_point_mv - 2503.0).abs() < 0.02);
+    let c = saved
+        .calibration
+        .as_ref()
+        .expect("the filter's calibration");
+    assert!((c.yaw_bias_dps - 0.12).abs() < 1e-3 && c.covariance.len() == 25);
+    // a JSON round trip (what the gateway writes)
+    let text = serde_json_like(&saved);
+    assert!(text.contains("yaw_bias_dps"));
+
+    // parked: kept
+    let mut e = Engine::new(&cfg());
+    e.restore(&saved, 0);
+    e.handle(10_000, Input::Odometer { metres: 0.0 });
+    let est = e.estimate();
+    assert_eq!(est.mode, Mode::Fixed);
+    assert!((est.north_m - car.est().north_m).abs() < 0.01);
+    assert!(
+        (est.zero_point_mv - 2503.0).abs() < 0.02,
+        "{}",
+        est.zero_point_mv
+    );
+    // time passed while off: the bias is a prediction base, not a measurement
+    assert!(!est.zero_point_valid);
+
+    // moved while off (the node's odometer proof failed): discarded
+    let mut e = Engine::new(&cfg());
+    e.restore(&saved, 0);
+    e.discard_restored_position();
+    assert_eq!(e.estimate().mode, Mode::NoPosition);
+    assert_eq!(e.counters().restored_positions_discarded, 1);
+}
+
+/// The persisted state as the gateway serialises it (serde through `toml`, the core's one
+/// serialisation dependency, proves the derive without pulling in `serde_json`).
+fn serde_json_like(p: &PersistedState) -> String {
+    toml::to_string(p).expect("the persisted state serialises")
+}
