@@ -181,7 +181,7 @@ pub struct FilterConfig {
 impl Default for FilterConfig {
     fn default() -> Self {
         Self {
-            angle_random_walk_deg_per_sqrt_s: 0.01,
+            angle_random_walk_deg_per_sqrt_s: 0.005,
             bias_sigma_dps: 0.25,
             bias_random_walk_dps_per_sqrt_s: 0.001,
             bias_drift_sigma_dps_per_s: 0.0001,
