@@ -10,7 +10,7 @@
 //! Peak RSS is measured from after the chunk's simulation (VmHWM reset through
 //! /proc/self/clear_refs), so it is the replay's own; `max_rss_kb` (getrusage) includes the
 //! simulation. It fails (exit 1) if the 24 h peak exceeds the 1 h one by more than 1 MB.
-//! Under `cargo test` (no `--bench` argument) it runs 0.25 h against 1 h, as a smoke test.
+//! Under `cargo test` (no `--bench` argument) it runs 1 h against 2 h, as a smoke test.
 use beacon_dr::config::Config;
 use beacon_dr::gateway::diag::ResourceUsage;
 use beacon_dr::gateway::replay::run_frames;
@@ -89,7 +89,9 @@ fn main() {
     let (short, long) = if args.iter().any(|a| a == "--bench") {
         (1.0, 24.1)
     } else {
-        (0.25, 1.0)
+        // Both past the first stretch buffer's fill (10 min) and the allocator's warm-up, so
+        // the smoke test compares steady states, as the bench does.
+        (1.0, 2.0)
     };
     let (a, rss_a) = child(short);
     println!("{a}");
