@@ -6,7 +6,8 @@
 //! the tools. Layers, from the wire inwards:
 //! - [`frames`]: the DBC messages of the bus contract, alive counter, CRC and validation.
 //! - [`candump`]: streaming read/write of `candump -l` logs.
-//! - [`odometer`]: free-running odometer counters (wrap, jump guard).
+//! - [`odometer`]: free-running odometer counters (wrap, lost and late frames, jumps).
+//! - [`vehicle`]: a car's own frames through its DBC (runtime DBC, the compiled mapping).
 //! - [`node`]: the gateway core: raw frames and time in, output frames out.
 //! - [`engine`]: the dead-reckoning estimator (pure, deterministic, physical-unit inputs).
 //! - [`geo`]: WGS84 <-> local east/north plane.
@@ -20,3 +21,4 @@ pub mod geo;
 pub mod nmea;
 pub mod node;
 pub mod odometer;
+pub mod vehicle;

@@ -20,7 +20,7 @@ use crate::frames::{
     BeaconInfoPage, Decoder, DrAccuracy, DrCalibration, DrDiag, DrFilter, DrLocal, DrPosition,
     DrStatus, Encoder, FrameError, Message, RawFrame,
 };
-use crate::odometer::CounterTracker;
+use crate::odometer::{CounterTracker, Step};
 
 pub use crate::engine::{PersistedPosition, PersistedState};
 
@@ -135,7 +135,7 @@ impl ContractInputs {
             zero_point_mv: config.gyro.zero_point_mv,
             sensitivity_mv_per_dps: config.gyro.sensitivity_mv_per_dps,
             distance_per_pulse_m: config.vehicle.distance_per_pulse_m,
-            pulses: CounterTracker::new(16),
+            pulses: CounterTracker::new(16, config.vehicle.distance_per_pulse_m),
         }
     }
 
@@ -145,16 +145,15 @@ impl ContractInputs {
     fn to_input(&mut self, t_us: i64, m: &Message) -> Option<(usize, Option<Input>)> {
         Some(match *m {
             Message::VehicleSpeedPulse(p) => {
-                let max_counts_per_s = MAX_SPEED_MPS / self.distance_per_pulse_m;
-                let input = self
-                    .pulses
-                    .advance(t_us, u64::from(p.pulse_count), max_counts_per_s)
-                    .map(|delta| {
+                let input = match self.pulses.update(u64::from(p.pulse_count), t_us) {
+                    Step::Advance(delta) => {
                         let m = delta as f64 * self.distance_per_pulse_m;
-                        Input::Odometer {
+                        Some(Input::Odometer {
                             metres: if p.reverse { -m } else { m },
-                        }
-                    });
+                        })
+                    }
+                    Step::Start | Step::Stale | Step::Jump => None,
+                };
                 (0, input)
             }
             Message::GyroYaw(g) => (
@@ -188,9 +187,6 @@ impl ContractInputs {
         })
     }
 }
-
-/// No car is faster (m/s): a larger pulse increment per time is a sensor reset.
-const MAX_SPEED_MPS: f64 = 100.0;
 
 impl Node {
     pub fn new(config: &Config) -> Self {
@@ -281,7 +277,7 @@ impl Node {
         s.rejected_fixes = c.rejected_fixes;
         s.fixes = c.fixes;
         s.time_warnings = c.time_backwards + c.time_gaps;
-        s.odometer_jumps = self.contract.pulses.jumps;
+        s.odometer_jumps = self.contract.pulses.stats().jumps;
         s
     }
 
@@ -307,7 +303,7 @@ impl Node {
         let mut p = self.engine.persisted_state();
         if let Some(pos) = p.position.as_mut() {
             // a restored count not yet checked by a pulse frame stays the proof
-            let last = self.contract.pulses.last_raw().map(|c| c as u16);
+            let last = self.contract.pulses.last_value().map(|c| c as u16);
             pos.pulse_count = last.or(self.restored_pulse_count.flatten());
         }
         p

@@ -1,75 +1,208 @@
-//! Free-running odometer counters (the contract's 16-bit PulseCount, a car's wheel-pulse or
-//! encoder counters): raw values in, count increments out.
+//! Free-running distance counters (speed-pulse counts, wheel encoders) -> count increments.
 //!
-//! A counter of `bits` bits wraps at `2^bits`; the increment between two frames is the
-//! difference modulo `2^bits`, so a counter may wrap any number of times over a drive but
-//! must not advance by half its range between two frames (no car does: the jump guard below
-//! is far tighter). An increment that would mean a speed beyond `max_counts_per_s` is a
-//! sensor reset or a corrupt frame, not distance: it is dropped and counted, and counting
-//! starts again from the new value.
+//! A counter of `bits` bits wraps at `2^bits`; a frame carries its current value. The
+//! tracker turns successive values into increments, and decides what a value that does
+//! not fit means, using the one thing known about every car: it does not move faster than
+//! [`MAX_SPEED_MPS`] nor change speed faster than [`MAX_ACCEL_MPS2`].
+//!
+//! For each value, the candidates are "the counter advanced by `fwd + k * 2^bits`" (k >= 0
+//! wraps since the previous value) and "this value is `back` behind the previous one" (a
+//! late or repeated frame). A forward candidate is possible if it is within what the car
+//! can travel in the time since the previous value (plus [`TIME_SLACK_S`] for receive-time
+//! jitter: batched frames can share a stamp); a backward one if it is within the slack.
+//! - One possible forward candidate: that is the increment (this covers lost frames too,
+//!   as long as the counter cannot have wrapped in the gap).
+//! - Several (a gap long enough for the counter to wrap): the recent count rate predicts
+//!   the increment and picks the number of wraps, if the prediction cannot be off by half
+//!   a wrap (an acceleration of [`MAX_ACCEL_MPS2`] over the gap); otherwise the gap is
+//!   unresolvable and the tracker restarts from the new value (no distance, counted).
+//! - A backward candidate that is nearer the prediction than any forward one: the frame
+//!   is stale; it is ignored and the previous value kept.
+//! - Nothing possible: a jump (a reset counter, a corrupted frame): the tracker restarts
+//!   from the new value, without distance, and counts it.
+//!
+//! Counters count up, in either direction of travel: the direction comes from a separate
+//! reverse signal. The contract's 16-bit `PulseCount` and a car's 8-bit wheel encoder go
+//! through the same tracker.
 
-/// Unwraps one counter into increments.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CounterTracker {
-    modulus: u64,
-    /// (time, raw value) of the last frame the increment was taken at.
-    last: Option<(i64, u64)>,
-    /// Increments dropped as implausible (sensor reset, corrupt value).
-    pub jumps: u64,
-    /// Frames stamped before the previous one (their count carries into the next increment).
-    pub backwards: u64,
+/// No car moves faster (m/s): a larger count increment in the time is not distance.
+pub const MAX_SPEED_MPS: f64 = 100.0;
+/// No car changes speed faster (m/s^2): bounds how far a count-rate prediction can be off.
+pub const MAX_ACCEL_MPS2: f64 = 10.0;
+/// Receive stamps are jittery (a device reading frames in batches stamps several at once):
+/// this much time is added to every interval before the speed bound applies (s).
+pub const TIME_SLACK_S: f64 = 0.05;
+/// Time constant of the count-rate estimate (s).
+const RATE_TAU_S: f64 = 0.5;
+
+/// What one counter value meant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step {
+    /// The first value (or the first after a restart): the reference, no distance.
+    Start,
+    /// The counter advanced by this many counts since the previous value (0: standing).
+    Advance(u64),
+    /// A value behind the previous one (a late or repeated frame): ignored.
+    Stale,
+    /// A change no car can make in the time since the previous value, or a gap too long
+    /// to tell how often the counter wrapped: restarted from this value, no distance.
+    Jump,
 }
 
-/// Slack of the jump guard (counts): a frame may arrive a little early or carry a few
-/// counts of jitter without being taken for a reset.
-const JUMP_SLACK_COUNTS: f64 = 5.0;
+/// What the tracker saw, by outcome.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct CounterStats {
+    pub values: u64,
+    pub starts: u64,
+    /// Increments that crossed at least one whole wrap the frames in between would have
+    /// shown (a gap resolved by the count rate).
+    pub wraps_resolved: u64,
+    pub stale: u64,
+    pub jumps: u64,
+}
+
+/// Unwraps one free-running counter. See the module documentation.
+#[derive(Debug, Clone)]
+pub struct CounterTracker {
+    modulus: u64,
+    /// Most counts per second a car can make (from [`MAX_SPEED_MPS`]).
+    max_rate: f64,
+    /// Largest change of the count rate per second (from [`MAX_ACCEL_MPS2`]).
+    max_rate_change: f64,
+    last: Option<(u64, i64)>,
+    /// Exponentially weighted counts and seconds: their ratio is the recent count rate.
+    rate_counts: f64,
+    rate_time: f64,
+    stats: CounterStats,
+}
 
 impl CounterTracker {
-    /// A counter of `bits` bits (1..=64).
-    pub fn new(bits: u32) -> Self {
-        let bits = bits.clamp(1, 64);
+    /// A counter of `bits` bits (1..=32; wider ones are treated as 32 bits' worth of
+    /// wrap, which no drive reaches) of `metres_per_count` metres per count.
+    pub fn new(bits: u8, metres_per_count: f64) -> Self {
+        let bits = bits.clamp(1, 32);
+        let mpc = if metres_per_count.is_finite() && metres_per_count > 0.0 {
+            metres_per_count
+        } else {
+            1.0
+        };
         Self {
-            modulus: if bits == 64 { 0 } else { 1u64 << bits },
+            modulus: 1u64 << bits,
+            max_rate: MAX_SPEED_MPS / mpc,
+            max_rate_change: MAX_ACCEL_MPS2 / mpc,
             last: None,
-            jumps: 0,
-            backwards: 0,
+            rate_counts: 0.0,
+            rate_time: 0.0,
+            stats: CounterStats::default(),
         }
     }
 
-    /// The counts advanced since the previous frame at `t_us`, or `None` for the first
-    /// value, a frame stamped before the previous one (its count carries into the next
-    /// increment) or an implausible jump (counted; counting restarts from `raw`).
-    pub fn advance(&mut self, t_us: i64, raw: u64, max_counts_per_s: f64) -> Option<u64> {
-        let raw = if self.modulus == 0 {
-            raw
-        } else {
-            raw % self.modulus
-        };
-        let Some((t0, r0)) = self.last else {
-            self.last = Some((t_us, raw));
-            return None;
-        };
-        if t_us < t0 {
-            self.backwards += 1;
-            return None;
-        }
-        self.last = Some((t_us, raw));
-        let delta = if self.modulus == 0 {
-            raw.wrapping_sub(r0)
-        } else {
-            raw.wrapping_sub(r0) % self.modulus
-        };
-        let dt = (t_us - t0) as f64 * 1e-6;
-        if delta as f64 > dt * max_counts_per_s + JUMP_SLACK_COUNTS {
-            self.jumps += 1;
-            return None;
-        }
-        Some(delta)
+    pub fn modulus(&self) -> u64 {
+        self.modulus
     }
 
-    /// The raw value of the last frame taken, if any.
-    pub fn last_raw(&self) -> Option<u64> {
-        self.last.map(|l| l.1)
+    /// The last value taken (not a stale one).
+    pub fn last_value(&self) -> Option<u64> {
+        self.last.map(|(v, _)| v)
+    }
+
+    pub fn stats(&self) -> &CounterStats {
+        &self.stats
+    }
+
+    /// Forget the previous value: the next one is a [`Step::Start`].
+    pub fn reset(&mut self) {
+        self.last = None;
+        self.rate_counts = 0.0;
+        self.rate_time = 0.0;
+    }
+
+    /// The recent count rate (counts/s), if one is known.
+    fn rate(&self) -> Option<f64> {
+        (self.rate_time > 0.05).then(|| self.rate_counts / self.rate_time)
+    }
+
+    fn restart(&mut self, value: u64, t_us: i64) {
+        self.last = Some((value, t_us));
+        self.rate_counts = 0.0;
+        self.rate_time = 0.0;
+    }
+
+    /// Takes the counter's value `raw` (only its low `bits` bits count) received at `t_us`.
+    pub fn update(&mut self, raw: u64, t_us: i64) -> Step {
+        let value = raw & (self.modulus - 1);
+        self.stats.values += 1;
+        let Some((prev, prev_t)) = self.last else {
+            self.restart(value, t_us);
+            self.stats.starts += 1;
+            return Step::Start;
+        };
+        // a stamp before the previous one is taken as simultaneous
+        let dt = (t_us.saturating_sub(prev_t)).max(0) as f64 * 1e-6;
+        let m = self.modulus;
+        let fwd = value.wrapping_sub(prev) & (m - 1);
+        let back = (m - fwd) & (m - 1);
+        if fwd == 0 {
+            self.advance(0, value, t_us, dt);
+            return Step::Advance(0);
+        }
+        let max_fwd = self.max_rate * (dt + TIME_SLACK_S);
+        let max_back = self.max_rate * TIME_SLACK_S;
+        let back_ok = (back as f64) <= max_back;
+        // how many wraps are physically possible on top of `fwd`
+        let max_wraps = if (fwd as f64) <= max_fwd {
+            ((max_fwd - fwd as f64) / m as f64).floor() as u64
+        } else {
+            // no forward reading is possible
+            if back_ok {
+                self.stats.stale += 1;
+                return Step::Stale;
+            }
+            self.restart(value, t_us);
+            self.stats.jumps += 1;
+            return Step::Jump;
+        };
+        let predicted = self.rate().map(|r| r * dt);
+        let wraps = if max_wraps == 0 {
+            0
+        } else {
+            // the counter may have wrapped in the gap: the count rate must tell how often
+            let Some(p) = predicted else {
+                self.restart(value, t_us);
+                self.stats.jumps += 1;
+                return Step::Jump;
+            };
+            let uncertainty = 0.5 * self.max_rate_change * (dt + TIME_SLACK_S).powi(2);
+            if uncertainty >= m as f64 / 2.0 {
+                self.restart(value, t_us);
+                self.stats.jumps += 1;
+                return Step::Jump;
+            }
+            ((p - fwd as f64) / m as f64)
+                .round()
+                .clamp(0.0, max_wraps as f64) as u64
+        };
+        let counts = fwd + wraps * m;
+        if back_ok {
+            // a late frame reads as (almost) a whole wrap forward: the nearer reading wins
+            let p = predicted.unwrap_or(0.0);
+            if (-(back as f64) - p).abs() < (counts as f64 - p).abs() {
+                self.stats.stale += 1;
+                return Step::Stale;
+            }
+        }
+        if wraps > 0 {
+            self.stats.wraps_resolved += 1;
+        }
+        self.advance(counts, value, t_us, dt);
+        Step::Advance(counts)
+    }
+
+    fn advance(&mut self, counts: u64, value: u64, t_us: i64, dt: f64) {
+        let decay = (-dt / RATE_TAU_S).exp();
+        self.rate_counts = self.rate_counts * decay + counts as f64;
+        self.rate_time = self.rate_time * decay + dt;
+        self.last = Some((value, t_us));
     }
 }
 
@@ -77,38 +210,146 @@ impl CounterTracker {
 mod tests {
     use super::*;
 
-    #[test]
-    fn a_16_bit_counter_wraps_through_zero() {
-        let mut c = CounterTracker::new(16);
-        assert_eq!(c.advance(0, 65_530, 1e4), None);
-        assert_eq!(c.advance(20_000, 4, 1e4), Some(10));
+    const MS: i64 = 1000;
+
+    /// An 8-bit encoder of 0.0484 m/count (the RAV4's), in steps of 4.
+    fn encoder() -> CounterTracker {
+        CounterTracker::new(8, 0.0484)
+    }
+
+    /// Feeds `n` frames every `period` ms advancing `step` counts each; returns the sum.
+    fn drive(c: &mut CounterTracker, start: u64, t0: i64, n: u64, period: i64, step: u64) -> u64 {
+        let mut total = 0;
+        for i in 0..n {
+            if let Step::Advance(k) = c.update(start + i * step, t0 + i as i64 * period * MS) {
+                total += k;
+            }
+        }
+        total
     }
 
     #[test]
-    fn an_8_bit_counter_wraps_at_256() {
-        let mut c = CounterTracker::new(8);
-        c.advance(0, 250, 1e4);
-        assert_eq!(c.advance(24_000, 2, 1e4), Some(8));
-        // values beyond the width are reduced first
-        assert_eq!(c.advance(48_000, 256 + 6, 1e4), Some(4));
+    fn the_first_value_is_a_reference_and_wraps_unwrap() {
+        let mut c = encoder();
+        assert_eq!(c.update(250, 0), Step::Start);
+        assert_eq!(c.update(254, 24 * MS), Step::Advance(4));
+        assert_eq!(c.update(2, 48 * MS), Step::Advance(4));
+        assert_eq!(c.update(2, 72 * MS), Step::Advance(0));
+        // 100 frames of 8 counts: 800 counts, three wraps and more
+        assert_eq!(drive(&mut c, 2, 96 * MS, 101, 24, 8), 800);
+        assert_eq!(c.stats().jumps, 0);
     }
 
     #[test]
-    fn a_jump_beyond_the_guard_is_dropped_counted_and_restarts_counting() {
-        let mut c = CounterTracker::new(16);
-        c.advance(0, 100, 500.0);
-        // 20 ms at 500 counts/s allows 10 + 5 slack counts
-        assert_eq!(c.advance(20_000, 30_000, 500.0), None);
-        assert_eq!(c.jumps, 1);
-        assert_eq!(c.advance(40_000, 30_004, 500.0), Some(4));
+    fn lost_frames_within_a_wrap_keep_their_distance() {
+        let mut c = encoder();
+        drive(&mut c, 0, 0, 50, 24, 8);
+        // five frames lost: 6 x 8 = 48 counts in 144 ms
+        let last = c.last_value().unwrap();
+        assert_eq!(
+            c.update(last + 48, 49 * 24 * MS + 144 * MS),
+            Step::Advance(48)
+        );
     }
 
     #[test]
-    fn a_frame_stamped_backwards_carries_its_count_into_the_next_increment() {
-        let mut c = CounterTracker::new(16);
-        c.advance(1_000_000, 10, 1e4);
-        assert_eq!(c.advance(990_000, 12, 1e4), None);
-        assert_eq!(c.backwards, 1);
-        assert_eq!(c.advance(1_020_000, 14, 1e4), Some(4));
+    fn a_gap_over_a_wrap_is_resolved_by_the_count_rate() {
+        let mut c = encoder();
+        // 20 m/s = 413 counts/s
+        drive(&mut c, 0, 0, 60, 24, 10);
+        let last = c.last_value().unwrap();
+        let t_last = 59 * 24 * MS;
+        // 0.6 s without frames: 250 counts... plus one wrap would be 506 at 843 c/s: the
+        // rate (417 c/s) says 250
+        assert_eq!(
+            c.update((last + 250) % 256, t_last + 600 * MS),
+            Step::Advance(250)
+        );
+        let last = c.last_value().unwrap();
+        // 1.0 s: 417 counts = one wrap + 161
+        assert_eq!(
+            c.update((last + 417) % 256, t_last + 1600 * MS),
+            Step::Advance(417)
+        );
+        assert_eq!(c.stats().wraps_resolved, 1);
+    }
+
+    #[test]
+    fn a_gap_too_long_to_resolve_restarts_without_distance() {
+        let mut c = encoder();
+        drive(&mut c, 0, 0, 60, 24, 10);
+        let last = c.last_value().unwrap();
+        // 3 s: an acceleration of 10 m/s^2 could change the count by more than half a wrap
+        assert_eq!(c.update(last + 7, 59 * 24 * MS + 3000 * MS), Step::Jump);
+        assert_eq!(
+            c.update(last + 17, 59 * 24 * MS + 3024 * MS),
+            Step::Advance(10)
+        );
+        assert_eq!(c.stats().jumps, 1);
+    }
+
+    #[test]
+    fn a_16_bit_counter_never_needs_the_rate() {
+        let mut c = CounterTracker::new(16, 70.0 / 178.0);
+        assert_eq!(c.update(65530, 0), Step::Start);
+        assert_eq!(c.update(3, 20 * MS), Step::Advance(9));
+        // 10 s without frames at 20 m/s: 508 counts, one reading only
+        assert_eq!(c.update(511, 10_020 * MS), Step::Advance(508));
+    }
+
+    #[test]
+    fn an_impossible_jump_restarts_and_a_late_frame_is_ignored() {
+        let mut c = CounterTracker::new(16, 0.4);
+        c.update(1000, 0);
+        c.update(1003, 20 * MS);
+        // 40,000 counts in 20 ms
+        assert_eq!(c.update(41_003, 40 * MS), Step::Jump);
+        assert_eq!(c.update(41_005, 60 * MS), Step::Advance(2));
+        // a late frame: 41,004 after 41,005
+        assert_eq!(c.update(41_004, 61 * MS), Step::Stale);
+        assert_eq!(c.last_value(), Some(41_005));
+        assert_eq!(c.update(41_007, 80 * MS), Step::Advance(2));
+        assert_eq!((c.stats().jumps, c.stats().stale), (1, 1));
+    }
+
+    #[test]
+    fn batched_stamps_do_not_look_like_impossible_speed() {
+        // a device that reads frames in batches stamps them within microseconds
+        let mut c = encoder();
+        c.update(0, 0);
+        assert_eq!(c.update(12, 10), Step::Advance(12));
+        assert_eq!(c.update(24, 20), Step::Advance(12));
+        // and a stamp before the previous one is taken as the same instant
+        assert_eq!(c.update(36, 5), Step::Advance(12));
+    }
+
+    #[test]
+    fn a_late_encoder_frame_is_stale_not_a_wrap() {
+        let mut c = encoder();
+        drive(&mut c, 0, 0, 40, 24, 8);
+        let last = c.last_value().unwrap();
+        // the frame before the last one arrives again: 8 counts behind
+        assert_eq!(c.update((last + 256 - 8) % 256, 40 * 24 * MS), Step::Stale);
+        assert_eq!(c.update((last + 8) % 256, 41 * 24 * MS), Step::Advance(8));
+    }
+
+    #[test]
+    fn a_frame_stamped_backwards_keeps_the_distance_and_values_are_reduced_to_the_width() {
+        let mut c = CounterTracker::new(16, 0.4);
+        c.update(10, 1_000_000);
+        // stamped 10 ms before the previous frame: taken as simultaneous
+        assert_eq!(c.update(12, 990_000), Step::Advance(2));
+        assert_eq!(c.update(14, 1_020_000), Step::Advance(2));
+        let mut c = encoder();
+        c.update(250, 0);
+        assert_eq!(c.update(256 + 6, 24 * MS), Step::Advance(12));
+    }
+
+    #[test]
+    fn reset_forgets_the_reference() {
+        let mut c = encoder();
+        c.update(5, 0);
+        c.reset();
+        assert_eq!(c.update(200, 24 * MS), Step::Start);
     }
 }

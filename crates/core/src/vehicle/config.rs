@@ -1,0 +1,271 @@
+//! `[vehicle_bus]`, `[beacon_bus]`: where the car's own frames are read and how they map to
+//! the engine's inputs, and where the beacon receiver's contract frames come from. The
+//! commented example of every key is `config/beacon-dr.toml`; a car's preset lives in
+//! `config/vehicles/`.
+
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+use super::dbc::MessageRef;
+
+/// `[vehicle_bus]`: the car's own bus, read through the car's DBC.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleBusConfig {
+    /// Interface the car's frames arrive on (SocketCAN name; the interface column of a
+    /// candump log in replay).
+    pub interface: String,
+    /// The car's DBC file, relative to the configuration file (or absolute).
+    pub dbc: PathBuf,
+    pub yaw_rate: YawRateConfig,
+    pub distance: DistanceConfig,
+    /// The reverse gear, if the distance signals do not carry the direction.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reverse: Option<ReverseConfig>,
+    /// A steering-angle signal, only for `beacon-dr vehicle check` (the yaw-rate sign).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steering: Option<SteeringConfig>,
+    /// A speed signal, only for `beacon-dr vehicle check` (distance against speed) when
+    /// the distance comes from counters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed: Option<SpeedSignalConfig>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+pub enum RateUnit {
+    #[serde(rename = "deg/s")]
+    DegPerS,
+    #[serde(rename = "rad/s")]
+    RadPerS,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Positive {
+    /// Positive = counter-clockwise seen from above (turning left).
+    Left,
+    /// Positive = clockwise (turning right).
+    Right,
+}
+
+impl Positive {
+    /// The factor that makes a value positive-left.
+    pub fn to_left(self) -> f64 {
+        match self {
+            Positive::Left => 1.0,
+            Positive::Right => -1.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+pub enum SpeedUnit {
+    #[serde(rename = "km/h")]
+    KmPerH,
+    #[serde(rename = "m/s")]
+    MPerS,
+    #[serde(rename = "mph")]
+    Mph,
+}
+
+impl SpeedUnit {
+    pub fn to_mps(self) -> f64 {
+        match self {
+            SpeedUnit::KmPerH => 1.0 / 3.6,
+            SpeedUnit::MPerS => 1.0,
+            SpeedUnit::Mph => 0.44704,
+        }
+    }
+}
+
+/// `[vehicle_bus.yaw_rate]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct YawRateConfig {
+    /// DBC message name (or numeric id).
+    pub message: MessageRef,
+    pub signal: String,
+    /// Unit of the signal after the DBC's factor and offset.
+    pub unit: RateUnit,
+    /// Which way the signal is positive.
+    pub positive: Positive,
+    /// Frames reading beyond this magnitude (deg/s) are rejected and counted (a car does
+    /// not yaw faster; an "invalid" raw pattern usually does).
+    #[serde(default = "default_max_yaw_rate")]
+    pub max_abs_deg_s: f64,
+}
+
+fn default_max_yaw_rate() -> f64 {
+    180.0
+}
+
+/// `[vehicle_bus.distance]`: `kind = "counter"` or `kind = "speed"`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum DistanceConfig {
+    /// Free-running pulse counters (wheel or transmission encoders).
+    Counter {
+        message: MessageRef,
+        /// Several: the mean of their increments (e.g. the four wheels).
+        signals: Vec<String>,
+        /// Counter width: the raw value wraps at 2^bits (raw counts, before the DBC's factor).
+        bits: u8,
+        /// Nominal distance per raw count (m); the estimator refines the scale.
+        metres_per_count: f64,
+        /// The counter moves in steps of this many raw counts (`vehicle check` checks it).
+        #[serde(default = "one")]
+        step: u64,
+    },
+    /// Speed signals, integrated over the time between frames.
+    Speed {
+        message: MessageRef,
+        /// Several: their mean (e.g. the four wheel speeds).
+        signals: Vec<String>,
+        /// Unit after the DBC's factor and offset.
+        unit: SpeedUnit,
+    },
+}
+
+fn one() -> u64 {
+    1
+}
+
+impl DistanceConfig {
+    pub fn message(&self) -> &MessageRef {
+        match self {
+            DistanceConfig::Counter { message, .. } | DistanceConfig::Speed { message, .. } => {
+                message
+            }
+        }
+    }
+    pub fn signals(&self) -> &[String] {
+        match self {
+            DistanceConfig::Counter { signals, .. } | DistanceConfig::Speed { signals, .. } => {
+                signals
+            }
+        }
+    }
+}
+
+/// `[vehicle_bus.reverse]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ReverseConfig {
+    pub message: MessageRef,
+    pub signal: String,
+    /// Raw values meaning reverse (the DBC's value table, e.g. `VAL_ ... 16 "R"`).
+    pub values: Vec<i64>,
+}
+
+/// `[vehicle_bus.steering]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SteeringConfig {
+    pub message: MessageRef,
+    pub signal: String,
+    /// Which way the angle is positive.
+    pub positive: Positive,
+}
+
+/// `[vehicle_bus.speed]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SpeedSignalConfig {
+    pub message: MessageRef,
+    pub signals: Vec<String>,
+    pub unit: SpeedUnit,
+}
+
+/// `[beacon_bus]`: where the beacon receiver's contract frames (BEACON_INFO,
+/// BEACON_PASSAGE; and 0x120/0x121 when there is no `[vehicle_bus]`) come.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct BeaconBusConfig {
+    /// Default: with a `[vehicle_bus]`, its interface (the receiver on the car's bus);
+    /// without one, every interface (the gateway's one bus).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub interface: Option<String>,
+}
+
+/// A Linux network interface name: 1..=15 bytes, no '/', ':' or whitespace, not "." or "..".
+pub fn check_interface_name(s: &str) -> Result<(), String> {
+    let bad = s.is_empty()
+        || s.len() > 15
+        || s == "."
+        || s == ".."
+        || s.chars().any(|c| c == '/' || c == ':' || c.is_whitespace());
+    if bad {
+        Err(format!(
+            "not a network interface name: {s:?} (1..15 characters, no '/', ':' or spaces)"
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+impl VehicleBusConfig {
+    /// Range and consistency checks (the DBC itself is checked when the mapping is built).
+    pub fn validate(&self) -> Result<(), String> {
+        check_interface_name(&self.interface).map_err(|e| format!("vehicle_bus.interface: {e}"))?;
+        if self.dbc.as_os_str().is_empty() {
+            return Err("vehicle_bus.dbc: empty path".into());
+        }
+        let y = &self.yaw_rate;
+        if y.signal.is_empty() {
+            return Err("vehicle_bus.yaw_rate.signal: empty".into());
+        }
+        if !(y.max_abs_deg_s.is_finite() && y.max_abs_deg_s > 0.0) {
+            return Err(format!(
+                "vehicle_bus.yaw_rate.max_abs_deg_s must be a positive number, got {}",
+                y.max_abs_deg_s
+            ));
+        }
+        let signals = self.distance.signals();
+        if signals.is_empty() || signals.len() > 8 {
+            return Err(format!(
+                "vehicle_bus.distance.signals: 1 to 8 signals, got {}",
+                signals.len()
+            ));
+        }
+        if signals.iter().any(String::is_empty) {
+            return Err("vehicle_bus.distance.signals: an empty name".into());
+        }
+        if let DistanceConfig::Counter {
+            bits,
+            metres_per_count,
+            step,
+            ..
+        } = &self.distance
+        {
+            if !(1..=32).contains(bits) {
+                return Err(format!(
+                    "vehicle_bus.distance.bits must be 1..32, got {bits}"
+                ));
+            }
+            if !(metres_per_count.is_finite()
+                && *metres_per_count > 0.0
+                && *metres_per_count < 100.0)
+            {
+                return Err(format!(
+                    "vehicle_bus.distance.metres_per_count must be a positive number below 100, got {metres_per_count}"
+                ));
+            }
+            if *step == 0 || *step >= 1u64 << (bits - 1).max(1) {
+                return Err(format!(
+                    "vehicle_bus.distance.step must be 1 or more and below half the counter's range, got {step}"
+                ));
+            }
+        }
+        if let Some(r) = &self.reverse {
+            if r.values.is_empty() {
+                return Err("vehicle_bus.reverse.values: at least one raw value".into());
+            }
+        }
+        if let Some(s) = &self.speed {
+            if s.signals.is_empty() || s.signals.len() > 8 {
+                return Err("vehicle_bus.speed.signals: 1 to 8 signals".into());
+            }
+        }
+        Ok(())
+    }
+}

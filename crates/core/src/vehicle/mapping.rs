@@ -1,0 +1,728 @@
+//! The vehicle mapping, compiled once: CAN id -> decode plan, and frames -> engine inputs
+//! in physical units.
+//!
+//! [`VehicleMapping::new`] resolves every configured message and signal in the car's DBC
+//! ([`DbcFile`]) and builds a table: an 11-bit id indexes a 2048-entry array (one load for
+//! any frame, mapped or not); the few mapped 29-bit ids are a short list searched only for
+//! extended frames. A mapped id's plan holds the precomputed bit fields ([`BitField`]), the
+//! DBC's factor and offset and the unit conversion, so decoding a mapped frame is a few
+//! shifts and multiplies, like the contract's own decoder.
+//!
+//! What a frame becomes ([`Mapped`]):
+//! - **yaw rate**: the signal's physical value, converted to deg/s (`unit`), made
+//!   positive-left (`positive`): [`Mapped::yaw_rate_deg_s`]. Beyond `max_abs_deg_s` or not
+//!   finite: rejected (counted as out of range).
+//! - **distance, counters**: each counter's raw value through its own
+//!   [`CounterTracker`] (wrap at 2^bits, lost frames, late frames, jumps); the mean of the
+//!   increments of the counters that advanced, times `metres_per_count`, negative while
+//!   reversing: [`Mapped::odometer_m`] (0.0 while standing: that is how a stop is seen).
+//! - **distance, speed**: the mean of the speed signals in m/s, integrated over the time
+//!   since the previous frame (trapezoid); negative while reversing. A gap over
+//!   [`MAX_SPEED_GAP_S`] restarts the integration (that interval's distance is unknown).
+//! - **reverse**: the signal's raw value is one of `values`; it applies to the distance of
+//!   this and the following frames (before the first frame: forward).
+//!
+//! A frame shorter than the mapped signals need is rejected (counted as a DLC error);
+//! a multiplexed signal absent from a frame (another page) is no error.
+
+use std::path::Path;
+
+use super::config::{DistanceConfig, RateUnit, VehicleBusConfig};
+use super::dbc::{DbcError, DbcFile, DbcSignal, EXTENDED_FLAG};
+use super::field::{RawKind, Words};
+use crate::frames::RawFrame;
+use crate::odometer::{CounterStats, CounterTracker, MAX_SPEED_MPS, Step};
+
+/// A speed-signal interval longer than this (s) is not integrated: the distance of a
+/// longer silence is unknown.
+pub const MAX_SPEED_GAP_S: f64 = 1.0;
+
+/// Why the mapping cannot be built.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum MappingError {
+    #[error(transparent)]
+    Dbc(#[from] DbcError),
+    #[error("{path}:{line}: [vehicle_bus.{role}] {signal}: {reason}")]
+    Unsuitable {
+        path: String,
+        line: u64,
+        role: &'static str,
+        signal: String,
+        reason: String,
+    },
+}
+
+/// What a mapped frame gave.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Mapped {
+    /// Measured yaw rate, deg/s, positive counter-clockwise (the DBC's zero and scale;
+    /// the estimator refines both).
+    pub yaw_rate_deg_s: Option<f64>,
+    /// Distance since the previous odometer value, m, negative while reversing.
+    pub odometer_m: Option<f64>,
+}
+
+/// What the mapping did with one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Outcome {
+    /// Not a mapped id (the caller may try another decoder).
+    Unmapped,
+    /// A mapped id, decoded (possibly to nothing: a first counter value, another page).
+    Mapped(Mapped),
+    /// Shorter than the mapped signals need.
+    Dlc,
+    /// A value outside what a car can do, or not a number.
+    OutOfRange,
+}
+
+/// Counters of the mapping.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct VehicleStats {
+    /// Frames of a mapped id.
+    pub frames: u64,
+    pub yaw_rate: u64,
+    pub odometer: u64,
+    pub reverse: u64,
+    pub dlc_errors: u64,
+    pub range_errors: u64,
+    /// Speed-signal gaps over [`MAX_SPEED_GAP_S`] (not integrated).
+    pub speed_gaps: u64,
+    /// Every distance counter's tracker, summed.
+    pub counters: CounterStats,
+}
+
+#[derive(Debug, Clone)]
+struct YawPlan {
+    signal: DbcSignal,
+    /// physical -> deg/s positive-left
+    scale: f64,
+    max_abs: f64,
+}
+
+#[derive(Debug, Clone)]
+enum DistancePlan {
+    Counter {
+        signals: Vec<(DbcSignal, CounterTracker)>,
+        metres_per_count: f64,
+    },
+    Speed {
+        signals: Vec<DbcSignal>,
+        to_mps: f64,
+        /// (time, speed m/s) of the previous frame.
+        last: Option<(i64, f64)>,
+    },
+}
+
+#[derive(Debug, Clone)]
+struct ReversePlan {
+    signal: DbcSignal,
+    values: Vec<i64>,
+}
+
+/// Everything a mapped id does.
+#[derive(Debug, Clone)]
+struct MessagePlan {
+    id: u32,
+    /// Payload bytes the mapped signals need.
+    min_len: u8,
+    reverse: bool,
+    distance: bool,
+    yaw: bool,
+}
+
+/// The compiled mapping. See the module documentation.
+#[derive(Debug, Clone)]
+pub struct VehicleMapping {
+    /// 11-bit id -> plan index + 1 (0: not mapped).
+    standard: Box<[u8; 2048]>,
+    /// 29-bit ids (with [`EXTENDED_FLAG`]) -> plan index.
+    extended: Vec<(u32, u8)>,
+    plans: Vec<MessagePlan>,
+    yaw: YawPlan,
+    distance: DistancePlan,
+    reverse_plan: Option<ReversePlan>,
+    reversing: bool,
+    stats: VehicleStats,
+    interface: String,
+}
+
+fn unsuitable(s: &DbcSignal, path: &str, role: &'static str, reason: String) -> MappingError {
+    MappingError::Unsuitable {
+        path: path.to_string(),
+        line: s.line,
+        role,
+        signal: format!("{}.{}", s.message, s.name),
+        reason,
+    }
+}
+
+impl VehicleMapping {
+    /// Reads the DBC `cfg.dbc` (relative to `config_path`'s directory) and compiles.
+    pub fn load(cfg: &VehicleBusConfig, config_path: Option<&Path>) -> Result<Self, MappingError> {
+        let path = super::dbc::resolve(config_path, &cfg.dbc);
+        let dbc = DbcFile::load(&path)?;
+        Self::new(cfg, &dbc)
+    }
+
+    /// Compiles `cfg` against `dbc`.
+    pub fn new(cfg: &VehicleBusConfig, dbc: &DbcFile) -> Result<Self, MappingError> {
+        let path = dbc.path();
+        let y = &cfg.yaw_rate;
+        let yaw_signal = dbc.signal(&y.message, &y.signal)?;
+        let unit_scale = match y.unit {
+            RateUnit::DegPerS => 1.0,
+            RateUnit::RadPerS => 180.0 / std::f64::consts::PI,
+        };
+        let dbc_unit = yaw_signal.unit.to_ascii_lowercase();
+        let says_rad = dbc_unit.contains("rad");
+        let says_deg = dbc_unit.contains("deg") || dbc_unit.contains('°');
+        if (says_rad && y.unit == RateUnit::DegPerS) || (says_deg && y.unit == RateUnit::RadPerS) {
+            tracing::warn!(
+                "{path}:{}: {} is in \"{}\" according to the DBC, the configuration says {:?}",
+                yaw_signal.line,
+                yaw_signal.name,
+                yaw_signal.unit,
+                y.unit
+            );
+        }
+        let yaw = YawPlan {
+            scale: unit_scale * y.positive.to_left(),
+            max_abs: y.max_abs_deg_s,
+            signal: yaw_signal,
+        };
+        let distance = match &cfg.distance {
+            DistanceConfig::Counter {
+                message,
+                signals,
+                bits,
+                metres_per_count,
+                ..
+            } => {
+                let mut out = Vec::new();
+                for name in signals {
+                    let s = dbc.signal(message, name)?;
+                    if !matches!(s.field.kind, RawKind::Unsigned | RawKind::Signed) {
+                        return Err(unsuitable(
+                            &s,
+                            path,
+                            "distance",
+                            "a float is not a counter".into(),
+                        ));
+                    }
+                    if s.field.len < *bits {
+                        return Err(unsuitable(
+                            &s,
+                            path,
+                            "distance",
+                            format!(
+                                "bits = {bits}, but the signal has only {} bits",
+                                s.field.len
+                            ),
+                        ));
+                    }
+                    out.push((s, CounterTracker::new(*bits, *metres_per_count)));
+                }
+                DistancePlan::Counter {
+                    signals: out,
+                    metres_per_count: *metres_per_count,
+                }
+            }
+            DistanceConfig::Speed {
+                message,
+                signals,
+                unit,
+            } => {
+                let out = signals
+                    .iter()
+                    .map(|n| dbc.signal(message, n))
+                    .collect::<Result<Vec<_>, _>>()?;
+                DistancePlan::Speed {
+                    signals: out,
+                    to_mps: unit.to_mps(),
+                    last: None,
+                }
+            }
+        };
+        let reverse_plan = match &cfg.reverse {
+            Some(r) => Some(ReversePlan {
+                signal: dbc.signal(&r.message, &r.signal)?,
+                values: r.values.clone(),
+            }),
+            None => None,
+        };
+        let mut m = VehicleMapping {
+            standard: Box::new([0u8; 2048]),
+            extended: Vec::new(),
+            plans: Vec::new(),
+            yaw,
+            distance,
+            reverse_plan,
+            reversing: false,
+            stats: VehicleStats::default(),
+            interface: cfg.interface.clone(),
+        };
+        let yaw_sig = m.yaw.signal.clone();
+        m.add(&yaw_sig, |p| p.yaw = true);
+        let dist: Vec<DbcSignal> = match &m.distance {
+            DistancePlan::Counter { signals, .. } => {
+                signals.iter().map(|(s, _)| s.clone()).collect()
+            }
+            DistancePlan::Speed { signals, .. } => signals.clone(),
+        };
+        for s in &dist {
+            m.add(s, |p| p.distance = true);
+        }
+        if let Some(r) = m.reverse_plan.as_ref().map(|r| r.signal.clone()) {
+            m.add(&r, |p| p.reverse = true);
+        }
+        Ok(m)
+    }
+
+    fn add(&mut self, s: &DbcSignal, set: impl FnOnce(&mut MessagePlan)) {
+        let need = s
+            .conditions
+            .iter()
+            .map(|c| c.field.bytes)
+            .chain([s.field.bytes])
+            .max()
+            .unwrap_or(1);
+        let idx = match self.plans.iter().position(|p| p.id == s.id) {
+            Some(i) => i,
+            None => {
+                self.plans.push(MessagePlan {
+                    id: s.id,
+                    min_len: 0,
+                    reverse: false,
+                    distance: false,
+                    yaw: false,
+                });
+                let i = self.plans.len() - 1;
+                if s.id & EXTENDED_FLAG != 0 {
+                    self.extended.push((s.id, i as u8));
+                } else {
+                    self.standard[s.id as usize & 0x7FF] = i as u8 + 1;
+                }
+                i
+            }
+        };
+        let p = &mut self.plans[idx];
+        p.min_len = p.min_len.max(need);
+        set(p);
+    }
+
+    /// The interface the car's frames come on.
+    pub fn interface(&self) -> &str {
+        &self.interface
+    }
+
+    /// The mapped frame ids ([`EXTENDED_FLAG`] set for 29-bit ones): what a kernel filter
+    /// on the vehicle interface lets through.
+    pub fn ids(&self) -> Vec<u32> {
+        self.plans.iter().map(|p| p.id).collect()
+    }
+
+    /// Whether `id` is mapped (one table load for 11-bit ids).
+    #[inline]
+    pub fn is_mapped(&self, id: u32) -> bool {
+        self.plan_index(id).is_some()
+    }
+
+    #[inline(always)]
+    fn plan_index(&self, id: u32) -> Option<usize> {
+        if id <= 0x7FF {
+            let i = self.standard[id as usize];
+            (i != 0).then(|| usize::from(i - 1))
+        } else if id & EXTENDED_FLAG != 0 && id & 0x4000_0000 == 0 {
+            self.extended
+                .iter()
+                .find(|(x, _)| *x == id)
+                .map(|&(_, i)| usize::from(i))
+        } else {
+            // remote or error frames
+            None
+        }
+    }
+
+    pub fn stats(&self) -> &VehicleStats {
+        &self.stats
+    }
+
+    /// Whether the last reverse frame said reverse.
+    pub fn reversing(&self) -> bool {
+        self.reversing
+    }
+
+    /// Forget every counter's previous value and the speed integration (after a restart
+    /// of the bus or a jump in a log): the next frames are references again.
+    pub fn reset(&mut self) {
+        match &mut self.distance {
+            DistancePlan::Counter { signals, .. } => {
+                for (_, t) in signals {
+                    t.reset();
+                }
+            }
+            DistancePlan::Speed { last, .. } => *last = None,
+        }
+    }
+
+    /// One frame stamped `t_us` (the caller's clock, never going backwards).
+    #[inline]
+    pub fn handle(&mut self, t_us: i64, frame: &RawFrame) -> Outcome {
+        let Some(idx) = self.plan_index(frame.id) else {
+            return Outcome::Unmapped;
+        };
+        let plan = &self.plans[idx];
+        self.stats.frames += 1;
+        if frame.len < plan.min_len {
+            self.stats.dlc_errors += 1;
+            return Outcome::Dlc;
+        }
+        let (do_rev, do_dist, do_yaw) = (plan.reverse, plan.distance, plan.yaw);
+        let w = Words::new(&frame.data);
+        // check everything first: a rejected frame changes no state
+        let yaw = if do_yaw {
+            match self.yaw.signal.decode(w) {
+                Some(v) => {
+                    let d = v * self.yaw.scale;
+                    if !(d.is_finite() && d.abs() <= self.yaw.max_abs) {
+                        self.stats.range_errors += 1;
+                        return Outcome::OutOfRange;
+                    }
+                    Some(d)
+                }
+                None => None,
+            }
+        } else {
+            None
+        };
+        let speed = if do_dist {
+            match self.speed_of(w) {
+                Ok(v) => v,
+                Err(()) => {
+                    self.stats.range_errors += 1;
+                    return Outcome::OutOfRange;
+                }
+            }
+        } else {
+            None
+        };
+        if do_rev {
+            if let Some(r) = &self.reverse_plan {
+                if r.signal.conditions.iter().all(|c| c.holds(w)) {
+                    let raw = r.signal.field.raw(w);
+                    self.reversing = r.values.iter().any(|&v| i128::from(v) == raw);
+                    self.stats.reverse += 1;
+                }
+            }
+        }
+        let odometer = if do_dist {
+            self.distance_of(t_us, w, speed)
+        } else {
+            None
+        };
+        if yaw.is_some() {
+            self.stats.yaw_rate += 1;
+        }
+        if odometer.is_some() {
+            self.stats.odometer += 1;
+        }
+        Outcome::Mapped(Mapped {
+            yaw_rate_deg_s: yaw,
+            odometer_m: odometer,
+        })
+    }
+
+    /// The mean speed of a speed plan's signals (m/s), checked; `Ok(None)` for counters or a
+    /// frame that carries none of them.
+    #[inline]
+    fn speed_of(&self, w: Words) -> Result<Option<f64>, ()> {
+        let DistancePlan::Speed {
+            signals, to_mps, ..
+        } = &self.distance
+        else {
+            return Ok(None);
+        };
+        let mut sum = 0.0;
+        let mut n = 0u32;
+        for s in signals {
+            if let Some(v) = s.decode(w) {
+                let v = v * to_mps;
+                if !(v.is_finite() && v.abs() <= MAX_SPEED_MPS) {
+                    return Err(());
+                }
+                sum += v;
+                n += 1;
+            }
+        }
+        Ok((n > 0).then(|| sum / f64::from(n)))
+    }
+
+    #[inline]
+    fn distance_of(&mut self, t_us: i64, w: Words, speed: Option<f64>) -> Option<f64> {
+        let sign = if self.reversing { -1.0 } else { 1.0 };
+        match &mut self.distance {
+            DistancePlan::Counter {
+                signals,
+                metres_per_count,
+            } => {
+                let mut sum = 0u64;
+                let mut n = 0u32;
+                for (s, tracker) in signals.iter_mut() {
+                    if !s.conditions.iter().all(|c| c.holds(w)) {
+                        continue;
+                    }
+                    let before = *tracker.stats();
+                    let step = tracker.update(s.field.bits(w), t_us);
+                    let after = *tracker.stats();
+                    add_counter_stats(&mut self.stats.counters, &before, &after);
+                    if let Step::Advance(k) = step {
+                        sum += k;
+                        n += 1;
+                    }
+                }
+                (n > 0).then(|| sign * (sum as f64 / f64::from(n)) * *metres_per_count)
+            }
+            DistancePlan::Speed { last, .. } => {
+                let v = speed?;
+                let prev = last.replace((t_us, v));
+                let (t0, v0) = prev?;
+                let dt = (t_us - t0).max(0) as f64 * 1e-6;
+                if dt > MAX_SPEED_GAP_S {
+                    self.stats.speed_gaps += 1;
+                    return None;
+                }
+                let d = 0.5 * (v0 + v) * dt;
+                Some(if self.reversing { -d.abs() } else { d })
+            }
+        }
+    }
+}
+
+fn add_counter_stats(total: &mut CounterStats, before: &CounterStats, after: &CounterStats) {
+    total.values += after.values - before.values;
+    total.starts += after.starts - before.starts;
+    total.wraps_resolved += after.wraps_resolved - before.wraps_resolved;
+    total.stale += after.stale - before.stale;
+    total.jumps += after.jumps - before.jumps;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vehicle::config::*;
+    use crate::vehicle::dbc::MessageRef;
+
+    const DBC: &str = r#"
+BO_ 36 KINEMATICS: 8 XXX
+ SG_ YAW_RATE : 1|10@0+ (0.244,-125) [0|65535] "deg/s" XXX
+BO_ 170 WHEEL_SPEEDS: 8 XXX
+ SG_ WHEEL_SPEED_FR : 6|15@0+ (0.01,-67.67) [0|0] "km/h" XXX
+ SG_ WHEEL_SPEED_FL : 22|15@0+ (0.01,-67.67) [0|0] "km/h" XXX
+BO_ 180 SPEED: 8 XXX
+ SG_ ENCODER : 39|8@0+ (1,0) [0|255] "" XXX
+ SG_ SPEED : 47|16@0+ (0.01,0) [0|250] "km/h" XXX
+BO_ 956 GEAR_PACKET: 8 XXX
+ SG_ GEAR : 13|6@0+ (1,0) [0|63] "" XXX
+BO_ 2566844926 EXT_YAW: 8 XXX
+ SG_ YAW : 0|16@1- (0.001,0) [0|0] "rad/s" XXX
+"#;
+
+    fn cfg(distance: DistanceConfig) -> VehicleBusConfig {
+        VehicleBusConfig {
+            interface: "can0".into(),
+            dbc: "toyota.dbc".into(),
+            yaw_rate: YawRateConfig {
+                message: MessageRef::Name("KINEMATICS".into()),
+                signal: "YAW_RATE".into(),
+                unit: RateUnit::DegPerS,
+                positive: Positive::Left,
+                max_abs_deg_s: 180.0,
+            },
+            distance,
+            reverse: Some(ReverseConfig {
+                message: MessageRef::Name("GEAR_PACKET".into()),
+                signal: "GEAR".into(),
+                values: vec![16],
+            }),
+            steering: None,
+            speed: None,
+        }
+    }
+
+    fn encoder() -> DistanceConfig {
+        DistanceConfig::Counter {
+            message: MessageRef::Name("SPEED".into()),
+            signals: vec!["ENCODER".into()],
+            bits: 8,
+            metres_per_count: 0.05,
+            step: 4,
+        }
+    }
+
+    fn mapping(d: DistanceConfig) -> VehicleMapping {
+        VehicleMapping::new(&cfg(d), &DbcFile::index(DBC, "toyota.dbc")).unwrap()
+    }
+
+    fn frame(id: u32, fill: impl FnOnce(&mut [u8; 8])) -> RawFrame {
+        let mut data = [0u8; 8];
+        fill(&mut data);
+        RawFrame { id, len: 8, data }
+    }
+
+    fn speed_frame(encoder: u8) -> RawFrame {
+        frame(180, |d| d[4] = encoder)
+    }
+
+    fn gear(v: u64) -> RawFrame {
+        let f = super::super::field::BitField::new(13, 6, true, RawKind::Unsigned).unwrap();
+        frame(956, |d| f.insert(d, v))
+    }
+
+    #[test]
+    fn yaw_rate_is_the_dbc_value_in_deg_s_positive_left() {
+        let mut m = mapping(encoder());
+        // raw 514 -> 514 * 0.244 - 125
+        let f = frame(36, |d| {
+            d[0] = 0x02;
+            d[1] = 0x02
+        });
+        let Outcome::Mapped(o) = m.handle(0, &f) else {
+            panic!()
+        };
+        assert_eq!(o.yaw_rate_deg_s, Some(514.0 * 0.244 - 125.0));
+        assert_eq!(o.odometer_m, None);
+        // positive = right flips it
+        let mut c = cfg(encoder());
+        c.yaw_rate.positive = Positive::Right;
+        let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "t")).unwrap();
+        let Outcome::Mapped(o) = m.handle(0, &f) else {
+            panic!()
+        };
+        assert_eq!(o.yaw_rate_deg_s, Some(-(514.0 * 0.244 - 125.0)));
+    }
+
+    #[test]
+    fn an_implausible_yaw_rate_is_rejected_and_changes_nothing() {
+        let mut m = mapping(encoder());
+        // raw 0 -> -125 deg/s is plausible; max raw 1023 -> 124.6; shrink the bound
+        m.yaw.max_abs = 100.0;
+        assert_eq!(m.handle(0, &frame(36, |_| {})), Outcome::OutOfRange);
+        assert_eq!(m.stats().range_errors, 1);
+    }
+
+    #[test]
+    fn counters_give_distance_with_wrap_and_reverse() {
+        let mut m = mapping(encoder());
+        let t = |i: i64| i * 24_000;
+        assert_eq!(
+            m.handle(t(0), &speed_frame(248)),
+            Outcome::Mapped(Mapped::default())
+        );
+        let o = m.handle(t(1), &speed_frame(252));
+        assert_eq!(
+            o,
+            Outcome::Mapped(Mapped {
+                yaw_rate_deg_s: None,
+                odometer_m: Some(4.0 * 0.05)
+            })
+        );
+        let Outcome::Mapped(o) = m.handle(t(2), &speed_frame(4)) else {
+            panic!()
+        };
+        assert!((o.odometer_m.unwrap() - 0.4).abs() < 1e-12);
+        // reverse engaged: the same counter counts backwards
+        m.handle(t(3), &gear(16));
+        assert!(m.reversing());
+        let Outcome::Mapped(o) = m.handle(t(4), &speed_frame(8)) else {
+            panic!()
+        };
+        assert!((o.odometer_m.unwrap() + 0.2).abs() < 1e-12);
+        m.handle(t(5), &gear(3));
+        let Outcome::Mapped(o) = m.handle(t(6), &speed_frame(8)) else {
+            panic!()
+        };
+        assert_eq!(o.odometer_m, Some(0.0));
+    }
+
+    #[test]
+    fn speed_signals_are_averaged_and_integrated() {
+        let mut m = mapping(DistanceConfig::Speed {
+            message: MessageRef::Name("WHEEL_SPEEDS".into()),
+            signals: vec!["WHEEL_SPEED_FR".into(), "WHEEL_SPEED_FL".into()],
+            unit: SpeedUnit::KmPerH,
+        });
+        let fr = super::super::field::BitField::new(6, 15, true, RawKind::Unsigned).unwrap();
+        let fl = super::super::field::BitField::new(22, 15, true, RawKind::Unsigned).unwrap();
+        // 36 km/h and 36.72 km/h: raw = (v + 67.67) / 0.01
+        let w = |a: f64, b: f64| {
+            frame(170, |d| {
+                fr.insert(d, ((a + 67.67) / 0.01).round() as u64);
+                fl.insert(d, ((b + 67.67) / 0.01).round() as u64);
+            })
+        };
+        assert_eq!(
+            m.handle(0, &w(36.0, 36.72)),
+            Outcome::Mapped(Mapped::default())
+        );
+        let Outcome::Mapped(o) = m.handle(100_000, &w(36.0, 36.72)) else {
+            panic!()
+        };
+        // 10.1 m/s for 0.1 s
+        assert!((o.odometer_m.unwrap() - 1.01).abs() < 1e-9, "{o:?}");
+        // a 2 s silence is not integrated
+        assert_eq!(
+            m.handle(2_100_000, &w(36.0, 36.0)),
+            Outcome::Mapped(Mapped::default())
+        );
+        assert_eq!(m.stats().speed_gaps, 1);
+    }
+
+    #[test]
+    fn unmapped_ids_short_frames_and_extended_ids() {
+        let mut m = mapping(encoder());
+        assert_eq!(m.handle(0, &frame(0x130, |_| {})), Outcome::Unmapped);
+        assert_eq!(m.handle(0, &frame(0x7FF, |_| {})), Outcome::Unmapped);
+        assert_eq!(
+            m.handle(0, &frame(36 | EXTENDED_FLAG, |_| {})),
+            Outcome::Unmapped
+        );
+        let short = RawFrame {
+            id: 180,
+            len: 4,
+            data: [0; 8],
+        };
+        assert_eq!(m.handle(0, &short), Outcome::Dlc);
+        let mut ids = m.ids();
+        ids.sort_unstable();
+        assert_eq!(ids, vec![36, 180, 956]);
+        // a 29-bit yaw-rate message in rad/s
+        let mut c = cfg(encoder());
+        c.yaw_rate = YawRateConfig {
+            message: MessageRef::Name("EXT_YAW".into()),
+            signal: "YAW".into(),
+            unit: RateUnit::RadPerS,
+            positive: Positive::Left,
+            max_abs_deg_s: 180.0,
+        };
+        let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "t")).unwrap();
+        let id = (2566844926u32 & 0x1FFF_FFFF) | EXTENDED_FLAG;
+        let f = frame(id, |d| d[..2].copy_from_slice(&(-100i16).to_le_bytes()));
+        let Outcome::Mapped(o) = m.handle(0, &f) else {
+            panic!()
+        };
+        assert!((o.yaw_rate_deg_s.unwrap() + 0.1_f64.to_degrees()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_counter_narrower_than_its_bits_is_refused_with_its_line() {
+        let mut c = cfg(encoder());
+        if let DistanceConfig::Counter { bits, .. } = &mut c.distance {
+            *bits = 12;
+        }
+        let e = VehicleMapping::new(&c, &DbcFile::index(DBC, "toyota.dbc")).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "toyota.dbc:8: [vehicle_bus.distance] SPEED.ENCODER: bits = 12, but the signal has only 8 bits"
+        );
+    }
+}
