@@ -3,7 +3,7 @@
 //! one core. Run: `cargo bench --bench replay`.
 use beacon_dr::candump::Writer;
 use beacon_dr::config::Config;
-use beacon_dr::node::Node;
+use beacon_dr::node::{Node, Port};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
 fn replay(c: &mut Criterion) {
@@ -26,7 +26,7 @@ fn replay(c: &mut Criterion) {
             let mut node = Node::new(&cfg);
             let mut out = Vec::new();
             for f in &run.frames {
-                node.handle_frame(f.t_us, &f.frame, &mut out);
+                node.handle_frame(f.t_us, Port::Beacon, &f.frame, &mut out);
                 out.clear();
             }
         })

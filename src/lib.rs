@@ -8,6 +8,7 @@
 //! `beacon-dr-core`, re-exported here. Layers, from the wire inwards:
 //! - [`frames`]: the DBC messages, alive counter, CRC and validation.
 //! - [`candump`]: streaming read/write of `candump -l` logs.
+//! - [`bus`]: which interface carries what (vehicle, beacon, output) and the kernel filters.
 //! - [`node`]: the sans-IO gateway core: raw frames and time in, frames out.
 //! - [`engine`]: the dead-reckoning estimator (pure, deterministic, layout-free inputs).
 //! - [`geo`]: WGS84 <-> local east/north plane.
@@ -18,7 +19,9 @@
 //! - [`gateway`]: the live tokio service on SocketCAN and persistence.
 //! - [`outfile`]: output files that never harm the inputs (atomic, same-file refusal).
 
-pub use beacon_dr_core::{candump, config, engine, frames, geo, nmea, node, odometer, vehicle};
+pub use beacon_dr_core::{
+    bus, candump, config, engine, frames, geo, nmea, node, odometer, vehicle,
+};
 
 #[cfg(feature = "tools")]
 pub mod analysis;

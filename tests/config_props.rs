@@ -11,7 +11,7 @@ use beacon_dr::config::{BeaconEntry, CHECKS, Config};
 use beacon_dr::engine::Mode;
 use beacon_dr::frames::{RawFrame, decode_frame};
 use beacon_dr::gateway::{GATEWAY_CHECKS, GatewayConfig, ServiceConfig};
-use beacon_dr::node::Node;
+use beacon_dr::node::{Node, Port};
 use proptest::prelude::*;
 use std::collections::BTreeSet;
 use std::sync::OnceLock;
@@ -167,7 +167,7 @@ fn drive_is_finite(cfg: &Config) -> Result<usize, String> {
     let mut out = Vec::new();
     let mut positions = 0;
     for (i, (t, f)) in short_drive().iter().enumerate() {
-        node.handle_frame(*t, f, &mut out);
+        node.handle_frame(*t, Port::Beacon, f, &mut out);
         for (_, o) in out.drain(..) {
             decode_frame(&o).map_err(|e| format!("output {o:?} does not decode: {e}"))?;
         }
@@ -204,7 +204,7 @@ fn the_defaults_drive_to_a_position() {
     let mut node = Node::new(&cfg);
     let mut out = Vec::new();
     for (t, f) in short_drive() {
-        node.handle_frame(*t, f, &mut out);
+        node.handle_frame(*t, Port::Beacon, f, &mut out);
     }
     assert!(node.stats().fixes >= 1, "the short drive has a fix");
     assert!(

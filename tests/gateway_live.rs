@@ -247,7 +247,7 @@ async fn link_down_then_up_reopens_and_resumes() {
                     .iter()
                     .map(|f| LogFrame {
                         t_us: f.t_us + 7_000_000,
-                        frame: f.frame,
+                        ..*f
                     })
                     .collect();
                 play(&bus, "can0", &later, start, t0).await;

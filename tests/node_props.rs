@@ -4,7 +4,7 @@
 
 use beacon_dr::config::Config;
 use beacon_dr::frames::{Message, RawFrame, decode_frame};
-use beacon_dr::node::Node;
+use beacon_dr::node::{Node, Port};
 use proptest::prelude::*;
 use std::sync::OnceLock;
 
@@ -24,10 +24,10 @@ fn replay(extra: &[(usize, RawFrame)]) -> (Vec<(i64, RawFrame)>, Node) {
     let mut k = 0;
     for (i, f) in drive().iter().enumerate() {
         while k < extra.len() && extra[k].0 <= i {
-            node.handle_frame(f.t_us, &extra[k].1, &mut out);
+            node.handle_frame(f.t_us, Port::Beacon, &extra[k].1, &mut out);
             k += 1;
         }
-        node.handle_frame(f.t_us, &f.frame, &mut out);
+        node.handle_frame(f.t_us, Port::Beacon, &f.frame, &mut out);
     }
     (out, node)
 }

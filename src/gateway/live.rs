@@ -641,17 +641,18 @@ impl Service {
     }
 }
 
-/// Hand a received frame to the node. The interface it came from decides how it is read
-/// (vehicle mapping, contract frames only from the beacon bus) once the node routes by
-/// interface; until then every interface carries the contract's frames.
+/// Hand a received frame to the node. The interface it came from decides how it is read:
+/// the car's frames through the vehicle mapping, contract frames only from the beacon bus
+/// ([`crate::bus::Port`]).
 fn feed(
     node: &mut Node,
-    _from: Roles,
+    from: Roles,
     t_us: i64,
     frame: &RawFrame,
     out: &mut Vec<(i64, RawFrame)>,
 ) {
-    node.handle_frame(t_us, frame, out);
+    let port = crate::bus::Port::from_flags(from.vehicle, from.beacon);
+    node.handle_frame(t_us, port, frame, out);
 }
 
 /// Load the saved state into the node (never fatal).

@@ -57,6 +57,13 @@ impl RunArgs {
         if let Some(dir) = self.state_dir {
             gw.state_dir = dir;
         }
+        if config.vehicle_bus.is_some() {
+            anyhow::bail!(
+                "this `run` serves one interface with the contract's frames; a [vehicle_bus] \
+                 configuration needs the multi-interface service (replay reads it: \
+                 `beacon-dr replay --config FILE LOG`)"
+            );
+        }
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()

@@ -10,12 +10,19 @@
 //! timestamps), or more than `--max-bad-lines-ratio` of the lines could not be read
 //! ([`check_usable`]). The first unreadable lines are logged one by one, the rest are
 //! counted by kind and summed up at the end ("N more lines like this").
+//!
+//! The interface column of the log decides how a frame is read ([`crate::bus::Routing`]):
+//! the `[vehicle_bus] interface`'s frames through the vehicle mapping, contract frames
+//! only from the beacon bus, other interfaces' frames counted and skipped. Without a
+//! `[vehicle_bus]` or `[beacon_bus] interface`, every interface carries the contract.
 
+use crate::bus::{Port, Routing};
 use crate::candump::{self, LogFrame};
 use crate::config::Config;
 use crate::frames::RawFrame;
 use crate::node::{INPUT_NAMES, Node, NodeStats};
 use crate::outfile::{self, Output};
+use crate::vehicle::{MappingError, VehicleMapping};
 use anyhow::Context;
 use std::fs::File;
 use std::io::{self, BufReader, Read};
@@ -33,9 +40,10 @@ pub struct ReplayArgs {
     /// Configuration file (TOML); defaults apply without it.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Interface name written into the output log.
-    #[arg(long, default_value = "can0")]
-    pub iface: String,
+    /// Interface name written into the output log (default: `[output] interface`, else
+    /// the beacon bus, else can0).
+    #[arg(long)]
+    pub iface: Option<String>,
     /// Print the summary as JSON on standard output.
     #[arg(long)]
     pub json: bool,
@@ -66,6 +74,15 @@ fn parse_ratio(s: &str) -> Result<f64, String> {
     }
 }
 
+/// Frames of one interface of the log, and what they were read as.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct InterfaceSummary {
+    pub name: String,
+    /// "vehicle", "beacon", "vehicle+beacon" or "unused".
+    pub role: &'static str,
+    pub frames: u64,
+}
+
 /// What a replay saw.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct ReplaySummary {
@@ -83,8 +100,27 @@ pub struct ReplaySummary {
     pub gave_up: bool,
     pub frames_in: u64,
     pub frames_out: u64,
+    pub interfaces: Vec<InterfaceSummary>,
     pub stats: NodeStats,
     pub engine: crate::engine::EngineCounters,
+}
+
+fn role_name(p: Port) -> &'static str {
+    match p {
+        Port::Vehicle => "vehicle",
+        Port::Beacon => "beacon",
+        Port::VehicleAndBeacon => "vehicle+beacon",
+        Port::Unused => "unused",
+    }
+}
+
+/// The node `cfg` asks for: with the vehicle mapping when it has a `[vehicle_bus]` (its
+/// DBC relative to `config_path`'s directory).
+pub fn node_for(cfg: &Config, config_path: Option<&Path>) -> Result<Node, MappingError> {
+    Ok(match &cfg.vehicle_bus {
+        Some(v) => Node::with_vehicle(cfg, VehicleMapping::load(v, config_path)?),
+        None => Node::new(cfg),
+    })
 }
 
 /// Run `node` over `frames`, handing every output frame to `sink`. The in-process entry
@@ -97,7 +133,7 @@ pub fn run_frames(
     let mut out = Vec::with_capacity(16);
     let mut n = 0;
     for f in frames {
-        node.handle_frame(f.t_us, &f.frame, &mut out);
+        node.handle_frame(f.t_us, Port::Beacon, &f.frame, &mut out);
         for (t, o) in out.drain(..) {
             sink(t, &o);
         }
@@ -124,18 +160,35 @@ pub fn replay_stream_nmea<R: io::BufRead, W: io::Write, N: io::Write>(
     input: R,
     output: W,
     iface: &str,
+    nmea: Option<N>,
+    progress: impl FnMut(u64),
+) -> Result<ReplaySummary, ReplayError> {
+    let node = node_for(cfg, None)?;
+    replay_with(node, &Routing::new(cfg), input, output, iface, nmea, progress)
+}
+
+/// Replay `node` over a candump stream, routing each frame by its interface, into a
+/// candump writer that names `iface` (and the NMEA sentences into `nmea` if given).
+pub fn replay_with<R: io::BufRead, W: io::Write, N: io::Write>(
+    mut node: Node,
+    routing: &Routing,
+    input: R,
+    output: W,
+    iface: &str,
     mut nmea: Option<N>,
     mut progress: impl FnMut(u64),
 ) -> Result<ReplaySummary, ReplayError> {
     let mut fixes = crate::nmea::FixAssembler::new();
     let mut sentences = crate::nmea::SentenceWriter::new();
-    let mut node = Node::new(cfg);
     let mut reader = candump::Reader::new(input);
     let mut writer = candump::Writer::new(output, iface);
     let mut out = Vec::with_capacity(16);
     let mut summary = ReplaySummary::default();
     let mut bad = BadLines::default();
-    for item in reader.by_ref() {
+    // the port of each interface index, filled as the log names them
+    let mut ports: Vec<Port> = Vec::new();
+    let mut per_iface: Vec<u64> = Vec::new();
+    while let Some(item) = reader.next() {
         let f = match item {
             Ok(f) => f,
             Err(e) => {
@@ -149,7 +202,14 @@ pub fn replay_stream_nmea<R: io::BufRead, W: io::Write, N: io::Write>(
                 continue;
             }
         };
-        node.handle_frame(f.t_us, &f.frame, &mut out);
+        let i = usize::from(f.iface);
+        while ports.len() <= i {
+            let name = reader.interface_name(ports.len() as u8).unwrap_or("");
+            ports.push(routing.port(name));
+            per_iface.push(0);
+        }
+        per_iface[i] += 1;
+        node.handle_frame(f.t_us, ports[i], &f.frame, &mut out);
         for (t, o) in out.drain(..) {
             writer.write(t, &o).map_err(ReplayError::Write)?;
             summary.frames_out += 1;
@@ -177,6 +237,16 @@ pub fn replay_stream_nmea<R: io::BufRead, W: io::Write, N: io::Write>(
         n.flush().map_err(ReplayError::WriteNmea)?;
     }
     bad.finish(&mut summary);
+    summary.interfaces = ports
+        .iter()
+        .zip(&per_iface)
+        .enumerate()
+        .map(|(i, (&p, &n))| InterfaceSummary {
+            name: reader.interface_name(i as u8).unwrap_or("").to_string(),
+            role: role_name(p),
+            frames: n,
+        })
+        .collect();
     summary.lines_plain = reader.plain_lines();
     summary.plain_time_backwards = reader.plain_time_backwards();
     summary.stats = node.stats();
@@ -264,6 +334,9 @@ impl BadLines {
 /// could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
+    /// The `[vehicle_bus]` mapping cannot be built from its DBC.
+    #[error(transparent)]
+    Mapping(#[from] MappingError),
     #[error("cannot read the input log")]
     Read(#[source] candump::ParseError),
     #[error("cannot write the output log")]
@@ -395,6 +468,13 @@ impl ReplayArgs {
             );
         }
         let cfg = Config::load(self.config.as_deref())?;
+        let node = node_for(&cfg, self.config.as_deref())?;
+        let routing = Routing::new(&cfg);
+        let iface = self
+            .iface
+            .clone()
+            .or_else(|| routing.output_interface().map(str::to_string))
+            .unwrap_or_else(|| "can0".to_string());
         let (input, len) = open_input(&self.input)?;
         let mut inputs = vec![self.input.as_path()];
         inputs.extend(self.config.as_deref());
@@ -418,11 +498,12 @@ impl ReplayArgs {
             },
         );
         let bar = Progress::new(len);
-        let summary = replay_stream_nmea(
-            &cfg,
+        let summary = replay_with(
+            node,
+            &routing,
             input,
             &mut output,
-            &self.iface,
+            &iface,
             nmea.as_mut().map(io::BufWriter::new),
             |_| bar.set(read.load(Ordering::Relaxed)),
         );
@@ -470,12 +551,44 @@ pub fn format_summary(s: &ReplaySummary) -> String {
         "replay: {} frames in, {} frames out",
         s.frames_in, s.frames_out
     );
+    if s.interfaces.len() > 1 || s.interfaces.iter().any(|i| i.role != "beacon") {
+        let ifaces: Vec<String> = s
+            .interfaces
+            .iter()
+            .map(|i| format!("{} {} ({})", i.name, i.frames, i.role))
+            .collect();
+        let _ = writeln!(t, "  interfaces: {}", ifaces.join(", "));
+    }
     let inputs: Vec<String> = INPUT_NAMES
         .iter()
         .zip(st.accepted_by_input)
         .map(|(n, c)| format!("{n} {c}"))
         .collect();
     let _ = writeln!(t, "  accepted inputs: {}", inputs.join(", "));
+    let v = &st.vehicle;
+    if v.frames > 0 || st.vehicle_unmapped > 0 {
+        let _ = writeln!(
+            t,
+            "  vehicle bus: {} mapped frames (yaw rate {}, odometer {}, reverse {}), {} other ids; \
+             counters: {} late, {} jumps, {} gaps across a wrap; speed gaps {}",
+            v.frames,
+            v.yaw_rate,
+            v.odometer,
+            v.reverse,
+            st.vehicle_unmapped,
+            v.counters.stale,
+            v.counters.jumps,
+            v.counters.wraps_resolved,
+            v.speed_gaps
+        );
+    }
+    if st.other_interface > 0 {
+        let _ = writeln!(
+            t,
+            "  frames of interfaces the configuration does not read: {}",
+            st.other_interface
+        );
+    }
     let _ = writeln!(
         t,
         "  rejected frames: unparsed lines {}, unknown id {}, CRC {}, DLC {}, out of range {}",

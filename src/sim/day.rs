@@ -134,9 +134,6 @@ impl Iterator for DayDrive {
             let k = (self.rep as u64 % 65_536) as u16;
             p.pulse_count = p.pulse_count.wrapping_add(self.pulse_step.wrapping_mul(k));
         }
-        Some(LogFrame {
-            t_us,
-            frame: self.encoder.encode(&msg),
-        })
+        Some(LogFrame::new(t_us, self.encoder.encode(&msg)))
     }
 }

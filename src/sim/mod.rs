@@ -494,7 +494,7 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
         {
             t_us = last.t_us + 1;
         }
-        frames.push(LogFrame { t_us, frame });
+        frames.push(LogFrame::new(t_us, frame));
     }
 
     let stops = traj

@@ -52,12 +52,30 @@ pub const CAN_RTR_FLAG: u32 = 0x4000_0000;
 /// Longest line kept in memory; longer lines are consumed and reported as malformed.
 pub const MAX_LINE: usize = 4096;
 
-/// One log record: the frame and its timestamp in microseconds.
+/// One log record: the frame, its timestamp in microseconds, and its interface.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LogFrame {
     pub t_us: i64,
+    /// The interface, as an index into the reader's table of names
+    /// ([`Reader::interface_name`]): 0 is the first name the log uses. Frames made in
+    /// memory (the simulator) use 0.
+    pub iface: u8,
     pub frame: RawFrame,
 }
+
+impl LogFrame {
+    /// A frame on interface 0.
+    pub fn new(t_us: i64, frame: RawFrame) -> Self {
+        Self {
+            t_us,
+            iface: 0,
+            frame,
+        }
+    }
+}
+
+/// Most distinct interface names a log may use (a frame's [`LogFrame::iface`] is a `u8`).
+pub const MAX_INTERFACES: usize = 255;
 
 /// A line that could not be read. Reading goes on with the next line after every variant
 /// but [`ParseError::Io`].
@@ -113,7 +131,9 @@ enum Bad {
     PlainDateTime,
 }
 
-/// Streaming log reader: one line in memory at a time, in a reused buffer.
+/// Streaming log reader: one line in memory at a time, in a reused buffer. Interface
+/// names are interned: the first line naming an interface allocates its entry in the
+/// table, every other line compares bytes.
 pub struct Reader<R: BufRead> {
     inner: R,
     buf: Vec<u8>,
@@ -121,6 +141,8 @@ pub struct Reader<R: BufRead> {
     errors: u64,
     done: bool,
     plain: PlainStats,
+    names: Vec<Box<str>>,
+    last_name: u8,
 }
 
 /// What the reader saw of plain `candump` lines with timestamps.
@@ -140,7 +162,19 @@ impl<R: BufRead> Reader<R> {
             errors: 0,
             done: false,
             plain: PlainStats::default(),
+            names: Vec::new(),
+            last_name: 0,
         }
+    }
+
+    /// The name of interface `iface` ([`LogFrame::iface`]), if the log used it.
+    pub fn interface_name(&self, iface: u8) -> Option<&str> {
+        self.names.get(usize::from(iface)).map(|n| &**n)
+    }
+
+    /// Every interface name seen so far, by index.
+    pub fn interface_names(&self) -> &[Box<str>] {
+        &self.names
     }
 
     /// Lines read so far in plain `candump` format with timestamps (see the module docs).
@@ -158,7 +192,10 @@ impl<R: BufRead> Reader<R> {
     #[inline(never)]
     fn not_log_format(&mut self, bad: Bad) -> Result<LogFrame, Bad> {
         let frame = match parse_plain(&self.buf) {
-            Some(Ok(frame)) => frame,
+            Some(Ok((mut frame, (a, b)))) => {
+                frame.iface = intern(&mut self.names, &mut self.last_name, &self.buf[a..b])?;
+                frame
+            }
             Some(Err(plain_bad)) => return Err(plain_bad),
             None => return Err(bad),
         };
@@ -212,6 +249,49 @@ impl<R: BufRead> Reader<R> {
     }
 }
 
+/// The index of `name` in `names`, adding it if new (`last`: the previous line's, tried
+/// first).
+#[inline]
+fn intern(names: &mut Vec<Box<str>>, last: &mut u8, name: &[u8]) -> Result<u8, Bad> {
+    if names
+        .get(usize::from(*last))
+        .is_some_and(|n| n.as_bytes() == name)
+    {
+        return Ok(*last);
+    }
+    let i = match names.iter().position(|n| n.as_bytes() == name) {
+        Some(i) => i,
+        None => {
+            if names.len() >= MAX_INTERFACES {
+                return Err(Bad::Malformed("more than 255 distinct interface names"));
+            }
+            let Ok(s) = std::str::from_utf8(name) else {
+                return Err(Bad::Malformed("interface name is not UTF-8"));
+            };
+            names.push(s.into());
+            names.len() - 1
+        }
+    };
+    *last = i as u8;
+    Ok(*last)
+}
+
+/// A log-format line with its interface interned.
+#[inline]
+fn parse_interned(
+    names: &mut Vec<Box<str>>,
+    last: &mut u8,
+    line: &[u8],
+) -> Result<Option<LogFrame>, Bad> {
+    match parse_line(line)? {
+        Some((mut frame, (a, b))) => {
+            frame.iface = intern(names, last, &line[a..b])?;
+            Ok(Some(frame))
+        }
+        None => Ok(None),
+    }
+}
+
 impl<R: BufRead> Iterator for Reader<R> {
     type Item = Result<LogFrame, ParseError>;
 
@@ -236,7 +316,7 @@ impl<R: BufRead> Iterator for Reader<R> {
             self.line += 1;
             let line = self.line;
             let result = if fits {
-                parse_line(&self.buf)
+                parse_interned(&mut self.names, &mut self.last_name, &self.buf)
             } else {
                 Err(Bad::Malformed("line too long"))
             };
@@ -262,19 +342,25 @@ impl<R: BufRead> Iterator for Reader<R> {
     }
 }
 
-/// Parses one line without its `\n`. `Ok(None)` for blank lines and comments.
-pub fn parse_log_line(line: &str) -> Result<Option<LogFrame>, String> {
-    parse_line(line.as_bytes()).map_err(|b| match b {
-        Bad::Malformed(r) => r.to_string(),
-        Bad::CanFd => "CAN FD frame".to_string(),
-        Bad::PlainWithoutTime => "plain candump output without timestamps".to_string(),
-        Bad::PlainDateTime => "plain candump -tA output".to_string(),
-    })
+/// Parses one line without its `\n`. `Ok(None)` for blank lines and comments. The frame's
+/// `iface` is 0; the interface name is returned beside it.
+pub fn parse_log_line(line: &str) -> Result<Option<(LogFrame, &str)>, String> {
+    match parse_line(line.as_bytes()) {
+        Ok(Some((f, (a, b)))) => Ok(Some((f, &line[a..b]))),
+        Ok(None) => Ok(None),
+        Err(b) => Err(match b {
+            Bad::Malformed(r) => r.to_string(),
+            Bad::CanFd => "CAN FD frame".to_string(),
+            Bad::PlainWithoutTime => "plain candump output without timestamps".to_string(),
+            Bad::PlainDateTime => "plain candump -tA output".to_string(),
+        }),
+    }
 }
 
 /// Reads one line of plain `candump` output (`[(TIME)]  IFACE  [RX - -]  ID   [LEN]  XX XX
-/// ...`): `None` if it is not that format, else the frame or why it cannot be used.
-fn parse_plain(raw: &[u8]) -> Option<Result<LogFrame, Bad>> {
+/// ...`): `None` if it is not that format, else the frame (interface 0) and the interface
+/// name's byte range in `raw`, or why it cannot be used.
+fn parse_plain(raw: &[u8]) -> Option<Result<Parsed, Bad>> {
     /// The timestamp column of a plain line.
     enum Time {
         Absent,
@@ -309,7 +395,9 @@ fn parse_plain(raw: &[u8]) -> Option<Result<LogFrame, Bad>> {
     let mut tokens = line[c.i..]
         .split(|b| *b == b' ' || *b == b'\t')
         .filter(|t| !t.is_empty());
-    let _iface = tokens.next()?;
+    let iface = tokens.next()?;
+    let iface_at = iface.as_ptr() as usize - raw.as_ptr() as usize;
+    let iface_range = (iface_at, iface_at + iface.len());
     let mut id_token = tokens.next()?;
     if id_token == b"RX" || id_token == b"TX" {
         // candump -x: direction and two flag columns
@@ -359,10 +447,14 @@ fn parse_plain(raw: &[u8]) -> Option<Result<LogFrame, Bad>> {
     Some(match time {
         Time::Absent => Err(Bad::PlainWithoutTime),
         Time::LocalDate => Err(Bad::PlainDateTime),
-        Time::At(t_us) => Ok(LogFrame {
-            t_us,
-            frame: RawFrame { id, len, data },
-        }),
+        Time::At(t_us) => Ok((
+            LogFrame {
+                t_us,
+                iface: 0,
+                frame: RawFrame { id, len, data },
+            },
+            iface_range,
+        )),
     })
 }
 
@@ -404,7 +496,12 @@ impl Cur<'_> {
     }
 }
 
-fn parse_line(raw: &[u8]) -> Result<Option<LogFrame>, Bad> {
+/// A parsed line: the frame (interface 0) and the interface name's byte range in the line.
+type Parsed = (LogFrame, (usize, usize));
+
+/// The frame (interface 0) and the interface name's byte range in `raw`.
+fn parse_line(raw: &[u8]) -> Result<Option<Parsed>, Bad> {
+    let lead = raw.len() - raw.trim_ascii_start().len();
     let line = raw.trim_ascii();
     if line.is_empty() || line[0] == b'#' {
         return Ok(None);
@@ -419,6 +516,7 @@ fn parse_line(raw: &[u8]) -> Result<Option<LogFrame>, Bad> {
     while matches!(c.peek(), Some(b) if b != b' ' && b != b'\t') {
         c.i += 1;
     }
+    let name = (lead + start, lead + c.i);
     if c.i == start || c.blanks() == 0 {
         return Err(Bad::Malformed("expected an interface name and a frame"));
     }
@@ -427,7 +525,14 @@ fn parse_line(raw: &[u8]) -> Result<Option<LogFrame>, Bad> {
     if c.peek().is_some() && c.blanks() == 0 {
         return Err(Bad::Malformed("unexpected characters after the frame"));
     }
-    Ok(Some(LogFrame { t_us, frame }))
+    Ok(Some((
+        LogFrame {
+            t_us,
+            iface: 0,
+            frame,
+        },
+        name,
+    )))
 }
 
 fn parse_timestamp(c: &mut Cur) -> Result<i64, Bad> {
@@ -669,6 +774,7 @@ mod tests {
             got[0],
             LogFrame {
                 t_us: 1_500_000,
+                iface: 0,
                 frame: RawFrame::new(0x120, &[1, 2])
             }
         );
@@ -676,6 +782,7 @@ mod tests {
             got[1],
             LogFrame {
                 t_us: 2_123_456,
+                iface: 1,
                 frame: RawFrame::new(0x7FF, &[])
             }
         );
@@ -739,10 +846,13 @@ garbage
             got[0],
             LogFrame {
                 t_us: 1_700_000_000_000_500,
+                iface: 0,
                 frame: RawFrame::new(0x121, &[0x85, 0x61, 0x98, 0x08, 0, 0, 0, 0x87])
             }
         );
         assert_eq!(got[1].frame, RawFrame::new(0x120, &[1, 2]));
+        // plain lines' interfaces are interned too
+        assert_eq!((got[1].iface, r.interface_name(1)), (1, Some("vcan0")));
         assert_eq!(got[2].frame.id, 0x123 | CAN_RTR_FLAG);
         assert_eq!(
             got[3].frame,
@@ -833,9 +943,29 @@ garbage
         let back: Vec<_> = Reader::new(text.as_bytes()).map(Result::unwrap).collect();
         let expected: Vec<_> = frames
             .iter()
-            .map(|&(t_us, frame)| LogFrame { t_us, frame })
+            .map(|&(t_us, frame)| LogFrame::new(t_us, frame))
             .collect();
         assert_eq!(back, expected);
+    }
+
+    #[test]
+    fn interfaces_are_interned_in_order_of_appearance() {
+        let text = "\
+(1.0) can0 024#00
+(2.0) can3 130#00
+(3.0) can0 024#00
+(4.0) vcan1 131#00
+(5.0) can3 130#00
+";
+        let mut r = Reader::new(text.as_bytes());
+        let ifaces: Vec<u8> = r.by_ref().map(|f| f.unwrap().iface).collect();
+        assert_eq!(ifaces, vec![0, 1, 0, 2, 1]);
+        assert_eq!(r.interface_name(1), Some("can3"));
+        assert_eq!(r.interface_name(3), None);
+        let names: Vec<&str> = r.interface_names().iter().map(|n| &**n).collect();
+        assert_eq!(names, vec!["can0", "can3", "vcan1"]);
+        let (f, name) = parse_log_line("  (1.0) can2 024#00").unwrap().unwrap();
+        assert_eq!((f.iface, name), (0, "can2"));
     }
 
     #[test]

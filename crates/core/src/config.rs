@@ -85,6 +85,11 @@ pub struct Config {
     pub gateway: serde::de::IgnoredAny,
     #[serde(skip_serializing)]
     pub nmea: serde::de::IgnoredAny,
+    /// The car's own bus and its DBC mapping; without it the yaw rate and distance come
+    /// from the contract's GYRO_YAW and VEHICLE_SPEED_PULSE.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vehicle_bus: Option<crate::vehicle::VehicleBusConfig>,
+    pub beacon_bus: crate::vehicle::BeaconBusConfig,
 }
 
 /// The contract's speed sensor (0x120 VEHICLE_SPEED_PULSE).
@@ -310,12 +315,16 @@ pub struct OutputConfig {
     pub period_ms: u32,
     /// DR_CALIBRATION, DR_DIAG period.
     pub slow_period_ms: u32,
+    /// Where the DR_* frames are sent; default: the beacon bus (see [`crate::bus`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub interface: Option<String>,
 }
 impl Default for OutputConfig {
     fn default() -> Self {
         Self {
             period_ms: 100,
             slow_period_ms: 1000,
+            interface: None,
         }
     }
 }
@@ -386,6 +395,23 @@ impl Config {
                     key: key("id"),
                     value: b.id.to_string(),
                     allowed: "once: another entry has this id".into(),
+                });
+            }
+        }
+        if let Some(v) = &self.vehicle_bus {
+            problems.extend(v.problems());
+        }
+        for (key, iface) in [
+            ("[beacon_bus] interface", &self.beacon_bus.interface),
+            ("[output] interface", &self.output.interface),
+        ] {
+            if let Some(i) = iface
+                && crate::vehicle::config::check_interface_name(i).is_err()
+            {
+                problems.push(Problem {
+                    key: key.into(),
+                    value: format!("{i:?}"),
+                    allowed: crate::vehicle::config::INTERFACE_NAME.into(),
                 });
             }
         }
@@ -736,6 +762,77 @@ mod tests {
         let text = include_str!("../../../config/beacon-dr.toml");
         let cfg = Config::from_toml_str(text, "config/beacon-dr.toml").expect("example parses");
         assert_eq!(cfg, Config::default());
+    }
+
+    /// The example's commented-out `[vehicle_bus]` block, uncommented, is a valid mapping.
+    #[test]
+    fn the_commented_vehicle_bus_example_parses() {
+        let text = include_str!("../../../config/beacon-dr.toml");
+        let start = text
+            .find("\n# [vehicle_bus]\n")
+            .expect("the example documents [vehicle_bus]")
+            + 1;
+        let block: String = text[start..]
+            .lines()
+            .take_while(|l| l.starts_with('#'))
+            .map(|l| l.strip_prefix("# ").unwrap_or(l.trim_start_matches('#')))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let cfg = Config::from_toml_str(&block, "example [vehicle_bus]")
+            .unwrap_or_else(|e| panic!("{e}\n{block}"));
+        let v = cfg.vehicle_bus.expect("a vehicle bus");
+        assert_eq!(v.interface, "can0");
+        assert!(v.reverse.is_some() && v.steering.is_some() && v.speed.is_some());
+        assert_eq!(cfg.beacon_bus.interface.as_deref(), Some("can1"));
+        assert_eq!(cfg.output.interface.as_deref(), Some("can1"));
+    }
+
+    #[test]
+    fn vehicle_bus_keys_are_checked() {
+        let base = r#"
+[vehicle_bus]
+interface = "can0"
+dbc = "car.dbc"
+[vehicle_bus.yaw_rate]
+message = 36
+signal = "YAW_RATE"
+unit = "deg/s"
+positive = "left"
+[vehicle_bus.distance]
+kind = "speed"
+message = "0xAA"
+signals = ["FL", "FR"]
+unit = "km/h"
+"#;
+        let cfg = Config::from_toml_str(base, "x").unwrap();
+        assert_eq!(
+            cfg.vehicle_bus.unwrap().yaw_rate.message,
+            crate::vehicle::MessageRef::Id(36)
+        );
+        let bad = [
+            ("unit = \"deg/s\"", "unit = \"degrees\""),
+            ("kind = \"speed\"", "kind = \"counter\""),
+            ("interface = \"can0\"", "interface = \"can/0\""),
+            ("signals = [\"FL\", \"FR\"]", "signals = []"),
+            ("positive = \"left\"", "positive = \"up\""),
+            ("unit = \"km/h\"", "unit = \"km/h\"\nbits = 8"),
+        ];
+        for (from, to) in bad {
+            let text = base.replacen(from, to, 1);
+            assert!(Config::from_toml_str(&text, "x").is_err(), "accepted: {to}");
+        }
+        let counter = base
+            .replace("kind = \"speed\"", "kind = \"counter\"")
+            .replace("unit = \"km/h\"", "bits = 8\nmetres_per_count = 0.05");
+        assert!(Config::from_toml_str(&counter, "x").is_ok());
+        for (from, to) in [
+            ("bits = 8", "bits = 0"),
+            ("0.05", "-0.05"),
+            ("bits = 8", "bits = 40"),
+        ] {
+            let text = counter.replacen(from, to, 1);
+            assert!(Config::from_toml_str(&text, "x").is_err(), "accepted: {to}");
+        }
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! the tools. Layers, from the wire inwards:
 //! - [`frames`]: the DBC messages of the bus contract, alive counter, CRC and validation.
 //! - [`candump`]: streaming read/write of `candump -l` logs.
+//! - [`bus`]: which interface carries what (vehicle, beacon, output) and the kernel filters.
 //! - [`odometer`]: free-running odometer counters (wrap, lost and late frames, jumps).
 //! - [`vehicle`]: a car's own frames through its DBC (runtime DBC, the compiled mapping).
 //! - [`node`]: the gateway core: raw frames and time in, output frames out.
@@ -13,6 +14,7 @@
 //! - [`geo`]: WGS84 <-> local east/north plane.
 //! - [`config`]: the configuration of all of the above (TOML).
 
+pub mod bus;
 pub mod candump;
 pub mod config;
 pub mod engine;

@@ -8,9 +8,14 @@
 //! Output times are on the input clock: replaying a log and running live are the same
 //! calls (`handle_frame` for every frame, `poll` when the live timer fires).
 //!
+//! Frames come with the [`Port`] of their interface ([`crate::bus`]): contract frames are
+//! read only from the beacon bus, the car's frames only from the vehicle bus through the
+//! [`VehicleMapping`] (`Node::with_vehicle`); with a vehicle mapping the contract's
+//! VEHICLE_SPEED_PULSE and GYRO_YAW are ignored (the car gives the yaw rate and distance).
+//!
 //! ```ignore
 //! let mut node = Node::new(&config);
-//! node.handle_frame(t_us, &raw, &mut out);   // out: Vec<(i64, RawFrame)>
+//! node.handle_frame(t_us, Port::Beacon, &raw, &mut out);   // out: Vec<(i64, RawFrame)>
 //! node.poll(t_us, &mut out);                 // live timer: outputs due by t_us
 //! node.next_deadline();                      // when the next output is due
 //! ```
@@ -21,6 +26,9 @@ use crate::frames::{
     DrStatus, Encoder, FrameError, Message, RawFrame,
 };
 use crate::odometer::{CounterTracker, Step};
+use crate::vehicle::{Outcome as VehicleOutcome, VehicleMapping, VehicleStats};
+
+pub use crate::bus::Port;
 
 pub use crate::engine::{PersistedPosition, PersistedState};
 
@@ -56,6 +64,14 @@ pub struct NodeStats {
     pub odometer_jumps: u64,
     pub sent: u64,
     pub tx_dropped: u64,
+    /// Frames of an interface the configuration does not read (e.g. a car's other buses
+    /// in a whole-car recording).
+    pub other_interface: u64,
+    /// Frames of the vehicle bus whose id the mapping does not use (the car's other traffic).
+    pub vehicle_unmapped: u64,
+    /// The vehicle mapping's counters (all zero without a `[vehicle_bus]`); its rejected
+    /// frames are also in `dlc_errors` and `range_errors`.
+    pub vehicle: VehicleStats,
 }
 
 /// A periodic output: next due time on the input clock.
@@ -114,6 +130,7 @@ pub struct Node {
     last_t_us: Option<i64>,
     pending_restore: Option<PersistedState>,
     contract: ContractInputs,
+    vehicle: Option<VehicleMapping>,
     /// The pulse count saved with a restored position, checked against the first pulse
     /// frame (`Some(None)`: a position was restored without a count: it cannot be proven).
     restored_pulse_count: Option<Option<u16>>,
@@ -199,14 +216,34 @@ impl Node {
             last_t_us: None,
             pending_restore: None,
             contract: ContractInputs::new(config),
+            vehicle: None,
             restored_pulse_count: None,
             stats: NodeStats::default(),
         }
     }
 
-    /// Feed one received frame stamped `t_us`; output frames that became due (stamped on
-    /// the same clock) are appended to `out`.
-    pub fn handle_frame(&mut self, t_us: i64, frame: &RawFrame, out: &mut Vec<(i64, RawFrame)>) {
+    /// A node that reads the car's yaw rate and distance through `mapping` (frames of a
+    /// [`Port::Vehicle`] interface) instead of the contract's GYRO_YAW and
+    /// VEHICLE_SPEED_PULSE.
+    pub fn with_vehicle(config: &Config, mapping: VehicleMapping) -> Self {
+        let mut n = Self::new(config);
+        n.vehicle = Some(mapping);
+        n
+    }
+
+    pub fn vehicle_mapping(&self) -> Option<&VehicleMapping> {
+        self.vehicle.as_ref()
+    }
+
+    /// Feed one received frame stamped `t_us` from an interface of role `port`; output
+    /// frames that became due (stamped on the same clock) are appended to `out`.
+    pub fn handle_frame(
+        &mut self,
+        t_us: i64,
+        port: Port,
+        frame: &RawFrame,
+        out: &mut Vec<(i64, RawFrame)>,
+    ) {
         let t_us = self.advance_clock(t_us);
         if let Some(p) = self.pending_restore.take() {
             self.engine.restore(&p, t_us);
@@ -216,6 +253,35 @@ impl Node {
         }
         self.emit_due(t_us, out);
         self.stats.received += 1;
+        if port.vehicle()
+            && let Some(v) = self.vehicle.as_mut()
+        {
+            match v.handle(t_us, frame) {
+                VehicleOutcome::Mapped(m) => {
+                    self.stats.accepted += 1;
+                    self.vehicle_inputs(t_us, m);
+                    return;
+                }
+                VehicleOutcome::Dlc => {
+                    self.stats.dlc_errors += 1;
+                    return;
+                }
+                VehicleOutcome::OutOfRange => {
+                    self.stats.range_errors += 1;
+                    return;
+                }
+                VehicleOutcome::Unmapped if !port.beacon() => {
+                    self.stats.vehicle_unmapped += 1;
+                    return;
+                }
+                // the receiver shares the car's bus: the contract decoder's turn
+                VehicleOutcome::Unmapped => {}
+            }
+        }
+        if !port.beacon() {
+            self.stats.other_interface += 1;
+            return;
+        }
         let decoded = match self.decoder.decode(frame) {
             Ok(d) => d,
             Err(e) => {
@@ -232,6 +298,16 @@ impl Node {
         if decoded.lost > 0 {
             self.stats.counter_gaps += 1;
             self.stats.lost_frames += u64::from(decoded.lost);
+        }
+        if self.vehicle.is_some()
+            && matches!(
+                decoded.message,
+                Message::VehicleSpeedPulse(_) | Message::GyroYaw(_)
+            )
+        {
+            // the car's own sensors are in use
+            self.stats.ignored += 1;
+            return;
         }
         let Some((slot, input)) = self.contract.to_input(t_us, &decoded.message) else {
             self.stats.ignored += 1;
@@ -253,6 +329,40 @@ impl Node {
             self.emit_diag(t_us, &e, out);
             self.emit_filter(t_us, &e, out);
         }
+    }
+
+    /// The engine inputs of a mapped vehicle frame.
+    fn vehicle_inputs(&mut self, t_us: i64, m: crate::vehicle::Mapped) {
+        if m.distance_frame
+            && let Some(saved) = self.restored_pulse_count.take()
+        {
+            // a restored position stands only if the car's counter shows it did not move
+            // (a speed signal cannot prove it)
+            let now = self.vehicle_counter();
+            if now.is_none() || now != saved {
+                self.engine.discard_restored_position();
+            }
+        }
+        if let Some(metres) = m.odometer_m {
+            self.engine.handle(t_us, Input::Odometer { metres });
+        }
+        if let Some(deg_s) = m.yaw_rate_deg_s {
+            self.engine.handle(
+                t_us,
+                Input::YawRate {
+                    deg_s,
+                    temperature_c: None,
+                },
+            );
+        }
+    }
+
+    /// The vehicle's first distance counter's last value, as the persisted proof.
+    fn vehicle_counter(&self) -> Option<u16> {
+        self.vehicle
+            .as_ref()
+            .and_then(|v| v.counter_value())
+            .map(|c| c as u16)
     }
 
     /// Advance the clock without input (the live timer); emits outputs due by `t_us`.
@@ -278,6 +388,10 @@ impl Node {
         s.fixes = c.fixes;
         s.time_warnings = c.time_backwards + c.time_gaps;
         s.odometer_jumps = self.contract.pulses.stats().jumps;
+        if let Some(v) = &self.vehicle {
+            s.vehicle = *v.stats();
+            s.odometer_jumps += v.stats().counters.jumps;
+        }
         s
     }
 
@@ -303,7 +417,11 @@ impl Node {
         let mut p = self.engine.persisted_state();
         if let Some(pos) = p.position.as_mut() {
             // a restored count not yet checked by a pulse frame stays the proof
-            let last = self.contract.pulses.last_value().map(|c| c as u16);
+            let last = if self.vehicle.is_some() {
+                self.vehicle_counter()
+            } else {
+                self.contract.pulses.last_value().map(|c| c as u16)
+            };
             pos.pulse_count = last.or(self.restored_pulse_count.flatten());
         }
         p

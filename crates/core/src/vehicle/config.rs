@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
 use super::dbc::MessageRef;
+use crate::config::Problem;
 
 /// `[vehicle_bus]`: the car's own bus, read through the car's DBC.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -187,6 +188,9 @@ pub struct BeaconBusConfig {
     pub interface: Option<String>,
 }
 
+/// What a network interface name may be (for messages).
+pub const INTERFACE_NAME: &str = "a network interface name: 1..15 characters, no '/', ':' or spaces";
+
 /// A Linux network interface name: 1..=15 bytes, no '/', ':' or whitespace, not "." or "..".
 pub fn check_interface_name(s: &str) -> Result<(), String> {
     let bad = s.is_empty()
@@ -195,40 +199,52 @@ pub fn check_interface_name(s: &str) -> Result<(), String> {
         || s == ".."
         || s.chars().any(|c| c == '/' || c == ':' || c.is_whitespace());
     if bad {
-        Err(format!(
-            "not a network interface name: {s:?} (1..15 characters, no '/', ':' or spaces)"
-        ))
+        Err(format!("not {INTERFACE_NAME}: {s:?}"))
     } else {
         Ok(())
     }
 }
 
 impl VehicleBusConfig {
-    /// Range and consistency checks (the DBC itself is checked when the mapping is built).
-    pub fn validate(&self) -> Result<(), String> {
-        check_interface_name(&self.interface).map_err(|e| format!("vehicle_bus.interface: {e}"))?;
+    /// Range and consistency checks, every problem found (the DBC itself is checked when
+    /// the mapping is built).
+    pub fn problems(&self) -> Vec<Problem> {
+        let mut out = Vec::new();
+        let mut bad = |key: &str, value: String, allowed: &str| {
+            out.push(Problem {
+                key: key.to_string(),
+                value,
+                allowed: allowed.to_string(),
+            })
+        };
+        if check_interface_name(&self.interface).is_err() {
+            bad(
+                "[vehicle_bus] interface",
+                format!("{:?}", self.interface),
+                INTERFACE_NAME,
+            );
+        }
         if self.dbc.as_os_str().is_empty() {
-            return Err("vehicle_bus.dbc: empty path".into());
+            bad("[vehicle_bus] dbc", "\"\"".into(), "a DBC file's path");
         }
         let y = &self.yaw_rate;
         if y.signal.is_empty() {
-            return Err("vehicle_bus.yaw_rate.signal: empty".into());
+            bad("[vehicle_bus.yaw_rate] signal", "\"\"".into(), "a signal name");
         }
         if !(y.max_abs_deg_s.is_finite() && y.max_abs_deg_s > 0.0) {
-            return Err(format!(
-                "vehicle_bus.yaw_rate.max_abs_deg_s must be a positive number, got {}",
-                y.max_abs_deg_s
-            ));
+            bad(
+                "[vehicle_bus.yaw_rate] max_abs_deg_s",
+                y.max_abs_deg_s.to_string(),
+                "> 0",
+            );
         }
         let signals = self.distance.signals();
-        if signals.is_empty() || signals.len() > 8 {
-            return Err(format!(
-                "vehicle_bus.distance.signals: 1 to 8 signals, got {}",
-                signals.len()
-            ));
-        }
-        if signals.iter().any(String::is_empty) {
-            return Err("vehicle_bus.distance.signals: an empty name".into());
+        if signals.is_empty() || signals.len() > 8 || signals.iter().any(String::is_empty) {
+            bad(
+                "[vehicle_bus.distance] signals",
+                format!("{signals:?}"),
+                "1 to 8 signal names",
+            );
         }
         if let DistanceConfig::Counter {
             bits,
@@ -238,34 +254,37 @@ impl VehicleBusConfig {
         } = &self.distance
         {
             if !(1..=32).contains(bits) {
-                return Err(format!(
-                    "vehicle_bus.distance.bits must be 1..32, got {bits}"
-                ));
+                bad("[vehicle_bus.distance] bits", bits.to_string(), "1 to 32");
             }
-            if !(metres_per_count.is_finite()
-                && *metres_per_count > 0.0
-                && *metres_per_count < 100.0)
+            if !(metres_per_count.is_finite() && *metres_per_count > 0.0 && *metres_per_count < 100.0)
             {
-                return Err(format!(
-                    "vehicle_bus.distance.metres_per_count must be a positive number below 100, got {metres_per_count}"
-                ));
+                bad(
+                    "[vehicle_bus.distance] metres_per_count",
+                    metres_per_count.to_string(),
+                    "> 0 and < 100",
+                );
             }
-            if *step == 0 || *step >= 1u64 << (bits - 1).max(1) {
-                return Err(format!(
-                    "vehicle_bus.distance.step must be 1 or more and below half the counter's range, got {step}"
-                ));
-            }
-        }
-        if let Some(r) = &self.reverse {
-            if r.values.is_empty() {
-                return Err("vehicle_bus.reverse.values: at least one raw value".into());
-            }
-        }
-        if let Some(s) = &self.speed {
-            if s.signals.is_empty() || s.signals.len() > 8 {
-                return Err("vehicle_bus.speed.signals: 1 to 8 signals".into());
+            let half = 1u64 << (bits.clamp(&1, &32) - 1).max(1);
+            if *step == 0 || *step >= half {
+                bad(
+                    "[vehicle_bus.distance] step",
+                    step.to_string(),
+                    "1 or more, below half the counter's range",
+                );
             }
         }
-        Ok(())
+        if self.reverse.as_ref().is_some_and(|r| r.values.is_empty()) {
+            bad("[vehicle_bus.reverse] values", "[]".into(), "at least one raw value");
+        }
+        if let Some(s) = &self.speed
+            && (s.signals.is_empty() || s.signals.len() > 8)
+        {
+            bad(
+                "[vehicle_bus.speed] signals",
+                format!("{:?}", s.signals),
+                "1 to 8 signal names",
+            );
+        }
+        out
     }
 }

@@ -376,15 +376,15 @@ impl DbcFile {
                     continue;
                 }
                 "SG_" if in_message => {
-                    if let Some((name, mux)) = parse_signal_head(&t[3..]) {
-                        if let Some(m) = f.messages.last_mut() {
-                            m.signals.push(SignalLine {
-                                name,
-                                mux,
-                                line: n,
-                                text: t.to_string(),
-                            });
-                        }
+                    if let Some((name, mux)) = parse_signal_head(&t[3..])
+                        && let Some(m) = f.messages.last_mut()
+                    {
+                        m.signals.push(SignalLine {
+                            name,
+                            mux,
+                            line: n,
+                            text: t.to_string(),
+                        });
                     }
                     // an unreadable SG_ line is kept out; the message goes on
                     continue;

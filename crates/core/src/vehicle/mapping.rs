@@ -60,6 +60,9 @@ pub struct Mapped {
     pub yaw_rate_deg_s: Option<f64>,
     /// Distance since the previous odometer value, m, negative while reversing.
     pub odometer_m: Option<f64>,
+    /// The frame carried the distance signals (even if it gave no distance: a first
+    /// counter value, a late frame).
+    pub distance_frame: bool,
 }
 
 /// What the mapping did with one frame.
@@ -406,14 +409,13 @@ impl VehicleMapping {
         } else {
             None
         };
-        if do_rev {
-            if let Some(r) = &self.reverse_plan {
-                if r.signal.conditions.iter().all(|c| c.holds(w)) {
-                    let raw = r.signal.field.raw(w);
-                    self.reversing = r.values.iter().any(|&v| i128::from(v) == raw);
-                    self.stats.reverse += 1;
-                }
-            }
+        if do_rev
+            && let Some(r) = &self.reverse_plan
+            && r.signal.conditions.iter().all(|c| c.holds(w))
+        {
+            let raw = r.signal.field.raw(w);
+            self.reversing = r.values.iter().any(|&v| i128::from(v) == raw);
+            self.stats.reverse += 1;
         }
         let odometer = if do_dist {
             self.distance_of(t_us, w, speed)
@@ -429,7 +431,19 @@ impl VehicleMapping {
         Outcome::Mapped(Mapped {
             yaw_rate_deg_s: yaw,
             odometer_m: odometer,
+            distance_frame: do_dist,
         })
+    }
+
+    /// The first distance counter's last value (`None` for speed signals or before the
+    /// first frame): what the persisted state keeps to prove the car has not moved.
+    pub fn counter_value(&self) -> Option<u64> {
+        match &self.distance {
+            DistancePlan::Counter { signals, .. } => {
+                signals.first().and_then(|(_, t)| t.last_value())
+            }
+            DistancePlan::Speed { .. } => None,
+        }
     }
 
     /// The mean speed of a speed plan's signals (m/s), checked; `Ok(None)` for counters or a
@@ -616,14 +630,18 @@ BO_ 2566844926 EXT_YAW: 8 XXX
         let t = |i: i64| i * 24_000;
         assert_eq!(
             m.handle(t(0), &speed_frame(248)),
-            Outcome::Mapped(Mapped::default())
+            Outcome::Mapped(Mapped {
+                distance_frame: true,
+                ..Mapped::default()
+            })
         );
         let o = m.handle(t(1), &speed_frame(252));
         assert_eq!(
             o,
             Outcome::Mapped(Mapped {
                 yaw_rate_deg_s: None,
-                odometer_m: Some(4.0 * 0.05)
+                odometer_m: Some(4.0 * 0.05),
+                distance_frame: true,
             })
         );
         let Outcome::Mapped(o) = m.handle(t(2), &speed_frame(4)) else {
@@ -662,7 +680,10 @@ BO_ 2566844926 EXT_YAW: 8 XXX
         };
         assert_eq!(
             m.handle(0, &w(36.0, 36.72)),
-            Outcome::Mapped(Mapped::default())
+            Outcome::Mapped(Mapped {
+                distance_frame: true,
+                ..Mapped::default()
+            })
         );
         let Outcome::Mapped(o) = m.handle(100_000, &w(36.0, 36.72)) else {
             panic!()
@@ -672,7 +693,10 @@ BO_ 2566844926 EXT_YAW: 8 XXX
         // a 2 s silence is not integrated
         assert_eq!(
             m.handle(2_100_000, &w(36.0, 36.0)),
-            Outcome::Mapped(Mapped::default())
+            Outcome::Mapped(Mapped {
+                distance_frame: true,
+                ..Mapped::default()
+            })
         );
         assert_eq!(m.stats().speed_gaps, 1);
     }
