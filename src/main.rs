@@ -40,6 +40,8 @@ enum Command {
     PlanSpacing(beacon_dr::analysis::spacing::PlanSpacingArgs),
     /// The live gateway service on a SocketCAN interface.
     Run(beacon_dr::gateway::RunArgs),
+    /// Virtual beacons for a recorded drive (`beacons add`).
+    Beacons(beacon_dr::sim::beacons_cli::BeaconsArgs),
 }
 
 /// The exit status of a process killed by SIGPIPE (128 + 13), what shells expect.
@@ -81,6 +83,7 @@ fn main() -> ExitCode {
         #[cfg(feature = "tools")]
         Command::PlanSpacing(a) => a.run(),
         Command::Run(a) => a.run(),
+        Command::Beacons(a) => a.run(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -758,8 +758,9 @@ impl Evaluation {
 /// `beacon-dr evaluate --truth TRUTH.csv OUT.log`
 #[derive(clap::Args, Debug)]
 pub struct EvaluateArgs {
-    /// The simulator's truth CSV (time_s, east_m, north_m, heading_deg, speed_mps,
-    /// latitude_deg, longitude_deg, distance_m).
+    /// The truth: the simulator's truth.csv (time_s, east_m, north_m, heading_deg,
+    /// speed_mps, latitude_deg, longitude_deg, distance_m) or a recorded drive's reference
+    /// track with columns t, lat, lon[, heading_deg, speed_mps, ...].
     #[arg(long)]
     pub truth: PathBuf,
     /// The gateway's output log (candump format), e.g. from `beacon-dr replay`.
@@ -795,7 +796,7 @@ impl EvaluateArgs {
         }
         outfile::refuse_same_outputs(&outputs_asked)?;
 
-        let truth = truth::read_truth_csv(&self.truth)?;
+        let truth = truth::read_truth_file(&self.truth)?;
         let outputs = OutputLog::read(&self.output)?;
         let eval = evaluate(&truth, &outputs).with_context(|| {
             format!(

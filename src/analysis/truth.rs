@@ -4,7 +4,8 @@
 //! plus the angle helper evaluation needs.
 
 pub use crate::sim::truth::{
-    BeaconSite, TruthFileError, TruthRow, read_beacons_csv, read_truth_csv, truth_at,
+    BeaconSite, TruthFileError, TruthRow, read_beacons_csv, read_truth_any, read_truth_csv,
+    read_truth_file, truth_at,
 };
 
 /// An angle difference wrapped to (-180, 180].

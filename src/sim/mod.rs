@@ -19,6 +19,7 @@
 //! so a seed gives a bit-identical log on every platform, and turning a fault on does not
 //! change the sensor noise.
 
+pub mod beacons_cli;
 pub mod cli;
 pub mod day;
 pub mod faults;
@@ -26,6 +27,7 @@ pub mod route;
 pub mod scenarios;
 pub mod sensors;
 pub mod truth;
+pub mod virtual_beacons;
 
 use crate::candump::LogFrame;
 use crate::frames::{

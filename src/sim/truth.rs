@@ -236,6 +236,171 @@ pub fn read_truth_csv(path: &Path) -> Result<Vec<TruthRow>, TruthFileError> {
     read_truth(std::io::BufReader::new(f), &path.display().to_string())
 }
 
+/// Reads a truth file in either format, told apart by its header:
+/// - the simulator's `truth.csv` ([`TRUTH_HEADER`], strict: [`read_truth`]);
+/// - a recorded drive's reference track, columns found by name: `t` (or `time_s`),
+///   `lat`/`lon` (or `latitude_deg`/`longitude_deg`) required; `heading_deg`, `speed_mps`
+///   and `distance_m` used where present. `east_m`/`north_m` are recomputed from lat/lon
+///   in the tangent plane at the first row (the plane the rest of the project uses); the
+///   path length is the sum of the steps between rows where there is no `distance_m`, the
+///   heading the direction of the next step where there is no `heading_deg`, the speed
+///   the step over its time where there is no `speed_mps`. This is the comma2k19 pack's
+///   `t,lat,lon,east_m,north_m,heading_deg,speed_mps`.
+///
+/// Rows must be in time order (strictly increasing `t`).
+pub fn read_truth_any<R: BufRead>(r: R, path: &str) -> Result<Vec<TruthRow>, TruthFileError> {
+    let mut lines = r.lines();
+    let header = match lines.next() {
+        Some(l) => l.map_err(|e| TruthFileError::Io {
+            path: path.into(),
+            source: e,
+        })?,
+        None => {
+            return Err(TruthFileError::Row {
+                path: path.into(),
+                line: 1,
+                message: "empty file".into(),
+            });
+        }
+    };
+    let header = header.trim_end().trim_start_matches('\u{feff}').to_string();
+    if header == TRUTH_HEADER {
+        let text = std::iter::once(Ok(header))
+            .chain(lines)
+            .collect::<Result<Vec<String>, _>>()
+            .map_err(|e| TruthFileError::Io {
+                path: path.into(),
+                source: e,
+            })?
+            .join("\n");
+        return read_truth(text.as_bytes(), path);
+    }
+    let names: Vec<&str> = header.split(',').map(str::trim).collect();
+    let col = |aliases: &[&str]| names.iter().position(|n| aliases.contains(n));
+    let (Some(ct), Some(clat), Some(clon)) = (
+        col(&["t", "time_s"]),
+        col(&["lat", "latitude_deg"]),
+        col(&["lon", "longitude_deg"]),
+    ) else {
+        return Err(TruthFileError::Header {
+            path: path.into(),
+            found: header.clone(),
+            expected: "the simulator's truth.csv header, or columns t, lat, lon (and optionally heading_deg, speed_mps, distance_m)",
+        });
+    };
+    let (ch, cs, cd) = (
+        col(&["heading_deg"]),
+        col(&["speed_mps"]),
+        col(&["distance_m"]),
+    );
+    let mut rows: Vec<TruthRow> = Vec::new();
+    let mut plane: Option<crate::geo::LocalFrame> = None;
+    for (i, line) in lines.enumerate() {
+        let line = line.map_err(|e| TruthFileError::Io {
+            path: path.into(),
+            source: e,
+        })?;
+        let line = line.trim_end();
+        if line.is_empty() {
+            continue;
+        }
+        let n = i + 2;
+        let bad = |message: String| TruthFileError::Row {
+            path: path.into(),
+            line: n,
+            message,
+        };
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        if f.len() != names.len() {
+            return Err(bad(format!("{} fields, expected {}", f.len(), names.len())));
+        }
+        let t_us = parse_time_us(f[ct]).ok_or_else(|| bad(format!("bad time `{}`", f[ct])))?;
+        let lat = number(f[clat], &bad)?;
+        let lon = number(f[clon], &bad)?;
+        if !(-90.0..=90.0).contains(&lat) || !(-180.0..=180.0).contains(&lon) {
+            return Err(bad(format!(
+                "latitude/longitude out of range: {lat}, {lon}"
+            )));
+        }
+        let opt = |c: Option<usize>| -> Result<Option<f64>, TruthFileError> {
+            c.map(|c| number(f[c], &bad)).transpose()
+        };
+        let plane = plane.get_or_insert_with(|| crate::geo::LocalFrame::new(lat, lon));
+        let (east_m, north_m) = plane.to_local(lat, lon);
+        if let Some(prev) = rows.last()
+            && t_us <= prev.t_us
+        {
+            return Err(bad(format!(
+                "time {} is not after the previous row's",
+                f[ct]
+            )));
+        }
+        rows.push(TruthRow {
+            t_us,
+            east_m,
+            north_m,
+            heading_deg: opt(ch)?.unwrap_or(f64::NAN),
+            speed_mps: opt(cs)?.unwrap_or(f64::NAN),
+            latitude_deg: lat,
+            longitude_deg: lon,
+            distance_m: opt(cd)?.unwrap_or(f64::NAN),
+        });
+    }
+    if rows.is_empty() {
+        return Err(TruthFileError::Row {
+            path: path.into(),
+            line: 1,
+            message: "no rows".into(),
+        });
+    }
+    // fill what the file does not give from the track itself
+    let mut dist = 0.0;
+    for i in 0..rows.len() {
+        if i > 0 {
+            let (a, b) = (rows[i - 1], rows[i]);
+            dist += (b.east_m - a.east_m).hypot(b.north_m - a.north_m);
+        }
+        let next = rows.get(i + 1).copied();
+        let prev = i.checked_sub(1).map(|j| rows[j]);
+        let r = &mut rows[i];
+        if cd.is_none() {
+            r.distance_m = dist;
+        }
+        let step = match (prev, next) {
+            (_, Some(b)) => Some((*r, b)),
+            (Some(a), None) => Some((a, *r)),
+            _ => None,
+        };
+        if let Some((a, b)) = step {
+            let (de, dn) = (b.east_m - a.east_m, b.north_m - a.north_m);
+            if ch.is_none() {
+                r.heading_deg = if de == 0.0 && dn == 0.0 {
+                    0.0
+                } else {
+                    de.atan2(dn).to_degrees().rem_euclid(360.0)
+                };
+            }
+            if cs.is_none() {
+                r.speed_mps = de.hypot(dn) / ((b.t_us - a.t_us) as f64 * 1e-6);
+            }
+        } else {
+            if ch.is_none() {
+                r.heading_deg = 0.0;
+            }
+            if cs.is_none() {
+                r.speed_mps = 0.0;
+            }
+        }
+    }
+    Ok(rows)
+}
+
+/// [`read_truth_any`] of a file.
+pub fn read_truth_file(path: &Path) -> Result<Vec<TruthRow>, TruthFileError> {
+    let f = std::fs::File::open(path).map_err(|e| io_err(path, e))?;
+    read_truth_any(std::io::BufReader::new(f), &path.display().to_string())
+}
+
 /// Writes `beacons.csv`.
 pub fn write_beacons<W: Write>(mut w: W, sites: &[BeaconSite]) -> std::io::Result<()> {
     writeln!(w, "{BEACONS_HEADER}")?;
@@ -355,6 +520,48 @@ mod tests {
             Err(TruthFileError::Row { line: 3, .. }) => {}
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn a_recorded_drive_truth_is_read_by_column_names() {
+        let text = "t,lat,lon,east_m,north_m,heading_deg,speed_mps\n\
+                    1533226488.397000,37.721000009,-122.472299089,0.000,0.000,1.4078,7.9420\n\
+                    1533226488.447008,37.721003592,-122.472298922,0.015,0.398,1.4175,8.0158\n";
+        let rows = read_truth_any(text.as_bytes(), "pack").unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[1].t_us, 1_533_226_488_447_008);
+        assert_eq!(rows[0].heading_deg, 1.4078);
+        // east/north recomputed in the plane at the first row, and the path length
+        assert!(
+            (rows[1].north_m - 0.398).abs() < 0.002,
+            "{}",
+            rows[1].north_m
+        );
+        assert!((rows[1].distance_m - 0.398).abs() < 0.002);
+        // the simulator's own format still goes through the strict reader
+        let mut buf = Vec::new();
+        write_truth(&mut buf, &[row(1_000_000, 3.0), row(2_000_000, 4.0)]).unwrap();
+        assert_eq!(read_truth_any(&buf[..], "sim").unwrap().len(), 2);
+        // minimal columns: heading and speed from the track
+        let text = "t,lat,lon\n0.0,34.7,137.7\n1.0,34.70001,137.7\n";
+        let rows = read_truth_any(text.as_bytes(), "min").unwrap();
+        let h = rows[0].heading_deg;
+        assert!(h.min(360.0 - h) < 1e-6, "{h}");
+        assert!(
+            (rows[0].speed_mps - 1.109).abs() < 0.01,
+            "{}",
+            rows[0].speed_mps
+        );
+        // errors name the line
+        let text = "t,lat,lon\n0.0,34.7,137.7\n0.0,34.7,137.7\n";
+        assert!(matches!(
+            read_truth_any(text.as_bytes(), "x"),
+            Err(TruthFileError::Row { line: 3, .. })
+        ));
+        assert!(matches!(
+            read_truth_any("time,x,y\n".as_bytes(), "x"),
+            Err(TruthFileError::Header { .. })
+        ));
     }
 
     #[test]

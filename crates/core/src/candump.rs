@@ -666,48 +666,11 @@ impl<W: Write> Writer<W> {
         }
     }
 
-    /// Writes `(SSSSSSSSSS.uuuuuu) iface ID#DATA\n`: seconds zero-padded to 10 digits as
-    /// candump does, 6 fractional digits, uppercase hex, 3-digit standard / 8-digit extended
-    /// ids, `ID#R[len]` for remote frames.
+    /// Writes `(SSSSSSSSSS.uuuuuu) iface ID#DATA\n` ([`format_line`]).
     pub fn write(&mut self, t_us: i64, f: &RawFrame) -> io::Result<()> {
-        let l = &mut self.line;
-        l.clear();
-        l.push(b'(');
-        if t_us < 0 {
-            l.push(b'-');
-        }
-        let t = t_us.unsigned_abs();
-        push_decimal(l, t / 1_000_000, 10);
-        l.push(b'.');
-        push_decimal(l, t % 1_000_000, 6);
-        l.extend_from_slice(b") ");
-        l.extend_from_slice(&self.iface);
-        l.push(b' ');
-        if f.id & CAN_EFF_FLAG != 0 {
-            let id = f.id & !(CAN_EFF_FLAG | CAN_RTR_FLAG);
-            for shift in (0..8).rev() {
-                l.push(HEX_UPPER[((id >> (shift * 4)) & 0xF) as usize]);
-            }
-        } else {
-            let id = f.id & 0x7FF;
-            for shift in (0..3).rev() {
-                l.push(HEX_UPPER[((id >> (shift * 4)) & 0xF) as usize]);
-            }
-        }
-        l.push(b'#');
-        if f.id & CAN_RTR_FLAG != 0 {
-            l.push(b'R');
-            if f.len > 0 {
-                l.push(HEX_UPPER[usize::from(f.len.min(8))]);
-            }
-        } else {
-            for &b in f.payload() {
-                l.push(HEX_UPPER[usize::from(b >> 4)]);
-                l.push(HEX_UPPER[usize::from(b & 0xF)]);
-            }
-        }
-        l.push(b'\n');
-        self.out.write_all(l)
+        self.line.clear();
+        format_line(&mut self.line, t_us, &self.iface, f);
+        self.out.write_all(&self.line)
     }
 
     pub fn flush(&mut self) -> io::Result<()> {
@@ -718,6 +681,48 @@ impl<W: Write> Writer<W> {
     pub fn into_inner(self) -> io::Result<W> {
         self.out.into_inner().map_err(|e| e.into_error())
     }
+}
+
+/// Appends one `candump -l` line for `f` at `t_us` on `iface` to `l`:
+/// `(SSSSSSSSSS.uuuuuu) iface ID#DATA\n`, seconds zero-padded to 10 digits as candump does,
+/// 6 fractional digits, uppercase hex, 3-digit standard / 8-digit extended ids, `ID#R[len]`
+/// for remote frames.
+pub fn format_line(l: &mut Vec<u8>, t_us: i64, iface: &[u8], f: &RawFrame) {
+    l.push(b'(');
+    if t_us < 0 {
+        l.push(b'-');
+    }
+    let t = t_us.unsigned_abs();
+    push_decimal(l, t / 1_000_000, 10);
+    l.push(b'.');
+    push_decimal(l, t % 1_000_000, 6);
+    l.extend_from_slice(b") ");
+    l.extend_from_slice(iface);
+    l.push(b' ');
+    if f.id & CAN_EFF_FLAG != 0 {
+        let id = f.id & !(CAN_EFF_FLAG | CAN_RTR_FLAG);
+        for shift in (0..8).rev() {
+            l.push(HEX_UPPER[((id >> (shift * 4)) & 0xF) as usize]);
+        }
+    } else {
+        let id = f.id & 0x7FF;
+        for shift in (0..3).rev() {
+            l.push(HEX_UPPER[((id >> (shift * 4)) & 0xF) as usize]);
+        }
+    }
+    l.push(b'#');
+    if f.id & CAN_RTR_FLAG != 0 {
+        l.push(b'R');
+        if f.len > 0 {
+            l.push(HEX_UPPER[usize::from(f.len.min(8))]);
+        }
+    } else {
+        for &b in f.payload() {
+            l.push(HEX_UPPER[usize::from(b >> 4)]);
+            l.push(HEX_UPPER[usize::from(b & 0xF)]);
+        }
+    }
+    l.push(b'\n');
 }
 
 /// Appends `v` in decimal, zero-padded to at least `width` digits.

@@ -1,0 +1,135 @@
+//! `beacon-dr beacons add --truth TRUTH.csv --every METRES [--first METRES] --interface IFACE
+//! [--seed N] IN.log -o OUT.log`: virtual beacons on a recorded drive
+//! ([`super::virtual_beacons`]). Outputs through [`crate::outfile`]: refused when one is an
+//! input or both are one file, written atomically, committed together.
+
+use super::truth::{self, BeaconSite};
+use super::virtual_beacons::{self, VirtualBeacons};
+use crate::outfile::{self, OutFile};
+use anyhow::Context;
+use std::fs::File;
+use std::io::{BufReader, BufWriter};
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct BeaconsArgs {
+    #[command(subcommand)]
+    pub command: BeaconsCommand,
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum BeaconsCommand {
+    /// Merge virtual roadside units into a recorded drive: BEACON_INFO pages and
+    /// BEACON_PASSAGE frames on the truth track, with the paper's fix error area.
+    Add(AddArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct AddArgs {
+    /// The drive's reference track: a recorded drive's `t,lat,lon,...` or the simulator's
+    /// truth.csv.
+    #[arg(long)]
+    pub truth: PathBuf,
+    /// Path distance between units (m).
+    #[arg(long, value_name = "METRES")]
+    pub every: f64,
+    /// Path distance of the first unit from the truth's start (m; default: --every).
+    #[arg(long, value_name = "METRES")]
+    pub first: Option<f64>,
+    /// Interface the beacon receiver's frames are written on (the `[beacon_bus]
+    /// interface` of the configuration replaying it).
+    #[arg(long, value_parser = crate::gateway::parse_interface_name)]
+    pub interface: String,
+    /// Seed of the fix errors and detection delays.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Id of the first unit (the next ones count up).
+    #[arg(long, default_value_t = 1)]
+    pub first_id: u16,
+    /// Also write the units as a beacons CSV (for `evaluate --beacons`).
+    #[arg(long, value_name = "FILE")]
+    pub sites: Option<PathBuf>,
+    /// The recorded drive (candump log).
+    pub input: PathBuf,
+    /// Where to write the merged log.
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+impl BeaconsArgs {
+    pub fn run(self) -> anyhow::Result<()> {
+        match self.command {
+            BeaconsCommand::Add(a) => a.run(),
+        }
+    }
+}
+
+impl AddArgs {
+    pub fn run(self) -> anyhow::Result<()> {
+        let rows = truth::read_truth_file(&self.truth)?;
+        let cfg = VirtualBeacons {
+            first_m: self.first.unwrap_or(self.every),
+            every_m: self.every,
+            first_id: self.first_id,
+            seed: self.seed,
+            ..VirtualBeacons::default()
+        };
+        let (placed, frames) = virtual_beacons::place(&rows, &cfg).map_err(anyhow::Error::msg)?;
+        if placed.is_empty() {
+            anyhow::bail!(
+                "no unit fits on the truth track ({:.0} m of path; first at {} m)",
+                rows.last().map_or(0.0, |r| r.distance_m),
+                cfg.first_m
+            );
+        }
+        // both outputs refused before anything is written if they are an input or each other
+        let inputs = [self.input.as_path(), self.truth.as_path()];
+        let mut asked = vec![self.output.as_path()];
+        asked.extend(self.sites.as_deref());
+        outfile::refuse_same_outputs(&asked)?;
+        let input = File::open(&self.input)
+            .with_context(|| format!("cannot open {}", self.input.display()))?;
+        let mut out = BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs)?);
+        let lines = virtual_beacons::merge(
+            BufReader::with_capacity(1 << 20, input),
+            &frames,
+            &self.interface,
+            &mut out,
+        )
+        .with_context(|| format!("cannot write {}", self.output.display()))?;
+        let out = out
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .with_context(|| format!("cannot write {}", self.output.display()))?;
+        let mut files = vec![out];
+        if let Some(path) = &self.sites {
+            let sites: Vec<BeaconSite> = placed.iter().map(|p| p.site).collect();
+            let mut f = OutFile::create(path, &inputs)?;
+            truth::write_beacons(&mut f, &sites)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            files.push(f);
+        }
+        outfile::commit_all(files)?;
+        eprintln!(
+            "beacons add: {} units every {} m from {} m on {}, {} frames merged into {} input lines",
+            placed.len(),
+            cfg.every_m,
+            cfg.first_m,
+            self.interface,
+            frames.len(),
+            lines
+        );
+        eprintln!("  id   at m   along m  across m  delay ms");
+        for p in &placed {
+            eprintln!(
+                "{:>4} {:>6.0} {:>+9.3} {:>+9.3} {:>9.1}",
+                p.site.id,
+                p.at_m,
+                p.longitudinal_error_m,
+                p.lateral_error_m,
+                p.detection_delay_s * 1e3
+            );
+        }
+        Ok(())
+    }
+}
