@@ -1,0 +1,281 @@
+//! The vehicle mapping on a real car: comma2k19's 2018 Toyota RAV4, 60 s of its four CAN
+//! buses (`../shared/realdata/comma2k19-rav4/`, MIT; see its README). The project commits
+//! none of the pack's files: where the pack is absent these tests print a line saying so
+//! and pass without checking anything.
+//!
+//! 1. Every signal of every DBC message on the powertrain bus (the preset's mapped ones
+//!    among them) decodes exactly as cantools decodes it, frame by frame.
+//! 2. The preset compiles against the pack's DBC and maps the ids it should.
+//! 3. With virtual beacons every 200 m (`beacons add`), the drive replays and evaluates end
+//!    to end; the errors before each fix and the coverage are printed (the engine is not
+//!    tuned here) and the routing is checked: the Toyota's own 0x130 on can3 is never
+//!    read as BEACON_INFO.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use beacon_dr::analysis::evaluate::{OutputLog, evaluate};
+use beacon_dr::analysis::truth::read_truth_file;
+use beacon_dr::bus::Routing;
+use beacon_dr::candump::Reader;
+use beacon_dr::config::Config;
+use beacon_dr::gateway::replay::replay_with;
+use beacon_dr::node::Node;
+use beacon_dr::sim::virtual_beacons::{self, VirtualBeacons};
+use beacon_dr::vehicle::field::Words;
+use beacon_dr::vehicle::{DbcFile, MessageRef, VehicleMapping};
+
+const PACK: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../shared/realdata/comma2k19-rav4"
+);
+const PRESET: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/config/vehicles/toyota-rav4-2018.toml"
+);
+const SCRIPT: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/python/vehicle_crosscheck.py"
+);
+const DBC_NAME: &str = "toyota_new_mc_pt_generated.dbc";
+
+/// The pack's directory, or `None` (and a line on stderr) when it is absent.
+fn pack(test: &str) -> Option<PathBuf> {
+    let p = Path::new(PACK);
+    if p.join("rav4-seg40.log").is_file() && p.join(DBC_NAME).is_file() {
+        Some(p.to_path_buf())
+    } else {
+        eprintln!(
+            "SKIPPED {test}: the comma2k19 RAV4 pack is not at {PACK} (../shared/realdata/ from the repository root)"
+        );
+        None
+    }
+}
+
+fn python() -> String {
+    std::env::var("PYTHON").unwrap_or_else(|_| "python3".to_string())
+}
+
+/// The preset with its DBC path pointing into the pack.
+fn preset(pack: &Path) -> Config {
+    let mut cfg = Config::load(Some(Path::new(PRESET))).expect("the preset parses");
+    cfg.vehicle_bus.as_mut().expect("a vehicle bus").dbc = pack.join(DBC_NAME);
+    cfg
+}
+
+#[test]
+fn every_signal_on_the_powertrain_bus_decodes_as_cantools_decodes_it() {
+    let Some(pack) = pack("every_signal_on_the_powertrain_bus_decodes_as_cantools_decodes_it")
+    else {
+        return;
+    };
+    let ok = Command::new(python())
+        .args(["-c", "import cantools"])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "python3 with cantools is required when the RAV4 pack is present: run tools/test.sh \
+         (tools/install-test-deps.sh installs it) or set PYTHON"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("cantools.json");
+    let log = pack.join("rav4-seg40.log");
+    let dbc_path = pack.join(DBC_NAME);
+    let st = Command::new(python())
+        .arg(SCRIPT)
+        .args([
+            "log".as_ref(),
+            dbc_path.as_os_str(),
+            log.as_os_str(),
+            "can0".as_ref(),
+        ])
+        .arg(&out)
+        .status()
+        .expect("python3 runs");
+    assert!(st.success(), "cantools decode failed");
+    let theirs: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let theirs = theirs["frames"].as_array().unwrap();
+
+    // ours: every signal of every message, compiled once
+    let dbc = DbcFile::load(&dbc_path).unwrap();
+    let mut plans = BTreeMap::new();
+    for (id, name) in dbc.messages() {
+        let r = MessageRef::Name(name.to_string());
+        let sigs: Vec<_> = dbc
+            .signal_names(&r)
+            .unwrap()
+            .iter()
+            .map(|s| dbc.signal(&r, s).unwrap_or_else(|e| panic!("{e}")))
+            .collect();
+        plans.insert(id, sigs);
+    }
+    let mut reader = Reader::new(std::io::BufReader::new(std::fs::File::open(&log).unwrap()));
+    let mut ours = Vec::new();
+    while let Some(f) = reader.next() {
+        let f = f.unwrap();
+        if reader.interface_name(f.iface) != Some("can0") {
+            continue;
+        }
+        if let Some(sigs) = plans.get(&f.frame.id) {
+            let w = Words::new(&f.frame.data);
+            let values: BTreeMap<String, f64> = sigs
+                .iter()
+                .filter_map(|s| s.decode(w).map(|v| (s.name.clone(), v)))
+                .collect();
+            ours.push((reader.line_number(), f.frame.id, values));
+        }
+    }
+    assert_eq!(ours.len(), theirs.len(), "frames of DBC messages on can0");
+    let mut values = 0usize;
+    let mut per_signal: BTreeMap<(u32, String), usize> = BTreeMap::new();
+    for ((line, id, mine), t) in ours.iter().zip(theirs) {
+        assert_eq!(*line, t[0].as_u64().unwrap(), "line");
+        assert_eq!(u64::from(*id), t[1].as_u64().unwrap(), "id at line {line}");
+        let t = t[2].as_object().unwrap();
+        assert_eq!(
+            mine.keys().collect::<Vec<_>>(),
+            t.keys().collect::<Vec<_>>(),
+            "signals at line {line}"
+        );
+        for (name, v) in mine {
+            let tv: f64 = t[name].as_str().unwrap().parse().unwrap();
+            assert!(
+                v.to_bits() == tv.to_bits() || (*v == 0.0 && tv == 0.0),
+                "line {line} {id:#X} {name}: ours {v:?}, cantools {tv:?}"
+            );
+            values += 1;
+            *per_signal.entry((*id, name.clone())).or_default() += 1;
+        }
+    }
+    let cfg = preset(&pack);
+    let v = cfg.vehicle_bus.unwrap();
+    let (rev, steer, speed) = (v.reverse.unwrap(), v.steering.unwrap(), v.speed.unwrap());
+    let mapped = [
+        (&v.yaw_rate.message, &v.yaw_rate.signal),
+        (v.distance.message(), &v.distance.signals()[0]),
+        (&rev.message, &rev.signal),
+        (&steer.message, &steer.signal),
+        (&speed.message, &speed.signals[0]),
+    ];
+    let mut mapped_counts = Vec::new();
+    for (m, sig) in mapped {
+        let s = dbc.signal(m, sig).unwrap();
+        let n = per_signal.get(&(s.id, sig.clone())).copied().unwrap_or(0);
+        assert!(n > 0, "{m}.{sig} compared");
+        mapped_counts.push(format!("{m}.{sig} {n}"));
+    }
+    let seen: std::collections::BTreeSet<u32> = ours.iter().map(|(_, id, _)| *id).collect();
+    eprintln!(
+        "RAV4 can0: {} frames of {} DBC messages (of the DBC's {}), {values} signal values ({} signals) bit-identical to cantools; mapped: {}",
+        ours.len(),
+        seen.len(),
+        plans.len(),
+        per_signal.len(),
+        mapped_counts.join(", ")
+    );
+}
+
+#[test]
+fn the_preset_compiles_against_the_pack_dbc() {
+    let Some(pack) = pack("the_preset_compiles_against_the_pack_dbc") else {
+        return;
+    };
+    let cfg = preset(&pack);
+    let m = VehicleMapping::load(cfg.vehicle_bus.as_ref().unwrap(), None).unwrap();
+    let mut ids = m.ids();
+    ids.sort_unstable();
+    // KINEMATICS, SPEED, GEAR_PACKET
+    assert_eq!(ids, vec![0x024, 0x0B4, 0x3BC]);
+    let r = Routing::new(&cfg);
+    assert_eq!(r.vehicle_interface(), Some("can0"));
+    assert_eq!(r.beacon_interface(), Some("can1"));
+    assert_eq!(r.output_interface(), Some("can1"));
+}
+
+#[test]
+fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
+    let Some(pack) = pack("the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates")
+    else {
+        return;
+    };
+    let truth = read_truth_file(&pack.join("truth.csv")).unwrap();
+    let (placed, frames) = virtual_beacons::place(
+        &truth,
+        &VirtualBeacons {
+            every_m: 200.0,
+            first_m: 200.0,
+            seed: 1,
+            ..VirtualBeacons::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(placed.len(), 5, "200, 400, ..., 1000 m of a 1011 m drive");
+    let log = std::fs::File::open(pack.join("rav4-seg40.log")).unwrap();
+    let mut merged = Vec::new();
+    virtual_beacons::merge(std::io::BufReader::new(log), &frames, "can1", &mut merged).unwrap();
+
+    let cfg = preset(&pack);
+    let mapping = VehicleMapping::load(cfg.vehicle_bus.as_ref().unwrap(), None).unwrap();
+    let node = Node::with_vehicle(&cfg, mapping);
+    let mut out = Vec::new();
+    let s = replay_with(
+        node,
+        &Routing::new(&cfg),
+        &merged[..],
+        &mut out,
+        "can1",
+        |_| {},
+    )
+    .unwrap();
+    let st = &s.stats;
+    // routing: can0 through the mapping, can1 the beacon bus (its radar frames are unknown
+    // contract ids), can2/can3 not read: the Toyota's 0x130 on can3 never became BEACON_INFO
+    let frames_of = |name: &str| {
+        s.interfaces
+            .iter()
+            .find(|i| i.name == name)
+            .map_or(0, |i| i.frames)
+    };
+    assert_eq!(st.other_interface, frames_of("can2") + frames_of("can3"));
+    let pages = frames.len() as u64 - placed.len() as u64;
+    assert_eq!(st.accepted_by_input[2], pages, "BEACON_INFO: only ours");
+    assert_eq!(st.accepted_by_input[3], 5);
+    assert_eq!(st.accepted_by_input[0] + st.accepted_by_input[1], 0);
+    assert_eq!(st.vehicle.yaw_rate, 4974);
+    assert_eq!(
+        st.vehicle.odometer + 1,
+        2487,
+        "every SPEED frame but the first"
+    );
+    assert_eq!(st.vehicle.counters.jumps + st.vehicle.counters.stale, 0);
+    assert_eq!((st.dlc_errors, st.range_errors, st.crc_errors), (0, 0, 0));
+    assert_eq!(s.engine.fixes, 5);
+
+    let out_frames: Vec<_> = Reader::new(&out[..])
+        .map(|f| {
+            let f = f.unwrap();
+            (f.t_us, f.frame)
+        })
+        .collect();
+    let outputs = OutputLog::from_frames(&out_frames);
+    let e = evaluate(&truth, &outputs).unwrap();
+    eprint!("{}", e.table());
+    let before: Vec<String> = e
+        .fixes
+        .iter()
+        .map(|f| format!("{:.2} m ({:.1} %)", f.error_m, f.percent))
+        .collect();
+    eprintln!(
+        "RAV4 with virtual beacons every 200 m: error before each fix {}; ErrorRadius coverage {:.1} %",
+        before.join(", "),
+        100.0 * e.coverage
+    );
+    assert_eq!(e.fixes.len(), 4, "the error before fixes 2 to 5");
+    for f in &e.fixes {
+        assert!(f.error_m.is_finite() && f.percent.is_finite());
+    }
+}
