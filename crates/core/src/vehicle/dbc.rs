@@ -14,7 +14,9 @@
 //!    and the `VAL_`, `SIG_VALTYPE_` and `SG_MUL_VAL_` lines. Everything else (comments,
 //!    attributes, node lists, `BO_TX_BU_`, environment variables, `IMPORT` lines, garbage) is
 //!    skipped without being parsed; a quoted string left open at the end of a line is
-//!    followed to its closing quote, so a multi-line comment cannot be read as definitions.
+//!    followed to its closing quote (a line ending in `"` or `";`), so a multi-line comment
+//!    cannot be read as definitions; a quote that never closes is taken for a broken one,
+//!    and the lines after it are read as definitions after all.
 //! 2. **Parse what is used**: each `SG_` line a mapping needs (and the multiplexor switches
 //!    it depends on) is parsed with the `can-dbc` crate, one line at a time. A broken line
 //!    of a signal nobody maps is never parsed; a broken line of a mapped signal is reported
@@ -178,6 +180,10 @@ pub struct MuxCondition {
     pub switch_name: String,
     pub field: BitField,
     pub ranges: Vec<(u64, u64)>,
+    /// The switch is marked a multiplexor (`M`, `m<k>M`) on its own line. An `SG_MUL_VAL_`
+    /// may name a switch that is not (opendbc's `vw_pq.dbc` writes `m` alone): the
+    /// condition is followed all the same (cantools then never decodes the signal).
+    pub declared: bool,
 }
 
 impl MuxCondition {
@@ -284,27 +290,6 @@ fn keyword(t: &str) -> &str {
         .unwrap_or("")
 }
 
-/// A line that starts a statement no comment text would start with: where reading resumes
-/// after a quote left open (a broken comment must not swallow the definitions after it).
-fn looks_like_statement(t: &str) -> bool {
-    if t.strip_prefix("BO_ ")
-        .is_some_and(|r| parse_header(r).is_some())
-    {
-        return true;
-    }
-    let mut w = t.split_whitespace();
-    match (w.next(), w.next()) {
-        (Some("VAL_" | "SIG_VALTYPE_" | "SG_MUL_VAL_" | "BO_TX_BU_"), Some(id)) => {
-            parse_number(id).is_some()
-        }
-        (Some("CM_"), Some(k)) => matches!(k, "SG_" | "BO_" | "BU_" | "EV_") || k.starts_with('"'),
-        (Some("BA_" | "BA_DEF_" | "BA_DEF_DEF_"), Some(k)) => {
-            k.starts_with('"') || k.ends_with('_')
-        }
-        _ => false,
-    }
-}
-
 impl DbcFile {
     /// Reads and indexes `path` (bytes that are not UTF-8, e.g. cp1252 comments, are
     /// replaced; names are ASCII).
@@ -329,25 +314,34 @@ impl DbcFile {
             float_types: HashMap::new(),
             mux_values: HashMap::new(),
         };
-        // inside a quoted string that started on an earlier line (from this line)
-        let mut open_string: Option<u64> = None;
+        let lines: Vec<&str> = text.split('\n').collect();
+        // inside a quoted string that started on an earlier line (its index)
+        let mut open_string: Option<usize> = None;
+        // quotes found never closed: their lines are read as if the string ended there
+        let mut unclosed: Vec<usize> = Vec::new();
         let mut in_message = false;
-        for (i, raw_line) in text.split('\n').enumerate() {
+        let mut i = 0;
+        while i < lines.len() {
+            let line = lines[i].trim_end_matches('\r');
             let n = i as u64 + 1;
-            let line = raw_line.trim_end_matches('\r');
+            i += 1;
             let t = line.trim_start();
             if let Some(from) = open_string {
-                if looks_like_statement(t) {
-                    tracing::warn!(
-                        "{path}:{from}: a quoted string is not closed before the statement on line {n}; reading on from there"
-                    );
+                let end = line.trim_end();
+                if quotes(line) % 2 == 1 && (end.ends_with('"') || end.ends_with(';')) {
                     open_string = None;
-                } else {
-                    if quotes(line) % 2 == 1 {
-                        open_string = None;
-                    }
-                    continue;
+                } else if i == lines.len() {
+                    // the end of the file inside the string: the quote was broken, not a
+                    // multi-line string; read on from the line after it
+                    tracing::warn!(
+                        "{path}:{}: a quoted string is never closed; the lines after it are read as definitions",
+                        from + 1
+                    );
+                    unclosed.push(from);
+                    open_string = None;
+                    i = from + 1;
                 }
+                continue;
             }
             if t.is_empty() || t.starts_with("//") {
                 continue;
@@ -417,8 +411,8 @@ impl DbcFile {
                 }
                 _ => {}
             }
-            if quotes(line) % 2 == 1 {
-                open_string = Some(n);
+            if quotes(line) % 2 == 1 && !unclosed.contains(&(i - 1)) {
+                open_string = Some(i - 1);
             }
         }
         f
@@ -641,10 +635,15 @@ impl DbcFile {
             if !matches!(sw.field.kind, RawKind::Unsigned | RawKind::Signed) {
                 return Err(bad(format!("its multiplexor {switch} is a float")));
             }
+            let declared = m
+                .signals
+                .iter()
+                .any(|s| s.name == switch && s.mux.ends_with('M'));
             out.push(MuxCondition {
                 switch_name: switch,
                 field: sw.field,
                 ranges,
+                declared,
             });
             out.extend(sw.conditions);
         }
