@@ -42,6 +42,8 @@ enum Command {
     Run(beacon_dr::gateway::RunArgs),
     /// Virtual beacons for a recorded drive (`beacons add`).
     Beacons(beacon_dr::sim::beacons_cli::BeaconsArgs),
+    /// A car's own frames: check a [vehicle_bus] mapping on a recorded log (`vehicle check`).
+    Vehicle(beacon_dr::analysis::vehicle_check::VehicleArgs),
 }
 
 /// The exit status of a process killed by SIGPIPE (128 + 13), what shells expect.
@@ -84,6 +86,7 @@ fn main() -> ExitCode {
         Command::PlanSpacing(a) => a.run(),
         Command::Run(a) => a.run(),
         Command::Beacons(a) => a.run(),
+        Command::Vehicle(a) => a.run(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -279,3 +279,31 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
         assert!(f.error_m.is_finite() && f.percent.is_finite());
     }
 }
+
+#[test]
+fn vehicle_check_finds_the_preset_right_on_the_drive() {
+    let Some(pack) = pack("vehicle_check_finds_the_preset_right_on_the_drive") else {
+        return;
+    };
+    let cfg = preset(&pack);
+    let r =
+        beacon_dr::analysis::vehicle_check::check_file(&cfg, None, &pack.join("rav4-seg40.log"))
+            .unwrap();
+    eprint!("{}", r.text());
+    let verdict = |what: &str| {
+        r.verdicts
+            .iter()
+            .find(|v| v.what == what)
+            .map(|v| v.verdict)
+            .unwrap()
+    };
+    assert_eq!(verdict("yaw-rate sign"), "ok");
+    assert_eq!(verdict("counter wrap and step"), "ok");
+    assert_eq!(verdict("distance against speed"), "ok");
+    // the drive never stops, and never reverses: said, not passed off as checked
+    assert_eq!(verdict("yaw-rate zero"), "n/a");
+    assert!(r.verdicts.iter().all(|v| v.verdict != "check"));
+    // the preset's metres_per_count is the one the speed signal implies, rounded
+    let implied = r.metres_per_count_from_speed.unwrap();
+    assert!((implied - 0.049).abs() < 0.0001, "{implied}");
+}

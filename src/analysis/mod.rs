@@ -6,6 +6,7 @@
 //! - [`demo`], [`sweep`]: the paper's experiments, on their own seeds and over many.
 //! - [`plot`], [`geojson`]: seeing a drive and the spacing curve.
 //! - [`truth`]: readers for the simulator's `truth.csv` and `beacons.csv`.
+//! - [`vehicle_check`]: `beacon-dr vehicle check`, a vehicle mapping on a recorded log.
 pub mod demo;
 pub mod evaluate;
 pub mod geojson;
@@ -15,3 +16,4 @@ pub mod spacing_mc;
 pub mod stats;
 pub mod sweep;
 pub mod truth;
+pub mod vehicle_check;

@@ -1,0 +1,852 @@
+//! `beacon-dr vehicle check --config FILE LOG`: is a vehicle mapping right? Before driving
+//! with a mapping, a user records a drive (`candump -l`) and checks, for every mapped
+//! signal, that it is there, how often, over what range, and whether it is plausible:
+//!
+//! - **yaw rate**: rate and range in deg/s (after `unit` and `positive`); its sign against
+//!   the steering angle where `[vehicle_bus.steering]` is configured (both positive-left
+//!   must rise and fall together: the correlation of the two while moving); its mean while
+//!   standing (the zero-point offset the estimator will remove) where the car stands;
+//! - **distance**: the distance the mapping gives (what the engine receives); for counters
+//!   the increments per frame (steps of `step`, far below half the wrap, the wraps seen,
+//!   what the tracker rejected); against the car's speed signal where
+//!   `[vehicle_bus.speed]` is configured (counters) or between the two sources, and the
+//!   `metres_per_count` that the speed signal implies (a nominal value without ground
+//!   truth: the estimator refines the scale);
+//! - **reverse**: the raw values seen (with the DBC's names), and how long reverse was on;
+//! - **steering**: rate and range.
+//!
+//! The verdicts are `ok`, `check` (something a user must look at) or `n/a` (this log
+//! cannot tell, e.g. a drive too straight for the sign test).
+
+use crate::bus::Routing;
+use crate::candump::Reader;
+use crate::config::Config;
+use crate::vehicle::config::{DistanceConfig, VehicleBusConfig};
+use crate::vehicle::field::Words;
+use crate::vehicle::{DbcFile, DbcSignal, Outcome, VehicleMapping};
+use anyhow::Context;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// `beacon-dr vehicle ...`
+#[derive(clap::Args, Debug)]
+pub struct VehicleArgs {
+    #[command(subcommand)]
+    pub command: VehicleCommand,
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum VehicleCommand {
+    /// Check a vehicle mapping on a recorded log: each mapped signal's rate, range and a
+    /// plausibility verdict (yaw-rate sign against steering, distance against speed,
+    /// counter wrap and step).
+    Check(CheckArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct CheckArgs {
+    /// The configuration with the `[vehicle_bus]` mapping (its DBC relative to it).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// A recorded drive (candump log) with the vehicle bus's frames.
+    pub log: PathBuf,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl VehicleArgs {
+    pub fn run(self) -> anyhow::Result<()> {
+        match self.command {
+            VehicleCommand::Check(a) => a.run(),
+        }
+    }
+}
+
+impl CheckArgs {
+    pub fn run(self) -> anyhow::Result<()> {
+        let cfg = Config::load(Some(&self.config))?;
+        let report = check_file(&cfg, Some(&self.config), &self.log)?;
+        // standard output through outfile::print: a closed pipe ends quietly
+        if self.json {
+            crate::outfile::print(&format!("{}\n", serde_json::to_string_pretty(&report)?))?;
+        } else {
+            crate::outfile::print(&report.text())?;
+        }
+        Ok(())
+    }
+}
+
+/// One signal's statistics over the log.
+#[derive(Debug, Clone, Serialize)]
+pub struct SignalStats {
+    pub role: &'static str,
+    /// `MESSAGE.SIGNAL (0xID)`.
+    pub signal: String,
+    pub unit: String,
+    pub frames: u64,
+    pub rate_hz: f64,
+    pub min: f64,
+    pub max: f64,
+    pub mean: f64,
+}
+
+/// A verdict on one aspect of the mapping.
+#[derive(Debug, Clone, Serialize)]
+pub struct Verdict {
+    pub what: String,
+    /// "ok", "check" or "n/a".
+    pub verdict: &'static str,
+    pub detail: String,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct CheckReport {
+    pub interface: String,
+    pub log_seconds: f64,
+    pub vehicle_frames: u64,
+    pub signals: Vec<SignalStats>,
+    pub verdicts: Vec<Verdict>,
+    /// Distance the mapping gives over the log (m).
+    pub mapped_distance_m: f64,
+    /// Distance of the speed reference over the log (m), where configured.
+    pub speed_distance_m: Option<f64>,
+    /// `metres_per_count` the speed reference implies (counters).
+    pub metres_per_count_from_speed: Option<f64>,
+}
+
+impl CheckReport {
+    pub fn text(&self) -> String {
+        let mut t = String::new();
+        let _ = writeln!(
+            t,
+            "vehicle check: {} frames on {} over {:.1} s",
+            self.vehicle_frames, self.interface, self.log_seconds
+        );
+        let _ = writeln!(
+            t,
+            "{:<9} {:<40} {:>7} {:>8} {:>11} {:>11} {:>11}  unit",
+            "role", "signal", "frames", "Hz", "min", "max", "mean"
+        );
+        for s in &self.signals {
+            let _ = writeln!(
+                t,
+                "{:<9} {:<40} {:>7} {:>8.2} {:>11.4} {:>11.4} {:>11.4}  {}",
+                s.role, s.signal, s.frames, s.rate_hz, s.min, s.max, s.mean, s.unit
+            );
+        }
+        for v in &self.verdicts {
+            let _ = writeln!(t, "[{:<5}] {}: {}", v.verdict, v.what, v.detail);
+        }
+        t
+    }
+}
+
+/// Running statistics of one signal.
+#[derive(Debug, Clone)]
+struct Acc {
+    role: &'static str,
+    sig: DbcSignal,
+    /// physical -> the unit shown
+    scale: f64,
+    unit: String,
+    n: u64,
+    first_t: i64,
+    last_t: i64,
+    min: f64,
+    max: f64,
+    sum: f64,
+}
+
+impl Acc {
+    fn new(role: &'static str, sig: DbcSignal, scale: f64, unit: &str) -> Self {
+        Self {
+            role,
+            sig,
+            scale,
+            unit: unit.to_string(),
+            n: 0,
+            first_t: 0,
+            last_t: 0,
+            min: f64::INFINITY,
+            max: f64::NEG_INFINITY,
+            sum: 0.0,
+        }
+    }
+
+    fn take(&mut self, t_us: i64, w: Words) -> Option<f64> {
+        let v = self.sig.decode(w)? * self.scale;
+        if !v.is_finite() {
+            return None;
+        }
+        if self.n == 0 {
+            self.first_t = t_us;
+        }
+        self.last_t = t_us;
+        self.n += 1;
+        self.min = self.min.min(v);
+        self.max = self.max.max(v);
+        self.sum += v;
+        Some(v)
+    }
+
+    fn stats(&self) -> SignalStats {
+        let span = (self.last_t - self.first_t) as f64 * 1e-6;
+        SignalStats {
+            role: self.role,
+            signal: format!(
+                "{}.{} ({:#05X})",
+                self.sig.message, self.sig.name, self.sig.id
+            ),
+            unit: self.unit.clone(),
+            frames: self.n,
+            rate_hz: if span > 0.0 {
+                (self.n - 1) as f64 / span
+            } else {
+                f64::NAN
+            },
+            min: if self.n > 0 { self.min } else { f64::NAN },
+            max: if self.n > 0 { self.max } else { f64::NAN },
+            mean: if self.n > 0 {
+                self.sum / self.n as f64
+            } else {
+                f64::NAN
+            },
+        }
+    }
+}
+
+/// Pearson correlation of paired samples; NaN when undefined.
+fn correlation(xs: &[f64], ys: &[f64]) -> f64 {
+    let n = xs.len().min(ys.len());
+    if n < 3 {
+        return f64::NAN;
+    }
+    let mx = xs[..n].iter().sum::<f64>() / n as f64;
+    let my = ys[..n].iter().sum::<f64>() / n as f64;
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for i in 0..n {
+        let (dx, dy) = (xs[i] - mx, ys[i] - my);
+        sxy += dx * dy;
+        sxx += dx * dx;
+        syy += dy * dy;
+    }
+    sxy / (sxx * syy).sqrt()
+}
+
+/// Integrates a speed (m/s) sampled at frames: trapezoid, gaps over 1 s skipped.
+#[derive(Debug, Default)]
+struct Integrator {
+    last: Option<(i64, f64)>,
+    metres: f64,
+}
+
+impl Integrator {
+    fn add(&mut self, t_us: i64, v: f64) {
+        if let Some((t0, v0)) = self.last {
+            let dt = (t_us - t0).max(0) as f64 * 1e-6;
+            if dt <= crate::vehicle::mapping::MAX_SPEED_GAP_S {
+                self.metres += 0.5 * (v0 + v) * dt;
+            }
+        }
+        self.last = Some((t_us, v));
+    }
+}
+
+/// Checks the `[vehicle_bus]` of `cfg` on the log at `log`.
+pub fn check_file(
+    cfg: &Config,
+    config_path: Option<&Path>,
+    log: &Path,
+) -> anyhow::Result<CheckReport> {
+    let vb = cfg
+        .vehicle_bus
+        .as_ref()
+        .context("the configuration has no [vehicle_bus] to check")?;
+    let dbc_path = crate::vehicle::dbc::resolve(config_path, &vb.dbc);
+    let dbc = DbcFile::load(&dbc_path)?;
+    let file = std::fs::File::open(log).with_context(|| format!("opening {}", log.display()))?;
+    check(
+        cfg,
+        vb,
+        &dbc,
+        std::io::BufReader::with_capacity(1 << 20, file),
+    )
+}
+
+/// Checks `vb` (compiled against `dbc`) on a candump stream.
+pub fn check<R: std::io::BufRead>(
+    cfg: &Config,
+    vb: &VehicleBusConfig,
+    dbc: &DbcFile,
+    log: R,
+) -> anyhow::Result<CheckReport> {
+    let mut mapping = VehicleMapping::new(vb, dbc)?;
+    let routing = Routing::new(cfg);
+    let iface = routing
+        .vehicle_interface()
+        .unwrap_or(vb.interface.as_str())
+        .to_string();
+    let y = &vb.yaw_rate;
+    let yaw_scale = match y.unit {
+        crate::vehicle::config::RateUnit::DegPerS => 1.0,
+        crate::vehicle::config::RateUnit::RadPerS => 180.0 / std::f64::consts::PI,
+    } * y.positive.to_left();
+    let mut yaw = Acc::new(
+        "yaw rate",
+        dbc.signal(&y.message, &y.signal)?,
+        yaw_scale,
+        "deg/s",
+    );
+    let (mut dist_accs, counter) = match &vb.distance {
+        DistanceConfig::Counter {
+            message,
+            signals,
+            bits,
+            step,
+            ..
+        } => (
+            signals
+                .iter()
+                .map(|s| Ok(Acc::new("counter", dbc.signal(message, s)?, 1.0, "counts")))
+                .collect::<anyhow::Result<Vec<_>>>()?,
+            Some((*bits, *step)),
+        ),
+        DistanceConfig::Speed {
+            message,
+            signals,
+            unit,
+        } => (
+            signals
+                .iter()
+                .map(|s| {
+                    Ok(Acc::new(
+                        "speed",
+                        dbc.signal(message, s)?,
+                        unit.to_mps(),
+                        "m/s",
+                    ))
+                })
+                .collect::<anyhow::Result<Vec<_>>>()?,
+            None,
+        ),
+    };
+    let mut reverse = match &vb.reverse {
+        Some(r) => Some((
+            Acc::new("reverse", dbc.signal(&r.message, &r.signal)?, 1.0, "raw"),
+            r.values.clone(),
+        )),
+        None => None,
+    };
+    let mut steering = match &vb.steering {
+        Some(s) => Some(Acc::new(
+            "steering",
+            dbc.signal(&s.message, &s.signal)?,
+            s.positive.to_left(),
+            "deg",
+        )),
+        None => None,
+    };
+    let mut speed_ref: Vec<Acc> = match &vb.speed {
+        Some(s) => s
+            .signals
+            .iter()
+            .map(|n| {
+                Ok(Acc::new(
+                    "speed ref",
+                    dbc.signal(&s.message, n)?,
+                    s.unit.to_mps(),
+                    "m/s",
+                ))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?,
+        None => Vec::new(),
+    };
+
+    let mut reader = Reader::new(log);
+    let mut vehicle_index: Option<u8> = None;
+    let mut names_seen = 0usize;
+    let (mut t_first, mut t_last) = (None::<i64>, 0i64);
+    let mut frames = 0u64;
+    let mut mapped_distance = 0.0;
+    let mut speed_int = Integrator::default();
+    // yaw-rate samples with the steering angle and speed then
+    let (mut last_steer, mut last_speed) = (None::<f64>, None::<f64>);
+    let (mut pair_yaw, mut pair_steer) = (Vec::new(), Vec::new());
+    let (mut stand_yaw, mut stand_time) = (Vec::new(), 0.0);
+    let mut standing_since: Option<i64> = None;
+    let mut last_yaw_t: Option<i64> = None;
+    // counter increments per frame (first counter)
+    let mut prev_raw: Option<u64> = None;
+    let (mut off_step, mut max_delta, mut wraps, mut deltas) = (0u64, 0u64, 0u64, 0u64);
+    let mut reverse_values: std::collections::BTreeMap<i64, u64> = Default::default();
+    let (mut reverse_time, mut last_rev): (f64, Option<(i64, bool)>) = (0.0, None);
+    let mut stats_before = *mapping.stats();
+    while let Some(item) = reader.next() {
+        let Ok(f) = item else { continue };
+        if reader.interface_names().len() > names_seen {
+            names_seen = reader.interface_names().len();
+            vehicle_index = reader
+                .interface_names()
+                .iter()
+                .position(|n| **n == *iface)
+                .map(|i| i as u8);
+        }
+        if Some(f.iface) != vehicle_index {
+            continue;
+        }
+        let t = f.t_us.max(t_last);
+        t_first.get_or_insert(t);
+        t_last = t;
+        frames += 1;
+        let w = Words::new(&f.frame.data);
+        let id = f.frame.id;
+        let outcome = mapping.handle(t, &f.frame);
+        if let Outcome::Mapped(m) = outcome
+            && let Some(d) = m.odometer_m
+        {
+            mapped_distance += d;
+            // standing: no distance for 1 s
+            if d == 0.0 {
+                standing_since.get_or_insert(t);
+            } else {
+                standing_since = None;
+            }
+        }
+        let standing = standing_since.is_some_and(|s| t - s >= 1_000_000);
+        if id == yaw.sig.id
+            && let Some(v) = yaw.take(t, w)
+        {
+            if standing {
+                stand_yaw.push(v);
+                if let Some(lt) = last_yaw_t {
+                    stand_time += (t - lt) as f64 * 1e-6;
+                }
+            }
+            last_yaw_t = Some(t);
+            let moving = last_speed.is_none_or(|s| s.abs() > 2.0) && !standing;
+            if let (Some(s), true) = (last_steer, moving) {
+                pair_yaw.push(v);
+                pair_steer.push(s);
+            }
+        }
+        if let Some(s) = steering.as_mut()
+            && id == s.sig.id
+            && let Some(v) = s.take(t, w)
+        {
+            last_steer = Some(v);
+        }
+        let mut sp_sum = 0.0;
+        let mut sp_n = 0;
+        for a in speed_ref.iter_mut().filter(|a| a.sig.id == id) {
+            if let Some(v) = a.take(t, w) {
+                sp_sum += v;
+                sp_n += 1;
+            }
+        }
+        if sp_n > 0 {
+            let v = sp_sum / f64::from(sp_n);
+            speed_int.add(t, v);
+            last_speed = Some(v);
+        }
+        for (k, a) in dist_accs.iter_mut().enumerate() {
+            if a.sig.id != id {
+                continue;
+            }
+            if let Some(v) = a.take(t, w)
+                && counter.is_none()
+                && k == 0
+            {
+                last_speed = Some(v);
+            }
+            if k == 0
+                && let Some((bits, step)) = counter
+                && a.sig.conditions.iter().all(|c| c.holds(w))
+            {
+                let m = 1u64 << bits;
+                let raw = a.sig.field.bits(w) & (m - 1);
+                if let Some(p) = prev_raw {
+                    let d = raw.wrapping_sub(p) & (m - 1);
+                    deltas += 1;
+                    max_delta = max_delta.max(d);
+                    if !d.is_multiple_of(step) {
+                        off_step += 1;
+                    }
+                    if raw < p {
+                        wraps += 1;
+                    }
+                }
+                prev_raw = Some(raw);
+            }
+        }
+        if let Some((acc, values)) = reverse.as_mut()
+            && id == acc.sig.id
+            && acc.take(t, w).is_some()
+        {
+            let raw = acc.sig.field.raw(w) as i64;
+            *reverse_values.entry(raw).or_default() += 1;
+            let on = values.contains(&raw);
+            if let Some((t0, was)) = last_rev
+                && was
+            {
+                reverse_time += (t - t0) as f64 * 1e-6;
+            }
+            last_rev = Some((t, on));
+        }
+        stats_before = *mapping.stats();
+    }
+    let seconds = t_first.map_or(0.0, |t0| (t_last - t0) as f64 * 1e-6);
+    let mut verdicts = Vec::new();
+    let mut v = |what: &str, verdict: &'static str, detail: String| {
+        verdicts.push(Verdict {
+            what: what.to_string(),
+            verdict,
+            detail,
+        })
+    };
+    if frames == 0 {
+        let names: Vec<&str> = reader.interface_names().iter().map(|n| &**n).collect();
+        anyhow::bail!(
+            "no frame on the vehicle interface {iface} in the log (its interfaces: {})",
+            names.join(", ")
+        );
+    }
+    // presence and rates
+    for a in std::iter::once(&yaw)
+        .chain(&dist_accs)
+        .chain(reverse.as_ref().map(|r| &r.0))
+        .chain(steering.as_ref())
+        .chain(&speed_ref)
+    {
+        if a.n == 0 {
+            v(
+                &format!("{} {}.{}", a.role, a.sig.message, a.sig.name),
+                "check",
+                format!(
+                    "no frame of {} ({:#05X}) on {iface}: wrong message, wrong interface, or not sent by this car",
+                    a.sig.message, a.sig.id
+                ),
+            );
+        }
+    }
+    let st = stats_before;
+    if st.dlc_errors + st.range_errors > 0 {
+        v(
+            "rejected frames",
+            "check",
+            format!(
+                "{} too short for the mapped signals, {} out of range (|yaw rate| > {} deg/s or a speed > 100 m/s)",
+                st.dlc_errors, st.range_errors, y.max_abs_deg_s
+            ),
+        );
+    }
+    // yaw-rate sign against steering
+    let r = correlation(&pair_yaw, &pair_steer);
+    match (&steering, r.is_finite()) {
+        (None, _) => v(
+            "yaw-rate sign",
+            "n/a",
+            "no [vehicle_bus.steering] configured to check it against".into(),
+        ),
+        (Some(_), false) => v(
+            "yaw-rate sign",
+            "n/a",
+            "too few samples while moving, or a signal that never changes".into(),
+        ),
+        (Some(_), true) if r > 0.3 => v(
+            "yaw-rate sign",
+            "ok",
+            format!(
+                "rises and falls with the steering angle (correlation {r:+.2} over {} samples while moving)",
+                pair_yaw.len()
+            ),
+        ),
+        (Some(_), true) if r < -0.3 => v(
+            "yaw-rate sign",
+            "check",
+            format!(
+                "OPPOSITE to the steering angle (correlation {r:+.2}): flip `positive` of the yaw rate or of the steering"
+            ),
+        ),
+        (Some(_), true) => v(
+            "yaw-rate sign",
+            "n/a",
+            format!("the drive turns too little to tell (correlation {r:+.2}; drive a few turns)"),
+        ),
+    }
+    if stand_time >= 1.0 && !stand_yaw.is_empty() {
+        let mean = stand_yaw.iter().sum::<f64>() / stand_yaw.len() as f64;
+        v(
+            "yaw-rate zero",
+            if mean.abs() < 2.0 { "ok" } else { "check" },
+            format!(
+                "{mean:+.3} deg/s while standing ({stand_time:.1} s): the offset the estimator measures and removes at stops"
+            ),
+        );
+    } else {
+        v(
+            "yaw-rate zero",
+            "n/a",
+            "the car never stands still in this log: its zero cannot be checked".into(),
+        );
+    }
+    // counters
+    let mut mpc_from_speed = None;
+    if let Some((bits, step)) = counter {
+        let m = 1u64 << bits;
+        let half = m / 2;
+        let c = st.counters;
+        let detail = format!(
+            "{deltas} increments: largest {max_delta} counts (half the wrap: {half}), {wraps} wraps, {off_step} not a multiple of step {step}; tracker: {} late, {} jumps, {} gaps across a wrap",
+            c.stale, c.jumps, c.wraps_resolved
+        );
+        let bad = max_delta >= half || off_step > 0 || c.jumps > 0;
+        v(
+            "counter wrap and step",
+            if deltas == 0 {
+                "n/a"
+            } else if bad {
+                "check"
+            } else {
+                "ok"
+            },
+            detail,
+        );
+        if wraps == 0 && deltas > 0 && max_delta > 0 && mapped_distance.abs() > 0.0 {
+            v(
+                "counter width",
+                "n/a",
+                format!("the counter never wrapped in this log: bits = {bits} is not tested"),
+            );
+        }
+    }
+    let speed_distance = (!speed_ref.is_empty()).then_some(speed_int.metres);
+    if let Some(sd) = speed_distance {
+        if sd > 10.0 {
+            let ratio = mapped_distance / sd;
+            v(
+                "distance against speed",
+                if (ratio - 1.0).abs() <= 0.05 {
+                    "ok"
+                } else {
+                    "check"
+                },
+                format!(
+                    "{mapped_distance:.1} m from the mapping, {sd:.1} m from the speed signal ({:+.2} %)",
+                    (ratio - 1.0) * 100.0
+                ),
+            );
+            if let DistanceConfig::Counter {
+                metres_per_count, ..
+            } = &vb.distance
+            {
+                let counts = mapped_distance / metres_per_count;
+                if counts > 0.0 {
+                    let implied = sd / counts;
+                    mpc_from_speed = Some(implied);
+                    v(
+                        "metres_per_count",
+                        "n/a",
+                        format!(
+                            "{metres_per_count} configured; the speed signal implies {implied:.5} ({counts:.0} counts over {sd:.1} m). A nominal value: the estimator refines the scale"
+                        ),
+                    );
+                }
+            }
+        } else {
+            v(
+                "distance against speed",
+                "n/a",
+                format!("the car moved {sd:.1} m by its speed signal: too little to compare"),
+            );
+        }
+    } else {
+        v(
+            "distance against speed",
+            "n/a",
+            "no [vehicle_bus.speed] reference configured".into(),
+        );
+    }
+    if let Some((acc, values)) = &reverse {
+        let seen: Vec<String> = reverse_values
+            .iter()
+            .map(|(raw, n)| match acc.sig.value_name(*raw) {
+                Some(name) => format!("{raw} \"{name}\" x{n}"),
+                None => format!("{raw} x{n}"),
+            })
+            .collect();
+        let any_reverse = reverse_values.keys().any(|k| values.contains(k));
+        v(
+            "reverse",
+            if acc.n == 0 { "check" } else { "n/a" },
+            format!(
+                "values seen: {}; reverse ({values:?}) {}",
+                if seen.is_empty() {
+                    "none".into()
+                } else {
+                    seen.join(", ")
+                },
+                if any_reverse {
+                    format!("for {reverse_time:.1} s")
+                } else {
+                    "never in this log (the direction is not tested)".into()
+                }
+            ),
+        );
+    }
+    let mut signals = vec![yaw.stats()];
+    signals.extend(dist_accs.iter().map(Acc::stats));
+    if let Some((a, _)) = &reverse {
+        signals.push(a.stats());
+    }
+    if let Some(s) = &steering {
+        signals.push(s.stats());
+    }
+    signals.extend(speed_ref.iter().map(Acc::stats));
+    Ok(CheckReport {
+        interface: iface,
+        log_seconds: seconds,
+        vehicle_frames: frames,
+        signals,
+        verdicts,
+        mapped_distance_m: mapped_distance,
+        speed_distance_m: speed_distance,
+        metres_per_count_from_speed: mpc_from_speed,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::candump::Writer;
+    use crate::frames::RawFrame;
+
+    const DBC: &str = r#"
+BO_ 100 YAW: 8 X
+ SG_ RATE : 0|16@1- (0.01,0) [0|0] "deg/s" X
+ SG_ STEER : 16|16@1- (0.1,0) [0|0] "deg" X
+BO_ 200 ODO: 8 X
+ SG_ COUNT : 0|8@1+ (1,0) [0|255] "" X
+ SG_ KMH : 8|16@1+ (0.01,0) [0|0] "km/h" X
+"#;
+
+    fn config(positive: &str) -> Config {
+        let text = format!(
+            r#"
+[vehicle_bus]
+interface = "can0"
+dbc = "x.dbc"
+[vehicle_bus.yaw_rate]
+message = "YAW"
+signal = "RATE"
+unit = "deg/s"
+positive = "{positive}"
+[vehicle_bus.distance]
+kind = "counter"
+message = "ODO"
+signals = ["COUNT"]
+bits = 8
+metres_per_count = 0.1
+[vehicle_bus.steering]
+message = "YAW"
+signal = "STEER"
+positive = "left"
+[vehicle_bus.speed]
+message = "ODO"
+signals = ["KMH"]
+unit = "km/h"
+"#
+        );
+        Config::from_toml_str(&text, "test").unwrap()
+    }
+
+    /// 60 s of slalom at 10 m/s: yaw rate 5 sin(t) deg/s and steering 50 sin(t) deg, both
+    /// positive-left; a 0.1 m counter and 36 km/h; 10 s standing at the end.
+    fn log() -> Vec<u8> {
+        let mut w = Writer::new(Vec::new(), "can0");
+        let mut count = 0.0f64;
+        for i in 0..7000 {
+            let t_s = i as f64 * 0.01;
+            let t_us = 1_000_000_000 + i * 10_000;
+            let moving = t_s < 60.0;
+            let (rate, steer) = if moving {
+                ((5.0 * t_s.sin()), 50.0 * t_s.sin())
+            } else {
+                (0.3, 0.0)
+            };
+            let mut d = [0u8; 8];
+            d[..2].copy_from_slice(&((rate / 0.01).round() as i16).to_le_bytes());
+            d[2..4].copy_from_slice(&((steer / 0.1).round() as i16).to_le_bytes());
+            w.write(t_us, &RawFrame::new(100, &d)).unwrap();
+            if i % 2 == 0 {
+                let v = if moving { 10.0 } else { 0.0 };
+                count += v * 0.02 / 0.1;
+                let mut d = [0u8; 8];
+                d[0] = (count.round() as u64 % 256) as u8;
+                d[1..3].copy_from_slice(&(((v * 3.6) / 0.01).round() as u16).to_le_bytes());
+                w.write(t_us, &RawFrame::new(200, &d)).unwrap();
+            }
+        }
+        w.into_inner().unwrap()
+    }
+
+    fn verdict<'a>(r: &'a CheckReport, what: &str) -> &'a Verdict {
+        r.verdicts.iter().find(|v| v.what == what).unwrap()
+    }
+
+    #[test]
+    fn a_right_mapping_passes_and_a_flipped_sign_is_caught() {
+        let dbc = DbcFile::index(DBC, "x.dbc");
+        let log = log();
+        let cfg = config("left");
+        let r = check(&cfg, cfg.vehicle_bus.as_ref().unwrap(), &dbc, &log[..]).unwrap();
+        assert_eq!(verdict(&r, "yaw-rate sign").verdict, "ok", "{}", r.text());
+        assert_eq!(
+            verdict(&r, "counter wrap and step").verdict,
+            "ok",
+            "{}",
+            r.text()
+        );
+        assert_eq!(
+            verdict(&r, "distance against speed").verdict,
+            "ok",
+            "{}",
+            r.text()
+        );
+        let zero = verdict(&r, "yaw-rate zero");
+        assert!(
+            zero.verdict == "ok" && zero.detail.starts_with("+0.300"),
+            "{}",
+            r.text()
+        );
+        assert!(
+            (r.mapped_distance_m - 600.0).abs() < 1.0,
+            "{}",
+            r.mapped_distance_m
+        );
+        assert!((r.metres_per_count_from_speed.unwrap() - 0.1).abs() < 1e-3);
+        let yaw = &r.signals[0];
+        assert!((yaw.rate_hz - 100.0).abs() < 0.1 && yaw.max > 4.9 && yaw.min < -4.9);
+
+        let cfg = config("right");
+        let r = check(&cfg, cfg.vehicle_bus.as_ref().unwrap(), &dbc, &log[..]).unwrap();
+        let sign = verdict(&r, "yaw-rate sign");
+        assert_eq!(sign.verdict, "check", "{}", r.text());
+        assert!(sign.detail.contains("OPPOSITE"));
+    }
+
+    #[test]
+    fn a_log_without_the_vehicle_interface_is_an_error() {
+        let dbc = DbcFile::index(DBC, "x.dbc");
+        let mut w = Writer::new(Vec::new(), "can7");
+        w.write(0, &RawFrame::new(100, &[0; 8])).unwrap();
+        let log = w.into_inner().unwrap();
+        let cfg = config("left");
+        let e = check(&cfg, cfg.vehicle_bus.as_ref().unwrap(), &dbc, &log[..]).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "no frame on the vehicle interface can0 in the log (its interfaces: can7)"
+        );
+    }
+}
