@@ -292,11 +292,69 @@ fn parse_interned(
     }
 }
 
+/// The first `\n` in `s`, eight bytes at a time (a word has a zero byte where it equals
+/// `\n` after the XOR; the lowest flagged byte is always a true one).
+#[inline]
+fn find_newline(s: &[u8]) -> Option<usize> {
+    const LO: u64 = 0x0101_0101_0101_0101;
+    const HI: u64 = 0x8080_8080_8080_8080;
+    const NL: u64 = LO * b'\n' as u64;
+    let mut i = 0;
+    while i + 8 <= s.len() {
+        let mut w = [0u8; 8];
+        w.copy_from_slice(&s[i..i + 8]);
+        let x = u64::from_le_bytes(w) ^ NL;
+        let z = x.wrapping_sub(LO) & !x & HI;
+        if z != 0 {
+            return Some(i + (z.trailing_zeros() / 8) as usize);
+        }
+        i += 8;
+    }
+    s[i..].iter().position(|&b| b == b'\n').map(|p| i + p)
+}
+
 impl<R: BufRead> Iterator for Reader<R> {
     type Item = Result<LogFrame, ParseError>;
 
     fn next(&mut self) -> Option<Self::Item> {
         while !self.done {
+            // Fast path: the whole line is in the reader's buffer: parse it in place.
+            let chunk = match self.inner.fill_buf() {
+                Ok(c) => c,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(source) => {
+                    self.done = true;
+                    self.errors += 1;
+                    return Some(Err(ParseError::Io {
+                        line: self.line + 1,
+                        source,
+                    }));
+                }
+            };
+            if chunk.is_empty() {
+                self.done = true;
+                return None;
+            }
+            if let Some(i) = find_newline(chunk).filter(|&i| i <= MAX_LINE) {
+                self.line += 1;
+                let result = parse_interned(&mut self.names, &mut self.last_name, &chunk[..i]);
+                let result = match result {
+                    Ok(r) => Ok(r),
+                    Err(bad) => {
+                        // not the log format: plain `candump` output is tried on a copy
+                        self.buf.clear();
+                        self.buf.extend_from_slice(&chunk[..i]);
+                        Err(bad)
+                    }
+                };
+                self.inner.consume(i + 1);
+                match result {
+                    Ok(Some(frame)) => return Some(Ok(frame)),
+                    Ok(None) => continue,
+                    Err(bad) => return Some(self.bad_line(bad)),
+                }
+            }
+            // Slow path: the line continues past the buffer (or is over-long): copy it.
             let fits = match self.read_line() {
                 Ok(Some(fits)) => fits,
                 Ok(None) => {
@@ -323,22 +381,31 @@ impl<R: BufRead> Iterator for Reader<R> {
             match result {
                 Ok(Some(frame)) => return Some(Ok(frame)),
                 Ok(None) => continue, // blank or comment
-                Err(bad) => {
-                    let bad = match self.not_log_format(bad) {
-                        Ok(frame) => return Some(Ok(frame)),
-                        Err(bad) => bad,
-                    };
-                    self.errors += 1;
-                    return Some(Err(match bad {
-                        Bad::Malformed(reason) => ParseError::Malformed { line, reason },
-                        Bad::CanFd => ParseError::CanFd { line },
-                        Bad::PlainWithoutTime => ParseError::PlainWithoutTime { line },
-                        Bad::PlainDateTime => ParseError::PlainDateTime { line },
-                    }));
-                }
+                Err(bad) => return Some(self.bad_line(bad)),
             }
         }
         None
+    }
+}
+
+impl<R: BufRead> Reader<R> {
+    /// A line (in `buf`) that is not in the log format: plain `candump` output, or the error
+    /// of the line read last.
+    #[cold]
+    #[inline(never)]
+    fn bad_line(&mut self, bad: Bad) -> Result<LogFrame, ParseError> {
+        let line = self.line;
+        let bad = match self.not_log_format(bad) {
+            Ok(frame) => return Ok(frame),
+            Err(bad) => bad,
+        };
+        self.errors += 1;
+        Err(match bad {
+            Bad::Malformed(reason) => ParseError::Malformed { line, reason },
+            Bad::CanFd => ParseError::CanFd { line },
+            Bad::PlainWithoutTime => ParseError::PlainWithoutTime { line },
+            Bad::PlainDateTime => ParseError::PlainDateTime { line },
+        })
     }
 }
 
@@ -458,14 +525,27 @@ fn parse_plain(raw: &[u8]) -> Option<Result<Parsed, Bad>> {
     })
 }
 
-#[inline]
-fn hex(b: u8) -> Option<u8> {
-    match b {
-        b'0'..=b'9' => Some(b - b'0'),
-        b'A'..=b'F' => Some(b - b'A' + 10),
-        b'a'..=b'f' => Some(b - b'a' + 10),
-        _ => None,
+/// Hex digit values, 0xFF for anything else.
+static HEX: [u8; 256] = {
+    let mut t = [0xFFu8; 256];
+    let mut i = 0;
+    while i < 10 {
+        t[b'0' as usize + i] = i as u8;
+        i += 1;
     }
+    let mut i = 0;
+    while i < 6 {
+        t[b'A' as usize + i] = 10 + i as u8;
+        t[b'a' as usize + i] = 10 + i as u8;
+        i += 1;
+    }
+    t
+};
+
+#[inline(always)]
+fn hex(b: u8) -> Option<u8> {
+    let v = HEX[usize::from(b)];
+    (v != 0xFF).then_some(v)
 }
 
 /// A cursor over the bytes of one line.
@@ -544,10 +624,14 @@ fn parse_timestamp(c: &mut Cur) -> Result<i64, Bad> {
     let mut secs: i64 = 0;
     let mut digits = 0;
     while let Some(d @ b'0'..=b'9') = c.peek() {
-        secs = secs
-            .checked_mul(10)
-            .and_then(|s| s.checked_add(i64::from(d - b'0')))
-            .ok_or(BAD)?;
+        // up to 18 digits cannot overflow an i64
+        secs = if digits < 18 {
+            secs * 10 + i64::from(d - b'0')
+        } else {
+            secs.checked_mul(10)
+                .and_then(|s| s.checked_add(i64::from(d - b'0')))
+                .ok_or(BAD)?
+        };
         digits += 1;
         c.i += 1;
     }
@@ -616,23 +700,25 @@ fn parse_frame(c: &mut Cur) -> Result<RawFrame, Bad> {
     }
     let mut data = [0u8; 8];
     let mut len = 0usize;
-    loop {
-        match c.peek() {
-            Some(b'.') => c.i += 1,
-            Some(b) if hex(b).is_some() => {
-                let lo = c.s.get(c.i + 1).copied().and_then(hex);
-                let (Some(hi), Some(lo)) = (hex(b), lo) else {
-                    return Err(Bad::Malformed("odd number of payload hex digits"));
-                };
-                if len == 8 {
-                    return Err(Bad::Malformed("more than 8 payload bytes"));
-                }
-                data[len] = (hi << 4) | lo;
-                len += 1;
-                c.i += 2;
+    while let Some(&b) = c.s.get(c.i) {
+        let hi = HEX[usize::from(b)];
+        if hi == 0xFF {
+            if b == b'.' {
+                c.i += 1;
+                continue;
             }
-            _ => break,
+            break;
         }
+        let lo = c.s.get(c.i + 1).map_or(0xFF, |&x| HEX[usize::from(x)]);
+        if lo == 0xFF {
+            return Err(Bad::Malformed("odd number of payload hex digits"));
+        }
+        if len == 8 {
+            return Err(Bad::Malformed("more than 8 payload bytes"));
+        }
+        data[len] = (hi << 4) | lo;
+        len += 1;
+        c.i += 2;
     }
     // Classic CAN with a len8_dlc (DLC 9..F on an 8-byte frame): `_<dlc>`, ignored.
     if c.eat(b'_') {
@@ -971,6 +1057,43 @@ garbage
         assert_eq!(names, vec!["can0", "can3", "vcan1"]);
         let (f, name) = parse_log_line("  (1.0) can2 024#00").unwrap().unwrap();
         assert_eq!((f.iface, name), (0, "can2"));
+    }
+
+    #[test]
+    fn newlines_are_found_in_every_position() {
+        for len in 0..40 {
+            for at in 0..len {
+                let mut s = vec![b'x'; len];
+                s[at] = b'\n';
+                if at + 1 < len {
+                    s[at + 1] = b'\n';
+                }
+                assert_eq!(find_newline(&s), Some(at), "{len} {at}");
+            }
+            assert_eq!(find_newline(&vec![0x8A; len]), None);
+        }
+    }
+
+    #[test]
+    fn lines_across_buffer_refills_read_as_in_one_piece() {
+        let mut text = String::new();
+        for i in 0..500 {
+            text.push_str(&format!(
+                "({}.{:06}) can{} 1{:02X}#0011223344556677\n",
+                1000 + i,
+                i,
+                i % 3,
+                i % 256
+            ));
+        }
+        let whole: Vec<_> = Reader::new(text.as_bytes()).map(Result::unwrap).collect();
+        // a 7-byte buffer cuts nearly every line
+        let small: Vec<_> = Reader::new(io::BufReader::with_capacity(7, text.as_bytes()))
+            .map(Result::unwrap)
+            .collect();
+        assert_eq!(whole.len(), 500);
+        assert_eq!(whole, small);
+        assert_eq!(whole[499].iface, 1, "can1: 499 % 3");
     }
 
     #[test]
