@@ -274,6 +274,28 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
         before.join(", "),
         100.0 * e.coverage
     );
+    // DR_CALIBRATION's DistancePerPulse is the car's metres per count with the estimated
+    // scale; DR_FILTER carries the yaw bias the filter found (the README's 0.41 deg/s)
+    let last = |id: u32| {
+        out_frames
+            .iter()
+            .rev()
+            .find(|(_, f)| f.id == id)
+            .map(|(_, f)| beacon_dr::frames::decode_frame(f).unwrap())
+    };
+    let Some(beacon_dr::frames::Message::DrCalibration(cal)) = last(0x303) else {
+        panic!("no DR_CALIBRATION")
+    };
+    assert!(
+        (0.045..0.053).contains(&cal.distance_per_pulse_m),
+        "{cal:?}"
+    );
+    if let Some(beacon_dr::frames::Message::DrFilter(f)) = last(0x306) {
+        eprintln!(
+            "end of drive: DR_CALIBRATION {cal:?}; DR_FILTER yaw bias {:+.3} deg/s, yaw scale error {:+.4}, odometer scale error {:+.4}",
+            f.yaw_bias_dps, f.yaw_scale_error, f.odometer_scale_error
+        );
+    }
     assert_eq!(e.fixes.len(), 4, "the error before fixes 2 to 5");
     for f in &e.fixes {
         assert!(f.error_m.is_finite() && f.percent.is_finite());

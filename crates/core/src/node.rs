@@ -535,12 +535,21 @@ impl Node {
     }
 
     fn emit_calibration(&mut self, t_us: i64, e: &Estimate, out: &mut Vec<(i64, RawFrame)>) {
+        // With the car's own sensors, ZeroPoint and Sensitivity stay on the [gyro] nominal
+        // scale (a virtual contract gyro: the DBC says so), and DistancePerPulse is the car's
+        // metres per count with the estimated scale (0 for speed signals: no count).
+        let distance_per_pulse_m = match &self.vehicle {
+            Some(v) => v.metres_per_count().map_or(0.0, |mpc| {
+                mpc * e.distance_per_pulse_m / self.contract.distance_per_pulse_m
+            }),
+            None => e.distance_per_pulse_m,
+        };
         self.push(
             t_us,
             Message::DrCalibration(DrCalibration {
                 zero_point_mv: e.zero_point_mv,
                 sensitivity_mv_per_dps: e.sensitivity_mv_per_dps,
-                distance_per_pulse_m: e.distance_per_pulse_m,
+                distance_per_pulse_m,
             }),
             out,
         );

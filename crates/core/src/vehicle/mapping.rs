@@ -435,6 +435,16 @@ impl VehicleMapping {
         })
     }
 
+    /// The nominal metres per count of a counter mapping (`None` for speed signals).
+    pub fn metres_per_count(&self) -> Option<f64> {
+        match &self.distance {
+            DistancePlan::Counter {
+                metres_per_count, ..
+            } => Some(*metres_per_count),
+            DistancePlan::Speed { .. } => None,
+        }
+    }
+
     /// The first distance counter's last value (`None` for speed signals or before the
     /// first frame): what the persisted state keeps to prove the car has not moved.
     pub fn counter_value(&self) -> Option<u64> {
