@@ -88,8 +88,9 @@ pub type TimedFrames = Vec<(i64, RawFrame)>;
 /// The truth at path distance `d` (linear between rows), with the direction of travel
 /// there (unit vector east, north). `None` beyond the track.
 fn at_distance(rows: &[TruthRow], d: f64) -> Option<(i64, f64, f64, f64, f64)> {
-    let i = rows.partition_point(|r| r.distance_m < d);
-    if i == 0 || i >= rows.len() {
+    // the first row at or beyond `d` (the track's start itself for d = 0)
+    let i = rows.partition_point(|r| r.distance_m < d).max(1);
+    if i >= rows.len() || d < rows[0].distance_m {
         return None;
     }
     let (a, b) = (rows[i - 1], rows[i]);
@@ -387,6 +388,20 @@ mod tests {
              (10.400000) can0 024#02\n\
              (0000000011.000000) can1 131#0102030405060708\n"
         );
+    }
+
+    #[test]
+    fn a_unit_at_the_start_of_the_track_is_placed() {
+        let truth = straight();
+        let cfg = VirtualBeacons {
+            first_m: 0.0,
+            every_m: 500.0,
+            ..Default::default()
+        };
+        let (placed, _) = place(&truth, &cfg).unwrap();
+        assert_eq!(placed.len(), 2);
+        assert_eq!(placed[0].at_m, 0.0);
+        assert!(placed[0].t_cutoff_us >= truth[0].t_us);
     }
 
     #[test]
