@@ -285,7 +285,7 @@ pub fn read_truth_any<R: BufRead>(r: R, path: &str) -> Result<Vec<TruthRow>, Tru
         return Err(TruthFileError::Header {
             path: path.into(),
             found: header.clone(),
-            expected: "the simulator's truth.csv header, or columns t, lat, lon (and optionally heading_deg, speed_mps, distance_m)",
+            expected: "time_s,east_m,north_m,heading_deg,speed_mps,latitude_deg,longitude_deg,distance_m (the simulator's truth.csv), or a recorded drive's columns t, lat, lon (heading_deg, speed_mps, distance_m optional)",
         });
     };
     let (ch, cs, cd) = (

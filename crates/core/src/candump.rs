@@ -372,7 +372,6 @@ impl<R: BufRead> Iterator for Reader<R> {
                 }
             };
             self.line += 1;
-            let line = self.line;
             let result = if fits {
                 parse_interned(&mut self.names, &mut self.last_name, &self.buf)
             } else {

@@ -189,7 +189,8 @@ pub struct BeaconBusConfig {
 }
 
 /// What a network interface name may be (for messages).
-pub const INTERFACE_NAME: &str = "a network interface name: 1..15 characters, no '/', ':' or spaces";
+pub const INTERFACE_NAME: &str =
+    "a network interface name: 1..15 characters, no '/', ':' or spaces";
 
 /// A Linux network interface name: 1..=15 bytes, no '/', ':' or whitespace, not "." or "..".
 pub fn check_interface_name(s: &str) -> Result<(), String> {
@@ -229,7 +230,11 @@ impl VehicleBusConfig {
         }
         let y = &self.yaw_rate;
         if y.signal.is_empty() {
-            bad("[vehicle_bus.yaw_rate] signal", "\"\"".into(), "a signal name");
+            bad(
+                "[vehicle_bus.yaw_rate] signal",
+                "\"\"".into(),
+                "a signal name",
+            );
         }
         if !(y.max_abs_deg_s.is_finite() && y.max_abs_deg_s > 0.0) {
             bad(
@@ -256,7 +261,9 @@ impl VehicleBusConfig {
             if !(1..=32).contains(bits) {
                 bad("[vehicle_bus.distance] bits", bits.to_string(), "1 to 32");
             }
-            if !(metres_per_count.is_finite() && *metres_per_count > 0.0 && *metres_per_count < 100.0)
+            if !(metres_per_count.is_finite()
+                && *metres_per_count > 0.0
+                && *metres_per_count < 100.0)
             {
                 bad(
                     "[vehicle_bus.distance] metres_per_count",
@@ -274,7 +281,11 @@ impl VehicleBusConfig {
             }
         }
         if self.reverse.as_ref().is_some_and(|r| r.values.is_empty()) {
-            bad("[vehicle_bus.reverse] values", "[]".into(), "at least one raw value");
+            bad(
+                "[vehicle_bus.reverse] values",
+                "[]".into(),
+                "at least one raw value",
+            );
         }
         if let Some(s) = &self.speed
             && (s.signals.is_empty() || s.signals.len() > 8)
