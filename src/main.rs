@@ -41,8 +41,10 @@ enum Command {
     /// The live gateway service on a SocketCAN interface.
     Run(beacon_dr::gateway::RunArgs),
     /// Virtual beacons for a recorded drive (`beacons add`).
+    #[cfg(feature = "tools")]
     Beacons(beacon_dr::sim::beacons_cli::BeaconsArgs),
     /// A car's own frames: check a [vehicle_bus] mapping on a recorded log (`vehicle check`).
+    #[cfg(feature = "tools")]
     Vehicle(beacon_dr::analysis::vehicle_check::VehicleArgs),
 }
 
@@ -85,7 +87,9 @@ fn main() -> ExitCode {
         #[cfg(feature = "tools")]
         Command::PlanSpacing(a) => a.run(),
         Command::Run(a) => a.run(),
+        #[cfg(feature = "tools")]
         Command::Beacons(a) => a.run(),
+        #[cfg(feature = "tools")]
         Command::Vehicle(a) => a.run(),
     };
     match result {
