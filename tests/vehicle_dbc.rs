@@ -120,7 +120,7 @@ fn missing_files_messages_and_duplicates_are_reported_not_panicked_on() {
         e.to_string(),
         "bad.dbc: no message NAME (no `BO_` line names it; 1 unreadable `BO_` line(s), the first on line 3: `BO_ 12 NAME 8`)"
     );
-    let dup = "BO_ 1 TWICE: 8 X\n SG_ A : 0|8@1+ (1,0) [0|0] \"\" X\nBO_ 2 TWICE: 8 X\n SG_ A : 8|8@1+ (1,0) [0|0] \"\" X\n";
+    let dup = "BO_ 1 TWICE: 8 X\n SG_ A : 0|8@1+ (1,0) [0|0] \"\" X\nBO_ 2 TWICE: 8 X\n SG_ A : 8|8@1+ (1,0) [0|0] \"\" X\n SG_ B : 0|8@1+ (1,0) [0|0] \"\" X\n SG_ B : 16|2@1+ (1,0) [0|0] \"\" X\n";
     let f = DbcFile::index(dup, "dup.dbc");
     let e = f.signal(&name("TWICE"), "A").unwrap_err();
     assert_eq!(
@@ -129,6 +129,12 @@ fn missing_files_messages_and_duplicates_are_reported_not_panicked_on() {
     );
     assert_eq!(f.signal(&MessageRef::Id(2), "A").unwrap().field.shift, 8);
     assert_eq!(f.signal(&name("0x2"), "A").unwrap().field.shift, 8);
+    // a signal name twice in one message (seen in opendbc's history)
+    let e = f.signal(&MessageRef::Id(2), "B").unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "dup.dbc:5: signal B of message TWICE: defined again on line 6 (another layout): which one is meant cannot be told"
+    );
 }
 
 #[test]
@@ -212,6 +218,67 @@ struct Tally {
     /// Signals whose `SG_MUL_VAL_` switch is not marked `M`: we follow the condition,
     /// cantools never decodes them.
     undeclared_mux: usize,
+    /// Signals whose line our parser and `can-dbc` both read, compared field by field.
+    same_as_can_dbc: usize,
+    /// Files `can-dbc` refuses as a whole (our reader reads their signals regardless).
+    can_dbc_refused: usize,
+}
+
+/// Our signal lines against `can-dbc`'s reading of the whole file (where it reads it):
+/// layout, sign, scaling, range and unit of every signal we compile.
+fn compare_with_can_dbc(path: &Path, f: &DbcFile, t: &mut Tally) {
+    let bytes = std::fs::read(path).unwrap();
+    let text = String::from_utf8_lossy(&bytes);
+    let Ok(d) = can_dbc::Dbc::try_from(text.as_ref()) else {
+        t.can_dbc_refused += 1;
+        return;
+    };
+    for m in &d.messages {
+        let Some(id) = beacon_dr::vehicle::dbc::frame_id(u64::from(m.id.raw())) else {
+            continue;
+        };
+        let r = MessageRef::Id(id);
+        for s in &m.signals {
+            // duplicates and signals beyond a classic frame are refused by us, named
+            let Ok(ours) = f.signal(&r, &s.name) else {
+                continue;
+            };
+            let num = |v: &can_dbc::NumericValue| match *v {
+                can_dbc::NumericValue::Uint(u) => u as f64,
+                can_dbc::NumericValue::Int(i) => i as f64,
+                can_dbc::NumericValue::Double(d) => d,
+            };
+            let field = beacon_dr::vehicle::field::BitField::new(
+                s.start_bit,
+                s.size,
+                s.byte_order == can_dbc::ByteOrder::BigEndian,
+                ours.field.kind,
+            )
+            .unwrap();
+            let signed = s.value_type == can_dbc::ValueType::Signed;
+            let ours_signed = ours.field.kind == beacon_dr::vehicle::field::RawKind::Signed;
+            let floats = matches!(
+                ours.field.kind,
+                beacon_dr::vehicle::field::RawKind::Float32
+                    | beacon_dr::vehicle::field::RawKind::Float64
+            );
+            assert!(
+                ours.field == field
+                    && (floats || ours_signed == signed)
+                    && ours.factor.to_bits() == s.factor.to_bits()
+                    && ours.offset.to_bits() == s.offset.to_bits()
+                    && ours.min == num(&s.min)
+                    && ours.max == num(&s.max)
+                    && ours.unit == s.unit,
+                "{}:{} {}.{}: ours {ours:?}, can-dbc {s:?}",
+                path.display(),
+                ours.line,
+                m.name,
+                s.name
+            );
+            t.same_as_can_dbc += 1;
+        }
+    }
 }
 
 /// Compiles every signal of `path`; with cantools, compares random payloads.
@@ -246,6 +313,7 @@ fn check_file(path: &Path, cantools: bool, t: &mut Tally) {
         }
         compiled.push((id, msg.to_string(), ok));
     }
+    compare_with_can_dbc(path, &f, t);
     if !cantools {
         return;
     }
@@ -365,11 +433,13 @@ fn real_dbc_files_compile_or_are_refused_and_decode_as_cantools_does() {
     let mut summary = std::io::stderr().lock();
     let _ = writeln!(
         summary,
-        "real DBCs: {} files, {} messages, {} signals; {} refused with an error; {} values compared with cantools ({} files cantools could not load; {} decodes skipped: multiplexed by a switch not marked `M`)",
+        "real DBCs: {} files, {} messages, {} signals; {} refused with an error; {} signal lines read as can-dbc reads them ({} files can-dbc refuses); {} values compared with cantools ({} files cantools could not load; {} decodes skipped: multiplexed by a switch not marked `M`)",
         t.files,
         t.messages,
         t.signals,
         t.refused.len(),
+        t.same_as_can_dbc,
+        t.can_dbc_refused,
         t.compared_values,
         t.cantools_unloadable.len(),
         t.undeclared_mux

@@ -644,13 +644,7 @@ impl Service {
 /// Hand a received frame to the node. The interface it came from decides how it is read:
 /// the car's frames through the vehicle mapping, contract frames only from the beacon bus
 /// ([`crate::bus::Port`]).
-fn feed(
-    node: &mut Node,
-    from: Roles,
-    t_us: i64,
-    frame: &RawFrame,
-    out: &mut Vec<(i64, RawFrame)>,
-) {
+fn feed(node: &mut Node, from: Roles, t_us: i64, frame: &RawFrame, out: &mut Vec<(i64, RawFrame)>) {
     let port = crate::bus::Port::from_flags(from.vehicle, from.beacon);
     node.handle_frame(t_us, port, frame, out);
 }

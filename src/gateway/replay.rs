@@ -164,7 +164,15 @@ pub fn replay_stream_nmea<R: io::BufRead, W: io::Write, N: io::Write>(
     progress: impl FnMut(u64),
 ) -> Result<ReplaySummary, ReplayError> {
     let node = node_for(cfg, None)?;
-    replay_with(node, &Routing::new(cfg), input, output, iface, nmea, progress)
+    replay_with(
+        node,
+        &Routing::new(cfg),
+        input,
+        output,
+        iface,
+        nmea,
+        progress,
+    )
 }
 
 /// Replay `node` over a candump stream, routing each frame by its interface, into a

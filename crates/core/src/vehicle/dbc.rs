@@ -18,9 +18,10 @@
 //!    cannot be read as definitions; a quote that never closes is taken for a broken one,
 //!    and the lines after it are read as definitions after all.
 //! 2. **Parse what is used**: each `SG_` line a mapping needs (and the multiplexor switches
-//!    it depends on) is parsed with the `can-dbc` crate, one line at a time. A broken line
-//!    of a signal nobody maps is never parsed; a broken line of a mapped signal is reported
-//!    with the file, its line, the message and the signal.
+//!    it depends on) is parsed, one line at a time ([`super::lines`]; `can-dbc` is the
+//!    tests' reference for it on every signal line of opendbc's files). A broken line of a
+//!    signal nobody maps is never parsed; a broken line of a mapped signal is reported with
+//!    the file, its line, the message and the signal.
 //!
 //! Errors name the file and line, and for a name that is not there, what is ([`DbcError`]).
 //! Nothing here panics on any input (`tests/vehicle_dbc.rs` feeds it real opendbc files and
@@ -30,6 +31,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use super::field::{BitField, RawKind};
+use super::lines::{self, Mux};
 
 /// Set in a DBC message id (and in [`crate::frames::RawFrame::id`]) for a 29-bit id.
 pub const EXTENDED_FLAG: u32 = 0x8000_0000;
@@ -517,26 +519,28 @@ impl DbcFile {
             signal: signal.to_string(),
             reason,
         };
+        if let Some(again) = m.signals.iter().filter(|s| s.name == signal).nth(1) {
+            return Err(bad(format!(
+                "defined again on line {} (another layout): which one is meant cannot be told",
+                again.line
+            )));
+        }
         if depth > 8 {
             return Err(bad(
                 "multiplexing nested more than 8 deep (or a cycle)".into()
             ));
         }
-        let parsed = parse_signal_line(&sl.text).map_err(bad)?;
+        let parsed =
+            lines::signal(&sl.text).map_err(|e| bad(format!("not a valid `SG_` line ({e})")))?;
         let key = (m.dbc_id, signal.to_string());
         let kind = match self.float_types.get(&key) {
             Some(1) => RawKind::Float32,
             Some(2) => RawKind::Float64,
-            _ if parsed.value_type == can_dbc::ValueType::Signed => RawKind::Signed,
+            _ if parsed.signed => RawKind::Signed,
             _ => RawKind::Unsigned,
         };
-        let field = BitField::new(
-            parsed.start_bit,
-            parsed.size,
-            parsed.byte_order == can_dbc::ByteOrder::BigEndian,
-            kind,
-        )
-        .map_err(bad)?;
+        let field =
+            BitField::new(parsed.start_bit, parsed.size, parsed.big_endian, kind).map_err(bad)?;
         if u64::from(field.bytes) > m.size {
             return Err(bad(format!(
                 "needs {} bytes, the message has {} (`BO_` line {})",
@@ -546,12 +550,7 @@ impl DbcFile {
         if !(parsed.factor.is_finite() && parsed.offset.is_finite()) {
             return Err(bad("factor or offset is not a finite number".into()));
         }
-        let conditions = self.conditions(m, sl, &parsed.multiplexer_indicator, depth)?;
-        let num = |v: &can_dbc::NumericValue| match *v {
-            can_dbc::NumericValue::Uint(u) => u as f64,
-            can_dbc::NumericValue::Int(i) => i as f64,
-            can_dbc::NumericValue::Double(d) => d,
-        };
+        let conditions = self.conditions(m, sl, parsed.mux, depth)?;
         let value_names = self.value_names(m.dbc_id, signal);
         Ok(DbcSignal {
             message: m.name.clone(),
@@ -561,8 +560,8 @@ impl DbcFile {
             field,
             factor: parsed.factor,
             offset: parsed.offset,
-            min: num(&parsed.min),
-            max: num(&parsed.max),
+            min: parsed.min,
+            max: parsed.max,
             unit: parsed.unit,
             conditions,
             value_names,
@@ -575,13 +574,12 @@ impl DbcFile {
         &self,
         m: &MessageEntry,
         sl: &SignalLine,
-        ind: &can_dbc::MultiplexIndicator,
+        mux: Mux,
         depth: u8,
     ) -> Result<Vec<MuxCondition>, DbcError> {
-        use can_dbc::MultiplexIndicator as I;
-        let value = match *ind {
-            I::MultiplexedSignal(v) | I::MultiplexorAndMultiplexedSignal(v) => v,
-            I::Plain | I::Multiplexor => return Ok(Vec::new()),
+        let value = match mux {
+            Mux::On(v) | Mux::OnAndSwitch(v) => v,
+            Mux::Plain | Mux::Switch => return Ok(Vec::new()),
         };
         let bad = |reason: String| DbcError::BadSignal {
             path: self.path.clone(),
@@ -594,7 +592,13 @@ impl DbcFile {
         let explicit: Vec<MuxValues> = self
             .mux_values
             .get(&(m.dbc_id, sl.name.clone()))
-            .map(|lines| lines.iter().filter_map(|(_, t)| parse_mul_val(t)).collect())
+            .map(|found| {
+                found
+                    .iter()
+                    .filter_map(|(_, t)| lines::mul_val(t).ok())
+                    .map(|(switch, ranges)| MuxValues { switch, ranges })
+                    .collect()
+            })
             .unwrap_or_default();
         let switches: Vec<(String, Vec<(u64, u64)>)> = if explicit.is_empty() {
             let candidates: Vec<&SignalLine> = m
@@ -651,109 +655,11 @@ impl DbcFile {
     }
 
     fn value_names(&self, dbc_id: u64, signal: &str) -> Vec<(i64, String)> {
-        let Some((line, text)) = self.value_lines.get(&(dbc_id, signal.to_string())) else {
-            return Vec::new();
-        };
-        let text = if text.trim_end().ends_with(';') {
-            text.clone()
-        } else {
-            format!("{text};")
-        };
-        match can_dbc::Dbc::try_from(format!("{text}\n").as_str()) {
-            Ok(d) => d
-                .value_descriptions
-                .into_iter()
-                .flat_map(|v| match v {
-                    can_dbc::ValueDescription::Signal {
-                        value_descriptions, ..
-                    } => value_descriptions,
-                    can_dbc::ValueDescription::EnvironmentVariable {
-                        value_descriptions, ..
-                    } => value_descriptions,
-                })
-                .map(|v| (v.id, v.description))
-                .collect(),
-            Err(_) => {
-                tracing::debug!(
-                    "{}:{line}: value table of {signal} unreadable, ignored",
-                    self.path
-                );
-                Vec::new()
-            }
-        }
+        self.value_lines
+            .get(&(dbc_id, signal.to_string()))
+            .map(|(_, text)| lines::value_names(text))
+            .unwrap_or_default()
     }
-}
-
-/// Parses one `SG_` line with `can-dbc` (inside a stand-in message header, so that only the
-/// line itself can fail).
-fn parse_signal_line(text: &str) -> Result<can_dbc::Signal, String> {
-    let parse = |line: &str| {
-        let doc = format!("BO_ 1 X: 8 Vector__XXX\n {line}\n");
-        can_dbc::Dbc::try_from(doc.as_str()).map(|d| {
-            d.messages
-                .into_iter()
-                .next()
-                .and_then(|m| m.signals.into_iter().next())
-        })
-    };
-    let line = text.trim().trim_end_matches(';').trim_end();
-    match parse(line) {
-        Ok(Some(s)) => Ok(s),
-        Ok(None) => Err("not a signal definition".to_string()),
-        // a line that ends at its unit, without receivers (seen in published files)
-        Err(e) if line.ends_with('"') => match parse(&format!("{line} Vector__XXX")) {
-            Ok(Some(s)) => Ok(s),
-            _ => Err(describe(&e)),
-        },
-        Err(e) => Err(describe(&e)),
-    }
-}
-
-/// `can-dbc`'s error, in one line (pest's column within the line, and what it expected).
-fn describe(e: &can_dbc::DbcError) -> String {
-    let text = e.to_string();
-    if let can_dbc::DbcError::Pest(_) = e {
-        // pest: " --> 2:31\n  |\n2 | SG_ ...\n  |   ^---\n  |\n  = expected ..."
-        let col = text
-            .lines()
-            .find_map(|l| l.trim().strip_prefix("--> "))
-            .and_then(|p| p.split(':').nth(1))
-            .map(str::to_string);
-        let expected = text
-            .lines()
-            .find_map(|l| l.trim().strip_prefix("= "))
-            .unwrap_or("syntax error");
-        // the stand-in line puts one blank before the text: pest's column 2 is its first
-        match col.and_then(|c| c.parse::<usize>().ok()) {
-            Some(c) => format!(
-                "not a valid `SG_` line (at character {}: {expected})",
-                c.saturating_sub(1)
-            ),
-            None => format!("not a valid `SG_` line ({expected})"),
-        }
-    } else {
-        format!("not a valid `SG_` line ({text})")
-    }
-}
-
-/// `SG_MUL_VAL_ <id> <signal> <switch> a-b, c-d;` -> the switch and its ranges.
-fn parse_mul_val(text: &str) -> Option<MuxValues> {
-    let t = text.trim();
-    let t = if t.ends_with(';') {
-        t.to_string()
-    } else {
-        format!("{t};")
-    };
-    let d = can_dbc::Dbc::try_from(format!("{t}\n").as_str()).ok()?;
-    let x = d.extended_multiplex.into_iter().next()?;
-    Some(MuxValues {
-        switch: x.multiplexor_signal_name,
-        ranges: x
-            .mappings
-            .iter()
-            .map(|r| (r.min_value, r.max_value))
-            .collect(),
-    })
 }
 
 /// Resolves a DBC path given in a configuration file: relative to that file's directory.
