@@ -112,6 +112,7 @@ fn replay_rav4<M: Measurement>(c: &mut Criterion<M>, suffix: &str) {
                     &log[..],
                     &mut sink,
                     "can1",
+                    None::<std::io::Sink>,
                     |_| {},
                 )
                 .expect("replay")

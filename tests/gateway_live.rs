@@ -43,6 +43,7 @@ fn setup(dir: &std::path::Path, plan: InterfacePlan) -> LiveSetup {
         config: Config::default(),
         gateway: gateway(dir),
         plan,
+        vehicle: None,
         nmea: None,
     }
 }
@@ -595,5 +596,142 @@ async fn the_live_nmea_stream_is_replays_nmea_for_the_same_frames() {
         "live NMEA differs from replay's: {} vs {} bytes",
         text.len(),
         want.len()
+    );
+}
+
+/// A `[vehicle_bus]` configuration through `InterfacePlan::from_config`: the car's frames
+/// on can0 through its DBC (kernel-filtered to the mapped ids), the beacon receiver and the
+/// outputs on can1; the outputs are replay's for the same frames, routed by interface.
+#[tokio::test(start_paused = true)]
+async fn a_vehicle_bus_and_a_beacon_bus_give_replays_outputs() {
+    use beacon_dr::bus::Routing;
+    use beacon_dr::frames::{BeaconInfo, BeaconInfoPage, BeaconPassage, Encoder, Message};
+    use beacon_dr::vehicle::VehicleMapping;
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("car.dbc"),
+        "BO_ 36 KINEMATICS: 8 XXX\n SG_ YAW_RATE : 1|10@0+ (0.244,-125) [0|65535] \"deg/s\" XXX\n\
+         BO_ 180 SPEED: 8 XXX\n SG_ ENCODER : 39|8@0+ (1,0) [0|255] \"\" XXX\n",
+    )
+    .unwrap();
+    let cfg_path = dir.path().join("car.toml");
+    std::fs::write(
+        &cfg_path,
+        "[vehicle_bus]\ninterface = \"can0\"\ndbc = \"car.dbc\"\n\
+         [vehicle_bus.yaw_rate]\nmessage = \"KINEMATICS\"\nsignal = \"YAW_RATE\"\nunit = \"deg/s\"\npositive = \"left\"\n\
+         [vehicle_bus.distance]\nkind = \"counter\"\nmessage = \"SPEED\"\nsignals = [\"ENCODER\"]\nbits = 8\nmetres_per_count = 0.05\n\
+         [beacon_bus]\ninterface = \"can1\"\n",
+    )
+    .unwrap();
+    let cfg = Config::load(Some(&cfg_path)).unwrap();
+    let mapping = VehicleMapping::load(cfg.vehicle_bus.as_ref().unwrap(), Some(&cfg_path)).unwrap();
+    let plan = InterfacePlan::from_config(&cfg, "ignored", Some(&mapping), false).unwrap();
+    // 20 s north at 10 m/s turning gently; beacons at 5 s and 15 s
+    let t0 = 1_700_000_000_000_000i64;
+    let mut frames: Vec<(&str, i64, RawFrame)> = Vec::new();
+    let mut count = 0.0f64;
+    for i in 0..2000i64 {
+        let t = t0 + i * 10_000;
+        let mut d = [0u8; 8];
+        let raw = 512u16 + 2; // +0.5 deg/s
+        d[0] = (raw >> 8) as u8;
+        d[1] = raw as u8;
+        frames.push(("can0", t, RawFrame::new(36, &d)));
+        if i % 2 == 0 {
+            count += 10.0 * 0.02 / 0.05;
+            let mut d = [0u8; 8];
+            d[4] = (count.round() as u64 % 256) as u8;
+            frames.push(("can0", t + 3, RawFrame::new(180, &d)));
+        }
+        // the car's own id 0x130 on its bus, never to be read as BEACON_INFO
+        if i % 100 == 0 {
+            frames.push(("can0", t + 5, RawFrame::new(0x130, &[0x55; 8])));
+        }
+    }
+    let mut enc = Encoder::new();
+    for (id, at_s, north) in [(7u16, 5.0, 50.0), (8u16, 15.0, 150.0)] {
+        let plane = beacon_dr::geo::LocalFrame::new(35.0, 139.0);
+        let (lat, lon) = plane.to_wgs84(0.0, north);
+        for k in 0..20 {
+            // 5 ms between the car's frames: two buses are ordered by time only across
+            // the loop's reads (a millisecond here), not within one
+            let t = t0 + ((at_s - 2.0) * 1e6) as i64 + k * 50_000 + 5_000;
+            let page = if k % 2 == 0 {
+                BeaconInfoPage::LatitudeDeg(lat)
+            } else {
+                BeaconInfoPage::LongitudeDeg(lon)
+            };
+            let m = Message::BeaconInfo(BeaconInfo {
+                beacon_id: id,
+                page,
+            });
+            frames.push(("can1", t, enc.encode(&m)));
+        }
+        let m = Message::BeaconPassage(BeaconPassage {
+            beacon_id: id,
+            detection_delay_s: 0.0,
+        });
+        frames.push(("can1", t0 + (at_s * 1e6) as i64 + 5_000, enc.encode(&m)));
+    }
+    frames.sort_by_key(|f| f.1);
+    // replay of the same frames, routed by interface
+    let mut log = Vec::new();
+    for (iface, t, f) in &frames {
+        beacon_dr::candump::format_line(&mut log, *t, iface.as_bytes(), f);
+    }
+    let mut replayed = Vec::new();
+    beacon_dr::gateway::replay::replay_with(
+        Node::with_vehicle(&cfg, mapping.clone()),
+        &Routing::new(&cfg),
+        &log[..],
+        &mut replayed,
+        "can1",
+        None::<std::io::Sink>,
+        |_| {},
+    )
+    .unwrap();
+    let want: Vec<RawFrame> = beacon_dr::candump::Reader::new(&replayed[..])
+        .map(|f| f.unwrap().frame)
+        .collect();
+    let bus = MemBus::new();
+    bus.add_can("can0");
+    bus.add_can("can1");
+    let mut s = setup(dir.path(), plan);
+    s.config = cfg.clone();
+    s.vehicle = Some(mapping);
+    let report = serve(&bus, t0, s, |start| {
+        let bus = bus.clone();
+        let frames = frames.clone();
+        async move {
+            for (iface, t, f) in &frames {
+                tokio::time::sleep_until(at(start, t0, *t)).await;
+                let took = bus.deliver(iface, *f, Some(stamp(*t)));
+                // the vehicle bus's kernel filter lets only the mapped ids through
+                assert_eq!(
+                    took,
+                    usize::from(f.id != 0x130 || *iface == "can1"),
+                    "{f:?}"
+                );
+            }
+        }
+    })
+    .await
+    .unwrap();
+    assert!(report.stats.vehicle.yaw_rate > 1900 && report.stats.vehicle.odometer > 900);
+    assert_eq!(report.stats.accepted_by_input[3], 2, "both passages");
+    assert!(
+        sent(&bus, "can0").is_empty(),
+        "nothing sent on the car's bus"
+    );
+    let got = sent(&bus, "can1");
+    assert!(want.len() > 100);
+    let first = want.iter().zip(&got).position(|(a, b)| a != b);
+    assert_eq!(
+        first,
+        None,
+        "live == replay, routed by interface: {} and {} frames, first difference {:?}",
+        want.len(),
+        got.len(),
+        first.map(|i| (&want[i], &got[i]))
     );
 }

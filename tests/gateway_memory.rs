@@ -40,6 +40,7 @@ async fn a_million_frames_through_the_live_loop_with_flat_memory() {
             ..GatewayConfig::default()
         },
         plan: InterfacePlan::single("can0", false),
+        vehicle: None,
         nmea: None,
     };
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();

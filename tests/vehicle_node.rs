@@ -161,3 +161,20 @@ fn a_restored_position_stands_only_if_the_car_counter_did_not_move() {
         }
     }
 }
+
+#[test]
+fn a_vehicle_bus_without_a_mapping_carries_the_contract_sensors_only() {
+    let mut n = Node::new(&Config::default());
+    let mut out = Vec::new();
+    let mut enc = Encoder::new();
+    let gyro = enc.encode(&Message::GyroYaw(GyroYaw {
+        rate_voltage_mv: 2500.0,
+        temperature_c: 20.0,
+    }));
+    n.handle_frame(0, Port::Vehicle, &gyro, &mut out);
+    // a car's own 0x130 there is not a beacon page, not even a CRC error
+    n.handle_frame(10, Port::Vehicle, &RawFrame::new(0x130, &[0; 8]), &mut out);
+    let s = n.stats();
+    assert_eq!(s.accepted_by_input[1], 1);
+    assert_eq!((s.vehicle_unmapped, s.crc_errors), (1, 0));
+}

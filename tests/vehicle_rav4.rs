@@ -228,6 +228,7 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
         &merged[..],
         &mut out,
         "can1",
+        None::<std::io::Sink>,
         |_| {},
     )
     .unwrap();

@@ -68,6 +68,31 @@ pub struct InterfacePlan {
 }
 
 impl InterfacePlan {
+    /// The configuration's interfaces ([`crate::bus::Routing::interfaces`]: vehicle,
+    /// beacon and output bus with their kernel filters); `single` is the one a one-bus
+    /// configuration serves (`--can`).
+    pub fn from_config(
+        config: &Config,
+        single: &str,
+        mapping: Option<&crate::vehicle::VehicleMapping>,
+        receive_all_ids: bool,
+    ) -> Result<Self, String> {
+        let uses =
+            crate::bus::Routing::new(config).interfaces(Some(single), mapping, receive_all_ids)?;
+        let entries: Vec<(&str, bool, bool, bool, Filter)> = uses
+            .iter()
+            .map(|u| {
+                let filter = match u.filters.as_slice() {
+                    [] => Filter::Nothing,
+                    [(0, 0)] => Filter::All,
+                    pairs => Filter::Ids(pairs.to_vec()),
+                };
+                (u.name.as_str(), u.vehicle, u.beacon, u.output, filter)
+            })
+            .collect();
+        Ok(Self::from_roles(&entries))
+    }
+
     /// Everything on one interface (`--can IFACE`): the four contract inputs are read
     /// there (every id with `receive_all_ids`) and the outputs sent there.
     pub fn single(name: &str, receive_all_ids: bool) -> Self {
@@ -151,6 +176,9 @@ pub struct LiveSetup {
     pub config: Config,
     pub gateway: GatewayConfig,
     pub plan: InterfacePlan,
+    /// The `[vehicle_bus]` mapping, compiled from its DBC ([`crate::gateway::replay::node_for`]
+    /// builds the same node for replay); `None`: the contract's sensor frames.
+    pub vehicle: Option<crate::vehicle::VehicleMapping>,
     /// The NMEA 0183 TCP server (`[nmea] listen`), already bound, if configured.
     pub nmea: Option<NmeaServer>,
 }
@@ -233,6 +261,7 @@ pub async fn run<B: CanBackend, W: WallClock>(
         config,
         gateway: gw,
         plan,
+        vehicle,
         mut nmea,
     } = setup;
     let output = plan.check().map_err(|message| Fatal {
@@ -242,7 +271,11 @@ pub async fn run<B: CanBackend, W: WallClock>(
     })?;
     let store = StateStore::new(&gw.state_dir);
     let clock = EngineClock::start_at(Instant::now().into_std(), wall.now());
-    let mut svc = Service::new(Node::new(&config), clock, gw.output_delay_ms, output);
+    let node = match vehicle {
+        Some(m) => Node::with_vehicle(&config, m),
+        None => Node::new(&config),
+    };
+    let mut svc = Service::new(node, clock, gw.output_delay_ms, output);
     restore(&store, &mut svc.node);
     log_startup(&plan.names(), &gw.state_dir, &svc.node.persisted_state());
 

@@ -57,13 +57,23 @@ impl RunArgs {
         if let Some(dir) = self.state_dir {
             gw.state_dir = dir;
         }
-        if config.vehicle_bus.is_some() {
-            anyhow::bail!(
-                "this `run` serves one interface with the contract's frames; a [vehicle_bus] \
-                 configuration needs the multi-interface service (replay reads it: \
-                 `beacon-dr replay --config FILE LOG`)"
-            );
-        }
+        // the car's DBC is read once, at the start; a mapping that cannot be built is fatal
+        let vehicle = match &config.vehicle_bus {
+            Some(v) => Some(
+                crate::vehicle::VehicleMapping::load(v, self.config.as_deref())
+                    .context("building the [vehicle_bus] mapping")?,
+            ),
+            None => None,
+        };
+        // `--can` serves the one bus of a configuration that names none; the configured
+        // vehicle, beacon and output interfaces otherwise
+        let plan = live::InterfacePlan::from_config(
+            &config,
+            &self.can,
+            vehicle.as_ref(),
+            gw.receive_all_ids,
+        )
+        .map_err(anyhow::Error::msg)?;
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
@@ -75,9 +85,10 @@ impl RunArgs {
                 .await
                 .with_context(|| format!("[nmea] listen = {:?}", nmea.listen))?;
             let setup = live::LiveSetup {
-                plan: live::InterfacePlan::single(&self.can, gw.receive_all_ids),
+                plan,
                 gateway: gw,
                 config,
+                vehicle,
                 nmea,
             };
             let wall = port::SystemWallClock;

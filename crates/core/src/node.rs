@@ -12,6 +12,8 @@
 //! read only from the beacon bus, the car's frames only from the vehicle bus through the
 //! [`VehicleMapping`] (`Node::with_vehicle`); with a vehicle mapping the contract's
 //! VEHICLE_SPEED_PULSE and GYRO_YAW are ignored (the car gives the yaw rate and distance).
+//! A vehicle bus without a mapping carries the contract's VEHICLE_SPEED_PULSE and GYRO_YAW
+//! (sensors on a bus of their own), and no other id is read there.
 //!
 //! ```ignore
 //! let mut node = Node::new(&config);
@@ -23,7 +25,7 @@ use crate::config::Config;
 use crate::engine::{Engine, Estimate, Input, Mode};
 use crate::frames::{
     BeaconInfoPage, Decoder, DrAccuracy, DrCalibration, DrDiag, DrFilter, DrLocal, DrPosition,
-    DrStatus, Encoder, FrameError, Message, RawFrame,
+    DrStatus, Encoder, FrameError, ID_GYRO_YAW, ID_VEHICLE_SPEED_PULSE, Message, RawFrame,
 };
 use crate::odometer::{CounterTracker, Step};
 use crate::vehicle::{Outcome as VehicleOutcome, VehicleMapping, VehicleStats};
@@ -279,8 +281,17 @@ impl Node {
             }
         }
         if !port.beacon() {
-            self.stats.other_interface += 1;
-            return;
+            // a vehicle bus without a mapping carries the contract's sensor frames (speed
+            // pulses, gyro) and nothing else the node reads
+            let sensor = frame.id == ID_VEHICLE_SPEED_PULSE || frame.id == ID_GYRO_YAW;
+            if !port.vehicle() {
+                self.stats.other_interface += 1;
+                return;
+            }
+            if self.vehicle.is_some() || !sensor {
+                self.stats.vehicle_unmapped += 1;
+                return;
+            }
         }
         let decoded = match self.decoder.decode(frame) {
             Ok(d) => d,

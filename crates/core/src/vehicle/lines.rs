@@ -257,13 +257,8 @@ pub fn value_names(line: &str) -> Vec<(i64, String)> {
     if p.uint("the message id").is_err() || p.ident("the signal's name").is_err() {
         return out;
     }
-    loop {
-        let at = p.i;
-        let Ok(v) = p.number("a raw value") else {
-            break;
-        };
+    while let Ok(v) = p.number("a raw value") {
         if v.fract() != 0.0 {
-            p.i = at;
             break;
         }
         let Ok(name) = p.quoted("a value name in quotes") else {
