@@ -40,6 +40,12 @@ enum Command {
     PlanSpacing(beacon_dr::analysis::spacing::PlanSpacingArgs),
     /// The live gateway service on a SocketCAN interface.
     Run(beacon_dr::gateway::RunArgs),
+    /// Virtual beacons for a recorded drive (`beacons add`).
+    #[cfg(feature = "tools")]
+    Beacons(beacon_dr::sim::beacons_cli::BeaconsArgs),
+    /// A car's own frames: check a [vehicle_bus] mapping on a recorded log (`vehicle check`).
+    #[cfg(feature = "tools")]
+    Vehicle(beacon_dr::analysis::vehicle_check::VehicleArgs),
 }
 
 /// The exit status of a process killed by SIGPIPE (128 + 13), what shells expect.
@@ -81,6 +87,10 @@ fn main() -> ExitCode {
         #[cfg(feature = "tools")]
         Command::PlanSpacing(a) => a.run(),
         Command::Run(a) => a.run(),
+        #[cfg(feature = "tools")]
+        Command::Beacons(a) => a.run(),
+        #[cfg(feature = "tools")]
+        Command::Vehicle(a) => a.run(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

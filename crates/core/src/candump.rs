@@ -52,12 +52,30 @@ pub const CAN_RTR_FLAG: u32 = 0x4000_0000;
 /// Longest line kept in memory; longer lines are consumed and reported as malformed.
 pub const MAX_LINE: usize = 4096;
 
-/// One log record: the frame and its timestamp in microseconds.
+/// One log record: the frame, its timestamp in microseconds, and its interface.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LogFrame {
     pub t_us: i64,
+    /// The interface, as an index into the reader's table of names
+    /// ([`Reader::interface_name`]): 0 is the first name the log uses. Frames made in
+    /// memory (the simulator) use 0.
+    pub iface: u8,
     pub frame: RawFrame,
 }
+
+impl LogFrame {
+    /// A frame on interface 0.
+    pub fn new(t_us: i64, frame: RawFrame) -> Self {
+        Self {
+            t_us,
+            iface: 0,
+            frame,
+        }
+    }
+}
+
+/// Most distinct interface names a log may use (a frame's [`LogFrame::iface`] is a `u8`).
+pub const MAX_INTERFACES: usize = 255;
 
 /// A line that could not be read. Reading goes on with the next line after every variant
 /// but [`ParseError::Io`].
@@ -113,7 +131,9 @@ enum Bad {
     PlainDateTime,
 }
 
-/// Streaming log reader: one line in memory at a time, in a reused buffer.
+/// Streaming log reader: one line in memory at a time, in a reused buffer. Interface
+/// names are interned: the first line naming an interface allocates its entry in the
+/// table, every other line compares bytes.
 pub struct Reader<R: BufRead> {
     inner: R,
     buf: Vec<u8>,
@@ -121,6 +141,8 @@ pub struct Reader<R: BufRead> {
     errors: u64,
     done: bool,
     plain: PlainStats,
+    names: Vec<Box<str>>,
+    last_name: u8,
 }
 
 /// What the reader saw of plain `candump` lines with timestamps.
@@ -140,7 +162,19 @@ impl<R: BufRead> Reader<R> {
             errors: 0,
             done: false,
             plain: PlainStats::default(),
+            names: Vec::new(),
+            last_name: 0,
         }
+    }
+
+    /// The name of interface `iface` ([`LogFrame::iface`]), if the log used it.
+    pub fn interface_name(&self, iface: u8) -> Option<&str> {
+        self.names.get(usize::from(iface)).map(|n| &**n)
+    }
+
+    /// Every interface name seen so far, by index.
+    pub fn interface_names(&self) -> &[Box<str>] {
+        &self.names
     }
 
     /// Lines read so far in plain `candump` format with timestamps (see the module docs).
@@ -158,7 +192,10 @@ impl<R: BufRead> Reader<R> {
     #[inline(never)]
     fn not_log_format(&mut self, bad: Bad) -> Result<LogFrame, Bad> {
         let frame = match parse_plain(&self.buf) {
-            Some(Ok(frame)) => frame,
+            Some(Ok((mut frame, (a, b)))) => {
+                frame.iface = intern(&mut self.names, &mut self.last_name, &self.buf[a..b])?;
+                frame
+            }
             Some(Err(plain_bad)) => return Err(plain_bad),
             None => return Err(bad),
         };
@@ -212,11 +249,112 @@ impl<R: BufRead> Reader<R> {
     }
 }
 
+/// The index of `name` in `names`, adding it if new (`last`: the previous line's, tried
+/// first).
+#[inline]
+fn intern(names: &mut Vec<Box<str>>, last: &mut u8, name: &[u8]) -> Result<u8, Bad> {
+    if names
+        .get(usize::from(*last))
+        .is_some_and(|n| n.as_bytes() == name)
+    {
+        return Ok(*last);
+    }
+    let i = match names.iter().position(|n| n.as_bytes() == name) {
+        Some(i) => i,
+        None => {
+            if names.len() >= MAX_INTERFACES {
+                return Err(Bad::Malformed("more than 255 distinct interface names"));
+            }
+            let Ok(s) = std::str::from_utf8(name) else {
+                return Err(Bad::Malformed("interface name is not UTF-8"));
+            };
+            names.push(s.into());
+            names.len() - 1
+        }
+    };
+    *last = i as u8;
+    Ok(*last)
+}
+
+/// A log-format line with its interface interned.
+#[inline]
+fn parse_interned(
+    names: &mut Vec<Box<str>>,
+    last: &mut u8,
+    line: &[u8],
+) -> Result<Option<LogFrame>, Bad> {
+    match parse_line(line)? {
+        Some((mut frame, (a, b))) => {
+            frame.iface = intern(names, last, &line[a..b])?;
+            Ok(Some(frame))
+        }
+        None => Ok(None),
+    }
+}
+
+/// The first `\n` in `s`, eight bytes at a time (a word has a zero byte where it equals
+/// `\n` after the XOR; the lowest flagged byte is always a true one).
+#[inline]
+fn find_newline(s: &[u8]) -> Option<usize> {
+    const LO: u64 = 0x0101_0101_0101_0101;
+    const HI: u64 = 0x8080_8080_8080_8080;
+    const NL: u64 = LO * b'\n' as u64;
+    let mut i = 0;
+    while i + 8 <= s.len() {
+        let mut w = [0u8; 8];
+        w.copy_from_slice(&s[i..i + 8]);
+        let x = u64::from_le_bytes(w) ^ NL;
+        let z = x.wrapping_sub(LO) & !x & HI;
+        if z != 0 {
+            return Some(i + (z.trailing_zeros() / 8) as usize);
+        }
+        i += 8;
+    }
+    s[i..].iter().position(|&b| b == b'\n').map(|p| i + p)
+}
+
 impl<R: BufRead> Iterator for Reader<R> {
     type Item = Result<LogFrame, ParseError>;
 
     fn next(&mut self) -> Option<Self::Item> {
         while !self.done {
+            // Fast path: the whole line is in the reader's buffer: parse it in place.
+            let chunk = match self.inner.fill_buf() {
+                Ok(c) => c,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(source) => {
+                    self.done = true;
+                    self.errors += 1;
+                    return Some(Err(ParseError::Io {
+                        line: self.line + 1,
+                        source,
+                    }));
+                }
+            };
+            if chunk.is_empty() {
+                self.done = true;
+                return None;
+            }
+            if let Some(i) = find_newline(chunk).filter(|&i| i <= MAX_LINE) {
+                self.line += 1;
+                let result = parse_interned(&mut self.names, &mut self.last_name, &chunk[..i]);
+                let result = match result {
+                    Ok(r) => Ok(r),
+                    Err(bad) => {
+                        // not the log format: plain `candump` output is tried on a copy
+                        self.buf.clear();
+                        self.buf.extend_from_slice(&chunk[..i]);
+                        Err(bad)
+                    }
+                };
+                self.inner.consume(i + 1);
+                match result {
+                    Ok(Some(frame)) => return Some(Ok(frame)),
+                    Ok(None) => continue,
+                    Err(bad) => return Some(self.bad_line(bad)),
+                }
+            }
+            // Slow path: the line continues past the buffer (or is over-long): copy it.
             let fits = match self.read_line() {
                 Ok(Some(fits)) => fits,
                 Ok(None) => {
@@ -234,47 +372,61 @@ impl<R: BufRead> Iterator for Reader<R> {
                 }
             };
             self.line += 1;
-            let line = self.line;
             let result = if fits {
-                parse_line(&self.buf)
+                parse_interned(&mut self.names, &mut self.last_name, &self.buf)
             } else {
                 Err(Bad::Malformed("line too long"))
             };
             match result {
                 Ok(Some(frame)) => return Some(Ok(frame)),
                 Ok(None) => continue, // blank or comment
-                Err(bad) => {
-                    let bad = match self.not_log_format(bad) {
-                        Ok(frame) => return Some(Ok(frame)),
-                        Err(bad) => bad,
-                    };
-                    self.errors += 1;
-                    return Some(Err(match bad {
-                        Bad::Malformed(reason) => ParseError::Malformed { line, reason },
-                        Bad::CanFd => ParseError::CanFd { line },
-                        Bad::PlainWithoutTime => ParseError::PlainWithoutTime { line },
-                        Bad::PlainDateTime => ParseError::PlainDateTime { line },
-                    }));
-                }
+                Err(bad) => return Some(self.bad_line(bad)),
             }
         }
         None
     }
 }
 
-/// Parses one line without its `\n`. `Ok(None)` for blank lines and comments.
-pub fn parse_log_line(line: &str) -> Result<Option<LogFrame>, String> {
-    parse_line(line.as_bytes()).map_err(|b| match b {
-        Bad::Malformed(r) => r.to_string(),
-        Bad::CanFd => "CAN FD frame".to_string(),
-        Bad::PlainWithoutTime => "plain candump output without timestamps".to_string(),
-        Bad::PlainDateTime => "plain candump -tA output".to_string(),
-    })
+impl<R: BufRead> Reader<R> {
+    /// A line (in `buf`) that is not in the log format: plain `candump` output, or the error
+    /// of the line read last.
+    #[cold]
+    #[inline(never)]
+    fn bad_line(&mut self, bad: Bad) -> Result<LogFrame, ParseError> {
+        let line = self.line;
+        let bad = match self.not_log_format(bad) {
+            Ok(frame) => return Ok(frame),
+            Err(bad) => bad,
+        };
+        self.errors += 1;
+        Err(match bad {
+            Bad::Malformed(reason) => ParseError::Malformed { line, reason },
+            Bad::CanFd => ParseError::CanFd { line },
+            Bad::PlainWithoutTime => ParseError::PlainWithoutTime { line },
+            Bad::PlainDateTime => ParseError::PlainDateTime { line },
+        })
+    }
+}
+
+/// Parses one line without its `\n`. `Ok(None)` for blank lines and comments. The frame's
+/// `iface` is 0; the interface name is returned beside it.
+pub fn parse_log_line(line: &str) -> Result<Option<(LogFrame, &str)>, String> {
+    match parse_line(line.as_bytes()) {
+        Ok(Some((f, (a, b)))) => Ok(Some((f, &line[a..b]))),
+        Ok(None) => Ok(None),
+        Err(b) => Err(match b {
+            Bad::Malformed(r) => r.to_string(),
+            Bad::CanFd => "CAN FD frame".to_string(),
+            Bad::PlainWithoutTime => "plain candump output without timestamps".to_string(),
+            Bad::PlainDateTime => "plain candump -tA output".to_string(),
+        }),
+    }
 }
 
 /// Reads one line of plain `candump` output (`[(TIME)]  IFACE  [RX - -]  ID   [LEN]  XX XX
-/// ...`): `None` if it is not that format, else the frame or why it cannot be used.
-fn parse_plain(raw: &[u8]) -> Option<Result<LogFrame, Bad>> {
+/// ...`): `None` if it is not that format, else the frame (interface 0) and the interface
+/// name's byte range in `raw`, or why it cannot be used.
+fn parse_plain(raw: &[u8]) -> Option<Result<Parsed, Bad>> {
     /// The timestamp column of a plain line.
     enum Time {
         Absent,
@@ -309,7 +461,9 @@ fn parse_plain(raw: &[u8]) -> Option<Result<LogFrame, Bad>> {
     let mut tokens = line[c.i..]
         .split(|b| *b == b' ' || *b == b'\t')
         .filter(|t| !t.is_empty());
-    let _iface = tokens.next()?;
+    let iface = tokens.next()?;
+    let iface_at = iface.as_ptr() as usize - raw.as_ptr() as usize;
+    let iface_range = (iface_at, iface_at + iface.len());
     let mut id_token = tokens.next()?;
     if id_token == b"RX" || id_token == b"TX" {
         // candump -x: direction and two flag columns
@@ -359,21 +513,38 @@ fn parse_plain(raw: &[u8]) -> Option<Result<LogFrame, Bad>> {
     Some(match time {
         Time::Absent => Err(Bad::PlainWithoutTime),
         Time::LocalDate => Err(Bad::PlainDateTime),
-        Time::At(t_us) => Ok(LogFrame {
-            t_us,
-            frame: RawFrame { id, len, data },
-        }),
+        Time::At(t_us) => Ok((
+            LogFrame {
+                t_us,
+                iface: 0,
+                frame: RawFrame { id, len, data },
+            },
+            iface_range,
+        )),
     })
 }
 
-#[inline]
-fn hex(b: u8) -> Option<u8> {
-    match b {
-        b'0'..=b'9' => Some(b - b'0'),
-        b'A'..=b'F' => Some(b - b'A' + 10),
-        b'a'..=b'f' => Some(b - b'a' + 10),
-        _ => None,
+/// Hex digit values, 0xFF for anything else.
+static HEX: [u8; 256] = {
+    let mut t = [0xFFu8; 256];
+    let mut i = 0;
+    while i < 10 {
+        t[b'0' as usize + i] = i as u8;
+        i += 1;
     }
+    let mut i = 0;
+    while i < 6 {
+        t[b'A' as usize + i] = 10 + i as u8;
+        t[b'a' as usize + i] = 10 + i as u8;
+        i += 1;
+    }
+    t
+};
+
+#[inline(always)]
+fn hex(b: u8) -> Option<u8> {
+    let v = HEX[usize::from(b)];
+    (v != 0xFF).then_some(v)
 }
 
 /// A cursor over the bytes of one line.
@@ -404,7 +575,12 @@ impl Cur<'_> {
     }
 }
 
-fn parse_line(raw: &[u8]) -> Result<Option<LogFrame>, Bad> {
+/// A parsed line: the frame (interface 0) and the interface name's byte range in the line.
+type Parsed = (LogFrame, (usize, usize));
+
+/// The frame (interface 0) and the interface name's byte range in `raw`.
+fn parse_line(raw: &[u8]) -> Result<Option<Parsed>, Bad> {
+    let lead = raw.len() - raw.trim_ascii_start().len();
     let line = raw.trim_ascii();
     if line.is_empty() || line[0] == b'#' {
         return Ok(None);
@@ -419,6 +595,7 @@ fn parse_line(raw: &[u8]) -> Result<Option<LogFrame>, Bad> {
     while matches!(c.peek(), Some(b) if b != b' ' && b != b'\t') {
         c.i += 1;
     }
+    let name = (lead + start, lead + c.i);
     if c.i == start || c.blanks() == 0 {
         return Err(Bad::Malformed("expected an interface name and a frame"));
     }
@@ -427,7 +604,14 @@ fn parse_line(raw: &[u8]) -> Result<Option<LogFrame>, Bad> {
     if c.peek().is_some() && c.blanks() == 0 {
         return Err(Bad::Malformed("unexpected characters after the frame"));
     }
-    Ok(Some(LogFrame { t_us, frame }))
+    Ok(Some((
+        LogFrame {
+            t_us,
+            iface: 0,
+            frame,
+        },
+        name,
+    )))
 }
 
 fn parse_timestamp(c: &mut Cur) -> Result<i64, Bad> {
@@ -439,10 +623,14 @@ fn parse_timestamp(c: &mut Cur) -> Result<i64, Bad> {
     let mut secs: i64 = 0;
     let mut digits = 0;
     while let Some(d @ b'0'..=b'9') = c.peek() {
-        secs = secs
-            .checked_mul(10)
-            .and_then(|s| s.checked_add(i64::from(d - b'0')))
-            .ok_or(BAD)?;
+        // up to 18 digits cannot overflow an i64
+        secs = if digits < 18 {
+            secs * 10 + i64::from(d - b'0')
+        } else {
+            secs.checked_mul(10)
+                .and_then(|s| s.checked_add(i64::from(d - b'0')))
+                .ok_or(BAD)?
+        };
         digits += 1;
         c.i += 1;
     }
@@ -511,23 +699,25 @@ fn parse_frame(c: &mut Cur) -> Result<RawFrame, Bad> {
     }
     let mut data = [0u8; 8];
     let mut len = 0usize;
-    loop {
-        match c.peek() {
-            Some(b'.') => c.i += 1,
-            Some(b) if hex(b).is_some() => {
-                let lo = c.s.get(c.i + 1).copied().and_then(hex);
-                let (Some(hi), Some(lo)) = (hex(b), lo) else {
-                    return Err(Bad::Malformed("odd number of payload hex digits"));
-                };
-                if len == 8 {
-                    return Err(Bad::Malformed("more than 8 payload bytes"));
-                }
-                data[len] = (hi << 4) | lo;
-                len += 1;
-                c.i += 2;
+    while let Some(&b) = c.s.get(c.i) {
+        let hi = HEX[usize::from(b)];
+        if hi == 0xFF {
+            if b == b'.' {
+                c.i += 1;
+                continue;
             }
-            _ => break,
+            break;
         }
+        let lo = c.s.get(c.i + 1).map_or(0xFF, |&x| HEX[usize::from(x)]);
+        if lo == 0xFF {
+            return Err(Bad::Malformed("odd number of payload hex digits"));
+        }
+        if len == 8 {
+            return Err(Bad::Malformed("more than 8 payload bytes"));
+        }
+        data[len] = (hi << 4) | lo;
+        len += 1;
+        c.i += 2;
     }
     // Classic CAN with a len8_dlc (DLC 9..F on an 8-byte frame): `_<dlc>`, ignored.
     if c.eat(b'_') {
@@ -561,48 +751,11 @@ impl<W: Write> Writer<W> {
         }
     }
 
-    /// Writes `(SSSSSSSSSS.uuuuuu) iface ID#DATA\n`: seconds zero-padded to 10 digits as
-    /// candump does, 6 fractional digits, uppercase hex, 3-digit standard / 8-digit extended
-    /// ids, `ID#R[len]` for remote frames.
+    /// Writes `(SSSSSSSSSS.uuuuuu) iface ID#DATA\n` ([`format_line`]).
     pub fn write(&mut self, t_us: i64, f: &RawFrame) -> io::Result<()> {
-        let l = &mut self.line;
-        l.clear();
-        l.push(b'(');
-        if t_us < 0 {
-            l.push(b'-');
-        }
-        let t = t_us.unsigned_abs();
-        push_decimal(l, t / 1_000_000, 10);
-        l.push(b'.');
-        push_decimal(l, t % 1_000_000, 6);
-        l.extend_from_slice(b") ");
-        l.extend_from_slice(&self.iface);
-        l.push(b' ');
-        if f.id & CAN_EFF_FLAG != 0 {
-            let id = f.id & !(CAN_EFF_FLAG | CAN_RTR_FLAG);
-            for shift in (0..8).rev() {
-                l.push(HEX_UPPER[((id >> (shift * 4)) & 0xF) as usize]);
-            }
-        } else {
-            let id = f.id & 0x7FF;
-            for shift in (0..3).rev() {
-                l.push(HEX_UPPER[((id >> (shift * 4)) & 0xF) as usize]);
-            }
-        }
-        l.push(b'#');
-        if f.id & CAN_RTR_FLAG != 0 {
-            l.push(b'R');
-            if f.len > 0 {
-                l.push(HEX_UPPER[usize::from(f.len.min(8))]);
-            }
-        } else {
-            for &b in f.payload() {
-                l.push(HEX_UPPER[usize::from(b >> 4)]);
-                l.push(HEX_UPPER[usize::from(b & 0xF)]);
-            }
-        }
-        l.push(b'\n');
-        self.out.write_all(l)
+        self.line.clear();
+        format_line(&mut self.line, t_us, &self.iface, f);
+        self.out.write_all(&self.line)
     }
 
     pub fn flush(&mut self) -> io::Result<()> {
@@ -613,6 +766,48 @@ impl<W: Write> Writer<W> {
     pub fn into_inner(self) -> io::Result<W> {
         self.out.into_inner().map_err(|e| e.into_error())
     }
+}
+
+/// Appends one `candump -l` line for `f` at `t_us` on `iface` to `l`:
+/// `(SSSSSSSSSS.uuuuuu) iface ID#DATA\n`, seconds zero-padded to 10 digits as candump does,
+/// 6 fractional digits, uppercase hex, 3-digit standard / 8-digit extended ids, `ID#R[len]`
+/// for remote frames.
+pub fn format_line(l: &mut Vec<u8>, t_us: i64, iface: &[u8], f: &RawFrame) {
+    l.push(b'(');
+    if t_us < 0 {
+        l.push(b'-');
+    }
+    let t = t_us.unsigned_abs();
+    push_decimal(l, t / 1_000_000, 10);
+    l.push(b'.');
+    push_decimal(l, t % 1_000_000, 6);
+    l.extend_from_slice(b") ");
+    l.extend_from_slice(iface);
+    l.push(b' ');
+    if f.id & CAN_EFF_FLAG != 0 {
+        let id = f.id & !(CAN_EFF_FLAG | CAN_RTR_FLAG);
+        for shift in (0..8).rev() {
+            l.push(HEX_UPPER[((id >> (shift * 4)) & 0xF) as usize]);
+        }
+    } else {
+        let id = f.id & 0x7FF;
+        for shift in (0..3).rev() {
+            l.push(HEX_UPPER[((id >> (shift * 4)) & 0xF) as usize]);
+        }
+    }
+    l.push(b'#');
+    if f.id & CAN_RTR_FLAG != 0 {
+        l.push(b'R');
+        if f.len > 0 {
+            l.push(HEX_UPPER[usize::from(f.len.min(8))]);
+        }
+    } else {
+        for &b in f.payload() {
+            l.push(HEX_UPPER[usize::from(b >> 4)]);
+            l.push(HEX_UPPER[usize::from(b & 0xF)]);
+        }
+    }
+    l.push(b'\n');
 }
 
 /// Appends `v` in decimal, zero-padded to at least `width` digits.
@@ -669,6 +864,7 @@ mod tests {
             got[0],
             LogFrame {
                 t_us: 1_500_000,
+                iface: 0,
                 frame: RawFrame::new(0x120, &[1, 2])
             }
         );
@@ -676,6 +872,7 @@ mod tests {
             got[1],
             LogFrame {
                 t_us: 2_123_456,
+                iface: 1,
                 frame: RawFrame::new(0x7FF, &[])
             }
         );
@@ -739,10 +936,13 @@ garbage
             got[0],
             LogFrame {
                 t_us: 1_700_000_000_000_500,
+                iface: 0,
                 frame: RawFrame::new(0x121, &[0x85, 0x61, 0x98, 0x08, 0, 0, 0, 0x87])
             }
         );
         assert_eq!(got[1].frame, RawFrame::new(0x120, &[1, 2]));
+        // plain lines' interfaces are interned too
+        assert_eq!((got[1].iface, r.interface_name(1)), (1, Some("vcan0")));
         assert_eq!(got[2].frame.id, 0x123 | CAN_RTR_FLAG);
         assert_eq!(
             got[3].frame,
@@ -833,9 +1033,66 @@ garbage
         let back: Vec<_> = Reader::new(text.as_bytes()).map(Result::unwrap).collect();
         let expected: Vec<_> = frames
             .iter()
-            .map(|&(t_us, frame)| LogFrame { t_us, frame })
+            .map(|&(t_us, frame)| LogFrame::new(t_us, frame))
             .collect();
         assert_eq!(back, expected);
+    }
+
+    #[test]
+    fn interfaces_are_interned_in_order_of_appearance() {
+        let text = "\
+(1.0) can0 024#00
+(2.0) can3 130#00
+(3.0) can0 024#00
+(4.0) vcan1 131#00
+(5.0) can3 130#00
+";
+        let mut r = Reader::new(text.as_bytes());
+        let ifaces: Vec<u8> = r.by_ref().map(|f| f.unwrap().iface).collect();
+        assert_eq!(ifaces, vec![0, 1, 0, 2, 1]);
+        assert_eq!(r.interface_name(1), Some("can3"));
+        assert_eq!(r.interface_name(3), None);
+        let names: Vec<&str> = r.interface_names().iter().map(|n| &**n).collect();
+        assert_eq!(names, vec!["can0", "can3", "vcan1"]);
+        let (f, name) = parse_log_line("  (1.0) can2 024#00").unwrap().unwrap();
+        assert_eq!((f.iface, name), (0, "can2"));
+    }
+
+    #[test]
+    fn newlines_are_found_in_every_position() {
+        for len in 0..40 {
+            for at in 0..len {
+                let mut s = vec![b'x'; len];
+                s[at] = b'\n';
+                if at + 1 < len {
+                    s[at + 1] = b'\n';
+                }
+                assert_eq!(find_newline(&s), Some(at), "{len} {at}");
+            }
+            assert_eq!(find_newline(&vec![0x8A; len]), None);
+        }
+    }
+
+    #[test]
+    fn lines_across_buffer_refills_read_as_in_one_piece() {
+        let mut text = String::new();
+        for i in 0..500 {
+            text.push_str(&format!(
+                "({}.{:06}) can{} 1{:02X}#0011223344556677\n",
+                1000 + i,
+                i,
+                i % 3,
+                i % 256
+            ));
+        }
+        let whole: Vec<_> = Reader::new(text.as_bytes()).map(Result::unwrap).collect();
+        // a 7-byte buffer cuts nearly every line
+        let small: Vec<_> = Reader::new(io::BufReader::with_capacity(7, text.as_bytes()))
+            .map(Result::unwrap)
+            .collect();
+        assert_eq!(whole.len(), 500);
+        assert_eq!(whole, small);
+        assert_eq!(whole[499].iface, 1, "can1: 499 % 3");
     }
 
     #[test]

@@ -1,0 +1,301 @@
+//! `[vehicle_bus]`, `[beacon_bus]`: where the car's own frames are read and how they map to
+//! the engine's inputs, and where the beacon receiver's contract frames come from. The
+//! commented example of every key is `config/beacon-dr.toml`; a car's preset lives in
+//! `config/vehicles/`.
+
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+use super::dbc::MessageRef;
+use crate::config::Problem;
+
+/// `[vehicle_bus]`: the car's own bus, read through the car's DBC.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleBusConfig {
+    /// Interface the car's frames arrive on (SocketCAN name; the interface column of a
+    /// candump log in replay).
+    pub interface: String,
+    /// The car's DBC file, relative to the configuration file (or absolute).
+    pub dbc: PathBuf,
+    pub yaw_rate: YawRateConfig,
+    pub distance: DistanceConfig,
+    /// The reverse gear, if the distance signals do not carry the direction.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reverse: Option<ReverseConfig>,
+    /// A steering-angle signal, only for `beacon-dr vehicle check` (the yaw-rate sign).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steering: Option<SteeringConfig>,
+    /// A speed signal, only for `beacon-dr vehicle check` (distance against speed) when
+    /// the distance comes from counters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed: Option<SpeedSignalConfig>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+pub enum RateUnit {
+    #[serde(rename = "deg/s")]
+    DegPerS,
+    #[serde(rename = "rad/s")]
+    RadPerS,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Positive {
+    /// Positive = counter-clockwise seen from above (turning left).
+    Left,
+    /// Positive = clockwise (turning right).
+    Right,
+}
+
+impl Positive {
+    /// The factor that makes a value positive-left.
+    pub fn to_left(self) -> f64 {
+        match self {
+            Positive::Left => 1.0,
+            Positive::Right => -1.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+pub enum SpeedUnit {
+    #[serde(rename = "km/h")]
+    KmPerH,
+    #[serde(rename = "m/s")]
+    MPerS,
+    #[serde(rename = "mph")]
+    Mph,
+}
+
+impl SpeedUnit {
+    pub fn to_mps(self) -> f64 {
+        match self {
+            SpeedUnit::KmPerH => 1.0 / 3.6,
+            SpeedUnit::MPerS => 1.0,
+            SpeedUnit::Mph => 0.44704,
+        }
+    }
+}
+
+/// `[vehicle_bus.yaw_rate]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct YawRateConfig {
+    /// DBC message name (or numeric id).
+    pub message: MessageRef,
+    pub signal: String,
+    /// Unit of the signal after the DBC's factor and offset.
+    pub unit: RateUnit,
+    /// Which way the signal is positive.
+    pub positive: Positive,
+    /// Frames reading beyond this magnitude (deg/s) are rejected and counted (a car does
+    /// not yaw faster; an "invalid" raw pattern usually does).
+    #[serde(default = "default_max_yaw_rate")]
+    pub max_abs_deg_s: f64,
+}
+
+fn default_max_yaw_rate() -> f64 {
+    180.0
+}
+
+/// `[vehicle_bus.distance]`: `kind = "counter"` or `kind = "speed"`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum DistanceConfig {
+    /// Free-running pulse counters (wheel or transmission encoders).
+    Counter {
+        message: MessageRef,
+        /// Several: the mean of their increments (e.g. the four wheels).
+        signals: Vec<String>,
+        /// Counter width: the raw value wraps at 2^bits (raw counts, before the DBC's factor).
+        bits: u8,
+        /// Nominal distance per raw count (m); the estimator refines the scale.
+        metres_per_count: f64,
+        /// The counter moves in steps of this many raw counts (`vehicle check` checks it).
+        #[serde(default = "one")]
+        step: u64,
+    },
+    /// Speed signals, integrated over the time between frames.
+    Speed {
+        message: MessageRef,
+        /// Several: their mean (e.g. the four wheel speeds).
+        signals: Vec<String>,
+        /// Unit after the DBC's factor and offset.
+        unit: SpeedUnit,
+    },
+}
+
+fn one() -> u64 {
+    1
+}
+
+impl DistanceConfig {
+    pub fn message(&self) -> &MessageRef {
+        match self {
+            DistanceConfig::Counter { message, .. } | DistanceConfig::Speed { message, .. } => {
+                message
+            }
+        }
+    }
+    pub fn signals(&self) -> &[String] {
+        match self {
+            DistanceConfig::Counter { signals, .. } | DistanceConfig::Speed { signals, .. } => {
+                signals
+            }
+        }
+    }
+}
+
+/// `[vehicle_bus.reverse]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ReverseConfig {
+    pub message: MessageRef,
+    pub signal: String,
+    /// Raw values meaning reverse (the DBC's value table, e.g. `VAL_ ... 16 "R"`).
+    pub values: Vec<i64>,
+}
+
+/// `[vehicle_bus.steering]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SteeringConfig {
+    pub message: MessageRef,
+    pub signal: String,
+    /// Which way the angle is positive.
+    pub positive: Positive,
+}
+
+/// `[vehicle_bus.speed]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SpeedSignalConfig {
+    pub message: MessageRef,
+    pub signals: Vec<String>,
+    pub unit: SpeedUnit,
+}
+
+/// `[beacon_bus]`: where the beacon receiver's contract frames (BEACON_INFO,
+/// BEACON_PASSAGE; and 0x120/0x121 when there is no `[vehicle_bus]`) come.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct BeaconBusConfig {
+    /// Default: with a `[vehicle_bus]`, its interface (the receiver on the car's bus);
+    /// without one, every interface (the gateway's one bus).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub interface: Option<String>,
+}
+
+/// What a network interface name may be (for messages).
+pub const INTERFACE_NAME: &str =
+    "a network interface name: 1..15 characters, no '/', ':' or spaces";
+
+/// A Linux network interface name: 1..=15 bytes, no '/', ':' or whitespace, not "." or "..".
+pub fn check_interface_name(s: &str) -> Result<(), String> {
+    let bad = s.is_empty()
+        || s.len() > 15
+        || s == "."
+        || s == ".."
+        || s.chars().any(|c| c == '/' || c == ':' || c.is_whitespace());
+    if bad {
+        Err(format!("not {INTERFACE_NAME}: {s:?}"))
+    } else {
+        Ok(())
+    }
+}
+
+impl VehicleBusConfig {
+    /// Range and consistency checks, every problem found (the DBC itself is checked when
+    /// the mapping is built).
+    pub fn problems(&self) -> Vec<Problem> {
+        let mut out = Vec::new();
+        let mut bad = |key: &str, value: String, allowed: &str| {
+            out.push(Problem {
+                key: key.to_string(),
+                value,
+                allowed: allowed.to_string(),
+            })
+        };
+        if check_interface_name(&self.interface).is_err() {
+            bad(
+                "[vehicle_bus] interface",
+                format!("{:?}", self.interface),
+                INTERFACE_NAME,
+            );
+        }
+        if self.dbc.as_os_str().is_empty() {
+            bad("[vehicle_bus] dbc", "\"\"".into(), "a DBC file's path");
+        }
+        let y = &self.yaw_rate;
+        if y.signal.is_empty() {
+            bad(
+                "[vehicle_bus.yaw_rate] signal",
+                "\"\"".into(),
+                "a signal name",
+            );
+        }
+        if !(y.max_abs_deg_s.is_finite() && y.max_abs_deg_s > 0.0) {
+            bad(
+                "[vehicle_bus.yaw_rate] max_abs_deg_s",
+                y.max_abs_deg_s.to_string(),
+                "> 0",
+            );
+        }
+        let signals = self.distance.signals();
+        if signals.is_empty() || signals.len() > 8 || signals.iter().any(String::is_empty) {
+            bad(
+                "[vehicle_bus.distance] signals",
+                format!("{signals:?}"),
+                "1 to 8 signal names",
+            );
+        }
+        if let DistanceConfig::Counter {
+            bits,
+            metres_per_count,
+            step,
+            ..
+        } = &self.distance
+        {
+            if !(1..=32).contains(bits) {
+                bad("[vehicle_bus.distance] bits", bits.to_string(), "1 to 32");
+            }
+            if !(metres_per_count.is_finite()
+                && *metres_per_count > 0.0
+                && *metres_per_count < 100.0)
+            {
+                bad(
+                    "[vehicle_bus.distance] metres_per_count",
+                    metres_per_count.to_string(),
+                    "> 0 and < 100",
+                );
+            }
+            let half = 1u64 << (bits.clamp(&1, &32) - 1).max(1);
+            if *step == 0 || *step >= half {
+                bad(
+                    "[vehicle_bus.distance] step",
+                    step.to_string(),
+                    "1 or more, below half the counter's range",
+                );
+            }
+        }
+        if self.reverse.as_ref().is_some_and(|r| r.values.is_empty()) {
+            bad(
+                "[vehicle_bus.reverse] values",
+                "[]".into(),
+                "at least one raw value",
+            );
+        }
+        if let Some(s) = &self.speed
+            && (s.signals.is_empty() || s.signals.len() > 8)
+        {
+            bad(
+                "[vehicle_bus.speed] signals",
+                format!("{:?}", s.signals),
+                "1 to 8 signal names",
+            );
+        }
+        out
+    }
+}
