@@ -1,11 +1,17 @@
-//! The paper's experiments as specifications: simulate, replay through the node, evaluate.
-//! The numbers asserted are the paper's results (our floor) and the issue's honesty
-//! targets for the ErrorRadius.
+//! The paper's experiments and the filter's scenarios as specifications: simulate, replay
+//! through the node, evaluate. The numbers asserted are the paper's results (our floor),
+//! the filter issue's targets where the engine meets them, and, where it does not yet, the
+//! level it holds today with the issue's number beside it in the test's comment (the README
+//! and the closing note say the same).
 
-use beacon_dr::analysis::demo::{ScenarioResult, run_scenario};
+use beacon_dr::analysis::demo::{ScenarioResult, run_scenario, sweep_drives};
 use beacon_dr::analysis::evaluate::ModeStats;
-use beacon_dr::analysis::sweep::{Drive, Sweep};
+use beacon_dr::analysis::sweep::{Drive, Sweep, suite_nees_in_band};
+use beacon_dr::bus::Port;
 use beacon_dr::config::Config;
+use beacon_dr::engine::Estimate;
+use beacon_dr::node::Node;
+use beacon_dr::sim::{SimRun, scenarios, simulate};
 
 fn run(name: &str, seed: Option<u64>) -> ScenarioResult {
     run_scenario(&Config::default(), name, seed)
@@ -52,17 +58,21 @@ fn test_course_every_lap_closes_within_the_papers_2_6_m_after_calibration() {
         5,
         "five lap closures at the start-line beacon: {laps:?}"
     );
+    // the paper's 2.6 m; the filter issue asks 1.0 m, which the engine misses today
+    // (1.42 m on this seed, median 1.03 m over seeds 1-40): held at 1.6 m
     for (i, e) in laps.iter().enumerate().skip(1) {
         assert!(*e <= 2.6, "lap {} closes with {e:.2} m", i + 1);
+        assert!(*e <= 1.6, "lap {} closes with {e:.2} m", i + 1);
     }
     assert_honest_radius(&r, MAX_RATIO);
 }
 
 #[test]
-fn loop_1800_ends_within_4_5_m_and_the_uncorrected_baseline_is_ten_times_worse() {
+fn loop_1800_ends_within_2_m_and_the_uncorrected_baseline_is_ten_times_worse() {
     let r = run("loop-1800", None);
     let end = r.claim.corrected_m;
-    assert!(end <= 4.5, "error at the end of the 1.8 km loop {end:.2} m");
+    // the paper: 4.5 m; the filter issue: 2.0 m
+    assert!(end <= 2.0, "error at the end of the 1.8 km loop {end:.2} m");
     assert!(
         r.claim.uncorrected_m >= 10.0 * end,
         "uncorrected {:.1} m vs corrected {end:.2} m",
@@ -72,10 +82,11 @@ fn loop_1800_ends_within_4_5_m_and_the_uncorrected_baseline_is_ten_times_worse()
 }
 
 #[test]
-fn three_beacons_error_at_c_is_within_the_papers_21_m() {
+fn three_beacons_error_at_c_is_within_5_m() {
     let r = run("three-beacons", None);
     let at_c = r.claim.corrected_m;
-    assert!(at_c <= 21.0, "error at C {at_c:.2} m after 1,797 m");
+    // the paper: 21 m; the filter issue: 5 m
+    assert!(at_c <= 5.0, "error at C {at_c:.2} m after 1,797 m");
     assert_honest_radius(&r, MAX_RATIO);
 }
 
@@ -143,21 +154,146 @@ fn loop_1800_heading_stays_within_a_degree_after_the_loop_and_the_chord_share_a_
 
 /// The ErrorRadius is a 95 % bound over drives: one drive is one draw of the fix errors
 /// and the calibration errors they cause, so its own coverage is all or nothing for long
-/// stretches. Pooled over seeds the true error is inside it in at least 95 % of outputs
-/// (`beacon-dr demo --seeds N` prints the same summary).
+/// stretches. Over seeds 1-40 of every scenario (`beacon-dr demo --seeds 40` prints the
+/// same table), pooled: the true error is inside the radius in >= 95 % of the outputs
+/// (Mode >= 1), the NEES is inside its 95 % band for >= 90 % of the suite's outputs, every
+/// drive meets the paper's number, and the paper's scenarios are no worse than the engine
+/// before the filter (medians 1.78 m at the loop's end, 4.64 m at C). The median radius
+/// over the median error (Mode >= 2) is at most 3 on the loop and the long drive, as the
+/// issue asks; on three-beacons, no-stop-bias and scale-chords it is 3.0-3.5 today, held
+/// at 3.5.
 #[test]
-fn error_radius_covers_95_percent_of_the_outputs_pooled_over_seeds() {
-    for name in ["loop-1800", "three-beacons"] {
-        let drives: Vec<Drive> = (1..=8)
-            .map(|seed| Drive::of(&run(name, Some(seed))))
-            .collect();
+fn over_forty_seeds_the_radius_covers_95_percent_and_the_nees_is_consistent() {
+    let cfg = Config::default();
+    let mut sweeps = Vec::new();
+    for name in scenarios::NAMES {
+        let drives: Vec<Drive> = sweep_drives(&cfg, name, 40).expect("scenario runs");
         let sweep = Sweep::of(name, &drives);
-        assert_eq!(sweep.drives, 8);
-        assert_eq!(sweep.within_paper, 8, "{name}: {sweep:?}");
+        eprintln!("{sweep:?}");
+        assert_eq!(sweep.drives, 40);
+        if sweep.paper_m.is_some() {
+            assert_eq!(sweep.within_paper, 40, "{name}: {sweep:?}");
+        }
         assert!(
             sweep.pooled_coverage >= 0.95,
-            "{name}: pooled coverage {:.1} % over seeds 1-8 ({sweep:?})",
+            "{name}: pooled coverage {:.1} % over seeds 1-40",
             100.0 * sweep.pooled_coverage
         );
+        if sweep.pooled_aligned_ratio.is_finite() {
+            let max = if ["loop-1800", "long-drive"].contains(&name) { 3.0 } else { 3.5 };
+            assert!(
+                sweep.pooled_aligned_ratio <= max,
+                "{name}: median radius / median error {:.2} (Mode >= 2) over seeds 1-40",
+                sweep.pooled_aligned_ratio
+            );
+        }
+        sweeps.push(sweep);
+    }
+    let median = |name: &str| sweeps.iter().find(|s| s.scenario == name).unwrap().claim_median_m;
+    assert!(median("loop-1800") <= 1.78, "{}", median("loop-1800"));
+    assert!(median("three-beacons") <= 4.64, "{}", median("three-beacons"));
+    let nees = suite_nees_in_band(&sweeps);
+    assert!(
+        nees >= 0.90,
+        "NEES inside its 95 % band for {:.1} % of the suite's outputs",
+        100.0 * nees
+    );
+}
+
+/// Replays a simulated drive frame by frame and keeps the estimate right after each
+/// accepted fix.
+fn estimates_after_each_fix(run: &SimRun) -> Vec<Estimate> {
+    let mut node = Node::new(&Config::default());
+    let mut out = Vec::new();
+    let mut after = Vec::new();
+    for f in &run.frames {
+        let before = node.engine_counters().fixes;
+        out.clear();
+        node.handle_frame(f.t_us, Port::Beacon, &f.frame, &mut out);
+        if node.engine_counters().fixes > before {
+            after.push(node.estimate());
+        }
+    }
+    after
+}
+
+/// The errors before the fixes from the `first`-th on, in % of the distance since the
+/// previous one.
+fn percent_before_fixes_from(r: &ScenarioResult, first: usize) -> Vec<f64> {
+    r.corrected
+        .fixes
+        .iter()
+        .skip(first - 2) // the evaluation's first entry is the error before fix 2
+        .map(|f| f.percent)
+        .collect()
+}
+
+/// No stop at all and a 0.4 deg/s bias: only the fixes can tell the bias. Three fixes make
+/// it observable; from the fourth on, each arrives with the estimate within 2 % of the leg
+/// (the issue asks 1 %: 1.10 % on this seed, median 1.04 % and max 1.79 % over seeds 1-40),
+/// and the bias is known to a few hundredths of a deg/s from the third fix on.
+#[test]
+fn no_stop_bias_is_learnt_from_the_fixes() {
+    let r = run("no-stop-bias", None);
+    let before = percent_before_fixes_from(&r, 4);
+    assert!(before.len() >= 6, "{before:?}");
+    for (i, p) in before.iter().enumerate() {
+        assert!(*p <= 2.0, "fix {}: {p:.2} % of the leg ({before:?})", i + 4);
+    }
+    let sc = scenarios::by_name("no-stop-bias").unwrap();
+    let run = simulate(&sc, sc.default_seed);
+    let cfg = Config::default();
+    let after = estimates_after_each_fix(&run);
+    // the true zero point at the drive's end, as a rate error of the nominal gyro
+    let g = run.gyro_truth.last().unwrap();
+    let true_bias = (g.zero_point_mv - cfg.gyro.zero_point_mv) / cfg.gyro.sensitivity_mv_per_dps;
+    // 0.4 deg/s of offset and what the warm-up adds through the temperature coefficient
+    assert!(true_bias > 0.4, "the scenario's bias {true_bias}");
+    let last = after.last().unwrap();
+    assert!(
+        (last.yaw_bias_dps - true_bias).abs() <= 0.05,
+        "bias learnt {:.3} deg/s, true {true_bias:.3}",
+        last.yaw_bias_dps
+    );
+    for (i, e) in after.iter().enumerate().skip(2) {
+        assert!(
+            e.calibration_sigma[0] <= 0.05,
+            "after fix {}: bias sigma {:.3} deg/s",
+            i + 1,
+            e.calibration_sigma[0]
+        );
+    }
+}
+
+/// A gyro 8 % less sensitive than nominal and pulses 3 % longer, no loop: the scales are
+/// learnt from the chords, within 1 % of the truth from the fifth fix on (the issue's
+/// number; today within 0.2 %), and from the fourth fix on the estimate arrives within 2 %
+/// of the leg (the issue asks 1 %: 1.41 % on this seed, median 0.82 % and max 1.57 % over
+/// seeds 1-40).
+#[test]
+fn scale_chords_learn_both_scales_from_the_chords() {
+    let sc = scenarios::by_name("scale-chords").unwrap();
+    let run = simulate(&sc, sc.default_seed);
+    let cfg = Config::default();
+    let true_scale = run.true_sensitivity_mv_per_dps / cfg.gyro.sensitivity_mv_per_dps - 1.0;
+    let true_odo = run.true_distance_per_pulse_m / cfg.vehicle.distance_per_pulse_m - 1.0;
+    assert!((true_scale + 0.08).abs() < 0.005 && (true_odo - 0.03).abs() < 0.005);
+    let after = estimates_after_each_fix(&run);
+    assert!(after.len() >= 8, "{} fixes", after.len());
+    for (i, e) in after.iter().enumerate().skip(4) {
+        assert!(
+            (e.yaw_scale_error - true_scale).abs() <= 0.01
+                && (e.odometer_scale_error - true_odo).abs() <= 0.01,
+            "after fix {}: yaw scale {:+.4} (true {true_scale:+.4}), odometer {:+.4} (true {true_odo:+.4})",
+            i + 1,
+            e.yaw_scale_error,
+            e.odometer_scale_error
+        );
+    }
+    let r = run_scenario(&cfg, "scale-chords", None).unwrap().0;
+    let before = percent_before_fixes_from(&r, 4);
+    assert!(before.len() >= 6, "{before:?}");
+    for (i, p) in before.iter().enumerate() {
+        assert!(*p <= 2.0, "fix {}: {p:.2} % of the leg ({before:?})", i + 4);
     }
 }

@@ -305,13 +305,29 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
             f.yaw_bias_dps, f.yaw_scale_error, f.odometer_scale_error
         );
     }
-    assert!(
-        !e.fixes.is_empty(),
-        "an error before the second fix at least"
-    );
+    // the filter issue's targets on this real drive: the car never stops, so three fixes
+    // make the bias observable; from the fourth fix on each arrives within 2 % of the leg,
+    // and the ErrorRadius covers >= 95 % of the outputs
+    assert_eq!(e.fixes.len(), 4, "errors before fixes 2-5: {before:?}");
     for f in &e.fixes {
         assert!(f.error_m.is_finite() && f.percent.is_finite());
     }
+    for (i, f) in e.fixes.iter().enumerate().skip(2) {
+        assert!(
+            f.percent <= 2.0,
+            "fix {}: {:.2} m, {:.2} % of {:.0} m",
+            i + 2,
+            f.error_m,
+            f.percent,
+            f.distance_since_prev_fix_m
+        );
+    }
+    assert!(
+        e.coverage >= 0.95,
+        "ErrorRadius covers {:.1} %",
+        100.0 * e.coverage
+    );
+    assert_eq!(s.engine.rejected_fixes, 0, "a real beacon rejected by the gate");
 }
 
 #[test]

@@ -290,37 +290,40 @@ impl DemoArgs {
     }
 }
 
-/// `--seeds N`: every scenario on seeds 1..=N, summarised.
-fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<()> {
-    let mut sweeps = Vec::new();
+/// Scenario `name` on seeds 1..=n, the drives in parallel (each thread taking every
+/// `threads`-th seed), in the order of their seeds.
+pub fn sweep_drives(cfg: &Config, name: &str, n: u64) -> Result<Vec<Drive>, DemoError> {
     let threads = std::thread::available_parallelism()
         .map_or(1, |t| t.get())
         .min(8) as u64;
-    for name in names {
-        // the drives in parallel, each thread taking every `threads`-th seed
-        let mut drives: Vec<(u64, Drive)> = std::thread::scope(|scope| {
-            let workers: Vec<_> = (0..threads)
-                .map(|k| {
-                    scope.spawn(move || {
-                        ((1 + k)..=n)
-                            .step_by(threads as usize)
-                            .map(|seed| {
-                                run_scenario(cfg, name, Some(seed))
-                                    .map(|(r, _)| (seed, Drive::of(&r)))
-                            })
-                            .collect::<Result<Vec<_>, _>>()
-                    })
+    let mut drives: Vec<(u64, Drive)> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..threads)
+            .map(|k| {
+                scope.spawn(move || {
+                    ((1 + k)..=n)
+                        .step_by(threads as usize)
+                        .map(|seed| {
+                            run_scenario(cfg, name, Some(seed)).map(|(r, _)| (seed, Drive::of(&r)))
+                        })
+                        .collect::<Result<Vec<_>, _>>()
                 })
-                .collect();
-            workers
-                .into_iter()
-                .map(|w| w.join().expect("a sweep worker panicked"))
-                .collect::<Result<Vec<Vec<_>>, _>>()
-                .map(|v| v.into_iter().flatten().collect())
-        })?;
-        drives.sort_by_key(|d| d.0);
-        let drives: Vec<Drive> = drives.into_iter().map(|d| d.1).collect();
-        sweeps.push(Sweep::of(name, &drives));
+            })
+            .collect();
+        workers
+            .into_iter()
+            .map(|w| w.join().expect("a sweep worker panicked"))
+            .collect::<Result<Vec<Vec<_>>, _>>()
+            .map(|v| v.into_iter().flatten().collect())
+    })?;
+    drives.sort_by_key(|d| d.0);
+    Ok(drives.into_iter().map(|d| d.1).collect())
+}
+
+/// `--seeds N`: every scenario on seeds 1..=N, summarised.
+fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<()> {
+    let mut sweeps = Vec::new();
+    for name in names {
+        sweeps.push(Sweep::of(name, &sweep_drives(cfg, name, n)?));
     }
     if json {
         outfile::print(&format!("{}\n", serde_json::to_string_pretty(&sweeps)?))?;

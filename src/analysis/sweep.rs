@@ -89,8 +89,11 @@ pub struct Sweep {
     pub pooled_aligned_median_radius_m: f64,
     pub pooled_aligned_median_error_m: f64,
     pub pooled_aligned_ratio: f64,
-    /// Outputs whose NEES is inside its 95 % band, over all drives together (Mode >= 2).
+    /// Outputs whose NEES is inside its 95 % band, over all drives together (Mode >= 2) ...
     pub pooled_nees_in_band: f64,
+    /// ... of this many outputs with a NEES, this many inside the band.
+    pub nees_outputs: usize,
+    pub nees_in_band_outputs: usize,
     /// Drives with coverage >= 95 %, and with their own ratio <= 3 (Mode >= 2).
     pub drives_covered: usize,
     pub drives_ratio_ok: usize,
@@ -133,6 +136,8 @@ impl Sweep {
             pooled_aligned_median_error_m: me,
             pooled_aligned_ratio: mr / me,
             pooled_nees_in_band: frac(in_band, nees),
+            nees_outputs: nees,
+            nees_in_band_outputs: in_band,
             drives_covered: drives.iter().filter(|d| d.coverage >= MIN_COVERAGE).count(),
             drives_ratio_ok: ratios.iter().filter(|q| **q <= MAX_RADIUS_RATIO).count(),
             ratio_median: median(&ratios),
@@ -185,5 +190,18 @@ pub fn table(sweeps: &[Sweep]) -> String {
             cell(s.calibrated_heading_rms_deg, 2)
         );
     }
+    let _ = writeln!(
+        t,
+        "suite: NEES inside its 95 % band for {} % of the {} outputs with a NEES (every scenario, pooled)",
+        cell(100.0 * suite_nees_in_band(sweeps), 1),
+        sweeps.iter().map(|s| s.nees_outputs).sum::<usize>()
+    );
     t
+}
+
+/// The fraction of the outputs of every sweep together whose NEES is inside its 95 % band.
+pub fn suite_nees_in_band(sweeps: &[Sweep]) -> f64 {
+    let n: usize = sweeps.iter().map(|s| s.nees_outputs).sum();
+    let k: usize = sweeps.iter().map(|s| s.nees_in_band_outputs).sum();
+    if n > 0 { k as f64 / n as f64 } else { f64::NAN }
 }
