@@ -2,12 +2,18 @@
 # integration.sh: the gateway's integration checks on a real SocketCAN bus (issue 4).
 #
 # Usage:
-#   integration.sh --data DIR [--checks 1,2,3,4,5] [--start S] [--drive S]
+#   integration.sh --data DIR [--rav4 DIR] [--checks 1,2,3,4,5] [--start S] [--drive S]
 #
 #   --data DIR    a simulated drive: DIR/input.log (candump -l, interface can0), as written
 #                 by `beacon-dr simulate --scenario test-course --out DIR`.
-#   --checks      which checks to run (default all: 1,2,3,4,5,6; 6: permanent errors on the
-#                 real kernel: `--can lo` exits 68, a missing interface is waited for).
+#   --rav4 DIR    a real car's recording for check 7: DIR/drive.log (the comma2k19 RAV4 log,
+#                 interfaces can0..can3, with virtual beacons on can1 merged by `beacon-dr
+#                 beacons add`) and DIR/vehicle.toml (the preset config/vehicles/
+#                 toyota-rav4-2018.toml) with its DBC beside it. Default: DATA/rav4 if it exists;
+#                 without it check 7 prints `SKIP: check 7: ...`.
+#   --checks      which checks to run (default all: 1,2,3,4,5,6,7; 6: permanent errors on the
+#                 real kernel: `--can lo` exits 68, a missing interface is waited for; 7: the
+#                 RAV4 drive, car on vcan0 and beacons on vcan1, live == replay).
 #   --start S     where the played clip starts in input.log, seconds (default 32: the last 8 s of
 #                 the initial stop, so the zero point is measured, then the first beacon fix).
 #   --drive S     length of the played clip, seconds (default 50). Played in real time.
@@ -38,10 +44,11 @@ set -u
 # ---------------------------------------------------------------------------------------------
 # Options and environment
 # ---------------------------------------------------------------------------------------------
-DATA="" CHECKS="1,2,3,4,5,6" START_S=32 DRIVE_S=50
+DATA="" RAV4="" CHECKS="1,2,3,4,5,6,7" START_S=32 DRIVE_S=50
 while [ $# -gt 0 ]; do
     case "$1" in
     --data) DATA="$2"; shift 2 ;;
+    --rav4) RAV4="$2"; shift 2 ;;
     --checks) CHECKS="$2"; shift 2 ;;
     --start) START_S="$2"; shift 2 ;;
     --drive) DRIVE_S="$2"; shift 2 ;;
@@ -270,9 +277,13 @@ gw_stop() {
 gw_kill9() { kill -9 "$GW_PID" 2>/dev/null; wait "$GW_PID" 2>/dev/null; GW_PID=""; }
 
 DUMPS=()
-# dump_start FILE FILTER: candump -L of the given filters into FILE (kept on link down).
-dump_start() {
-    candump -D -d -r 8388608 -L "$IFACE,$2" >"$1" &
+# dump_start FILE FILTER: candump -L of the given filters on $IFACE into FILE (kept on link down).
+dump_start() { dump_start_on "$1" "$IFACE,$2"; }
+# dump_start_on FILE SPEC...: candump -L of candump's IFACE[,FILTER] specs into FILE.
+dump_start_on() {
+    local file="$1"
+    shift
+    candump -D -d -r 8388608 -L "$@" >"$file" &
     DUMPS+=($!)
 }
 dump_stop_all() {
@@ -293,9 +304,11 @@ cleanup() {
     for p in "${DUMPS[@]}" ${LOAD_PID:-}; do kill -9 "$p" 2>/dev/null; done
     ip link show dev "$IFACE" >/dev/null 2>&1 || ip link add dev "$IFACE" type vcan 2>/dev/null
     ip link set dev "$IFACE" txqueuelen 1000 up 2>/dev/null
+    for p in "${MADE_IFACES[@]}"; do ip link del dev "$p" 2>/dev/null; done
     cp -a "$WORK"/. "$ART"/ 2>/dev/null
     rm -rf "$WORK"
 }
+MADE_IFACES=() # vcan interfaces this script created (check 7), deleted at the end
 trap cleanup EXIT
 
 # One live run: gateway + captures + canplayer of CLIP; NAME.in.log / NAME.out.log.
@@ -326,13 +339,15 @@ live_run() { # NAME CONFIG CLIP
 replay() { # IN OUT CONFIG
     "$BEACON_DR" replay "$1" -o "$2" --config "$3" 2>"$2.stderr"
 }
-# dense_replay NAME CONFIG: NAME.replay.log (100 ms, as configured) and NAME.dense.log
-# (DR_LOCAL every 10 ms) of NAME.in.log, and their tracks; 1 with a message on failure.
+# dense_replay NAME CONFIG [DENSE_CONFIG]: NAME.replay.log (100 ms, as configured) and
+# NAME.dense.log (DR_LOCAL every 10 ms) of NAME.in.log, and their tracks; 1 with a message on
+# failure. DENSE_CONFIG is CONFIG with [output] period_ms = DENSE_PERIOD_MS (default: CONFIG
+# with that section appended, for configurations without an [output] section).
 dense_replay() {
-    local name="$1" cfg="$2"
-    { cat "$cfg"; printf '[output]\nperiod_ms = %d\n' "$DENSE_PERIOD_MS"; } >"$WORK/$name.dense.toml"
+    local name="$1" cfg="$2" dense="${3:-$WORK/$1.dense.toml}"
+    [ -n "${3:-}" ] || { cat "$cfg"; printf '[output]\nperiod_ms = %d\n' "$DENSE_PERIOD_MS"; } >"$dense"
     replay "$WORK/$name.in.log" "$WORK/$name.replay.log" "$cfg" \
-        && replay "$WORK/$name.in.log" "$WORK/$name.dense.log" "$WORK/$name.dense.toml" \
+        && replay "$WORK/$name.in.log" "$WORK/$name.dense.log" "$dense" \
         || { REPLAY_WHY="beacon-dr replay of the capture failed: $(tail -n 3 "$WORK/$name".*.log.stderr)"; return 1; }
     local_track "$WORK/$name.out.log" >"$WORK/$name.live.track"
     local_track "$WORK/$name.replay.log" >"$WORK/$name.replay.track"
@@ -705,11 +720,157 @@ check_6() {
     fi
 }
 
+# ---------------------------------------------------------------------------------------------
+# Check 7: a real car's recording on its own buses. The comma2k19 RAV4 drive (60 s, four
+# buses, virtual beacons merged into can1 by `beacon-dr beacons add`) is played in real time
+# with every recorded bus canN on vcanN: the car's powertrain bus on vcan0, the beacon
+# receiver's bus on vcan1, the other two on vcan2/vcan3 (the Toyota's own id 0x130 on can3
+# among them). The gateway runs the preset's [vehicle_bus] mapping on vcan0, reads beacons
+# on vcan1 and sends there. Its live DR_LOCAL must equal the replay of what it was sent
+# (check 1's comparison), BEACON_INFO must be only the virtual units' pages, and the live
+# estimates must follow `beacon-dr replay` of the recording itself at the same drive time.
+# ---------------------------------------------------------------------------------------------
+# toml_get FILE SECTION KEY: a string value of a flat TOML file (the first KEY in [SECTION]).
+toml_get() {
+    awk -v want="$2" -v key="$3" '
+        /^[ \t]*\[/ { sec = $0; sub(/^[ \t]*\[[ \t]*/, "", sec); sub(/[ \t]*\].*/, "", sec); next }
+        sec == want && $0 ~ "^[ \t]*" key "[ \t]*=" {
+            v = $0; sub(/^[^=]*=[ \t]*"/, "", v); sub(/".*/, "", v); print v; exit }' "$1"
+}
+# rav4_config PRESET OUT PERIOD_MS STATE_DIR: the preset with its interfaces renamed as the
+# recording's buses are played (`interface = "canN"` -> "vcanN"), its DBC path made absolute,
+# and [output] (on the beacon bus, every PERIOD_MS) and [gateway] of this test's own.
+rav4_config() {
+    local dir beacon
+    dir=$(cd "$(dirname "$1")" && pwd)
+    awk -v dir="$dir" '
+        /^[ \t]*\[/ { sec = $0; sub(/^[ \t]*\[[ \t]*/, "", sec); sub(/[ \t]*\].*/, "", sec)
+                      skip = (sec ~ /^(gateway|output)(\.|$)/) }
+        skip { next }
+        /^[ \t]*interface[ \t]*=[ \t]*"can[0-9]+"/ { sub(/"can/, "\"vcan") }
+        /^[ \t]*dbc[ \t]*=[ \t]*"[^\/]/ { sub(/"/, "\"" dir "/") }
+        { print }' "$1" >"$2"
+    beacon=$(toml_get "$2" beacon_bus interface)
+    [ -n "$beacon" ] || beacon=$(toml_get "$2" vehicle_bus interface)
+    printf '\n[output]\ninterface = "%s"\nperiod_ms = %d\n\n' "$beacon" "$3" >>"$2"
+    write_config "$2.gateway" "$4" 30 false
+    cat "$2.gateway" >>"$2" && rm -f "$2.gateway"
+}
+
+check_7() {
+    [ -n "$RAV4" ] || { [ -d "$DATA/rav4" ] && RAV4="$DATA/rav4"; }
+    if [ -z "$RAV4" ] || [ ! -s "$RAV4/drive.log" ] || [ ! -s "$RAV4/vehicle.toml" ]; then
+        echo "SKIP: check 7: no RAV4 drive (--rav4 DIR with drive.log and vehicle.toml; tests/vcan_gateway.rs prepares it where ../shared/realdata/comma2k19-rav4/ exists)"
+        return
+    fi
+    local cfg="$WORK/c7.toml" dense="$WORK/c7.dense.toml" rec="$WORK/c7.recording.log" r why=""
+    rav4_config "$RAV4/vehicle.toml" "$cfg" 100 "$WORK/c7.state"
+    rav4_config "$RAV4/vehicle.toml" "$dense" "$DENSE_PERIOD_MS" "$WORK/c7.state"
+    local veh bea
+    veh=$(toml_get "$cfg" vehicle_bus interface)
+    bea=$(toml_get "$cfg" beacon_bus interface)
+    [ -n "$bea" ] || bea="$veh"
+    [ -n "$veh" ] || { fail 7 "$RAV4/vehicle.toml has no [vehicle_bus] interface"; return; }
+    # every recorded bus canN is played on vcanN (canplayer fails on a bus without one)
+    # (no process substitution: the VM has no /dev/fd)
+    local ifs=() assign=() i
+    ifs=($(awk '/^\(/ && !($2 in s) { s[$2] = 1; print $2 }' "$RAV4/drive.log" | sort))
+    for i in "${ifs[@]}"; do
+        [[ "$i" =~ ^can[0-9]+$ ]] || { fail 7 "the recording has a bus '$i': only canN are played (on vcanN)"; return; }
+        if ! ip link show dev "v$i" >/dev/null 2>&1; then
+            ip link add dev "v$i" type vcan || { fail 7 "cannot create v$i"; return; }
+            MADE_IFACES+=("v$i")
+        fi
+        ip link set dev "v$i" txqueuelen 1000 up
+        assign+=("v$i=$i")
+    done
+    # the recording as the buses it is played on name it: what `replay` of it reads
+    awk '/^\(/ { if ($2 ~ /^can[0-9]+$/) $2 = "v" $2; print }' "$RAV4/drive.log" >"$rec"
+    local pages passages foreign
+    local counts
+    counts=$(awk -v b="$bea" '
+        { split($3, p, "#"); id = toupper(p[1]) }
+        $2 == b && id == "130" { n++ } $2 == b && id == "131" { m++ } $2 != b && id == "130" { f++ }
+        END { print n + 0, m + 0, f + 0 }' "$rec")
+    read -r pages passages foreign <<<"$counts"
+    info "check 7: the RAV4 recording: $(lines "$rec") frames on ${#ifs[@]} buses, played as ${assign[*]}; on $bea $pages BEACON_INFO pages and $passages BEACON_PASSAGE of virtual beacons, elsewhere $foreign frames of id 0x130 (the car's own)"
+
+    # the bus as the gateway sees it (without its own outputs), and its outputs
+    dump_start_on "$WORK/c7.in.raw" "$veh" "$bea,300~7F8"
+    dump_start_on "$WORK/c7.out.raw" "$bea,300:7F8"
+    sleep 0.3
+    if ! gw_start c7 "$cfg" || ! wait_line "$GW_LOG" "listening on $bea" 10; then
+        dump_stop_all; gw_alive && gw_kill9
+        fail 7 "the gateway did not start listening on $veh and $bea: $(plain "$GW_LOG" | tail -n 3)"
+        return
+    fi
+    local t0 t1 rc=0
+    t0=$(now)
+    canplayer -I "$RAV4/drive.log" "${assign[@]}" || rc=$?
+    t1=$(now)
+    sleep 0.5 # the last outputs
+    if ! gw_alive; then
+        dump_stop_all
+        wait "$GW_PID"; fail 7 "the gateway died during the drive (status $?)"; GW_PID=""
+        return
+    fi
+    gw_stop
+    dump_stop_all
+    frames_only "$WORK/c7.in.raw" >"$WORK/c7.in.log"
+    frames_only "$WORK/c7.out.raw" >"$WORK/c7.out.log"
+    local drops
+    drops=$(dropped "$WORK/c7.in.raw" "$WORK/c7.out.raw")
+    [ -z "$drops" ] || info "check 7: candump itself dropped frames: $drops"
+    info "check 7: played in $(elapsed "$t0" "$t1") s; captured $(lines "$WORK/c7.in.log") input frames on $veh and $bea, $(lines "$WORK/c7.out.log") output frames; $(plain "$GW_LOG" | grep -o 'summary: .*' | tail -n1)"
+    plain "$GW_LOG" | grep -o 'listening on .*' | sed 's/^/info: check 7: /'
+    [ "$rc" = 0 ] || { fail 7 "canplayer ${assign[*]} failed (status $rc)"; return; }
+    [ "$GW_STATUS" = 0 ] || { fail 7 "the gateway exited with status $GW_STATUS after SIGTERM"; return; }
+
+    # routing: BEACON_INFO and BEACON_PASSAGE read from the beacon bus only (the car's own
+    # 0x130 is on another bus), every one of them
+    local inf pa unk
+    inf=$(summary_field "$GW_LOG" info) pa=$(summary_field "$GW_LOG" passage) unk=$(summary_field "$GW_LOG" unknown_id)
+    [ "$inf/$pa" = "$pages/$passages" ] || why="accepted BEACON_INFO/BEACON_PASSAGE $inf/$pa, the virtual beacons sent $pages/$passages on $bea"
+    [ -z "$why" ] && [ "$pages" -gt 0 ] && [ "$passages" -gt 0 ] || why="${why:-precondition: no virtual beacons on $bea in the recording}"
+    if [ -z "$why" ]; then
+        pass 7 "routing: BEACON_INFO/BEACON_PASSAGE accepted $inf/$pa = the virtual beacons' on $bea (the $foreign frames of the car's own 0x130 on other buses not read; unknown_id=$unk)"
+    else
+        fail 7 "routing: $why"
+    fi
+
+    # live == replay of the captured input (check 1's comparison, same tolerance)
+    if ! dense_replay c7 "$cfg" "$dense"; then fail 7 "$REPLAY_WHY"; return; fi
+    info "check 7: $(same_slot "$WORK/c7.live.track" "$WORK/c7.replay.track")"
+    if r=$(compare_tracks "$WORK/c7.live.track" "$WORK/c7.dense.track"); then
+        pass 7 "RAV4 drive, car on $veh through the preset's mapping, beacons and outputs on $bea: live DR_LOCAL == replay of the captured input within $TOL_M m ($r)"
+    else
+        fail 7 "RAV4 drive: live DR_LOCAL differs from the replay of its capture ($r; tolerance $TOL_M m; see $ART/c7.*.track)"
+    fi
+    plain "$GW_LOG" | grep -o 'latency: .*' | sed 's/^/info: check 7: /'
+
+    # live == replay of the recording itself, at the same drive time: canplayer's timing moves
+    # the stamps, so within TOL_RUNS_M as two plays of a drive (check 2)
+    if ! replay "$rec" "$WORK/c7.recording.dense.log" "$dense"; then
+        fail 7 "beacon-dr replay of the recording failed: $(tail -n 3 "$WORK/c7.recording.dense.log.stderr")"
+        return
+    fi
+    grep -E 'interfaces:|accepted inputs:|beacons:' "$WORK/c7.recording.dense.log.stderr" | sed 's/^ */info: check 7: replay of the recording: /'
+    local_track "$WORK/c7.recording.dense.log" >"$WORK/c7.recording.track"
+    local b0
+    b0=$(awk -v v="$veh" -v b="$bea" '/^\(/ && ($2 == v || $2 == b) { print substr($1, 2, length($1) - 2); exit }' "$rec")
+    if r=$(TOL_M="$TOL_RUNS_M" compare_relative "$WORK/c7.live.track" "$WORK/c7.recording.track" "$(first_time "$WORK/c7.in.log")" "$b0"); then
+        pass 7 "live DR_LOCAL == replay of the recording itself, at the same drive time, within $TOL_RUNS_M m ($r)"
+    else
+        fail 7 "live DR_LOCAL differs from the replay of the recording ($r; tolerance $TOL_RUNS_M m)"
+    fi
+}
+
 wants 1 && check_1
 wants 2 && check_2
 { wants 3 || wants 4; } && check_3_4
 wants 5 && check_5
 wants 6 && check_6
+wants 7 && check_7
 info "integration checks took $(elapsed "$t_all" "$(now)") s; artifacts in $ART"
 echo "integration: $passed passed, $failed failed"
 [ "$failed" = 0 ] && [ "$passed" -gt 0 ]
