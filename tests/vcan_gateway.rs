@@ -1,6 +1,8 @@
-//! The live gateway on a real SocketCAN bus: the five integration checks of issue 4.
+//! The live gateway on a real SocketCAN bus: the five integration checks of issue 4, check 6
+//! (permanent errors) and check 7 (a real car on its own buses, issue 9).
 //!
-//! What it does: simulates a drive with `beacon-dr simulate` (the paper's test course), then
+//! What it does: simulates a drive with `beacon-dr simulate` (the paper's test course),
+//! prepares the comma2k19 RAV4 drive for check 7, then
 //! runs `vcan-scripts/integration.sh` on `vcan0` through `vcan-scripts/run-in-vm.sh`, which
 //! boots a small qemu VM with a Debian kernel when this host's kernel has no CAN support (this
 //! machine and CI) and runs natively where vcan exists. The script drives the real binary
@@ -11,19 +13,42 @@
 //!   3. `ip link set vcan0 down`, then up, mid-drive: the service resumes;
 //!   4. SIGTERM + restart restores the calibration; `kill -9` during state writes, restart: it starts;
 //!   5. corrupted and unknown frames are counted, never fatal;
-//!   6. permanent errors: `run --can lo` exits 68 with advice, a missing interface is waited for.
+//!   6. permanent errors: `run --can lo` exits 68 with advice, a missing interface is waited for;
+//!   7. the RAV4 recording (`../shared/realdata/comma2k19-rav4/`, four buses) with virtual
+//!      beacons every 200 m merged into its can1 (`beacon-dr beacons add`), played in real time
+//!      with each recorded bus canN on vcanN: `beacon-dr run` with the preset
+//!      `config/vehicles/toyota-rav4-2018.toml` renamed onto the VM's buses (car on vcan0,
+//!      beacons and outputs on vcan1) accepts only the virtual beacons' BEACON_INFO (the car's
+//!      own 0x130 is on can3), its DR_LOCAL equals the replay of its captured input (check 1's
+//!      comparison and tolerance) and, within check 2's 1 m, the replay of the recording itself.
 //!
-//! It takes 3-5 minutes (the drive is played in real time, the VM runs under TCG). Missing VM
+//! The RAV4 pack is read from `../shared/realdata/` and never copied into the repository
+//! (the VM gets the prepared drive, the preset and the pack's DBC from the scratch directory);
+//! where the pack is absent, check 7 is skipped with a line saying so and checks 1-6 still run.
+//!
+//! It takes 4-6 minutes (the drives are played in real time, the VM runs under TCG). Missing VM
 //! prerequisites are a failure, not a skip: run `tools/install-test-deps.sh`. Everything the
 //! checks captured and logged stays in `target/tmp/vcan_gateway/` for inspection.
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_beacon-dr");
-/// The checks integration.sh runs; each must print at least one PASS line and no FAIL line.
-const CHECKS: [u32; 6] = [1, 2, 3, 4, 5, 6];
-/// The VM is killed after this long (the checks take about 4 minutes under TCG).
-const VM_TIMEOUT_S: u32 = 480;
+/// The checks integration.sh runs; each must print at least one PASS line and no FAIL line
+/// (check 7 only where the RAV4 pack is present).
+const CHECKS: [u32; 7] = [1, 2, 3, 4, 5, 6, 7];
+/// The check that plays the RAV4 recording.
+const RAV4_CHECK: u32 = 7;
+/// The VM is killed after this long (the checks take about 5 minutes under TCG).
+const VM_TIMEOUT_S: u32 = 540;
+/// The comma2k19 RAV4 pack (see its README), and the files of it check 7 uses.
+const PACK: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../shared/realdata/comma2k19-rav4"
+);
+const PACK_LOG: &str = "rav4-seg40.log";
+const PACK_TRUTH: &str = "truth.csv";
+/// The DBC the preset names (by file name, relative to the configuration).
+const DBC_NAME: &str = "toyota_new_mc_pt_generated.dbc";
 
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -79,6 +104,47 @@ fn simulated_drive(dir: &Path) -> PathBuf {
     data
 }
 
+/// Check 7's input in `data/rav4/` (the VM gets `data` whole): `drive.log`, the pack's log
+/// with virtual beacons every 200 m merged into its can1 by `beacon-dr beacons add`;
+/// `vehicle.toml`, the preset as it is; and the DBC it names, beside it. `false` (and a
+/// line saying so) where the pack is absent.
+fn rav4_drive(data: &Path) -> bool {
+    let pack = Path::new(PACK);
+    let files = [PACK_LOG, PACK_TRUTH, DBC_NAME];
+    if !files.iter().all(|f| pack.join(f).is_file()) {
+        eprintln!(
+            "SKIPPED check {RAV4_CHECK} (the RAV4 drive on vcan0 + vcan1): the comma2k19 RAV4 pack \
+             is not at {PACK} (../shared/realdata/ from the repository root)"
+        );
+        return false;
+    }
+    let dir = data.join("rav4");
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = Command::new(BIN)
+        .args(["beacons", "add", "--truth"])
+        .arg(pack.join(PACK_TRUTH))
+        .args(["--every", "200", "--interface", "can1"])
+        .arg(pack.join(PACK_LOG))
+        .arg("-o")
+        .arg(dir.join("drive.log"))
+        .env("NO_COLOR", "1")
+        .output()
+        .expect("run beacon-dr beacons add");
+    assert!(
+        out.status.success(),
+        "beacon-dr beacons add failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    print!("{}", String::from_utf8_lossy(&out.stderr));
+    std::fs::copy(
+        repo().join("config/vehicles/toyota-rav4-2018.toml"),
+        dir.join("vehicle.toml"),
+    )
+    .expect("copy the preset");
+    std::fs::copy(pack.join(DBC_NAME), dir.join(DBC_NAME)).expect("copy the pack's DBC");
+    true
+}
+
 /// The `PASS: check N: ...` / `FAIL: check N: ...` lines of integration.sh, as (N, passed, line).
 fn verdicts(stdout: &str) -> Vec<(u32, bool, String)> {
     stdout
@@ -102,6 +168,7 @@ fn the_gateway_passes_the_five_checks_of_issue_4_on_a_real_vcan_bus() {
     require_a_can_bus();
     let dir = scratch("vcan_gateway");
     let data = simulated_drive(&dir);
+    let rav4 = rav4_drive(&data);
     let artifacts = dir.join("out");
 
     let out = Command::new("bash")
@@ -154,7 +221,7 @@ fn the_gateway_passes_the_five_checks_of_issue_4_on_a_real_vcan_bus() {
         "failed checks {where_}:\n{}",
         failed.join("\n")
     );
-    for n in CHECKS {
+    for n in CHECKS.into_iter().filter(|&n| rav4 || n != RAV4_CHECK) {
         assert!(
             verdicts.iter().any(|(m, ok, _)| *m == n && *ok),
             "check {n} printed no PASS line {where_}"
