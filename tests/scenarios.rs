@@ -119,6 +119,16 @@ fn long_drive_with_faults_counts_what_it_rejects_and_refuses_the_spoofed_beacon(
         "the bus faults must be rejected and counted"
     );
     assert!(r.rejected_fixes >= 1, "the spoofed beacon must be rejected");
+    // even the uncorrected baseline (consider states, heading errors of 100 deg and more)
+    // stays within the distance driven: an accepted fix whose update cannot explain it
+    // restarts the estimate from the fix instead of moving it away (it once ended 170 km
+    // off with a 1 m radius)
+    assert!(
+        r.uncorrected.max_m < r.distance_m,
+        "uncorrected max error {:.0} m over {:.0} m driven",
+        r.uncorrected.max_m,
+        r.distance_m
+    );
     // the spoofer sits ~2 km away: had it been accepted the estimate would have jumped
     assert!(
         r.corrected.max_m < 250.0,

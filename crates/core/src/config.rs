@@ -162,7 +162,11 @@ pub struct FilterConfig {
     pub bias_drift_random_walk_dps_per_s_per_sqrt_s: f64,
     /// Uncertainty of the bias temperature coefficient around `[gyro]
     /// temperature_coefficient_mv_per_c` (deg/s per degC, 1 sigma); used only with a sensor
-    /// that reports its temperature.
+    /// that reports its temperature. The default, 0.02, is about half the paper's gyro's
+    /// coefficient (0.9 mV/degC at 25 mV per deg/s = 0.036 deg/s per degC): the prior mean
+    /// is one sensor's, and a gyro without that coefficient (or with twice it) must still be
+    /// learnt rather than trusted (with 0.005 such a gyro warming up by 15 degC made the
+    /// filter confidently wrong about its bias and the gate refuse real beacons).
     pub temperature_coefficient_sigma_dps_per_c: f64,
     /// Initial uncertainty of the yaw-rate scale (fraction, 1 sigma).
     pub scale_sigma: f64,
@@ -191,7 +195,7 @@ impl Default for FilterConfig {
             bias_random_walk_dps_per_sqrt_s: 0.001,
             bias_drift_sigma_dps_per_s: 0.0001,
             bias_drift_random_walk_dps_per_s_per_sqrt_s: 1e-5,
-            temperature_coefficient_sigma_dps_per_c: 0.005,
+            temperature_coefficient_sigma_dps_per_c: 0.02,
             scale_sigma: 0.05,
             scale_random_walk_per_sqrt_s: 1e-5,
             odometer_scale_sigma: 0.03,

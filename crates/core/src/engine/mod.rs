@@ -162,6 +162,10 @@ pub struct EngineCounters {
     pub rejected_fixes: u64,
     pub unusable_passages: u64,
     pub reanchors: u64,
+    /// Accepted fixes that the updated estimate still could not explain (its residual
+    /// beyond the gate against the fix's own noise: the linearisation failed, as with a
+    /// heading error of tens of degrees): the estimate restarts from the fix (Mode 1).
+    pub unexplained_fixes: u64,
     pub heading_alignments: u64,
     pub short_baselines: u64,
     /// Times the yaw-rate scale or the odometer scale estimate reached its bound.
@@ -507,7 +511,7 @@ impl Engine {
         inn: &Innovation<M>,
         stop: Option<ZeroRateBatch>,
         observe: impl Fn(&Noise, &Kinematics, &Filter) -> Option<Innovation<M>>,
-    ) {
+    ) -> bool {
         self.filter.close_node(t_us);
         let before = [self.kin.east, self.kin.north, self.kin.heading];
         let dx = inn.apply(&mut self.filter);
@@ -549,6 +553,15 @@ impl Engine {
             odo = self.filter.cal.odo_scale,
             "update"
         );
+        // an update that leaves the observation unexplained (beyond the gate against its
+        // own noise) did not converge to an estimate the observation allows
+        let gate = if M == 1 {
+            self.noise.gate_chi2_1d
+        } else {
+            self.noise.gate_chi2
+        };
+        let explained = observe(&self.noise, &self.kin, &self.filter)
+            .is_some_and(|post| post.residual_chi2() <= gate);
         match stop {
             Some(batch) => {
                 let moved = (self.kin.east - before[0])
@@ -563,6 +576,7 @@ impl Engine {
             }
             None => self.start_stretch(t_us),
         }
+        explained
     }
 
     /// Gauss-Newton iterations of the smoother about the trajectory the last one found,
@@ -730,7 +744,15 @@ impl Engine {
         } else {
             inn
         };
-        self.update(f.t_us, &inn, None, observe);
+        if !self.update(f.t_us, &inn, None, observe) {
+            self.counters.unexplained_fixes += 1;
+            tracing::warn!(
+                beacon_id = f.beacon_id,
+                nis = inn.nis,
+                "the updated estimate does not explain an accepted fix: restarting from it"
+            );
+            self.start_frame(f);
+        }
         true
     }
 

@@ -40,6 +40,15 @@ pub struct Innovation<const M: usize> {
 }
 
 impl<const M: usize> Innovation<M> {
+    /// The residual measured against the measurement noise alone, `y^T R^-1 y`: evaluated
+    /// after an update, how far the estimate still is from explaining the observation
+    /// (infinite when `R` is singular).
+    pub fn residual_chi2(&self) -> f64 {
+        self.r
+            .try_inverse()
+            .map_or(f64::INFINITY, |ri| (self.y.transpose() * ri * self.y)[(0, 0)])
+    }
+
     /// `None` when `S` is not invertible or anything is not finite.
     pub fn new(
         p: &Matrix,
