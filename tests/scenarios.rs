@@ -190,7 +190,11 @@ fn over_forty_seeds_the_radius_covers_95_percent_and_the_nees_is_consistent() {
             100.0 * sweep.pooled_coverage
         );
         if sweep.pooled_aligned_ratio.is_finite() {
-            let max = if ["loop-1800", "long-drive"].contains(&name) { 3.0 } else { 3.5 };
+            let max = if ["loop-1800", "long-drive"].contains(&name) {
+                3.0
+            } else {
+                3.5
+            };
             assert!(
                 sweep.pooled_aligned_ratio <= max,
                 "{name}: median radius / median error {:.2} (Mode >= 2) over seeds 1-40",
@@ -199,9 +203,19 @@ fn over_forty_seeds_the_radius_covers_95_percent_and_the_nees_is_consistent() {
         }
         sweeps.push(sweep);
     }
-    let median = |name: &str| sweeps.iter().find(|s| s.scenario == name).unwrap().claim_median_m;
+    let median = |name: &str| {
+        sweeps
+            .iter()
+            .find(|s| s.scenario == name)
+            .unwrap()
+            .claim_median_m
+    };
     assert!(median("loop-1800") <= 1.78, "{}", median("loop-1800"));
-    assert!(median("three-beacons") <= 4.64, "{}", median("three-beacons"));
+    assert!(
+        median("three-beacons") <= 4.64,
+        "{}",
+        median("three-beacons")
+    );
     let nees = suite_nees_in_band(&sweeps);
     assert!(
         nees >= 0.90,

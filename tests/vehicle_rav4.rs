@@ -327,7 +327,10 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
         "ErrorRadius covers {:.1} %",
         100.0 * e.coverage
     );
-    assert_eq!(s.engine.rejected_fixes, 0, "a real beacon rejected by the gate");
+    assert_eq!(
+        s.engine.rejected_fixes, 0,
+        "a real beacon rejected by the gate"
+    );
 }
 
 #[test]

@@ -44,9 +44,9 @@ impl<const M: usize> Innovation<M> {
     /// after an update, how far the estimate still is from explaining the observation
     /// (infinite when `R` is singular).
     pub fn residual_chi2(&self) -> f64 {
-        self.r
-            .try_inverse()
-            .map_or(f64::INFINITY, |ri| (self.y.transpose() * ri * self.y)[(0, 0)])
+        self.r.try_inverse().map_or(f64::INFINITY, |ri| {
+            (self.y.transpose() * ri * self.y)[(0, 0)]
+        })
     }
 
     /// `None` when `S` is not invertible or anything is not finite.
