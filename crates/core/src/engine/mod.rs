@@ -746,7 +746,7 @@ impl Engine {
         };
         if !self.update(f.t_us, &inn, None, observe) {
             self.counters.unexplained_fixes += 1;
-            tracing::warn!(
+            tracing::debug!(
                 beacon_id = f.beacon_id,
                 nis = inn.nis,
                 "the updated estimate does not explain an accepted fix: restarting from it"
