@@ -119,8 +119,10 @@ pub fn rerun(
             dx[i] = if learn[i] { d } else { 0.0 };
         }
     };
+    // the inputs come in time order: the node before each is found from the last one's
+    let cursor = std::cell::Cell::new(0usize);
     let lin_at = |filter: &mut Filter, mean: &Calibration, t_us: i64| -> Option<()> {
-        let lin = calibration_at(smoothed, t_us)?;
+        let lin = calibration_near(smoothed, t_us, &cursor)?;
         filter.cal = Calibration {
             temp_ref: filter.cal.temp_ref.or(lin.temp_ref),
             ..lin
@@ -250,6 +252,30 @@ fn solve_scaled(a: &Matrix, b: &Vector) -> Option<Vector> {
 /// The smoothed calibration at `t_us`: linear between the nodes, held beyond them.
 pub fn calibration_at(smoothed: &[(i64, Calibration)], t_us: i64) -> Option<Calibration> {
     let i = smoothed.partition_point(|(t, _)| *t <= t_us);
+    interpolate(smoothed, i, t_us)
+}
+
+/// [`calibration_at`] for times that mostly increase: the search starts from `cursor`
+/// (the previous call's node) and leaves it at this one's, so a pass in time order costs
+/// a step per node rather than a binary search per input.
+fn calibration_near(
+    smoothed: &[(i64, Calibration)],
+    t_us: i64,
+    cursor: &std::cell::Cell<usize>,
+) -> Option<Calibration> {
+    let mut i = cursor.get().min(smoothed.len());
+    if i > 0 && smoothed[i - 1].0 > t_us {
+        i = smoothed.partition_point(|(t, _)| *t <= t_us);
+    }
+    while i < smoothed.len() && smoothed[i].0 <= t_us {
+        i += 1;
+    }
+    cursor.set(i);
+    interpolate(smoothed, i, t_us)
+}
+
+/// The calibration at `t_us` between node `i - 1` (at or before it) and node `i` (after).
+fn interpolate(smoothed: &[(i64, Calibration)], i: usize, t_us: i64) -> Option<Calibration> {
     match (
         i.checked_sub(1).map(|j| smoothed[j]),
         smoothed.get(i).copied(),
@@ -269,6 +295,29 @@ mod tests {
     use crate::config::Config;
     use crate::engine::noise::Noise;
     use crate::engine::state::{BIAS, Filter, PSI};
+
+    #[test]
+    fn the_cursor_search_finds_what_the_binary_search_finds() {
+        let nodes: Vec<(i64, Calibration)> = (0..20)
+            .map(|k| {
+                let mut c = Calibration::nominal(0.0);
+                c.bias = k as f64 * 1e-3;
+                (k * 1000, c)
+            })
+            .collect();
+        let cursor = std::cell::Cell::new(0);
+        // forwards, repeated, before the first node, after the last, and backwards
+        for t in [
+            -500, 0, 0, 10, 999, 1000, 1500, 7250, 7250, 19_000, 30_000, 4200, 3999, 0,
+        ] {
+            assert_eq!(
+                calibration_near(&nodes, t, &cursor),
+                calibration_at(&nodes, t),
+                "t = {t}"
+            );
+        }
+        assert_eq!(calibration_near(&[], 5, &cursor), None);
+    }
 
     #[test]
     fn between_two_bias_measurements_the_smoothed_bias_is_their_interpolation() {
