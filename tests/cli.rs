@@ -898,3 +898,38 @@ fn demo_over_seeds_prints_a_dash_where_there_is_no_value() {
         .unwrap();
     assert!(row.trim_end().ends_with(" -"), "{row}");
 }
+
+// ---------------------------------------------------------------------------------------
+// 8. A new user's first hour: every command as strict as `run`, honest about what it did
+
+#[test]
+fn beacons_add_survives_a_closed_standard_error() {
+    // `beacons add ... 2>&1 | (sleep 0.01; true)`: the table is lost, not the work
+    let d = workdir(&["truth.csv"]);
+    let r = run_cmd(
+        bin()
+            .current_dir(d.path())
+            .args([
+                "beacons",
+                "add",
+                "--truth",
+                "truth.csv",
+                "--every",
+                "200",
+                "--interface",
+                "can1",
+                "input.log",
+                "-o",
+                "with-beacons.log",
+            ])
+            .stderr(closed_pipe()),
+    );
+    assert_eq!(r.code, Some(0), "{r:#?}");
+    assert!(
+        fs::metadata(d.path().join("with-beacons.log"))
+            .unwrap()
+            .len()
+            > 0
+    );
+    no_temp_files(d.path());
+}

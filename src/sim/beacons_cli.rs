@@ -7,6 +7,7 @@ use super::truth::{self, BeaconSite};
 use super::virtual_beacons::{self, VirtualBeacons};
 use crate::outfile::{self, OutFile};
 use anyhow::Context;
+use std::fmt::Write as _;
 use std::fs::File;
 use std::io::{BufReader, BufWriter};
 use std::path::PathBuf;
@@ -110,8 +111,10 @@ impl AddArgs {
             files.push(f);
         }
         outfile::commit_all(files)?;
-        eprintln!(
-            "beacons add: {} units every {} m from {} m on {}, {} frames merged into {} input lines",
+        // the table on standard error, as the other commands' summaries: a closed stderr
+        // does not stop a command that has done its job
+        let mut t = format!(
+            "beacons add: {} units every {} m from {} m on {}, {} frames merged into {} input lines\n",
             placed.len(),
             cfg.every_m,
             cfg.first_m,
@@ -119,9 +122,10 @@ impl AddArgs {
             frames.len(),
             lines
         );
-        eprintln!("  id   at m   along m  across m  delay ms");
+        t.push_str("  id   at m   along m  across m  delay ms\n");
         for p in &placed {
-            eprintln!(
+            let _ = writeln!(
+                t,
                 "{:>4} {:>6.0} {:>+9.3} {:>+9.3} {:>9.1}",
                 p.site.id,
                 p.at_m,
@@ -130,6 +134,7 @@ impl AddArgs {
                 p.detection_delay_s * 1e3
             );
         }
+        outfile::eprint(&t);
         Ok(())
     }
 }
