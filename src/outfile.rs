@@ -290,6 +290,24 @@ pub fn check(path: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
     resolve(path, inputs).map(|_| ())
 }
 
+/// [`check`] for an output that must be a file ([`OutFile::create`]: `-` refused).
+pub fn check_file(path: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
+    if is_dash(path) {
+        return Err(OutputError::DashNotAllowed);
+    }
+    check(path, inputs)
+}
+
+/// The data-safety checks of a command's outputs, in the order a user needs them: an
+/// output that is one of `inputs` first ("it is the same file as the input", also when it
+/// is two of the outputs too), then two outputs that are one file.
+pub fn refuse_outputs(outputs: &[&Path], inputs: &[&Path]) -> Result<(), OutputError> {
+    for out in outputs {
+        refuse_input(out, inputs)?;
+    }
+    refuse_same_outputs(outputs)
+}
+
 /// Only the data-safety part of [`check`]: refuses `path` if it is one of `inputs`.
 pub fn refuse_input(path: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
     if is_dash(path) {

@@ -933,3 +933,47 @@ fn beacons_add_survives_a_closed_standard_error() {
     );
     no_temp_files(d.path());
 }
+
+#[test]
+fn an_output_that_is_the_input_is_named_as_the_input_before_two_outputs_on_one_file() {
+    let d = workdir(&[]);
+    let before = snapshot(d.path());
+    let r = run_in(
+        d.path(),
+        &[
+            "replay",
+            "input.log",
+            "-o",
+            "input.log",
+            "--nmea",
+            "input.log",
+        ],
+    );
+    r.fails_with(&["refusing to write input.log: it is the same file as the input input.log"]);
+    assert!(!r.stderr.contains("they are the same file"), "{}", r.stderr);
+    write(
+        &d.path().join("truth.csv"),
+        &fs::read(drive().join("truth.csv")).unwrap(),
+    );
+    let r = run_in(
+        d.path(),
+        &[
+            "beacons",
+            "add",
+            "--truth",
+            "truth.csv",
+            "--every",
+            "200",
+            "--interface",
+            "can1",
+            "--sites",
+            "input.log",
+            "input.log",
+            "-o",
+            "input.log",
+        ],
+    );
+    r.fails_with(&["refusing to write input.log: it is the same file as the input input.log"]);
+    fs::remove_file(d.path().join("truth.csv")).unwrap();
+    assert_eq!(snapshot(d.path()), before);
+}

@@ -53,7 +53,7 @@ impl RunArgs {
             core: config,
             gateway: mut gw,
             nmea,
-        } = ServiceConfig::load(self.config.as_deref()).context("loading the configuration")?;
+        } = ServiceConfig::load(self.config.as_deref())?;
         if let Some(dir) = self.state_dir {
             gw.state_dir = dir;
         }

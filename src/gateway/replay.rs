@@ -493,7 +493,8 @@ impl ReplayArgs {
                     "-o - and --nmea - would both write to standard output: write one to a file"
                 );
             }
-            outfile::refuse_same_outputs(&[self.output.as_path(), p.as_path()])?;
+            // an output that is the input says so before two outputs on one file do
+            outfile::refuse_outputs(&[self.output.as_path(), p.as_path()], &inputs)?;
             nmea = Some(Output::create(p, &inputs)?);
         }
         let mut output = Output::create(&self.output, &inputs)?;

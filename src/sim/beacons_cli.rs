@@ -87,7 +87,7 @@ impl AddArgs {
         let inputs = [self.input.as_path(), self.truth.as_path()];
         let mut asked = vec![self.output.as_path()];
         asked.extend(self.sites.as_deref());
-        outfile::refuse_same_outputs(&asked)?;
+        outfile::refuse_outputs(&asked, &inputs)?;
         let input = File::open(&self.input)
             .with_context(|| format!("cannot open {}", self.input.display()))?;
         let mut out = BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs)?);
