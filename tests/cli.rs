@@ -902,6 +902,30 @@ fn demo_over_seeds_prints_a_dash_where_there_is_no_value() {
 // ---------------------------------------------------------------------------------------
 // 8. A new user's first hour: every command as strict as `run`, honest about what it did
 
+/// A `[vehicle_bus]` mapping of a car whose frames the simulated drive does not carry.
+const CAR_DBC: &str = r#"
+BO_ 36 KINEMATICS: 8 XXX
+ SG_ YAW_RATE : 1|10@0+ (0.244,-125) [0|65535] "deg/s" XXX
+BO_ 180 SPEED: 8 XXX
+ SG_ ENCODER : 39|8@0+ (1,0) [0|255] "" XXX
+"#;
+const CAR_TOML: &str = r#"
+[vehicle_bus]
+interface = "can0"
+dbc = "car.dbc"
+[vehicle_bus.yaw_rate]
+message = "KINEMATICS"
+signal = "YAW_RATE"
+unit = "deg/s"
+positive = "left"
+[vehicle_bus.distance]
+kind = "counter"
+message = "SPEED"
+signals = ["ENCODER"]
+bits = 8
+metres_per_count = 0.05
+"#;
+
 #[test]
 fn beacons_add_survives_a_closed_standard_error() {
     // `beacons add ... 2>&1 | (sleep 0.01; true)`: the table is lost, not the work
@@ -932,6 +956,55 @@ fn beacons_add_survives_a_closed_standard_error() {
             > 0
     );
     no_temp_files(d.path());
+}
+
+#[test]
+fn every_command_with_a_config_checks_gateway_and_nmea_as_run_does() {
+    let d = workdir(&[]);
+    write(&d.path().join("car.dbc"), CAR_DBC.as_bytes());
+    for (section, key) in [
+        (
+            "[gateway]\nstate_dirr = \"/tmp\"\n",
+            "[gateway] state_dirr: unknown field",
+        ),
+        (
+            "[nmea]\nlisten = \"notanaddr\"\n",
+            "[nmea] listen = \"notanaddr\": allowed an IP address and port",
+        ),
+        (
+            "[gateway]\npersist_interval_s = 99999999999\n",
+            "[gateway] persist_interval_s = 99999999999",
+        ),
+    ] {
+        write(
+            &d.path().join("bad.toml"),
+            format!("{CAR_TOML}{section}").as_bytes(),
+        );
+        let before = snapshot(d.path());
+        for args in [
+            &["run", "--can", "nonexistent0", "--config", "bad.toml"][..],
+            &["replay", "input.log", "-o", "o.log", "--config", "bad.toml"][..],
+            &["demo", "--config", "bad.toml"][..],
+            &["vehicle", "check", "--config", "bad.toml", "input.log"][..],
+        ] {
+            let r = run_in(d.path(), args);
+            r.fails_with(&["invalid configuration bad.toml", key]);
+            assert!(r.stdout.is_empty(), "{args:?}: {}", r.stdout);
+            // the cause once, no doubled prefix
+            assert!(
+                !r.stderr.contains("loading the configuration"),
+                "{}",
+                r.stderr
+            );
+            assert_eq!(
+                r.stderr.matches("invalid configuration").count(),
+                1,
+                "{}",
+                r.stderr
+            );
+        }
+        assert_eq!(snapshot(d.path()), before, "{section}");
+    }
 }
 
 #[test]

@@ -249,7 +249,7 @@ pub fn table(results: &[ScenarioResult]) -> String {
 
 impl DemoArgs {
     pub fn run(self) -> anyhow::Result<()> {
-        let cfg = Config::load(self.config.as_deref())?;
+        let cfg = crate::gateway::load_config(self.config.as_deref())?;
         let names: Vec<String> = if self.scenario.is_empty() {
             SCENARIOS.iter().map(|s| s.to_string()).collect()
         } else {

@@ -66,7 +66,7 @@ impl VehicleArgs {
 
 impl CheckArgs {
     pub fn run(self) -> anyhow::Result<()> {
-        let cfg = Config::load(Some(&self.config))?;
+        let cfg = crate::gateway::load_config(Some(&self.config))?;
         let report = check_file(&cfg, Some(&self.config), &self.log)?;
         // standard output through outfile::print: a closed pipe ends quietly
         if self.json {

@@ -188,6 +188,14 @@ impl ServiceConfig {
     }
 }
 
+/// The engine's configuration of `--config FILE` (defaults without it), the whole file
+/// checked as `run` checks it: the service's `[gateway]` and `[nmea]` too, so that a
+/// command never accepts a file the service would refuse. Every command that takes
+/// `--config` reads it through this.
+pub fn load_config(path: Option<&Path>) -> Result<Config, ConfigError> {
+    ServiceConfig::load(path).map(|s| s.core)
+}
+
 /// The ranges of the `[gateway]` keys (see [`crate::config::CHECKS`] for the core's).
 pub const GATEWAY_CHECKS: &[crate::config::Check<GatewayConfig>] = {
     use crate::config::Range;

@@ -475,7 +475,7 @@ impl ReplayArgs {
                 "--json and -o - would both write to standard output: write the frames to a file, or drop --json"
             );
         }
-        let cfg = Config::load(self.config.as_deref())?;
+        let cfg = super::load_config(self.config.as_deref())?;
         let node = node_for(&cfg, self.config.as_deref())?;
         let routing = Routing::new(&cfg);
         let iface = self
