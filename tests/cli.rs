@@ -927,6 +927,45 @@ metres_per_count = 0.05
 "#;
 
 #[test]
+fn beacons_add_refuses_the_truth_of_another_drive_and_writes_nothing() {
+    let d = workdir(&["truth.csv", "other-truth.csv"]);
+    let before = snapshot(d.path());
+    let add = |truth: &str| {
+        run_in(
+            d.path(),
+            &[
+                "beacons",
+                "add",
+                "--truth",
+                truth,
+                "--every",
+                "200",
+                "--interface",
+                "can1",
+                "--sites",
+                "sites.csv",
+                "input.log",
+                "-o",
+                "with-beacons.log",
+            ],
+        )
+    };
+    // the same message as evaluate's
+    add("other-truth.csv").fails_with(&[
+        "cannot add beacons from other-truth.csv to input.log",
+        "the truth covers",
+        "and the log input.log",
+        "they overlap 0.0 s",
+        "is it the truth of another drive?",
+    ]);
+    assert_eq!(snapshot(d.path()), before);
+    // its own truth: the units are merged
+    add("truth.csv").succeeds();
+    assert!(d.path().join("with-beacons.log").exists());
+    assert!(d.path().join("sites.csv").exists());
+}
+
+#[test]
 fn beacons_add_survives_a_closed_standard_error() {
     // `beacons add ... 2>&1 | (sleep 0.01; true)`: the table is lost, not the work
     let d = workdir(&["truth.csv"]);

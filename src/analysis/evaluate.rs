@@ -401,15 +401,16 @@ pub enum EvaluateError {
     )]
     NoPositions { frames: u64, parse_errors: u64 },
     #[error(
-        "the truth covers {truth_start} .. {truth_end} ({truth_s:.1} s) and the outputs {output_start} .. {output_end} ({output_s:.1} s): they overlap {overlap_s:.1} s, less than half of the outputs' span; is it the truth of another drive?"
+        "the truth covers {} and {what} {}: they overlap {overlap_s:.1} s, less than half of the span of {what}; is it the truth of another drive?",
+        span_text(*truth_us),
+        span_text(*other_us)
     )]
     SpansApart {
-        truth_start: String,
-        truth_end: String,
-        truth_s: f64,
-        output_start: String,
-        output_end: String,
-        output_s: f64,
+        /// What the truth was matched with: "the outputs", "the log IN.log".
+        what: String,
+        /// First and last time of the truth and of the other (us).
+        truth_us: (i64, i64),
+        other_us: (i64, i64),
         overlap_s: f64,
     },
     #[error("no DR_POSITION output lies inside the truth's time span ({outside} outside it)")]
@@ -426,6 +427,19 @@ fn check_spans(truth: &[TruthRow], outputs: &OutputLog) -> Result<(), EvaluateEr
     ) else {
         return Ok(());
     };
+    check_overlap((t0, t1), (o0, o1), "the outputs")
+}
+
+/// Whether a truth spanning `truth` (first and last time, us) belongs with a log spanning
+/// `other`: it must cover at least half of `other` (a single instant: contain it), else
+/// it is the truth of another drive ([`EvaluateError::SpansApart`], naming `what`). Every
+/// command that pairs a truth with a log checks it: `evaluate`, `beacons add`.
+pub fn check_overlap(
+    truth: (i64, i64),
+    other: (i64, i64),
+    what: &str,
+) -> Result<(), EvaluateError> {
+    let ((t0, t1), (o0, o1)) = (truth, other);
     let overlap = (t1.min(o1) - t0.max(o0)).max(0);
     let inside = if o1 > o0 {
         2 * overlap >= o1 - o0
@@ -435,16 +449,23 @@ fn check_spans(truth: &[TruthRow], outputs: &OutputLog) -> Result<(), EvaluateEr
     if inside {
         return Ok(());
     }
-    let time = crate::sim::truth::format_time_us;
     Err(EvaluateError::SpansApart {
-        truth_start: time(t0),
-        truth_end: time(t1),
-        truth_s: (t1 - t0) as f64 * 1e-6,
-        output_start: time(o0),
-        output_end: time(o1),
-        output_s: (o1 - o0) as f64 * 1e-6,
+        what: what.to_string(),
+        truth_us: truth,
+        other_us: other,
         overlap_s: overlap as f64 * 1e-6,
     })
+}
+
+/// `START .. END (N s)` of a time span in us.
+fn span_text((t0, t1): (i64, i64)) -> String {
+    let time = crate::sim::truth::format_time_us;
+    format!(
+        "{} .. {} ({:.1} s)",
+        time(t0),
+        time(t1),
+        (t1 - t0) as f64 * 1e-6
+    )
 }
 
 /// Scores the outputs against the truth (see the module docs for every definition).

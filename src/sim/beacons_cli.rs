@@ -1,7 +1,9 @@
 //! `beacon-dr beacons add --truth TRUTH.csv --every METRES [--first METRES] --interface IFACE
 //! [--seed N] IN.log -o OUT.log`: virtual beacons on a recorded drive
 //! ([`super::virtual_beacons`]). Outputs through [`crate::outfile`]: refused when one is an
-//! input or both are one file, written atomically, committed together.
+//! input or both are one file, written atomically, committed together. A truth that does
+//! not cover half of the log's time span (the truth of another drive) is refused as
+//! `evaluate` refuses it ([`crate::analysis::evaluate::check_overlap`]), nothing written.
 
 use super::truth::{self, BeaconSite};
 use super::virtual_beacons::{self, VirtualBeacons};
@@ -91,13 +93,36 @@ impl AddArgs {
         let input = File::open(&self.input)
             .with_context(|| format!("cannot open {}", self.input.display()))?;
         let mut out = BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs)?);
-        let lines = virtual_beacons::merge(
+        let merged = virtual_beacons::merge_with_span(
             BufReader::with_capacity(1 << 20, input),
             &frames,
             &self.interface,
             &mut out,
         )
         .with_context(|| format!("cannot write {}", self.output.display()))?;
+        let lines = merged.lines;
+        // the truth of another drive would put every unit after the log's end: refused
+        // as `evaluate` refuses it, before anything is committed
+        let Some(log_span) = merged.span_us else {
+            anyhow::bail!(
+                "{}: no candump frame in it (expected `candump -l` lines such as `(1700000000.000500) can0 121#8561980800000087`)",
+                self.input.display()
+            );
+        };
+        if let (Some(first), Some(last)) = (rows.first(), rows.last()) {
+            crate::analysis::evaluate::check_overlap(
+                (first.t_us, last.t_us),
+                log_span,
+                &format!("the log {}", self.input.display()),
+            )
+            .with_context(|| {
+                format!(
+                    "cannot add beacons from {} to {}",
+                    self.truth.display(),
+                    self.input.display()
+                )
+            })?;
+        }
         let out = out
             .into_inner()
             .map_err(|e| e.into_error())
