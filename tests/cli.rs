@@ -818,8 +818,9 @@ fn evaluate_refuses_the_truth_of_another_drive_naming_both_spans() {
 }
 
 #[test]
-fn evaluate_prints_the_report_before_the_optional_files_and_a_failing_one_does_not_hide_it() {
+fn evaluate_prints_the_report_before_an_optional_file_that_fails_to_be_written() {
     let d = workdir(&["truth.csv", "beacons.csv", "out.log"]);
+    // only writing shows a full disk: the report first, which the failure does not hide
     let r = run_in(
         d.path(),
         &[
@@ -840,35 +841,45 @@ fn evaluate_prints_the_report_before_the_optional_files_and_a_failing_one_does_n
             .unwrap()
             .contains("<svg")
     );
-    let r = run_in(
-        d.path(),
-        &[
-            "evaluate",
-            "--truth",
-            "truth.csv",
-            "out.log",
-            "--geojson",
-            "no/such/d.json",
-            "--plot",
-            "x.pdf",
-        ],
-    );
-    r.fails_with(&["unknown plot format", "no/such"]);
-    assert!(r.stdout.contains("ErrorRadius: coverage"), "{}", r.stdout);
-    let r = run_in(
-        d.path(),
-        &[
-            "evaluate",
-            "--truth",
-            "truth.csv",
-            "out.log",
-            "--geojson",
-            "-",
-        ],
-    );
-    r.fails_with(&["`-` (standard output) is not possible for this output"]);
-    assert!(r.stdout.contains("ErrorRadius: coverage"), "{}", r.stdout);
     no_temp_files(d.path());
+}
+
+#[test]
+fn evaluate_refuses_a_plot_or_geojson_it_cannot_write_before_evaluating() {
+    let d = workdir(&["truth.csv", "beacons.csv", "out.log"]);
+    let before = snapshot(d.path());
+    let evaluate = |extra: &[&str]| {
+        let mut args = vec!["evaluate", "--truth", "truth.csv", "out.log"];
+        args.extend(extra);
+        run_in(d.path(), &args)
+    };
+    for (extra, parts) in [
+        (
+            &["--plot", "x.jpg"][..],
+            &["cannot draw x.jpg", "unknown plot format", ".svg or .png"][..],
+        ),
+        (
+            &["--plot", "x.pdf", "--geojson", "no/such/d.json"][..],
+            &["unknown plot format"][..],
+        ),
+        (
+            &["--plot", "/nonexistent/x.png"][..],
+            &["cannot write /nonexistent/x.png: the directory /nonexistent does not exist"][..],
+        ),
+        (
+            &["--geojson", "no/such/d.json"][..],
+            &["cannot write no/such/d.json: the directory no/such does not exist"][..],
+        ),
+        (
+            &["--geojson", "-"][..],
+            &["`-` (standard output) is not possible for this output"][..],
+        ),
+    ] {
+        let r = evaluate(extra);
+        r.fails_with(parts);
+        assert!(r.stdout.is_empty(), "no report before the error: {extra:?}");
+    }
+    assert_eq!(snapshot(d.path()), before);
 }
 
 // ---------------------------------------------------------------------------------------

@@ -802,9 +802,10 @@ pub struct EvaluateArgs {
 
 impl EvaluateArgs {
     pub fn run(self) -> anyhow::Result<()> {
-        // Data safety first: an optional output that is one of the inputs, or two that
-        // are one file, are refused before any work. Any other problem with an optional
-        // file (its directory, its format) shows after the report, which it must not hide.
+        // Refused before any work: an optional output that is one of the inputs, two that
+        // are one file, a plot format that cannot be drawn, an output that cannot be
+        // created where it is asked (no directory, a directory, read-only, `-`). What only
+        // writing can show (a full disk) shows after the report, which it must not hide.
         let outputs_asked: Vec<&Path> = [self.plot.as_deref(), self.geojson.as_deref()]
             .into_iter()
             .flatten()
@@ -812,10 +813,14 @@ impl EvaluateArgs {
         let beacons_path = self.beacons_path();
         let mut inputs = vec![self.truth.as_path(), self.output.as_path()];
         inputs.extend(beacons_path.as_deref());
-        for out in &outputs_asked {
-            outfile::refuse_input(out, &inputs)?;
+        outfile::refuse_outputs(&outputs_asked, &inputs)?;
+        if let Some(path) = &self.plot {
+            super::plot::check_format(path)
+                .with_context(|| format!("cannot draw {}", path.display()))?;
         }
-        outfile::refuse_same_outputs(&outputs_asked)?;
+        for out in &outputs_asked {
+            outfile::check_file(out, &inputs)?;
+        }
 
         let truth = truth::read_truth_file(&self.truth)?;
         let outputs = OutputLog::read(&self.output)?;
