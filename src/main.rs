@@ -1,6 +1,7 @@
 //! The `beacon-dr` command line: clap only; every subcommand lives in its module.
 //!
-//! Errors: one line, `error: ` and the chain of causes once (`{:#}`), exit code 1. No
+//! Errors: one line, `error: ` and the chain of causes once (`{:#}`), exit code 1 (a
+//! failure a command documents has its own: `vehicle check` 3 for a verdict `check`). No
 //! backtrace unless asked for with `--backtrace` or `RUST_LOG=debug` (`RUST_BACKTRACE=1`
 //! alone is for panics, i.e. bugs, not for a user's mistake). A closed standard output
 //! (`beacon-dr simulate --list | head -1`) ends the command quietly with 141, the status
@@ -59,6 +60,19 @@ fn debug_logging() -> bool {
     })
 }
 
+/// The exit status of a failed command: 1, or the command's own for a failure it
+/// documents (`vehicle check`: a verdict `check`).
+fn exit_status(e: &anyhow::Error) -> u8 {
+    #[cfg(feature = "tools")]
+    if e.downcast_ref::<beacon_dr::analysis::vehicle_check::VerdictsToCheck>()
+        .is_some()
+    {
+        return beacon_dr::analysis::vehicle_check::EXIT_CHECK;
+    }
+    let _ = e;
+    1
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let backtrace = cli.backtrace || debug_logging();
@@ -106,7 +120,7 @@ fn main() -> ExitCode {
                 }
             }
             beacon_dr::outfile::eprint(&text);
-            ExitCode::FAILURE
+            ExitCode::from(exit_status(&e))
         }
     }
 }

@@ -1058,6 +1058,62 @@ fn every_command_with_a_config_checks_gateway_and_nmea_as_run_does() {
 }
 
 #[test]
+fn vehicle_check_fails_with_status_3_when_a_verdict_is_check_and_shows_no_nan() {
+    let d = workdir(&[]);
+    write(&d.path().join("car.dbc"), CAR_DBC.as_bytes());
+    write(&d.path().join("car.toml"), CAR_TOML.as_bytes());
+    // the simulated drive carries the contract's frames, not this car's ids
+    let r = run_in(
+        d.path(),
+        &["vehicle", "check", "--config", "car.toml", "input.log"],
+    );
+    assert_eq!(r.code, Some(3), "{r:#?}");
+    r.no_panic();
+    assert!(
+        r.stdout
+            .contains("[check] yaw rate KINEMATICS.YAW_RATE: no frame"),
+        "{}",
+        r.stdout
+    );
+    assert!(!r.stdout.contains("NaN"), "{}", r.stdout);
+    let yaw = r
+        .stdout
+        .lines()
+        .find(|l| l.starts_with("yaw rate"))
+        .unwrap();
+    assert_eq!(
+        yaw.split_whitespace().collect::<Vec<_>>(),
+        [
+            "yaw",
+            "rate",
+            "KINEMATICS.YAW_RATE",
+            "(0x024)",
+            "0",
+            "-",
+            "-",
+            "-",
+            "-",
+            "deg/s"
+        ],
+        "{yaw}"
+    );
+    assert!(
+        r.stderr.contains("error: 2 of 6 verdicts are `check`"),
+        "{}",
+        r.stderr
+    );
+    // the status is documented
+    let help = run_cmd(bin().args(["vehicle", "check", "--help"]));
+    help.succeeds();
+    assert!(help.stdout.contains("Exit status"), "{}", help.stdout);
+    assert!(
+        help.stdout.contains("3 (EXIT_CHECK) when one is"),
+        "{}",
+        help.stdout
+    );
+}
+
+#[test]
 fn an_output_that_is_the_input_is_named_as_the_input_before_two_outputs_on_one_file() {
     let d = workdir(&[]);
     let before = snapshot(d.path());

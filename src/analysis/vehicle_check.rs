@@ -18,6 +18,7 @@
 //! The verdicts are `ok`, `check` (something a user must look at) or `n/a` (this log
 //! cannot tell, e.g. a drive too straight for the sign test).
 
+use super::stats::cell;
 use crate::bus::Routing;
 use crate::candump::Reader;
 use crate::config::Config;
@@ -45,6 +46,9 @@ pub enum VehicleCommand {
 }
 
 #[derive(clap::Args, Debug)]
+#[command(
+    after_help = "Exit status: 0 when no verdict is `check`; 3 (EXIT_CHECK) when one is, after the report: look at it before driving with the mapping; 1 on an error (the configuration, the DBC, the log)."
+)]
 pub struct CheckArgs {
     /// The configuration with the `[vehicle_bus]` mapping (its DBC relative to it).
     #[arg(long)]
@@ -74,8 +78,33 @@ impl CheckArgs {
         } else {
             crate::outfile::print(&report.text())?;
         }
+        let count = report
+            .verdicts
+            .iter()
+            .filter(|v| v.verdict == "check")
+            .count();
+        if count > 0 {
+            return Err(VerdictsToCheck {
+                count,
+                total: report.verdicts.len(),
+            }
+            .into());
+        }
         Ok(())
     }
+}
+
+/// The exit status of `vehicle check` when a verdict is `check` (an error is 1).
+pub const EXIT_CHECK: u8 = 3;
+
+/// `vehicle check` printed a verdict `check`: the command fails with [`EXIT_CHECK`].
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "{count} of {total} verdicts are `check`: look at them before driving with this mapping (exit status 3)"
+)]
+pub struct VerdictsToCheck {
+    pub count: usize,
+    pub total: usize,
 }
 
 /// One signal's statistics over the log.
@@ -129,11 +158,19 @@ impl CheckReport {
             "{:<9} {:<40} {:>7} {:>8} {:>11} {:>11} {:>11}  unit",
             "role", "signal", "frames", "Hz", "min", "max", "mean"
         );
+        // "-": no value (a signal without a frame has no rate or range)
         for s in &self.signals {
             let _ = writeln!(
                 t,
-                "{:<9} {:<40} {:>7} {:>8.2} {:>11.4} {:>11.4} {:>11.4}  {}",
-                s.role, s.signal, s.frames, s.rate_hz, s.min, s.max, s.mean, s.unit
+                "{:<9} {:<40} {:>7} {:>8} {:>11} {:>11} {:>11}  {}",
+                s.role,
+                s.signal,
+                s.frames,
+                cell(s.rate_hz, 2),
+                cell(s.min, 4),
+                cell(s.max, 4),
+                cell(s.mean, 4),
+                s.unit
             );
         }
         for v in &self.verdicts {
