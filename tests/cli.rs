@@ -363,13 +363,20 @@ fn simulate_writes_its_four_files_all_or_none() {
             );
         }
     }
-    // an existing directory: the old files are replaced, nothing else is left
+    // an existing directory with --force: the old files are replaced, nothing else is left
     let out = d.path().join("sim");
     fs::create_dir(&out).unwrap();
     write(&out.join("truth.csv"), b"old");
     run_in(
         d.path(),
-        &["simulate", "--scenario", "test-course", "--out", "sim"],
+        &[
+            "simulate",
+            "--scenario",
+            "test-course",
+            "--out",
+            "sim",
+            "--force",
+        ],
     )
     .succeeds();
     let names: Vec<String> = snapshot(&out).into_iter().map(|(n, _)| n).collect();
@@ -382,6 +389,56 @@ fn simulate_writes_its_four_files_all_or_none() {
             .unwrap()
             .starts_with(b"time_s,")
     );
+}
+
+#[test]
+fn simulate_refuses_a_directory_that_is_not_empty_unless_forced() {
+    let d = tempfile::tempdir().unwrap();
+    let sim = |extra: &[&str]| {
+        let mut args = vec!["simulate", "--scenario", "test-course", "--out", "drive"];
+        args.extend(extra);
+        run_in(d.path(), &args)
+    };
+    sim(&[]).succeeds();
+    // a replay of that drive beside it
+    write(
+        &d.path().join("drive/out.log"),
+        b"the replay of seed 3300\n",
+    );
+    let before = snapshot(&d.path().join("drive"));
+    // another seed into the same directory: refused, the drive and its replay untouched
+    sim(&["--seed", "2"]).fails_with(&[
+        "--out drive is not empty",
+        "out.log",
+        "holds a drive",
+        "--force",
+    ]);
+    assert_eq!(snapshot(&d.path().join("drive")), before);
+    // any file makes it not empty
+    fs::create_dir(d.path().join("notes")).unwrap();
+    write(&d.path().join("notes/todo.txt"), b"x");
+    run_in(
+        d.path(),
+        &["simulate", "--scenario", "test-course", "--out", "notes"],
+    )
+    .fails_with(&["--out notes is not empty (todo.txt)", "--force"]);
+    // --force: the drive's four files replaced, other files left as they are
+    sim(&["--seed", "2", "--force"]).succeeds();
+    assert_ne!(
+        fs::read(d.path().join("drive/truth.csv")).unwrap(),
+        before.iter().find(|(n, _)| n == "truth.csv").unwrap().1
+    );
+    assert_eq!(
+        fs::read(d.path().join("drive/out.log")).unwrap(),
+        b"the replay of seed 3300\n"
+    );
+    // an empty directory needs no --force
+    fs::create_dir(d.path().join("empty")).unwrap();
+    run_in(
+        d.path(),
+        &["simulate", "--scenario", "test-course", "--out", "empty"],
+    )
+    .succeeds();
 }
 
 #[test]

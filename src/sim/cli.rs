@@ -1,4 +1,4 @@
-//! `beacon-dr simulate --scenario NAME --out DIR [--seed N] [--list]`.
+//! `beacon-dr simulate --scenario NAME --out DIR [--seed N] [--force] [--list]`.
 //!
 //! Writes into DIR:
 //! - `input.log`: the sensor frames, `candump -l` format, iface `can0`, on a clock that starts
@@ -10,8 +10,10 @@
 //!   fault settings, and every passage with its true errors.
 
 //!
-//! The four files are written together ([`crate::outfile`]): each to a temporary file, all
-//! renamed into place only when all were written; a failure leaves DIR as it was.
+//! A DIR that holds anything is refused unless `--force` (another drive's out.log would be
+//! left beside the new drive). The four files are written together ([`crate::outfile`]):
+//! each to a temporary file, all renamed into place only when all were written; a failure
+//! leaves DIR as it was.
 
 use super::{Scenario, SimRun, scenarios, simulate, truth};
 use crate::outfile::{self, OutFile, OutputError};
@@ -25,9 +27,15 @@ pub struct SimulateArgs {
     /// Scenario name (see --list).
     #[arg(long, required_unless_present = "list")]
     pub scenario: Option<String>,
-    /// Output directory (created if missing).
+    /// Output directory (created if missing); refused if it holds any file, unless
+    /// --force.
     #[arg(long, required_unless_present = "list")]
     pub out: Option<PathBuf>,
+    /// Write into a directory that is not empty: its input.log, truth.csv, beacons.csv
+    /// and scenario.json are replaced, every other file (a replay's out.log) is left as
+    /// it is.
+    #[arg(long)]
+    pub force: bool,
     /// Seed of all random draws (default: the scenario's own).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -74,6 +82,9 @@ impl SimulateArgs {
         if self.no_faults {
             sc.faults = super::faults::Faults::default();
         }
+        if !self.force {
+            refuse_non_empty(&out)?;
+        }
         let seed = self.seed.unwrap_or(sc.default_seed);
         let t = std::time::Instant::now();
         let run = simulate(&sc, seed);
@@ -92,6 +103,39 @@ impl SimulateArgs {
         );
         Ok(())
     }
+}
+
+/// Refuses `--out DIR` when it holds anything: another drive's files (replaced, and its
+/// out.log or plots left beside the new drive, where they would be taken for its own).
+fn refuse_non_empty(dir: &Path) -> anyhow::Result<()> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        // missing: created; not a directory: write_run names it
+        Err(_) => return Ok(()),
+    };
+    let mut names: Vec<String> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    if names.is_empty() {
+        return Ok(());
+    }
+    names.sort();
+    let ours = names
+        .iter()
+        .filter(|n| RUN_FILES.contains(&n.as_str()))
+        .count();
+    let shown = if names.len() > 5 {
+        format!("{}, ... ({} entries)", names[..5].join(", "), names.len())
+    } else {
+        names.join(", ")
+    };
+    anyhow::bail!(
+        "--out {} is not empty ({shown}){}: choose a new or empty directory, or pass --force to replace {} there (other files are left as they are)",
+        dir.display(),
+        if ours > 0 { " and holds a drive" } else { "" },
+        RUN_FILES.join(", ")
+    );
 }
 
 /// The files [`write_run`] writes into its directory.
