@@ -94,9 +94,11 @@ pub struct Sweep {
     /// ... of this many outputs with a NEES, this many inside the band.
     pub nees_outputs: usize,
     pub nees_in_band_outputs: usize,
-    /// Drives with coverage >= 95 %, and with their own ratio <= 3 (Mode >= 2).
+    /// Drives with coverage >= 95 %, and with their own ratio <= 3 (Mode >= 2) of the
+    /// drives that have a ratio (none: no Mode >= 2 output in any drive, e.g. one beacon).
     pub drives_covered: usize,
     pub drives_ratio_ok: usize,
+    pub drives_with_ratio: usize,
     pub ratio_median: f64,
     /// Mean over the drives that reached Mode 3 of their heading error RMS in it.
     pub calibrated_heading_rms_deg: f64,
@@ -140,6 +142,7 @@ impl Sweep {
             nees_in_band_outputs: in_band,
             drives_covered: drives.iter().filter(|d| d.coverage >= MIN_COVERAGE).count(),
             drives_ratio_ok: ratios.iter().filter(|q| **q <= MAX_RADIUS_RATIO).count(),
+            drives_with_ratio: ratios.iter().filter(|q| q.is_finite()).count(),
             ratio_median: median(&ratios),
             calibrated_heading_rms_deg: if headings.is_empty() {
                 f64::NAN
@@ -186,7 +189,11 @@ pub fn table(sweeps: &[Sweep]) -> String {
             cell(s.pooled_aligned_ratio, 2),
             cell(100.0 * s.pooled_nees_in_band, 1),
             format!("{}/{}", s.drives_covered, s.drives),
-            format!("{}/{}", s.drives_ratio_ok, s.drives),
+            if s.drives_with_ratio > 0 {
+                format!("{}/{}", s.drives_ratio_ok, s.drives)
+            } else {
+                "-".to_string()
+            },
             cell(s.calibrated_heading_rms_deg, 2)
         );
     }
