@@ -1178,6 +1178,41 @@ fn vehicle_check_fails_with_status_3_when_a_verdict_is_check_and_shows_no_nan() 
 }
 
 #[test]
+fn replay_without_a_mapping_warns_that_no_motion_input_arrived() {
+    let d = tempfile::tempdir().unwrap();
+    // a car's own frames on two buses, none of them the contract's
+    let mut log = String::new();
+    for i in 0..200 {
+        log += &format!("(1700000000.{:06}) can0 024#0102030405060708\n", i * 1000);
+        log += &format!(
+            "(1700000000.{:06}) can2 0B4#0102030405060708\n",
+            i * 1000 + 500
+        );
+    }
+    write(&d.path().join("car.log"), log.as_bytes());
+    let r = run_in(d.path(), &["replay", "car.log", "-o", "o.log"]);
+    r.succeeds();
+    let warning = r
+        .stderr
+        .lines()
+        .find(|l| l.contains("WARN"))
+        .unwrap_or_else(|| panic!("a warning: {}", r.stderr));
+    for part in [
+        "car.log: no motion input arrived",
+        "can0 200 frames",
+        "can2 200 frames",
+        "[vehicle_bus] section in the configuration (--config FILE",
+    ] {
+        assert!(warning.contains(part), "`{part}` in {warning}");
+    }
+    // a drive with motion input: no such warning
+    let d = workdir(&[]);
+    let r = run_in(d.path(), &["replay", "input.log", "-o", "o.log"]);
+    r.succeeds();
+    assert!(!r.stderr.contains("no motion input"), "{}", r.stderr);
+}
+
+#[test]
 fn an_output_that_is_the_input_is_named_as_the_input_before_two_outputs_on_one_file() {
     let d = workdir(&[]);
     let before = snapshot(d.path());

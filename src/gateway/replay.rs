@@ -534,6 +534,9 @@ impl ReplayArgs {
         if let Some(n) = nmea {
             n.commit()?;
         }
+        if let Some(w) = no_motion_warning(&summary, self.config.is_some()) {
+            tracing::warn!("{shown}: {w}");
+        }
         if summary.lines_plain > 0 {
             tracing::info!(
                 "{shown}: {} lines in plain `candump` format with timestamps, read as such",
@@ -547,6 +550,35 @@ impl ReplayArgs {
         }
         Ok(())
     }
+}
+
+/// What to say when a replay accepted no motion input at all (no speed pulse or gyro
+/// frame of the contract, no yaw rate or distance through a `[vehicle_bus]` mapping): the
+/// engine never moved, its outputs say "speed 0". Most likely a car's own bus replayed
+/// without its mapping. `None`: some motion input arrived.
+pub fn no_motion_warning(s: &ReplaySummary, with_config: bool) -> Option<String> {
+    let st = &s.stats;
+    let motion = st.accepted_by_input[0]
+        + st.accepted_by_input[1]
+        + st.vehicle.yaw_rate
+        + st.vehicle.odometer;
+    if motion > 0 {
+        return None;
+    }
+    let ifaces: Vec<String> = s
+        .interfaces
+        .iter()
+        .map(|i| format!("{} {} frames ({})", i.name, i.frames, i.role))
+        .collect();
+    Some(format!(
+        "no motion input arrived: no odometer and no yaw-rate input accepted (no VEHICLE_SPEED_PULSE 0x120 or GYRO_YAW 0x121 frame, no mapped distance or yaw rate), the outputs never move; interfaces in the log: {}. A car's own bus needs a [vehicle_bus] section in the configuration ({}see config/beacon-dr.toml; `vehicle check` tests it)",
+        if ifaces.is_empty() {
+            "none".to_string()
+        } else {
+            ifaces.join(", ")
+        },
+        if with_config { "" } else { "--config FILE; " }
+    ))
 }
 
 /// The end-of-replay summary: what came in, what was rejected and why, what went out.
