@@ -9,7 +9,10 @@
 //! - the configuration: nan, inf, -0, out of range, unknown keys, wrong types;
 //! - errors: one message, no backtrace unless asked, closed pipes;
 //! - evaluate: the wrong log, the wrong truth, a failing optional file;
-//! - demo: an unknown scenario, no value printed as "-".
+//! - demo: an unknown scenario, no value printed as "-";
+//! - a new user's review: every `--config` checked as `run` checks it, `beacons add` with
+//!   another drive's truth, `vehicle check`'s status, a replay without motion input,
+//!   readable `demo` argument errors, `simulate` into a directory that is not empty.
 
 use std::fs;
 use std::os::unix::fs::PermissionsExt;
@@ -1210,6 +1213,28 @@ fn replay_without_a_mapping_warns_that_no_motion_input_arrived() {
     let r = run_in(d.path(), &["replay", "input.log", "-o", "o.log"]);
     r.succeeds();
     assert!(!r.stderr.contains("no motion input"), "{}", r.stderr);
+}
+
+#[test]
+fn demo_says_which_seeds_it_takes_and_why_seed_and_seeds_do_not_mix() {
+    let r = run_cmd(bin().args(["demo", "--seeds", "0"]));
+    assert_eq!(r.code, Some(2), "{r:#?}");
+    assert!(r.stderr.contains("0 is not in 1..=10000"), "{}", r.stderr);
+    assert!(!r.stderr.contains("18446744073709551615"), "{}", r.stderr);
+    for (args, parts) in [
+        (
+            &["demo", "--seed", "3", "--seeds", "3"][..],
+            &["--seed 3 and --seeds 3 do not mix", "give one of the two"][..],
+        ),
+        (
+            &["demo", "--seeds", "2", "--out", "/nonexistent/d"][..],
+            &["--out /nonexistent/d and --seeds 2 do not mix"][..],
+        ),
+    ] {
+        let r = run_cmd(bin().args(args));
+        r.fails_with(parts);
+        assert!(!r.stderr.contains("Usage:"), "{}", r.stderr);
+    }
 }
 
 #[test]

@@ -24,12 +24,13 @@ pub struct DemoArgs {
     /// Scenarios to run (default: all four).
     #[arg(long)]
     pub scenario: Vec<String>,
-    /// Seed for every scenario (default: each scenario's own).
-    #[arg(long, conflicts_with = "seeds")]
+    /// Seed for every scenario (default: each scenario's own); not with --seeds.
+    #[arg(long)]
     pub seed: Option<u64>,
-    /// Run every scenario on seeds 1..=N and summarise per scenario: how many drives
-    /// meet the paper's number and the ErrorRadius targets, and the pooled coverage.
-    #[arg(long, value_name = "N", conflicts_with = "out", value_parser = clap::value_parser!(u64).range(1..))]
+    /// Run every scenario on seeds 1..=N (N at most 10000) and summarise per scenario: how
+    /// many drives meet the paper's number and the ErrorRadius targets, and the pooled
+    /// coverage; not with --seed or --out.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=MAX_SEEDS))]
     pub seeds: Option<u64>,
     /// Configuration (TOML) of the corrected engine; the baseline is derived from it.
     #[arg(long)]
@@ -41,6 +42,9 @@ pub struct DemoArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
+
+/// The most seeds `--seeds` runs (10,000 drives of each scenario: hours on two cores).
+pub const MAX_SEEDS: u64 = 10_000;
 
 /// The headline of one experiment, as the paper states it.
 #[derive(Debug, Clone, Serialize)]
@@ -249,6 +253,19 @@ pub fn table(results: &[ScenarioResult]) -> String {
 
 impl DemoArgs {
     pub fn run(self) -> anyhow::Result<()> {
+        // said here rather than by clap, whose usage line after a conflict shows the
+        // command with one of the two and misleads
+        if let (Some(seed), Some(n)) = (self.seed, self.seeds) {
+            anyhow::bail!(
+                "--seed {seed} and --seeds {n} do not mix: --seed runs each scenario once on that seed, --seeds N runs seeds 1..=N and summarises them; give one of the two"
+            );
+        }
+        if let (Some(dir), Some(n)) = (&self.out, self.seeds) {
+            anyhow::bail!(
+                "--out {} and --seeds {n} do not mix: --out writes the files of one drive per scenario; run `demo --seed N --out DIR` for the drive of one seed",
+                dir.display()
+            );
+        }
         let cfg = crate::gateway::load_config(self.config.as_deref())?;
         let names: Vec<String> = if self.scenario.is_empty() {
             SCENARIOS.iter().map(|s| s.to_string()).collect()
