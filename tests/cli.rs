@@ -9,7 +9,10 @@
 //! - the configuration: nan, inf, -0, out of range, unknown keys, wrong types;
 //! - errors: one message, no backtrace unless asked, closed pipes;
 //! - evaluate: the wrong log, the wrong truth, a failing optional file;
-//! - demo: an unknown scenario, no value printed as "-".
+//! - demo: an unknown scenario, no value printed as "-";
+//! - a new user's review: every `--config` checked as `run` checks it, `beacons add` with
+//!   another drive's truth, `vehicle check`'s status, a replay without motion input,
+//!   readable `demo` argument errors, `simulate` into a directory that is not empty.
 
 use std::fs;
 use std::os::unix::fs::PermissionsExt;
@@ -363,13 +366,20 @@ fn simulate_writes_its_four_files_all_or_none() {
             );
         }
     }
-    // an existing directory: the old files are replaced, nothing else is left
+    // an existing directory with --force: the old files are replaced, nothing else is left
     let out = d.path().join("sim");
     fs::create_dir(&out).unwrap();
     write(&out.join("truth.csv"), b"old");
     run_in(
         d.path(),
-        &["simulate", "--scenario", "test-course", "--out", "sim"],
+        &[
+            "simulate",
+            "--scenario",
+            "test-course",
+            "--out",
+            "sim",
+            "--force",
+        ],
     )
     .succeeds();
     let names: Vec<String> = snapshot(&out).into_iter().map(|(n, _)| n).collect();
@@ -382,6 +392,56 @@ fn simulate_writes_its_four_files_all_or_none() {
             .unwrap()
             .starts_with(b"time_s,")
     );
+}
+
+#[test]
+fn simulate_refuses_a_directory_that_is_not_empty_unless_forced() {
+    let d = tempfile::tempdir().unwrap();
+    let sim = |extra: &[&str]| {
+        let mut args = vec!["simulate", "--scenario", "test-course", "--out", "drive"];
+        args.extend(extra);
+        run_in(d.path(), &args)
+    };
+    sim(&[]).succeeds();
+    // a replay of that drive beside it
+    write(
+        &d.path().join("drive/out.log"),
+        b"the replay of seed 3300\n",
+    );
+    let before = snapshot(&d.path().join("drive"));
+    // another seed into the same directory: refused, the drive and its replay untouched
+    sim(&["--seed", "2"]).fails_with(&[
+        "--out drive is not empty",
+        "out.log",
+        "holds a drive",
+        "--force",
+    ]);
+    assert_eq!(snapshot(&d.path().join("drive")), before);
+    // any file makes it not empty
+    fs::create_dir(d.path().join("notes")).unwrap();
+    write(&d.path().join("notes/todo.txt"), b"x");
+    run_in(
+        d.path(),
+        &["simulate", "--scenario", "test-course", "--out", "notes"],
+    )
+    .fails_with(&["--out notes is not empty (todo.txt)", "--force"]);
+    // --force: the drive's four files replaced, other files left as they are
+    sim(&["--seed", "2", "--force"]).succeeds();
+    assert_ne!(
+        fs::read(d.path().join("drive/truth.csv")).unwrap(),
+        before.iter().find(|(n, _)| n == "truth.csv").unwrap().1
+    );
+    assert_eq!(
+        fs::read(d.path().join("drive/out.log")).unwrap(),
+        b"the replay of seed 3300\n"
+    );
+    // an empty directory needs no --force
+    fs::create_dir(d.path().join("empty")).unwrap();
+    run_in(
+        d.path(),
+        &["simulate", "--scenario", "test-course", "--out", "empty"],
+    )
+    .succeeds();
 }
 
 #[test]
@@ -818,8 +878,9 @@ fn evaluate_refuses_the_truth_of_another_drive_naming_both_spans() {
 }
 
 #[test]
-fn evaluate_prints_the_report_before_the_optional_files_and_a_failing_one_does_not_hide_it() {
+fn evaluate_prints_the_report_before_an_optional_file_that_fails_to_be_written() {
     let d = workdir(&["truth.csv", "beacons.csv", "out.log"]);
+    // only writing shows a full disk: the report first, which the failure does not hide
     let r = run_in(
         d.path(),
         &[
@@ -840,35 +901,45 @@ fn evaluate_prints_the_report_before_the_optional_files_and_a_failing_one_does_n
             .unwrap()
             .contains("<svg")
     );
-    let r = run_in(
-        d.path(),
-        &[
-            "evaluate",
-            "--truth",
-            "truth.csv",
-            "out.log",
-            "--geojson",
-            "no/such/d.json",
-            "--plot",
-            "x.pdf",
-        ],
-    );
-    r.fails_with(&["unknown plot format", "no/such"]);
-    assert!(r.stdout.contains("ErrorRadius: coverage"), "{}", r.stdout);
-    let r = run_in(
-        d.path(),
-        &[
-            "evaluate",
-            "--truth",
-            "truth.csv",
-            "out.log",
-            "--geojson",
-            "-",
-        ],
-    );
-    r.fails_with(&["`-` (standard output) is not possible for this output"]);
-    assert!(r.stdout.contains("ErrorRadius: coverage"), "{}", r.stdout);
     no_temp_files(d.path());
+}
+
+#[test]
+fn evaluate_refuses_a_plot_or_geojson_it_cannot_write_before_evaluating() {
+    let d = workdir(&["truth.csv", "beacons.csv", "out.log"]);
+    let before = snapshot(d.path());
+    let evaluate = |extra: &[&str]| {
+        let mut args = vec!["evaluate", "--truth", "truth.csv", "out.log"];
+        args.extend(extra);
+        run_in(d.path(), &args)
+    };
+    for (extra, parts) in [
+        (
+            &["--plot", "x.jpg"][..],
+            &["cannot draw x.jpg", "unknown plot format", ".svg or .png"][..],
+        ),
+        (
+            &["--plot", "x.pdf", "--geojson", "no/such/d.json"][..],
+            &["unknown plot format"][..],
+        ),
+        (
+            &["--plot", "/nonexistent/x.png"][..],
+            &["cannot write /nonexistent/x.png: the directory /nonexistent does not exist"][..],
+        ),
+        (
+            &["--geojson", "no/such/d.json"][..],
+            &["cannot write no/such/d.json: the directory no/such does not exist"][..],
+        ),
+        (
+            &["--geojson", "-"][..],
+            &["`-` (standard output) is not possible for this output"][..],
+        ),
+    ] {
+        let r = evaluate(extra);
+        r.fails_with(parts);
+        assert!(r.stdout.is_empty(), "no report before the error: {extra:?}");
+    }
+    assert_eq!(snapshot(d.path()), before);
 }
 
 // ---------------------------------------------------------------------------------------
@@ -897,4 +968,315 @@ fn demo_over_seeds_prints_a_dash_where_there_is_no_value() {
         .find(|l| l.starts_with("test-course"))
         .unwrap();
     assert!(row.trim_end().ends_with(" -"), "{row}");
+    // no drive has a Mode >= 2 output, so no radius/error ratio: "rad/err<=3" is "-", not 0/1
+    // (the cells: scenario, drives, within paper "1/1 (2.6)", median m, max m, cover %,
+    // rad/err, NEES %, cover>=95, rad/err<=3, hdg3 deg)
+    let cells: Vec<&str> = row.split_whitespace().collect();
+    assert_eq!(cells.len(), 12, "{row}");
+    assert_eq!(cells[9], "1/1", "cover>=95: {row}");
+    assert_eq!(cells[10], "-", "rad/err<=3: {row}");
+}
+
+// ---------------------------------------------------------------------------------------
+// 8. A new user's first hour: every command as strict as `run`, honest about what it did
+
+/// A `[vehicle_bus]` mapping of a car whose frames the simulated drive does not carry.
+const CAR_DBC: &str = r#"
+BO_ 36 KINEMATICS: 8 XXX
+ SG_ YAW_RATE : 1|10@0+ (0.244,-125) [0|65535] "deg/s" XXX
+BO_ 180 SPEED: 8 XXX
+ SG_ ENCODER : 39|8@0+ (1,0) [0|255] "" XXX
+"#;
+const CAR_TOML: &str = r#"
+[vehicle_bus]
+interface = "can0"
+dbc = "car.dbc"
+[vehicle_bus.yaw_rate]
+message = "KINEMATICS"
+signal = "YAW_RATE"
+unit = "deg/s"
+positive = "left"
+[vehicle_bus.distance]
+kind = "counter"
+message = "SPEED"
+signals = ["ENCODER"]
+bits = 8
+metres_per_count = 0.05
+"#;
+
+#[test]
+fn beacons_add_refuses_the_truth_of_another_drive_and_writes_nothing() {
+    let d = workdir(&["truth.csv", "other-truth.csv"]);
+    let before = snapshot(d.path());
+    let add = |truth: &str| {
+        run_in(
+            d.path(),
+            &[
+                "beacons",
+                "add",
+                "--truth",
+                truth,
+                "--every",
+                "200",
+                "--interface",
+                "can1",
+                "--sites",
+                "sites.csv",
+                "input.log",
+                "-o",
+                "with-beacons.log",
+            ],
+        )
+    };
+    // the same message as evaluate's
+    add("other-truth.csv").fails_with(&[
+        "cannot add beacons from other-truth.csv to input.log",
+        "the truth covers",
+        "and the log input.log",
+        "they overlap 0.0 s",
+        "is it the truth of another drive?",
+    ]);
+    assert_eq!(snapshot(d.path()), before);
+    // its own truth: the units are merged
+    add("truth.csv").succeeds();
+    assert!(d.path().join("with-beacons.log").exists());
+    assert!(d.path().join("sites.csv").exists());
+}
+
+#[test]
+fn beacons_add_survives_a_closed_standard_error() {
+    // `beacons add ... 2>&1 | (sleep 0.01; true)`: the table is lost, not the work
+    let d = workdir(&["truth.csv"]);
+    let r = run_cmd(
+        bin()
+            .current_dir(d.path())
+            .args([
+                "beacons",
+                "add",
+                "--truth",
+                "truth.csv",
+                "--every",
+                "200",
+                "--interface",
+                "can1",
+                "input.log",
+                "-o",
+                "with-beacons.log",
+            ])
+            .stderr(closed_pipe()),
+    );
+    assert_eq!(r.code, Some(0), "{r:#?}");
+    assert!(
+        fs::metadata(d.path().join("with-beacons.log"))
+            .unwrap()
+            .len()
+            > 0
+    );
+    no_temp_files(d.path());
+}
+
+#[test]
+fn every_command_with_a_config_checks_gateway_and_nmea_as_run_does() {
+    let d = workdir(&[]);
+    write(&d.path().join("car.dbc"), CAR_DBC.as_bytes());
+    for (section, key) in [
+        (
+            "[gateway]\nstate_dirr = \"/tmp\"\n",
+            "[gateway] state_dirr: unknown field",
+        ),
+        (
+            "[nmea]\nlisten = \"notanaddr\"\n",
+            "[nmea] listen = \"notanaddr\": allowed an IP address and port",
+        ),
+        (
+            "[gateway]\npersist_interval_s = 99999999999\n",
+            "[gateway] persist_interval_s = 99999999999",
+        ),
+    ] {
+        write(
+            &d.path().join("bad.toml"),
+            format!("{CAR_TOML}{section}").as_bytes(),
+        );
+        let before = snapshot(d.path());
+        for args in [
+            &["run", "--can", "nonexistent0", "--config", "bad.toml"][..],
+            &["replay", "input.log", "-o", "o.log", "--config", "bad.toml"][..],
+            &["demo", "--config", "bad.toml"][..],
+            &["vehicle", "check", "--config", "bad.toml", "input.log"][..],
+        ] {
+            let r = run_in(d.path(), args);
+            r.fails_with(&["invalid configuration bad.toml", key]);
+            assert!(r.stdout.is_empty(), "{args:?}: {}", r.stdout);
+            // the cause once, no doubled prefix
+            assert!(
+                !r.stderr.contains("loading the configuration"),
+                "{}",
+                r.stderr
+            );
+            assert_eq!(
+                r.stderr.matches("invalid configuration").count(),
+                1,
+                "{}",
+                r.stderr
+            );
+        }
+        assert_eq!(snapshot(d.path()), before, "{section}");
+    }
+}
+
+#[test]
+fn vehicle_check_fails_with_status_3_when_a_verdict_is_check_and_shows_no_nan() {
+    let d = workdir(&[]);
+    write(&d.path().join("car.dbc"), CAR_DBC.as_bytes());
+    write(&d.path().join("car.toml"), CAR_TOML.as_bytes());
+    // the simulated drive carries the contract's frames, not this car's ids
+    let r = run_in(
+        d.path(),
+        &["vehicle", "check", "--config", "car.toml", "input.log"],
+    );
+    assert_eq!(r.code, Some(3), "{r:#?}");
+    r.no_panic();
+    assert!(
+        r.stdout
+            .contains("[check] yaw rate KINEMATICS.YAW_RATE: no frame"),
+        "{}",
+        r.stdout
+    );
+    assert!(!r.stdout.contains("NaN"), "{}", r.stdout);
+    let yaw = r
+        .stdout
+        .lines()
+        .find(|l| l.starts_with("yaw rate"))
+        .unwrap();
+    assert_eq!(
+        yaw.split_whitespace().collect::<Vec<_>>(),
+        [
+            "yaw",
+            "rate",
+            "KINEMATICS.YAW_RATE",
+            "(0x024)",
+            "0",
+            "-",
+            "-",
+            "-",
+            "-",
+            "deg/s"
+        ],
+        "{yaw}"
+    );
+    assert!(
+        r.stderr.contains("error: 2 of 6 verdicts are `check`"),
+        "{}",
+        r.stderr
+    );
+    // the status is documented
+    let help = run_cmd(bin().args(["vehicle", "check", "--help"]));
+    help.succeeds();
+    assert!(help.stdout.contains("Exit status"), "{}", help.stdout);
+    assert!(
+        help.stdout.contains("3 (EXIT_CHECK) when one is"),
+        "{}",
+        help.stdout
+    );
+}
+
+#[test]
+fn replay_without_a_mapping_warns_that_no_motion_input_arrived() {
+    let d = tempfile::tempdir().unwrap();
+    // a car's own frames on two buses, none of them the contract's
+    let mut log = String::new();
+    for i in 0..200 {
+        log += &format!("(1700000000.{:06}) can0 024#0102030405060708\n", i * 1000);
+        log += &format!(
+            "(1700000000.{:06}) can2 0B4#0102030405060708\n",
+            i * 1000 + 500
+        );
+    }
+    write(&d.path().join("car.log"), log.as_bytes());
+    let r = run_in(d.path(), &["replay", "car.log", "-o", "o.log"]);
+    r.succeeds();
+    let warning = r
+        .stderr
+        .lines()
+        .find(|l| l.contains("WARN"))
+        .unwrap_or_else(|| panic!("a warning: {}", r.stderr));
+    for part in [
+        "car.log: no motion input arrived",
+        "can0 200 frames",
+        "can2 200 frames",
+        "[vehicle_bus] section in the configuration (--config FILE",
+    ] {
+        assert!(warning.contains(part), "`{part}` in {warning}");
+    }
+    // a drive with motion input: no such warning
+    let d = workdir(&[]);
+    let r = run_in(d.path(), &["replay", "input.log", "-o", "o.log"]);
+    r.succeeds();
+    assert!(!r.stderr.contains("no motion input"), "{}", r.stderr);
+}
+
+#[test]
+fn demo_says_which_seeds_it_takes_and_why_seed_and_seeds_do_not_mix() {
+    let r = run_cmd(bin().args(["demo", "--seeds", "0"]));
+    assert_eq!(r.code, Some(2), "{r:#?}");
+    assert!(r.stderr.contains("0 is not in 1..=10000"), "{}", r.stderr);
+    assert!(!r.stderr.contains("18446744073709551615"), "{}", r.stderr);
+    for (args, parts) in [
+        (
+            &["demo", "--seed", "3", "--seeds", "3"][..],
+            &["--seed 3 and --seeds 3 do not mix", "give one of the two"][..],
+        ),
+        (
+            &["demo", "--seeds", "2", "--out", "/nonexistent/d"][..],
+            &["--out /nonexistent/d and --seeds 2 do not mix"][..],
+        ),
+    ] {
+        let r = run_cmd(bin().args(args));
+        r.fails_with(parts);
+        assert!(!r.stderr.contains("Usage:"), "{}", r.stderr);
+    }
+}
+
+#[test]
+fn an_output_that_is_the_input_is_named_as_the_input_before_two_outputs_on_one_file() {
+    let d = workdir(&[]);
+    let before = snapshot(d.path());
+    let r = run_in(
+        d.path(),
+        &[
+            "replay",
+            "input.log",
+            "-o",
+            "input.log",
+            "--nmea",
+            "input.log",
+        ],
+    );
+    r.fails_with(&["refusing to write input.log: it is the same file as the input input.log"]);
+    assert!(!r.stderr.contains("they are the same file"), "{}", r.stderr);
+    write(
+        &d.path().join("truth.csv"),
+        &fs::read(drive().join("truth.csv")).unwrap(),
+    );
+    let r = run_in(
+        d.path(),
+        &[
+            "beacons",
+            "add",
+            "--truth",
+            "truth.csv",
+            "--every",
+            "200",
+            "--interface",
+            "can1",
+            "--sites",
+            "input.log",
+            "input.log",
+            "-o",
+            "input.log",
+        ],
+    );
+    r.fails_with(&["refusing to write input.log: it is the same file as the input input.log"]);
+    fs::remove_file(d.path().join("truth.csv")).unwrap();
+    assert_eq!(snapshot(d.path()), before);
 }

@@ -53,7 +53,7 @@ impl RunArgs {
             core: config,
             gateway: mut gw,
             nmea,
-        } = ServiceConfig::load(self.config.as_deref()).context("loading the configuration")?;
+        } = ServiceConfig::load(self.config.as_deref())?;
         if let Some(dir) = self.state_dir {
             gw.state_dir = dir;
         }
@@ -186,6 +186,14 @@ impl ServiceConfig {
         })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
+}
+
+/// The engine's configuration of `--config FILE` (defaults without it), the whole file
+/// checked as `run` checks it: the service's `[gateway]` and `[nmea]` too, so that a
+/// command never accepts a file the service would refuse. Every command that takes
+/// `--config` reads it through this.
+pub fn load_config(path: Option<&Path>) -> Result<Config, ConfigError> {
+    ServiceConfig::load(path).map(|s| s.core)
 }
 
 /// The ranges of the `[gateway]` keys (see [`crate::config::CHECKS`] for the core's).

@@ -1,12 +1,15 @@
 //! `beacon-dr beacons add --truth TRUTH.csv --every METRES [--first METRES] --interface IFACE
 //! [--seed N] IN.log -o OUT.log`: virtual beacons on a recorded drive
 //! ([`super::virtual_beacons`]). Outputs through [`crate::outfile`]: refused when one is an
-//! input or both are one file, written atomically, committed together.
+//! input or both are one file, written atomically, committed together. A truth that does
+//! not cover half of the log's time span (the truth of another drive) is refused as
+//! `evaluate` refuses it ([`crate::analysis::evaluate::check_overlap`]), nothing written.
 
 use super::truth::{self, BeaconSite};
 use super::virtual_beacons::{self, VirtualBeacons};
 use crate::outfile::{self, OutFile};
 use anyhow::Context;
+use std::fmt::Write as _;
 use std::fs::File;
 use std::io::{BufReader, BufWriter};
 use std::path::PathBuf;
@@ -86,17 +89,40 @@ impl AddArgs {
         let inputs = [self.input.as_path(), self.truth.as_path()];
         let mut asked = vec![self.output.as_path()];
         asked.extend(self.sites.as_deref());
-        outfile::refuse_same_outputs(&asked)?;
+        outfile::refuse_outputs(&asked, &inputs)?;
         let input = File::open(&self.input)
             .with_context(|| format!("cannot open {}", self.input.display()))?;
         let mut out = BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs)?);
-        let lines = virtual_beacons::merge(
+        let merged = virtual_beacons::merge_with_span(
             BufReader::with_capacity(1 << 20, input),
             &frames,
             &self.interface,
             &mut out,
         )
         .with_context(|| format!("cannot write {}", self.output.display()))?;
+        let lines = merged.lines;
+        // the truth of another drive would put every unit after the log's end: refused
+        // as `evaluate` refuses it, before anything is committed
+        let Some(log_span) = merged.span_us else {
+            anyhow::bail!(
+                "{}: no candump frame in it (expected `candump -l` lines such as `(1700000000.000500) can0 121#8561980800000087`)",
+                self.input.display()
+            );
+        };
+        if let (Some(first), Some(last)) = (rows.first(), rows.last()) {
+            crate::analysis::evaluate::check_overlap(
+                (first.t_us, last.t_us),
+                log_span,
+                &format!("the log {}", self.input.display()),
+            )
+            .with_context(|| {
+                format!(
+                    "cannot add beacons from {} to {}",
+                    self.truth.display(),
+                    self.input.display()
+                )
+            })?;
+        }
         let out = out
             .into_inner()
             .map_err(|e| e.into_error())
@@ -110,8 +136,10 @@ impl AddArgs {
             files.push(f);
         }
         outfile::commit_all(files)?;
-        eprintln!(
-            "beacons add: {} units every {} m from {} m on {}, {} frames merged into {} input lines",
+        // the table on standard error, as the other commands' summaries: a closed stderr
+        // does not stop a command that has done its job
+        let mut t = format!(
+            "beacons add: {} units every {} m from {} m on {}, {} frames merged into {} input lines\n",
             placed.len(),
             cfg.every_m,
             cfg.first_m,
@@ -119,9 +147,10 @@ impl AddArgs {
             frames.len(),
             lines
         );
-        eprintln!("  id   at m   along m  across m  delay ms");
+        t.push_str("  id   at m   along m  across m  delay ms\n");
         for p in &placed {
-            eprintln!(
+            let _ = writeln!(
+                t,
                 "{:>4} {:>6.0} {:>+9.3} {:>+9.3} {:>9.1}",
                 p.site.id,
                 p.at_m,
@@ -130,6 +159,7 @@ impl AddArgs {
                 p.detection_delay_s * 1e3
             );
         }
+        outfile::eprint(&t);
         Ok(())
     }
 }
