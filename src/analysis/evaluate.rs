@@ -368,7 +368,7 @@ impl Consistency {
 fn nees(de: f64, dn: f64, a: &DrAccuracy) -> Option<f64> {
     let (se, sn, r) = (a.sigma_east_m, a.sigma_north_m, a.correlation);
     let det = se * se * sn * sn * (1.0 - r * r);
-    if !(det > 0.0) {
+    if det.is_nan() || det <= 0.0 {
         return None;
     }
     // inverse of [[se^2, r se sn], [r se sn, sn^2]]

@@ -161,7 +161,7 @@ impl ContractInputs {
     /// A decoded message as an engine input (and its slot in the counters), or `None` for
     /// the contract's other messages and for a pulse frame that gives no increment (the
     /// first one, an implausible jump). The gateway's own outputs are not inputs.
-    fn to_input(&mut self, t_us: i64, m: &Message) -> Option<(usize, Option<Input>)> {
+    fn message_input(&mut self, t_us: i64, m: &Message) -> Option<(usize, Option<Input>)> {
         Some(match *m {
             Message::VehicleSpeedPulse(p) => {
                 let input = match self.pulses.update(u64::from(p.pulse_count), t_us) {
@@ -320,7 +320,7 @@ impl Node {
             self.stats.ignored += 1;
             return;
         }
-        let Some((slot, input)) = self.contract.to_input(t_us, &decoded.message) else {
+        let Some((slot, input)) = self.contract.message_input(t_us, &decoded.message) else {
             self.stats.ignored += 1;
             return;
         };

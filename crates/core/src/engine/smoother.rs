@@ -238,7 +238,7 @@ fn solve_scaled(a: &Matrix, b: &Vector) -> Option<Vector> {
     let mut d = Vector::zeros();
     for i in 0..DIM {
         let v = a[(i, i)];
-        if !(v > 0.0) || !v.is_finite() {
+        if v.is_nan() || v <= 0.0 || !v.is_finite() {
             return None;
         }
         d[i] = 1.0 / v.sqrt();

@@ -273,7 +273,8 @@ impl Filter {
     pub fn tidy(&mut self) {
         self.p = (self.p + self.p.transpose()) * 0.5;
         for i in 0..DIM {
-            if !(self.p[(i, i)] >= VARIANCE_FLOOR) {
+            // NaN included
+            if self.p[(i, i)].is_nan() || self.p[(i, i)] < VARIANCE_FLOOR {
                 self.p[(i, i)] = VARIANCE_FLOOR;
             }
         }
