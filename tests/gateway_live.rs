@@ -473,6 +473,10 @@ async fn three_interfaces_each_filtered_outputs_only_on_the_output_bus() {
                 tokio::time::sleep_until(at(start, t0, f.t_us)).await;
                 let on = if f.frame.id >= 0x130 { "can1" } else { "can0" };
                 bus.deliver(on, f.frame, Some(stamp(f.t_us)));
+                // frames of one instant on two buses have no order the loop could know (it
+                // reads the ready interfaces fairly, at random): let it read each frame
+                // before the next arrives, as the log's order says
+                tokio::task::yield_now().await;
                 // a foreign frame on each input bus is filtered out by its socket
                 assert_eq!(
                     bus.deliver(
@@ -706,6 +710,9 @@ async fn a_vehicle_bus_and_a_beacon_bus_give_replays_outputs() {
             for (iface, t, f) in &frames {
                 tokio::time::sleep_until(at(start, t0, *t)).await;
                 let took = bus.deliver(iface, *f, Some(stamp(*t)));
+                // one frame at a time, in the log's order across the two buses (see
+                // three_interfaces_each_filtered_outputs_only_on_the_output_bus)
+                tokio::task::yield_now().await;
                 // the vehicle bus's kernel filter lets only the mapped ids through
                 assert_eq!(
                     took,
