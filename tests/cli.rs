@@ -20,6 +20,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
+mod car_common;
+use car_common::{CAR_DBC, CAR_TOML};
+
 fn bin() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_beacon-dr"));
     c.env_remove("RUST_LOG").env_remove("RUST_BACKTRACE");
@@ -980,29 +983,8 @@ fn demo_over_seeds_prints_a_dash_where_there_is_no_value() {
 // ---------------------------------------------------------------------------------------
 // 8. A new user's first hour: every command as strict as `run`, honest about what it did
 
-/// A `[vehicle_bus]` mapping of a car whose frames the simulated drive does not carry.
-const CAR_DBC: &str = r#"
-BO_ 36 KINEMATICS: 8 XXX
- SG_ YAW_RATE : 1|10@0+ (0.244,-125) [0|65535] "deg/s" XXX
-BO_ 180 SPEED: 8 XXX
- SG_ ENCODER : 39|8@0+ (1,0) [0|255] "" XXX
-"#;
-const CAR_TOML: &str = r#"
-[vehicle_bus]
-interface = "can0"
-dbc = "car.dbc"
-[vehicle_bus.yaw_rate]
-message = "KINEMATICS"
-signal = "YAW_RATE"
-unit = "deg/s"
-positive = "left"
-[vehicle_bus.distance]
-kind = "counter"
-message = "SPEED"
-signals = ["ENCODER"]
-bits = 8
-metres_per_count = 0.05
-"#;
+// a `[vehicle_bus]` mapping of a car whose frames the simulated drive does not carry:
+// car_common::{CAR_DBC, CAR_TOML}
 
 #[test]
 fn beacons_add_refuses_the_truth_of_another_drive_and_writes_nothing() {

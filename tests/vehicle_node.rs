@@ -8,34 +8,16 @@ use beacon_dr::frames::{Encoder, GyroYaw, Message, RawFrame, VehicleSpeedPulse};
 use beacon_dr::node::{Node, PersistedPosition, PersistedState};
 use beacon_dr::vehicle::{DbcFile, VehicleMapping};
 
-const DBC: &str = r#"
-BO_ 36 KINEMATICS: 8 XXX
- SG_ YAW_RATE : 1|10@0+ (0.244,-125) [0|65535] "deg/s" XXX
-BO_ 180 SPEED: 8 XXX
- SG_ ENCODER : 39|8@0+ (1,0) [0|255] "" XXX
-BO_ 304 TOYOTA_OWN_0X130: 8 XXX
- SG_ X : 0|8@1+ (1,0) [0|0] "" XXX
-"#;
+mod car_common;
+use car_common::{CAR_DBC, CAR_TOML};
+
+/// The car, and an id of its own that collides with the contract's BEACON_INFO.
+fn dbc() -> String {
+    format!("{CAR_DBC}BO_ 304 TOYOTA_OWN_0X130: 8 XXX\n SG_ X : 0|8@1+ (1,0) [0|0] \"\" XXX\n")
+}
 
 fn config(beacon_bus: Option<&str>) -> Config {
-    let mut text = String::from(
-        r#"
-[vehicle_bus]
-interface = "can0"
-dbc = "car.dbc"
-[vehicle_bus.yaw_rate]
-message = "KINEMATICS"
-signal = "YAW_RATE"
-unit = "deg/s"
-positive = "left"
-[vehicle_bus.distance]
-kind = "counter"
-message = "SPEED"
-signals = ["ENCODER"]
-bits = 8
-metres_per_count = 0.05
-"#,
-    );
+    let mut text = String::from(CAR_TOML);
     if let Some(b) = beacon_bus {
         text.push_str(&format!("[beacon_bus]\ninterface = \"{b}\"\n"));
     }
@@ -45,7 +27,7 @@ metres_per_count = 0.05
 fn node(cfg: &Config) -> Node {
     let m = VehicleMapping::new(
         cfg.vehicle_bus.as_ref().unwrap(),
-        &DbcFile::index(DBC, "car.dbc"),
+        &DbcFile::index(&dbc(), "car.dbc"),
     )
     .unwrap();
     Node::with_vehicle(cfg, m)

@@ -511,7 +511,7 @@ impl Engine {
         inn: &Innovation<M>,
         stop: Option<ZeroRateBatch>,
         observe: impl Fn(&Noise, &Kinematics, &Filter) -> Option<Innovation<M>>,
-    ) -> bool {
+    ) {
         self.filter.close_node(t_us);
         let before = [self.kin.east, self.kin.north, self.kin.heading];
         let dx = inn.apply(&mut self.filter);
@@ -553,15 +553,6 @@ impl Engine {
             odo = self.filter.cal.odo_scale,
             "update"
         );
-        // an update that leaves the observation unexplained (beyond the gate against its
-        // own noise) did not converge to an estimate the observation allows
-        let gate = if M == 1 {
-            self.noise.gate_chi2_1d
-        } else {
-            self.noise.gate_chi2
-        };
-        let explained = observe(&self.noise, &self.kin, &self.filter)
-            .is_some_and(|post| post.residual_chi2() <= gate);
         match stop {
             Some(batch) => {
                 let moved = (self.kin.east - before[0])
@@ -576,7 +567,6 @@ impl Engine {
             }
             None => self.start_stretch(t_us),
         }
-        explained
     }
 
     /// Gauss-Newton iterations of the smoother about the trajectory the last one found,
@@ -744,7 +734,12 @@ impl Engine {
         } else {
             inn
         };
-        if !self.update(f.t_us, &inn, None, observe) {
+        self.update(f.t_us, &inn, None, &observe);
+        // an update that leaves the fix unexplained (its residual beyond the gate against
+        // the fix's own noise) did not converge to an estimate the fix allows
+        let explained = observe(&self.noise, &self.kin, &self.filter)
+            .is_some_and(|post| post.residual_chi2() <= self.noise.gate_chi2);
+        if !explained {
             self.counters.unexplained_fixes += 1;
             tracing::debug!(
                 beacon_id = f.beacon_id,
