@@ -734,7 +734,7 @@ impl Engine {
         } else {
             inn
         };
-        self.update(f.t_us, &inn, None, &observe);
+        self.update(f.t_us, &inn, None, observe);
         // an update that leaves the fix unexplained (its residual beyond the gate against
         // the fix's own noise) did not converge to an estimate the fix allows
         let explained = observe(&self.noise, &self.kin, &self.filter)
