@@ -56,8 +56,10 @@ pub struct Step {
     pub measured: f64,
     /// True distance (`(1 + odometer scale) x measured`).
     pub distance: f64,
-    /// Heading the step was taken at (the middle of the odometer interval).
+    /// Heading the step was taken at (the middle of the odometer interval) ...
     pub heading: f64,
+    /// ... and its sine and cosine.
+    pub heading_sin_cos: (f64, f64),
 }
 
 /// The nominal pose and the sensors' running state.
@@ -241,7 +243,8 @@ impl Kinematics {
         let t_mid = tp + (t_us - tp) / 2;
         let back = (self.last_yaw_us.unwrap_or(t_us) - t_mid) as f64 * 1e-6;
         let heading = self.heading - self.rate_cw * back.clamp(0.0, cfg.integration.max_gap_s);
-        let d = [distance * heading.sin(), distance * heading.cos()];
+        let (sin, cos) = heading.sin_cos();
+        let d = [distance * sin, distance * cos];
         self.east += d[0];
         self.north += d[1];
         self.track[0] += d[0];
@@ -252,6 +255,7 @@ impl Kinematics {
             measured: metres,
             distance,
             heading,
+            heading_sin_cos: (sin, cos),
         })
     }
 

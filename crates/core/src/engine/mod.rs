@@ -354,7 +354,7 @@ impl Engine {
                         &self.noise,
                         step.measured,
                         step.distance,
-                        step.heading,
+                        step.heading_sin_cos,
                     );
                 }
                 self.filter.record(t_us);
@@ -588,6 +588,13 @@ impl Engine {
         for _ in 0..noise::SMOOTHER_ITERATIONS {
             let nodes = last.as_ref().map_or(nodes, |(r, ..)| r.filter.log.nodes());
             let start = smoother::smooth(nodes, &end_dx, &learn, &mut self.smoothed)?;
+            // the last re-run's linearisation point is where the estimate is: another
+            // would re-integrate the same trajectory
+            let converged = start[E].hypot(start[N]) < noise::SMOOTHER_CONVERGED_M
+                && start[PSI].abs() < noise::SMOOTHER_CONVERGED_RAD;
+            if converged && last.is_some() {
+                break;
+            }
             offset += start;
             let mut r = smoother::rerun(
                 &self.cfg,
@@ -602,8 +609,6 @@ impl Engine {
             let again = observe(&self.noise, &r.kin, &r.filter)?;
             let m = r.filter.dx;
             end_dx = again.apply_about(&mut r.filter, &m);
-            let converged = start[E].hypot(start[N]) < noise::SMOOTHER_CONVERGED_M
-                && start[PSI].abs() < noise::SMOOTHER_CONVERGED_RAD;
             last = Some((r, offset, m, end_dx));
             if converged {
                 break;

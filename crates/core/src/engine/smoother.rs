@@ -170,7 +170,7 @@ pub fn rerun(
             },
             Input::Odometer { metres } => {
                 if let Some(step) = kin.odometer(cfg, &filter.cal, t_us, metres) {
-                    filter.predict_step(noise, step.measured, step.distance, step.heading);
+                    filter.predict_step(noise, step.measured, step.distance, step.heading_sin_cos);
                 }
             }
             _ => {}

@@ -238,9 +238,15 @@ impl Filter {
         self.cal.bias += self.cal.drift * dt;
     }
 
-    /// An odometer step of `measured` m (true `distance`) at heading `heading`.
-    pub fn predict_step(&mut self, noise: &Noise, measured: f64, distance: f64, heading: f64) {
-        let (s, c) = heading.sin_cos();
+    /// An odometer step of `measured` m (true `distance`) at the heading whose sine and
+    /// cosine are `(s, c)`.
+    pub fn predict_step(
+        &mut self,
+        noise: &Noise,
+        measured: f64,
+        distance: f64,
+        (s, c): (f64, f64),
+    ) {
         self.apply(E, &[(PSI, distance * c), (ODO, measured * s)]);
         self.apply(N, &[(PSI, -distance * s), (ODO, measured * c)]);
         let len = distance.abs();
@@ -501,7 +507,7 @@ mod tests {
         let mut f = Filter::new(Calibration::nominal(0.0), &noise);
         f.p[(PSI, PSI)] = 1f64.to_radians().powi(2);
         for _ in 0..100 {
-            f.predict_step(&noise, 1.0, 1.0, 0.0);
+            f.predict_step(&noise, 1.0, 1.0, (0.0, 1.0)); // north
         }
         assert!(
             (f.sigma(E) - 100.0 * 1f64.to_radians()).abs() < 1e-6,
@@ -519,7 +525,7 @@ mod tests {
         let mut f = Filter::new(Calibration::nominal(0.0), &noise);
         f.p[(ODO, ODO)] = 0.0;
         for _ in 0..400 {
-            f.predict_step(&noise, 1.0, 1.0, std::f64::consts::FRAC_PI_2); // east
+            f.predict_step(&noise, 1.0, 1.0, (1.0, 0.0)); // east
         }
         assert!((f.sigma(E) - noise.along * 20.0).abs() < 1e-9);
         assert!((f.sigma(N) - noise.cross * 20.0).abs() < 1e-9);
