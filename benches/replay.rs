@@ -1,6 +1,7 @@
 //! Replay throughput: input frames per second through the whole node (decode, engine with
 //! the retrospective corrections, output scheduling and encoding, candump writing), on
-//! one core. Run: `cargo bench --bench replay`.
+//! one core (the filter issue asks >= 3 M input frames/s for `long-drive frames (node only)`).
+//! Run: `cargo bench --bench replay`.
 //!
 //! `replay/rav4 ...`: the comma2k19 RAV4 drive (`../shared/realdata/comma2k19-rav4`, real
 //! traffic of four buses: 2,258 frames/s, 90 ids on the powertrain bus) with virtual
