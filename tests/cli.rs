@@ -398,6 +398,47 @@ fn simulate_writes_its_four_files_all_or_none() {
 }
 
 #[test]
+fn demo_out_refuses_a_scenario_directory_that_is_not_empty_unless_forced() {
+    let d = tempfile::tempdir().unwrap();
+    let demo = |extra: &[&str]| {
+        let mut args = vec!["demo", "--scenario", "test-course", "--out", "runs"];
+        args.extend(extra);
+        run_in(d.path(), &args)
+    };
+    demo(&[]).succeeds();
+    let dir = d.path().join("runs/test-course");
+    for f in ["input.log", "truth.csv", "output.log", "drive.svg"] {
+        assert!(dir.join(f).is_file(), "{f} written");
+    }
+    // the user's notes beside the drive
+    write(&dir.join("notes.txt"), b"lap 3 looked odd\n");
+    let before = snapshot(&dir);
+    // again: refused before any work, the directory untouched
+    demo(&["--seed", "2"]).fails_with(&[
+        "--out runs/test-course is not empty",
+        "holds a drive",
+        "--force",
+    ]);
+    assert_eq!(snapshot(&dir), before);
+    // --force: the demo's files replaced, the notes left as they are
+    demo(&["--seed", "2", "--force"]).succeeds();
+    assert_ne!(
+        fs::read(dir.join("truth.csv")).unwrap(),
+        before.iter().find(|(n, _)| n == "truth.csv").unwrap().1
+    );
+    assert_eq!(
+        fs::read(dir.join("notes.txt")).unwrap(),
+        b"lap 3 looked odd\n"
+    );
+    // another scenario's directory is its own: no --force needed
+    run_in(
+        d.path(),
+        &["demo", "--scenario", "loop-1800", "--out", "runs"],
+    )
+    .succeeds();
+}
+
+#[test]
 fn simulate_refuses_a_directory_that_is_not_empty_unless_forced() {
     let d = tempfile::tempdir().unwrap();
     let sim = |extra: &[&str]| {

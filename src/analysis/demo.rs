@@ -21,7 +21,7 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct DemoArgs {
-    /// Scenarios to run (default: all four).
+    /// Scenarios to run (default: every one; `simulate --list` names them).
     #[arg(long)]
     pub scenario: Vec<String>,
     /// Seed for every scenario (default: each scenario's own); not with --seeds.
@@ -38,10 +38,20 @@ pub struct DemoArgs {
     /// Print the results as JSON.
     #[arg(long)]
     pub json: bool,
-    /// Also write each scenario's input log, truth, output log and plot here.
+    /// Also write each scenario's input log, truth, output log and plot here, one
+    /// directory per scenario (DIR/NAME); a DIR/NAME that holds anything is refused unless
+    /// --force.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// With --out: write into scenario directories that are not empty (the demo's files
+    /// there are replaced, every other file is left as it is).
+    #[arg(long, requires = "out")]
+    pub force: bool,
 }
+
+/// The files a scenario's `--out` directory receives besides the simulated drive's
+/// ([`sim::cli::RUN_FILES`]).
+const DEMO_FILES: [&str; 2] = ["output.log", "drive.svg"];
 
 /// The most seeds `--seeds` runs (10,000 drives of each scenario: hours on two cores).
 pub const MAX_SEEDS: u64 = 10_000;
@@ -283,6 +293,18 @@ impl DemoArgs {
         {
             anyhow::bail!("--out {}: not a directory", dir.display());
         }
+        if let Some(dir) = &self.out
+            && !self.force
+        {
+            let replaced: Vec<&str> = sim::cli::RUN_FILES
+                .iter()
+                .chain(DEMO_FILES.iter())
+                .copied()
+                .collect();
+            for name in &names {
+                sim::cli::refuse_non_empty(&dir.join(name), &replaced)?;
+            }
+        }
         if let Some(n) = self.seeds {
             return sweep(&cfg, &names, n, self.json);
         }
@@ -371,9 +393,10 @@ fn write_files(
     );
     let mut inputs = vec![input_path.as_path()];
     inputs.extend(config);
-    let mut output = OutFile::create(&dir.join("output.log"), &inputs)?;
+    let [output_log, drive_svg] = DEMO_FILES;
+    let mut output = OutFile::create(&dir.join(output_log), &inputs)?;
     crate::gateway::replay::replay_stream(cfg, input, &mut output, "can0", |_| {})?;
-    let plot = OutFile::create(&dir.join("drive.svg"), &inputs)?;
+    let plot = OutFile::create(&dir.join(drive_svg), &inputs)?;
     crate::analysis::plot::drive_plot(plot.write_path(), &r.corrected, &run.truth, &run.beacons)
         .with_context(|| format!("cannot draw {}", plot.path().display()))?;
     outfile::commit_all(vec![output, plot])?;

@@ -83,7 +83,7 @@ impl SimulateArgs {
             sc.faults = super::faults::Faults::default();
         }
         if !self.force {
-            refuse_non_empty(&out)?;
+            refuse_non_empty(&out, &RUN_FILES)?;
         }
         let seed = self.seed.unwrap_or(sc.default_seed);
         let t = std::time::Instant::now();
@@ -105,9 +105,10 @@ impl SimulateArgs {
     }
 }
 
-/// Refuses `--out DIR` when it holds anything: another drive's files (replaced, and its
-/// out.log or plots left beside the new drive, where they would be taken for its own).
-fn refuse_non_empty(dir: &Path) -> anyhow::Result<()> {
+/// Refuses `--out DIR` when it holds anything: another drive's files (the ones named in
+/// `replaced` would be replaced, and its out.log or plots left beside the new drive, where
+/// they would be taken for its own).
+pub fn refuse_non_empty(dir: &Path, replaced: &[&str]) -> anyhow::Result<()> {
     let entries = match std::fs::read_dir(dir) {
         Ok(e) => e,
         // missing: created; not a directory: write_run names it
@@ -134,7 +135,7 @@ fn refuse_non_empty(dir: &Path) -> anyhow::Result<()> {
         "--out {} is not empty ({shown}){}: choose a new or empty directory, or pass --force to replace {} there (other files are left as they are)",
         dir.display(),
         if ours > 0 { " and holds a drive" } else { "" },
-        RUN_FILES.join(", ")
+        replaced.join(", ")
     );
 }
 
