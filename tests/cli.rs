@@ -1067,6 +1067,64 @@ fn beacons_add_refuses_the_truth_of_another_drive_and_writes_nothing() {
 }
 
 #[test]
+fn beacons_add_places_no_unit_beyond_the_logs_end() {
+    // the first two thirds of the drive's log with the whole drive's truth: every merged
+    // unit passes while the log runs, and the units are those of the full log up to there
+    let d = workdir(&["truth.csv"]);
+    let log = fs::read_to_string(d.path().join("input.log")).unwrap();
+    let lines: Vec<&str> = log.lines().collect();
+    let cut = lines[..lines.len() * 2 / 3].join("\n") + "\n";
+    write(&d.path().join("short.log"), cut.as_bytes());
+    let add = |input: &str, out: &str, sites: &str| {
+        run_in(
+            d.path(),
+            &[
+                "beacons",
+                "add",
+                "--truth",
+                "truth.csv",
+                "--every",
+                "100",
+                "--interface",
+                "can1",
+                "--sites",
+                sites,
+                input,
+                "-o",
+                out,
+            ],
+        )
+    };
+    add("input.log", "full.log", "full.csv").succeeds();
+    add("short.log", "short-beacons.log", "short.csv").succeeds();
+    let stamp = |l: &str| -> f64 { l[1..l.find(')').unwrap()].parse().unwrap() };
+    let log_end = stamp(lines[lines.len() * 2 / 3 - 1]);
+    let merged = fs::read_to_string(d.path().join("short-beacons.log")).unwrap();
+    let beacon_stamps: Vec<f64> = merged
+        .lines()
+        .filter(|l| l.contains(" can1 "))
+        .map(stamp)
+        .collect();
+    assert!(!beacon_stamps.is_empty());
+    assert!(
+        beacon_stamps.iter().all(|&t| t <= log_end),
+        "a beacon frame after the log's end ({log_end})"
+    );
+    let units = |f: &str| {
+        fs::read_to_string(d.path().join(f))
+            .unwrap()
+            .lines()
+            .count()
+    };
+    assert!(
+        units("short.csv") < units("full.csv"),
+        "{} units on the short log, {} on the full one",
+        units("short.csv"),
+        units("full.csv")
+    );
+}
+
+#[test]
 fn beacons_add_survives_a_closed_standard_error() {
     // `beacons add ... 2>&1 | (sleep 0.01; true)`: the table is lost, not the work
     let d = workdir(&["truth.csv"]);

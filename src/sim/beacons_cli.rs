@@ -4,6 +4,8 @@
 //! input or both are one file, written atomically, committed together. A truth that does
 //! not cover half of the log's time span (the truth of another drive) is refused as
 //! `evaluate` refuses it ([`crate::analysis::evaluate::check_overlap`]), nothing written.
+//! Units are placed only where the log runs: a truth that starts before the log or ends
+//! after it gets no unit there (the log is read once for its span, once to merge).
 
 use super::truth::{self, BeaconSite};
 use super::virtual_beacons::{self, VirtualBeacons};
@@ -70,40 +72,23 @@ impl BeaconsArgs {
 impl AddArgs {
     pub fn run(self) -> anyhow::Result<()> {
         let rows = truth::read_truth_file(&self.truth)?;
-        let cfg = VirtualBeacons {
-            first_m: self.first.unwrap_or(self.every),
-            every_m: self.every,
-            first_id: self.first_id,
-            seed: self.seed,
-            ..VirtualBeacons::default()
-        };
-        let (placed, frames) = virtual_beacons::place(&rows, &cfg).map_err(anyhow::Error::msg)?;
-        if placed.is_empty() {
-            anyhow::bail!(
-                "no unit fits on the truth track ({:.0} m of path; first at {} m)",
-                rows.last().map_or(0.0, |r| r.distance_m),
-                cfg.first_m
-            );
-        }
         // both outputs refused before anything is written if they are an input or each other
         let inputs = [self.input.as_path(), self.truth.as_path()];
         let mut asked = vec![self.output.as_path()];
         asked.extend(self.sites.as_deref());
         outfile::refuse_outputs(&asked, &inputs)?;
-        let input = File::open(&self.input)
-            .with_context(|| format!("cannot open {}", self.input.display()))?;
-        let mut out = BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs)?);
-        let merged = virtual_beacons::merge_with_span(
-            BufReader::with_capacity(1 << 20, input),
-            &frames,
-            &self.interface,
-            &mut out,
-        )
-        .with_context(|| format!("cannot write {}", self.output.display()))?;
-        let lines = merged.lines;
-        // the truth of another drive would put every unit after the log's end: refused
-        // as `evaluate` refuses it, before anything is committed
-        let Some(log_span) = merged.span_us else {
+        let open = || {
+            File::open(&self.input)
+                .map(|f| BufReader::with_capacity(1 << 20, f))
+                .with_context(|| format!("cannot open {}", self.input.display()))
+        };
+        // the log's time span first: the truth of another drive would put every unit after
+        // the log's end (refused as `evaluate` refuses it), and a truth that runs longer
+        // than the log gets no unit where the log has no motion
+        let log_span = virtual_beacons::merge_with_span(open()?, &[], "", std::io::sink())
+            .with_context(|| format!("cannot read {}", self.input.display()))?
+            .span_us;
+        let Some(log_span) = log_span else {
             anyhow::bail!(
                 "{}: no candump frame in it (expected `candump -l` lines such as `(1700000000.000500) can0 121#8561980800000087`)",
                 self.input.display()
@@ -123,6 +108,26 @@ impl AddArgs {
                 )
             })?;
         }
+        let cfg = VirtualBeacons {
+            first_m: self.first.unwrap_or(self.every),
+            every_m: self.every,
+            first_id: self.first_id,
+            seed: self.seed,
+            window_us: Some(log_span),
+            ..VirtualBeacons::default()
+        };
+        let (placed, frames) = virtual_beacons::place(&rows, &cfg).map_err(anyhow::Error::msg)?;
+        if placed.is_empty() {
+            anyhow::bail!(
+                "no unit fits on the truth track inside the log's time span ({:.0} m of path; first at {} m)",
+                rows.last().map_or(0.0, |r| r.distance_m),
+                cfg.first_m
+            );
+        }
+        let mut out = BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs)?);
+        let merged = virtual_beacons::merge_with_span(open()?, &frames, &self.interface, &mut out)
+            .with_context(|| format!("cannot write {}", self.output.display()))?;
+        let lines = merged.lines;
         let out = out
             .into_inner()
             .map_err(|e| e.into_error())

@@ -47,6 +47,11 @@ pub struct VirtualBeacons {
     pub longitudinal_max_m: f64,
     /// DetectionDelay U(0, max) (s).
     pub max_detection_delay_s: f64,
+    /// Only units whose passage frame falls inside this span (us, log clock: the recorded
+    /// drive's first and last frame) are placed, and no page goes before its start: a
+    /// truth that runs longer than the log must not put frames where the log has no motion.
+    /// `None`: the whole truth.
+    pub window_us: Option<(i64, i64)>,
 }
 
 impl Default for VirtualBeacons {
@@ -62,6 +67,7 @@ impl Default for VirtualBeacons {
             longitudinal_min_m: -0.29,
             longitudinal_max_m: 0.11,
             max_detection_delay_s: 0.020,
+            window_us: None,
         }
     }
 }
@@ -166,9 +172,11 @@ pub fn place(
         if at + cfg.longitudinal_max_m.max(0.0) >= total {
             break;
         }
+        // the placed units count up from the first id (one skipped before the log's start
+        // takes none)
         let id = cfg
             .first_id
-            .checked_add(u16::try_from(k).map_err(|_| "more than 65535 units")?)
+            .checked_add(u16::try_from(placed.len()).map_err(|_| "more than 65535 units")?)
             .ok_or("beacon ids beyond 65535")?;
         let long = rng.random_range(cfg.longitudinal_min_m..=cfg.longitudinal_max_m);
         let lat_err = lateral.sample(&mut rng);
@@ -185,8 +193,17 @@ pub fn place(
         let (se, sn) = (e - lat_err * left_e, n - lat_err * left_n);
         let (slat, slon) = plane.to_wgs84(se, sn);
         let t_frame = t_cut + (delay * 1e6).round() as i64;
+        let (log_start, log_end) = cfg.window_us.unwrap_or((i64::MIN, i64::MAX));
+        if t_frame > log_end {
+            // the units further on pass later still
+            break;
+        }
+        if t_frame < log_start {
+            k += 1;
+            continue;
+        }
         let area_start = time_at(&rows, (at - cfg.area_before_m).max(0.0)).unwrap_or(first.t_us);
-        let mut tp = area_start.max(first.t_us);
+        let mut tp = area_start.max(first.t_us).max(log_start);
         let mut page = 0u8;
         while tp < t_frame {
             let p = if page == 0 {
@@ -424,6 +441,47 @@ mod tests {
         assert_eq!(placed.len(), 2);
         assert_eq!(placed[0].at_m, 0.0);
         assert!(placed[0].t_cutoff_us >= truth[0].t_us);
+    }
+
+    #[test]
+    fn units_outside_the_logs_span_are_not_placed() {
+        // the truth runs 100 s, the log from 25 s to 75 s: the units every 100 m (10 s) that
+        // pass before 25 s or after 75 s get no frame, the first inside gets the first id,
+        // and no page goes before the log's start
+        let truth = straight();
+        let t0 = truth[0].t_us;
+        let window = (t0 + 25_000_000, t0 + 75_000_000);
+        let cfg = VirtualBeacons {
+            first_m: 100.0,
+            every_m: 100.0,
+            first_id: 7,
+            window_us: Some(window),
+            ..Default::default()
+        };
+        let (placed, frames) = place(&truth, &cfg).unwrap();
+        let at: Vec<f64> = placed.iter().map(|p| p.at_m).collect();
+        assert_eq!(at, [300.0, 400.0, 500.0, 600.0, 700.0]);
+        assert_eq!(placed[0].site.id, 7);
+        assert_eq!(placed[4].site.id, 11);
+        assert!(
+            placed
+                .iter()
+                .all(|p| p.t_frame_us >= window.0 && p.t_frame_us <= window.1)
+        );
+        assert!(frames.iter().all(|(t, _)| *t >= window.0 && *t <= window.1));
+        // the same units inside the span as without one
+        let all = place(
+            &truth,
+            &VirtualBeacons {
+                window_us: None,
+                ..cfg
+            },
+        )
+        .unwrap()
+        .0;
+        assert_eq!(all.len(), 9);
+        assert_eq!(all[2].at_m, 300.0);
+        assert_eq!(all[2].lateral_error_m, placed[0].lateral_error_m);
     }
 
     #[test]
