@@ -1246,7 +1246,7 @@ fn vehicle_check_fails_with_status_3_when_a_verdict_is_check_and_shows_no_nan() 
         "{yaw}"
     );
     assert!(
-        r.stderr.contains("error: 2 of 6 verdicts are `check`"),
+        r.stderr.contains("error: 2 of 7 verdicts are `check`"),
         "{}",
         r.stderr
     );

@@ -351,6 +351,7 @@ fn vehicle_check_finds_the_preset_right_on_the_drive() {
             .unwrap()
     };
     assert_eq!(verdict("yaw-rate sign"), "ok");
+    assert_eq!(verdict("yaw-rate level"), "ok");
     assert_eq!(verdict("counter wrap and step"), "ok");
     assert_eq!(verdict("distance against speed"), "ok");
     // the drive never stops, and never reverses: said, not passed off as checked

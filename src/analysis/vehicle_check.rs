@@ -97,6 +97,12 @@ impl CheckArgs {
 /// The exit status of `vehicle check` when a verdict is `check` (an error is 1).
 pub const EXIT_CHECK: u8 = 3;
 
+/// Yaw-rate samples needed for a verdict on its level (a second of a 100 Hz signal).
+const MIN_YAW_SAMPLES: u64 = 100;
+/// The largest median |yaw rate| while moving (deg/s) that a drive has: city driving with
+/// a turn every block stays near 2 deg/s; 10 is a drive of nothing but roundabouts.
+const MAX_MEDIAN_MOVING_YAW_DPS: f64 = 10.0;
+
 /// `vehicle check` printed a verdict `check`: the command fails with [`EXIT_CHECK`].
 #[derive(Debug, thiserror::Error)]
 #[error(
@@ -412,6 +418,8 @@ pub fn check<R: std::io::BufRead>(
     let (mut last_steer, mut last_speed) = (None::<f64>, None::<f64>);
     let (mut pair_yaw, mut pair_steer) = (Vec::new(), Vec::new());
     let (mut stand_yaw, mut stand_time) = (Vec::new(), 0.0);
+    // |yaw rate| while moving, for its level
+    let mut moving_yaw = Vec::new();
     let mut standing_since: Option<i64> = None;
     let mut last_yaw_t: Option<i64> = None;
     // counter increments per frame (first counter)
@@ -463,6 +471,9 @@ pub fn check<R: std::io::BufRead>(
             }
             last_yaw_t = Some(t);
             let moving = last_speed.is_none_or(|s| s.abs() > 2.0) && !standing;
+            if moving {
+                moving_yaw.push(v.abs());
+            }
             if let (Some(s), true) = (last_steer, moving) {
                 pair_yaw.push(v);
                 pair_steer.push(s);
@@ -611,6 +622,48 @@ pub fn check<R: std::io::BufRead>(
             "n/a",
             format!("the drive turns too little to tell (correlation {r:+.2}; drive a few turns)"),
         ),
+    }
+    // the level: a car drives mostly straight, so while it moves its yaw rate is mostly
+    // within a few degrees per second (the RAV4's drive: median 0.32 deg/s, at most 2.3);
+    // a median of many degrees per second is a unit mistaken (rad/s for deg/s: 57 times
+    // too large) or a wrong factor, and a value that never changes is no yaw rate at all
+    moving_yaw.sort_by(f64::total_cmp);
+    let median_moving = moving_yaw.get(moving_yaw.len() / 2).copied();
+    if yaw.n >= MIN_YAW_SAMPLES && yaw.min == yaw.max {
+        v(
+            "yaw-rate level",
+            "check",
+            format!(
+                "{:+.4} deg/s in every one of {} frames: the signal never changes (a factor of 0, the wrong signal, or a sensor that is not running)",
+                yaw.min, yaw.n
+            ),
+        );
+    } else if let Some(m) = median_moving.filter(|_| moving_yaw.len() as u64 >= MIN_YAW_SAMPLES) {
+        v(
+            "yaw-rate level",
+            if m <= MAX_MEDIAN_MOVING_YAW_DPS {
+                "ok"
+            } else {
+                "check"
+            },
+            if m <= MAX_MEDIAN_MOVING_YAW_DPS {
+                format!(
+                    "median |yaw rate| {m:.2} deg/s while moving ({} samples)",
+                    moving_yaw.len()
+                )
+            } else {
+                format!(
+                    "median |yaw rate| {m:.1} deg/s while moving ({} samples): a car drives mostly straight (a degree per second or so); check `unit` (rad/s read as deg/s is 57 times too large) and the DBC's factor",
+                    moving_yaw.len()
+                )
+            },
+        );
+    } else {
+        v(
+            "yaw-rate level",
+            "n/a",
+            "too few yaw-rate samples while moving to tell".into(),
+        );
     }
     if stand_time >= 1.0 && !stand_yaw.is_empty() {
         let mean = stand_yaw.iter().sum::<f64>() / stand_yaw.len() as f64;
@@ -830,6 +883,37 @@ unit = "km/h"
 
     fn verdict<'a>(r: &'a CheckReport, what: &str) -> &'a Verdict {
         r.verdicts.iter().find(|v| v.what == what).unwrap()
+    }
+
+    #[test]
+    fn a_yaw_rate_unit_mistaken_or_a_signal_that_never_changes_is_caught() {
+        let log = log();
+        let cfg = config("left");
+        let vb = cfg.vehicle_bus.as_ref().unwrap();
+        let level = |dbc: &str, vb: &VehicleBusConfig| {
+            let r = check(&cfg, vb, &DbcFile::index(dbc, "x.dbc"), &log[..]).unwrap();
+            let v = verdict(&r, "yaw-rate level").clone();
+            (v, r.text())
+        };
+        // the slalom: median |5 sin t| = 3.5 deg/s
+        let (v, text) = level(DBC, vb);
+        assert_eq!(v.verdict, "ok", "{text}");
+        // a deg/s signal (here 0.5 sin t) configured as rad/s: 57 times too large
+        let mut rad = vb.clone();
+        rad.yaw_rate.unit = crate::vehicle::config::RateUnit::RadPerS;
+        let (v, text) = level(
+            &DBC.replace("(0.01,0) [0|0] \"deg/s\"", "(0.001,0) [0|0] \"deg/s\""),
+            &rad,
+        );
+        assert_eq!(v.verdict, "check", "{text}");
+        assert!(v.detail.contains("`unit`"), "{}", v.detail);
+        // a factor of 0: -1 deg/s in every frame
+        let (v, text) = level(
+            &DBC.replace("(0.01,0) [0|0] \"deg/s\"", "(0,-1) [0|0] \"deg/s\""),
+            vb,
+        );
+        assert_eq!(v.verdict, "check", "{text}");
+        assert!(v.detail.contains("never changes"), "{}", v.detail);
     }
 
     #[test]

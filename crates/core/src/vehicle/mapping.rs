@@ -181,11 +181,14 @@ impl VehicleMapping {
         let says_deg = dbc_unit.contains("deg") || dbc_unit.contains('°');
         if (says_rad && y.unit == RateUnit::DegPerS) || (says_deg && y.unit == RateUnit::RadPerS) {
             tracing::warn!(
-                "{path}:{}: {} is in \"{}\" according to the DBC, the configuration says {:?}",
+                "{path}:{}: {} is in \"{}\" according to the DBC, the configuration says unit = \"{}\"",
                 yaw_signal.line,
                 yaw_signal.name,
                 yaw_signal.unit,
-                y.unit
+                match y.unit {
+                    RateUnit::DegPerS => "deg/s",
+                    RateUnit::RadPerS => "rad/s",
+                }
             );
         }
         let yaw = YawPlan {
