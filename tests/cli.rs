@@ -1125,6 +1125,47 @@ fn beacons_add_places_no_unit_beyond_the_logs_end() {
 }
 
 #[test]
+fn beacons_add_refuses_ids_the_log_already_has() {
+    // adding units to a log that already has them (an earlier `beacons add`) would put two
+    // units of one id at two places: refused, nothing written, with the --first-id to use
+    let d = workdir(&["truth.csv"]);
+    let add = |input: &str, out: &str, iface: &str, extra: &[&str]| {
+        let mut args = vec![
+            "beacons",
+            "add",
+            "--truth",
+            "truth.csv",
+            "--every",
+            "300",
+            "--interface",
+            iface,
+            input,
+            "-o",
+            out,
+        ];
+        args.extend(extra);
+        run_in(d.path(), &args)
+    };
+    add("input.log", "once.log", "can1", &[]).succeeds();
+    let before = snapshot(d.path());
+    add("once.log", "twice.log", "can1", &[]).fails_with(&[
+        "once.log already has beacon units 1..=",
+        "on can1",
+        "--first-id",
+    ]);
+    assert_eq!(snapshot(d.path()), before);
+    let units = fs::read_to_string(d.path().join("once.log"))
+        .unwrap()
+        .lines()
+        .filter(|l| l.contains(" can1 131#"))
+        .count();
+    let next = (units + 1).to_string();
+    add("once.log", "twice.log", "can1", &["--first-id", &next]).succeeds();
+    // on another interface the ids are another receiver's
+    add("once.log", "other.log", "can2", &[]).succeeds();
+}
+
+#[test]
 fn beacons_add_survives_a_closed_standard_error() {
     // `beacons add ... 2>&1 | (sleep 0.01; true)`: the table is lost, not the work
     let d = workdir(&["truth.csv"]);

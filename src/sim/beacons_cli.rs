@@ -85,10 +85,8 @@ impl AddArgs {
         // the log's time span first: the truth of another drive would put every unit after
         // the log's end (refused as `evaluate` refuses it), and a truth that runs longer
         // than the log gets no unit where the log has no motion
-        let log_span = virtual_beacons::merge_with_span(open()?, &[], "", std::io::sink())
-            .with_context(|| format!("cannot read {}", self.input.display()))?
-            .span_us;
-        let Some(log_span) = log_span else {
+        let survey = survey(open()?, &self.interface);
+        let Some(log_span) = survey.span_us else {
             anyhow::bail!(
                 "{}: no candump frame in it (expected `candump -l` lines such as `(1700000000.000500) can0 121#8561980800000087`)",
                 self.input.display()
@@ -124,6 +122,37 @@ impl AddArgs {
                 cfg.first_m
             );
         }
+        // units of the same ids already on that interface (an earlier `beacons add` of
+        // this log): two units of one id at two places would be taken for a spoofer
+        let taken: Vec<u16> = placed
+            .iter()
+            .map(|p| p.site.id)
+            .filter(|id| survey.beacon_ids.contains(id))
+            .collect();
+        if let (Some(first), Some(last)) = (taken.first(), taken.last()) {
+            let highest = survey.beacon_ids.iter().max().copied().unwrap_or(0);
+            anyhow::bail!(
+                "{} already has beacon units {first}..={last} on {} (an earlier `beacons add`?): add to the original log, or give --first-id {} or more",
+                self.input.display(),
+                self.interface,
+                u32::from(highest) + 1
+            );
+        }
+        // the units the whole truth would have had outside the log's span, said
+        let everywhere = virtual_beacons::place(
+            &rows,
+            &VirtualBeacons {
+                window_us: None,
+                ..cfg.clone()
+            },
+        )
+        .map_err(anyhow::Error::msg)?
+        .0;
+        let outside: Vec<String> = everywhere
+            .iter()
+            .filter(|u| !placed.iter().any(|p| p.at_m == u.at_m))
+            .map(|u| format!("{:.0}", u.at_m))
+            .collect();
         let mut out = BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs)?);
         let merged = virtual_beacons::merge_with_span(open()?, &frames, &self.interface, &mut out)
             .with_context(|| format!("cannot write {}", self.output.display()))?;
@@ -152,6 +181,13 @@ impl AddArgs {
             frames.len(),
             lines
         );
+        if !outside.is_empty() {
+            let _ = writeln!(
+                t,
+                "  not placed: the units at {} m of the truth pass outside the log's time span",
+                outside.join(", ")
+            );
+        }
         t.push_str("  id   at m   along m  across m  delay ms\n");
         for p in &placed {
             let _ = writeln!(
@@ -167,4 +203,38 @@ impl AddArgs {
         outfile::eprint(&t);
         Ok(())
     }
+}
+
+/// What `beacons add` needs to know of the log before it places anything.
+struct Survey {
+    /// The first and the last frame time (us), any interface.
+    span_us: Option<(i64, i64)>,
+    /// Ids of the beacon units whose BEACON_INFO or BEACON_PASSAGE frames are already on
+    /// the interface the units are added on.
+    beacon_ids: std::collections::BTreeSet<u16>,
+}
+
+fn survey<R: std::io::BufRead>(log: R, iface: &str) -> Survey {
+    use crate::frames::{ID_BEACON_INFO, ID_BEACON_PASSAGE, Message, decode_frame};
+    let mut reader = crate::candump::Reader::new(log);
+    let mut s = Survey {
+        span_us: None,
+        beacon_ids: Default::default(),
+    };
+    while let Some(item) = reader.next() {
+        let Ok(f) = item else { continue };
+        let t = f.t_us;
+        s.span_us = Some(s.span_us.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
+        if !matches!(f.frame.id, ID_BEACON_INFO | ID_BEACON_PASSAGE)
+            || reader.interface_name(f.iface) != Some(iface)
+        {
+            continue;
+        }
+        match decode_frame(&f.frame) {
+            Ok(Message::BeaconInfo(b)) => s.beacon_ids.insert(b.beacon_id),
+            Ok(Message::BeaconPassage(b)) => s.beacon_ids.insert(b.beacon_id),
+            _ => false,
+        };
+    }
+    s
 }
