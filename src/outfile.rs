@@ -46,6 +46,10 @@ pub enum OutputError {
         "`-` (standard output) is not possible for this output: name a file (`./-` for a file called -)"
     )]
     DashNotAllowed,
+    #[error(
+        "{what} `-`: this command reads files, not standard input (only `replay` reads `-`); give the file's path (`./-` for a file called -)"
+    )]
+    DashInput { what: &'static str },
     #[error("cannot write {path}: it is read-only (not replaced)")]
     ReadOnly { path: PathBuf },
     #[error("cannot check {path}")]
@@ -556,6 +560,16 @@ impl Write for Output {
             Output::File(f) => f.flush(),
         }
     }
+}
+
+/// Refuses `-` where a command reads a file, not a stream (it reads it twice, or seeks):
+/// "cannot open -" would not say that only `replay` reads standard input. `what` names
+/// the argument (`the log`, `--truth`).
+pub fn refuse_standard_input(path: &Path, what: &'static str) -> Result<(), OutputError> {
+    if path == Path::new("-") {
+        return Err(OutputError::DashInput { what });
+    }
+    Ok(())
 }
 
 /// Writes `text` to standard output and flushes it: a closed pipe is an error

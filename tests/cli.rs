@@ -1166,6 +1166,30 @@ fn beacons_add_refuses_ids_the_log_already_has() {
 }
 
 #[test]
+fn commands_that_read_files_say_so_when_given_standard_input() {
+    let d = workdir(&["truth.csv"]);
+    for args in [
+        &["evaluate", "--truth", "truth.csv", "-"][..],
+        &["evaluate", "--truth", "-", "input.log"][..],
+        &[
+            "beacons",
+            "add",
+            "--truth",
+            "truth.csv",
+            "--every",
+            "200",
+            "--interface",
+            "can1",
+            "-",
+            "-o",
+            "x.log",
+        ][..],
+    ] {
+        run_in(d.path(), args).fails_with(&["`-`", "not standard input", "only `replay`"]);
+    }
+}
+
+#[test]
 fn beacons_add_survives_a_closed_standard_error() {
     // `beacons add ... 2>&1 | (sleep 0.01; true)`: the table is lost, not the work
     let d = workdir(&["truth.csv"]);

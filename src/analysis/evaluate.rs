@@ -810,6 +810,11 @@ impl EvaluateArgs {
             .into_iter()
             .flatten()
             .collect();
+        outfile::refuse_standard_input(&self.output, "the output log")?;
+        outfile::refuse_standard_input(&self.truth, "--truth")?;
+        if let Some(b) = &self.beacons {
+            outfile::refuse_standard_input(b, "--beacons")?;
+        }
         let beacons_path = self.beacons_path();
         let mut inputs = vec![self.truth.as_path(), self.output.as_path()];
         inputs.extend(beacons_path.as_deref());

@@ -70,6 +70,7 @@ impl VehicleArgs {
 
 impl CheckArgs {
     pub fn run(self) -> anyhow::Result<()> {
+        crate::outfile::refuse_standard_input(&self.log, "the log")?;
         let cfg = crate::gateway::load_config(Some(&self.config))?;
         let report = check_file(&cfg, Some(&self.config), &self.log)?;
         // standard output through outfile::print: a closed pipe ends quietly
@@ -306,7 +307,10 @@ pub fn check_file(
     let vb = cfg
         .vehicle_bus
         .as_ref()
-        .context("the configuration has no [vehicle_bus] to check")?;
+        .with_context(|| match config_path {
+            Some(p) => format!("{}: no [vehicle_bus] to check", p.display()),
+            None => "the configuration has no [vehicle_bus] to check".into(),
+        })?;
     let dbc_path = crate::vehicle::dbc::resolve(config_path, &vb.dbc);
     let dbc = DbcFile::load(&dbc_path)?;
     let file = std::fs::File::open(log).with_context(|| format!("opening {}", log.display()))?;

@@ -71,6 +71,8 @@ impl BeaconsArgs {
 
 impl AddArgs {
     pub fn run(self) -> anyhow::Result<()> {
+        outfile::refuse_standard_input(&self.input, "the log")?;
+        outfile::refuse_standard_input(&self.truth, "--truth")?;
         let rows = truth::read_truth_file(&self.truth)?;
         // both outputs refused before anything is written if they are an input or each other
         let inputs = [self.input.as_path(), self.truth.as_path()];
