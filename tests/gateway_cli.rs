@@ -316,6 +316,42 @@ fn without_can_support_run_exits_69_and_names_the_modules() {
     );
 }
 
+/// A state directory that cannot be one is a configuration error, said before the bus is
+/// opened: the service used to warn once and run on without ever saving its calibration.
+#[test]
+fn a_state_dir_that_is_a_file_or_empty_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("not-a-dir");
+    std::fs::write(&file, b"x").unwrap();
+    let cfg = dir.path().join("empty.toml");
+    std::fs::write(&cfg, "[gateway]\nstate_dir = \"\"\n").unwrap();
+    for (args, says) in [
+        (
+            vec![
+                "run",
+                "--can",
+                "vcan0",
+                "--state-dir",
+                file.to_str().unwrap(),
+            ],
+            "is not a directory",
+        ),
+        (
+            vec!["run", "--can", "vcan0", "--config", cfg.to_str().unwrap()],
+            "state_dir (or --state-dir) is empty",
+        ),
+    ] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_beacon-dr"))
+            .args(&args)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(stderr.contains(says), "{args:?}: {stderr}");
+        assert_eq!(std::fs::read(&file).unwrap(), b"x");
+    }
+}
+
 fn saved(store: &StateStore) -> PersistedState {
     match store.load().unwrap() {
         Loaded::Restored(s) => s,

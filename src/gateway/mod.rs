@@ -57,6 +57,7 @@ impl RunArgs {
         if let Some(dir) = self.state_dir {
             gw.state_dir = dir;
         }
+        check_state_dir(&gw.state_dir)?;
         // the car's DBC is read once, at the start; a mapping that cannot be built is fatal
         let vehicle = match &config.vehicle_bus {
             Some(v) => Some(
@@ -104,6 +105,34 @@ impl RunArgs {
             Err(fatal) => std::process::exit(fatal.exit_code()),
         }
     }
+}
+
+/// The state directory must be one: an empty name or a file there would leave the
+/// service running without ever saving its calibration (it warned once and went on). A
+/// missing directory is created at the first save.
+fn check_state_dir(dir: &std::path::Path) -> anyhow::Result<()> {
+    if dir.as_os_str().is_empty() {
+        anyhow::bail!(
+            "[gateway] state_dir (or --state-dir) is empty: name the directory where the calibration is kept"
+        );
+    }
+    match std::fs::metadata(dir) {
+        Ok(m) if !m.is_dir() => anyhow::bail!(
+            "state directory {} ([gateway] state_dir or --state-dir) is not a directory",
+            dir.display()
+        ),
+        _ => {}
+    }
+    if dir.is_relative() {
+        tracing::warn!(
+            "state directory {} is relative: it is {} from this working directory (a service manager may start elsewhere)",
+            dir.display(),
+            std::env::current_dir()
+                .map(|c| c.join(dir).display().to_string())
+                .unwrap_or_else(|_| "unknown".into())
+        );
+    }
+    Ok(())
 }
 
 /// Completes at the first SIGTERM or SIGINT (the handlers are installed at once).
