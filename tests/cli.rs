@@ -1367,6 +1367,10 @@ fn demo_says_which_seeds_it_takes_and_why_seed_and_seeds_do_not_mix() {
     assert_eq!(r.code, Some(2), "{r:#?}");
     assert!(r.stderr.contains("0 is not in 1..=10000"), "{}", r.stderr);
     assert!(!r.stderr.contains("18446744073709551615"), "{}", r.stderr);
+    // plan-spacing's Monte Carlo needs two runs for a spread: 0 or 1 is refused, not raised
+    let r = run_cmd(bin().args(["plan-spacing", "--monte-carlo", "0"]));
+    assert_eq!(r.code, Some(2), "{r:#?}");
+    assert!(r.stderr.contains("0 is not in 2..=100000"), "{}", r.stderr);
     for (args, parts) in [
         (
             &["demo", "--seed", "3", "--seeds", "3"][..],

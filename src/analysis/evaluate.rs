@@ -681,7 +681,7 @@ impl Evaluation {
         }
         let _ = writeln!(
             s,
-            "error: rms {} m, max {} m, final {} m; heading rms {} deg, max {} deg",
+            "position error: rms {} m, max {} m, final {} m; heading rms {} deg, max {} deg",
             cell(self.rms_m, 3),
             cell(self.max_m, 3),
             cell(self.final_error_m, 3),

@@ -467,16 +467,19 @@ pub struct PlanSpacingArgs {
     /// Distance driven after the second beacon (default: the spacing itself).
     #[arg(long)]
     pub drive_on_m: Option<f64>,
+    /// Shortest beacon spacing of the curve (m).
     #[arg(long, default_value_t = 100.0)]
     pub from: f64,
+    /// Longest beacon spacing of the curve (m).
     #[arg(long, default_value_t = 3000.0)]
     pub to: f64,
+    /// Step between the spacings of the curve (m).
     #[arg(long, default_value_t = 50.0)]
     pub step: f64,
     /// Also run a Monte Carlo check with the simulator and the engine: RUNS seeded drives per
-    /// spacing.
-    #[arg(long, value_name = "RUNS")]
-    pub monte_carlo: Option<usize>,
+    /// spacing (2 or more: a spread needs two).
+    #[arg(long, value_name = "RUNS", value_parser = clap::value_parser!(u64).range(2..=100_000))]
+    pub monte_carlo: Option<u64>,
 }
 
 impl PlanSpacingArgs {
@@ -500,7 +503,7 @@ impl PlanSpacingArgs {
         let plan = plan(&self.inputs(), self.from, self.to, self.step)?;
         let mc = self.monte_carlo.map(|runs| {
             let cfg = super::spacing_mc::McConfig {
-                runs: runs.max(2),
+                runs: runs as usize,
                 ..Default::default()
             };
             tracing::info!(
