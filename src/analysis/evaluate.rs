@@ -827,7 +827,7 @@ impl EvaluateArgs {
             outfile::check_file(out, &inputs)?;
         }
 
-        let truth = truth::read_truth_file(&self.truth)?;
+        let truth = truth::read_truth_file(&self.truth).context("reading --truth")?;
         let outputs = OutputLog::read(&self.output)?;
         let eval = evaluate(&truth, &outputs).with_context(|| {
             format!(
@@ -837,7 +837,8 @@ impl EvaluateArgs {
             )
         })?;
         let beacons = match &beacons_path {
-            Some(p) => truth::read_beacons_csv(p)?,
+            Some(p) => truth::read_beacons_csv(p)
+                .context("reading the beacons (--beacons, or beacons.csv beside --truth)")?,
             None => Vec::new(),
         };
         // The report first: an optional file that fails must not hide it.

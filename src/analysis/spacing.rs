@@ -497,7 +497,8 @@ impl PlanSpacingArgs {
 
     pub fn run(self) -> anyhow::Result<()> {
         if let Some(path) = &self.plot {
-            super::plot::check_format(path)?;
+            super::plot::check_format(path)
+                .with_context(|| format!("cannot draw {}", path.display()))?;
             crate::outfile::check(path, &[])?;
         }
         let plan = plan(&self.inputs(), self.from, self.to, self.step)?;

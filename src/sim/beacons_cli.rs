@@ -73,7 +73,7 @@ impl AddArgs {
     pub fn run(self) -> anyhow::Result<()> {
         outfile::refuse_standard_input(&self.input, "the log")?;
         outfile::refuse_standard_input(&self.truth, "--truth")?;
-        let rows = truth::read_truth_file(&self.truth)?;
+        let rows = truth::read_truth_file(&self.truth).context("reading --truth")?;
         // both outputs refused before anything is written if they are an input or each other
         let inputs = [self.input.as_path(), self.truth.as_path()];
         let mut asked = vec![self.output.as_path()];

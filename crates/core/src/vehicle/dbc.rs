@@ -298,7 +298,14 @@ impl DbcFile {
     pub fn load(path: &Path) -> Result<Self, DbcError> {
         let bytes = std::fs::read(path).map_err(|e| DbcError::Read {
             path: path.display().to_string(),
-            reason: e.to_string(),
+            reason: if e.kind() == std::io::ErrorKind::NotFound {
+                // the presets name their car's DBC, which the repository does not ship
+                format!(
+                    "{e} ([vehicle_bus] dbc is relative to the configuration file: put the car's DBC there, e.g. opendbc's, or give its path)"
+                )
+            } else {
+                e.to_string()
+            },
         })?;
         Ok(Self::index(
             &String::from_utf8_lossy(&bytes),
