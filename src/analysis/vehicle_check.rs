@@ -320,6 +320,7 @@ pub fn check_file(
         &dbc,
         std::io::BufReader::with_capacity(1 << 20, file),
     )
+    .with_context(|| format!("checking {}", log.display()))
 }
 
 /// Checks `vb` (compiled against `dbc`) on a candump stream.
@@ -559,6 +560,11 @@ pub fn check<R: std::io::BufRead>(
     };
     if frames == 0 {
         let names: Vec<&str> = reader.interface_names().iter().map(|n| &**n).collect();
+        if names.is_empty() {
+            anyhow::bail!(
+                "no candump frame in the log (expected `candump -l` lines such as `(1700000000.000500) can0 024#0000000000000000`)"
+            );
+        }
         anyhow::bail!(
             "no frame on the vehicle interface {iface} in the log (its interfaces: {})",
             names.join(", ")
