@@ -59,7 +59,7 @@ fn test_course_every_lap_closes_within_the_papers_2_6_m_after_calibration() {
         "five lap closures at the start-line beacon: {laps:?}"
     );
     // the paper's 2.6 m; the filter issue asks 1.0 m, which the engine misses today
-    // (1.51 m on this seed, median 1.03 m and max 1.75 m over seeds 1-40): held at 1.6 m
+    // (1.50 m on this seed, median 0.97 m and max 1.69 m over seeds 1-40): held at 1.6 m
     for (i, e) in laps.iter().enumerate().skip(1) {
         assert!(*e <= 1.6, "lap {} closes with {e:.2} m", i + 1);
     }
@@ -147,7 +147,8 @@ fn long_drive_with_faults_counts_what_it_rejects_and_refuses_the_spoofed_beacon(
 /// The fix at A that closes the 400 m loop also ends the chord from B: the chord is
 /// corrected by the sensitivity the loop measured before it aligns the heading. Without
 /// that correction (commit ba5e221) the calibrated phase kept a heading error of 1.45 deg
-/// RMS, mean over seeds 1-40; with it 0.48 deg (`beacon-dr demo --seeds 40`, hdg3).
+/// RMS, mean over seeds 1-40; with it 0.48 deg, and 0.42 deg on the filter (`beacon-dr demo
+/// --seeds 40`, hdg3).
 #[test]
 fn loop_1800_heading_stays_within_a_degree_after_the_loop_and_the_chord_share_a_fix() {
     for seed in [None, Some(11), Some(12)] {
@@ -253,7 +254,7 @@ fn percent_before_fixes_from(r: &ScenarioResult, first: usize) -> Vec<f64> {
 
 /// No stop at all and a 0.4 deg/s bias: only the fixes can tell the bias. Three fixes make
 /// it observable; from the fourth on, each arrives with the estimate within 2 % of the leg
-/// (the issue asks 1 %: 1.07 % on this seed, median 1.19 % and max 1.99 % over seeds 1-40),
+/// (the issue asks 1 %: 1.07 % on this seed, median 1.17 % and max 1.97 % over seeds 1-40),
 /// and the bias is known to a few hundredths of a deg/s from the third fix on.
 #[test]
 fn no_stop_bias_is_learnt_from_the_fixes() {
@@ -291,7 +292,7 @@ fn no_stop_bias_is_learnt_from_the_fixes() {
 /// A gyro 8 % less sensitive than nominal and pulses 3 % longer, no loop: the scales are
 /// learnt from the chords, within 1 % of the truth from the fifth fix on (the issue's
 /// number; today within 0.2 %), and from the fourth fix on the estimate arrives within 2 %
-/// of the leg (the issue asks 1 %: 1.41 % on this seed, median 0.84 % and max 1.48 % over
+/// of the leg (the issue asks 1 %: 1.41 % on this seed, median 0.83 % and max 1.48 % over
 /// seeds 1-40).
 #[test]
 fn scale_chords_learn_both_scales_from_the_chords() {

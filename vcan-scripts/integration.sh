@@ -168,17 +168,32 @@ DENSE_PERIOD_MS=10
 AHEAD_S=$(awk -v p="$DENSE_PERIOD_MS" 'BEGIN { printf "%.3f", p / 1000 + 0.001 }')
 
 # compare_tracks LIVE DENSE_REPLAY: prints "n=.. max_m=.. over=.. unmatched=.. replay_n=..
-# lag_ms=.."; exit 1 if any live point is further than TOL_M from every candidate, if more than
-# 5 % of the live points have no candidate, or if fewer than 50 points were compared. lag_ms is
-# the largest, over the live points, of the smallest lag at which a candidate matches (not
-# counting the outputs after the last dense replay sample, which repeat the final estimate).
+# lag_ms=.. after_end=.."; exit 1 if any live point is further than TOL_M from every candidate,
+# if more than 5 % of the live points have no candidate, or if fewer than 50 points were
+# compared. lag_ms is the largest, over the live points, of the smallest lag at which a
+# candidate matches. A candidate is a dense sample or a point between two consecutive ones:
+# an output carries the position at its deadline, moved on from the last odometer frame at
+# the car's speed, so an output whose prefix of frames ends between two dense samples lies
+# on the track between them (on two buses the live loop may emit at D before it has read a
+# frame stamped just before D on the other bus: the RAV4's 17 m/s make that 0.17 m per dense
+# period). The live outputs stamped after the last dense replay sample (after_end: the
+# timer's, on the bus that fell silent when the drive ended) are not compared: the replay has
+# no estimate there, and a live one has moved on from the last odometer frame by up to one
+# odometer period.
 compare_tracks() {
     awk -v tol="$TOL_M" -v lag="$LAG_S" -v ahead="$AHEAD_S" '
+        function seg(px, py, ax, ay, bx, by,    dx, dy, l2, u) {
+            dx = bx - ax; dy = by - ay; l2 = dx * dx + dy * dy
+            u = l2 > 0 ? ((px - ax) * dx + (py - ay) * dy) / l2 : 0
+            if (u < 0) u = 0; if (u > 1) u = 1
+            return sqrt((px - ax - u * dx) ^ 2 + (py - ay - u * dy) ^ 2) }
         FNR == NR { rt[++rn] = $1; re[rn] = $2; rnn[rn] = $3; next }
+        $1 > rt[rn] + ahead { after++; next }
         { t = $1; best = -1; near = -1
           for (; lo < rn && rt[lo + 1] < t - lag; lo++) ;
           for (i = lo + 1; i <= rn && rt[i] <= t + ahead; i++) {
               d = sqrt(($2 - re[i]) ^ 2 + ($3 - rnn[i]) ^ 2)
+              if (i < rn) { s = seg($2, $3, re[i], rnn[i], re[i + 1], rnn[i + 1]); if (s < d) d = s }
               if (d <= tol) near = t - rt[i]
               if (best < 0 || d < best) best = d }
           n++
@@ -186,7 +201,7 @@ compare_tracks() {
           if (best > max) max = best
           if (best > tol) over++
           else if (t <= rt[rn] && near > maxlag) maxlag = near }
-        END { printf "n=%d max_m=%.3f over=%d unmatched=%d replay_n=%d lag_ms=%.0f\n", n, max, over, missing, rn, maxlag * 1000
+        END { printf "n=%d max_m=%.3f over=%d unmatched=%d replay_n=%d lag_ms=%.0f after_end=%d\n", n, max, over, missing, rn, maxlag * 1000, after
               exit !(n >= 50 && over == 0 && missing + 0 <= n / 20) }' "$2" "$1"
 }
 # same_slot LIVE REPLAY100: how many live outputs carry exactly (1 cm) the value of the 100 ms

@@ -335,7 +335,7 @@ impl Node {
         let Some(input) = input else { return };
         let outcome = self.engine.handle(t_us, input);
         if outcome.fixed {
-            let e = self.engine.estimate();
+            let e = self.engine.estimate_at(t_us);
             self.emit_fast(t_us, &e, out);
             self.emit_diag(t_us, &e, out);
             self.emit_filter(t_us, &e, out);
@@ -468,7 +468,7 @@ impl Node {
             match (fast, slow) {
                 (Some(f), s) if s.is_none_or(|s| f <= s) => {
                     let at = self.fast.due(t_us).unwrap_or(f);
-                    let e = self.engine.estimate();
+                    let e = self.engine.estimate_at(at);
                     self.emit_fast(at, &e, out);
                 }
                 (_, Some(_)) => {

@@ -84,6 +84,10 @@ pub struct Kinematics {
     temperature: Option<f64>,
     first_temperature_us: Option<i64>,
     last_odometer_us: Option<i64>,
+    /// The last odometer step went backwards.
+    reversing: bool,
+    /// Time between the last two odometer frames (us): the odometer's period.
+    odometer_period_us: i64,
     last_motion_us: Option<i64>,
     stop_detected_us: i64,
 }
@@ -112,6 +116,8 @@ impl Kinematics {
             temperature: None,
             first_temperature_us: None,
             last_odometer_us: None,
+            reversing: false,
+            odometer_period_us: 0,
             last_motion_us: None,
             stop_detected_us: 0,
         }
@@ -231,9 +237,11 @@ impl Kinematics {
         };
         let t_us = t_us.max(tp);
         self.last_odometer_us = Some(t_us);
+        self.odometer_period_us = t_us - tp;
         if metres == 0.0 {
             return None;
         }
+        self.reversing = metres < 0.0;
         let distance = metres * (1.0 + cal.odo_scale);
         self.odometer_m += distance.abs();
         self.update_speed(t_us);
@@ -257,6 +265,27 @@ impl Kinematics {
             heading,
             heading_sin_cos: (sin, cos),
         })
+    }
+
+    /// The position at `t_us`, at or after the last odometer frame: the odometer's count
+    /// is that of its frame, and the car has moved on since at its speed, along its
+    /// heading, for at most one odometer period (the next frame is due by then: a bus
+    /// that falls silent leaves the estimate one period ahead, not running on) and at most
+    /// `[integration] max_gap_s`; none while standing. An output stamped `t_us` carries
+    /// this, not the position of up to one odometer period before.
+    pub fn position_at(&self, cfg: &Config, t_us: i64) -> [f64; 2] {
+        let Some(last) = self.last_odometer_us.filter(|_| !self.stopped) else {
+            return [self.east, self.north];
+        };
+        let dt = ((t_us - last).min(self.odometer_period_us) as f64 * 1e-6)
+            .clamp(0.0, cfg.integration.max_gap_s);
+        let v = if self.reversing {
+            -self.speed
+        } else {
+            self.speed
+        };
+        let (sin, cos) = self.heading.sin_cos();
+        [self.east + v * dt * sin, self.north + v * dt * cos]
     }
 
     fn update_speed(&mut self, t_us: i64) {

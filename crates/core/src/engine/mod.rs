@@ -958,11 +958,22 @@ impl Engine {
             && self.filter.sigma(BIAS) <= self.cfg.filter.bias_valid_sigma_dps * DEG
     }
 
+    /// The estimate as of the last input.
     pub fn estimate(&self) -> Estimate {
+        self.estimate_with([self.kin.east, self.kin.north])
+    }
+
+    /// The estimate at `t_us`, at or after the last input (an output's deadline): the
+    /// position moved on from the last odometer frame ([`Kinematics::position_at`]).
+    pub fn estimate_at(&self, t_us: i64) -> Estimate {
+        self.estimate_with(self.kin.position_at(&self.cfg, t_us))
+    }
+
+    fn estimate_with(&self, [east, north]: [f64; 2]) -> Estimate {
         let k = &self.kin;
         let mode = self.mode_now();
         let (lat, lon) = match (&self.frame, mode) {
-            (Some(f), m) if m != Mode::NoPosition => f.to_wgs84(k.east, k.north),
+            (Some(f), m) if m != Mode::NoPosition => f.to_wgs84(east, north),
             _ => (0.0, 0.0),
         };
         let p = &self.filter.p;
@@ -971,7 +982,7 @@ impl Engine {
         let error_radius_m = match (mode, self.anchor) {
             (Mode::NoPosition, _) => f64::INFINITY,
             (Mode::Fixed, Some(a)) => {
-                noise::UNALIGNED_RADIUS_FACTOR * (k.east - a.pos[0]).hypot(k.north - a.pos[1]) + own
+                noise::UNALIGNED_RADIUS_FACTOR * (east - a.pos[0]).hypot(north - a.pos[1]) + own
             }
             _ => own,
         };
@@ -985,8 +996,8 @@ impl Engine {
         let g = &self.cfg.gyro;
         Estimate {
             mode,
-            east_m: k.east,
-            north_m: k.north,
+            east_m: east,
+            north_m: north,
             latitude_deg: lat,
             longitude_deg: lon,
             heading_deg: k.heading.to_degrees().rem_euclid(360.0),

@@ -168,6 +168,44 @@ fn straight_distance_is_counts_times_distance_per_count() {
 }
 
 #[test]
+fn an_output_between_odometer_frames_is_where_the_car_is_then() {
+    // the position at an output's deadline has moved on from the last odometer frame at
+    // the car's speed, forwards or backwards; a standing car stays where it stood
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(10.0, 7.0, 0.0);
+    let last = car.engine.estimate();
+    let later = car.engine.estimate_at(car.t_us + 15_000);
+    let moved = later.north_m - last.north_m;
+    // the last odometer frame is 1 us after the last yaw sample: 14.999 ms at ~7 m/s
+    assert!(
+        (moved - last.speed_mps * 0.014_999).abs() < 1e-9,
+        "moved {moved} m at {} m/s",
+        last.speed_mps
+    );
+    assert!((moved - 0.105).abs() < 0.005, "{moved}");
+    assert!((later.east_m - last.east_m).abs() < 1e-9);
+    // at most one odometer period (20 ms) on: a bus that falls silent does not run on
+    let far = car.engine.estimate_at(car.t_us + 60_000_000);
+    assert!(
+        (far.north_m - last.north_m - last.speed_mps * 0.020).abs() < 1e-9,
+        "{}",
+        far.north_m - last.north_m
+    );
+    car.reverse = true;
+    car.drive(2.0, 2.0, 0.0);
+    let back = car.engine.estimate_at(car.t_us + 10_000).north_m - car.est().north_m;
+    assert!(back < 0.0 && back > -0.03, "{back}");
+    car.stand(3.0);
+    let e = car.est();
+    assert!(e.stopped);
+    assert_eq!(
+        car.engine.estimate_at(car.t_us + 500_000).north_m,
+        e.north_m
+    );
+}
+
+#[test]
 fn reverse_counts_distance_backwards_without_turning_the_car() {
     let mut car = Car::new(&cfg());
     car.beacon(1, LAT0, LON0);
