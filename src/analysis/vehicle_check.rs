@@ -649,25 +649,22 @@ pub fn check<R: std::io::BufRead>(
             ),
         );
     } else if let Some(m) = median_moving.filter(|_| moving_yaw.len() as u64 >= MIN_YAW_SAMPLES) {
-        v(
-            "yaw-rate level",
-            if m <= MAX_MEDIAN_MOVING_YAW_DPS {
-                "ok"
-            } else {
-                "check"
-            },
-            if m <= MAX_MEDIAN_MOVING_YAW_DPS {
+        let n = moving_yaw.len();
+        if m <= MAX_MEDIAN_MOVING_YAW_DPS {
+            v(
+                "yaw-rate level",
+                "ok",
+                format!("median |yaw rate| {m:.2} deg/s while moving ({n} samples)"),
+            );
+        } else {
+            v(
+                "yaw-rate level",
+                "check",
                 format!(
-                    "median |yaw rate| {m:.2} deg/s while moving ({} samples)",
-                    moving_yaw.len()
-                )
-            } else {
-                format!(
-                    "median |yaw rate| {m:.1} deg/s while moving ({} samples): a car drives mostly straight (a degree per second or so); check `unit` (rad/s read as deg/s is 57 times too large) and the DBC's factor",
-                    moving_yaw.len()
-                )
-            },
-        );
+                    "median |yaw rate| {m:.1} deg/s while moving ({n} samples): a car drives mostly straight (a degree per second or so); check `unit` (rad/s read as deg/s is 57 times too large) and the DBC's factor"
+                ),
+            );
+        }
     } else {
         v(
             "yaw-rate level",
@@ -901,6 +898,12 @@ unit = "km/h"
         let cfg = config("left");
         let vb = cfg.vehicle_bus.as_ref().unwrap();
         let level = |dbc: &str, vb: &VehicleBusConfig| {
+            // each variant replaces the yaw rate's factor (a replace that finds nothing
+            // would test the right mapping twice)
+            assert!(
+                dbc == DBC || !dbc.contains("(0.01,0) [0|0] \"deg/s\""),
+                "the yaw rate's factor is replaced"
+            );
             let r = check(&cfg, vb, &DbcFile::index(dbc, "x.dbc"), &log[..]).unwrap();
             let v = verdict(&r, "yaw-rate level").clone();
             (v, r.text())

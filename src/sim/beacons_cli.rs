@@ -156,9 +156,8 @@ impl AddArgs {
             .map(|u| format!("{:.0}", u.at_m))
             .collect();
         let mut out = BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs)?);
-        let merged = virtual_beacons::merge_with_span(open()?, &frames, &self.interface, &mut out)
+        let lines = virtual_beacons::merge(open()?, &frames, &self.interface, &mut out)
             .with_context(|| format!("cannot write {}", self.output.display()))?;
-        let lines = merged.lines;
         let out = out
             .into_inner()
             .map_err(|e| e.into_error())

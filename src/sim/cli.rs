@@ -124,7 +124,7 @@ pub fn refuse_non_empty(dir: &Path, replaced: &[&str]) -> anyhow::Result<()> {
     names.sort();
     let ours = names
         .iter()
-        .filter(|n| RUN_FILES.contains(&n.as_str()))
+        .filter(|n| replaced.contains(&n.as_str()))
         .count();
     let shown = if names.len() > 5 {
         format!("{}, ... ({} entries)", names[..5].join(", "), names.len())

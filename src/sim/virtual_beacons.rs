@@ -259,32 +259,11 @@ pub fn place(
 /// line: input lines are copied unchanged, and each new frame goes before the first input
 /// line stamped after it. Returns the number of input lines copied.
 pub fn merge<R: std::io::BufRead, W: std::io::Write>(
-    input: R,
-    frames: &[(i64, RawFrame)],
-    iface: &str,
-    output: W,
-) -> std::io::Result<u64> {
-    merge_with_span(input, frames, iface, output).map(|m| m.lines)
-}
-
-/// What [`merge_with_span`] read of the log.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Merged {
-    /// Lines of the input log.
-    pub lines: u64,
-    /// The earliest and the latest frame time of the input log (us); `None`: no frame.
-    pub span_us: Option<(i64, i64)>,
-}
-
-/// [`merge`], and the time span of the input log's frames (to tell a truth of another
-/// drive: [`crate::analysis::evaluate::check_overlap`]).
-pub fn merge_with_span<R: std::io::BufRead, W: std::io::Write>(
     mut input: R,
     frames: &[(i64, RawFrame)],
     iface: &str,
     mut output: W,
-) -> std::io::Result<Merged> {
-    let mut span_us: Option<(i64, i64)> = None;
+) -> std::io::Result<u64> {
     let mut line = Vec::with_capacity(128);
     let mut next = 0;
     let mut lines = 0u64;
@@ -305,7 +284,6 @@ pub fn merge_with_span<R: std::io::BufRead, W: std::io::Write>(
             .and_then(|s| candump::parse_log_line(s.trim_end()).ok().flatten())
             .map(|(f, _): (LogFrame, &str)| f.t_us);
         if let Some(t) = t {
-            span_us = Some(span_us.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
             while next < frames.len() && frames[next].0 < t {
                 write_frame(&mut output, frames[next].0, &frames[next].1)?;
                 next += 1;
@@ -320,7 +298,7 @@ pub fn merge_with_span<R: std::io::BufRead, W: std::io::Write>(
         write_frame(&mut output, *t, f)?;
     }
     output.flush()?;
-    Ok(Merged { lines, span_us })
+    Ok(lines)
 }
 
 #[cfg(test)]

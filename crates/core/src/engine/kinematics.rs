@@ -56,9 +56,8 @@ pub struct Step {
     pub measured: f64,
     /// True distance (`(1 + odometer scale) x measured`).
     pub distance: f64,
-    /// Heading the step was taken at (the middle of the odometer interval) ...
-    pub heading: f64,
-    /// ... and its sine and cosine.
+    /// Sine and cosine of the heading the step was taken at (the middle of the odometer
+    /// interval).
     pub heading_sin_cos: (f64, f64),
 }
 
@@ -262,7 +261,6 @@ impl Kinematics {
         Some(Step {
             measured: metres,
             distance,
-            heading,
             heading_sin_cos: (sin, cos),
         })
     }

@@ -238,7 +238,7 @@ fn solve_scaled(a: &Matrix, b: &Vector) -> Option<Vector> {
     let mut d = Vector::zeros();
     for i in 0..DIM {
         let v = a[(i, i)];
-        if v.is_nan() || v <= 0.0 || !v.is_finite() {
+        if !v.is_finite() || v <= 0.0 {
             return None;
         }
         d[i] = 1.0 / v.sqrt();
@@ -249,15 +249,10 @@ fn solve_scaled(a: &Matrix, b: &Vector) -> Option<Vector> {
     Some(y.component_mul(&d))
 }
 
-/// The smoothed calibration at `t_us`: linear between the nodes, held beyond them.
-pub fn calibration_at(smoothed: &[(i64, Calibration)], t_us: i64) -> Option<Calibration> {
-    let i = smoothed.partition_point(|(t, _)| *t <= t_us);
-    interpolate(smoothed, i, t_us)
-}
-
-/// [`calibration_at`] for times that mostly increase: the search starts from `cursor`
-/// (the previous call's node) and leaves it at this one's, so a pass in time order costs
-/// a step per node rather than a binary search per input.
+/// The smoothed calibration at `t_us`: linear between the nodes, held beyond them. For
+/// times that mostly increase: the search starts from `cursor` (the previous call's node)
+/// and leaves it at this one's, so a pass in time order costs a step per node rather than
+/// a binary search per input.
 fn calibration_near(
     smoothed: &[(i64, Calibration)],
     t_us: i64,
@@ -295,6 +290,12 @@ mod tests {
     use crate::config::Config;
     use crate::engine::noise::Noise;
     use crate::engine::state::{BIAS, Filter, PSI};
+
+    /// The reference: a binary search per time.
+    fn calibration_at(smoothed: &[(i64, Calibration)], t_us: i64) -> Option<Calibration> {
+        let i = smoothed.partition_point(|(t, _)| *t <= t_us);
+        interpolate(smoothed, i, t_us)
+    }
 
     #[test]
     fn the_cursor_search_finds_what_the_binary_search_finds() {
