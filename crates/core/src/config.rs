@@ -176,7 +176,9 @@ pub struct FilterConfig {
     pub odometer_scale_sigma: f64,
     /// Odometer scale random walk (fraction per sqrt(m)).
     pub odometer_scale_random_walk_per_sqrt_m: f64,
-    /// White along-track odometer noise: quantisation, wheel slip (m per sqrt(m)).
+    /// White along-track odometer noise that accumulates: wheel slip, tyre deformation (m
+    /// per sqrt(m)). The reading step of a counter does not accumulate and is modelled
+    /// apart (the engine's noise model: `odometer_step`).
     pub odometer_noise_m_per_sqrt_m: f64,
     /// White cross-track noise: side slip, the heading's sampling between yaw frames
     /// (m per sqrt(m)).

@@ -229,6 +229,7 @@ impl Node {
     /// VEHICLE_SPEED_PULSE.
     pub fn with_vehicle(config: &Config, mapping: VehicleMapping) -> Self {
         let mut n = Self::new(config);
+        n.engine.set_odometer_step(mapping.odometer_step());
         n.vehicle = Some(mapping);
         n
     }

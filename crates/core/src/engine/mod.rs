@@ -806,8 +806,11 @@ impl Engine {
             [f.p_then[0] - a.pos[0], f.p_then[1] - a.pos[1]],
             [f.beacon[0] - a.pos[0], f.beacon[1] - a.pos[1]],
         );
+        // the fix's error area lies across and along the car's heading on the map: the
+        // unaligned heading turned by the same angle
+        let heading_on_map = f.heading_then - theta0;
         let f = &Fix {
-            z: observe::fix_point(&self.noise, f.beacon, f.heading_then - theta0),
+            z: observe::fix_point(&self.noise, f.beacon, heading_on_map),
             ..*f
         };
         let p_now = [self.kin.east, self.kin.north];
@@ -818,7 +821,7 @@ impl Engine {
             p_now,
             f.delta,
             f.z,
-            f.heading_then,
+            heading_on_map,
         ) else {
             self.start_frame(f);
             return true;
@@ -840,7 +843,7 @@ impl Engine {
             a.pos,
             f.delta,
             f.z,
-            f.heading_then,
+            heading_on_map,
         ) else {
             self.start_frame(f);
             return true;
@@ -958,6 +961,15 @@ impl Engine {
             && self.filter.sigma(BIAS) <= self.cfg.filter.bias_valid_sigma_dps * DEG
     }
 
+    /// The odometer reads in steps of `metres` (what one count is worth; 0 for a distance
+    /// integrated from a speed signal): see [`Noise::odometer_step`]. Negative or not
+    /// finite: ignored.
+    pub fn set_odometer_step(&mut self, metres: f64) {
+        if metres.is_finite() && metres >= 0.0 {
+            self.noise.odometer_step = metres;
+        }
+    }
+
     /// The estimate as of the last input.
     pub fn estimate(&self) -> Estimate {
         self.estimate_with([self.kin.east, self.kin.north])
@@ -977,7 +989,12 @@ impl Engine {
             _ => (0.0, 0.0),
         };
         let p = &self.filter.p;
-        let cov = [p[(E, E)], p[(E, N)], p[(N, N)]];
+        let read = observe::reading_noise(&self.noise, k.heading);
+        let cov = [
+            p[(E, E)] + read[0],
+            p[(E, N)] + read[1],
+            p[(N, N)] + read[2],
+        ];
         let own = radius::radius95(cov[0], cov[1], cov[2]);
         let error_radius_m = match (mode, self.anchor) {
             (Mode::NoPosition, _) => f64::INFINITY,

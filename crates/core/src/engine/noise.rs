@@ -95,6 +95,12 @@ pub struct Noise {
     pub fix_lateral: f64,
     pub fix_longitudinal: f64,
     pub fix_offset: f64,
+    /// The odometer's reading step (m): a counter reads whole counts, so where the car is
+    /// inside the count it is on is uniform over one step, a variance of `step^2 / 12`
+    /// along the road at every instant the position is read (a fix's cut-off, an output).
+    /// It does not accumulate: the next reading has its own. The contract's distance per
+    /// pulse unless the vehicle mapping says otherwise ([`super::Engine::set_odometer_step`]).
+    pub odometer_step: f64,
     /// Chi-square threshold of the fix gate (2 degrees of freedom).
     pub gate_chi2: f64,
     /// The 1-degree-of-freedom threshold of the same probability (chord-length gate).
@@ -102,6 +108,11 @@ pub struct Noise {
 }
 
 impl Noise {
+    /// The variance of one odometer reading (m^2): uniform over one step.
+    pub fn reading_variance(&self) -> f64 {
+        self.odometer_step * self.odometer_step / 12.0
+    }
+
     pub fn from_config(cfg: &Config) -> Self {
         let f = &cfg.filter;
         let p = cfg.beacons.gate_probability.clamp(0.5, 1.0 - 1e-15);
@@ -121,6 +132,7 @@ impl Noise {
             fix_lateral: cfg.beacons.fix_lateral_sigma_m,
             fix_longitudinal: cfg.beacons.fix_longitudinal_sigma_m,
             fix_offset: cfg.beacons.fix_longitudinal_offset_m,
+            odometer_step: cfg.vehicle.distance_per_pulse_m,
             // chi-square quantiles: 2 dof in closed form, 1 dof through the normal quantile
             gate_chi2: -2.0 * (1.0 - p).ln(),
             gate_chi2_1d: normal_quantile(0.5 + p / 2.0).powi(2),

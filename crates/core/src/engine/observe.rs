@@ -95,10 +95,13 @@ impl<const M: usize> Innovation<M> {
 }
 
 /// The covariance of the fix error for a car heading `heading` (rad, clockwise from
-/// north): `lateral` across, `longitudinal` along.
+/// north): `lateral` across, `longitudinal` along, and along it too the odometer's
+/// reading at the cut-off (the dead-reckoned position the fix is compared with is read
+/// to one count: [`Noise::reading_variance`]).
 pub fn fix_noise(noise: &Noise, heading: f64) -> SMatrix<f64, 2, 2> {
     let (s, c) = heading.sin_cos();
-    let (la, lo) = (noise.fix_longitudinal.powi(2), noise.fix_lateral.powi(2));
+    let la = noise.fix_longitudinal.powi(2) + noise.reading_variance();
+    let lo = noise.fix_lateral.powi(2);
     // along u = (s, c), across v = (c, -s): R = la u u^T + lo v v^T
     SMatrix::<f64, 2, 2>::new(
         la * s * s + lo * c * c,
@@ -106,6 +109,14 @@ pub fn fix_noise(noise: &Noise, heading: f64) -> SMatrix<f64, 2, 2> {
         (la - lo) * s * c,
         la * c * c + lo * s * s,
     )
+}
+
+/// The covariance of the odometer's reading now, for a car heading `heading`: along the
+/// road only. An output adds it to the filter's own (the position is read to one count).
+pub fn reading_noise(noise: &Noise, heading: f64) -> [f64; 3] {
+    let (s, c) = heading.sin_cos();
+    let v = noise.reading_variance();
+    [v * s * s, v * s * c, v * c * c]
 }
 
 /// Where the car was at the cut-off, as the beacon says: the unit's point plus the mean
@@ -250,8 +261,9 @@ pub fn chord_length(
 /// transformation to first order: `P' = J P J^T + J_z R J_z^T`, `J` (with respect to the
 /// error state) and `J_z` (to the fix error) by central differences of the exact
 /// transformation. The fix's direction is used up by `theta`; its length is left for
-/// [`chord_length`]. Returns `theta` (rad, counter-clockwise), or `None` for a degenerate
-/// chord.
+/// [`chord_length`]. `heading_then` is the car's heading at the cut-off on the map (it
+/// turns the fix's error area). Returns `theta` (rad, counter-clockwise), or `None` for a
+/// degenerate chord.
 pub fn align(
     noise: &Noise,
     filter: &mut Filter,
@@ -322,9 +334,11 @@ mod tests {
     #[test]
     fn the_fix_noise_is_the_error_area_turned_with_the_heading() {
         let (noise, _) = filter();
-        // heading east: along the road = east
+        // heading east: along the road = east, where the contract's pulse counter adds
+        // its reading step (uniform over one pulse)
         let r = fix_noise(&noise, std::f64::consts::FRAC_PI_2);
-        assert!((r[(0, 0)] - 0.12f64.powi(2)).abs() < 1e-12);
+        let step = (70.0f64 / 178.0).powi(2) / 12.0;
+        assert!((r[(0, 0)] - 0.12f64.powi(2) - step).abs() < 1e-12);
         assert!((r[(1, 1)] - 0.30f64.powi(2)).abs() < 1e-12);
         assert!(r[(0, 1)].abs() < 1e-12);
         // the mean offset is behind the unit (negative: before it) along the heading

@@ -320,10 +320,53 @@ fn two_beacons_align_the_heading() {
     assert!((e.east_m - travelled - OFFSET).abs() < 0.05 && e.north_m.abs() < 0.05);
     // a 300 m chord between two 0.3 m fixes: the heading is known to about 0.1 deg
     assert!(e.heading_sigma_deg < 0.2, "{}", e.heading_sigma_deg);
+    // the second fix's error area lies across and along the road on the map, not across
+    // and along the heading the engine believed: across the road (north) the position is
+    // as uncertain as the fix across the lane, along it (east) less
+    let [ee, _, nn] = e.covariance_m2;
+    assert!((nn.sqrt() - 0.3).abs() < 0.03, "{}", nn.sqrt());
+    assert!(ee < 0.7 * nn, "{} {}", ee.sqrt(), nn.sqrt());
     // heading aligned: driving on goes east
     car.drive(10.0, 10.0, 0.0);
     assert!(car.est().north_m.abs() < 0.05);
     assert_eq!(car.engine.counters().heading_alignments, 1);
+}
+
+#[test]
+fn a_counted_distance_is_read_to_one_count_along_the_road() {
+    // the same drive east, its distance from a counter of DPP per pulse (the contract's)
+    // and from a speed signal (no step)
+    let drive = |step: Option<f64>| {
+        let mut car = Car::new(&cfg());
+        if let Some(s) = step {
+            car.engine.set_odometer_step(s);
+        }
+        car.stand(5.0);
+        car.beacon(1, LAT0, LON0);
+        car.drive(30.0, 10.0, 0.0);
+        let travelled = car.pulses as f64 * DPP;
+        assert!(car.beacon_at(2, travelled, 0.0).fixed);
+        car.drive(2.0, 10.0, 0.0);
+        car.est().covariance_m2
+    };
+    let counted = drive(None);
+    let integrated = drive(Some(0.0));
+    // where the car is inside the pulse it is on is uniform: DPP^2 / 12 more along the
+    // road (east) in the output, and at least as much again at the fix's cut-off
+    let step = DPP * DPP / 12.0;
+    assert!(
+        counted[0] - integrated[0] >= step,
+        "{counted:?} {integrated:?}"
+    );
+    assert!(
+        counted[0] - integrated[0] < 3.0 * step,
+        "{counted:?} {integrated:?}"
+    );
+    // across the road a count changes nothing
+    assert!(
+        (counted[2] - integrated[2]).abs() < 0.1 * step,
+        "{counted:?} {integrated:?}"
+    );
 }
 
 #[test]

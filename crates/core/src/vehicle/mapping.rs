@@ -448,6 +448,20 @@ impl VehicleMapping {
         }
     }
 
+    /// What one reading of the distance is worth (m), for the estimator's noise model:
+    /// the mean of `n` counters of `metres_per_count` is read to `metres_per_count /
+    /// sqrt(n)` (their count phases are independent); a speed integrated over time reads
+    /// no counts (0).
+    pub fn odometer_step(&self) -> f64 {
+        match &self.distance {
+            DistancePlan::Counter {
+                signals,
+                metres_per_count,
+            } => *metres_per_count / (signals.len().max(1) as f64).sqrt(),
+            DistancePlan::Speed { .. } => 0.0,
+        }
+    }
+
     /// The first distance counter's last value (`None` for speed signals or before the
     /// first frame): what the persisted state keeps to prove the car has not moved.
     pub fn counter_value(&self) -> Option<u64> {
@@ -640,6 +654,8 @@ BO_ 2566844926 EXT_YAW: 8 XXX
     #[test]
     fn counters_give_distance_with_wrap_and_reverse() {
         let mut m = mapping(encoder());
+        // one counter: read to one count
+        assert_eq!(m.odometer_step(), 0.05);
         let t = |i: i64| i * 24_000;
         assert_eq!(
             m.handle(t(0), &speed_frame(248)),
@@ -703,6 +719,8 @@ BO_ 2566844926 EXT_YAW: 8 XXX
         };
         // 10.1 m/s for 0.1 s
         assert!((o.odometer_m.unwrap() - 1.01).abs() < 1e-9, "{o:?}");
+        // an integrated speed has no reading step
+        assert_eq!(m.odometer_step(), 0.0);
         // a 2 s silence is not integrated
         assert_eq!(
             m.handle(2_100_000, &w(36.0, 36.0)),
