@@ -107,6 +107,8 @@ enum DistancePlan {
     Counter {
         signals: Vec<(DbcSignal, CounterTracker)>,
         metres_per_count: f64,
+        /// The counters move in steps of this many raw counts.
+        count_step: u64,
     },
     Speed {
         signals: Vec<DbcSignal>,
@@ -202,7 +204,7 @@ impl VehicleMapping {
                 signals,
                 bits,
                 metres_per_count,
-                ..
+                step,
             } => {
                 let mut out = Vec::new();
                 for name in signals {
@@ -231,6 +233,7 @@ impl VehicleMapping {
                 DistancePlan::Counter {
                     signals: out,
                     metres_per_count: *metres_per_count,
+                    count_step: *step,
                 }
             }
             DistanceConfig::Speed {
@@ -448,16 +451,18 @@ impl VehicleMapping {
         }
     }
 
-    /// What one reading of the distance is worth (m), for the estimator's noise model:
-    /// the mean of `n` counters of `metres_per_count` is read to `metres_per_count /
-    /// sqrt(n)` (their count phases are independent); a speed integrated over time reads
-    /// no counts (0).
+    /// What one reading of the distance is worth (m), for the estimator's noise model: a
+    /// counter moving in steps of `step` raw counts of `metres_per_count` is read to
+    /// `step x metres_per_count`, the mean of `n` such counters to that over `sqrt(n)`
+    /// (their count phases are independent); a speed integrated over time reads no
+    /// counts (0).
     pub fn odometer_step(&self) -> f64 {
         match &self.distance {
             DistancePlan::Counter {
                 signals,
                 metres_per_count,
-            } => *metres_per_count / (signals.len().max(1) as f64).sqrt(),
+                count_step,
+            } => *count_step as f64 * *metres_per_count / (signals.len().max(1) as f64).sqrt(),
             DistancePlan::Speed { .. } => 0.0,
         }
     }
@@ -505,6 +510,7 @@ impl VehicleMapping {
             DistancePlan::Counter {
                 signals,
                 metres_per_count,
+                ..
             } => {
                 let mut sum = 0u64;
                 let mut n = 0u32;
@@ -654,8 +660,8 @@ BO_ 2566844926 EXT_YAW: 8 XXX
     #[test]
     fn counters_give_distance_with_wrap_and_reverse() {
         let mut m = mapping(encoder());
-        // one counter: read to one count
-        assert_eq!(m.odometer_step(), 0.05);
+        // one counter moving 4 counts at a time: read to 4 counts
+        assert!((m.odometer_step() - 0.2).abs() < 1e-12);
         let t = |i: i64| i * 24_000;
         assert_eq!(
             m.handle(t(0), &speed_frame(248)),
