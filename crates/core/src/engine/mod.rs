@@ -32,8 +32,9 @@
 //!   stretch since the last anchor (a fix or a stop observation) and keeps the inputs;
 //!   after a stop observation it smooths the stretch and re-integrates it with the
 //!   smoothed calibration: the estimate jumps to the corrected one (DR_STATUS.Corrected).
-//! - **ErrorRadius** is the 95 % radius of the position covariance (`radius`); in Mode 1
-//!   it adds the full swing of the unknown rotation about the first fix.
+//! - **ErrorRadius** is the 95 % radius of the position covariance (`radius`) plus the
+//!   odometer's reading step along the road; in Mode 1 it adds the full swing of the
+//!   unknown rotation about the first fix.
 //!
 //! Counters ([`EngineCounters`]) live outside the state that is re-integrated.
 
@@ -130,7 +131,8 @@ pub struct Estimate {
     pub speed_mps: f64,
     /// 95 % radius (m); infinite without a position.
     pub error_radius_m: f64,
-    /// Position covariance (m^2): east, east-north, north. In Mode 1 the filter's own,
+    /// Position covariance (m^2): east, east-north, north: the filter's own plus the
+    /// odometer's reading step along the road ([`noise::Noise::odometer_step`]). In Mode 1
     /// in the unaligned frame (the radius adds the unknown rotation).
     pub covariance_m2: [f64; 3],
     /// Heading 1 sigma (deg); 180 while the heading is unknown.
@@ -809,11 +811,15 @@ impl Engine {
         // the fix's error area lies across and along the car's heading on the map: the
         // unaligned heading turned by the same angle
         let heading_on_map = f.heading_then - theta0;
+        // (a frame started afresh here keeps the unaligned heading and the fix as it came)
+        let unaligned = f;
         let f = &Fix {
             z: observe::fix_point(&self.noise, f.beacon, heading_on_map),
             ..*f
         };
         let p_now = [self.kin.east, self.kin.north];
+        // the gate on the chord's length: the chord and the car's heading are both still
+        // in the unaligned frame, and the fix's error area turns with them
         let Some(length) = observe::chord_length(
             &self.noise,
             &self.filter,
@@ -821,9 +827,9 @@ impl Engine {
             p_now,
             f.delta,
             f.z,
-            heading_on_map,
+            f.heading_then,
         ) else {
-            self.start_frame(f);
+            self.start_frame(unaligned);
             return true;
         };
         if length.nis > self.noise.gate_chi2_1d && length.y[0].abs() > self.cfg.beacons.gate_floor_m
@@ -845,7 +851,7 @@ impl Engine {
             f.z,
             heading_on_map,
         ) else {
-            self.start_frame(f);
+            self.start_frame(unaligned);
             return true;
         };
         [self.kin.east, self.kin.north, self.kin.heading] = pose;
@@ -1225,8 +1231,9 @@ impl Engine {
         } else {
             409.5
         };
-        // a circular error with that radius
-        let var = (radius / 2.447_7).powi(2);
+        // a circular error with that radius, less the odometer's reading that every output
+        // adds again
+        let var = ((radius / 2.447_7).powi(2) - self.noise.reading_variance()).max(0.0);
         self.filter
             .reset_pose(&nalgebra::SMatrix::<f64, 2, 2>::new(var, 0.0, 0.0, var));
         if pos.mode >= 2 {

@@ -5,8 +5,9 @@
 //! - [`fix`]: a beacon passage measures the car's position at the cut-off instant, which
 //!   lies `DetectionDelay` in the past: `h(x) = p - delta(psi, odo)` with `delta` the
 //!   displacement since then. The noise is the paper's error area (Fig. 20) turned with
-//!   the heading: across the lane `fix_lateral_sigma_m`, along the road
-//!   `fix_longitudinal_sigma_m` around a mean offset `fix_longitudinal_offset_m`.
+//!   the car's heading on the map: across the lane `fix_lateral_sigma_m`, along the road
+//!   `fix_longitudinal_sigma_m` around a mean offset `fix_longitudinal_offset_m`, and
+//!   along the road too the odometer's reading at the cut-off (one count, uniform).
 //! - [`zero_rate`]: a standstill's mean yaw rate measures the bias (its temperature term
 //!   and, for the batch's mean instant, its drift): every settled sample of the stop,
 //!   averaged, one observation per batch. A standing car also has zero velocity; with the

@@ -113,7 +113,8 @@ pub enum DistanceConfig {
         bits: u8,
         /// Nominal distance per raw count (m); the estimator refines the scale.
         metres_per_count: f64,
-        /// The counter moves in steps of this many raw counts (`vehicle check` checks it).
+        /// The counter moves in steps of this many raw counts (`vehicle check` checks it);
+        /// the estimator counts the distance as read to `step x metres_per_count`.
         #[serde(default = "one")]
         step: u64,
     },

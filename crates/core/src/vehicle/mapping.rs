@@ -454,8 +454,9 @@ impl VehicleMapping {
     /// What one reading of the distance is worth (m), for the estimator's noise model: a
     /// counter moving in steps of `step` raw counts of `metres_per_count` is read to
     /// `step x metres_per_count`, the mean of `n` such counters to that over `sqrt(n)`
-    /// (their count phases are independent); a speed integrated over time reads no
-    /// counts (0).
+    /// (their count phases are independent; a frame in which some did not advance reads
+    /// coarser, which this does not count); a speed integrated over time reads no counts
+    /// (0).
     pub fn odometer_step(&self) -> f64 {
         match &self.distance {
             DistancePlan::Counter {
