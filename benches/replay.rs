@@ -73,11 +73,12 @@ fn replay_rav4<M: Measurement>(c: &mut Criterion<M>, suffix: &str) {
     }
     let truth =
         beacon_dr::analysis::truth::read_truth_file(&pack.join("truth.csv")).expect("truth");
-    let (_, frames) = beacon_dr::sim::virtual_beacons::place(
+    let frames = beacon_dr::sim::virtual_beacons::place(
         &truth,
         &beacon_dr::sim::virtual_beacons::VirtualBeacons::default(),
     )
-    .expect("beacons");
+    .expect("beacons")
+    .frames;
     let raw = std::fs::File::open(pack.join("rav4-seg40.log")).expect("log");
     let mut log = Vec::new();
     let lines = beacon_dr::sim::virtual_beacons::merge(

@@ -41,6 +41,11 @@ fn run_in(dir: &Path, args: &[&str]) -> Ran {
     run_cmd(bin().current_dir(dir).args(args))
 }
 
+/// [`run_in`] with the arguments `base` and then `extra` (a test's command, varied).
+fn run_in_with(dir: &Path, base: &[&str], extra: &[&str]) -> Ran {
+    run_cmd(bin().current_dir(dir).args(base).args(extra))
+}
+
 fn run_cmd(c: &mut Command) -> Ran {
     let out = c.output().expect("the binary runs");
     Ran {
@@ -401,9 +406,8 @@ fn simulate_writes_its_four_files_all_or_none() {
 fn demo_out_refuses_a_scenario_directory_that_is_not_empty_unless_forced() {
     let d = tempfile::tempdir().unwrap();
     let demo = |extra: &[&str]| {
-        let mut args = vec!["demo", "--scenario", "test-course", "--out", "runs"];
-        args.extend(extra);
-        run_in(d.path(), &args)
+        let base = ["demo", "--scenario", "test-course", "--out", "runs"];
+        run_in_with(d.path(), &base, extra)
     };
     demo(&[]).succeeds();
     let dir = d.path().join("runs/test-course");
@@ -442,9 +446,8 @@ fn demo_out_refuses_a_scenario_directory_that_is_not_empty_unless_forced() {
 fn simulate_refuses_a_directory_that_is_not_empty_unless_forced() {
     let d = tempfile::tempdir().unwrap();
     let sim = |extra: &[&str]| {
-        let mut args = vec!["simulate", "--scenario", "test-course", "--out", "drive"];
-        args.extend(extra);
-        run_in(d.path(), &args)
+        let base = ["simulate", "--scenario", "test-course", "--out", "drive"];
+        run_in_with(d.path(), &base, extra)
     };
     sim(&[]).succeeds();
     // a replay of that drive beside it
@@ -953,9 +956,11 @@ fn evaluate_refuses_a_plot_or_geojson_it_cannot_write_before_evaluating() {
     let d = workdir(&["truth.csv", "beacons.csv", "out.log"]);
     let before = snapshot(d.path());
     let evaluate = |extra: &[&str]| {
-        let mut args = vec!["evaluate", "--truth", "truth.csv", "out.log"];
-        args.extend(extra);
-        run_in(d.path(), &args)
+        run_in_with(
+            d.path(),
+            &["evaluate", "--truth", "truth.csv", "out.log"],
+            extra,
+        )
     };
     for (extra, parts) in [
         (
@@ -1096,7 +1101,17 @@ fn beacons_add_places_no_unit_beyond_the_logs_end() {
         )
     };
     add("input.log", "full.log", "full.csv").succeeds();
-    add("short.log", "short-beacons.log", "short.csv").succeeds();
+    let short = add("short.log", "short-beacons.log", "short.csv");
+    short.succeeds();
+    // the units past the log's end are said
+    assert!(
+        short.stderr.contains("not placed: the units at ")
+            && short
+                .stderr
+                .contains(" m of the truth pass outside the log's time span"),
+        "{}",
+        short.stderr
+    );
     let stamp = |l: &str| -> f64 { l[1..l.find(')').unwrap()].parse().unwrap() };
     let log_end = stamp(lines[lines.len() * 2 / 3 - 1]);
     let merged = fs::read_to_string(d.path().join("short-beacons.log")).unwrap();
@@ -1130,7 +1145,7 @@ fn beacons_add_refuses_ids_the_log_already_has() {
     // units of one id at two places: refused, nothing written, with the --first-id to use
     let d = workdir(&["truth.csv"]);
     let add = |input: &str, out: &str, iface: &str, extra: &[&str]| {
-        let mut args = vec![
+        let base = [
             "beacons",
             "add",
             "--truth",
@@ -1143,8 +1158,7 @@ fn beacons_add_refuses_ids_the_log_already_has() {
             "-o",
             out,
         ];
-        args.extend(extra);
-        run_in(d.path(), &args)
+        run_in_with(d.path(), &base, extra)
     };
     add("input.log", "once.log", "can1", &[]).succeeds();
     let before = snapshot(d.path());

@@ -171,7 +171,7 @@ fn loop_1800_heading_stays_within_a_degree_after_the_loop_and_the_chord_share_a_
 /// before the filter (medians 1.78 m at the loop's end, 4.64 m at C). The median radius
 /// over the median error (Mode >= 2) is at most 3 on the long drive, as the issue asks; on
 /// the other scenarios it is 3.23-3.67 today (the radius counts the odometer's reading
-/// step since the fix's error area and every output include it), held at 3.7.
+/// step: every fix and every output include it), held at 3.7.
 #[test]
 fn over_forty_seeds_the_radius_covers_95_percent_and_the_nees_is_consistent() {
     let cfg = Config::default();

@@ -203,7 +203,7 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
         return;
     };
     let truth = read_truth_file(&pack.join("truth.csv")).unwrap();
-    let (placed, frames) = virtual_beacons::place(
+    let virtual_beacons::Placement { placed, frames, .. } = virtual_beacons::place(
         &truth,
         &VirtualBeacons {
             every_m: 200.0,

@@ -116,7 +116,11 @@ impl AddArgs {
             window_us: Some(log_span),
             ..VirtualBeacons::default()
         };
-        let (placed, frames) = virtual_beacons::place(&rows, &cfg).map_err(anyhow::Error::msg)?;
+        let virtual_beacons::Placement {
+            placed,
+            frames,
+            outside_m,
+        } = virtual_beacons::place(&rows, &cfg).map_err(anyhow::Error::msg)?;
         if placed.is_empty() {
             anyhow::bail!(
                 "no unit fits on the truth track inside the log's time span ({:.0} m of path; first at {} m)",
@@ -140,21 +144,6 @@ impl AddArgs {
                 u32::from(highest) + 1
             );
         }
-        // the units the whole truth would have had outside the log's span, said
-        let everywhere = virtual_beacons::place(
-            &rows,
-            &VirtualBeacons {
-                window_us: None,
-                ..cfg.clone()
-            },
-        )
-        .map_err(anyhow::Error::msg)?
-        .0;
-        let outside: Vec<String> = everywhere
-            .iter()
-            .filter(|u| !placed.iter().any(|p| p.at_m == u.at_m))
-            .map(|u| format!("{:.0}", u.at_m))
-            .collect();
         let mut out = BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs)?);
         let lines = virtual_beacons::merge(open()?, &frames, &self.interface, &mut out)
             .with_context(|| format!("cannot write {}", self.output.display()))?;
@@ -182,11 +171,12 @@ impl AddArgs {
             frames.len(),
             lines
         );
-        if !outside.is_empty() {
+        if !outside_m.is_empty() {
+            let at: Vec<String> = outside_m.iter().map(|m| format!("{m:.0}")).collect();
             let _ = writeln!(
                 t,
                 "  not placed: the units at {} m of the truth pass outside the log's time span",
-                outside.join(", ")
+                at.join(", ")
             );
         }
         t.push_str("  id   at m   along m  across m  delay ms\n");

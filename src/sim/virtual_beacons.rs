@@ -91,6 +91,18 @@ pub struct PlacedBeacon {
 /// Frames with their time (us), in time order.
 pub type TimedFrames = Vec<(i64, RawFrame)>;
 
+/// What [`place`] made.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Placement {
+    /// The units placed, in path order.
+    pub placed: Vec<PlacedBeacon>,
+    /// Their pages and passages.
+    pub frames: TimedFrames,
+    /// Path distances (m) of the units the truth would have had where its passage falls
+    /// outside [`VirtualBeacons::window_us`]: not placed.
+    pub outside_m: Vec<f64>,
+}
+
 /// The truth at path distance `d` (linear between rows), with the direction of travel
 /// there (unit vector east, north). `None` beyond the track.
 fn at_distance(rows: &[TruthRow], d: f64) -> Option<(i64, f64, f64, f64, f64)> {
@@ -132,10 +144,7 @@ fn time_at(rows: &[TruthRow], d: f64) -> Option<i64> {
 /// Places the units on `truth` and makes their frames, in time order. The truth's
 /// east/north are re-projected from its lat/lon (tangent plane at the first row), and the
 /// path length taken from consecutive rows, so any truth format serves.
-pub fn place(
-    truth: &[TruthRow],
-    cfg: &VirtualBeacons,
-) -> Result<(Vec<PlacedBeacon>, TimedFrames), String> {
+pub fn place(truth: &[TruthRow], cfg: &VirtualBeacons) -> Result<Placement, String> {
     let first = truth.first().ok_or("the truth is empty")?;
     if !(cfg.every_m.is_finite() && cfg.every_m > 0.0) {
         return Err(format!("--every must be positive, got {}", cfg.every_m));
@@ -163,6 +172,7 @@ pub fn place(
     let lateral = Normal::new(0.0, cfg.lateral_sigma_m.max(0.0)).map_err(|e| e.to_string())?;
     let mut enc = Encoder::new();
     let mut placed = Vec::new();
+    let mut outside_m = Vec::new();
     let mut pending: Vec<(i64, Message)> = Vec::new();
     let page_us = i64::from(cfg.info_period_ms.max(1)) * 1000;
     let mut k = 0u32;
@@ -194,11 +204,8 @@ pub fn place(
         let (slat, slon) = plane.to_wgs84(se, sn);
         let t_frame = t_cut + (delay * 1e6).round() as i64;
         let (log_start, log_end) = cfg.window_us.unwrap_or((i64::MIN, i64::MAX));
-        if t_frame > log_end {
-            // the units further on pass later still
-            break;
-        }
-        if t_frame < log_start {
+        if !(log_start..=log_end).contains(&t_frame) {
+            outside_m.push(at);
             k += 1;
             continue;
         }
@@ -252,7 +259,11 @@ pub fn place(
         .into_iter()
         .map(|(t, m)| (t, enc.encode(&m)))
         .collect();
-    Ok((placed, frames))
+    Ok(Placement {
+        placed,
+        frames,
+        outside_m,
+    })
 }
 
 /// Merges `frames` (time-sorted, written on `iface`) into the candump log `input`, line by
@@ -335,7 +346,7 @@ mod tests {
             every_m: 200.0,
             ..Default::default()
         };
-        let (placed, frames) = place(&truth, &cfg).unwrap();
+        let Placement { placed, frames, .. } = place(&truth, &cfg).unwrap();
         // 100, 300, ..., 900 on a 999.5 m drive
         assert_eq!(placed.len(), 5);
         for (k, p) in placed.iter().enumerate() {
@@ -381,8 +392,10 @@ mod tests {
             .count();
         assert!((59..=61).contains(&pages_first), "{pages_first}");
         // the same seed gives the same drive, another seed another one
-        assert_eq!(place(&truth, &cfg).unwrap().0, placed);
-        let other = place(&truth, &VirtualBeacons { seed: 2, ..cfg }).unwrap().0;
+        assert_eq!(place(&truth, &cfg).unwrap().placed, placed);
+        let other = place(&truth, &VirtualBeacons { seed: 2, ..cfg })
+            .unwrap()
+            .placed;
         assert_ne!(other[0].lateral_error_m, placed[0].lateral_error_m);
     }
 
@@ -415,7 +428,7 @@ mod tests {
             every_m: 500.0,
             ..Default::default()
         };
-        let (placed, _) = place(&truth, &cfg).unwrap();
+        let placed = place(&truth, &cfg).unwrap().placed;
         assert_eq!(placed.len(), 2);
         assert_eq!(placed[0].at_m, 0.0);
         assert!(placed[0].t_cutoff_us >= truth[0].t_us);
@@ -436,9 +449,15 @@ mod tests {
             window_us: Some(window),
             ..Default::default()
         };
-        let (placed, frames) = place(&truth, &cfg).unwrap();
+        let Placement {
+            placed,
+            frames,
+            outside_m,
+        } = place(&truth, &cfg).unwrap();
         let at: Vec<f64> = placed.iter().map(|p| p.at_m).collect();
         assert_eq!(at, [300.0, 400.0, 500.0, 600.0, 700.0]);
+        // the others are said, before the span and after it
+        assert_eq!(outside_m, [100.0, 200.0, 800.0, 900.0]);
         assert_eq!(placed[0].site.id, 7);
         assert_eq!(placed[4].site.id, 11);
         assert!(
@@ -456,7 +475,7 @@ mod tests {
             },
         )
         .unwrap()
-        .0;
+        .placed;
         assert_eq!(all.len(), 9);
         assert_eq!(all[2].at_m, 300.0);
         assert_eq!(all[2].lateral_error_m, placed[0].lateral_error_m);
@@ -469,7 +488,7 @@ mod tests {
             first_m: 5000.0,
             ..Default::default()
         };
-        let (placed, frames) = place(&truth, &cfg).unwrap();
+        let Placement { placed, frames, .. } = place(&truth, &cfg).unwrap();
         assert!(placed.is_empty() && frames.is_empty());
         assert!(
             place(

@@ -587,8 +587,8 @@ impl Node {
 }
 
 /// DR_ACCURACY of an estimate: the filter's position covariance (with the odometer's
-/// reading step) once the heading is aligned; before, a circle of the ErrorRadius (the covariance of the unaligned frame does
-/// not hold the unknown rotation).
+/// reading step) once the heading is aligned; before, a circle of the ErrorRadius (the
+/// covariance of the unaligned frame does not hold the unknown rotation).
 pub fn accuracy(e: &Estimate) -> DrAccuracy {
     let [pee, pen, pnn] = e.covariance_m2;
     if e.mode >= Mode::Aligned {
