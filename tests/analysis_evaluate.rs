@@ -277,3 +277,57 @@ fn the_command_reads_a_candump_log_and_prints_json() {
     assert!(table.contains("error before each fix"), "{table}");
     assert!(table.contains("coverage 100.0 %"), "{table}");
 }
+
+#[test]
+fn dr_accuracy_gives_each_aligned_output_its_covariance_and_the_consistent_ratio() {
+    use beacon_dr::engine::radius::radius95;
+    use beacon_dr::frames::DrAccuracy;
+    // sigma east 3 m, north 0.5 m, correlation 0.3: a thin ellipse, whose consistent ratio
+    // is near the thin limit 1.96 / 0.674 = 2.91 when the radius is its own 95 % radius
+    let (se, sn, r) = (3.0, 0.5, 0.3);
+    let cov = [se * se, r * se * sn, sn * sn];
+    let radius = radius95(cov[0], cov[1], cov[2]);
+    let truth = straight_truth(60.0);
+    let outs = periodic(
+        1.0,
+        59.0,
+        |t| (SPEED * t + 1.0, 0.0),
+        |t| SPEED * t,
+        |_| radius,
+    );
+    let mut msgs = messages(&outs);
+    for (o, _) in &outs {
+        msgs.push((
+            o.t_us,
+            Message::DrAccuracy(DrAccuracy {
+                sigma_east_m: se,
+                sigma_north_m: sn,
+                correlation: r,
+                heading_sigma_deg: 0.5,
+            }),
+        ));
+    }
+    msgs.sort_by_key(|m| m.0);
+    let eval = evaluate(&truth, &log_of(&msgs)).unwrap();
+    for s in &eval.samples {
+        let c = s
+            .covariance_m2
+            .expect("a Mode 2 output with DR_ACCURACY has a covariance");
+        assert!(
+            close(c[0], 9.0, 1e-6) && close(c[1], 0.45, 1e-6) && close(c[2], 0.25, 1e-6),
+            "{c:?}"
+        );
+        // a 1 m error east: NEES 1 / (9 (1 - r^2))
+        assert!(close(s.nees.unwrap(), 1.0 / (9.0 * (1.0 - r * r)), 1e-6));
+    }
+    let aligned = eval.aligned.unwrap();
+    assert!(
+        close(aligned.consistent_ratio, 2.88, 0.12),
+        "{}",
+        aligned.consistent_ratio
+    );
+    // the outputs without DR_ACCURACY have none, and no consistent ratio
+    let plain = evaluate(&truth, &log_of(&messages(&outs))).unwrap();
+    assert!(plain.samples.iter().all(|s| s.covariance_m2.is_none()));
+    assert!(plain.aligned.unwrap().consistent_ratio.is_nan());
+}

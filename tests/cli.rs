@@ -1019,11 +1019,13 @@ fn demo_over_seeds_prints_a_dash_where_there_is_no_value() {
     assert!(row.trim_end().ends_with(" -"), "{row}");
     // no drive has a Mode >= 2 output, so no radius/error ratio: "rad/err<=3" is "-", not 0/1
     // (the cells: scenario, drives, within paper "1/1 (2.6)", median m, max m, cover %,
-    // rad/err, NEES %, cover>=95, rad/err<=3, hdg3 deg)
+    // rad/err, if cons., NEES %, cover>=95, rad/err<=3, hdg3 deg)
     let cells: Vec<&str> = row.split_whitespace().collect();
-    assert_eq!(cells.len(), 12, "{row}");
-    assert_eq!(cells[9], "1/1", "cover>=95: {row}");
-    assert_eq!(cells[10], "-", "rad/err<=3: {row}");
+    assert_eq!(cells.len(), 13, "{row}");
+    assert_eq!(cells[7], "-", "rad/err: {row}");
+    assert_eq!(cells[8], "-", "if cons.: {row}");
+    assert_eq!(cells[10], "1/1", "cover>=95: {row}");
+    assert_eq!(cells[11], "-", "rad/err<=3: {row}");
 }
 
 // ---------------------------------------------------------------------------------------

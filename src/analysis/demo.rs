@@ -368,7 +368,7 @@ fn sweep(cfg: &Config, names: &[String], n: u64, json: bool) -> anyhow::Result<(
         outfile::print(&format!("{}\n", serde_json::to_string_pretty(&sweeps)?))?;
     } else {
         outfile::print(&format!(
-            "{}\n(seeds 1-{n}; within paper: drives whose headline number meets the paper's; pooled over all drives:\n cover %: outputs inside ErrorRadius, rad/err: median ErrorRadius / median error with the heading aligned\n (Mode >= 2), NEES %: outputs whose NEES is inside its 95 % band; cover>=95 and rad/err<=3: drives that meet\n the targets on their own; hdg3 deg: heading error RMS once aligned and calibrated, mean over the drives; -: no value)\n",
+            "{}\n(seeds 1-{n}; within paper: drives whose headline number meets the paper's; median, max: of that number\n (m; % of the leg on no-stop-bias and scale-chords; the first leg on long-drive); pooled over all drives:\n cover %: outputs inside ErrorRadius, rad/err: median ErrorRadius / median error with the heading aligned\n (Mode >= 2), if cons.: the same radii over errors drawn from each output's own covariance (an exactly\n consistent filter's rad/err), NEES %: outputs whose NEES is inside its 95 % band; cover>=95 and\n rad/err<=3: drives that meet the targets on their own; hdg3 deg: heading error RMS in Mode 3 (aligned and\n calibrated), mean over the drives; -: no value)\n",
             crate::analysis::sweep::table(&sweeps)
         ))?;
     }

@@ -26,6 +26,15 @@
 //!   outputs when the filter is consistent (below it: too cautious; above: overconfident).
 //!   DR_FILTER's FixNis at each fix burst is the fix's normalised innovation squared, the
 //!   same test on what the filter predicted before the fix.
+//! - **What a consistent filter would show.** The median radius over the median error is
+//!   not only a matter of honesty: it also depends on the shape of the error ellipses and
+//!   on how their sizes vary over the drive (a pooled median over small circles after fixes
+//!   and long thin ellipses between them). [`ModeStats::consistent_ratio`] is the ratio the
+//!   same radii give against errors drawn from each output's own covariance
+//!   ([`consistent_errors`]): what this filter would show on this drive if its errors were
+//!   exactly what its covariance says. A ratio target below it cannot be met by making
+//!   this filter's radius honest; only a covariance that evolves differently (smaller or
+//!   rounder ellipses, sizes that vary less) could.
 //!
 //! The computation is a library function, [`evaluate`], so tests and the demo run it in
 //! process on frames they hold ([`OutputLog::from_frames`]); the command is a thin wrapper.
@@ -241,7 +250,39 @@ pub struct ModeStats {
     pub median_radius_m: f64,
     pub median_error_m: f64,
     pub radius_ratio: f64,
+    /// The same radii over the median of errors drawn from each output's own covariance
+    /// ([`consistent_errors`]; outputs with DR_ACCURACY only, NaN without): the ratio of an
+    /// exactly consistent filter on this drive.
+    pub consistent_ratio: f64,
     pub heading_rms_deg: f64,
+}
+
+/// Errors drawn per output by [`consistent_errors`]: 16 draws put the median of a few
+/// hundred outputs' draws within about 2 % of the distribution's.
+pub const CONSISTENT_DRAWS: usize = 16;
+
+/// [`CONSISTENT_DRAWS`] position errors (m) drawn from the output's own covariance
+/// N(0, P) (DR_ACCURACY), from a generator seeded with the output's timestamp: the same log
+/// gives the same draws. The length of an error depends only on P's eigenvalues, so it is
+/// drawn along the ellipse's axes. Returns the number drawn: none without a covariance or
+/// with one that is not finite or is zero.
+pub fn consistent_errors(s: &ScoredSample, mut each: impl FnMut(f64)) -> usize {
+    use rand::{Rng as _, SeedableRng as _};
+    let Some([pee, pen, pnn]) = s.covariance_m2 else {
+        return 0;
+    };
+    let (major, minor) = crate::engine::radius::eigenvalues(pee, pen, pnn);
+    if !(major.is_finite() && minor.is_finite() && major > 0.0) {
+        return 0;
+    }
+    let (a, b) = (major.sqrt(), minor.sqrt());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.t_us as u64);
+    for _ in 0..CONSISTENT_DRAWS {
+        let z1: f64 = rng.sample(rand_distr::StandardNormal);
+        let z2: f64 = rng.sample(rand_distr::StandardNormal);
+        each((a * z1).hypot(b * z2));
+    }
+    CONSISTENT_DRAWS
 }
 
 /// One scored output (kept for plots and GeoJSON; not in the JSON report).
@@ -263,6 +304,8 @@ pub struct ScoredSample {
     pub heading_error_deg: Option<f64>,
     /// `e^T P^-1 e` of the position error with DR_ACCURACY's covariance (Mode >= 2).
     pub nees: Option<f64>,
+    /// That covariance (east-east, east-north, north-north, m^2; Mode >= 2).
+    pub covariance_m2: Option<[f64; 3]>,
 }
 
 impl ScoredSample {
@@ -364,7 +407,14 @@ impl Consistency {
     }
 }
 
-/// `e^T P^-1 e` for an east/north error and DR_ACCURACY's covariance.
+/// DR_ACCURACY's covariance: east-east, east-north, north-north (m^2).
+fn covariance(a: &DrAccuracy) -> [f64; 3] {
+    let (se, sn, r) = (a.sigma_east_m, a.sigma_north_m, a.correlation);
+    [se * se, r * se * sn, sn * sn]
+}
+
+/// `e^T P^-1 e` for an east/north error and DR_ACCURACY's covariance (none when it is
+/// singular: a correlation of +-1 on the bus).
 fn nees(de: f64, dn: f64, a: &DrAccuracy) -> Option<f64> {
     let (se, sn, r) = (a.sigma_east_m, a.sigma_north_m, a.correlation);
     let det = se * se * sn * sn * (1.0 - r * r);
@@ -507,6 +557,9 @@ pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, E
             continue;
         };
         let (e, n) = frame.to_local(o.latitude_deg, o.longitude_deg);
+        let accuracy = o
+            .accuracy
+            .filter(|_| o.status.is_some_and(|st| st.mode >= 2));
         samples.push(ScoredSample {
             t_us: o.t_us,
             east_m: e,
@@ -521,10 +574,8 @@ pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, E
             heading_error_deg: o
                 .status
                 .map(|s| truth::wrap_deg(s.heading_deg - tr.heading_deg)),
-            nees: o
-                .accuracy
-                .filter(|_| o.status.is_some_and(|st| st.mode >= 2))
-                .and_then(|a| nees(e - tr.east_m, n - tr.north_m, &a)),
+            nees: accuracy.and_then(|a| nees(e - tr.east_m, n - tr.north_m, &a)),
+            covariance_m2: accuracy.map(|a| covariance(&a)),
         });
     }
     let (Some(s0), Some(sn)) = (samples.first(), samples.last()) else {
@@ -596,11 +647,15 @@ fn stats_of<'a>(mode: u8, it: impl Iterator<Item = &'a ScoredSample>) -> ModeSta
     let mut radii = Vec::new();
     let mut headings = Vec::new();
     let mut covered = 0usize;
+    let (mut drawn, mut drawn_radii) = (Vec::new(), Vec::new());
     for s in it {
         errors.push(s.error_m);
         if let Some(st) = s.status {
             with_status.push(s.error_m);
             radii.push(st.error_radius_m);
+            if consistent_errors(s, |e| drawn.push(e)) > 0 {
+                drawn_radii.push(st.error_radius_m);
+            }
         }
         covered += usize::from(s.covered() == Some(true));
         if let Some(h) = s.heading_error_deg {
@@ -623,6 +678,7 @@ fn stats_of<'a>(mode: u8, it: impl Iterator<Item = &'a ScoredSample>) -> ModeSta
         median_radius_m,
         median_error_m,
         radius_ratio: median_radius_m / median_error_m,
+        consistent_ratio: median(&drawn_radii) / median(&drawn),
         heading_rms_deg: rms(&headings),
     }
 }
@@ -699,11 +755,12 @@ impl Evaluation {
         if let Some(a) = &self.aligned {
             let _ = writeln!(
                 s,
-                "heading aligned (mode >= 2): coverage {:.1} %, median radius {:.3} m / median error {:.3} m = {:.2}",
+                "heading aligned (mode >= 2): coverage {:.1} %, median radius {:.3} m / median error {:.3} m = {:.2} ({} with errors as the covariance says)",
                 100.0 * a.coverage,
                 a.median_radius_m,
                 a.median_error_m,
-                a.radius_ratio
+                a.radius_ratio,
+                cell(a.consistent_ratio, 2)
             );
         }
         let c = &self.consistency;
@@ -904,4 +961,110 @@ fn write_geojson(path: &Path, inputs: &[&Path], doc: &serde_json::Value) -> anyh
     let text = serde_json::to_string_pretty(doc)? + "\n";
     std::io::Write::write_all(&mut out, text.as_bytes()).map_err(|e| out.error(e))?;
     Ok(out.commit()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::radius::radius95;
+
+    fn aligned_output(t_us: i64, cov: [f64; 3]) -> ScoredSample {
+        ScoredSample {
+            t_us,
+            east_m: 0.0,
+            north_m: 0.0,
+            truth_east_m: 0.0,
+            truth_north_m: 0.0,
+            latitude_deg: 0.0,
+            longitude_deg: 0.0,
+            distance_m: 0.0,
+            error_m: 1.0,
+            status: Some(DrStatus {
+                heading_deg: 0.0,
+                speed_mps: 10.0,
+                error_radius_m: radius95(cov[0], cov[1], cov[2]),
+                mode: 2,
+                stopped: false,
+                zero_point_valid: true,
+                sensitivity_valid: true,
+                corrected: false,
+            }),
+            heading_error_deg: None,
+            nees: None,
+            covariance_m2: Some(cov),
+        }
+    }
+
+    fn consistent_ratio_of(cov: [f64; 3]) -> f64 {
+        let samples: Vec<_> = (0..400).map(|i| aligned_output(i * 100_000, cov)).collect();
+        stats_of(2, samples.iter()).consistent_ratio
+    }
+
+    #[test]
+    fn a_consistent_filter_has_a_ratio_of_2_08_with_circles_and_2_91_with_thin_ellipses() {
+        // circle: 2.448 sigma over the Rayleigh median sqrt(2 ln 2) sigma (sigma 2 m: a
+        // variance taken for a sigma would show)
+        let circle = consistent_ratio_of([4.0, 0.0, 4.0]);
+        assert!((circle - 2.079).abs() < 0.08, "{circle}");
+        // a line along the road (turned 30 deg): 1.96 sigma over the half-normal median 0.674 sigma
+        let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+        let (major, minor) = (4.0, 1e-6);
+        let cov = [
+            major * c * c + minor * s * s,
+            (major - minor) * c * s,
+            major * s * s + minor * c * c,
+        ];
+        let line = consistent_ratio_of(cov);
+        assert!((line - 2.906).abs() < 0.1, "{line}");
+    }
+
+    #[test]
+    fn pooled_over_log_uniform_sizes_a_consistent_filter_has_a_ratio_near_3_7() {
+        // Thin ellipses whose log size is spread evenly over three decades: the median of
+        // `sigma |z|` tends to the median sigma times exp(E ln |z|) = 0.530, so the ratio
+        // tends to 1.96 / 0.530 = 3.70 as the spread grows (circles: 2.31); over three
+        // decades it is 3.65. Any one size alone: 2.91. It is not a bound: the ratio of two
+        // medians of a mixture can be larger still where large ellipses dominate.
+        let samples: Vec<_> = (0..2000)
+            .map(|i| {
+                let sigma = 10f64.powf(3.0 * f64::from(i) / 2000.0);
+                aligned_output(
+                    i64::from(i) * 100_000,
+                    [sigma * sigma, 0.0, 1e-9 * sigma * sigma],
+                )
+            })
+            .collect();
+        let pooled = stats_of(2, samples.iter()).consistent_ratio;
+        assert!(pooled > 3.45 && pooled < 3.85, "{pooled}");
+    }
+
+    #[test]
+    fn the_draws_repeat_and_an_output_without_covariance_has_none() {
+        let s = aligned_output(123, [2.0, 0.5, 1.0]);
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        consistent_errors(&s, |e| a.push(e));
+        consistent_errors(&s, |e| b.push(e));
+        assert_eq!(a.len(), CONSISTENT_DRAWS);
+        assert_eq!(a, b);
+        let mut none = Vec::new();
+        let unaligned = ScoredSample {
+            covariance_m2: None,
+            ..s
+        };
+        for bad in [
+            unaligned,
+            aligned_output(1, [f64::NAN, 0.0, 1.0]),
+            aligned_output(2, [1.0, f64::INFINITY, 1.0]),
+            aligned_output(3, [0.0, 0.0, 0.0]),
+        ] {
+            assert_eq!(consistent_errors(&bad, |e| none.push(e)), 0, "{bad:?}");
+            assert!(stats_of(2, [bad].iter()).consistent_ratio.is_nan());
+        }
+        assert!(none.is_empty());
+        // a thin ellipse along north (no east variance) is still drawn
+        assert_eq!(
+            consistent_errors(&aligned_output(4, [0.0, 0.0, 1.0]), |_| {}),
+            CONSISTENT_DRAWS
+        );
+    }
 }

@@ -4,12 +4,13 @@
 //! on drives the project has not seen. This is where both are measured.
 //!
 //! Pooled over the drives: the coverage of every output (Mode >= 1), the median radius over
-//! the median error of the outputs with the heading aligned (Mode >= 2), and the NEES band
-//! (see [`crate::analysis::evaluate`]). The drives are summarised as they finish (fixed-size
+//! the median error of the outputs with the heading aligned (Mode >= 2), the same radii over
+//! errors drawn from each output's own covariance (what a consistent filter would show),
+//! and the NEES band (see [`crate::analysis::evaluate`]). The drives are summarised as they finish (fixed-size
 //! histograms), so memory stays flat in the seeds.
 
 use crate::analysis::demo::ScenarioResult;
-use crate::analysis::evaluate::NEES_BAND;
+use crate::analysis::evaluate::{NEES_BAND, consistent_errors};
 use crate::analysis::stats::{LogHistogram, cell, median};
 use serde::Serialize;
 
@@ -32,6 +33,10 @@ pub struct Drive {
     pub aligned_radius: LogHistogram,
     pub aligned_error: LogHistogram,
     pub aligned_ratio: f64,
+    /// Mode >= 2 outputs with a covariance: their radii, and errors drawn from it
+    /// ([`consistent_errors`]).
+    pub consistent_radius: LogHistogram,
+    pub consistent_error: LogHistogram,
     /// Outputs with a NEES, and those inside the band.
     pub nees_outputs: usize,
     pub nees_in_band: usize,
@@ -44,10 +49,15 @@ impl Drive {
         let ev = &r.corrected;
         let covered: Vec<bool> = ev.samples.iter().filter_map(|s| s.covered()).collect();
         let (mut radius, mut error) = (LogHistogram::default(), LogHistogram::default());
+        let (mut consistent_radius, mut consistent_error) =
+            (LogHistogram::default(), LogHistogram::default());
         for s in &ev.samples {
             if let Some(st) = s.status.filter(|st| st.mode >= 2) {
                 radius.add(st.error_radius_m);
                 error.add(s.error_m);
+                if consistent_errors(s, |e| consistent_error.add(e)) > 0 {
+                    consistent_radius.add(st.error_radius_m);
+                }
             }
         }
         let (lo, hi) = NEES_BAND;
@@ -61,6 +71,8 @@ impl Drive {
             aligned_ratio: ev.aligned.map_or(f64::NAN, |a| a.radius_ratio),
             aligned_radius: radius,
             aligned_error: error,
+            consistent_radius,
+            consistent_error,
             nees_outputs: nees.len(),
             nees_in_band: nees.iter().filter(|n| (lo..=hi).contains(*n)).count(),
             calibrated_heading_rms_deg: ev
@@ -89,6 +101,10 @@ pub struct Sweep {
     pub pooled_aligned_median_radius_m: f64,
     pub pooled_aligned_median_error_m: f64,
     pub pooled_aligned_ratio: f64,
+    /// The same radii over errors drawn from each output's own covariance: the pooled ratio
+    /// this filter would show if its errors were what its covariance says (a ratio target
+    /// below it cannot be met by making this filter's radius honest).
+    pub pooled_consistent_ratio: f64,
     /// Outputs whose NEES is inside its 95 % band, over all drives together (Mode >= 2) ...
     pub pooled_nees_in_band: f64,
     /// ... of this many outputs with a NEES, this many inside the band.
@@ -113,9 +129,12 @@ impl Sweep {
         let outputs: usize = drives.iter().map(|d| d.outputs).sum();
         let covered: usize = drives.iter().map(|d| d.covered).sum();
         let (mut radius, mut error) = (LogHistogram::default(), LogHistogram::default());
+        let (mut c_radius, mut c_error) = (LogHistogram::default(), LogHistogram::default());
         for d in drives {
             radius.merge(&d.aligned_radius);
             error.merge(&d.aligned_error);
+            c_radius.merge(&d.consistent_radius);
+            c_error.merge(&d.consistent_error);
         }
         let nees: usize = drives.iter().map(|d| d.nees_outputs).sum();
         let in_band: usize = drives.iter().map(|d| d.nees_in_band).sum();
@@ -137,6 +156,7 @@ impl Sweep {
             pooled_aligned_median_radius_m: mr,
             pooled_aligned_median_error_m: me,
             pooled_aligned_ratio: mr / me,
+            pooled_consistent_ratio: c_radius.quantile(0.5) / c_error.quantile(0.5),
             pooled_nees_in_band: frac(in_band, nees),
             nees_outputs: nees,
             nees_in_band_outputs: in_band,
@@ -159,14 +179,15 @@ pub fn table(sweeps: &[Sweep]) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
-        "{:<14} {:>6} {:>13} {:>9} {:>8} {:>8} {:>8} {:>8} {:>10} {:>11} {:>9}",
+        "{:<14} {:>6} {:>13} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>11} {:>9}",
         "scenario",
         "drives",
         "within paper",
-        "median m",
-        "max m",
+        "median",
+        "max",
         "cover %",
         "rad/err",
+        "if cons.",
         "NEES %",
         "cover>=95",
         "rad/err<=3",
@@ -179,7 +200,7 @@ pub fn table(sweeps: &[Sweep]) -> String {
         };
         let _ = writeln!(
             t,
-            "{:<14} {:>6} {:>13} {:>9} {:>8} {:>8} {:>8} {:>8} {:>10} {:>11} {:>9}",
+            "{:<14} {:>6} {:>13} {:>9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>11} {:>9}",
             s.scenario,
             s.drives,
             within,
@@ -187,6 +208,7 @@ pub fn table(sweeps: &[Sweep]) -> String {
             cell(s.claim_max_m, 2),
             cell(100.0 * s.pooled_coverage, 1),
             cell(s.pooled_aligned_ratio, 2),
+            cell(s.pooled_consistent_ratio, 2),
             cell(100.0 * s.pooled_nees_in_band, 1),
             format!("{}/{}", s.drives_covered, s.drives),
             if s.drives_with_ratio > 0 {
