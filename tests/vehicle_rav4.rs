@@ -7,9 +7,9 @@
 //!    among them) decodes exactly as cantools decodes it, frame by frame.
 //! 2. The preset compiles against the pack's DBC and maps the ids it should.
 //! 3. With virtual beacons every 200 m (`beacons add`), the drive replays and evaluates end
-//!    to end; the errors before each fix and the coverage are printed (the engine is not
-//!    tuned here) and the routing is checked: the Toyota's own 0x130 on can3 is never
-//!    read as BEACON_INFO.
+//!    to end; the errors before each fix, the coverage and the NEES are printed and
+//!    asserted (the engine is not tuned here) and the routing is checked: the Toyota's own
+//!    0x130 on can3 is never read as BEACON_INFO.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -327,6 +327,20 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
         "ErrorRadius covers {:.1} %",
         100.0 * e.coverage
     );
+    // and the covariance itself is honest: on the first aligned leg the heading is known
+    // to degrees only (the bias is not yet seen), and the ellipse is widened across its
+    // long axis by that (`observe::heading_spread`); without it 21.8 % of the NEES values
+    // were above the band
+    let c = &e.consistency;
+    eprintln!(
+        "NEES: mean {:.2}, {:.1} % of {} outputs in the 95 % band, {:.1} % above",
+        c.nees_mean,
+        100.0 * c.nees_in_band,
+        c.nees_outputs,
+        100.0 * c.nees_above
+    );
+    assert!(c.nees_outputs > 300, "{c:?}");
+    assert!(c.nees_in_band >= 0.90 && c.nees_above <= 0.07, "{c:?}");
     assert_eq!(
         s.engine.rejected_fixes, 0,
         "a real beacon rejected by the gate"

@@ -151,7 +151,12 @@ impl Default for GyroConfig {
 pub struct FilterConfig {
     /// White rate noise of the yaw-rate sensor (deg/sqrt(s), i.e. deg/s/sqrt(Hz)).
     pub angle_random_walk_deg_per_sqrt_s: f64,
-    /// Initial bias uncertainty of the nominal zero point (deg/s, 1 sigma).
+    /// Initial bias uncertainty of the nominal zero point (deg/s, 1 sigma): the filter is for
+    /// any yaw-rate sensor. The contract gyro's tolerance is 6 mV (0.24 deg/s); a car's own
+    /// yaw-rate signal carries whatever offset its sensor has at rest, tenths of a degree per
+    /// second (the RAV4 of the tests reads 0.41 deg/s, under two steps of its 0.244 deg/s
+    /// signal). 0.5 puts 1 deg/s at 2 sigma. A stop measures the bias in seconds; without
+    /// stops only the fixes show it, and until they do this is the heading's drift rate.
     pub bias_sigma_dps: f64,
     /// Bias random walk (deg/s per sqrt(s)).
     pub bias_random_walk_dps_per_sqrt_s: f64,
@@ -193,7 +198,7 @@ impl Default for FilterConfig {
     fn default() -> Self {
         Self {
             angle_random_walk_deg_per_sqrt_s: 0.005,
-            bias_sigma_dps: 0.25,
+            bias_sigma_dps: 0.5,
             bias_random_walk_dps_per_sqrt_s: 0.001,
             bias_drift_sigma_dps_per_s: 0.0001,
             bias_drift_random_walk_dps_per_s_per_sqrt_s: 1e-5,

@@ -18,7 +18,8 @@
 //!   batch of at most `[stop] batch_time_s`).
 //! - **Beacons.** A passage is a position observation at `frame time - DetectionDelay`
 //!   with the paper's error area (`observe::fix`), gated by a chi-square test of its
-//!   normalised innovation. Through the correlations every fix also corrects the heading,
+//!   normalised innovation (with the spread of a heading known to degrees,
+//!   `observe::fix_spread`). Through the correlations every fix also corrects the heading,
 //!   the bias, the gyro scale (a loop back to the same unit, a turning chord) and the
 //!   odometer scale (a chord's length).
 //! - **The unaligned start.** Before two beacons the heading is unknown and no linear
@@ -33,8 +34,9 @@
 //!   after a stop observation it smooths the stretch and re-integrates it with the
 //!   smoothed calibration: the estimate jumps to the corrected one (DR_STATUS.Corrected).
 //! - **ErrorRadius** is the 95 % radius of the position covariance (`radius`) plus the
-//!   odometer's reading step along the road; in Mode 1 it adds the full swing of the
-//!   unknown rotation about the first fix.
+//!   odometer's reading step along the road and, once aligned, the heading's spread across
+//!   the ellipse's long axis (`observe::heading_spread`); in Mode 1 it adds the full swing
+//!   of the unknown rotation about the first fix instead (which bounds any spread).
 //!
 //! Counters ([`EngineCounters`]) live outside the state that is re-integrated.
 
@@ -50,6 +52,7 @@ use crate::config::Config;
 use crate::geo::LocalFrame;
 use beacons::PageStore;
 use kinematics::{Kinematics, YawStep};
+use nalgebra::SMatrix;
 use noise::Noise;
 use observe::{Innovation, ZeroRateBatch};
 use serde::{Deserialize, Serialize};
@@ -132,7 +135,8 @@ pub struct Estimate {
     /// 95 % radius (m); infinite without a position.
     pub error_radius_m: f64,
     /// Position covariance (m^2): east, east-north, north: the filter's own plus the
-    /// odometer's reading step along the road ([`noise::Noise::odometer_step`]). In Mode 1
+    /// odometer's reading step along the road ([`noise::Noise::odometer_step`]) and, once
+    /// aligned, the heading's spread across the long axis ([`observe::heading_spread`]). In Mode 1
     /// in the unaligned frame (the radius adds the unknown rotation).
     pub covariance_m2: [f64; 3],
     /// Heading 1 sigma (deg); 180 while the heading is unknown.
@@ -479,7 +483,7 @@ impl Engine {
                 return;
             }
             // a real change of the bias, larger than the model allowed for
-            let factor = self.inflate(&inn);
+            let factor = self.inflate(&inn, |_| SMatrix::zeros());
             tracing::debug!(
                 nis = inn.nis,
                 factor,
@@ -713,27 +717,31 @@ impl Engine {
             return false;
         };
         let jump = inn.y[0].hypot(inn.y[1]);
-        if inn.nis > self.noise.gate_chi2 && jump > self.cfg.beacons.gate_floor_m {
+        // the fix is judged with the spread of a heading known to degrees, not only the
+        // linear covariance (`observe::heading_spread`)
+        let heading_var = self.filter.p[(PSI, PSI)];
+        let nis = inn.nis_with(&observe::fix_spread(&inn, heading_var));
+        if nis > self.noise.gate_chi2 && jump > self.cfg.beacons.gate_floor_m {
             tracing::debug!(
                 beacon_id = f.beacon_id,
-                nis = inn.nis,
+                nis,
                 jump,
                 "implausible beacon fix rejected"
             );
             return self.reject(f);
         }
-        self.last_fix_nis = Some(inn.nis);
+        self.last_fix_nis = Some(nis);
         let (t_fix, beacon) = (f.t_fix, f.beacon);
         let observe = |noise: &Noise, kin: &Kinematics, filter: &Filter| {
             let (delta, heading_then) = kin.since(t_fix);
             let z = observe::fix_point(noise, beacon, heading_then);
             observe::fix(noise, filter, [kin.east, kin.north], delta, z, heading_then)
         };
-        let inn = if inn.nis > noise::INFLATE_ABOVE_CHI2 {
-            let factor = self.inflate(&inn);
+        let inn = if nis > noise::INFLATE_ABOVE_CHI2 {
+            let factor = self.inflate(&inn, |l| observe::fix_spread(&inn, heading_var * l) * l);
             tracing::debug!(
                 beacon_id = f.beacon_id,
-                nis = inn.nis,
+                nis,
                 factor,
                 "covariance too confident: inflated"
             );
@@ -750,7 +758,7 @@ impl Engine {
             self.counters.unexplained_fixes += 1;
             tracing::debug!(
                 beacon_id = f.beacon_id,
-                nis = inn.nis,
+                nis,
                 "the updated estimate does not explain an accepted fix: restarting from it"
             );
             self.start_frame(f);
@@ -763,12 +771,17 @@ impl Engine {
     /// further from nominal than the prior allowed, an unmodelled effect). The covariance,
     /// over the whole stretch (so that the smoother's recursion still holds), is scaled up by
     /// the factor that makes this innovation typical (its NIS the chi-square mean `M`); the
-    /// caller re-evaluates the observation. Returns the factor.
-    fn inflate<const M: usize>(&mut self, inn: &Innovation<M>) -> f64 {
+    /// caller re-evaluates the observation. `extra(l)` is what the test adds to `S` with the
+    /// covariance scaled by `l` (a fix's [`observe::fix_spread`]). Returns the factor.
+    fn inflate<const M: usize>(
+        &mut self,
+        inn: &Innovation<M>,
+        extra: impl Fn(f64) -> SMatrix<f64, M, M>,
+    ) -> f64 {
         let hph = inn.s - inn.r;
         let target = M as f64;
         let nis = |l: f64| {
-            (hph * l + inn.r)
+            (hph * l + extra(l) + inn.r)
                 .try_inverse()
                 .map_or(0.0, |si| (inn.y.transpose() * si * inn.y)[(0, 0)])
         };
@@ -996,11 +1009,15 @@ impl Engine {
         };
         let p = &self.filter.p;
         let read = observe::reading_noise(&self.noise, k.heading);
-        let cov = [
+        let mut cov = [
             p[(E, E)] + read[0],
             p[(E, N)] + read[1],
             p[(N, N)] + read[2],
         ];
+        if mode >= Mode::Aligned {
+            let spread = observe::heading_spread(cov, p[(PSI, PSI)]);
+            cov = [cov[0] + spread[0], cov[1] + spread[1], cov[2] + spread[2]];
+        }
         let own = radius::radius95(cov[0], cov[1], cov[2]);
         let error_radius_m = match (mode, self.anchor) {
             (Mode::NoPosition, _) => f64::INFINITY,
@@ -1235,7 +1252,7 @@ impl Engine {
         // adds again
         let var = ((radius / 2.447_7).powi(2) - self.noise.reading_variance()).max(0.0);
         self.filter
-            .reset_pose(&nalgebra::SMatrix::<f64, 2, 2>::new(var, 0.0, 0.0, var));
+            .reset_pose(&SMatrix::<f64, 2, 2>::new(var, 0.0, 0.0, var));
         if pos.mode >= 2 {
             let sigma = pos
                 .heading_sigma_deg

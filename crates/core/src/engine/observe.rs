@@ -70,6 +70,14 @@ impl<const M: usize> Innovation<M> {
         })
     }
 
+    /// The NIS against `S + extra`: the statistic with a spread the linear `H P H^T`
+    /// leaves out (see [`fix_spread`]).
+    pub fn nis_with(&self, extra: &SMatrix<f64, M, M>) -> f64 {
+        (self.s + extra)
+            .try_inverse()
+            .map_or(self.nis, |si| (self.y.transpose() * si * self.y)[(0, 0)])
+    }
+
     /// The Kalman update of `filter`'s covariance (Joseph form, which stays symmetric and
     /// positive under rounding, and is right for the consider states' zero gain too). Returns the error-state correction `dx` for the caller
     /// to inject into the nominal state.
@@ -118,6 +126,41 @@ pub fn reading_noise(noise: &Noise, heading: f64) -> [f64; 3] {
     let (s, c) = heading.sin_cos();
     let v = noise.reading_variance();
     [v * s * s, v * s * c, v * c * c]
+}
+
+/// What the linear covariance leaves out of a heading that is itself uncertain: the
+/// position error's ellipse lies along the estimated heading and the directions it came
+/// from, but the true ones differ by the heading error `dpsi ~ N(0, heading_var)` (rad^2),
+/// so the error turns off the ellipse's long axis. A long axis of `sigma` along a heading
+/// error of `dpsi` puts `sigma sin(dpsi)` across it (for a position error made by the heading
+/// error itself, `d dpsi` across the road comes with `d dpsi^2 / 2` along it, the same order).
+/// Returned: `(lambda_major - lambda_minor) E[sin^2 dpsi]` on the short axis (east-east,
+/// east-north, north-north, m^2), with `E[sin^2 dpsi] = (1 - exp(-2 heading_var)) / 2`,
+/// which is `heading_var` for a small error and half for a heading not known at all. The
+/// long axis keeps its variance, so this only widens the ellipse. It is negligible with a
+/// heading known to a fraction of a degree and matters when it is known to degrees (the
+/// first leg after the alignment, before a fix has shown the bias).
+pub fn heading_spread(cov: [f64; 3], heading_var: f64) -> [f64; 3] {
+    let (major, minor) = super::radius::eigenvalues(cov[0], cov[1], cov[2]);
+    let sin2 = 0.5 * (1.0 - (-2.0 * heading_var.max(0.0)).exp());
+    let extra = (major - minor) * sin2;
+    if !(extra.is_finite() && extra > 0.0) {
+        return [0.0; 3];
+    }
+    // the long axis at `phi` from east; the short one across it
+    let phi = 0.5 * (2.0 * cov[1]).atan2(cov[0] - cov[2]);
+    let (me, mn) = (-phi.sin(), phi.cos());
+    [extra * me * me, extra * me * mn, extra * mn * mn]
+}
+
+/// [`heading_spread`] of a fix's predicted position (`S - R` of its innovation, so
+/// `H P H^T`) for a heading variance `heading_var`, as a matrix to add to `S`: what the
+/// tests of a fix (the gate, the covariance matching, DR_FILTER's FixNis) judge it by. The
+/// update itself keeps the linear `S` (the smoother's iterations re-linearise it).
+pub fn fix_spread(inn: &Innovation<2>, heading_var: f64) -> SMatrix<f64, 2, 2> {
+    let hph = inn.s - inn.r;
+    let [a, b, d] = heading_spread([hph[(0, 0)], hph[(0, 1)], hph[(1, 1)]], heading_var);
+    SMatrix::<f64, 2, 2>::new(a, b, b, d)
 }
 
 /// Where the car was at the cut-off, as the beacon says: the unit's point plus the mean
@@ -330,6 +373,75 @@ mod tests {
         let noise = Noise::from_config(&Config::default());
         let f = Filter::new(Calibration::nominal(0.0), &noise);
         (noise, f)
+    }
+
+    /// The variance across a long axis turned by `dpsi ~ N(0, sigma^2)`, by quadrature:
+    /// `major E[sin^2] + minor E[cos^2]`.
+    fn turned_variance_across(major: f64, minor: f64, sigma: f64) -> f64 {
+        let steps = 4000;
+        let h = 16.0 * sigma / steps as f64;
+        let (mut sum, mut weight) = (0.0, 0.0);
+        for k in 0..=steps {
+            let x = -8.0 * sigma + k as f64 * h;
+            let w = (-0.5 * (x / sigma).powi(2)).exp();
+            sum += w * (major * x.sin().powi(2) + minor * x.cos().powi(2));
+            weight += w;
+        }
+        sum / weight
+    }
+
+    #[test]
+    fn an_uncertain_heading_turns_the_long_axis_onto_the_short_one() {
+        // 10 m x 0.2 m (1 sigma), the long axis at `phi_deg` from east
+        let (major, minor) = (100.0, 0.04);
+        let turned = |phi_deg: f64| {
+            let (s, c) = f64::to_radians(phi_deg).sin_cos();
+            let cov = [
+                major * c * c + minor * s * s,
+                (major - minor) * c * s,
+                major * s * s + minor * c * c,
+            ];
+            (cov, c, s)
+        };
+        for (phi_deg, sigma_deg) in [
+            (60.0, 0.5),
+            (60.0, 3.0),
+            (60.0, 10.0),
+            (60.0, 40.0),
+            (-35.0, 3.0),
+            (0.0, 3.0),
+            (90.0, 3.0),
+            (135.0, 10.0),
+        ] {
+            let (cov, c, s) = turned(phi_deg);
+            let sigma = f64::to_radians(sigma_deg);
+            let extra = heading_spread(cov, sigma * sigma);
+            let total = [cov[0] + extra[0], cov[1] + extra[1], cov[2] + extra[2]];
+            // across the long axis: what the turned ellipse has there
+            let (ae, an) = (-s, c);
+            let across = ae * ae * total[0] + 2.0 * ae * an * total[1] + an * an * total[2];
+            let want = turned_variance_across(major, minor, sigma);
+            assert!(
+                (across - want).abs() <= 1e-6 * want.max(1.0),
+                "{phi_deg} / {sigma_deg} deg: {across} vs {want}"
+            );
+            // along it: unchanged (the spread only widens)
+            let along = c * c * total[0] + 2.0 * c * s * total[1] + s * s * total[2];
+            assert!((along - major).abs() < 1e-9, "{along}");
+        }
+        // a heading known to 0.5 deg adds (10 m x 0.0087)^2 = 0.0076 m^2: a 0.2 m axis
+        // becomes 0.22 m; known to 3 deg it becomes 0.56 m
+        let (cov, _, _) = turned(60.0);
+        let small = heading_spread(cov, 0.5f64.to_radians().powi(2));
+        assert!((small[0] + small[2] - 0.0076).abs() < 2e-4, "{small:?}");
+        // no heading uncertainty, a circle, or a covariance that is not finite: nothing
+        assert_eq!(heading_spread(cov, 0.0), [0.0; 3]);
+        assert_eq!(heading_spread([4.0, 0.0, 4.0], 0.1), [0.0; 3]);
+        assert_eq!(heading_spread([f64::NAN, 0.0, 1.0], 0.1), [0.0; 3]);
+        assert_eq!(
+            heading_spread(cov, f64::INFINITY).map(f64::is_finite),
+            [true; 3]
+        );
     }
 
     #[test]
