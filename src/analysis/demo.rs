@@ -248,7 +248,7 @@ pub fn table(results: &[ScenarioResult]) -> String {
             .collect();
         let _ = writeln!(
             t,
-            "{:<14} {:.0} m in {:.0} s; error before each fix (m): {}; rms {} m; {} implausible fixes and {} bad frames rejected",
+            "{:<14} {:.0} m in {:.0} s; error before each fix (m): {}; rms {} m; rejected: implausible fixes {}, bad frames {}",
             r.scenario,
             r.distance_m,
             r.duration_s,

@@ -779,7 +779,12 @@ impl Evaluation {
         }
         if !self.fixes.is_empty() {
             let t0 = self.samples.first().map_or(0, |x| x.t_us);
-            let _ = writeln!(s, "\nerror before each fix (time from the first output):");
+            let _ = writeln!(
+                s,
+                "\nerror before each fix with an estimate before it ({} of {}; time from the first output):",
+                self.fixes.len(),
+                self.fix_times_us.len()
+            );
             let _ = writeln!(
                 s,
                 "{:>10} {:>10} {:>12} {:>8} {:>10} {:>5}",

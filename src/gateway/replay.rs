@@ -605,7 +605,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
         .zip(st.accepted_by_input)
         .map(|(n, c)| format!("{n} {c}"))
         .collect();
-    let _ = writeln!(t, "  accepted inputs: {}", inputs.join(", "));
+    let _ = writeln!(t, "  accepted contract frames: {}", inputs.join(", "));
     let v = &st.vehicle;
     if v.frames > 0 || st.vehicle_unmapped > 0 {
         let _ = writeln!(
