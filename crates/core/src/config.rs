@@ -444,7 +444,8 @@ impl ConfigError {
 /// A toml error with the file, line and `[section] key` it is about.
 fn parse_error(text: &str, path: &str, e: &toml::de::Error) -> ConfigError {
     let located = e.span().filter(|s| s.start <= text.len()).map(|span| {
-        let before = &text[..span.start];
+        let start = unknown_key_in(text, span.clone(), e.message()).unwrap_or(span.start);
+        let before = &text[..start];
         let line_no = before.matches('\n').count() + 1;
         let line_start = before.rfind('\n').map_or(0, |i| i + 1);
         let line = text[line_start..].lines().next().unwrap_or("");
@@ -477,6 +478,26 @@ fn parse_error(text: &str, path: &str, e: &toml::de::Error) -> ConfigError {
             .collect::<Vec<_>>()
             .join(", "),
     }
+}
+
+/// Where the unknown key of an "unknown field `x`" error is, when the error's span is
+/// its whole table: a table read as a tagged enum (`[vehicle_bus.distance]`, whose `kind`
+/// picks the variant) is buffered before it is checked, so toml can only point at the
+/// table. The first line inside the span that sets `x` is the one to name.
+fn unknown_key_in(text: &str, span: std::ops::Range<usize>, message: &str) -> Option<usize> {
+    let key = message
+        .strip_prefix("unknown field `")?
+        .split_once('`')
+        .map(|(k, _)| k)?;
+    let inside = text.get(span.start..span.end.min(text.len()))?;
+    let mut offset = span.start;
+    for line in inside.split_inclusive('\n') {
+        if line.split_once('=').map(|(k, _)| k.trim()) == Some(key) {
+            return Some(offset + (line.len() - line.trim_start().len()));
+        }
+        offset += line.len();
+    }
+    None
 }
 
 /// The values a numeric key may take: a finite number between two bounds.
@@ -940,6 +961,17 @@ unit = "km/h"
         assert!(e.starts_with("invalid configuration cfg.toml:2: [gyro] zero_pint_mv: unknown field `zero_pint_mv`"), "{e}");
         let e = error("[output]\nperiod_ms = -5\n");
         assert!(e.contains("cfg.toml:2: [output] period_ms: "), "{e}");
+        // a table read as a tagged enum (its `kind` picks the variant): toml points at the
+        // table, the error names the key's own line
+        let e = error(
+            "[vehicle_bus]\ninterface = \"can0\"\ndbc = \"car.dbc\"\n[vehicle_bus.yaw_rate]\nmessage = \"K\"\nsignal = \"Y\"\nunit = \"deg/s\"\npositive = \"left\"\n[vehicle_bus.distance]\nkind = \"counter\"\nmessage = \"S\"\n  bogus = 1\n",
+        );
+        assert!(
+            e.starts_with(
+                "invalid configuration cfg.toml:12: [vehicle_bus.distance] bogus: unknown field `bogus`"
+            ),
+            "{e}"
+        );
         let e = error("[output\n");
         assert!(e.starts_with("invalid configuration cfg.toml:1: "), "{e}");
         assert_eq!(e.lines().count(), 1, "{e}");
