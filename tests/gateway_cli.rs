@@ -336,9 +336,14 @@ fn a_state_dir_that_is_a_file_or_empty_is_refused() {
             ],
             "is not a directory",
         ),
+        // in the file, the configuration's own check says so, for every command
         (
             vec!["run", "--can", "vcan0", "--config", cfg.to_str().unwrap()],
-            "state_dir (or --state-dir) is empty",
+            "[gateway] state_dir = \"\": allowed a directory name",
+        ),
+        (
+            vec!["replay", "--config", cfg.to_str().unwrap(), "-", "-o", "-"],
+            "[gateway] state_dir = \"\": allowed a directory name",
         ),
     ] {
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_beacon-dr"))

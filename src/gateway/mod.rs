@@ -190,6 +190,14 @@ impl ServiceConfig {
         // every problem of both at once
         let mut problems = core.validate().err().unwrap_or_default();
         problems.extend(crate::config::problems(&s.gateway, GATEWAY_CHECKS, &[]));
+        if s.gateway.state_dir.as_os_str().is_empty() {
+            // `run` refuses it (`check_state_dir`): so does every command
+            problems.push(crate::config::Problem {
+                key: "[gateway] state_dir".into(),
+                value: "\"\"".into(),
+                allowed: "a directory name (where the calibration is kept)".into(),
+            });
+        }
         problems.extend(s.nmea.problems());
         if !problems.is_empty() {
             return Err(ConfigError::Invalid {

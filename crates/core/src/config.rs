@@ -456,6 +456,7 @@ fn parse_error(text: &str, path: &str, e: &toml::de::Error) -> ConfigError {
             .find(|l| l.starts_with('['))
             .and_then(|l| l.split('#').next())
             .map(|l| l.trim().to_string());
+        let header = line.trim().split('#').next().map(str::trim).unwrap_or("");
         let key = line
             .split_once('=')
             .map(|(k, _)| k.trim())
@@ -463,6 +464,10 @@ fn parse_error(text: &str, path: &str, e: &toml::de::Error) -> ConfigError {
             .map(|k| match &section {
                 Some(s) => format!("{s} {k}"),
                 None => k.to_string(),
+            })
+            // an error about a whole table (a key it lacks): the table's name
+            .or_else(|| {
+                (header.starts_with('[') && header.ends_with(']')).then(|| header.to_string())
             });
         (line_no, key)
     });
@@ -975,6 +980,12 @@ unit = "km/h"
         let e = error("[output\n");
         assert!(e.starts_with("invalid configuration cfg.toml:1: "), "{e}");
         assert_eq!(e.lines().count(), 1, "{e}");
+        // a key a table lacks: the table's line and name
+        let e = error("[beacons]\ngate_floor_m = 5.0\n[vehicle_bus]\ninterface = \"can0\"\n");
+        assert!(
+            e.starts_with("invalid configuration cfg.toml:3: [vehicle_bus]: missing field `dbc`"),
+            "{e}"
+        );
     }
 
     #[test]
