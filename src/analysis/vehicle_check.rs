@@ -192,6 +192,8 @@ impl CheckReport {
 struct Acc {
     role: &'static str,
     sig: DbcSignal,
+    /// The direction signal of a sign-magnitude encoding (`sign_signal`).
+    sign: Option<DbcSignal>,
     /// physical -> the unit shown
     scale: f64,
     unit: String,
@@ -208,6 +210,7 @@ impl Acc {
         Self {
             role,
             sig,
+            sign: None,
             scale,
             unit: unit.to_string(),
             n: 0,
@@ -219,8 +222,14 @@ impl Acc {
         }
     }
 
+    /// With the direction signal `sign` of the same message (`None`: the value is signed).
+    fn signed(mut self, sign: Option<DbcSignal>) -> Self {
+        self.sign = sign;
+        self
+    }
+
     fn take(&mut self, t_us: i64, w: Words) -> Option<f64> {
-        let v = self.sig.decode(w)? * self.scale;
+        let v = self.sig.decode_signed(self.sign.as_ref(), w)? * self.scale;
         if !v.is_finite() {
             return None;
         }
@@ -313,6 +322,8 @@ pub fn check_file(
         })?;
     let dbc_path = crate::vehicle::dbc::resolve(config_path, &vb.dbc);
     let dbc = DbcFile::load(&dbc_path)?;
+    // a mapping that cannot be built is the configuration's error, not the log's
+    VehicleMapping::new(vb, &dbc)?;
     let file = std::fs::File::open(log).with_context(|| format!("opening {}", log.display()))?;
     check(
         cfg,
@@ -341,12 +352,19 @@ pub fn check<R: std::io::BufRead>(
         crate::vehicle::config::RateUnit::DegPerS => 1.0,
         crate::vehicle::config::RateUnit::RadPerS => 180.0 / std::f64::consts::PI,
     } * y.positive.to_left();
+    let sign_of = |message, name: &Option<String>| -> anyhow::Result<Option<DbcSignal>> {
+        Ok(match name {
+            Some(n) => Some(dbc.signal(message, n)?),
+            None => None,
+        })
+    };
     let mut yaw = Acc::new(
         "yaw rate",
         dbc.signal(&y.message, &y.signal)?,
         yaw_scale,
         "deg/s",
-    );
+    )
+    .signed(sign_of(&y.message, &y.sign_signal)?);
     let (mut dist_accs, counter) = match &vb.distance {
         DistanceConfig::Counter {
             message,
@@ -388,12 +406,15 @@ pub fn check<R: std::io::BufRead>(
         None => None,
     };
     let mut steering = match &vb.steering {
-        Some(s) => Some(Acc::new(
-            "steering",
-            dbc.signal(&s.message, &s.signal)?,
-            s.positive.to_left(),
-            "deg",
-        )),
+        Some(s) => Some(
+            Acc::new(
+                "steering",
+                dbc.signal(&s.message, &s.signal)?,
+                s.positive.to_left(),
+                "deg",
+            )
+            .signed(sign_of(&s.message, &s.sign_signal)?),
+        ),
         None => None,
     };
     let mut speed_ref: Vec<Acc> = match &vb.speed {

@@ -90,6 +90,11 @@ pub struct YawRateConfig {
     pub unit: RateUnit,
     /// Which way the signal is positive.
     pub positive: Positive,
+    /// A direction signal in the same message, for a sign-magnitude encoding (VW's
+    /// ESP_02: the magnitude ESP_Gierrate and the direction ESP_VZ_Gierrate): the value is
+    /// negated while this signal's raw value is not 0. Absent: the value carries its sign.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sign_signal: Option<String>,
     /// Frames reading beyond this magnitude (deg/s) are rejected and counted (a car does
     /// not yaw faster; an "invalid" raw pattern usually does).
     #[serde(default = "default_max_yaw_rate")]
@@ -167,6 +172,10 @@ pub struct SteeringConfig {
     pub signal: String,
     /// Which way the angle is positive.
     pub positive: Positive,
+    /// A direction signal in the same message (sign-magnitude, as VW's LWI_01
+    /// LWI_VZ_Lenkradwinkel): see [`YawRateConfig::sign_signal`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sign_signal: Option<String>,
 }
 
 /// `[vehicle_bus.speed]`.

@@ -239,6 +239,21 @@ impl DbcSignal {
         }
     }
 
+    /// This signal's value with the direction `sign` gives it (sign-magnitude encoding):
+    /// negated while `sign`'s raw value is not 0. `None` when either is absent from the
+    /// frame (another multiplexed page).
+    #[inline]
+    pub fn decode_signed(&self, sign: Option<&DbcSignal>, w: super::field::Words) -> Option<f64> {
+        let v = self.decode(w)?;
+        match sign {
+            None => Some(v),
+            Some(s) if s.conditions.iter().all(|c| c.holds(w)) => {
+                Some(if s.field.raw(w) != 0 { -v } else { v })
+            }
+            Some(_) => None,
+        }
+    }
+
     pub fn value_name(&self, raw: i64) -> Option<&str> {
         self.value_names
             .iter()
@@ -423,6 +438,14 @@ impl DbcFile {
             if quotes(line) % 2 == 1 && !unclosed.contains(&(i - 1)) {
                 open_string = Some(i - 1);
             }
+        }
+        if let Some(from) = open_string {
+            // a string opened on the last line: the file was cut short there (what followed,
+            // value tables often, is missing)
+            tracing::warn!(
+                "{path}:{}: the file ends inside a quoted string: is it cut short?",
+                from + 1
+            );
         }
         f
     }

@@ -40,8 +40,12 @@ pub const MAX_SPEED_GAP_S: f64 = 1.0;
 /// Why the mapping cannot be built.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum MappingError {
+    /// The DBC cannot be read.
     #[error(transparent)]
     Dbc(#[from] DbcError),
+    /// A message or signal a section names is not in the DBC.
+    #[error("[vehicle_bus.{role}]: {error}")]
+    Lookup { role: &'static str, error: DbcError },
     #[error("{path}:{line}: [vehicle_bus.{role}] {signal}: {reason}")]
     Unsuitable {
         path: String,
@@ -97,6 +101,8 @@ pub struct VehicleStats {
 #[derive(Debug, Clone)]
 struct YawPlan {
     signal: DbcSignal,
+    /// The direction signal of a sign-magnitude encoding, in the same message.
+    sign: Option<DbcSignal>,
     /// physical -> deg/s positive-left
     scale: f64,
     max_abs: f64,
@@ -151,6 +157,11 @@ pub struct VehicleMapping {
     interface: String,
 }
 
+/// A DBC lookup's error with the `[vehicle_bus.ROLE]` section whose key named it.
+fn in_role(role: &'static str) -> impl Fn(DbcError) -> MappingError {
+    move |error| MappingError::Lookup { role, error }
+}
+
 fn unsuitable(s: &DbcSignal, path: &str, role: &'static str, reason: String) -> MappingError {
     MappingError::Unsuitable {
         path: path.to_string(),
@@ -173,7 +184,9 @@ impl VehicleMapping {
     pub fn new(cfg: &VehicleBusConfig, dbc: &DbcFile) -> Result<Self, MappingError> {
         let path = dbc.path();
         let y = &cfg.yaw_rate;
-        let yaw_signal = dbc.signal(&y.message, &y.signal)?;
+        let yaw_signal = dbc
+            .signal(&y.message, &y.signal)
+            .map_err(in_role("yaw_rate"))?;
         let unit_scale = match y.unit {
             RateUnit::DegPerS => 1.0,
             RateUnit::RadPerS => 180.0 / std::f64::consts::PI,
@@ -193,10 +206,15 @@ impl VehicleMapping {
                 }
             );
         }
+        let sign = match &y.sign_signal {
+            Some(name) => Some(dbc.signal(&y.message, name).map_err(in_role("yaw_rate"))?),
+            None => None,
+        };
         let yaw = YawPlan {
             scale: unit_scale * y.positive.to_left(),
             max_abs: y.max_abs_deg_s,
             signal: yaw_signal,
+            sign,
         };
         let distance = match &cfg.distance {
             DistanceConfig::Counter {
@@ -208,7 +226,7 @@ impl VehicleMapping {
             } => {
                 let mut out = Vec::new();
                 for name in signals {
-                    let s = dbc.signal(message, name)?;
+                    let s = dbc.signal(message, name).map_err(in_role("distance"))?;
                     if !matches!(s.field.kind, RawKind::Unsigned | RawKind::Signed) {
                         return Err(unsuitable(
                             &s,
@@ -243,7 +261,7 @@ impl VehicleMapping {
             } => {
                 let out = signals
                     .iter()
-                    .map(|n| dbc.signal(message, n))
+                    .map(|n| dbc.signal(message, n).map_err(in_role("distance")))
                     .collect::<Result<Vec<_>, _>>()?;
                 DistancePlan::Speed {
                     signals: out,
@@ -254,7 +272,9 @@ impl VehicleMapping {
         };
         let reverse_plan = match &cfg.reverse {
             Some(r) => Some(ReversePlan {
-                signal: dbc.signal(&r.message, &r.signal)?,
+                signal: dbc
+                    .signal(&r.message, &r.signal)
+                    .map_err(in_role("reverse"))?,
                 values: r.values.clone(),
             }),
             None => None,
@@ -270,8 +290,13 @@ impl VehicleMapping {
             stats: VehicleStats::default(),
             interface: cfg.interface.clone(),
         };
-        let yaw_sig = m.yaw.signal.clone();
-        m.add(&yaw_sig, |p| p.yaw = true);
+        let yaw_sigs: Vec<DbcSignal> = [Some(m.yaw.signal.clone()), m.yaw.sign.clone()]
+            .into_iter()
+            .flatten()
+            .collect();
+        for s in &yaw_sigs {
+            m.add(s, |p| p.yaw = true);
+        }
         let dist: Vec<DbcSignal> = match &m.distance {
             DistancePlan::Counter { signals, .. } => {
                 signals.iter().map(|(s, _)| s.clone()).collect()
@@ -390,7 +415,7 @@ impl VehicleMapping {
         let w = Words::new(&frame.data);
         // check everything first: a rejected frame changes no state
         let yaw = if do_yaw {
-            match self.yaw.signal.decode(w) {
+            match self.yaw.signal.decode_signed(self.yaw.sign.as_ref(), w) {
                 Some(v) => {
                     let d = v * self.yaw.scale;
                     if !(d.is_finite() && d.abs() <= self.yaw.max_abs) {
@@ -573,6 +598,9 @@ BO_ 956 GEAR_PACKET: 8 XXX
  SG_ GEAR : 13|6@0+ (1,0) [0|63] "" XXX
 BO_ 2566844926 EXT_YAW: 8 XXX
  SG_ YAW : 0|16@1- (0.001,0) [0|0] "rad/s" XXX
+BO_ 257 ESP_02: 8 XXX
+ SG_ ESP_Gierrate : 40|14@1+ (0.01,0) [0|163.82] "Unit_DegreOfArcPerSecon" XXX
+ SG_ ESP_VZ_Gierrate : 54|1@1+ (1,0) [0|1] "" XXX
 "#;
 
     fn cfg(distance: DistanceConfig) -> VehicleBusConfig {
@@ -584,6 +612,7 @@ BO_ 2566844926 EXT_YAW: 8 XXX
                 signal: "YAW_RATE".into(),
                 unit: RateUnit::DegPerS,
                 positive: Positive::Left,
+                sign_signal: None,
                 max_abs_deg_s: 180.0,
             },
             distance,
@@ -647,6 +676,45 @@ BO_ 2566844926 EXT_YAW: 8 XXX
             panic!()
         };
         assert_eq!(o.yaw_rate_deg_s, Some(-(514.0 * 0.244 - 125.0)));
+    }
+
+    #[test]
+    fn a_sign_magnitude_yaw_rate_takes_its_direction_from_the_sign_signal() {
+        // VW's ESP_02: magnitude ESP_Gierrate (0.01 deg/s), direction ESP_VZ_Gierrate
+        // (1: negative), as openpilot reads it
+        let mut c = cfg(encoder());
+        c.yaw_rate = YawRateConfig {
+            message: MessageRef::Name("ESP_02".into()),
+            signal: "ESP_Gierrate".into(),
+            unit: RateUnit::DegPerS,
+            positive: Positive::Left,
+            sign_signal: Some("ESP_VZ_Gierrate".into()),
+            max_abs_deg_s: 180.0,
+        };
+        let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap();
+        let magnitude =
+            super::super::field::BitField::new(40, 14, false, RawKind::Unsigned).unwrap();
+        let sign = super::super::field::BitField::new(54, 1, false, RawKind::Unsigned).unwrap();
+        let esp = |raw: u64, negative: u64| {
+            frame(257, |d| {
+                magnitude.insert(d, raw);
+                sign.insert(d, negative);
+            })
+        };
+        let rate = |m: &mut VehicleMapping, f: &RawFrame| match m.handle(0, f) {
+            Outcome::Mapped(o) => o.yaw_rate_deg_s.unwrap(),
+            other => panic!("{other:?}"),
+        };
+        assert!((rate(&mut m, &esp(1234, 0)) - 12.34).abs() < 1e-9);
+        assert!((rate(&mut m, &esp(1234, 1)) + 12.34).abs() < 1e-9);
+        // positive = "right" flips both
+        c.yaw_rate.positive = Positive::Right;
+        let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap();
+        assert!((rate(&mut m, &esp(1234, 1)) - 12.34).abs() < 1e-9);
+        // the direction signal must be in the yaw-rate message: a name it lacks is refused
+        c.yaw_rate.sign_signal = Some("YAW_RATE".into());
+        let e = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap_err();
+        assert!(e.to_string().contains("YAW_RATE"), "{e}");
     }
 
     #[test]
@@ -764,6 +832,7 @@ BO_ 2566844926 EXT_YAW: 8 XXX
             signal: "YAW".into(),
             unit: RateUnit::RadPerS,
             positive: Positive::Left,
+            sign_signal: None,
             max_abs_deg_s: 180.0,
         };
         let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "t")).unwrap();
