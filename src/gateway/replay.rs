@@ -78,7 +78,8 @@ fn parse_ratio(s: &str) -> Result<f64, String> {
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct InterfaceSummary {
     pub name: String,
-    /// "vehicle", "beacon", "vehicle+beacon" or "unused".
+    /// "vehicle", "beacon", "vehicle+beacon", "unused", or "contract" (no `[vehicle_bus]`:
+    /// the contract's frames, speed and gyro with the beacon's).
     pub role: &'static str,
     pub frames: u64,
 }
@@ -105,10 +106,13 @@ pub struct ReplaySummary {
     pub engine: crate::engine::EngineCounters,
 }
 
-fn role_name(p: Port) -> &'static str {
+/// `with_vehicle`: the configuration maps a car's own bus (without it the beacon port
+/// reads all the contract's frames, speed and gyro too: "contract").
+fn role_name(p: Port, with_vehicle: bool) -> &'static str {
     match p {
         Port::Vehicle => "vehicle",
-        Port::Beacon => "beacon",
+        Port::Beacon if with_vehicle => "beacon",
+        Port::Beacon => "contract",
         Port::VehicleAndBeacon => "vehicle+beacon",
         Port::Unused => "unused",
     }
@@ -251,7 +255,7 @@ pub fn replay_with<R: io::BufRead, W: io::Write, N: io::Write>(
         .enumerate()
         .map(|(i, (&p, &n))| InterfaceSummary {
             name: reader.interface_name(i as u8).unwrap_or("").to_string(),
-            role: role_name(p),
+            role: role_name(p, routing.vehicle_interface().is_some()),
             frames: n,
         })
         .collect();
@@ -506,7 +510,14 @@ impl ReplayArgs {
                 read: read.clone(),
             },
         );
+        let shown = if self.input == Path::new("-") {
+            "standard input".to_string()
+        } else {
+            self.input.display().to_string()
+        };
         let bar = Progress::new(len);
+        // the warnings about the input's lines name the file
+        let span = tracing::warn_span!("replay", input = %shown).entered();
         let summary = replay_with(
             node,
             &routing,
@@ -516,6 +527,7 @@ impl ReplayArgs {
             nmea.as_mut().map(io::BufWriter::new),
             |_| bar.set(read.load(Ordering::Relaxed)),
         );
+        drop(span);
         bar.finish();
         let summary = summary.with_context(|| {
             format!(
@@ -524,11 +536,6 @@ impl ReplayArgs {
                 self.output.display()
             )
         })?;
-        let shown = if self.input == Path::new("-") {
-            "standard input".to_string()
-        } else {
-            self.input.display().to_string()
-        };
         check_usable(&summary, &shown, self.max_bad_lines_ratio)?;
         output.commit()?;
         if let Some(n) = nmea {
@@ -592,7 +599,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
         "replay: {} frames in, {} frames out",
         s.frames_in, s.frames_out
     );
-    if s.interfaces.len() > 1 || s.interfaces.iter().any(|i| i.role != "beacon") {
+    if s.interfaces.len() > 1 || s.interfaces.iter().any(|i| i.role != "contract") {
         let ifaces: Vec<String> = s
             .interfaces
             .iter()
