@@ -45,7 +45,10 @@ pub enum MappingError {
     Dbc(#[from] DbcError),
     /// A message or signal a section names is not in the DBC.
     #[error("[vehicle_bus.{role}]: {error}")]
-    Lookup { role: &'static str, error: DbcError },
+    Lookup {
+        role: &'static str,
+        error: Box<DbcError>,
+    },
     #[error("{path}:{line}: [vehicle_bus.{role}] {signal}: {reason}")]
     Unsuitable {
         path: String,
@@ -159,7 +162,10 @@ pub struct VehicleMapping {
 
 /// A DBC lookup's error with the `[vehicle_bus.ROLE]` section whose key named it.
 fn in_role(role: &'static str) -> impl Fn(DbcError) -> MappingError {
-    move |error| MappingError::Lookup { role, error }
+    move |error| MappingError::Lookup {
+        role,
+        error: Box::new(error),
+    }
 }
 
 fn unsuitable(s: &DbcSignal, path: &str, role: &'static str, reason: String) -> MappingError {
