@@ -230,6 +230,7 @@ impl Node {
     pub fn with_vehicle(config: &Config, mapping: VehicleMapping) -> Self {
         let mut n = Self::new(config);
         n.engine.set_odometer_step(mapping.odometer_step());
+        n.engine.set_yaw_rate_step(mapping.yaw_rate_step_deg_s());
         n.vehicle = Some(mapping);
         n
     }

@@ -465,14 +465,7 @@ impl Engine {
     fn observe_stop(&mut self, t_us: i64) {
         let long_enough = self.batch.duration_s() >= self.cfg.stop.min_measure_time_s;
         let inn = long_enough
-            .then(|| {
-                observe::zero_rate(
-                    &self.filter,
-                    &self.batch,
-                    t_us,
-                    noise::ZERO_RATE_FLOOR_RAD_S,
-                )
-            })
+            .then(|| observe::zero_rate(&self.noise, &self.filter, &self.batch, t_us))
             .flatten();
         let batch = std::mem::take(&mut self.batch);
         let Some(mut inn) = inn else { return };
@@ -489,7 +482,7 @@ impl Engine {
                 factor,
                 "bias uncertainty too small: inflated"
             );
-            match observe::zero_rate(&self.filter, &batch, t_us, noise::ZERO_RATE_FLOOR_RAD_S) {
+            match observe::zero_rate(&self.noise, &self.filter, &batch, t_us) {
                 Some(again) => inn = again,
                 None => return,
             }
@@ -500,8 +493,8 @@ impl Engine {
             "bias observed at a stop"
         );
         self.counters.zero_point_measurements += 1;
-        self.update(t_us, &inn, Some(batch), |_, _, f| {
-            observe::zero_rate(f, &batch, t_us, noise::ZERO_RATE_FLOOR_RAD_S)
+        self.update(t_us, &inn, Some(batch), |noise, _, f| {
+            observe::zero_rate(noise, f, &batch, t_us)
         });
     }
 
@@ -986,6 +979,14 @@ impl Engine {
     pub fn set_odometer_step(&mut self, metres: f64) {
         if metres.is_finite() && metres >= 0.0 {
             self.noise.odometer_step = metres;
+        }
+    }
+
+    /// The yaw rate reads in steps of `deg_s` (the signal's resolution): see
+    /// [`Noise::yaw_rate_step`]. Negative or not finite: ignored.
+    pub fn set_yaw_rate_step(&mut self, deg_s: f64) {
+        if deg_s.is_finite() && deg_s >= 0.0 {
+            self.noise.yaw_rate_step = deg_s * DEG;
         }
     }
 

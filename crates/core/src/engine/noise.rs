@@ -101,6 +101,13 @@ pub struct Noise {
     /// It does not accumulate: the next reading has its own. The contract's distance per
     /// pulse unless the vehicle mapping says otherwise ([`super::Engine::set_odometer_step`]).
     pub odometer_step: f64,
+    /// The yaw-rate reading's step (rad/s): the contract's RateVoltage resolution over the
+    /// nominal sensitivity (0.1 mV / 25 mV per deg/s = 0.004 deg/s) unless the vehicle
+    /// mapping says what its signal's step is ([`super::Engine::set_yaw_rate_step`]; the
+    /// RAV4's YAW_RATE: 0.244 deg/s). At a stop the readings of a constant bias are one
+    /// value, so their mean is off by up to half a step however many are averaged, unless
+    /// noise of about a step dithers them ([`Noise::zero_rate_quantisation`]).
+    pub yaw_rate_step: f64,
     /// Chi-square threshold of the fix gate (2 degrees of freedom).
     pub gate_chi2: f64,
     /// The 1-degree-of-freedom threshold of the same probability (chord-length gate).
@@ -111,6 +118,22 @@ impl Noise {
     /// The variance of one odometer reading (m^2): uniform over one step.
     pub fn reading_variance(&self) -> f64 {
         self.odometer_step * self.odometer_step / 12.0
+    }
+
+    /// The variance (rad^2/s^2) the yaw-rate step leaves in the mean of a stop's readings
+    /// whose spread is `spread` (rad/s, their sample standard deviation): a constant read
+    /// in steps of `q` is off by a uniform error (`q^2 / 12`) that averaging does not
+    /// remove; noise of standard deviation `sigma` makes the error average out, leaving
+    /// the quantiser's first harmonic attenuated by `exp(-(2 pi sigma / q)^2)` (Widrow's
+    /// quantisation theorem for Gaussian noise). A spread of a third of a step already
+    /// removes 99 % of it.
+    pub fn zero_rate_quantisation(&self, spread: f64) -> f64 {
+        let q = self.yaw_rate_step;
+        if !(q > 0.0 && q.is_finite()) {
+            return 0.0;
+        }
+        let a = std::f64::consts::TAU * spread.max(0.0) / q;
+        q * q / 12.0 * (-a * a).exp()
     }
 
     pub fn from_config(cfg: &Config) -> Self {
@@ -133,6 +156,9 @@ impl Noise {
             fix_longitudinal: cfg.beacons.fix_longitudinal_sigma_m,
             fix_offset: cfg.beacons.fix_longitudinal_offset_m,
             odometer_step: cfg.vehicle.distance_per_pulse_m,
+            yaw_rate_step: crate::frames::sig::gyro_yaw::RATE_VOLTAGE.factor
+                / cfg.gyro.sensitivity_mv_per_dps
+                * DEG,
             // chi-square quantiles: 2 dof in closed form, 1 dof through the normal quantile
             gate_chi2: -2.0 * (1.0 - p).ln(),
             gate_chi2_1d: normal_quantile(0.5 + p / 2.0).powi(2),

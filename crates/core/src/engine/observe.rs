@@ -243,13 +243,22 @@ impl ZeroRateBatch {
 
 /// A stop's mean rate as an observation of the bias at `now_us`: measured mean minus
 /// `bias + temp_coeff dT - drift (now - t_mean)` (the bias drifts on after the mean
-/// instant). The noise is the samples' own spread over `sqrt(n)`, floored.
+/// instant). The noise is the samples' own spread over `sqrt(n)`, floored
+/// ([`super::noise::ZERO_RATE_FLOOR_RAD_S`]), plus what the reading's step leaves in the
+/// mean ([`Noise::zero_rate_quantisation`], `Q`). That part is not independent from one
+/// batch or stop to the next: a constant bias read in coarse steps reads the same value
+/// at every stop, and its mean stays off by the same amount. So the observation may
+/// take the bias's variance down to `Q` and no further: with `HPH` the predicted variance
+/// of the observed combination, `r = max(white + Q, HPH Q / (HPH - Q))` (the second makes
+/// the posterior exactly `Q`), and no information (`r` a million times `HPH`) once `HPH`
+/// is at `Q`. With a dithered or fine reading `Q` is 0 and this is the plain update.
 pub fn zero_rate(
+    noise: &Noise,
     filter: &Filter,
     batch: &ZeroRateBatch,
     now_us: i64,
-    floor: f64,
 ) -> Option<Innovation<1>> {
+    let floor = super::noise::ZERO_RATE_FLOOR_RAD_S;
     let first = batch.first_us?;
     if batch.n < 2 {
         return None;
@@ -265,7 +274,16 @@ pub fn zero_rate(
     h[(0, BIAS)] = 1.0;
     h[(0, TEMP)] = dtemp;
     h[(0, DRIFT)] = -tau;
-    let r = (var / n).max(floor * floor);
+    let white = (var / n).max(floor * floor);
+    let q = noise.zero_rate_quantisation(var.sqrt());
+    let hph = (h * filter.p * h.transpose())[(0, 0)];
+    let r = if q <= 0.0 {
+        white
+    } else if hph > q * (1.0 + 1e-6) {
+        (white + q).max(hph * q / (hph - q))
+    } else {
+        (white + q).max(1e6 * hph)
+    };
     Innovation::new(
         &filter.p,
         SVector::<f64, 1>::new(mean - predicted),
@@ -485,7 +503,7 @@ mod tests {
         for i in 0..500 {
             b.push(i * 10_000, true_bias, 0.0);
         }
-        let inn = zero_rate(&f, &b, 5_000_000, noise::ZERO_FLOOR).unwrap();
+        let inn = zero_rate(&noise, &f, &b, 5_000_000).unwrap();
         let dx = inn.apply(&mut f);
         assert!(
             (dx[BIAS] - true_bias).abs() < 0.01 * true_bias,
@@ -502,8 +520,34 @@ mod tests {
         assert!(f.sigma(SCALE) > 0.0);
     }
 
-    mod noise {
-        pub const ZERO_FLOOR: f64 = crate::engine::noise::ZERO_RATE_FLOOR_RAD_S;
+    #[test]
+    fn a_stop_read_in_coarse_steps_knows_the_bias_only_to_half_a_step() {
+        // the RAV4's YAW_RATE reads in steps of 0.244 deg/s
+        let (mut noise, f) = filter();
+        noise.yaw_rate_step = 0.244f64.to_radians();
+        let sigma_dps = |noise: &Noise, values: &dyn Fn(i64) -> f64| {
+            let mut b = ZeroRateBatch::default();
+            for i in 0..1000 {
+                b.push(i * 10_000, values(i).to_radians(), 0.0);
+            }
+            zero_rate(noise, &f, &b, 10_000_000).unwrap().r[(0, 0)]
+                .sqrt()
+                .to_degrees()
+        };
+        // 10 s of one value: the true bias is anywhere within half a step of it, a
+        // uniform error of 0.244 / sqrt(12) = 0.070 deg/s that no averaging removes
+        // (a little more: this first observation may take the bias's variance from its
+        // prior down to the step's, no further)
+        let one_value = sigma_dps(&noise, &|_| 0.244);
+        assert!((0.0704..0.072).contains(&one_value), "{one_value}");
+        // readings that toggle between two steps are dithered: the mean is good to their
+        // spread over sqrt(n), a few thousandths
+        let toggling = sigma_dps(&noise, &|i| if i % 3 == 0 { 0.244 } else { 0.0 });
+        assert!(toggling < 0.005, "{toggling}");
+        // the contract's gyro (0.004 deg/s steps): the floor as before
+        noise.yaw_rate_step = 0.004f64.to_radians();
+        let fine = sigma_dps(&noise, &|_| 0.1);
+        assert!((fine - 0.0023).abs() < 2e-4, "{fine}");
     }
 
     #[test]

@@ -33,7 +33,7 @@
 
 use super::Input;
 use super::kinematics::{Kinematics, YawStep};
-use super::noise::{self, Noise};
+use super::noise::Noise;
 use super::observe::{self, ZeroRateBatch};
 use super::state::{
     BIAS, Calibration, DIM, DRIFT, E, Filter, Matrix, N, Node, NodeLog, ODO, PSI, SCALE, TEMP,
@@ -137,7 +137,7 @@ pub fn rerun(
         |filter: &mut Filter, mean: &mut Calibration, ev: &StopEvent| -> Option<()> {
             lin_at(filter, mean, ev.t_us)?;
             filter.close_node(ev.t_us);
-            let inn = observe::zero_rate(filter, &ev.batch, ev.t_us, noise::ZERO_RATE_FLOOR_RAD_S)?;
+            let inn = observe::zero_rate(noise, filter, &ev.batch, ev.t_us)?;
             let m = filter.dx;
             let d = inn.apply_about(filter, &m);
             let lin = filter.cal;

@@ -628,3 +628,44 @@ fn persisted_state_round_trips_and_a_discarded_position_waits_for_a_beacon() {
 fn serde_json_like(p: &PersistedState) -> String {
     toml::to_string(p).expect("the persisted state serialises")
 }
+
+#[test]
+fn a_coarse_yaw_rate_signal_at_a_stop_claims_no_more_than_its_step() {
+    // a car's yaw-rate signal in steps of 0.244 deg/s (the RAV4's), noise-free at rest:
+    // a true bias of 0.35 deg/s reads 0.244 in every sample of the stop
+    let stop = |step_known: bool| {
+        let mut car = Car::new(&cfg());
+        let q = 0.244;
+        if step_known {
+            car.engine.set_yaw_rate_step(q);
+        }
+        let bias = 0.35;
+        // 30 s: observed in batches of 10 s
+        for _ in 0..3000 {
+            car.t_us += 10_000;
+            let read = (bias / q).floor() * q;
+            car.engine.handle(
+                car.t_us,
+                Input::YawRate {
+                    deg_s: read,
+                    temperature_c: None,
+                },
+            );
+            car.engine
+                .handle(car.t_us + 1, Input::Odometer { metres: 0.0 });
+        }
+        let e = car.est();
+        assert!(car.engine.counters().zero_point_measurements >= 2);
+        ((e.yaw_bias_dps - bias).abs(), e.calibration_sigma[0])
+    };
+    let (error, sigma) = stop(true);
+    // the mean is 0.106 deg/s off; the step's uniform error is 0.244 / sqrt(12) = 0.070
+    assert!(error > 0.1, "{error}");
+    assert!(
+        sigma > 0.06 && error < 2.0 * sigma,
+        "{error} vs sigma {sigma}"
+    );
+    // had the filter believed the samples' spread (none) it would claim the floor
+    let (_, blind) = stop(false);
+    assert!(blind < 0.01, "{blind}");
+}

@@ -482,6 +482,15 @@ impl VehicleMapping {
         }
     }
 
+    /// The yaw rate's reading step (deg/s), for the estimator's noise model: the DBC's
+    /// factor in deg/s (0 for a float signal, which has no fixed step).
+    pub fn yaw_rate_step_deg_s(&self) -> f64 {
+        match self.yaw.signal.field.kind {
+            RawKind::Unsigned | RawKind::Signed => (self.yaw.signal.factor * self.yaw.scale).abs(),
+            _ => 0.0,
+        }
+    }
+
     /// What one reading of the distance is worth (m), for the estimator's noise model: a
     /// counter moving in steps of `step` raw counts of `metres_per_count` is read to
     /// `step x metres_per_count`, the mean of `n` such counters to that over `sqrt(n)`
@@ -737,6 +746,8 @@ BO_ 257 ESP_02: 8 XXX
         let mut m = mapping(encoder());
         // one counter moving 4 counts at a time: read to 4 counts
         assert!((m.odometer_step() - 0.2).abs() < 1e-12);
+        // the yaw rate reads in its DBC factor's steps
+        assert!((m.yaw_rate_step_deg_s() - 0.244).abs() < 1e-12);
         let t = |i: i64| i * 24_000;
         assert_eq!(
             m.handle(t(0), &speed_frame(248)),
