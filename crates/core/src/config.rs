@@ -188,7 +188,9 @@ pub struct FilterConfig {
     /// White cross-track noise: side slip, the heading's sampling between yaw frames
     /// (m per sqrt(m)).
     pub lateral_noise_m_per_sqrt_m: f64,
-    /// DR_STATUS.ZeroPointValid once the bias is known within this (deg/s, 1 sigma).
+    /// DR_STATUS.ZeroPointValid once the bias is known within this (deg/s, 1 sigma), or
+    /// as well as a stop can know it through a yaw-rate signal read in coarse steps (1.1 x
+    /// step / sqrt(12): 0.077 deg/s for a 0.244 deg/s step).
     pub bias_valid_sigma_dps: f64,
     /// DR_STATUS.SensitivityValid (and Mode 3) once the scale is known within this
     /// (fraction, 1 sigma).
@@ -465,9 +467,20 @@ fn parse_error(text: &str, path: &str, e: &toml::de::Error) -> ConfigError {
                 Some(s) => format!("{s} {k}"),
                 None => k.to_string(),
             })
-            // an error about a whole table (a key it lacks): the table's name
+            // an error about a whole table (a key it lacks): the table's name, unless its
+            // parent table is not written (`[vehicle_bus.yaw_rate]` alone: the key may be
+            // the parent's, toml points at the first line that opens either)
             .or_else(|| {
-                (header.starts_with('[') && header.ends_with(']')).then(|| header.to_string())
+                let name = header.strip_prefix('[')?.strip_suffix(']')?;
+                let parent_written = match name.rsplit_once('.') {
+                    None => true,
+                    Some((parent, _)) => {
+                        let parent = format!("[{parent}]");
+                        text.lines()
+                            .any(|l| l.split('#').next().map(str::trim) == Some(parent.as_str()))
+                    }
+                };
+                parent_written.then(|| header.to_string())
             });
         (line_no, key)
     });
@@ -984,6 +997,12 @@ unit = "km/h"
         let e = error("[beacons]\ngate_floor_m = 5.0\n[vehicle_bus]\ninterface = \"can0\"\n");
         assert!(
             e.starts_with("invalid configuration cfg.toml:3: [vehicle_bus]: missing field `dbc`"),
+            "{e}"
+        );
+        // a child table without its parent: the line, not a table that may be the wrong one
+        let e = error("[vehicle_bus.yaw_rate]\nmessage = \"K\"\n");
+        assert!(
+            e.starts_with("invalid configuration cfg.toml:1: missing field"),
             "{e}"
         );
     }

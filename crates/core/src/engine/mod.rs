@@ -464,29 +464,30 @@ impl Engine {
     /// smoothed and re-integrated with what they say.
     fn observe_stop(&mut self, t_us: i64) {
         let long_enough = self.batch.duration_s() >= self.cfg.stop.min_measure_time_s;
-        let inn = long_enough
-            .then(|| observe::zero_rate(&self.noise, &self.filter, &self.batch, t_us))
+        // tested with the reading's own noise, applied with what it can add to the last
+        // stops (a coarse reading's step: `observe::zero_rate`)
+        let test = long_enough
+            .then(|| observe::zero_rate_test(&self.noise, &self.filter, &self.batch, t_us))
             .flatten();
         let batch = std::mem::take(&mut self.batch);
-        let Some(mut inn) = inn else { return };
-        if inn.nis > noise::ZERO_RATE_GATE_CHI2 {
-            if inn.y[0].abs() > noise::ZERO_RATE_MAX_CHANGE_RAD_S {
+        let Some(test) = test else { return };
+        if test.nis > noise::ZERO_RATE_GATE_CHI2 {
+            if test.y[0].abs() > noise::ZERO_RATE_MAX_CHANGE_RAD_S {
                 self.counters.zero_point_rejected += 1;
-                tracing::debug!(nis = inn.nis, "stop observation rejected");
+                tracing::debug!(nis = test.nis, "stop observation rejected");
                 return;
             }
             // a real change of the bias, larger than the model allowed for
-            let factor = self.inflate(&inn, |_| SMatrix::zeros());
+            let factor = self.inflate(&test, |_| SMatrix::zeros());
             tracing::debug!(
-                nis = inn.nis,
+                nis = test.nis,
                 factor,
                 "bias uncertainty too small: inflated"
             );
-            match observe::zero_rate(&self.noise, &self.filter, &batch, t_us) {
-                Some(again) => inn = again,
-                None => return,
-            }
         }
+        let Some(inn) = observe::zero_rate(&self.noise, &self.filter, &batch, t_us) else {
+            return;
+        };
         tracing::debug!(
             innovation_dps = inn.y[0] / DEG,
             sigma_dps = inn.r[(0, 0)].sqrt() / DEG,
@@ -968,9 +969,13 @@ impl Engine {
             && self.filter.sigma(SCALE) <= self.cfg.filter.scale_valid_sigma
     }
 
+    /// The bias is known to `[filter] bias_valid_sigma_dps`, or as well as a stop can know
+    /// it through a coarse reading (a tenth above its step's `q / sqrt(12)`: the RAV4's
+    /// 0.077 deg/s).
     fn zero_point_valid(&self) -> bool {
+        let coarse = 1.1 * self.noise.yaw_rate_step / 12f64.sqrt();
         self.cfg.stop.zero_point_correction
-            && self.filter.sigma(BIAS) <= self.cfg.filter.bias_valid_sigma_dps * DEG
+            && self.filter.sigma(BIAS) <= (self.cfg.filter.bias_valid_sigma_dps * DEG).max(coarse)
     }
 
     /// The odometer reads in steps of `metres` (what one count is worth; 0 for a distance

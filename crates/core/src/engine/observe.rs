@@ -245,18 +245,40 @@ impl ZeroRateBatch {
 /// `bias + temp_coeff dT - drift (now - t_mean)` (the bias drifts on after the mean
 /// instant). The noise is the samples' own spread over `sqrt(n)`, floored
 /// ([`super::noise::ZERO_RATE_FLOOR_RAD_S`]), plus what the reading's step leaves in the
-/// mean ([`Noise::zero_rate_quantisation`], `Q`). That part is not independent from one
-/// batch or stop to the next: a constant bias read in coarse steps reads the same value
-/// at every stop, and its mean stays off by the same amount. So the observation may
-/// take the bias's variance down to `Q` and no further: with `HPH` the predicted variance
-/// of the observed combination, `r = max(white + Q, HPH Q / (HPH - Q))` (the second makes
-/// the posterior exactly `Q`), and no information (`r` a million times `HPH`) once `HPH`
-/// is at `Q`. With a dithered or fine reading `Q` is 0 and this is the plain update.
+/// mean ([`Noise::zero_rate_quantisation`], `Q`): this innovation's NIS is the stop's
+/// test (is the bias what the filter expects?). For the update see [`zero_rate`].
+pub fn zero_rate_test(
+    noise: &Noise,
+    filter: &Filter,
+    batch: &ZeroRateBatch,
+    now_us: i64,
+) -> Option<Innovation<1>> {
+    zero_rate_with(noise, filter, batch, now_us, false)
+}
+
+/// [`zero_rate_test`] as the update applies it. The step's part `Q` is not independent
+/// from one batch or stop to the next: a constant bias read in coarse steps reads the
+/// same value at every stop, and its mean stays off by the same amount. So the update
+/// may take the bias's variance down to `Q` and no further: with `HPH` the predicted
+/// variance of the observed combination, `r = max(white + Q, HPH Q / (HPH - Q))` (the
+/// second makes the posterior exactly `Q`), and no information (`r` a million times
+/// `HPH`) once `HPH` is at `Q`. With a dithered or fine reading `Q` is 0 and both are the
+/// plain observation.
 pub fn zero_rate(
     noise: &Noise,
     filter: &Filter,
     batch: &ZeroRateBatch,
     now_us: i64,
+) -> Option<Innovation<1>> {
+    zero_rate_with(noise, filter, batch, now_us, true)
+}
+
+fn zero_rate_with(
+    noise: &Noise,
+    filter: &Filter,
+    batch: &ZeroRateBatch,
+    now_us: i64,
+    floored: bool,
 ) -> Option<Innovation<1>> {
     let floor = super::noise::ZERO_RATE_FLOOR_RAD_S;
     let first = batch.first_us?;
@@ -275,10 +297,14 @@ pub fn zero_rate(
     h[(0, TEMP)] = dtemp;
     h[(0, DRIFT)] = -tau;
     let white = (var / n).max(floor * floor);
-    let q = noise.zero_rate_quantisation(var.sqrt());
+    // the readings' spread less what the step itself adds (Sheppard's correction): the
+    // noise that dithers them
+    let step = noise.yaw_rate_step;
+    let dither = (var - step * step / 12.0).max(0.0).sqrt();
+    let q = noise.zero_rate_quantisation(dither);
     let hph = (h * filter.p * h.transpose())[(0, 0)];
-    let r = if q <= 0.0 {
-        white
+    let r = if q <= 0.0 || !floored {
+        white + q
     } else if hph > q * (1.0 + 1e-6) {
         (white + q).max(hph * q / (hph - q))
     } else {
@@ -543,7 +569,7 @@ mod tests {
         // readings that toggle between two steps are dithered: the mean is good to their
         // spread over sqrt(n), a few thousandths
         let toggling = sigma_dps(&noise, &|i| if i % 3 == 0 { 0.244 } else { 0.0 });
-        assert!(toggling < 0.005, "{toggling}");
+        assert!(toggling < 0.01, "{toggling}");
         // the contract's gyro (0.004 deg/s steps): the floor as before
         noise.yaw_rate_step = 0.004f64.to_radians();
         let fine = sigma_dps(&noise, &|_| 0.1);

@@ -656,9 +656,11 @@ fn a_coarse_yaw_rate_signal_at_a_stop_claims_no_more_than_its_step() {
         }
         let e = car.est();
         assert!(car.engine.counters().zero_point_measurements >= 2);
+        assert!(!step_known || car.est().zero_point_valid);
         ((e.yaw_bias_dps - bias).abs(), e.calibration_sigma[0])
     };
     let (error, sigma) = stop(true);
+    // ... which is as valid as such a zero point gets (DR_STATUS.ZeroPointValid)
     // the mean is 0.106 deg/s off; the step's uniform error is 0.244 / sqrt(12) = 0.070
     assert!(error > 0.1, "{error}");
     assert!(
@@ -668,4 +670,39 @@ fn a_coarse_yaw_rate_signal_at_a_stop_claims_no_more_than_its_step() {
     // had the filter believed the samples' spread (none) it would claim the floor
     let (_, blind) = stop(false);
     assert!(blind < 0.01, "{blind}");
+}
+
+#[test]
+fn a_coarse_signal_still_rejects_a_stop_that_reads_far_from_the_bias() {
+    // once stops have taken the bias to the step's floor they add no information, but
+    // they are still tested with the reading's own noise: a stop 1.5 deg/s off (a ferry,
+    // a sensor fault) is rejected, not absorbed
+    let mut car = Car::new(&cfg());
+    car.engine.set_yaw_rate_step(0.244);
+    let mut stand = |car: &mut Car, read: f64, secs: f64| {
+        for _ in 0..(secs * 100.0) as i64 {
+            car.t_us += 10_000;
+            car.engine.handle(
+                car.t_us,
+                Input::YawRate {
+                    deg_s: read,
+                    temperature_c: None,
+                },
+            );
+            car.engine
+                .handle(car.t_us + 1, Input::Odometer { metres: 0.0 });
+        }
+    };
+    stand(&mut car, 0.244, 30.0);
+    assert_eq!(car.engine.counters().zero_point_rejected, 0);
+    // drive on a little (the gyro reading its bias), then stand again
+    car.zero_mv = 2500.0 + 0.244 * car.sens;
+    car.drive(5.0, 10.0, 0.0);
+    stand(&mut car, 0.244 + 1.5, 12.0);
+    assert!(car.engine.counters().zero_point_rejected >= 1);
+    assert!(
+        (car.est().yaw_bias_dps - 0.244).abs() < 0.05,
+        "{}",
+        car.est().yaw_bias_dps
+    );
 }
