@@ -355,6 +355,12 @@ fn a_state_dir_that_is_a_file_or_empty_is_refused() {
         assert!(stderr.contains(says), "{args:?}: {stderr}");
         assert_eq!(std::fs::read(&file).unwrap(), b"x");
     }
+    // `run --state-dir` stands in for the file's: the empty one in the file does not matter
+    // (checked on the configuration `run` loads: the service itself would start here)
+    let ok = dir.path().join("state");
+    let loaded = beacon_dr::gateway::ServiceConfig::load_with(Some(&cfg), Some(&ok)).unwrap();
+    assert_eq!(loaded.gateway.state_dir, ok);
+    assert!(beacon_dr::gateway::ServiceConfig::load(Some(&cfg)).is_err());
 }
 
 fn saved(store: &StateStore) -> PersistedState {

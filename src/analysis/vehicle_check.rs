@@ -24,7 +24,7 @@ use crate::candump::Reader;
 use crate::config::Config;
 use crate::vehicle::config::{DistanceConfig, VehicleBusConfig};
 use crate::vehicle::field::Words;
-use crate::vehicle::{DbcFile, DbcSignal, Outcome, VehicleMapping};
+use crate::vehicle::{DbcError, DbcFile, DbcSignal, Outcome, VehicleMapping};
 use anyhow::Context;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -322,16 +322,15 @@ pub fn check_file(
         })?;
     let dbc_path = crate::vehicle::dbc::resolve(config_path, &vb.dbc);
     let dbc = DbcFile::load(&dbc_path)?;
-    // a mapping that cannot be built is the configuration's error, not the log's
-    VehicleMapping::new(vb, &dbc)?;
     let file = std::fs::File::open(log).with_context(|| format!("opening {}", log.display()))?;
+    // what `check` can fail on is the configuration against the DBC (each error names its
+    // section); the log's unreadable lines are counted, not errors
     check(
         cfg,
         vb,
         &dbc,
         std::io::BufReader::with_capacity(1 << 20, file),
     )
-    .with_context(|| format!("checking {}", log.display()))
 }
 
 /// Checks `vb` (compiled against `dbc`) on a candump stream.
@@ -352,7 +351,7 @@ pub fn check<R: std::io::BufRead>(
         crate::vehicle::config::RateUnit::DegPerS => 1.0,
         crate::vehicle::config::RateUnit::RadPerS => 180.0 / std::f64::consts::PI,
     } * y.positive.to_left();
-    let sign_of = |message, name: &Option<String>| -> anyhow::Result<Option<DbcSignal>> {
+    let sign_of = |message, name: &Option<String>| -> Result<Option<DbcSignal>, DbcError> {
         Ok(match name {
             Some(n) => Some(dbc.signal(message, n)?),
             None => None,
@@ -409,11 +408,12 @@ pub fn check<R: std::io::BufRead>(
         Some(s) => Some(
             Acc::new(
                 "steering",
-                dbc.signal(&s.message, &s.signal)?,
+                dbc.signal(&s.message, &s.signal)
+                    .context("[vehicle_bus.steering]")?,
                 s.positive.to_left(),
                 "deg",
             )
-            .signed(sign_of(&s.message, &s.sign_signal)?),
+            .signed(sign_of(&s.message, &s.sign_signal).context("[vehicle_bus.steering]")?),
         ),
         None => None,
     };
@@ -424,7 +424,7 @@ pub fn check<R: std::io::BufRead>(
             .map(|n| {
                 Ok(Acc::new(
                     "speed ref",
-                    dbc.signal(&s.message, n)?,
+                    dbc.signal(&s.message, n).context("[vehicle_bus.speed]")?,
                     s.unit.to_mps(),
                     "m/s",
                 ))
@@ -486,7 +486,10 @@ pub fn check<R: std::io::BufRead>(
             }
         }
         let standing = standing_since.is_some_and(|s| t - s >= 1_000_000);
+        // the yaw rate as the mapping reads it: a frame it rejects (too short, out of
+        // range) is not sampled
         if id == yaw.sig.id
+            && matches!(outcome, Outcome::Mapped(_))
             && let Some(v) = yaw.take(t, w)
         {
             if standing {

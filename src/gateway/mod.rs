@@ -51,12 +51,9 @@ impl RunArgs {
     pub fn run(self) -> anyhow::Result<()> {
         let ServiceConfig {
             core: config,
-            gateway: mut gw,
+            gateway: gw,
             nmea,
-        } = ServiceConfig::load(self.config.as_deref())?;
-        if let Some(dir) = self.state_dir {
-            gw.state_dir = dir;
-        }
+        } = ServiceConfig::load_with(self.config.as_deref(), self.state_dir.as_deref())?;
         check_state_dir(&gw.state_dir)?;
         // the car's DBC is read once, at the start; a mapping that cannot be built is fatal
         let vehicle = match &config.vehicle_bus {
@@ -111,11 +108,7 @@ impl RunArgs {
 /// service running without ever saving its calibration (it warned once and went on). A
 /// missing directory is created at the first save.
 fn check_state_dir(dir: &std::path::Path) -> anyhow::Result<()> {
-    if dir.as_os_str().is_empty() {
-        anyhow::bail!(
-            "[gateway] state_dir (or --state-dir) is empty: name the directory where the calibration is kept"
-        );
-    }
+    // (an empty name is the configuration's check, `ServiceConfig`)
     match std::fs::metadata(dir) {
         Ok(m) if !m.is_dir() => anyhow::bail!(
             "state directory {} ([gateway] state_dir or --state-dir) is not a directory",
@@ -177,6 +170,16 @@ pub struct ServiceConfig {
 
 impl ServiceConfig {
     pub fn from_toml_str(text: &str, path: &str) -> Result<Self, ConfigError> {
+        Self::from_toml_str_with(text, path, None)
+    }
+
+    /// As [`Self::from_toml_str`], with `run --state-dir` in place of `[gateway]
+    /// state_dir` (checked instead of it).
+    pub fn from_toml_str_with(
+        text: &str,
+        path: &str,
+        state_dir: Option<&Path>,
+    ) -> Result<Self, ConfigError> {
         /// The service's sections; the core's are checked by `Config`.
         #[derive(serde::Deserialize)]
         struct Sections {
@@ -186,7 +189,11 @@ impl ServiceConfig {
             nmea: nmea_server::NmeaConfig,
         }
         let core = Config::from_toml_str_unchecked(text, path)?;
-        let s: Sections = toml::from_str(text).map_err(|e| ConfigError::toml(text, path, &e))?;
+        let mut s: Sections =
+            toml::from_str(text).map_err(|e| ConfigError::toml(text, path, &e))?;
+        if let Some(dir) = state_dir {
+            s.gateway.state_dir = dir.to_path_buf();
+        }
         // every problem of both at once
         let mut problems = core.validate().err().unwrap_or_default();
         problems.extend(crate::config::problems(&s.gateway, GATEWAY_CHECKS, &[]));
@@ -214,14 +221,23 @@ impl ServiceConfig {
 
     /// Load `path` if given, else the defaults.
     pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        Self::load_with(path, None)
+    }
+
+    /// Load `path` (or the defaults) with `run --state-dir` in place of the file's.
+    pub fn load_with(path: Option<&Path>, state_dir: Option<&Path>) -> Result<Self, ConfigError> {
         let Some(path) = path else {
-            return Ok(Self::default());
+            let mut d = Self::default();
+            if let Some(dir) = state_dir {
+                d.gateway.state_dir = dir.to_path_buf();
+            }
+            return Ok(d);
         };
         let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
             path: path.display().to_string(),
             source: e,
         })?;
-        Self::from_toml_str(&text, &path.display().to_string())
+        Self::from_toml_str_with(&text, &path.display().to_string(), state_dir)
     }
 }
 

@@ -213,7 +213,22 @@ impl VehicleMapping {
             );
         }
         let sign = match &y.sign_signal {
-            Some(name) => Some(dbc.signal(&y.message, name).map_err(in_role("yaw_rate"))?),
+            Some(name) => {
+                let s = dbc.signal(&y.message, name).map_err(in_role("yaw_rate"))?;
+                // on another multiplexed page than the rate, no frame would carry both
+                if s.conditions != yaw_signal.conditions {
+                    return Err(unsuitable(
+                        &s,
+                        path,
+                        "yaw_rate",
+                        format!(
+                            "sign_signal is multiplexed differently from {}: no frame carries both",
+                            yaw_signal.name
+                        ),
+                    ));
+                }
+                Some(s)
+            }
             None => None,
         };
         let yaw = YawPlan {
@@ -616,6 +631,10 @@ BO_ 2566844926 EXT_YAW: 8 XXX
 BO_ 257 ESP_02: 8 XXX
  SG_ ESP_Gierrate : 40|14@1+ (0.01,0) [0|163.82] "Unit_DegreOfArcPerSecon" XXX
  SG_ ESP_VZ_Gierrate : 54|1@1+ (1,0) [0|1] "" XXX
+BO_ 300 MUXED: 8 XXX
+ SG_ PAGE M : 0|2@1+ (1,0) [0|3] "" XXX
+ SG_ RATE m0 : 8|16@1+ (0.01,0) [0|0] "deg/s" XXX
+ SG_ DIR m1 : 24|1@1+ (1,0) [0|1] "" XXX
 "#;
 
     fn cfg(distance: DistanceConfig) -> VehicleBusConfig {
@@ -730,6 +749,12 @@ BO_ 257 ESP_02: 8 XXX
         c.yaw_rate.sign_signal = Some("YAW_RATE".into());
         let e = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap_err();
         assert!(e.to_string().contains("YAW_RATE"), "{e}");
+        // ... and one on another multiplexed page than the rate would never be read
+        c.yaw_rate.message = MessageRef::Name("MUXED".into());
+        c.yaw_rate.signal = "RATE".into();
+        c.yaw_rate.sign_signal = Some("DIR".into());
+        let e = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap_err();
+        assert!(e.to_string().contains("multiplexed differently"), "{e}");
     }
 
     #[test]
