@@ -725,7 +725,7 @@ fn a_bad_configuration_names_the_file_the_key_the_value_and_the_range() {
         (
             "[beacons]\ngate_probability = nan\n",
             &[
-                "bad.toml: [beacons] gate_probability = NaN: allowed a number >= 0.5 and <= 0.999999999",
+                "bad.toml:2: [beacons] gate_probability = NaN: allowed a number >= 0.5 and <= 0.999999999",
             ],
         ),
         (

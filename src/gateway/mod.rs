@@ -207,10 +207,7 @@ impl ServiceConfig {
         }
         problems.extend(s.nmea.problems());
         if !problems.is_empty() {
-            return Err(ConfigError::Invalid {
-                path: path.to_string(),
-                problems,
-            });
+            return Err(ConfigError::invalid(text, path, problems));
         }
         Ok(Self {
             core,

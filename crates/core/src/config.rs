@@ -27,19 +27,85 @@ pub enum ConfigError {
         key: Option<String>,
         message: String,
     },
-    /// Values out of their range (every one found).
-    #[error("invalid configuration {path}:{}", list(problems))]
+    /// Values out of their range (every one found), each with the line that sets it
+    /// (none for a default that breaks a rule between keys).
+    #[error("invalid configuration {path}{}", list(problems, lines))]
     Invalid {
         path: String,
         problems: Vec<Problem>,
+        lines: Vec<Option<usize>>,
     },
 }
 
-fn list(problems: &[Problem]) -> String {
+fn list(problems: &[Problem], lines: &[Option<usize>]) -> String {
+    let line = |i: usize| lines.get(i).copied().flatten();
     match problems {
-        [one] => format!(" {one}"),
-        many => many.iter().map(|p| format!("\n  {p}")).collect(),
+        [one] => match line(0) {
+            Some(l) => format!(":{l}: {one}"),
+            None => format!(": {one}"),
+        },
+        many => {
+            let mut s = String::from(":");
+            for (i, p) in many.iter().enumerate() {
+                match line(i) {
+                    Some(l) => s.push_str(&format!("\n  line {l}: {p}")),
+                    None => s.push_str(&format!("\n  {p}")),
+                }
+            }
+            s
+        }
     }
+}
+
+impl ConfigError {
+    /// [`ConfigError::Invalid`] of `problems` found in `text` (read from `path`).
+    pub fn invalid(text: &str, path: &str, problems: Vec<Problem>) -> Self {
+        let lines = problems.iter().map(|p| line_of_key(text, &p.key)).collect();
+        ConfigError::Invalid {
+            path: path.to_string(),
+            problems,
+            lines,
+        }
+    }
+}
+
+/// The line of `text` that sets a problem's key (`[section] key`, `[section] a, b` for a
+/// rule between keys: the first; `[[table]] entry N (id x) key`), if the file sets it.
+fn line_of_key(text: &str, key: &str) -> Option<usize> {
+    let (header, rest) = if let Some(r) = key.strip_prefix("[[") {
+        let (name, rest) = r.split_once("]]")?;
+        (format!("[[{name}]]"), rest.trim())
+    } else {
+        let r = key.strip_prefix('[')?;
+        let (name, rest) = r.split_once(']')?;
+        (format!("[{name}]"), rest.trim())
+    };
+    // `entry N (id x) key`: the N-th table of that name
+    let (nth, name) = match rest.strip_prefix("entry ") {
+        Some(r) => {
+            let (n, after) = r.split_once(' ')?;
+            let after = after.rsplit_once(") ").map_or(after, |(_, k)| k);
+            (n.parse::<usize>().ok()?, after)
+        }
+        None => (1, rest),
+    };
+    let name = name.split(',').next()?.trim();
+    let mut seen = 0;
+    let mut inside = false;
+    for (i, line) in text.lines().enumerate() {
+        let t = line.split('#').next().unwrap_or("").trim();
+        if t.starts_with('[') {
+            inside = t == header && {
+                seen += 1;
+                seen == nth
+            };
+            continue;
+        }
+        if inside && t.split_once('=').map(|(k, _)| k.trim()) == Some(name) {
+            return Some(i + 1);
+        }
+    }
+    None
 }
 
 impl ConfigError {
@@ -357,10 +423,8 @@ impl Config {
     /// Parses and checks `text`; `path` names it in the errors.
     pub fn from_toml_str(text: &str, path: &str) -> Result<Self, ConfigError> {
         let cfg = Self::from_toml_str_unchecked(text, path)?;
-        cfg.validate().map_err(|problems| ConfigError::Invalid {
-            path: path.to_string(),
-            problems,
-        })?;
+        cfg.validate()
+            .map_err(|problems| ConfigError::invalid(text, path, problems))?;
         Ok(cfg)
     }
 
@@ -909,7 +973,7 @@ unit = "km/h"
             assert_eq!(
                 error(&format!("[beacons]\ngate_probability = {v}\n")),
                 format!(
-                    "invalid configuration cfg.toml: [beacons] gate_probability = {shown}: allowed a number >= 0.5 and <= 0.999999999"
+                    "invalid configuration cfg.toml:2: [beacons] gate_probability = {shown}: allowed a number >= 0.5 and <= 0.999999999"
                 )
             );
         }
@@ -948,6 +1012,7 @@ unit = "km/h"
     #[test]
     fn cross_key_rules_and_table_entries_are_checked() {
         let e = error("[beacons]\norigin_latitude_deg = 34.7\n");
+        assert!(e.starts_with("invalid configuration cfg.toml:2: "), "{e}");
         assert!(e.contains("[beacons] origin_latitude_deg, origin_longitude_deg = Some(34.7), None: allowed both set or neither"), "{e}");
         let e = error("[output]\nperiod_ms = 2000\nslow_period_ms = 1000\n");
         assert!(
@@ -967,6 +1032,19 @@ unit = "km/h"
         );
         assert!(
             e.contains("[[beacons.table]] entry 2 (id 7) id = 7: allowed once"),
+            "{e}"
+        );
+        // each with the line that sets it
+        assert!(
+            e.contains("line 3: [[beacons.table]] entry 1 (id 7) latitude_deg"),
+            "{e}"
+        );
+        assert!(
+            e.contains("line 4: [[beacons.table]] entry 1 (id 7) longitude_deg"),
+            "{e}"
+        );
+        assert!(
+            e.contains("line 6: [[beacons.table]] entry 2 (id 7) id"),
             "{e}"
         );
     }
