@@ -21,8 +21,9 @@
 //!
 //! Linearised per step (`x' = F x + w`, `Q = E[w w^T]`):
 //! - a moving yaw step of `dt` at true rate `w`: `psi' = psi + dt/(1+s) (bias + dT temp +
-//!   w scale)`, `bias' = bias + dt drift`; `Q`: angle random walk on `psi`, random walks on
-//!   `bias`, `drift`, `scale`;
+//!   w scale)`, `bias' = bias + dt drift`; `Q`: angle random walk and the reading's
+//!   rounding (`step^2 / 12` per sample, times `dt^2`) on `psi`, random walks on `bias`,
+//!   `drift`, `scale`;
 //! - a standing yaw step: only the calibration drifts (the heading is frozen);
 //! - an odometer step of true length `d` at heading `h`: `e' = e + d cos(h) psi + m sin(h)
 //!   odo`, `n' = n - d sin(h) psi + m cos(h) odo` (`m` the measured length); `Q`:
@@ -221,7 +222,11 @@ impl Filter {
     pub fn predict_turn(&mut self, noise: &Noise, dt: f64, rate: f64, dtemp: f64) {
         let g = dt / (1.0 + self.cal.scale);
         self.apply(PSI, &[(BIAS, g), (TEMP, g * dtemp), (SCALE, g * rate)]);
-        self.p[(PSI, PSI)] += noise.arw.powi(2) * dt;
+        // the sensor's white noise, and the reading's step: each sample is off by a
+        // rounding error uniform over one step (`q^2 / 12`), independent while the rate
+        // varies (a constant part is the bias's), turning the heading by it times `dt`
+        let q = noise.yaw_rate_step;
+        self.p[(PSI, PSI)] += noise.arw.powi(2) * dt + q * q / 12.0 * g * g;
         self.predict_calibration(noise, dt);
     }
 
@@ -493,6 +498,33 @@ mod tests {
         );
         let rho = f.p[(PSI, BIAS)] / (f.sigma(PSI) * f.sigma(BIAS));
         assert!((rho - 1.0).abs() < 1e-6, "{rho}");
+    }
+
+    #[test]
+    fn a_coarse_reading_adds_its_rounding_to_the_heading_per_sample() {
+        // 0.244 deg/s steps at 80 Hz for 100 s, no other uncertainty: each sample's
+        // rounding error (0.244 / sqrt(12) deg/s) over 12.5 ms, independent: the heading
+        // sigma is 0.0704 x 0.0125 x sqrt(8000) = 0.0787 deg, an angle random walk of
+        // 0.0079 deg/sqrt(s)
+        let mut cfg = Config::default();
+        cfg.filter.bias_sigma_dps = 0.0;
+        cfg.filter.bias_random_walk_dps_per_sqrt_s = 0.0;
+        cfg.filter.bias_drift_sigma_dps_per_s = 0.0;
+        cfg.filter.bias_drift_random_walk_dps_per_s_per_sqrt_s = 0.0;
+        cfg.filter.angle_random_walk_deg_per_sqrt_s = 0.0;
+        cfg.filter.scale_sigma = 0.0;
+        let mut noise = Noise::from_config(&cfg);
+        noise.yaw_rate_step = 0.244f64.to_radians();
+        let mut f = Filter::new(Calibration::nominal(0.0), &noise);
+        for _ in 0..8000 {
+            f.predict_turn(&noise, 0.0125, 0.0, 0.0);
+        }
+        let want = 0.244 / 12f64.sqrt() * 0.0125 * 8000f64.sqrt();
+        assert!(
+            (f.sigma(PSI).to_degrees() - want).abs() < 1e-3 * want,
+            "{} vs {want}",
+            f.sigma(PSI).to_degrees()
+        );
     }
 
     #[test]
