@@ -347,6 +347,81 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
     );
 }
 
+/// The drive with virtual beacons every `every_m` from beacon seed `seed`, replayed through
+/// the preset and evaluated against the truth.
+fn replay_with_beacons(
+    pack: &Path,
+    every_m: f64,
+    seed: u64,
+) -> beacon_dr::analysis::evaluate::Evaluation {
+    let truth = read_truth_file(&pack.join("truth.csv")).unwrap();
+    let virtual_beacons::Placement { frames, .. } = virtual_beacons::place(
+        &truth,
+        &VirtualBeacons {
+            every_m,
+            first_m: every_m,
+            seed,
+            ..VirtualBeacons::default()
+        },
+    )
+    .unwrap();
+    let log = std::fs::File::open(pack.join("rav4-seg40.log")).unwrap();
+    let mut merged = Vec::new();
+    virtual_beacons::merge(std::io::BufReader::new(log), &frames, "can1", &mut merged).unwrap();
+    let cfg = preset(pack);
+    let mapping = VehicleMapping::load(cfg.vehicle_bus.as_ref().unwrap(), None).unwrap();
+    let mut out = Vec::new();
+    replay_with(
+        Node::with_vehicle(&cfg, mapping),
+        &Routing::new(&cfg),
+        &merged[..],
+        &mut out,
+        "can1",
+        None::<std::io::Sink>,
+        |_| {},
+    )
+    .unwrap();
+    let out_frames: Vec<_> = Reader::new(&out[..])
+        .map(|f| {
+            let f = f.unwrap();
+            (f.t_us, f.frame)
+        })
+        .collect();
+    evaluate(&truth, &OutputLog::from_frames(&out_frames)).unwrap()
+}
+
+/// The radius is honest for other beacons too, not only the README's: beacons every 150
+/// and 200 m from three seeds of their errors. A car's distance signal is tens of
+/// milliseconds old when it arrives (the pack's SPEED leads its truth by 0.05 s); without
+/// `[vehicle_bus] signal_age_sigma_s` three of these drives had 70-87 % coverage.
+#[test]
+fn other_beacon_seeds_and_spacings_are_covered_too() {
+    let Some(pack) = pack("other_beacon_seeds_and_spacings_are_covered_too") else {
+        return;
+    };
+    for every_m in [150.0, 200.0] {
+        for seed in 1..=3 {
+            let e = replay_with_beacons(&pack, every_m, seed);
+            let c = &e.consistency;
+            eprintln!(
+                "every {every_m} m, seed {seed}: coverage {:.1} %, NEES in band {:.1} % (mean {:.2})",
+                100.0 * e.coverage,
+                100.0 * c.nees_in_band,
+                c.nees_mean
+            );
+            assert!(
+                e.coverage >= 0.95,
+                "every {every_m} m, seed {seed}: {:.3}",
+                e.coverage
+            );
+            assert!(
+                c.nees_in_band >= 0.80,
+                "every {every_m} m, seed {seed}: {c:?}"
+            );
+        }
+    }
+}
+
 #[test]
 fn vehicle_check_finds_the_preset_right_on_the_drive() {
     let Some(pack) = pack("vehicle_check_finds_the_preset_right_on_the_drive") else {

@@ -54,7 +54,7 @@ use beacons::PageStore;
 use kinematics::{Kinematics, YawStep};
 use nalgebra::SMatrix;
 use noise::Noise;
-use observe::{Innovation, ZeroRateBatch};
+use observe::{CarThen, Innovation, ZeroRateBatch};
 use serde::{Deserialize, Serialize};
 use smoother::{StopEvent, Stretch};
 use state::{BIAS, Calibration, DRIFT, E, Filter, N, ODO, PSI, SCALE, TEMP, Vector};
@@ -674,6 +674,7 @@ impl Engine {
             z,
             delta,
             heading_then,
+            speed: self.kin.speed,
             p_then,
         };
         let accepted = match (self.mode, self.anchor) {
@@ -705,7 +706,10 @@ impl Engine {
             p_now,
             f.delta,
             f.z,
-            f.heading_then,
+            CarThen {
+                heading: f.heading_then,
+                speed: f.speed,
+            },
         ) else {
             self.counters.invalid_inputs += 1;
             return false;
@@ -725,11 +729,21 @@ impl Engine {
             return self.reject(f);
         }
         self.last_fix_nis = Some(nis);
-        let (t_fix, beacon) = (f.t_fix, f.beacon);
+        let (t_fix, beacon, speed) = (f.t_fix, f.beacon, f.speed);
         let observe = |noise: &Noise, kin: &Kinematics, filter: &Filter| {
             let (delta, heading_then) = kin.since(t_fix);
             let z = observe::fix_point(noise, beacon, heading_then);
-            observe::fix(noise, filter, [kin.east, kin.north], delta, z, heading_then)
+            observe::fix(
+                noise,
+                filter,
+                [kin.east, kin.north],
+                delta,
+                z,
+                CarThen {
+                    heading: heading_then,
+                    speed,
+                },
+            )
         };
         let inn = if nis > noise::INFLATE_ABOVE_CHI2 {
             let factor = self.inflate(&inn, |l| observe::fix_spread(&inn, heading_var * l) * l);
@@ -834,7 +848,10 @@ impl Engine {
             p_now,
             f.delta,
             f.z,
-            f.heading_then,
+            CarThen {
+                heading: f.heading_then,
+                speed: f.speed,
+            },
         ) else {
             self.start_frame(unaligned);
             return true;
@@ -856,7 +873,10 @@ impl Engine {
             a.pos,
             f.delta,
             f.z,
-            heading_on_map,
+            CarThen {
+                heading: heading_on_map,
+                speed: f.speed,
+            },
         ) else {
             self.start_frame(unaligned);
             return true;
@@ -881,10 +901,13 @@ impl Engine {
             p_now,
             delta,
             f.z,
-            heading_then,
+            CarThen {
+                heading: heading_then,
+                speed: f.speed,
+            },
         ) {
             self.last_fix_nis = Some(inn.nis);
-            let z = f.z;
+            let (z, speed) = (f.z, f.speed);
             self.update(f.t_us, &inn, None, |noise, kin, filter| {
                 observe::chord_length(
                     noise,
@@ -893,7 +916,10 @@ impl Engine {
                     [kin.east, kin.north],
                     delta,
                     z,
-                    heading_then,
+                    CarThen {
+                        heading: heading_then,
+                        speed,
+                    },
                 )
             });
         }
@@ -939,7 +965,7 @@ impl Engine {
         self.kin.east = f.z[0] + f.delta[0];
         self.kin.north = f.z[1] + f.delta[1];
         self.filter
-            .reset_pose(&observe::fix_noise(&self.noise, f.heading_then));
+            .reset_pose(&observe::fix_noise(&self.noise, f.heading_then, f.speed));
         // the frame pivots about the unit's point: the car's offset from it turns with
         // the frame (it is along the car's heading in either frame)
         self.anchor = Some(Anchor {
@@ -1014,7 +1040,7 @@ impl Engine {
             _ => (0.0, 0.0),
         };
         let p = &self.filter.p;
-        let read = observe::reading_noise(&self.noise, k.heading);
+        let read = observe::reading_noise(&self.noise, k.heading, k.speed);
         let mut cov = [
             p[(E, E)] + read[0],
             p[(E, N)] + read[1],
@@ -1295,6 +1321,8 @@ struct Fix {
     /// Displacement from the cut-off to now, and the heading then.
     delta: [f64; 2],
     heading_then: f64,
+    /// The speed now (m/s; the fix is read a few milliseconds after its cut-off).
+    speed: f64,
     /// The dead-reckoned position at the cut-off.
     p_then: [f64; 2],
 }

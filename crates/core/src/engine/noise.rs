@@ -101,6 +101,12 @@ pub struct Noise {
     /// It does not accumulate: the next reading has its own. The contract's distance per
     /// pulse unless the vehicle mapping says otherwise ([`super::Engine::set_odometer_step`]).
     pub odometer_step: f64,
+    /// How old the distance signal may be against the beacon's time (s, 1 sigma): a car's
+    /// ECU sends a value of some tens of milliseconds ago, and its bus and the beacon's are
+    /// stamped on arrival (`[vehicle_bus] signal_age_sigma_s`; 0 for the contract's
+    /// sensors, whose frames carry the instant). At speed `v` the position read at an
+    /// instant is off along the road by `v` times the unknown age.
+    pub signal_age: f64,
     /// The yaw-rate reading's step (rad/s): the contract's RateVoltage resolution over the
     /// nominal sensitivity (0.1 mV / 25 mV per deg/s = 0.004 deg/s) unless the vehicle
     /// mapping says what its signal's step is ([`super::Engine::set_yaw_rate_step`]; the
@@ -118,6 +124,13 @@ impl Noise {
     /// The variance of one odometer reading (m^2): uniform over one step.
     pub fn reading_variance(&self) -> f64 {
         self.odometer_step * self.odometer_step / 12.0
+    }
+
+    /// ... and at `speed` (m/s), with the signal's uncertain age ([`Noise::signal_age`]):
+    /// `(speed x age)^2` more along the road.
+    pub fn reading_variance_at(&self, speed: f64) -> f64 {
+        let lag = speed.abs() * self.signal_age;
+        self.reading_variance() + if lag.is_finite() { lag * lag } else { 0.0 }
     }
 
     /// The variance (rad^2/s^2) the yaw-rate step leaves in the mean of a stop's readings
@@ -156,6 +169,10 @@ impl Noise {
             fix_longitudinal: cfg.beacons.fix_longitudinal_sigma_m,
             fix_offset: cfg.beacons.fix_longitudinal_offset_m,
             odometer_step: cfg.vehicle.distance_per_pulse_m,
+            signal_age: cfg
+                .vehicle_bus
+                .as_ref()
+                .map_or(0.0, |v| v.signal_age_sigma_s),
             yaw_rate_step: crate::frames::sig::gyro_yaw::RATE_VOLTAGE.factor
                 / cfg.gyro.sensitivity_mv_per_dps
                 * DEG,

@@ -104,12 +104,12 @@ impl<const M: usize> Innovation<M> {
 }
 
 /// The covariance of the fix error for a car heading `heading` (rad, clockwise from
-/// north): `lateral` across, `longitudinal` along, and along it too the odometer's
-/// reading at the cut-off (the dead-reckoned position the fix is compared with is read
-/// to one count: [`Noise::reading_variance`]).
-pub fn fix_noise(noise: &Noise, heading: f64) -> SMatrix<f64, 2, 2> {
+/// north) at `speed` (m/s): `lateral` across, `longitudinal` along, and along it too the
+/// odometer's reading at the cut-off (the dead-reckoned position the fix is compared with
+/// is read to one count, from a signal of uncertain age: [`Noise::reading_variance`]).
+pub fn fix_noise(noise: &Noise, heading: f64, speed: f64) -> SMatrix<f64, 2, 2> {
     let (s, c) = heading.sin_cos();
-    let la = noise.fix_longitudinal.powi(2) + noise.reading_variance();
+    let la = noise.fix_longitudinal.powi(2) + noise.reading_variance_at(speed);
     let lo = noise.fix_lateral.powi(2);
     // along u = (s, c), across v = (c, -s): R = la u u^T + lo v v^T
     SMatrix::<f64, 2, 2>::new(
@@ -120,11 +120,12 @@ pub fn fix_noise(noise: &Noise, heading: f64) -> SMatrix<f64, 2, 2> {
     )
 }
 
-/// The covariance of the odometer's reading now, for a car heading `heading`: along the
-/// road only. An output adds it to the filter's own (the position is read to one count).
-pub fn reading_noise(noise: &Noise, heading: f64) -> [f64; 3] {
+/// The covariance of the odometer's reading now, for a car heading `heading` at `speed`:
+/// along the road only. An output adds it to the filter's own (the position is read to one
+/// count, from a signal of uncertain age).
+pub fn reading_noise(noise: &Noise, heading: f64, speed: f64) -> [f64; 3] {
     let (s, c) = heading.sin_cos();
-    let v = noise.reading_variance();
+    let v = noise.reading_variance_at(speed);
     [v * s * s, v * s * c, v * c * c]
 }
 
@@ -163,6 +164,14 @@ pub fn fix_spread(inn: &Innovation<2>, heading_var: f64) -> SMatrix<f64, 2, 2> {
     SMatrix::<f64, 2, 2>::new(a, b, b, d)
 }
 
+/// The car at a fix's cut-off: its heading (rad, clockwise from north) and speed (m/s),
+/// which turn and stretch the fix's error area ([`fix_noise`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CarThen {
+    pub heading: f64,
+    pub speed: f64,
+}
+
 /// Where the car was at the cut-off, as the beacon says: the unit's point plus the mean
 /// longitudinal offset along the heading then.
 pub fn fix_point(noise: &Noise, beacon: [f64; 2], heading: f64) -> [f64; 2] {
@@ -196,14 +205,14 @@ pub fn fix(
     p_now: [f64; 2],
     delta: [f64; 2],
     z: [f64; 2],
-    heading_then: f64,
+    car: CarThen,
 ) -> Option<Innovation<2>> {
     let y = SVector::<f64, 2>::new(z[0] - (p_now[0] - delta[0]), z[1] - (p_now[1] - delta[1]));
     Innovation::new(
         &filter.p,
         y,
         position_then_jacobian(filter, delta),
-        fix_noise(noise, heading_then),
+        fix_noise(noise, car.heading, car.speed),
     )
 }
 
@@ -328,7 +337,7 @@ pub fn chord_length(
     p_now: [f64; 2],
     delta: [f64; 2],
     z: [f64; 2],
-    heading_then: f64,
+    car: CarThen,
 ) -> Option<Innovation<1>> {
     let d = [p_now[0] - delta[0] - a[0], p_now[1] - delta[1] - a[1]];
     let len = d[0].hypot(d[1]);
@@ -337,7 +346,7 @@ pub fn chord_length(
     }
     let u = SMatrix::<f64, 1, 2>::new(d[0] / len, d[1] / len);
     let h = u * position_then_jacobian(filter, delta);
-    let r = u * fix_noise(noise, heading_then) * u.transpose();
+    let r = u * fix_noise(noise, car.heading, car.speed) * u.transpose();
     let m = (z[0] - a[0]).hypot(z[1] - a[1]);
     Innovation::new(&filter.p, SVector::<f64, 1>::new(m - len), h, r)
 }
@@ -359,7 +368,7 @@ pub fn align(
     a: [f64; 2],
     delta: [f64; 2],
     z: [f64; 2],
-    heading_then: f64,
+    car: CarThen,
 ) -> Option<f64> {
     let odo0 = filter.cal.odo_scale;
     // the transformation, for an error `dx` of the state and `dz` of the fix
@@ -401,7 +410,8 @@ pub fn align(
             jz[(row, c)] = (plus[r] - minus[r]) / 2e-3;
         }
     }
-    filter.p = j * filter.p * j.transpose() + jz * fix_noise(noise, heading_then) * jz.transpose();
+    filter.p = j * filter.p * j.transpose()
+        + jz * fix_noise(noise, car.heading, car.speed) * jz.transpose();
     filter.tidy();
     *pose = centre;
     Some(theta)
@@ -489,11 +499,31 @@ mod tests {
     }
 
     #[test]
+    fn a_signal_of_uncertain_age_widens_the_fix_along_the_road_with_the_speed() {
+        let (mut noise, _) = filter();
+        let along = |noise: &Noise, speed: f64| fix_noise(noise, 0.0, speed)[(1, 1)];
+        // the contract's sensors: no age, the speed changes nothing
+        assert_eq!(along(&noise, 0.0), along(&noise, 20.0));
+        // a car's signal 0.05 s old (1 sigma) at 17 m/s: 0.85 m more along the road
+        noise.signal_age = 0.05;
+        let extra = along(&noise, 17.0) - along(&noise, 0.0);
+        assert!((extra - 0.85f64.powi(2)).abs() < 1e-12, "{extra}");
+        // across the road (east, heading north) nothing changes
+        assert_eq!(
+            fix_noise(&noise, 0.0, 17.0)[(0, 0)],
+            fix_noise(&noise, 0.0, 0.0)[(0, 0)]
+        );
+        // and an output is read the same way
+        let out = reading_noise(&noise, 0.0, 17.0)[2] - reading_noise(&noise, 0.0, 0.0)[2];
+        assert!((out - 0.85f64.powi(2)).abs() < 1e-12, "{out}");
+    }
+
+    #[test]
     fn the_fix_noise_is_the_error_area_turned_with_the_heading() {
         let (noise, _) = filter();
         // heading east: along the road = east, where the contract's pulse counter adds
         // its reading step (uniform over one pulse)
-        let r = fix_noise(&noise, std::f64::consts::FRAC_PI_2);
+        let r = fix_noise(&noise, std::f64::consts::FRAC_PI_2, 0.0);
         let step = (70.0f64 / 178.0).powi(2) / 12.0;
         assert!((r[(0, 0)] - 0.12f64.powi(2) - step).abs() < 1e-12);
         assert!((r[(1, 1)] - 0.30f64.powi(2)).abs() < 1e-12);
@@ -509,7 +539,11 @@ mod tests {
         f.p[(E, E)] = 1.0;
         f.p[(N, N)] = 1.0;
         // heading north: the fix's east sigma is the lateral 0.3 m
-        let inn = fix(&noise, &f, [0.0, 0.0], [0.0, 0.0], [1.0, 0.0], 0.0).unwrap();
+        let north = CarThen {
+            heading: 0.0,
+            speed: 10.0,
+        };
+        let inn = fix(&noise, &f, [0.0, 0.0], [0.0, 0.0], [1.0, 0.0], north).unwrap();
         let dx = inn.apply(&mut f);
         let w = 1.0 / (1.0 + 0.09);
         assert!((dx[E] - w).abs() < 1e-9, "{}", dx[E]);
@@ -590,7 +624,10 @@ mod tests {
             [0.0, 0.0],
             [0.0, 0.0],
             [200.0, 0.0],
-            std::f64::consts::FRAC_PI_2,
+            CarThen {
+                heading: std::f64::consts::FRAC_PI_2,
+                speed: 10.0,
+            },
         )
         .unwrap();
         assert!(

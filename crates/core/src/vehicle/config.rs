@@ -30,6 +30,18 @@ pub struct VehicleBusConfig {
     /// the distance comes from counters.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub speed: Option<SpeedSignalConfig>,
+    /// How old the car's distance signal may be against the beacon receiver's time (s,
+    /// 1 sigma): an ECU sends the value it had some tens of milliseconds before, and the
+    /// frames of both buses are stamped on arrival. At speed the position read at a fix
+    /// and at every output is off along the road by speed times this; the filter counts
+    /// it. Default 0.05 (the RAV4 drive of the tests: its SPEED frames lead the reference
+    /// track by 0.05 s, its wheel speeds by 0.036 s).
+    #[serde(default = "default_signal_age")]
+    pub signal_age_sigma_s: f64,
+}
+
+fn default_signal_age() -> f64 {
+    0.05
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
@@ -244,6 +256,14 @@ impl VehicleBusConfig {
                 "[vehicle_bus.yaw_rate] signal",
                 "\"\"".into(),
                 "a signal name",
+            );
+        }
+        if !(self.signal_age_sigma_s.is_finite() && (0.0..=1.0).contains(&self.signal_age_sigma_s))
+        {
+            bad(
+                "[vehicle_bus] signal_age_sigma_s",
+                self.signal_age_sigma_s.to_string(),
+                "a number >= 0 and <= 1",
             );
         }
         if !(y.max_abs_deg_s.is_finite() && y.max_abs_deg_s > 0.0) {

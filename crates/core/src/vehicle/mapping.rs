@@ -657,6 +657,7 @@ BO_ 300 MUXED: 8 XXX
             }),
             steering: None,
             speed: None,
+            signal_age_sigma_s: 0.05,
         }
     }
 
