@@ -202,36 +202,14 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
     else {
         return;
     };
-    let truth = read_truth_file(&pack.join("truth.csv")).unwrap();
-    let virtual_beacons::Placement { placed, frames, .. } = virtual_beacons::place(
-        &truth,
-        &VirtualBeacons {
-            every_m: 200.0,
-            first_m: 200.0,
-            seed: 1,
-            ..VirtualBeacons::default()
-        },
-    )
-    .unwrap();
-    assert_eq!(placed.len(), 5, "200, 400, ..., 1000 m of a 1011 m drive");
-    let log = std::fs::File::open(pack.join("rav4-seg40.log")).unwrap();
-    let mut merged = Vec::new();
-    virtual_beacons::merge(std::io::BufReader::new(log), &frames, "can1", &mut merged).unwrap();
-
-    let cfg = preset(&pack);
-    let mapping = VehicleMapping::load(cfg.vehicle_bus.as_ref().unwrap(), None).unwrap();
-    let node = Node::with_vehicle(&cfg, mapping);
-    let mut out = Vec::new();
-    let s = replay_with(
-        node,
-        &Routing::new(&cfg),
-        &merged[..],
-        &mut out,
-        "can1",
-        None::<std::io::Sink>,
-        |_| {},
-    )
-    .unwrap();
+    let BeaconDrive {
+        placed,
+        frames_added,
+        summary: s,
+        out_frames,
+        evaluation: e,
+    } = replay_with_beacons(&pack, 200.0, 1);
+    assert_eq!(placed, 5, "200, 400, ..., 1000 m of a 1011 m drive");
     let st = &s.stats;
     // routing: can0 through the mapping, can1 the beacon bus (its radar frames are unknown
     // contract ids), can2/can3 not read: the Toyota's 0x130 on can3 never became BEACON_INFO
@@ -242,7 +220,7 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
             .map_or(0, |i| i.frames)
     };
     assert_eq!(st.other_interface, frames_of("can2") + frames_of("can3"));
-    let pages = frames.len() as u64 - placed.len() as u64;
+    let pages = (frames_added - placed) as u64;
     assert_eq!(st.accepted_by_input[2], pages, "BEACON_INFO: only ours");
     assert_eq!(st.accepted_by_input[3], 5);
     assert_eq!(st.accepted_by_input[0] + st.accepted_by_input[1], 0);
@@ -264,14 +242,6 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
         s.engine.fixes, s.engine.rejected_fixes, s.engine.reanchors, s.engine.heading_alignments
     );
 
-    let out_frames: Vec<_> = Reader::new(&out[..])
-        .map(|f| {
-            let f = f.unwrap();
-            (f.t_us, f.frame)
-        })
-        .collect();
-    let outputs = OutputLog::from_frames(&out_frames);
-    let e = evaluate(&truth, &outputs).unwrap();
     eprint!("{}", e.table());
     let before: Vec<String> = e
         .fixes
@@ -349,13 +319,18 @@ fn the_drive_with_virtual_beacons_every_200_m_replays_and_evaluates() {
 
 /// The drive with virtual beacons every `every_m` from beacon seed `seed`, replayed through
 /// the preset and evaluated against the truth.
-fn replay_with_beacons(
-    pack: &Path,
-    every_m: f64,
-    seed: u64,
-) -> beacon_dr::analysis::evaluate::Evaluation {
+struct BeaconDrive {
+    /// Units placed, and the frames added (their passages and pages).
+    placed: usize,
+    frames_added: usize,
+    summary: beacon_dr::gateway::replay::ReplaySummary,
+    out_frames: Vec<(i64, beacon_dr::frames::RawFrame)>,
+    evaluation: beacon_dr::analysis::evaluate::Evaluation,
+}
+
+fn replay_with_beacons(pack: &Path, every_m: f64, seed: u64) -> BeaconDrive {
     let truth = read_truth_file(&pack.join("truth.csv")).unwrap();
-    let virtual_beacons::Placement { frames, .. } = virtual_beacons::place(
+    let virtual_beacons::Placement { placed, frames, .. } = virtual_beacons::place(
         &truth,
         &VirtualBeacons {
             every_m,
@@ -371,7 +346,7 @@ fn replay_with_beacons(
     let cfg = preset(pack);
     let mapping = VehicleMapping::load(cfg.vehicle_bus.as_ref().unwrap(), None).unwrap();
     let mut out = Vec::new();
-    replay_with(
+    let summary = replay_with(
         Node::with_vehicle(&cfg, mapping),
         &Routing::new(&cfg),
         &merged[..],
@@ -387,7 +362,14 @@ fn replay_with_beacons(
             (f.t_us, f.frame)
         })
         .collect();
-    evaluate(&truth, &OutputLog::from_frames(&out_frames)).unwrap()
+    let evaluation = evaluate(&truth, &OutputLog::from_frames(&out_frames)).unwrap();
+    BeaconDrive {
+        placed: placed.len(),
+        frames_added: frames.len(),
+        summary,
+        out_frames,
+        evaluation,
+    }
 }
 
 /// The radius is honest for other beacons too, not only the README's: beacons every 150
@@ -401,7 +383,7 @@ fn other_beacon_seeds_and_spacings_are_covered_too() {
     };
     for every_m in [150.0, 200.0] {
         for seed in 1..=3 {
-            let e = replay_with_beacons(&pack, every_m, seed);
+            let e = replay_with_beacons(&pack, every_m, seed).evaluation;
             let c = &e.consistency;
             eprintln!(
                 "every {every_m} m, seed {seed}: coverage {:.1} %, NEES in band {:.1} % (mean {:.2})",

@@ -964,8 +964,13 @@ impl Engine {
         tracing::trace!(z = ?f.z, delta = ?f.delta, p_then = ?f.p_then, "unaligned frame starts at a fix");
         self.kin.east = f.z[0] + f.delta[0];
         self.kin.north = f.z[1] + f.delta[1];
-        self.filter
-            .reset_pose(&observe::fix_noise(&self.noise, f.heading_then, f.speed));
+        self.filter.reset_pose(&observe::fix_noise(
+            &self.noise,
+            CarThen {
+                heading: f.heading_then,
+                speed: f.speed,
+            },
+        ));
         // the frame pivots about the unit's point: the car's offset from it turns with
         // the frame (it is along the car's heading in either frame)
         self.anchor = Some(Anchor {

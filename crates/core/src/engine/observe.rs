@@ -103,13 +103,14 @@ impl<const M: usize> Innovation<M> {
     }
 }
 
-/// The covariance of the fix error for a car heading `heading` (rad, clockwise from
-/// north) at `speed` (m/s): `lateral` across, `longitudinal` along, and along it too the
-/// odometer's reading at the cut-off (the dead-reckoned position the fix is compared with
-/// is read to one count, from a signal of uncertain age: [`Noise::reading_variance`]).
-pub fn fix_noise(noise: &Noise, heading: f64, speed: f64) -> SMatrix<f64, 2, 2> {
-    let (s, c) = heading.sin_cos();
-    let la = noise.fix_longitudinal.powi(2) + noise.reading_variance_at(speed);
+/// The covariance of the fix error for the car at the cut-off (`car.heading`, rad,
+/// clockwise from north; `car.speed`, m/s): `lateral` across, `longitudinal` along, and
+/// along it too the odometer's reading at the cut-off (the dead-reckoned position the fix
+/// is compared with is read to one count, from a signal of uncertain age:
+/// [`Noise::reading_variance_at`]).
+pub fn fix_noise(noise: &Noise, car: CarThen) -> SMatrix<f64, 2, 2> {
+    let (s, c) = car.heading.sin_cos();
+    let la = noise.fix_longitudinal.powi(2) + noise.reading_variance_at(car.speed);
     let lo = noise.fix_lateral.powi(2);
     // along u = (s, c), across v = (c, -s): R = la u u^T + lo v v^T
     SMatrix::<f64, 2, 2>::new(
@@ -212,7 +213,7 @@ pub fn fix(
         &filter.p,
         y,
         position_then_jacobian(filter, delta),
-        fix_noise(noise, car.heading, car.speed),
+        fix_noise(noise, car),
     )
 }
 
@@ -346,7 +347,7 @@ pub fn chord_length(
     }
     let u = SMatrix::<f64, 1, 2>::new(d[0] / len, d[1] / len);
     let h = u * position_then_jacobian(filter, delta);
-    let r = u * fix_noise(noise, car.heading, car.speed) * u.transpose();
+    let r = u * fix_noise(noise, car) * u.transpose();
     let m = (z[0] - a[0]).hypot(z[1] - a[1]);
     Innovation::new(&filter.p, SVector::<f64, 1>::new(m - len), h, r)
 }
@@ -410,8 +411,7 @@ pub fn align(
             jz[(row, c)] = (plus[r] - minus[r]) / 2e-3;
         }
     }
-    filter.p = j * filter.p * j.transpose()
-        + jz * fix_noise(noise, car.heading, car.speed) * jz.transpose();
+    filter.p = j * filter.p * j.transpose() + jz * fix_noise(noise, car) * jz.transpose();
     filter.tidy();
     *pose = centre;
     Some(theta)
@@ -501,7 +501,11 @@ mod tests {
     #[test]
     fn a_signal_of_uncertain_age_widens_the_fix_along_the_road_with_the_speed() {
         let (mut noise, _) = filter();
-        let along = |noise: &Noise, speed: f64| fix_noise(noise, 0.0, speed)[(1, 1)];
+        let north_at = |speed: f64| CarThen {
+            heading: 0.0,
+            speed,
+        };
+        let along = |noise: &Noise, speed: f64| fix_noise(noise, north_at(speed))[(1, 1)];
         // the contract's sensors: no age, the speed changes nothing
         assert_eq!(along(&noise, 0.0), along(&noise, 20.0));
         // a car's signal 0.05 s old (1 sigma) at 17 m/s: 0.85 m more along the road
@@ -510,8 +514,8 @@ mod tests {
         assert!((extra - 0.85f64.powi(2)).abs() < 1e-12, "{extra}");
         // across the road (east, heading north) nothing changes
         assert_eq!(
-            fix_noise(&noise, 0.0, 17.0)[(0, 0)],
-            fix_noise(&noise, 0.0, 0.0)[(0, 0)]
+            fix_noise(&noise, north_at(17.0))[(0, 0)],
+            fix_noise(&noise, north_at(0.0))[(0, 0)]
         );
         // and an output is read the same way
         let out = reading_noise(&noise, 0.0, 17.0)[2] - reading_noise(&noise, 0.0, 0.0)[2];
@@ -523,7 +527,13 @@ mod tests {
         let (noise, _) = filter();
         // heading east: along the road = east, where the contract's pulse counter adds
         // its reading step (uniform over one pulse)
-        let r = fix_noise(&noise, std::f64::consts::FRAC_PI_2, 0.0);
+        let r = fix_noise(
+            &noise,
+            CarThen {
+                heading: std::f64::consts::FRAC_PI_2,
+                speed: 0.0,
+            },
+        );
         let step = (70.0f64 / 178.0).powi(2) / 12.0;
         assert!((r[(0, 0)] - 0.12f64.powi(2) - step).abs() < 1e-12);
         assert!((r[(1, 1)] - 0.30f64.powi(2)).abs() < 1e-12);

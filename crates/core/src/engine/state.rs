@@ -477,15 +477,22 @@ mod tests {
         assert!((phi * p0 * phi.transpose() - p).abs().max() < 1e-12);
     }
 
-    #[test]
-    fn a_bias_error_turns_the_heading_by_its_integral() {
-        // 100 s at 0.1 deg/s of bias uncertainty: heading sigma 10 deg, fully correlated
+    /// A gyro whose only uncertainty is an initial bias of `bias_sigma_dps`: no random
+    /// walks, no drift, no angle random walk.
+    fn gyro_with_bias_sigma(bias_sigma_dps: f64) -> Config {
         let mut cfg = Config::default();
-        cfg.filter.bias_sigma_dps = 0.1;
+        cfg.filter.bias_sigma_dps = bias_sigma_dps;
         cfg.filter.bias_random_walk_dps_per_sqrt_s = 0.0;
         cfg.filter.bias_drift_sigma_dps_per_s = 0.0;
         cfg.filter.bias_drift_random_walk_dps_per_s_per_sqrt_s = 0.0;
         cfg.filter.angle_random_walk_deg_per_sqrt_s = 0.0;
+        cfg
+    }
+
+    #[test]
+    fn a_bias_error_turns_the_heading_by_its_integral() {
+        // 100 s at 0.1 deg/s of bias uncertainty: heading sigma 10 deg, fully correlated
+        let cfg = gyro_with_bias_sigma(0.1);
         let noise = Noise::from_config(&cfg);
         let mut f = Filter::new(Calibration::nominal(0.0), &noise);
         for _ in 0..10_000 {
@@ -506,12 +513,7 @@ mod tests {
         // rounding error (0.244 / sqrt(12) deg/s) over 12.5 ms, independent: the heading
         // sigma is 0.0704 x 0.0125 x sqrt(8000) = 0.0787 deg, an angle random walk of
         // 0.0079 deg/sqrt(s)
-        let mut cfg = Config::default();
-        cfg.filter.bias_sigma_dps = 0.0;
-        cfg.filter.bias_random_walk_dps_per_sqrt_s = 0.0;
-        cfg.filter.bias_drift_sigma_dps_per_s = 0.0;
-        cfg.filter.bias_drift_random_walk_dps_per_s_per_sqrt_s = 0.0;
-        cfg.filter.angle_random_walk_deg_per_sqrt_s = 0.0;
+        let mut cfg = gyro_with_bias_sigma(0.0);
         cfg.filter.scale_sigma = 0.0;
         let mut noise = Noise::from_config(&cfg);
         noise.yaw_rate_step = 0.244f64.to_radians();

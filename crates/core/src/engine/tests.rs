@@ -65,6 +65,22 @@ impl Car {
         self.drive(secs, 0.0, 0.0);
     }
 
+    /// Stand for `secs` with a car's yaw-rate signal (100 Hz) reading `deg_s` throughout.
+    fn stand_reading(&mut self, deg_s: f64, secs: f64) {
+        for _ in 0..(secs * 100.0).round() as i64 {
+            self.t_us += 10_000;
+            self.engine.handle(
+                self.t_us,
+                Input::YawRate {
+                    deg_s,
+                    temperature_c: None,
+                },
+            );
+            self.engine
+                .handle(self.t_us + 1, Input::Odometer { metres: 0.0 });
+        }
+    }
+
     /// The car passes unit `id` at (`lat`, `lon`) now (pages first, no detection delay).
     fn beacon(&mut self, id: u16, lat: f64, lon: f64) -> Outcome {
         self.beacon_delayed(id, lat, lon, 0.0)
@@ -641,26 +657,14 @@ fn a_coarse_yaw_rate_signal_at_a_stop_claims_no_more_than_its_step() {
         }
         let bias = 0.35;
         // 30 s: observed in batches of 10 s
-        for _ in 0..3000 {
-            car.t_us += 10_000;
-            let read = (bias / q).floor() * q;
-            car.engine.handle(
-                car.t_us,
-                Input::YawRate {
-                    deg_s: read,
-                    temperature_c: None,
-                },
-            );
-            car.engine
-                .handle(car.t_us + 1, Input::Odometer { metres: 0.0 });
-        }
+        car.stand_reading((bias / q).floor() * q, 30.0);
         let e = car.est();
         assert!(car.engine.counters().zero_point_measurements >= 2);
         assert!(!step_known || car.est().zero_point_valid);
         ((e.yaw_bias_dps - bias).abs(), e.calibration_sigma[0])
     };
+    // (with the step known, such a zero point is as valid as it gets: ZeroPointValid)
     let (error, sigma) = stop(true);
-    // ... which is as valid as such a zero point gets (DR_STATUS.ZeroPointValid)
     // the mean is 0.106 deg/s off; the step's uniform error is 0.244 / sqrt(12) = 0.070
     assert!(error > 0.1, "{error}");
     assert!(
@@ -679,26 +683,12 @@ fn a_coarse_signal_still_rejects_a_stop_that_reads_far_from_the_bias() {
     // a sensor fault) is rejected, not absorbed
     let mut car = Car::new(&cfg());
     car.engine.set_yaw_rate_step(0.244);
-    let mut stand = |car: &mut Car, read: f64, secs: f64| {
-        for _ in 0..(secs * 100.0) as i64 {
-            car.t_us += 10_000;
-            car.engine.handle(
-                car.t_us,
-                Input::YawRate {
-                    deg_s: read,
-                    temperature_c: None,
-                },
-            );
-            car.engine
-                .handle(car.t_us + 1, Input::Odometer { metres: 0.0 });
-        }
-    };
-    stand(&mut car, 0.244, 30.0);
+    car.stand_reading(0.244, 30.0);
     assert_eq!(car.engine.counters().zero_point_rejected, 0);
     // drive on a little (the gyro reading its bias), then stand again
     car.zero_mv = 2500.0 + 0.244 * car.sens;
     car.drive(5.0, 10.0, 0.0);
-    stand(&mut car, 0.244 + 1.5, 12.0);
+    car.stand_reading(0.244 + 1.5, 12.0);
     assert!(car.engine.counters().zero_point_rejected >= 1);
     assert!(
         (car.est().yaw_bias_dps - 0.244).abs() < 0.05,
