@@ -603,22 +603,27 @@ async fn the_live_nmea_stream_is_replays_nmea_for_the_same_frames() {
     );
 }
 
-/// A `[vehicle_bus]` configuration through `InterfacePlan::from_config`: the car's frames
-/// on can0 through its DBC (kernel-filtered to the mapped ids), the beacon receiver and the
-/// outputs on can1; the outputs are replay's for the same frames, routed by interface.
-#[tokio::test(start_paused = true)]
-async fn a_vehicle_bus_and_a_beacon_bus_give_replays_outputs() {
+/// A car on can0 read through its DBC, the beacon receiver and the outputs on can1: 20 s
+/// north at 10 m/s turning gently, beacons at 5 s and 15 s; with replay's outputs for the
+/// same frames, routed by interface.
+struct TwoBusDrive {
+    setup: LiveSetup,
+    t0: i64,
+    frames: Vec<(&'static str, i64, RawFrame)>,
+    want: Vec<RawFrame>,
+}
+
+fn two_bus_drive(dir: &std::path::Path) -> TwoBusDrive {
     use beacon_dr::bus::Routing;
     use beacon_dr::frames::{BeaconInfo, BeaconInfoPage, BeaconPassage, Encoder, Message};
     use beacon_dr::vehicle::VehicleMapping;
-    let dir = tempfile::tempdir().unwrap();
     std::fs::write(
-        dir.path().join("car.dbc"),
+        dir.join("car.dbc"),
         "BO_ 36 KINEMATICS: 8 XXX\n SG_ YAW_RATE : 1|10@0+ (0.244,-125) [0|65535] \"deg/s\" XXX\n\
          BO_ 180 SPEED: 8 XXX\n SG_ ENCODER : 39|8@0+ (1,0) [0|255] \"\" XXX\n",
     )
     .unwrap();
-    let cfg_path = dir.path().join("car.toml");
+    let cfg_path = dir.join("car.toml");
     std::fs::write(
         &cfg_path,
         "[vehicle_bus]\ninterface = \"can0\"\ndbc = \"car.dbc\"\n\
@@ -632,7 +637,7 @@ async fn a_vehicle_bus_and_a_beacon_bus_give_replays_outputs() {
     let plan = InterfacePlan::from_config(&cfg, "ignored", Some(&mapping), false).unwrap();
     // 20 s north at 10 m/s turning gently; beacons at 5 s and 15 s
     let t0 = 1_700_000_000_000_000i64;
-    let mut frames: Vec<(&str, i64, RawFrame)> = Vec::new();
+    let mut frames: Vec<(&'static str, i64, RawFrame)> = Vec::new();
     let mut count = 0.0f64;
     for i in 0..2000i64 {
         let t = t0 + i * 10_000;
@@ -697,13 +702,54 @@ async fn a_vehicle_bus_and_a_beacon_bus_give_replays_outputs() {
     let want: Vec<RawFrame> = beacon_dr::candump::Reader::new(&replayed[..])
         .map(|f| f.unwrap().frame)
         .collect();
+    let mut setup = setup(dir, plan);
+    setup.config = cfg;
+    setup.vehicle = Some(mapping);
+    TwoBusDrive {
+        setup,
+        t0,
+        frames,
+        want,
+    }
+}
+
+/// The live outputs of a [`TwoBusDrive`] are replay's, exactly.
+fn assert_live_is_replay(bus: &MemBus, report: &LiveReport, want: &[RawFrame]) {
+    assert!(report.stats.vehicle.yaw_rate > 1900 && report.stats.vehicle.odometer > 900);
+    assert_eq!(report.stats.accepted_by_input[3], 2, "both passages");
+    assert!(
+        sent(bus, "can0").is_empty(),
+        "nothing sent on the car's bus"
+    );
+    let got = sent(bus, "can1");
+    assert!(want.len() > 100);
+    let first = want.iter().zip(&got).position(|(a, b)| a != b);
+    assert_eq!(
+        first,
+        None,
+        "live == replay, routed by interface: {} and {} frames, first difference {:?}",
+        want.len(),
+        got.len(),
+        first.map(|i| (&want[i], &got[i]))
+    );
+}
+
+/// A `[vehicle_bus]` configuration through `InterfacePlan::from_config`: the car's frames
+/// on can0 through its DBC (kernel-filtered to the mapped ids), the beacon receiver and the
+/// outputs on can1; the outputs are replay's for the same frames, routed by interface.
+#[tokio::test(start_paused = true)]
+async fn a_vehicle_bus_and_a_beacon_bus_give_replays_outputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let TwoBusDrive {
+        setup,
+        t0,
+        frames,
+        want,
+    } = two_bus_drive(dir.path());
     let bus = MemBus::new();
     bus.add_can("can0");
     bus.add_can("can1");
-    let mut s = setup(dir.path(), plan);
-    s.config = cfg.clone();
-    s.vehicle = Some(mapping);
-    let report = serve(&bus, t0, s, |start| {
+    let report = serve(&bus, t0, setup, |start| {
         let bus = bus.clone();
         let frames = frames.clone();
         async move {
@@ -724,21 +770,42 @@ async fn a_vehicle_bus_and_a_beacon_bus_give_replays_outputs() {
     })
     .await
     .unwrap();
-    assert!(report.stats.vehicle.yaw_rate > 1900 && report.stats.vehicle.odometer > 900);
-    assert_eq!(report.stats.accepted_by_input[3], 2, "both passages");
-    assert!(
-        sent(&bus, "can0").is_empty(),
-        "nothing sent on the car's bus"
-    );
-    let got = sent(&bus, "can1");
-    assert!(want.len() > 100);
-    let first = want.iter().zip(&got).position(|(a, b)| a != b);
-    assert_eq!(
-        first,
-        None,
-        "live == replay, routed by interface: {} and {} frames, first difference {:?}",
-        want.len(),
-        got.len(),
-        first.map(|i| (&want[i], &got[i]))
-    );
+    assert_live_is_replay(&bus, &report, &want);
+}
+
+/// A loop that falls behind finds frames queued on both buses at once: it reads them in the
+/// order of their kernel stamps, as replay reads the capture, never a beacon's frame before
+/// a car frame stamped earlier on the other bus. The drive of the test above, delivered in
+/// bursts of 30 ms (each burst's frames queued on their sockets together, at its end).
+#[tokio::test(start_paused = true)]
+async fn a_loop_behind_reads_both_buses_in_the_order_of_their_stamps() {
+    let dir = tempfile::tempdir().unwrap();
+    let TwoBusDrive {
+        setup,
+        t0,
+        frames,
+        want,
+    } = two_bus_drive(dir.path());
+    let bus = MemBus::new();
+    bus.add_can("can0");
+    bus.add_can("can1");
+    let report = serve(&bus, t0, setup, |start| {
+        let bus = bus.clone();
+        let frames = frames.clone();
+        async move {
+            for burst in frames.chunk_by(|a, b| (a.1 - t0) / 30_000 == (b.1 - t0) / 30_000) {
+                let last = burst.last().map_or(t0, |f| f.1);
+                tokio::time::sleep_until(at(start, t0, last)).await;
+                for (iface, t, f) in burst {
+                    bus.deliver(iface, *f, Some(stamp(*t)));
+                }
+                tokio::task::yield_now().await;
+            }
+        }
+    })
+    .await
+    .unwrap();
+    // read one interface at a time, a passage taken before the car's frames stamped
+    // before it moves the fix by what the car drove meanwhile, and a DR_STATUS differs
+    assert_live_is_replay(&bus, &report, &want);
 }

@@ -310,7 +310,11 @@ dump_stop_all() {
 }
 INPUT_FILTER="120:7FF,121:7FF,130:7FF,131:7FF"
 OUTPUT_FILTER="300:7F8"
-frames_only() { grep '^(' "$1"; }
+# the frames of a capture in the order of their kernel stamps (stable): candump reads its
+# interfaces' sockets in turn, so a capture of two buses can hold a frame before one stamped
+# earlier on the other bus; the gateway feeds what it finds queued in stamp order, and a
+# replay of the capture must see that order too
+frames_only() { grep '^(' "$1" | LC_ALL=C sort -s -k1,1; }
 dropped() { grep -h 'DROPCOUNT' "$@" 2>/dev/null | head -n 3; }
 
 cleanup() {

@@ -8,8 +8,9 @@
 //! shutdown future (SIGTERM/SIGINT in `beacon-dr run`). Its monotonic time is tokio's, so
 //! tests run it in paused, virtual time.
 //!
-//! One task, one `select!` loop, in priority order: shutdown, a received frame (from any of
-//! the 1..=3 interfaces), the node's next output deadline (polled as of the due time,
+//! One task, one `select!` loop, in priority order: shutdown, received frames (the one that
+//! woke the loop and whatever the 1..=3 interfaces hold already, fed in the order of their
+//! kernel stamps as replay reads a capture: [`collect_ready`]), the node's next output deadline (polled as of the due time,
 //! `[gateway] output_delay_ms` after it), reopening interfaces, the periodic save, the
 //! rejected-frame warning, the watchdog ping. Every send is non-blocking: a frame the kernel
 //! does not take at once is dropped and counted, so reading never waits for writing. The
@@ -294,6 +295,7 @@ pub async fn run<B: CanBackend, W: WallClock>(
     watchdog_tick.set_missed_tick_behavior(MissedTickBehavior::Delay);
     let mut shutdown = std::pin::pin!(shutdown);
     let mut fatal = None;
+    let mut batch: Vec<Received> = Vec::with_capacity(MAX_BATCH);
 
     while fatal.is_none() {
         let deadline = svc.deadline();
@@ -305,18 +307,27 @@ pub async fn run<B: CanBackend, W: WallClock>(
         tokio::select! {
             biased;
             _ = &mut shutdown => break,
-            (i, r) = recv_any(&slots) => match r {
-                Ok((frame, stamp)) => {
-                    slots[i].backoff.reset();
-                    let from = slots[i].spec.roles;
-                    let gone = svc.on_frame(from, &frame, stamp, &wall, &mut slots, nmea.as_mut());
-                    if gone {
-                        slots[output].lost("transmit: interface gone");
+            (i, r) = recv_any(&slots) => {
+                batch.clear();
+                batch.push((i, r));
+                collect_ready(&slots, &mut batch).await;
+                for (i, r) in in_stamp_order(&mut batch) {
+                    match r {
+                        Ok((frame, stamp)) => {
+                            slots[i].backoff.reset();
+                            let from = slots[i].spec.roles;
+                            let gone =
+                                svc.on_frame(from, &frame, stamp, &wall, &mut slots, nmea.as_mut());
+                            if gone {
+                                slots[output].lost("transmit: interface gone");
+                            }
+                        }
+                        Err(e) if !super::socket::rx_error_needs_reopen(&e) => {}
+                        // (a lost interface's socket is gone: nothing more was read from it)
+                        Err(e) => slots[i].lost(&e.to_string()),
                     }
                 }
-                Err(e) if !super::socket::rx_error_needs_reopen(&e) => {}
-                Err(e) => slots[i].lost(&e.to_string()),
-            },
+            }
             _ = sleep_until(deadline.map(|(_, wake)| wake)) => {
                 let due = deadline.map_or(0, |(due, _)| due);
                 if svc.on_timer(due, &mut slots, nmea.as_mut()) {
@@ -733,6 +744,58 @@ fn log_startup(iface: &str, state_dir: &std::path::Path, s: &PersistedState) {
         },
         s.distance_per_pulse_m,
     );
+}
+
+/// A receive result and the index of the interface it came from.
+type Received = (usize, io::Result<(RawFrame, Option<SystemTime>)>);
+
+/// At most this many frames are read at once (the one that woke the loop and those already
+/// queued), so that the loop's other branches still run when the buses are busy.
+const MAX_BATCH: usize = 64;
+
+/// Add to `batch` every frame the open interfaces hold right now, without waiting. When the
+/// loop falls behind (a slow disk, a busy core) each interface's socket queues frames, and
+/// reading them one interface at a time would feed the node a beacon passage before a car
+/// frame stamped earlier on another bus, which replay of a capture feeds in time order.
+async fn collect_ready<P: CanPort>(slots: &[Slot<P>], batch: &mut Vec<Received>) {
+    for (i, slot) in slots.iter().enumerate() {
+        let Some(port) = slot.port.as_ref() else {
+            continue;
+        };
+        // an interface whose read just failed is left to the loop
+        if batch.iter().any(|(j, r)| *j == i && r.is_err()) {
+            continue;
+        }
+        while batch.len() < MAX_BATCH {
+            let r = tokio::select! {
+                biased;
+                r = port.recv() => r,
+                () = std::future::ready(()) => break,
+            };
+            let failed = r.is_err();
+            batch.push((i, r));
+            if failed {
+                break;
+            }
+        }
+    }
+}
+
+/// The batch in the order of the kernel's receive stamps (stable: one interface's frames
+/// keep their order, and so does everything when an interface has no kernel stamps); an
+/// error stays after the frames read before it from its interface.
+fn in_stamp_order(batch: &mut Vec<Received>) -> std::vec::Drain<'_, Received> {
+    let stamped = batch
+        .iter()
+        .all(|(_, r)| r.as_ref().map_or(true, |(_, s)| s.is_some()));
+    if stamped {
+        // an error sorts after every frame of the batch (it ended its interface's reads)
+        batch.sort_by_key(|(_, r)| match r {
+            Ok((_, stamp)) => (false, *stamp),
+            Err(_) => (true, None),
+        });
+    }
+    batch.drain(..)
 }
 
 /// The next frame of any open interface (fair between them: tokio picks the branch order
