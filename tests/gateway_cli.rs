@@ -288,12 +288,13 @@ impl Service {
 #[test]
 fn without_can_support_run_exits_69_and_names_the_modules() {
     let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("state");
     let mut svc = Service::start(&[
         "run",
         "--can",
         "bdrnone9",
         "--state-dir",
-        dir.path().to_str().unwrap(),
+        state.to_str().unwrap(),
     ]);
     let can_in_kernel = std::path::Path::new("/proc/net/can").exists();
     if can_in_kernel {
@@ -313,6 +314,10 @@ fn without_can_support_run_exits_69_and_names_the_modules() {
         status.code(),
         Some(69),
         "EAFNOSUPPORT is permanent: exit 69"
+    );
+    assert!(
+        !state.exists(),
+        "a service that never started leaves no state directory behind"
     );
 }
 

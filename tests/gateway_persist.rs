@@ -104,12 +104,14 @@ fn the_file_is_a_versioned_envelope_with_a_checksum() {
 }
 
 #[test]
-fn a_missing_directory_is_created_and_means_no_state() {
+fn a_missing_directory_means_no_state_and_the_first_save_creates_it() {
     let dir = tempfile::tempdir().unwrap();
     let nested = dir.path().join("var/lib/beacon-dr");
     let store = StateStore::new(&nested);
     assert!(matches!(store.load().unwrap(), Loaded::Missing));
-    assert!(nested.is_dir());
+    assert!(!nested.exists(), "loading creates nothing");
+    store.save(&calibrated_state()).unwrap();
+    assert!(store.path().is_file());
     let other = StateStore::new(dir.path().join("fresh/dir"));
     other.save(&calibrated_state()).unwrap();
     assert!(other.path().is_file());

@@ -188,14 +188,12 @@ impl StateStore {
     }
 
     /// Read `state.json`. Missing file or directory: [`Loaded::Missing`] (the directory is
-    /// created). An unusable file is renamed aside and reported as [`Loaded::SetAside`].
-    /// Leftover temp files of interrupted saves are removed. `Err` only when the file
-    /// exists but cannot be read (e.g. permissions): then it is left where it is.
+    /// created by the first save, so a service that fails to start leaves nothing behind).
+    /// An unusable file is renamed aside and reported as [`Loaded::SetAside`]. Leftover temp
+    /// files of interrupted saves are removed. `Err` only when the file exists but cannot
+    /// be read (e.g. permissions): then it is left where it is.
     pub fn load(&self) -> Result<Loaded, PersistError> {
         let path = self.path();
-        if let Err(source) = fs::create_dir_all(&self.dir) {
-            return Err(PersistError::Read { path, source });
-        }
         self.remove_stale_temp_files();
         let bytes = match fs::read(&path) {
             Ok(b) => b,
