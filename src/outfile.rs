@@ -10,6 +10,11 @@
 //!   only by [`OutFile::commit`]; the directory is synced after the rename. Until then the
 //!   old file, if any, is untouched; an `OutFile` dropped without a commit (an error, a
 //!   panic) removes its temporary file, so a failed command leaves no partial output.
+//! - **Never over a file a command cannot make again**: an existing file is replaced only
+//!   if it is something these commands write and can write again (the gateway's output log
+//!   of DR_* frames, a plot, GeoJSON, NMEA, an empty file; [`replaceable`]); a recorded
+//!   drive, a truth CSV, a configuration, a DBC, anything else is refused unless the command
+//!   was given `--force`.
 //! - A symbolic link as the output is followed: the file it points to is replaced (as a
 //!   plain write through the link would), the link stays. An existing output that is not a
 //!   regular file (`/dev/null`, a FIFO, a terminal) is written in place: renaming onto it
@@ -52,6 +57,10 @@ pub enum OutputError {
     DashInput { what: &'static str },
     #[error("cannot write {path}: it is read-only (not replaced)")]
     ReadOnly { path: PathBuf },
+    #[error(
+        "refusing to replace {path}: it holds {what}, which this command cannot make again; name another output, or give --force to replace it"
+    )]
+    NotAnOutput { path: PathBuf, what: &'static str },
     #[error("cannot check {path}")]
     Stat {
         path: PathBuf,
@@ -178,8 +187,9 @@ fn stat_err(path: &Path, source: io::Error) -> OutputError {
     }
 }
 
-/// Resolves `path` (following a symbolic link) and checks it can be an output.
-fn resolve(path: &Path, inputs: &[&Path]) -> Result<Target, OutputError> {
+/// Resolves `path` (following a symbolic link) and checks it can be an output (`force`:
+/// an existing file may be replaced whatever it holds).
+fn resolve(path: &Path, inputs: &[&Path], force: bool) -> Result<Target, OutputError> {
     if path.as_os_str().is_empty() {
         return Err(OutputError::EmptyPath);
     }
@@ -207,10 +217,19 @@ fn resolve(path: &Path, inputs: &[&Path]) -> Result<Target, OutputError> {
                 });
             }
             refuse_inputs(path, FileId::of(&m), inputs)?;
-            if m.is_file() && !writable(&resolved) {
+            if m.is_file() && (m.permissions().readonly() || !writable(&resolved)) {
                 // renaming onto it would work, but the user made it read-only
                 return Err(OutputError::ReadOnly {
                     path: path.to_path_buf(),
+                });
+            }
+            if m.is_file()
+                && !force
+                && let Some(what) = irreplaceable(&resolved)
+            {
+                return Err(OutputError::NotAnOutput {
+                    path: path.to_path_buf(),
+                    what,
                 });
             }
             if m.is_file() {
@@ -264,7 +283,69 @@ fn resolve(path: &Path, inputs: &[&Path]) -> Result<Target, OutputError> {
     }
 }
 
-/// Whether this process may write `path` (its permission bits, for the user we run as).
+/// What an existing file holds that no command here can make again, if anything: see
+/// [`replaceable`]. A file that cannot be read is left to the write's own error.
+fn irreplaceable(path: &Path) -> Option<&'static str> {
+    use std::io::Read;
+    let mut head = Vec::with_capacity(SNIFF_BYTES);
+    File::open(path)
+        .ok()?
+        .take(SNIFF_BYTES as u64)
+        .read_to_end(&mut head)
+        .ok()?;
+    replaceable(&head).err()
+}
+
+/// How much of an existing file [`replaceable`] looks at.
+const SNIFF_BYTES: usize = 16 * 1024;
+
+/// Is a file that begins with `head` one that these commands write and can write again?
+/// An empty file; a PNG or SVG plot; GeoJSON; NMEA sentences; a candump log whose frames
+/// are all the gateway's outputs (ids 0x300..0x30F, what `replay` writes). `Err` says what
+/// it holds instead: a candump log with any other frame is a recorded drive (the one thing
+/// a user cannot make again), anything else some data of the user's.
+pub fn replaceable(head: &[u8]) -> Result<(), &'static str> {
+    let text = String::from_utf8_lossy(head);
+    let start = text.trim_start();
+    if start.is_empty()
+        || head.starts_with(b"\x89PNG")
+        || start.starts_with("<?xml")
+        || start.starts_with("<svg")
+        || (start.starts_with('{')
+            && (start.contains("FeatureCollection") || start.contains("\"features\"")))
+        || start.starts_with('$')
+    {
+        return Ok(());
+    }
+    if start.starts_with('(') {
+        // `(time) iface ID#data`: every complete line of the sample (the last may be cut)
+        let lines: Vec<&str> = start.lines().collect();
+        let whole = if head.len() >= SNIFF_BYTES {
+            &lines[..lines.len().saturating_sub(1)]
+        } else {
+            &lines[..]
+        };
+        let output_frame = |l: &str| {
+            l.split_whitespace()
+                .nth(2)
+                .and_then(|f| f.split_once('#'))
+                .and_then(|(id, _)| u32::from_str_radix(id, 16).ok())
+                .is_some_and(|id| (0x300..=0x30F).contains(&id))
+        };
+        let frames = whole.iter().filter(|l| l.starts_with('('));
+        return if frames.clone().all(|l| output_frame(l)) {
+            Ok(())
+        } else {
+            Err("a recorded drive (CAN frames other than the gateway's outputs)")
+        };
+    }
+    Err(
+        "data that is not an output of beacon-dr (a plot, GeoJSON, NMEA or the gateway's output log)",
+    )
+}
+
+/// Whether this process may write `path` (its permission bits, for the user we run as;
+/// root may write anything, so the caller also honours a file without any write bit).
 fn writable(path: &Path) -> bool {
     use std::os::unix::ffi::OsStrExt;
     let Ok(c) = std::ffi::CString::new(path.as_os_str().as_bytes()) else {
@@ -284,22 +365,22 @@ fn parent_of(path: &Path) -> PathBuf {
 
 /// Checks `path` as [`OutFile::create`] would, creating nothing: for a command that refuses
 /// its outputs before it starts its work.
-pub fn check(path: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
+pub fn check(path: &Path, inputs: &[&Path], force: bool) -> Result<(), OutputError> {
     if is_dash(path) {
         if let Some(id) = std_stream_id(true) {
             refuse_inputs(Path::new("standard output"), id, inputs)?;
         }
         return Ok(());
     }
-    resolve(path, inputs).map(|_| ())
+    resolve(path, inputs, force).map(|_| ())
 }
 
 /// [`check`] for an output that must be a file ([`OutFile::create`]: `-` refused).
-pub fn check_file(path: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
+pub fn check_file(path: &Path, inputs: &[&Path], force: bool) -> Result<(), OutputError> {
     if is_dash(path) {
         return Err(OutputError::DashNotAllowed);
     }
-    check(path, inputs)
+    check(path, inputs, force)
 }
 
 /// The data-safety checks of a command's outputs, in the order a user needs them: an
@@ -315,7 +396,7 @@ pub fn refuse_outputs(outputs: &[&Path], inputs: &[&Path]) -> Result<(), OutputE
 /// Only the data-safety part of [`check`]: refuses `path` if it is one of `inputs`.
 pub fn refuse_input(path: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
     if is_dash(path) {
-        return check(path, inputs);
+        return check(path, inputs, true);
     }
     match fs::metadata(path) {
         Ok(m) => refuse_inputs(path, FileId::of(&m), inputs),
@@ -381,13 +462,14 @@ pub struct OutFile {
 }
 
 impl OutFile {
-    /// Checks `path` against `inputs` (which may contain `-`) and opens it for writing.
-    /// Nothing is created or changed when this fails.
-    pub fn create(path: &Path, inputs: &[&Path]) -> Result<Self, OutputError> {
+    /// Checks `path` against `inputs` (which may contain `-`) and opens it for writing;
+    /// `force`: an existing file may be replaced whatever it holds. Nothing is created or
+    /// changed when this fails.
+    pub fn create(path: &Path, inputs: &[&Path], force: bool) -> Result<Self, OutputError> {
         if is_dash(path) {
             return Err(OutputError::DashNotAllowed);
         }
-        let target = resolve(path, inputs)?;
+        let target = resolve(path, inputs, force)?;
         match &target {
             Target::InPlace { path: p } => {
                 let file = OpenOptions::new()
@@ -525,14 +607,14 @@ pub enum Output {
 impl Output {
     /// Like [`OutFile::create`]; `-` is standard output, refused if it is redirected to one
     /// of `inputs`.
-    pub fn create(path: &Path, inputs: &[&Path]) -> Result<Self, OutputError> {
+    pub fn create(path: &Path, inputs: &[&Path], force: bool) -> Result<Self, OutputError> {
         if is_dash(path) {
             if let Some(id) = std_stream_id(true) {
                 refuse_inputs(Path::new("standard output"), id, inputs)?;
             }
             return Ok(Output::Stdout(io::stdout().lock()));
         }
-        OutFile::create(path, inputs).map(Output::File)
+        OutFile::create(path, inputs, force).map(Output::File)
     }
 
     /// Flushes standard output, or commits the file.
@@ -618,13 +700,13 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("out.log");
         fs::write(&p, "old").unwrap();
-        let mut f = OutFile::create(&p, &[]).unwrap();
+        let mut f = OutFile::create(&p, &[], true).unwrap();
         f.write_all(b"new").unwrap();
         assert_eq!(fs::read(&p).unwrap(), b"old");
         drop(f);
         assert_eq!(fs::read(&p).unwrap(), b"old");
         assert_eq!(names(d.path()), ["out.log"]);
-        let mut f = OutFile::create(&p, &[]).unwrap();
+        let mut f = OutFile::create(&p, &[], true).unwrap();
         f.write_all(b"new").unwrap();
         f.commit().unwrap();
         assert_eq!(fs::read(&p).unwrap(), b"new");
@@ -641,9 +723,9 @@ mod tests {
         let soft = d.path().join("soft.log");
         std::os::unix::fs::symlink(&input, &soft).unwrap();
         for out in [&input, &hard, &soft] {
-            let e = OutFile::create(out, &[input.as_path()]).unwrap_err();
+            let e = OutFile::create(out, &[input.as_path()], true).unwrap_err();
             assert!(matches!(e, OutputError::SameAsInput { .. }), "{e}");
-            let e = OutFile::create(&input, &[out.as_path()]).unwrap_err();
+            let e = OutFile::create(&input, &[out.as_path()], true).unwrap_err();
             assert!(matches!(e, OutputError::SameAsInput { .. }), "{e}");
         }
         assert_eq!(fs::read(&input).unwrap(), b"drive");
@@ -658,7 +740,7 @@ mod tests {
         fs::set_permissions(&target, fs::Permissions::from_mode(0o640)).unwrap();
         let link = d.path().join("link.log");
         std::os::unix::fs::symlink(&target, &link).unwrap();
-        let mut f = OutFile::create(&link, &[]).unwrap();
+        let mut f = OutFile::create(&link, &[], true).unwrap();
         f.write_all(b"new").unwrap();
         f.commit().unwrap();
         assert!(
@@ -677,30 +759,85 @@ mod tests {
     #[test]
     fn bad_places_are_named_and_nothing_is_created() {
         let d = tempfile::tempdir().unwrap();
-        let e = OutFile::create(d.path(), &[]).unwrap_err();
+        let e = OutFile::create(d.path(), &[], true).unwrap_err();
         assert!(matches!(e, OutputError::IsDirectory { .. }), "{e}");
-        let e = OutFile::create(&d.path().join("no/such/out.log"), &[]).unwrap_err();
+        let e = OutFile::create(&d.path().join("no/such/out.log"), &[], true).unwrap_err();
         assert!(matches!(e, OutputError::NoDirectory { .. }), "{e}");
         fs::write(d.path().join("file"), "x").unwrap();
-        let e = OutFile::create(&d.path().join("file/out.log"), &[]).unwrap_err();
+        let e = OutFile::create(&d.path().join("file/out.log"), &[], true).unwrap_err();
         assert!(matches!(e, OutputError::NotADirectory { .. }), "{e}");
         std::os::unix::fs::symlink(d.path().join("gone"), d.path().join("dangling")).unwrap();
-        let e = OutFile::create(&d.path().join("dangling"), &[]).unwrap_err();
+        let e = OutFile::create(&d.path().join("dangling"), &[], true).unwrap_err();
         assert!(matches!(e, OutputError::DanglingLink { .. }), "{e}");
         assert!(matches!(
-            OutFile::create(Path::new(""), &[]),
+            OutFile::create(Path::new(""), &[], true),
             Err(OutputError::EmptyPath)
         ));
         assert!(matches!(
-            OutFile::create(Path::new("-"), &[]),
+            OutFile::create(Path::new("-"), &[], true),
             Err(OutputError::DashNotAllowed)
         ));
         assert_eq!(names(d.path()), ["dangling", "file"]);
     }
 
     #[test]
+    fn only_what_a_command_can_write_again_is_replaced_without_force() {
+        let again: [&[u8]; 7] = [
+            b"",
+            b"(1700000000.000000) can1 301#0011223344556677\n(1700000000.100000) can1 306#00\n",
+            b"<?xml version=\"1.0\"?><svg>",
+            b"\x89PNG\r\n\x1a\n....",
+            b"{\n  \"type\": \"FeatureCollection\",",
+            b"$GPGGA,120000.00,3442.0000,N*00\r\n",
+            b"  \n",
+        ];
+        for head in again {
+            assert_eq!(
+                replaceable(head),
+                Ok(()),
+                "{:?}",
+                String::from_utf8_lossy(head)
+            );
+        }
+        // a recording: the gateway's outputs among sensor frames are still a recording
+        let drive = b"(1700000000.000000) can0 120#0011\n(1700000000.010000) can0 301#00\n";
+        assert!(replaceable(drive).unwrap_err().contains("recorded drive"));
+        for data in [
+            &b"time_s,east_m,north_m\n0,0,0\n"[..],
+            b"[gateway]\nstate_dir = \"/var/lib/beacon-dr\"\n",
+            b"VERSION \"\"\nBO_ 36 KINEMATICS: 8 XXX\n",
+            b"{\"not\": \"geojson\"}",
+        ] {
+            assert!(
+                replaceable(data).is_err(),
+                "{:?}",
+                String::from_utf8_lossy(data)
+            );
+        }
+        // a long output log: only its complete lines are looked at
+        let mut long = Vec::new();
+        while long.len() < 3 * SNIFF_BYTES {
+            long.extend_from_slice(b"(1700000000.000000) can1 302#0011223344556677\n");
+        }
+        assert_eq!(replaceable(&long[..SNIFF_BYTES]), Ok(()));
+
+        let d = tempfile::tempdir().unwrap();
+        let truth = d.path().join("truth.csv");
+        fs::write(&truth, "time_s,east_m\n0,0\n").unwrap();
+        let e = OutFile::create(&truth, &[], false).unwrap_err();
+        assert!(matches!(e, OutputError::NotAnOutput { .. }), "{e}");
+        assert!(e.to_string().contains("--force"), "{e}");
+        assert!(check(&truth, &[], false).is_err());
+        // --force replaces it
+        let mut f = OutFile::create(&truth, &[], true).unwrap();
+        f.write_all(b"new").unwrap();
+        f.commit().unwrap();
+        assert_eq!(fs::read(&truth).unwrap(), b"new");
+    }
+
+    #[test]
     fn a_device_is_written_in_place() {
-        let mut f = OutFile::create(Path::new("/dev/null"), &[]).unwrap();
+        let mut f = OutFile::create(Path::new("/dev/null"), &[], true).unwrap();
         f.write_all(b"gone").unwrap();
         f.commit().unwrap();
         use std::os::unix::fs::FileTypeExt;

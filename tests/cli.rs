@@ -234,7 +234,11 @@ fn replay_refuses_standard_input_or_output_redirected_to_its_files() {
 #[test]
 fn a_failed_replay_leaves_the_existing_output_as_it_was_and_no_partial_file() {
     let d = workdir(&[]);
-    write(&d.path().join("out.log"), b"precious\n");
+    // an earlier output (the gateway's frames only), which a replay may replace
+    write(
+        &d.path().join("out.log"),
+        b"(1700000000.000000) can1 301#0000000000000000\n",
+    );
     write(&d.path().join("empty.log"), b"");
     let before = snapshot(d.path());
     run_in(d.path(), &["replay", "empty.log", "-o", "out.log"]).fails_with(&["empty.log is empty"]);
@@ -296,7 +300,12 @@ fn a_replay_replaces_its_output_whole_through_a_link_keeping_its_mode() {
     write(&real, b"old\n");
     fs::set_permissions(&real, fs::Permissions::from_mode(0o640)).unwrap();
     std::os::unix::fs::symlink("real.log", d.path().join("link.log")).unwrap();
-    run_in(d.path(), &["replay", "input.log", "-o", "link.log"]).succeeds();
+    // (not an output of ours: replaced because the user says so)
+    run_in(
+        d.path(),
+        &["replay", "input.log", "-o", "link.log", "--force"],
+    )
+    .succeeds();
     assert_eq!(
         fs::read(&real).unwrap(),
         fs::read(drive().join("out.log")).unwrap()
@@ -332,15 +341,70 @@ fn a_read_only_output_is_not_replaced() {
     let d = workdir(&[]);
     let out = d.path().join("out.log");
     write(&out, b"keep me\n");
+    // (also as root, whom the permission bits do not bind: the user made it read-only)
     fs::set_permissions(&out, fs::Permissions::from_mode(0o444)).unwrap();
-    if fs::OpenOptions::new().write(true).open(&out).is_ok() {
-        eprintln!("running as root: permission bits do not bind, skipped");
-        return;
-    }
     let before = snapshot(d.path());
     run_in(d.path(), &["replay", "input.log", "-o", "out.log"])
         .fails_with(&["cannot write out.log: it is read-only"]);
     assert_eq!(snapshot(d.path()), before);
+}
+
+/// An output over an existing file replaces it only if the file is something these
+/// commands write and can write again: a typo in `-o` must not cost a recorded drive or a
+/// truth. `--force` replaces it anyway.
+#[test]
+fn an_output_never_replaces_a_recording_or_other_data_unless_forced() {
+    let d = workdir(&["truth.csv"]);
+    fs::copy(d.path().join("input.log"), d.path().join("other-drive.log")).unwrap();
+    let before = snapshot(d.path());
+    for (args, says) in [
+        (
+            vec!["replay", "input.log", "-o", "other-drive.log"],
+            "refusing to replace other-drive.log: it holds a recorded drive",
+        ),
+        (
+            vec!["replay", "input.log", "-o", "truth.csv"],
+            "refusing to replace truth.csv: it holds data that is not an output of beacon-dr",
+        ),
+        (
+            vec!["replay", "input.log", "-o", "-", "--nmea", "truth.csv"],
+            "refusing to replace truth.csv",
+        ),
+    ] {
+        run_in(d.path(), &args).fails_with(&[says, "--force"]);
+        assert_eq!(snapshot(d.path()), before, "{args:?}");
+    }
+    // the command's own earlier output is replaced: a second run needs no --force
+    run_in(d.path(), &["replay", "input.log", "-o", "out.log"]).succeeds();
+    let first = fs::read(d.path().join("out.log")).unwrap();
+    run_in(d.path(), &["replay", "input.log", "-o", "out.log"]).succeeds();
+    assert_eq!(fs::read(d.path().join("out.log")).unwrap(), first);
+    fs::write(d.path().join("notes.svg"), "my notes\n").unwrap();
+    for (file, extra, not_ours) in [
+        ("plot.svg", "--plot", "notes.svg"),
+        ("track.geojson", "--geojson", "other-drive.log"),
+    ] {
+        let args = ["evaluate", "--truth", "truth.csv", "out.log", extra, file];
+        run_in(d.path(), &args).succeeds();
+        run_in(d.path(), &args).succeeds();
+        let refused = format!("refusing to replace {not_ours}");
+        let args = [
+            "evaluate",
+            "--truth",
+            "truth.csv",
+            "out.log",
+            extra,
+            not_ours,
+        ];
+        run_in(d.path(), &args).fails_with(&[&refused, "--force"]);
+    }
+    // --force: the user means it
+    run_in(
+        d.path(),
+        &["replay", "input.log", "-o", "other-drive.log", "--force"],
+    )
+    .succeeds();
+    assert_eq!(fs::read(d.path().join("other-drive.log")).unwrap(), first);
 }
 
 #[test]
@@ -1340,6 +1404,86 @@ fn vehicle_check_fails_with_status_3_when_a_verdict_is_check_and_shows_no_nan() 
         "{}",
         help.stdout
     );
+}
+
+/// Unreadable lines are counted as replay counts them: one (a log cut off mid-line) is
+/// allowed, more than 1 % is a damaged log and a verdict to check.
+#[test]
+fn vehicle_check_counts_unreadable_lines_and_a_damaged_log_is_a_check() {
+    let d = workdir(&[]);
+    write(&d.path().join("car.dbc"), CAR_DBC.as_bytes());
+    write(&d.path().join("car.toml"), CAR_TOML.as_bytes());
+    let log = fs::read_to_string(d.path().join("input.log")).unwrap();
+    let garbled: String = log
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i % 10 == 0 {
+                "garbage line\n".to_string()
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect();
+    write(&d.path().join("garbled.log"), garbled.as_bytes());
+    let r = run_in(
+        d.path(),
+        &["vehicle", "check", "--config", "car.toml", "garbled.log"],
+    );
+    assert_eq!(r.code, Some(3), "{r:#?}");
+    assert!(
+        r.stdout.contains("[check] unreadable lines:") && r.stdout.contains("damaged or mixed log"),
+        "{}",
+        r.stdout
+    );
+    // the whole log: no such verdict
+    let r = run_in(
+        d.path(),
+        &["vehicle", "check", "--config", "car.toml", "input.log"],
+    );
+    assert!(!r.stdout.contains("unreadable lines"), "{}", r.stdout);
+}
+
+/// A negative number is a value for its flag, judged by the flag's own check (clap would
+/// take `-5` for an unknown option and advise `-- -5`, which does not work).
+#[test]
+fn a_negative_number_reaches_its_flags_check() {
+    let d = workdir(&["truth.csv"]);
+    run_in(
+        d.path(),
+        &[
+            "beacons",
+            "add",
+            "--truth",
+            "truth.csv",
+            "--every",
+            "-5",
+            "--interface",
+            "can1",
+            "input.log",
+            "-o",
+            "b.log",
+        ],
+    )
+    .fails_with(&["--every must be positive, got -5"]);
+    run_in(d.path(), &["plan-spacing", "--lateral-m", "-1"])
+        .fails_with(&["--lateral-m must be >= 0"]);
+}
+
+#[test]
+fn replay_refuses_an_interface_name_no_bus_can_have() {
+    let d = workdir(&[]);
+    let r = run_in(
+        d.path(),
+        &["replay", "input.log", "-o", "o.log", "--iface", "a b"],
+    );
+    assert_eq!(r.code, Some(2), "{r:#?}");
+    assert!(
+        r.stderr.contains("not a network interface name"),
+        "{}",
+        r.stderr
+    );
+    assert!(!d.path().join("o.log").exists());
 }
 
 #[test]

@@ -394,9 +394,9 @@ fn write_files(
     let mut inputs = vec![input_path.as_path()];
     inputs.extend(config);
     let [output_log, drive_svg] = DEMO_FILES;
-    let mut output = OutFile::create(&dir.join(output_log), &inputs)?;
+    let mut output = OutFile::create(&dir.join(output_log), &inputs, true)?;
     crate::gateway::replay::replay_stream(cfg, input, &mut output, "can0", |_| {})?;
-    let plot = OutFile::create(&dir.join(drive_svg), &inputs)?;
+    let plot = OutFile::create(&dir.join(drive_svg), &inputs, true)?;
     crate::analysis::plot::drive_plot(plot.write_path(), &r.corrected, &run.truth, &run.beacons)
         .with_context(|| format!("cannot draw {}", plot.path().display()))?;
     outfile::commit_all(vec![output, plot])?;

@@ -860,6 +860,10 @@ pub struct EvaluateArgs {
     /// Beacons CSV for the plot and GeoJSON (default: beacons.csv beside the truth, if any).
     #[arg(long, value_name = "FILE")]
     pub beacons: Option<PathBuf>,
+    /// Replace an existing output file whatever it holds (without it, only a file this
+    /// command could write again is replaced: never a recorded drive or other data).
+    #[arg(long)]
+    pub force: bool,
 }
 
 impl EvaluateArgs {
@@ -886,7 +890,7 @@ impl EvaluateArgs {
                 .with_context(|| format!("cannot draw {}", path.display()))?;
         }
         for out in &outputs_asked {
-            outfile::check_file(out, &inputs)?;
+            outfile::check_file(out, &inputs, self.force)?;
         }
 
         let truth = truth::read_truth_file(&self.truth).context("reading --truth")?;
@@ -911,14 +915,14 @@ impl EvaluateArgs {
         }
         let mut failed = Vec::new();
         if let Some(path) = &self.plot {
-            match write_plot(path, &inputs, &eval, &truth, &beacons) {
+            match write_plot(path, &inputs, self.force, &eval, &truth, &beacons) {
                 Ok(()) => tracing::info!(path = %path.display(), "drive plot written"),
                 Err(e) => failed.push(e),
             }
         }
         if let Some(path) = &self.geojson {
             let doc = super::geojson::drive_geojson(&eval, &truth, &beacons);
-            match write_geojson(path, &inputs, &doc) {
+            match write_geojson(path, &inputs, self.force, &doc) {
                 Ok(()) => tracing::info!(path = %path.display(), "GeoJSON written"),
                 Err(e) => failed.push(e),
             }
@@ -950,19 +954,25 @@ impl EvaluateArgs {
 fn write_plot(
     path: &Path,
     inputs: &[&Path],
+    force: bool,
     eval: &Evaluation,
     truth: &[TruthRow],
     beacons: &[BeaconSite],
 ) -> anyhow::Result<()> {
     super::plot::check_format(path).with_context(|| format!("cannot draw {}", path.display()))?;
-    let out = OutFile::create(path, inputs)?;
+    let out = OutFile::create(path, inputs, force)?;
     super::plot::drive_plot(out.write_path(), eval, truth, beacons)
         .with_context(|| format!("cannot draw {}", path.display()))?;
     Ok(out.commit()?)
 }
 
-fn write_geojson(path: &Path, inputs: &[&Path], doc: &serde_json::Value) -> anyhow::Result<()> {
-    let mut out = OutFile::create(path, inputs)?;
+fn write_geojson(
+    path: &Path,
+    inputs: &[&Path],
+    force: bool,
+    doc: &serde_json::Value,
+) -> anyhow::Result<()> {
+    let mut out = OutFile::create(path, inputs, force)?;
     let text = serde_json::to_string_pretty(doc)? + "\n";
     std::io::Write::write_all(&mut out, text.as_bytes()).map_err(|e| out.error(e))?;
     Ok(out.commit()?)

@@ -290,18 +290,31 @@ pub fn plan(
             "spacing must exceed the longitudinal fix error range",
         ));
     }
-    let valid = non_negative(inputs.lateral_m)
-        && non_negative(inputs.dr_error_m)
-        && positive(inputs.dr_distance_m)
-        && positive(inputs.growth_exponent)
-        && inputs.drive_on_m.is_none_or(positive)
-        && inputs.long_min_m.is_finite()
-        && inputs.long_max_m.is_finite()
-        && inputs.long_min_m <= inputs.long_max_m;
-    if !valid {
-        return Err(SpacingError::Input(
-            "need lateral >= 0, dr-error >= 0, dr-distance > 0, growth exponent > 0, drive-on > 0, long-min <= long-max",
-        ));
+    // each rule with the flag it is about, so that the error names the one that broke it
+    let rules: [(bool, &'static str); 6] = [
+        (non_negative(inputs.lateral_m), "--lateral-m must be >= 0"),
+        (non_negative(inputs.dr_error_m), "--dr-error-m must be >= 0"),
+        (
+            positive(inputs.dr_distance_m),
+            "--dr-distance-m must be > 0",
+        ),
+        (
+            positive(inputs.growth_exponent),
+            "--growth-exponent must be > 0",
+        ),
+        (
+            inputs.drive_on_m.is_none_or(positive),
+            "--drive-on-m must be > 0",
+        ),
+        (
+            inputs.long_min_m.is_finite()
+                && inputs.long_max_m.is_finite()
+                && inputs.long_min_m <= inputs.long_max_m,
+            "--long-min-m must be <= --long-max-m (both finite)",
+        ),
+    ];
+    if let Some((_, why)) = rules.iter().find(|(ok, _)| !ok) {
+        return Err(SpacingError::Input(why));
     }
     let n = ((to - from) / step).floor() as usize;
     let curve: Vec<SpacingPoint> = (0..=n)
@@ -446,8 +459,12 @@ pub struct PlanSpacingArgs {
     /// Plot the curve with the optimum marked (.svg or .png by extension).
     #[arg(long, value_name = "FILE")]
     pub plot: Option<PathBuf>,
+    /// Replace an existing output file whatever it holds (without it, only a file this
+    /// command could write again is replaced: never a recorded drive or other data).
+    #[arg(long)]
+    pub force: bool,
     /// Lateral fix error bound, +- metres (paper: 99 % of cars within 0.76 m of the lane centre).
-    #[arg(long, default_value_t = 0.76)]
+    #[arg(long, default_value_t = 0.76, allow_negative_numbers = true)]
     pub lateral_m: f64,
     /// Longitudinal fix error, lower end (metres).
     #[arg(long, default_value_t = -0.29, allow_negative_numbers = true)]
@@ -456,25 +473,25 @@ pub struct PlanSpacingArgs {
     #[arg(long, default_value_t = 0.11, allow_negative_numbers = true)]
     pub long_max_m: f64,
     /// Dead-reckoning error after --dr-distance-m (paper: 2.6 m).
-    #[arg(long, default_value_t = 2.6)]
+    #[arg(long, default_value_t = 2.6, allow_negative_numbers = true)]
     pub dr_error_m: f64,
     /// The distance of that dead-reckoning error (paper: 1,500 m).
-    #[arg(long, default_value_t = 1500.0)]
+    #[arg(long, default_value_t = 1500.0, allow_negative_numbers = true)]
     pub dr_distance_m: f64,
     /// Exponent p of the DR error growth e(d) = E0 (d/D0)^p (2: residual gyro bias).
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true)]
     pub growth_exponent: f64,
     /// Distance driven after the second beacon (default: the spacing itself).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub drive_on_m: Option<f64>,
     /// Shortest beacon spacing of the curve (m).
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, default_value_t = 100.0, allow_negative_numbers = true)]
     pub from: f64,
     /// Longest beacon spacing of the curve (m).
-    #[arg(long, default_value_t = 3000.0)]
+    #[arg(long, default_value_t = 3000.0, allow_negative_numbers = true)]
     pub to: f64,
     /// Step between the spacings of the curve (m).
-    #[arg(long, default_value_t = 50.0)]
+    #[arg(long, default_value_t = 50.0, allow_negative_numbers = true)]
     pub step: f64,
     /// Also run a Monte Carlo check with the simulator and the engine: RUNS seeded drives per
     /// spacing (2 or more: a spread needs two).
@@ -499,7 +516,7 @@ impl PlanSpacingArgs {
         if let Some(path) = &self.plot {
             super::plot::check_format(path)
                 .with_context(|| format!("cannot draw {}", path.display()))?;
-            crate::outfile::check(path, &[])?;
+            crate::outfile::check(path, &[], self.force)?;
         }
         let plan = plan(&self.inputs(), self.from, self.to, self.step)?;
         let mc = self.monte_carlo.map(|runs| {
@@ -528,7 +545,7 @@ impl PlanSpacingArgs {
             crate::outfile::print(&text)?;
         }
         if let Some(path) = &self.plot {
-            let out = crate::outfile::OutFile::create(path, &[])?;
+            let out = crate::outfile::OutFile::create(path, &[], self.force)?;
             super::plot::spacing_plot_with_mc(out.write_path(), &plan, mc.as_ref())
                 .with_context(|| format!("cannot draw {}", path.display()))?;
             out.commit()?;

@@ -454,8 +454,13 @@ pub fn check<R: std::io::BufRead>(
     let mut reverse_values: std::collections::BTreeMap<i64, u64> = Default::default();
     let (mut reverse_time, mut last_rev): (f64, Option<(i64, bool)>) = (0.0, None);
     let mut stats_before = *mapping.stats();
+    let (mut lines, mut unreadable) = (0u64, 0u64);
     while let Some(item) = reader.next() {
-        let Ok(f) = item else { continue };
+        lines += 1;
+        let Ok(f) = item else {
+            unreadable += 1;
+            continue;
+        };
         if reader.interface_names().len() > names_seen {
             names_seen = reader.interface_names().len();
             vehicle_index = reader
@@ -611,6 +616,23 @@ pub fn check<R: std::io::BufRead>(
                 ),
             );
         }
+    }
+    // as `replay` judges a log: one bad line is a log cut off mid-line, more than 1 % of
+    // them a damaged or mixed one whose mapping results mean little
+    if unreadable > 0 {
+        let damaged = unreadable > 1 && unreadable * 100 > lines;
+        v(
+            "unreadable lines",
+            if damaged { "check" } else { "ok" },
+            format!(
+                "{unreadable} of {lines} lines of the log are not `candump -l` frames and were skipped{}",
+                if damaged {
+                    ": a damaged or mixed log (replay refuses it above --max-bad-lines-ratio 0.01)"
+                } else {
+                    ""
+                }
+            ),
+        );
     }
     let st = stats_before;
     if st.dlc_errors + st.range_errors > 0 {

@@ -42,7 +42,7 @@ pub struct ReplayArgs {
     pub config: Option<PathBuf>,
     /// Interface name written into the output log (default: `[output] interface`, else
     /// the beacon bus, else can0).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::gateway::parse_interface_name)]
     pub iface: Option<String>,
     /// Print the summary as JSON on standard output.
     #[arg(long)]
@@ -55,6 +55,10 @@ pub struct ReplayArgs {
     /// serves live) to this file (`-`: standard output).
     #[arg(long, value_name = "FILE")]
     pub nmea: Option<PathBuf>,
+    /// Replace an existing output file whatever it holds (without it, only a file this
+    /// command could write again is replaced: never a recorded drive or other data).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// The default of `--max-bad-lines-ratio`.
@@ -499,9 +503,9 @@ impl ReplayArgs {
             }
             // an output that is the input says so before two outputs on one file do
             outfile::refuse_outputs(&[self.output.as_path(), p.as_path()], &inputs)?;
-            nmea = Some(Output::create(p, &inputs)?);
+            nmea = Some(Output::create(p, &inputs, self.force)?);
         }
-        let mut output = Output::create(&self.output, &inputs)?;
+        let mut output = Output::create(&self.output, &inputs, self.force)?;
         let read = Arc::new(AtomicU64::new(0));
         let input = BufReader::with_capacity(
             1 << 20,

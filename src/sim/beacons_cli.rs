@@ -36,10 +36,10 @@ pub struct AddArgs {
     #[arg(long)]
     pub truth: PathBuf,
     /// Path distance between units (m).
-    #[arg(long, value_name = "METRES")]
+    #[arg(long, value_name = "METRES", allow_negative_numbers = true)]
     pub every: f64,
     /// Path distance of the first unit from the truth's start (m; default: --every).
-    #[arg(long, value_name = "METRES")]
+    #[arg(long, value_name = "METRES", allow_negative_numbers = true)]
     pub first: Option<f64>,
     /// Interface the beacon receiver's frames are written on (the `[beacon_bus]
     /// interface` of the configuration replaying it).
@@ -59,6 +59,10 @@ pub struct AddArgs {
     /// Where to write the merged log.
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Replace an existing output file whatever it holds (without it, only a file this
+    /// command could write again is replaced: never a recorded drive or other data).
+    #[arg(long)]
+    pub force: bool,
 }
 
 impl BeaconsArgs {
@@ -144,7 +148,8 @@ impl AddArgs {
                 u32::from(highest) + 1
             );
         }
-        let mut out = BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs)?);
+        let mut out =
+            BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs, self.force)?);
         let lines = virtual_beacons::merge(open()?, &frames, &self.interface, &mut out)
             .with_context(|| format!("cannot write {}", self.output.display()))?;
         let out = out
@@ -154,7 +159,7 @@ impl AddArgs {
         let mut files = vec![out];
         if let Some(path) = &self.sites {
             let sites: Vec<BeaconSite> = placed.iter().map(|p| p.site).collect();
-            let mut f = OutFile::create(path, &inputs)?;
+            let mut f = OutFile::create(path, &inputs, self.force)?;
             truth::write_beacons(&mut f, &sites)
                 .with_context(|| format!("cannot write {}", path.display()))?;
             files.push(f);

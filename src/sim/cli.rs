@@ -145,7 +145,8 @@ pub const RUN_FILES: [&str; 4] = ["input.log", "truth.csv", "beacons.csv", "scen
 /// Writes a run's four files into `dir` (created if missing), all or none.
 pub fn write_run(dir: &Path, sc: &Scenario, run: &SimRun) -> Result<(), OutputError> {
     OutFile::create_dir(dir)?;
-    let [log, truth_csv, beacons_csv, json] = RUN_FILES.map(|n| OutFile::create(&dir.join(n), &[]));
+    let [log, truth_csv, beacons_csv, json] =
+        RUN_FILES.map(|n| OutFile::create(&dir.join(n), &[], true));
     let (mut log, mut truth_csv, mut beacons_csv, mut json) =
         (log?, truth_csv?, beacons_csv?, json?);
     let mut w = crate::candump::Writer::new(&mut log, "can0");

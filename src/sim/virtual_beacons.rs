@@ -186,8 +186,10 @@ pub fn place(truth: &[TruthRow], cfg: &VirtualBeacons) -> Result<Placement, Stri
         // takes none)
         let id = cfg
             .first_id
-            .checked_add(u16::try_from(placed.len()).map_err(|_| "more than 65535 units")?)
-            .ok_or("beacon ids beyond 65535")?;
+            .checked_add(u16::try_from(placed.len()).map_err(|_| {
+                "more than 65535 units: place them further apart (--every)"
+            })?)
+            .ok_or("beacon ids beyond 65535: place the units further apart (--every) or start lower (--first-id)")?;
         let long = rng.random_range(cfg.longitudinal_min_m..=cfg.longitudinal_max_m);
         let lat_err = lateral.sample(&mut rng);
         let delay = (rng.random_range(0.0..=cfg.max_detection_delay_s) * 1e4).round() / 1e4;
