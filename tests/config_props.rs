@@ -291,9 +291,13 @@ proptest! {
                     msg.contains(&key) && msg.contains(&section)
                 });
                 prop_assert!(named, "{msg}\nchanges: {changes:?}");
-                // and every key the message names as a problem is one that was changed
+                // and every key the message names as a problem is one that was changed (a
+                // rule between keys names them all: one of them)
                 for p in e.problems() {
-                    let changed = changes.iter().any(|(leaf, _)| p.key.ends_with(&leaf.section_and_key().1));
+                    let changed = changes.iter().any(|(leaf, _)| {
+                        let key = leaf.section_and_key().1;
+                        p.key.ends_with(&key) || p.key.split([' ', ',']).any(|w| w == key)
+                    });
                     prop_assert!(changed, "{} was not changed: {msg}", p.key);
                 }
             }

@@ -660,8 +660,22 @@ pub struct Check<C = Config> {
 /// Every problem of `c` by `checks` and `cross`.
 pub fn problems<C>(c: &C, checks: &[Check<C>], cross: &[CrossCheck<C>]) -> Vec<Problem> {
     let mut out: Vec<Problem> = checks.iter().filter_map(|k| k.check(c)).collect();
+    // a rule between keys is judged once each key is in its own range (one problem per
+    // mistake: `min = inf` is out of range, not also above its max)
+    let section_of = |keys: &str| keys.split(']').next().unwrap_or("").to_string() + "]";
+    let names = |keys: &'static str| {
+        let section = section_of(keys);
+        keys.split(']')
+            .nth(1)
+            .unwrap_or("")
+            .split(',')
+            .map(move |k| format!("{section} {}", k.trim()))
+            .collect::<Vec<_>>()
+    };
+    let out_of_range: Vec<String> = out.iter().map(|p| p.key.clone()).collect();
+    let in_range = |keys: &'static str| names(keys).iter().all(|n| !out_of_range.contains(n));
     for x in cross {
-        if !(x.holds)(c) {
+        if in_range(x.keys) && !(x.holds)(c) {
             out.push(Problem {
                 key: x.keys.to_string(),
                 value: (x.values)(c),
@@ -853,11 +867,19 @@ pub const CROSS_CHECKS: &[CrossCheck] = &[
             c.beacons.origin_latitude_deg.is_some() == c.beacons.origin_longitude_deg.is_some()
         },
         values: |c| {
+            let shown = |v: Option<f64>| v.map_or("not set".to_string(), |v| v.to_string());
             format!(
-                "{:?}, {:?}",
-                c.beacons.origin_latitude_deg, c.beacons.origin_longitude_deg
+                "{}, {}",
+                shown(c.beacons.origin_latitude_deg),
+                shown(c.beacons.origin_longitude_deg)
             )
         },
+    },
+    CrossCheck {
+        keys: "[stop] min_measure_time_s, batch_time_s",
+        rule: "min_measure_time_s <= batch_time_s (a standstill is observed in batches of batch_time_s, and a batch shorter than min_measure_time_s is no observation: no stop would ever be)",
+        holds: |c| c.stop.min_measure_time_s <= c.stop.batch_time_s,
+        values: |c| format!("{}, {}", c.stop.min_measure_time_s, c.stop.batch_time_s),
     },
     CrossCheck {
         keys: "[output] period_ms, slow_period_ms",
@@ -1013,7 +1035,13 @@ unit = "km/h"
     fn cross_key_rules_and_table_entries_are_checked() {
         let e = error("[beacons]\norigin_latitude_deg = 34.7\n");
         assert!(e.starts_with("invalid configuration cfg.toml:2: "), "{e}");
-        assert!(e.contains("[beacons] origin_latitude_deg, origin_longitude_deg = Some(34.7), None: allowed both set or neither"), "{e}");
+        assert!(e.contains("[beacons] origin_latitude_deg, origin_longitude_deg = 34.7, not set: allowed both set or neither"), "{e}");
+        // a minimum above the batch would take every stop's observation away
+        let e = error("[stop]\nmin_measure_time_s = 20\nbatch_time_s = 10\n");
+        assert!(
+            e.contains("[stop] min_measure_time_s, batch_time_s = 20, 10: allowed min_measure_time_s <= batch_time_s"),
+            "{e}"
+        );
         let e = error("[output]\nperiod_ms = 2000\nslow_period_ms = 1000\n");
         assert!(
             e.contains("[output] period_ms, slow_period_ms = 2000, 1000"),
