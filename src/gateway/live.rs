@@ -272,13 +272,19 @@ pub async fn run<B: CanBackend, W: WallClock>(
     })?;
     let store = StateStore::new(&gw.state_dir);
     let clock = EngineClock::start_at(Instant::now().into_std(), wall.now());
+    let car = vehicle.is_some();
     let node = match vehicle {
         Some(m) => Node::with_vehicle(&config, m),
         None => Node::new(&config),
     };
     let mut svc = Service::new(node, clock, gw.output_delay_ms, output);
     restore(&store, &mut svc.node);
-    log_startup(&plan.names(), &gw.state_dir, &svc.node.persisted_state());
+    log_startup(
+        &plan.names(),
+        &gw.state_dir,
+        &svc.node.persisted_state(),
+        car,
+    );
 
     let started = Instant::now();
     let mut slots: Vec<Slot<B::Port>> = plan
@@ -717,7 +723,9 @@ fn restore(store: &StateStore, node: &mut Node) {
     }
 }
 
-fn log_startup(iface: &str, state_dir: &std::path::Path, s: &PersistedState) {
+/// The start line: the restored calibration, on the contract sensors' scales (mV, metres per
+/// pulse) or, for a car's own signals (`car`), as the filter's bias and scale errors.
+fn log_startup(iface: &str, state_dir: &std::path::Path, s: &PersistedState, car: bool) {
     let position = match &s.position {
         Some(p) => format!(
             "{:.7},{:.7} heading={:.2} mode={} error_radius={:.1} m",
@@ -725,6 +733,29 @@ fn log_startup(iface: &str, state_dir: &std::path::Path, s: &PersistedState) {
         ),
         None => "none".to_string(),
     };
+    if car {
+        let (bias, scale, odo) = s.calibration.as_ref().map_or((0.0, 0.0, 0.0), |c| {
+            (c.yaw_bias_dps, c.yaw_scale_error, c.odometer_scale_error)
+        });
+        tracing::info!(
+            "starting on interface {iface} (state dir {}): the car's yaw-rate bias={bias:.3} deg/s ({}), \
+             yaw scale error={:+.2} % ({}), odometer scale error={:+.2} %, position={position}",
+            state_dir.display(),
+            if s.zero_point_valid {
+                "measured"
+            } else {
+                "nominal"
+            },
+            scale * 100.0,
+            if s.sensitivity_valid {
+                "calibrated"
+            } else {
+                "nominal"
+            },
+            odo * 100.0,
+        );
+        return;
+    }
     tracing::info!(
         "starting on interface {iface} (state dir {}): zero_point={:.1} mV ({}), \
          sensitivity={:.3} mV/(deg/s) ({}), distance_per_pulse={:.5} m, \
