@@ -728,11 +728,12 @@ pub fn check<R: std::io::BufRead>(
             ),
         );
     } else {
-        v(
-            "yaw-rate zero",
-            "n/a",
-            "the car never stands still in this log: its zero cannot be checked".into(),
-        );
+        let why = if yaw.n == 0 || dist_accs.iter().all(|a| a.n == 0) {
+            "without both the yaw-rate and the distance frames a standstill cannot be seen: its zero cannot be checked"
+        } else {
+            "the car never stands still in this log: its zero cannot be checked"
+        };
+        v("yaw-rate zero", "n/a", why.into());
     }
     // counters
     let mut mpc_from_speed = None;

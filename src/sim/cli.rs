@@ -40,7 +40,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub seed: Option<u64>,
     /// List the scenarios and exit.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "scenario")]
     pub list: bool,
     /// Turn the scenario's bus faults off (a clean copy of the same drive and noise).
     #[arg(long)]
