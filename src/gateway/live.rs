@@ -38,6 +38,7 @@ use super::socket::{Backoff, INPUT_IDS, TxError};
 use crate::config::Config;
 use crate::frames::{ID_BEACON_PASSAGE, ID_DR_POSITION, RawFrame};
 use crate::node::{Node, NodeStats, PersistedState};
+use std::collections::VecDeque;
 use std::future::Future;
 use std::io;
 use std::time::{Duration, SystemTime};
@@ -301,7 +302,10 @@ pub async fn run<B: CanBackend, W: WallClock>(
     watchdog_tick.set_missed_tick_behavior(MissedTickBehavior::Delay);
     let mut shutdown = std::pin::pin!(shutdown);
     let mut fatal = None;
-    let mut batch: Vec<Received> = Vec::with_capacity(MAX_BATCH);
+    // frames read but not fed yet, per interface in the order read (`collect_ready`)
+    let mut queued: Vec<VecDeque<Rx>> = (0..slots.len())
+        .map(|_| VecDeque::with_capacity(MAX_BATCH))
+        .collect();
 
     while fatal.is_none() {
         let deadline = svc.deadline();
@@ -313,26 +317,19 @@ pub async fn run<B: CanBackend, W: WallClock>(
         tokio::select! {
             biased;
             _ = &mut shutdown => break,
-            (i, r) = recv_any(&slots) => {
-                batch.clear();
-                batch.push((i, r));
-                collect_ready(&slots, &mut batch).await;
-                for (i, r) in in_stamp_order(&mut batch) {
-                    match r {
-                        Ok((frame, stamp)) => {
-                            slots[i].backoff.reset();
-                            let from = slots[i].spec.roles;
-                            let gone =
-                                svc.on_frame(from, &frame, stamp, &wall, &mut slots, nmea.as_mut());
-                            if gone {
-                                slots[output].lost("transmit: interface gone");
-                            }
-                        }
-                        Err(e) if !super::socket::rx_error_needs_reopen(&e) => {}
-                        // (a lost interface's socket is gone: nothing more was read from it)
-                        Err(e) => slots[i].lost(&e.to_string()),
-                    }
-                }
+            // frames left over from the last pass go first, without waiting
+            (i, r) = recv_any(&slots), if queued.iter().all(VecDeque::is_empty) => {
+                queued[i].push_back(r);
+                let more = collect_ready(&slots, &mut queued).await;
+                feed_in_stamp_order(&mut queued, &more, |i, r| {
+                    svc.on_rx(i, r, &wall, &mut slots, output, nmea.as_mut());
+                });
+            }
+            () = std::future::ready(()), if queued.iter().any(|q| !q.is_empty()) => {
+                let more = collect_ready(&slots, &mut queued).await;
+                feed_in_stamp_order(&mut queued, &more, |i, r| {
+                    svc.on_rx(i, r, &wall, &mut slots, output, nmea.as_mut());
+                });
             }
             _ = sleep_until(deadline.map(|(_, wake)| wake)) => {
                 let due = deadline.map_or(0, |(due, _)| due);
@@ -536,6 +533,34 @@ impl Service {
 
     /// A received frame, exactly as replay feeds it (the node emits what became due).
     /// Returns true if a send found the output interface gone.
+    /// A receive result of interface `i`: a frame is fed to the node; an error that needs
+    /// it drops the interface's socket (once: a send in the same pass may have dropped it).
+    fn on_rx<P: CanPort>(
+        &mut self,
+        i: usize,
+        r: Rx,
+        wall: &impl WallClock,
+        slots: &mut [Slot<P>],
+        output: usize,
+        nmea: Option<&mut NmeaServer>,
+    ) {
+        match r {
+            Ok((frame, stamp)) => {
+                if slots[i].port.is_some() {
+                    slots[i].backoff.reset();
+                }
+                let from = slots[i].spec.roles;
+                let gone = self.on_frame(from, &frame, stamp, wall, slots, nmea);
+                if gone && slots[output].port.is_some() {
+                    slots[output].lost("transmit: interface gone");
+                }
+            }
+            Err(e) if !super::socket::rx_error_needs_reopen(&e) => {}
+            Err(e) if slots[i].port.is_some() => slots[i].lost(&e.to_string()),
+            Err(_) => {}
+        }
+    }
+
     fn on_frame<P: CanPort>(
         &mut self,
         from: Roles,
@@ -777,56 +802,93 @@ fn log_startup(iface: &str, state_dir: &std::path::Path, s: &PersistedState, car
     );
 }
 
-/// A receive result and the index of the interface it came from.
-type Received = (usize, io::Result<(RawFrame, Option<SystemTime>)>);
+/// A receive result.
+type Rx = io::Result<(RawFrame, Option<SystemTime>)>;
 
-/// At most this many frames are read at once (the one that woke the loop and those already
-/// queued), so that the loop's other branches still run when the buses are busy.
-const MAX_BATCH: usize = 64;
+/// At most this many frames are held at once (the one that woke the loop and those already
+/// queued), so that a flood cannot hold the loop in one pass.
+const MAX_BATCH: usize = 256;
 
-/// Add to `batch` every frame the open interfaces hold right now, without waiting. When the
-/// loop falls behind (a slow disk, a busy core) each interface's socket queues frames, and
-/// reading them one interface at a time would feed the node a beacon passage before a car
-/// frame stamped earlier on another bus, which replay of a capture feeds in time order.
-async fn collect_ready<P: CanPort>(slots: &[Slot<P>], batch: &mut Vec<Received>) {
-    for (i, slot) in slots.iter().enumerate() {
-        let Some(port) = slot.port.as_ref() else {
-            continue;
-        };
-        // an interface whose read just failed is left to the loop
-        if batch.iter().any(|(j, r)| *j == i && r.is_err()) {
-            continue;
-        }
-        while batch.len() < MAX_BATCH {
-            let r = tokio::select! {
-                biased;
-                r = port.recv() => r,
-                () = std::future::ready(()) => break,
-            };
-            let failed = r.is_err();
-            batch.push((i, r));
-            if failed {
-                break;
+/// Read what the open interfaces hold right now, without waiting, into `queued` (per
+/// interface, in the order read), a frame from each in turn up to [`MAX_BATCH`] in all.
+/// When the loop falls behind (a slow disk, a busy core) each interface's socket queues
+/// frames, and reading them one interface at a time would feed the node a beacon passage
+/// before a car frame stamped earlier on another bus, which replay of a capture feeds in
+/// time order. Returns which interfaces may hold more (the pass stopped at the bound).
+async fn collect_ready<P: CanPort>(slots: &[Slot<P>], queued: &mut [VecDeque<Rx>]) -> Vec<bool> {
+    // an interface whose read failed is left to the loop
+    let mut open: Vec<bool> = slots
+        .iter()
+        .zip(queued.iter())
+        .map(|(s, q)| s.port.is_some() && !q.back().is_some_and(|r| r.is_err()))
+        .collect();
+    let mut held: usize = queued.iter().map(VecDeque::len).sum();
+    // tokio's cooperative budget would make a socket with frames queued look empty after
+    // a hundred reads without a yield: this pass must see what is really there
+    tokio::task::unconstrained(async {
+        while held < MAX_BATCH && open.iter().any(|&o| o) {
+            for (i, slot) in slots.iter().enumerate() {
+                let Some(port) = slot.port.as_ref().filter(|_| open[i] && held < MAX_BATCH) else {
+                    continue;
+                };
+                let r = tokio::select! {
+                    biased;
+                    r = port.recv() => r,
+                    () = std::future::ready(()) => {
+                        open[i] = false;
+                        continue;
+                    }
+                };
+                open[i] = r.is_ok();
+                queued[i].push_back(r);
+                held += 1;
             }
         }
-    }
+    })
+    .await;
+    open
 }
 
-/// The batch in the order of the kernel's receive stamps (stable: one interface's frames
-/// keep their order, and so does everything when an interface has no kernel stamps); an
-/// error stays after the frames read before it from its interface.
-fn in_stamp_order(batch: &mut Vec<Received>) -> std::vec::Drain<'_, Received> {
-    let stamped = batch
+/// Feed the frames of `queued` in the order of their kernel receive stamps: always the
+/// earliest head of the interfaces' queues, so each interface's frames keep their own
+/// order whatever the wall clock did (a frame without a stamp goes first; an interface's
+/// error after its frames). A frame is held back while an interface that `may_hold_more`
+/// has not shown a frame stamped after it (the next pass reads on).
+fn feed_in_stamp_order(
+    queued: &mut [VecDeque<Rx>],
+    may_hold_more: &[bool],
+    mut feed: impl FnMut(usize, Rx),
+) {
+    let key = |r: &Rx| match r {
+        Ok((_, stamp)) => (false, *stamp),
+        Err(_) => (true, None),
+    };
+    // the latest stamp read from each interface that stopped at the bound
+    let horizon = queued
         .iter()
-        .all(|(_, r)| r.as_ref().map_or(true, |(_, s)| s.is_some()));
-    if stamped {
-        // an error sorts after every frame of the batch (it ended its interface's reads)
-        batch.sort_by_key(|(_, r)| match r {
-            Ok((_, stamp)) => (false, *stamp),
-            Err(_) => (true, None),
-        });
+        .zip(may_hold_more)
+        .filter(|(_, more)| **more)
+        .filter_map(|(q, _)| q.back().map(key))
+        .min();
+    let mut fed = false;
+    loop {
+        let next = queued
+            .iter()
+            .enumerate()
+            .filter_map(|(i, q)| q.front().map(|r| (key(r), i)))
+            .min();
+        let Some((k, i)) = next else {
+            return;
+        };
+        // (at least one frame per pass, whatever the stamps: the loop always moves on)
+        if fed && horizon.is_some_and(|h| k > h) {
+            return;
+        }
+        fed = true;
+        if let Some(r) = queued[i].pop_front() {
+            feed(i, r);
+        }
     }
-    batch.drain(..)
 }
 
 /// The next frame of any open interface (fair between them: tokio picks the branch order
@@ -872,5 +934,72 @@ async fn tick(t: &mut Option<tokio::time::Interval>) {
             i.tick().await;
         }
         None => std::future::pending().await,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(id: u32, stamp_ms: u64) -> Rx {
+        Ok((
+            RawFrame::new(id, &[0; 8]),
+            Some(SystemTime::UNIX_EPOCH + Duration::from_millis(stamp_ms)),
+        ))
+    }
+
+    fn fed(queued: &mut [VecDeque<Rx>], more: &[bool]) -> Vec<(usize, u32)> {
+        let mut out = Vec::new();
+        feed_in_stamp_order(queued, more, |i, r| {
+            out.push((i, r.map_or(0, |(f, _)| f.id)));
+        });
+        out
+    }
+
+    #[test]
+    fn frames_are_fed_by_stamp_each_interface_in_its_own_order() {
+        // interface 1's clock stepped back between its two frames: they keep their order
+        let mut q = vec![
+            VecDeque::from([frame(0x10, 1), frame(0x11, 4)]),
+            VecDeque::from([frame(0x20, 3), frame(0x21, 2)]),
+        ];
+        assert_eq!(
+            fed(&mut q, &[false, false]),
+            [(0, 0x10), (1, 0x20), (1, 0x21), (0, 0x11)]
+        );
+    }
+
+    #[test]
+    fn an_error_comes_after_its_interfaces_frames_and_nothing_is_lost() {
+        let mut q = vec![
+            VecDeque::from([frame(0x10, 5)]),
+            VecDeque::from([
+                frame(0x20, 1),
+                Err(io::Error::from_raw_os_error(libc::ENODEV)),
+            ]),
+        ];
+        assert_eq!(fed(&mut q, &[false, false]), [(1, 0x20), (0, 0x10), (1, 0)]);
+        assert!(q.iter().all(VecDeque::is_empty));
+    }
+
+    #[test]
+    fn frames_after_what_a_full_interface_showed_wait_for_the_next_pass() {
+        // interface 0 stopped at the bound at 3 ms: it may hold frames between 3 and 7 ms
+        let mut q = vec![
+            VecDeque::from([frame(0x10, 1), frame(0x11, 3)]),
+            VecDeque::from([frame(0x20, 2), frame(0x21, 7)]),
+        ];
+        assert_eq!(
+            fed(&mut q, &[true, false]),
+            [(0, 0x10), (1, 0x20), (0, 0x11)]
+        );
+        assert_eq!(q[1].len(), 1, "0x21 waits");
+        // a pass always feeds something, whatever the stamps
+        let mut q = vec![
+            VecDeque::from([frame(0x10, 9)]),
+            VecDeque::from([frame(0x20, 8)]),
+        ];
+        q[0].push_front(frame(0x12, 10));
+        assert_eq!(fed(&mut q, &[true, true])[0], (1, 0x20));
     }
 }
