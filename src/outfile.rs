@@ -12,9 +12,9 @@
 //!   panic) removes its temporary file, so a failed command leaves no partial output.
 //! - **Never over a file a command cannot make again**: an existing file is replaced only
 //!   if it is something these commands write and can write again (the gateway's output log
-//!   of DR_* frames, a plot, GeoJSON, NMEA, an empty file; [`replaceable`]); a recorded
-//!   drive, a truth CSV, a configuration, a DBC, anything else is refused unless the command
-//!   was given `--force`.
+//!   of DR_* frames, a plot, `evaluate`'s GeoJSON, an empty file; [`replaceable`]); a
+//!   recorded drive, a truth CSV, NMEA, a configuration, a DBC, anything else is refused
+//!   unless the command was given `--force`.
 //! - A symbolic link as the output is followed: the file it points to is replaced (as a
 //!   plain write through the link would), the link stays. An existing output that is not a
 //!   regular file (`/dev/null`, a FIFO, a terminal) is written in place: renaming onto it
@@ -284,64 +284,67 @@ fn resolve(path: &Path, inputs: &[&Path], force: bool) -> Result<Target, OutputE
 }
 
 /// What an existing file holds that no command here can make again, if anything: see
-/// [`replaceable`]. A file that cannot be read is left to the write's own error.
+/// [`replaceable`]. A file that cannot be read cannot be told apart: it is refused too.
 fn irreplaceable(path: &Path) -> Option<&'static str> {
-    use std::io::Read;
-    let mut head = Vec::with_capacity(SNIFF_BYTES);
-    File::open(path)
-        .ok()?
-        .take(SNIFF_BYTES as u64)
-        .read_to_end(&mut head)
-        .ok()?;
-    replaceable(&head).err()
+    match File::open(path) {
+        Ok(f) => replaceable(io::BufReader::with_capacity(SNIFF_BYTES, f)).err(),
+        Err(_) => Some("something it cannot read (so it cannot tell what)"),
+    }
 }
 
-/// How much of an existing file [`replaceable`] looks at.
+/// How much of an existing file [`replaceable`] looks at to recognise a plot or GeoJSON.
 const SNIFF_BYTES: usize = 16 * 1024;
 
-/// Is a file that begins with `head` one that these commands write and can write again?
-/// An empty file; a PNG or SVG plot; GeoJSON; NMEA sentences; a candump log whose frames
-/// are all the gateway's outputs (ids 0x300..0x30F, what `replay` writes). `Err` says what
+/// Is the file `r` reads one that these commands write and can write again? An empty
+/// file; a PNG or SVG plot; `evaluate`'s GeoJSON (features with a `kind`); a candump log
+/// whose every line is one of the gateway's output frames (standard ids 0x300..0x30F, what
+/// `replay` writes; blank lines and `#` comments aside), read to its end. `Err` says what
 /// it holds instead: a candump log with any other frame is a recorded drive (the one thing
-/// a user cannot make again), anything else some data of the user's.
-pub fn replaceable(head: &[u8]) -> Result<(), &'static str> {
+/// a user cannot make again), anything else some data of the user's (a truth CSV, a
+/// configuration, a DBC, another program's NMEA or XML).
+pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<(), &'static str> {
+    const NOT_OURS: &str =
+        "data that is not an output of beacon-dr (a plot, its GeoJSON or the gateway's output log)";
+    const DRIVE: &str = "a recorded drive (CAN frames other than the gateway's outputs)";
+    let head = r.fill_buf().map_err(|_| NOT_OURS)?;
     let text = String::from_utf8_lossy(head);
     let start = text.trim_start();
-    if start.is_empty()
-        || head.starts_with(b"\x89PNG")
-        || start.starts_with("<?xml")
+    if head.starts_with(b"\x89PNG")
         || start.starts_with("<svg")
-        || (start.starts_with('{')
-            && (start.contains("FeatureCollection") || start.contains("\"features\"")))
-        || start.starts_with('$')
+        || (start.starts_with("<?xml") && start.contains("<svg"))
+        || (start.starts_with('{') && start.contains("\"features\"") && start.contains("\"kind\""))
     {
         return Ok(());
     }
-    if start.starts_with('(') {
-        // `(time) iface ID#data`: every complete line of the sample (the last may be cut)
-        let lines: Vec<&str> = start.lines().collect();
-        let whole = if head.len() >= SNIFF_BYTES {
-            &lines[..lines.len().saturating_sub(1)]
-        } else {
-            &lines[..]
+    // the gateway's output frames, every line: `(time) iface 3XX#data`
+    let output_frame = |l: &str| {
+        let mut t = l.split_whitespace();
+        let (Some(time), Some(_iface), Some(frame), None) =
+            (t.next(), t.next(), t.next(), t.next())
+        else {
+            return false;
         };
-        let output_frame = |l: &str| {
-            l.split_whitespace()
-                .nth(2)
-                .and_then(|f| f.split_once('#'))
-                .and_then(|(id, _)| u32::from_str_radix(id, 16).ok())
-                .is_some_and(|id| (0x300..=0x30F).contains(&id))
+        let Some((id, data)) = frame.split_once('#') else {
+            return false;
         };
-        let frames = whole.iter().filter(|l| l.starts_with('('));
-        return if frames.clone().all(|l| output_frame(l)) {
-            Ok(())
-        } else {
-            Err("a recorded drive (CAN frames other than the gateway's outputs)")
-        };
+        time.starts_with('(')
+            && time.ends_with(')')
+            && id.len() == 3
+            && u16::from_str_radix(id, 16).is_ok_and(|id| (0x300..=0x30F).contains(&id))
+            && data.len() <= 16
+            && data.bytes().all(|b| b.is_ascii_hexdigit())
+    };
+    for line in r.lines() {
+        let line = line.map_err(|_| NOT_OURS)?;
+        let l = line.trim();
+        if l.is_empty() || l.starts_with('#') {
+            continue;
+        }
+        if !output_frame(l) {
+            return Err(if l.starts_with('(') { DRIVE } else { NOT_OURS });
+        }
     }
-    Err(
-        "data that is not an output of beacon-dr (a plot, GeoJSON, NMEA or the gateway's output log)",
-    )
+    Ok(())
 }
 
 /// Whether this process may write `path` (its permission bits, for the user we run as;
@@ -782,14 +785,13 @@ mod tests {
 
     #[test]
     fn only_what_a_command_can_write_again_is_replaced_without_force() {
-        let again: [&[u8]; 7] = [
+        let again: [&[u8]; 6] = [
             b"",
-            b"(1700000000.000000) can1 301#0011223344556677\n(1700000000.100000) can1 306#00\n",
-            b"<?xml version=\"1.0\"?><svg>",
+            b"(1700000000.000000) can1 301#0011223344556677\r\n\n# a note\n(1700000000.100000) can1 306#00\n",
+            b"<?xml version=\"1.0\"?>\n<svg width=\"10\">",
+            b"<svg width=\"1200\" height=\"1500\">",
             b"\x89PNG\r\n\x1a\n....",
-            b"{\n  \"type\": \"FeatureCollection\",",
-            b"$GPGGA,120000.00,3442.0000,N*00\r\n",
-            b"  \n",
+            b"{\n  \"features\": [\n {\"properties\": {\"kind\": \"estimate\"}}",
         ];
         for head in again {
             assert_eq!(
@@ -799,27 +801,42 @@ mod tests {
                 String::from_utf8_lossy(head)
             );
         }
-        // a recording: the gateway's outputs among sensor frames are still a recording
-        let drive = b"(1700000000.000000) can0 120#0011\n(1700000000.010000) can0 301#00\n";
-        assert!(replaceable(drive).unwrap_err().contains("recorded drive"));
+        // a recording: the gateway's outputs among sensor frames are still a recording,
+        // however late the first sensor frame comes
+        let mut drive = b"(1700000000.010000) can0 301#00\n".repeat(2000);
+        drive.extend_from_slice(b"(1700000100.000000) can0 120#0011\n");
+        assert!(
+            replaceable(&drive[..])
+                .unwrap_err()
+                .contains("recorded drive")
+        );
+        for other in [
+            &b"(1700000000.000000) can0 00000300#00\n"[..], // an extended id
+            b"(1700000000.000000) can0 300##0112233\n",     // CAN FD
+            b"(1700000000.000000) can0 300#00\n  1700000000.1  can0  120   [2]  00 11\n",
+        ] {
+            assert!(
+                replaceable(other).is_err(),
+                "{:?}",
+                String::from_utf8_lossy(other)
+            );
+        }
         for data in [
             &b"time_s,east_m,north_m\n0,0,0\n"[..],
             b"[gateway]\nstate_dir = \"/var/lib/beacon-dr\"\n",
             b"VERSION \"\"\nBO_ 36 KINEMATICS: 8 XXX\n",
             b"{\"not\": \"geojson\"}",
+            b"$GPGGA,120000.00,3442.0000,N*00\r\n", // a receiver's NMEA recording
+            b"<?xml version=\"1.0\"?>\n<gpx version=\"1.1\">",
+            b"\xff\xfe\x00garbage",
         ] {
+            let e = replaceable(data).unwrap_err();
             assert!(
-                replaceable(data).is_err(),
-                "{:?}",
+                e.contains("not an output"),
+                "{e}: {:?}",
                 String::from_utf8_lossy(data)
             );
         }
-        // a long output log: only its complete lines are looked at
-        let mut long = Vec::new();
-        while long.len() < 3 * SNIFF_BYTES {
-            long.extend_from_slice(b"(1700000000.000000) can1 302#0011223344556677\n");
-        }
-        assert_eq!(replaceable(&long[..SNIFF_BYTES]), Ok(()));
 
         let d = tempfile::tempdir().unwrap();
         let truth = d.path().join("truth.csv");

@@ -860,8 +860,9 @@ pub struct EvaluateArgs {
     /// Beacons CSV for the plot and GeoJSON (default: beacons.csv beside the truth, if any).
     #[arg(long, value_name = "FILE")]
     pub beacons: Option<PathBuf>,
-    /// Replace an existing output file whatever it holds (without it, only a file this
-    /// command could write again is replaced: never a recorded drive or other data).
+    /// Replace an existing output file whatever it holds (without it, only an earlier
+    /// `replay` output, a plot or `evaluate`'s GeoJSON is replaced: never a recorded drive,
+    /// NMEA or other data).
     #[arg(long)]
     pub force: bool,
 }

@@ -459,8 +459,9 @@ pub struct PlanSpacingArgs {
     /// Plot the curve with the optimum marked (.svg or .png by extension).
     #[arg(long, value_name = "FILE")]
     pub plot: Option<PathBuf>,
-    /// Replace an existing output file whatever it holds (without it, only a file this
-    /// command could write again is replaced: never a recorded drive or other data).
+    /// Replace an existing output file whatever it holds (without it, only an earlier
+    /// `replay` output, a plot or `evaluate`'s GeoJSON is replaced: never a recorded drive,
+    /// NMEA or other data).
     #[arg(long)]
     pub force: bool,
     /// Lateral fix error bound, +- metres (paper: 99 % of cars within 0.76 m of the lane centre).

@@ -59,8 +59,9 @@ pub struct AddArgs {
     /// Where to write the merged log.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Replace an existing output file whatever it holds (without it, only a file this
-    /// command could write again is replaced: never a recorded drive or other data).
+    /// Replace an existing output file whatever it holds (without it, only an earlier
+    /// `replay` output, a plot or `evaluate`'s GeoJSON is replaced: never a recorded drive,
+    /// NMEA or other data).
     #[arg(long)]
     pub force: bool,
 }
