@@ -607,6 +607,8 @@ async fn the_live_nmea_stream_is_replays_nmea_for_the_same_frames() {
 /// north at 10 m/s turning gently, beacons at 5 s and 15 s; with replay's outputs for the
 /// same frames, routed by interface.
 struct TwoBusDrive {
+    /// The in-memory bus with can0 and can1.
+    bus: MemBus,
     setup: LiveSetup,
     t0: i64,
     frames: Vec<(&'static str, i64, RawFrame)>,
@@ -705,7 +707,11 @@ fn two_bus_drive(dir: &std::path::Path) -> TwoBusDrive {
     let mut setup = setup(dir, plan);
     setup.config = cfg;
     setup.vehicle = Some(mapping);
+    let bus = MemBus::new();
+    bus.add_can("can0");
+    bus.add_can("can1");
     TwoBusDrive {
+        bus,
         setup,
         t0,
         frames,
@@ -741,14 +747,12 @@ fn assert_live_is_replay(bus: &MemBus, report: &LiveReport, want: &[RawFrame]) {
 async fn a_vehicle_bus_and_a_beacon_bus_give_replays_outputs() {
     let dir = tempfile::tempdir().unwrap();
     let TwoBusDrive {
+        bus,
         setup,
         t0,
         frames,
         want,
     } = two_bus_drive(dir.path());
-    let bus = MemBus::new();
-    bus.add_can("can0");
-    bus.add_can("can1");
     let report = serve(&bus, t0, setup, |start| {
         let bus = bus.clone();
         let frames = frames.clone();
@@ -781,14 +785,12 @@ async fn a_vehicle_bus_and_a_beacon_bus_give_replays_outputs() {
 async fn a_loop_behind_reads_both_buses_in_the_order_of_their_stamps() {
     let dir = tempfile::tempdir().unwrap();
     let TwoBusDrive {
+        bus,
         setup,
         t0,
         frames,
         want,
     } = two_bus_drive(dir.path());
-    let bus = MemBus::new();
-    bus.add_can("can0");
-    bus.add_can("can1");
     let report = serve(&bus, t0, setup, |start| {
         let bus = bus.clone();
         let frames = frames.clone();

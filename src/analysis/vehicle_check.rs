@@ -617,19 +617,22 @@ pub fn check<R: std::io::BufRead>(
             );
         }
     }
-    // as `replay` judges a log: one bad line is a log cut off mid-line, more than 1 % of
-    // them a damaged or mixed one whose mapping results mean little
+    // as `replay` judges a log: one bad line is a log cut off mid-line, more than its
+    // default share a damaged or mixed one whose mapping results mean little
     if unreadable > 0 {
-        let damaged = unreadable > 1 && unreadable * 100 > lines;
+        let ratio = crate::gateway::replay::DEFAULT_MAX_BAD_LINES_RATIO;
+        let damaged = unreadable > 1 && unreadable as f64 > ratio * lines as f64;
         v(
             "unreadable lines",
             if damaged { "check" } else { "ok" },
             format!(
                 "{unreadable} of {lines} lines of the log are not `candump -l` frames and were skipped{}",
                 if damaged {
-                    ": a damaged or mixed log (replay refuses it above --max-bad-lines-ratio 0.01)"
+                    format!(
+                        ": a damaged or mixed log (replay refuses it above --max-bad-lines-ratio {ratio})"
+                    )
                 } else {
-                    ""
+                    String::new()
                 }
             ),
         );

@@ -317,13 +317,9 @@ pub async fn run<B: CanBackend, W: WallClock>(
         tokio::select! {
             biased;
             _ = &mut shutdown => break,
-            // frames left over from the last pass go first, without waiting
+            // a frame wakes the loop; it and what else is queued are fed in the next pass
             (i, r) = recv_any(&slots), if queued.iter().all(VecDeque::is_empty) => {
                 queued[i].push_back(r);
-                let more = collect_ready(&slots, &mut queued).await;
-                feed_in_stamp_order(&mut queued, &more, |i, r| {
-                    svc.on_rx(i, r, &wall, &mut slots, output, nmea.as_mut());
-                });
             }
             () = std::future::ready(()), if queued.iter().any(|q| !q.is_empty()) => {
                 let more = collect_ready(&slots, &mut queued).await;

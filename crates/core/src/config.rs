@@ -662,18 +662,14 @@ pub fn problems<C>(c: &C, checks: &[Check<C>], cross: &[CrossCheck<C>]) -> Vec<P
     let mut out: Vec<Problem> = checks.iter().filter_map(|k| k.check(c)).collect();
     // a rule between keys is judged once each key is in its own range (one problem per
     // mistake: `min = inf` is out of range, not also above its max)
-    let section_of = |keys: &str| keys.split(']').next().unwrap_or("").to_string() + "]";
-    let names = |keys: &'static str| {
-        let section = section_of(keys);
-        keys.split(']')
-            .nth(1)
-            .unwrap_or("")
-            .split(',')
-            .map(move |k| format!("{section} {}", k.trim()))
-            .collect::<Vec<_>>()
-    };
+    // (`[section] a, b`: each is `[section] a` as its own check names it)
     let out_of_range: Vec<String> = out.iter().map(|p| p.key.clone()).collect();
-    let in_range = |keys: &'static str| names(keys).iter().all(|n| !out_of_range.contains(n));
+    let in_range = |keys: &str| match keys.split_once("] ") {
+        Some((section, names)) => names
+            .split(", ")
+            .all(|k| !out_of_range.contains(&format!("{section}] {k}"))),
+        None => true,
+    };
     for x in cross {
         if in_range(x.keys) && !(x.holds)(c) {
             out.push(Problem {
