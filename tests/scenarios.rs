@@ -230,6 +230,14 @@ fn over_forty_seeds_the_radius_covers_95_percent_and_the_nees_is_consistent() {
 /// Replays a simulated drive frame by frame and keeps the estimate right after each
 /// accepted fix.
 fn estimates_after_each_fix(run: &SimRun) -> Vec<Estimate> {
+    estimates_and_times_after_each_fix(run)
+        .into_iter()
+        .map(|(_, e)| e)
+        .collect()
+}
+
+/// ... with the log time (us) of each.
+fn estimates_and_times_after_each_fix(run: &SimRun) -> Vec<(i64, Estimate)> {
     let mut node = Node::new(&Config::default());
     let mut out = Vec::new();
     let mut after = Vec::new();
@@ -238,10 +246,18 @@ fn estimates_after_each_fix(run: &SimRun) -> Vec<Estimate> {
         out.clear();
         node.handle_frame(f.t_us, Port::Beacon, &f.frame, &mut out);
         if node.engine_counters().fixes > before {
-            after.push(node.estimate());
+            after.push((f.t_us, node.estimate()));
         }
     }
     after
+}
+
+/// The true zero point at `t_us` as a rate error of the nominal gyro (deg/s, in the
+/// measured units the engine's bias is in).
+fn true_bias_at(run: &SimRun, cfg: &Config, t_us: i64) -> f64 {
+    let k = run.gyro_truth.partition_point(|g| g.t_us <= t_us).max(1) - 1;
+    let g = &run.gyro_truth[k];
+    (g.zero_point_mv - cfg.gyro.zero_point_mv) / cfg.gyro.sensitivity_mv_per_dps
 }
 
 /// The errors before the fixes from the `first`-th on, in % of the distance since the
@@ -258,7 +274,8 @@ fn percent_before_fixes_from(r: &ScenarioResult, first: usize) -> Vec<f64> {
 /// No stop at all and a 0.4 deg/s bias: only the fixes can tell the bias. Three fixes make
 /// it observable; from the fourth on, each arrives with the estimate within 2 % of the leg
 /// (the issue asks 1 %: 1.28 % on this seed, median 1.16 % and max 1.95 % over seeds 1-40),
-/// and the bias is known to a few hundredths of a deg/s from the third fix on.
+/// and the bias at the gyro's temperature is known to a few hundredths of a deg/s from the
+/// third fix on (two from the fourth), within three of the sigmas DR_CALIBRATION reports.
 #[test]
 fn no_stop_bias_is_learnt_from_the_fixes() {
     let r = run("no-stop-bias", None);
@@ -270,24 +287,29 @@ fn no_stop_bias_is_learnt_from_the_fixes() {
     let sc = scenarios::by_name("no-stop-bias").unwrap();
     let run = simulate(&sc, sc.default_seed);
     let cfg = Config::default();
-    let after = estimates_after_each_fix(&run);
+    let after = estimates_and_times_after_each_fix(&run);
     // the true zero point at the drive's end, as a rate error of the nominal gyro
     let g = run.gyro_truth.last().unwrap();
     let true_bias = (g.zero_point_mv - cfg.gyro.zero_point_mv) / cfg.gyro.sensitivity_mv_per_dps;
     // 0.4 deg/s of offset and what the warm-up adds through the temperature coefficient
     assert!(true_bias > 0.4, "the scenario's bias {true_bias}");
-    let last = after.last().unwrap();
+    let (_, last) = after.last().unwrap();
     assert!(
         (last.yaw_bias_dps - true_bias).abs() <= 0.05,
         "bias learnt {:.3} deg/s, true {true_bias:.3}",
         last.yaw_bias_dps
     );
-    for (i, e) in after.iter().enumerate().skip(2) {
+    // The sigma is that of the bias at the current temperature: the bias state and the
+    // temperature coefficient are learnt together, with correlated errors, so the bias
+    // state's own sigma (up to 0.05 deg/s on this drive) would overstate it fourfold.
+    for (i, (t_us, e)) in after.iter().enumerate().skip(2) {
+        let sigma = e.calibration_sigma[0];
+        let error = (e.yaw_bias_dps - true_bias_at(&run, &cfg, *t_us)).abs();
+        let bound = if i >= 3 { 0.02 } else { 0.05 };
         assert!(
-            e.calibration_sigma[0] <= 0.05,
-            "after fix {}: bias sigma {:.3} deg/s",
+            sigma <= bound && error <= 3.0 * sigma,
+            "after fix {}: bias off by {error:.4} deg/s, sigma {sigma:.4}",
             i + 1,
-            e.calibration_sigma[0]
         );
     }
 }

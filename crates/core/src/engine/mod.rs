@@ -151,7 +151,8 @@ pub struct Estimate {
     pub yaw_bias_dps: f64,
     pub yaw_scale_error: f64,
     pub odometer_scale_error: f64,
-    /// Their 1-sigma uncertainties (deg/s, fraction, fraction).
+    /// Their 1-sigma uncertainties (deg/s, fraction, fraction); the bias's is that of the
+    /// bias at the current temperature (`Filter::total_bias_sigma`).
     pub calibration_sigma: [f64; 3],
     /// The same on the contract gyro's and speed sensor's scales (DR_CALIBRATION).
     pub zero_point_mv: f64,
@@ -1000,13 +1001,15 @@ impl Engine {
             && self.filter.sigma(SCALE) <= self.cfg.filter.scale_valid_sigma
     }
 
-    /// The bias is known to `[filter] bias_valid_sigma_dps`, or as well as a stop can know
-    /// it through a coarse reading (a tenth above its step's `q / sqrt(12)`: the RAV4's
-    /// 0.077 deg/s).
+    /// The bias at the current temperature (`Filter::total_bias_sigma`) is known to
+    /// `[filter] bias_valid_sigma_dps`, or as well as a stop can know it through a coarse
+    /// reading (a tenth above its step's `q / sqrt(12)`: the RAV4's 0.077 deg/s).
     fn zero_point_valid(&self) -> bool {
         let coarse = 1.1 * self.noise.yaw_rate_step / 12f64.sqrt();
+        let dtemp = self.filter.cal.dtemp(self.kin.temperature());
         self.cfg.stop.zero_point_correction
-            && self.filter.sigma(BIAS) <= (self.cfg.filter.bias_valid_sigma_dps * DEG).max(coarse)
+            && self.filter.total_bias_sigma(dtemp)
+                <= (self.cfg.filter.bias_valid_sigma_dps * DEG).max(coarse)
     }
 
     /// The odometer reads in steps of `metres` (what one count is worth; 0 for a distance
@@ -1069,7 +1072,8 @@ impl Engine {
             noise::UNKNOWN_HEADING_SIGMA_RAD
         };
         let cal = &self.filter.cal;
-        let bias_dps = cal.total_bias(cal.dtemp(k.temperature())) / DEG;
+        let dtemp = cal.dtemp(k.temperature());
+        let bias_dps = cal.total_bias(dtemp) / DEG;
         let g = &self.cfg.gyro;
         Estimate {
             mode,
@@ -1090,7 +1094,7 @@ impl Engine {
             yaw_scale_error: cal.scale,
             odometer_scale_error: cal.odo_scale,
             calibration_sigma: [
-                self.filter.sigma(BIAS) / DEG,
+                self.filter.total_bias_sigma(dtemp) / DEG,
                 self.filter.sigma(SCALE),
                 self.filter.sigma(ODO),
             ],

@@ -294,6 +294,16 @@ impl Filter {
     pub fn sigma(&self, i: usize) -> f64 {
         self.p[(i, i)].max(0.0).sqrt()
     }
+
+    /// 1 sigma of the total bias `bias + temp_coeff x dtemp` (rad/s): the bias state and the
+    /// temperature coefficient are learnt together and their errors are correlated, so the
+    /// bias at the current temperature is known better (or worse) than either alone.
+    pub fn total_bias_sigma(&self, dtemp: f64) -> f64 {
+        let v = self.p[(BIAS, BIAS)]
+            + 2.0 * dtemp * self.p[(BIAS, TEMP)]
+            + dtemp * dtemp * self.p[(TEMP, TEMP)];
+        v.max(0.0).sqrt()
+    }
 }
 
 /// One node of the smoother's record: the filter at `t_us` and the transition to the next.
@@ -463,6 +473,30 @@ mod tests {
             }
         }
         l * l.transpose()
+    }
+
+    /// The bias the sensor has now is `bias + temp_coeff x dtemp`: its variance is
+    /// `J P J^T` with `J = [.., 1 at BIAS, .., dtemp at TEMP, ..]`, not the bias state's alone.
+    #[test]
+    fn the_bias_at_a_temperature_has_the_variance_of_the_sum() {
+        let mut f = Filter::new(
+            Calibration::nominal(0.0),
+            &Noise::from_config(&Config::default()),
+        );
+        f.p = some_covariance();
+        for dtemp in [-7.5, 0.0, 3.0, 12.0] {
+            let mut j = SMatrix::<f64, 1, DIM>::zeros();
+            j[BIAS] = 1.0;
+            j[TEMP] = dtemp;
+            let dense = (j * f.p * j.transpose())[(0, 0)].sqrt();
+            assert!((f.total_bias_sigma(dtemp) - dense).abs() < 1e-12, "{dtemp}");
+        }
+        assert_eq!(f.total_bias_sigma(0.0), f.sigma(BIAS));
+        // negatively correlated errors: the sum is known better than the bias state
+        f.p[(BIAS, TEMP)] = -0.9 * f.sigma(BIAS) * f.sigma(TEMP);
+        f.p[(TEMP, BIAS)] = f.p[(BIAS, TEMP)];
+        let dtemp = f.sigma(BIAS) / f.sigma(TEMP);
+        assert!(f.total_bias_sigma(dtemp) < 0.5 * f.sigma(BIAS));
     }
 
     #[test]
