@@ -25,6 +25,7 @@ fn calibrated_state() -> PersistedState {
             covariance: (0..25)
                 .map(|i| if i % 6 == 0 { 1e-4 } else { 0.0 })
                 .collect(),
+            bias_per_speed: false,
         }),
         position: Some(PersistedPosition {
             latitude_deg: 35.6812362,

@@ -160,3 +160,77 @@ fn a_vehicle_bus_without_a_mapping_carries_the_contract_sensors_only() {
     assert_eq!(s.accepted_by_input[1], 1);
     assert_eq!((s.vehicle_unmapped, s.crc_errors), (1, 0));
 }
+
+/// The Civic preset against the lines of opendbc's honda_civic_touring_2016_can_generated.dbc
+/// it maps (copied from commaai/openpilot's opendbc/, MIT): the names resolve, the rear
+/// wheels' difference turns the car (the right one faster: left) and the gear says reverse.
+const CIVIC_DBC_LINES: &str = r#"
+BO_ 464 WHEEL_SPEEDS: 8 VSA
+ SG_ WHEEL_SPEED_FL : 7|15@0+ (0.01,0) [0|250] "kph" EON
+ SG_ WHEEL_SPEED_FR : 8|15@0+ (0.01,0) [0|250] "kph" EON
+ SG_ WHEEL_SPEED_RL : 25|15@0+ (0.01,0) [0|250] "kph" EON
+ SG_ WHEEL_SPEED_RR : 42|15@0+ (0.01,0) [0|250] "kph" EON
+ SG_ CHECKSUM : 59|4@0+ (1,0) [0|3] "" EON
+
+BO_ 330 STEERING_SENSORS: 8 EPS
+ SG_ STEER_ANGLE : 7|16@0- (-0.1,0) [-500|500] "deg" EON
+ SG_ STEER_ANGLE_RATE : 23|16@0- (-1,0) [-3000|3000] "deg/s" EON
+
+BO_ 401 GEARBOX: 8 PCM
+ SG_ GEAR_SHIFTER : 5|6@0+ (1,0) [0|63] "" EON
+ SG_ GEAR : 43|4@0+ (1,0) [0|15] "" EON
+
+VAL_ 401 GEAR_SHIFTER 32 "L" 16 "S" 8 "D" 4 "N" 2 "R" 1 "P" ;
+"#;
+
+#[test]
+fn the_civic_preset_turns_with_its_rear_wheels() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/vehicles/honda-civic-2016.toml"
+    );
+    let cfg = Config::load(Some(std::path::Path::new(path))).expect("the preset parses");
+    assert_eq!(cfg.filter.angle_random_walk_deg_per_sqrt_s, 0.1);
+    let vb = cfg.vehicle_bus.as_ref().unwrap();
+    let dbc = DbcFile::index(
+        CIVIC_DBC_LINES,
+        "honda_civic_touring_2016_can_generated.dbc",
+    );
+    let mut m = VehicleMapping::new(vb, &dbc).expect("the preset compiles against the DBC");
+    assert_eq!(m.speed_proportional_bias_sigma(), Some(0.1));
+    let mut ids = m.ids();
+    ids.sort_unstable();
+    // the steering angle is for `vehicle check` only, not read by the gateway
+    assert_eq!(ids, vec![401, 464]);
+    let steering = vb.steering.as_ref().unwrap();
+    assert!(dbc.signal(&steering.message, &steering.signal).is_ok());
+    // Motorola fields: RL starts at bit 25, RR at 42, both 15 bits of 0.01 km/h
+    let field = |start| {
+        beacon_dr::vehicle::field::BitField::new(
+            start,
+            15,
+            true,
+            beacon_dr::vehicle::field::RawKind::Unsigned,
+        )
+        .unwrap()
+    };
+    let wheels = |rl_kmh: f64, rr_kmh: f64| {
+        let mut d = [0u8; 8];
+        field(25).insert(&mut d, (rl_kmh / 0.01).round() as u64);
+        field(42).insert(&mut d, (rr_kmh / 0.01).round() as u64);
+        RawFrame::new(464, &d)
+    };
+    let rate = |m: &mut VehicleMapping, f: &RawFrame, t: i64| match m.handle(t, f) {
+        beacon_dr::vehicle::Outcome::Mapped(o) => o.yaw_rate_deg_s.unwrap(),
+        o => panic!("{o:?}"),
+    };
+    // 36.36 km/h on the right, 36 on the left: 0.1 m/s over 1.56 m, to the left
+    let left = (0.1f64 / 1.56).to_degrees();
+    assert!((rate(&mut m, &wheels(36.0, 36.36), 0) - left).abs() < 1e-9);
+    // reverse (GEAR_SHIFTER 2, bits 5..0 of byte 0): the turn and the distance flip
+    let mut d = [0u8; 8];
+    d[0] = 2;
+    m.handle(10_000, &RawFrame::new(401, &d));
+    assert!(m.reversing());
+    assert!((rate(&mut m, &wheels(36.0, 36.36), 20_000) + left).abs() < 1e-9);
+}

@@ -23,6 +23,7 @@ use beacon_dr::config::Config;
 use beacon_dr::gateway::replay::replay_with;
 use beacon_dr::node::Node;
 use beacon_dr::sim::virtual_beacons::{self, VirtualBeacons};
+use beacon_dr::vehicle::config::{SpeedUnit, WheelYawRateConfig};
 use beacon_dr::vehicle::field::Words;
 use beacon_dr::vehicle::{DbcFile, MessageRef, VehicleMapping};
 
@@ -154,8 +155,9 @@ fn every_signal_on_the_powertrain_bus_decodes_as_cantools_decodes_it() {
     let cfg = preset(&pack);
     let v = cfg.vehicle_bus.unwrap();
     let (rev, steer, speed) = (v.reverse.unwrap(), v.steering.unwrap(), v.speed.unwrap());
+    let yaw = v.yaw_rate.as_ref().unwrap();
     let mapped = [
-        (&v.yaw_rate.message, &v.yaw_rate.signal),
+        (&yaw.message, &yaw.signal),
         (v.distance.message(), &v.distance.signals()[0]),
         (&rev.message, &rev.signal),
         (&steer.message, &steer.signal),
@@ -329,6 +331,11 @@ struct BeaconDrive {
 }
 
 fn replay_with_beacons(pack: &Path, every_m: f64, seed: u64) -> BeaconDrive {
+    replay_with_beacons_as(&preset(pack), pack, every_m, seed)
+}
+
+/// ... through `cfg`.
+fn replay_with_beacons_as(cfg: &Config, pack: &Path, every_m: f64, seed: u64) -> BeaconDrive {
     let truth = read_truth_file(&pack.join("truth.csv")).unwrap();
     let virtual_beacons::Placement { placed, frames, .. } = virtual_beacons::place(
         &truth,
@@ -343,12 +350,11 @@ fn replay_with_beacons(pack: &Path, every_m: f64, seed: u64) -> BeaconDrive {
     let log = std::fs::File::open(pack.join("rav4-seg40.log")).unwrap();
     let mut merged = Vec::new();
     virtual_beacons::merge(std::io::BufReader::new(log), &frames, "can1", &mut merged).unwrap();
-    let cfg = preset(pack);
     let mapping = VehicleMapping::load(cfg.vehicle_bus.as_ref().unwrap(), None).unwrap();
     let mut out = Vec::new();
     let summary = replay_with(
-        Node::with_vehicle(&cfg, mapping),
-        &Routing::new(&cfg),
+        Node::with_vehicle(cfg, mapping),
+        &Routing::new(cfg),
         &merged[..],
         &mut out,
         "can1",
@@ -399,6 +405,70 @@ fn other_beacon_seeds_and_spacings_are_covered_too() {
             assert!(
                 c.nees_in_band >= 0.80,
                 "every {every_m} m, seed {seed}: {c:?}"
+            );
+        }
+    }
+}
+
+/// A car without a yaw-rate signal turns at its rear wheels' speed difference over the
+/// track (`[vehicle_bus.wheel_yaw_rate]`): the RAV4's own WHEEL_SPEEDS (0.01 km/h steps,
+/// 0.1 deg/s over its 1.57 m track) instead of its YAW_RATE. Unequal tyres read a rate
+/// proportional to the speed (here about -0.014 deg/s per m/s, -0.25 deg/s at 60 km/h); the
+/// filter learns it as the bias per m/s, so the numbers hold as with the car's yaw
+/// sensor: from the fourth fix on within 2 % of the leg, and the radius covers >= 95 %.
+#[test]
+fn without_a_yaw_rate_signal_the_rear_wheels_give_the_turn_rate() {
+    let Some(pack) = pack("without_a_yaw_rate_signal_the_rear_wheels_give_the_turn_rate") else {
+        return;
+    };
+    let mut cfg = preset(&pack);
+    let vb = cfg.vehicle_bus.as_mut().unwrap();
+    vb.yaw_rate = None;
+    vb.wheel_yaw_rate = Some(WheelYawRateConfig {
+        message: MessageRef::Name("WHEEL_SPEEDS".into()),
+        left: "WHEEL_SPEED_RL".into(),
+        right: "WHEEL_SPEED_RR".into(),
+        unit: SpeedUnit::KmPerH,
+        track_m: 1.57,
+        tyre_mismatch_sigma_deg_per_m: 0.1,
+        max_abs_deg_s: 180.0,
+    });
+    assert!(vb.problems().is_empty(), "{:?}", vb.problems());
+    // a rate from two wheels is noisier than a yaw-rate sensor: over 1 s its heading is
+    // 0.1 deg off the reference's (after its mean offset; 0.05 for this car's YAW_RATE),
+    // so the sensor's angle random walk is 0.1 deg/sqrt(s) (README "Your car")
+    cfg.filter.angle_random_walk_deg_per_sqrt_s = 0.1;
+    for every_m in [150.0, 200.0] {
+        for seed in 1..=3 {
+            let d = replay_with_beacons_as(&cfg, &pack, every_m, seed);
+            let e = &d.evaluation;
+            let before: Vec<String> = e
+                .fixes
+                .iter()
+                .map(|f| format!("{:.2} %", f.percent))
+                .collect();
+            eprintln!(
+                "wheels, every {every_m} m, seed {seed}: before fixes 2..: {before:?}; coverage {:.1} %",
+                100.0 * e.coverage
+            );
+            assert_eq!(
+                d.summary.stats.vehicle.yaw_rate, 4974,
+                "every WHEEL_SPEEDS frame"
+            );
+            assert!(e.fixes.len() >= 4, "{before:?}");
+            for (i, f) in e.fixes.iter().enumerate().skip(2) {
+                assert!(
+                    f.percent <= 2.0,
+                    "every {every_m} m, seed {seed}, fix {}: {:.2} % of {:.0} m",
+                    i + 2,
+                    f.percent,
+                    f.distance_since_prev_fix_m
+                );
+            }
+            assert!(
+                e.coverage >= 0.95,
+                "every {every_m} m, seed {seed}: {:.3}",
+                e.coverage
             );
         }
     }

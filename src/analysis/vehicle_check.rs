@@ -230,6 +230,12 @@ impl Acc {
 
     fn take(&mut self, t_us: i64, w: Words) -> Option<f64> {
         let v = self.sig.decode_signed(self.sign.as_ref(), w)? * self.scale;
+        self.record(t_us, v)
+    }
+
+    /// A value made of this message's signals by the mapping (a yaw rate from two wheels'
+    /// speeds).
+    fn record(&mut self, t_us: i64, v: f64) -> Option<f64> {
         if !v.is_finite() {
             return None;
         }
@@ -346,24 +352,41 @@ pub fn check<R: std::io::BufRead>(
         .vehicle_interface()
         .unwrap_or(vb.interface.as_str())
         .to_string();
-    let y = &vb.yaw_rate;
-    let yaw_scale = match y.unit {
-        crate::vehicle::config::RateUnit::DegPerS => 1.0,
-        crate::vehicle::config::RateUnit::RadPerS => 180.0 / std::f64::consts::PI,
-    } * y.positive.to_left();
     let sign_of = |message, name: &Option<String>| -> Result<Option<DbcSignal>, DbcError> {
         Ok(match name {
             Some(n) => Some(dbc.signal(message, n)?),
             None => None,
         })
     };
-    let mut yaw = Acc::new(
-        "yaw rate",
-        dbc.signal(&y.message, &y.signal)?,
-        yaw_scale,
-        "deg/s",
-    )
-    .signed(sign_of(&y.message, &y.sign_signal)?);
+    // a yaw rate from wheel speeds is read as the mapping makes it (its frames' right wheel
+    // stands for the message)
+    let (mut yaw, from_wheels, max_abs_yaw) = match (&vb.yaw_rate, &vb.wheel_yaw_rate) {
+        (Some(y), _) => {
+            let yaw_scale = match y.unit {
+                crate::vehicle::config::RateUnit::DegPerS => 1.0,
+                crate::vehicle::config::RateUnit::RadPerS => 180.0 / std::f64::consts::PI,
+            } * y.positive.to_left();
+            let acc = Acc::new(
+                "yaw rate",
+                dbc.signal(&y.message, &y.signal)?,
+                yaw_scale,
+                "deg/s",
+            )
+            .signed(sign_of(&y.message, &y.sign_signal)?);
+            (acc, false, y.max_abs_deg_s)
+        }
+        (None, Some(wy)) => (
+            Acc::new(
+                "yaw rate from wheels",
+                dbc.signal(&wy.message, &wy.right)?,
+                1.0,
+                "deg/s",
+            ),
+            true,
+            wy.max_abs_deg_s,
+        ),
+        (None, None) => anyhow::bail!(crate::vehicle::mapping::MappingError::NoYawRate),
+    };
     let (mut dist_accs, counter) = match &vb.distance {
         DistanceConfig::Counter {
             message,
@@ -493,10 +516,17 @@ pub fn check<R: std::io::BufRead>(
         let standing = standing_since.is_some_and(|s| t - s >= 1_000_000);
         // the yaw rate as the mapping reads it: a frame it rejects (too short, out of
         // range) is not sampled
-        if id == yaw.sig.id
-            && matches!(outcome, Outcome::Mapped(_))
-            && let Some(v) = yaw.take(t, w)
-        {
+        let yaw_value = match outcome {
+            Outcome::Mapped(m) if id == yaw.sig.id => {
+                if from_wheels {
+                    m.yaw_rate_deg_s.and_then(|v| yaw.record(t, v))
+                } else {
+                    yaw.take(t, w)
+                }
+            }
+            _ => None,
+        };
+        if let Some(v) = yaw_value {
             if standing {
                 stand_yaw.push(v);
                 if let Some(lt) = last_yaw_t {
@@ -644,7 +674,7 @@ pub fn check<R: std::io::BufRead>(
             "check",
             format!(
                 "{} too short for the mapped signals, {} out of range (|yaw rate| > {} deg/s or a speed > 100 m/s)",
-                st.dlc_errors, st.range_errors, y.max_abs_deg_s
+                st.dlc_errors, st.range_errors, max_abs_yaw
             ),
         );
     }
@@ -963,7 +993,7 @@ unit = "km/h"
         assert_eq!(v.verdict, "ok", "{text}");
         // a deg/s signal (here 0.5 sin t) configured as rad/s: 57 times too large
         let mut rad = vb.clone();
-        rad.yaw_rate.unit = crate::vehicle::config::RateUnit::RadPerS;
+        rad.yaw_rate.as_mut().unwrap().unit = crate::vehicle::config::RateUnit::RadPerS;
         let (v, text) = level(
             &DBC.replace("(0.01,0) [0|0] \"deg/s\"", "(0.001,0) [0|0] \"deg/s\""),
             &rad,

@@ -917,6 +917,39 @@ mod tests {
         assert!(v.reverse.is_some() && v.steering.is_some() && v.speed.is_some());
         assert_eq!(cfg.beacon_bus.interface.as_deref(), Some("can1"));
         assert_eq!(cfg.output.interface.as_deref(), Some("can1"));
+        // its commented [vehicle_bus.wheel_yaw_rate], uncommented in place of the yaw rate
+        let mut wheels = String::new();
+        let mut table = "";
+        for l in block.lines() {
+            if l.starts_with('[') {
+                table = l.split_whitespace().next().unwrap_or("");
+            }
+            let l = match l.strip_prefix("# [vehicle_bus.wheel_yaw_rate]") {
+                Some(_) => {
+                    table = "[vehicle_bus.wheel_yaw_rate]";
+                    "[vehicle_bus.wheel_yaw_rate]"
+                }
+                None if table == "[vehicle_bus.wheel_yaw_rate]" => {
+                    l.strip_prefix("# ").unwrap_or(l)
+                }
+                None => l,
+            };
+            if table != "[vehicle_bus.yaw_rate]" {
+                wheels.push_str(l);
+                wheels.push('\n');
+            }
+        }
+        let cfg = Config::from_toml_str(&wheels, "example [vehicle_bus.wheel_yaw_rate]")
+            .unwrap_or_else(|e| panic!("{e}\n{wheels}"));
+        let v = cfg.vehicle_bus.expect("a vehicle bus");
+        let w = v.wheel_yaw_rate.as_ref().expect("the wheels' yaw rate");
+        assert!(
+            v.yaw_rate.is_none() && v.problems().is_empty(),
+            "{:?}",
+            v.problems()
+        );
+        assert_eq!((w.left.as_str(), w.track_m), ("WHEEL_SPEED_RL", 1.57));
+        assert_eq!(w.tyre_mismatch_sigma_deg_per_m, 0.1);
     }
 
     #[test]
@@ -938,7 +971,7 @@ unit = "km/h"
 "#;
         let cfg = Config::from_toml_str(base, "x").unwrap();
         assert_eq!(
-            cfg.vehicle_bus.unwrap().yaw_rate.message,
+            cfg.vehicle_bus.unwrap().yaw_rate.unwrap().message,
             crate::vehicle::MessageRef::Id(36)
         );
         let bad = [

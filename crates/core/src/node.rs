@@ -231,6 +231,9 @@ impl Node {
         let mut n = Self::new(config);
         n.engine.set_odometer_step(mapping.odometer_step());
         n.engine.set_yaw_rate_step(mapping.yaw_rate_step_deg_s());
+        if let Some(sigma) = mapping.speed_proportional_bias_sigma() {
+            n.engine.set_speed_proportional_bias(sigma);
+        }
         n.vehicle = Some(mapping);
         n
     }

@@ -37,7 +37,8 @@ pub enum YawStep {
     /// A non-finite value (counted).
     Invalid,
     /// The moving car turned: `dt` seconds at `rate` rad/s (the corrected, true rate), the
-    /// sensor `dtemp` degC from the calibration's reference temperature.
+    /// sensor `dtemp` degC from the calibration's reference temperature (or, with a speed
+    /// regressor, `dtemp` the signed speed in m/s: [`Kinematics::regressor`]).
     Turn { dt: f64, rate: f64, dtemp: f64 },
     /// The standing car: the heading is frozen. `measured` is the raw rate (rad/s), an
     /// observation of the bias once `settled`.
@@ -82,6 +83,9 @@ pub struct Kinematics {
     rate_cw: f64,
     temperature: Option<f64>,
     first_temperature_us: Option<i64>,
+    /// The bias's regressor is the signed speed, not the temperature
+    /// ([`super::Engine::set_speed_proportional_bias`]).
+    pub speed_regressor: bool,
     last_odometer_us: Option<i64>,
     /// The last odometer step went backwards.
     reversing: bool,
@@ -114,6 +118,7 @@ impl Kinematics {
             rate_cw: 0.0,
             temperature: None,
             first_temperature_us: None,
+            speed_regressor: false,
             last_odometer_us: None,
             reversing: false,
             odometer_period_us: 0,
@@ -125,6 +130,22 @@ impl Kinematics {
     /// The smoothed sensor temperature, if the sensor reports one.
     pub fn temperature(&self) -> Option<f64> {
         self.temperature
+    }
+
+    /// What the bias's coefficient state (`TEMP`) multiplies: the smoothed sensor
+    /// temperature (against the calibration's reference), or, for a yaw rate from wheel
+    /// speeds, the signed speed (m/s, reference 0): unequal tyres read as a rate
+    /// proportional to it.
+    pub fn regressor(&self) -> Option<f64> {
+        if self.speed_regressor {
+            Some(if self.reversing {
+                -self.speed
+            } else {
+                self.speed
+            })
+        } else {
+            self.temperature
+        }
     }
 
     /// Time of the last yaw-rate sample.
@@ -193,7 +214,7 @@ impl Kinematics {
         if dt > cfg.integration.max_gap_s {
             return YawStep::Gap;
         }
-        let dtemp = cal.dtemp(self.temperature);
+        let dtemp = cal.dtemp(self.regressor());
         if self.stopped {
             // a standing car does not turn: the heading is frozen and the sample observes
             // the bias once the car has settled

@@ -8,7 +8,9 @@
 //!
 //! One state vector and one covariance (`state`): position, heading, the yaw-rate bias and
 //! its drift rate, the bias's temperature coefficient, the yaw-rate scale and the odometer
-//! scale. How a drive is processed:
+//! scale. A yaw rate made of two wheels' speeds ([`Engine::set_speed_proportional_bias`])
+//! has no temperature: there the coefficient multiplies the signed speed, the turn that
+//! unequal tyres read. How a drive is processed:
 //! - **Propagation.** Each yaw-rate sample turns the nominal heading by the corrected rate
 //!   (`kinematics`), each odometer increment moves the nominal position along it; the
 //!   covariance follows with process noise from the physical sensor parameters (`noise`,
@@ -221,6 +223,11 @@ pub struct PersistedCalibration {
     /// Covariance of (bias deg/s, drift deg/s^2, temperature coefficient deg/s/degC,
     /// scale, odometer scale), row-major 5 x 5.
     pub covariance: Vec<f64>,
+    /// The "temperature coefficient" is the bias per m/s of speed of a yaw rate from
+    /// wheel speeds ([`Engine::set_speed_proportional_bias`]; its reference is 0 m/s). A
+    /// state saved with the other meaning restores that coefficient to its prior.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub bias_per_speed: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -1006,7 +1013,7 @@ impl Engine {
     /// reading (a tenth above its step's `q / sqrt(12)`: the RAV4's 0.077 deg/s).
     fn zero_point_valid(&self) -> bool {
         let coarse = 1.1 * self.noise.yaw_rate_step / 12f64.sqrt();
-        let dtemp = self.filter.cal.dtemp(self.kin.temperature());
+        let dtemp = self.filter.cal.dtemp(self.kin.regressor());
         self.cfg.stop.zero_point_correction
             && self.filter.total_bias_sigma(dtemp)
                 <= (self.cfg.filter.bias_valid_sigma_dps * DEG).max(coarse)
@@ -1027,6 +1034,26 @@ impl Engine {
         if deg_s.is_finite() && deg_s >= 0.0 {
             self.noise.yaw_rate_step = deg_s * DEG;
         }
+    }
+
+    /// The yaw rate is the difference of two wheels' speeds over the track (a car without a
+    /// yaw-rate sensor): unequal tyre radii, `d` apart in relative size, read as a rate
+    /// `d / track` times the speed, not as a constant bias, and a standing car reads exactly
+    /// zero. The bias's coefficient state then multiplies the signed speed instead of the
+    /// temperature ([`Kinematics::regressor`]): prior mean 0, prior sigma
+    /// `sigma_deg_per_m` (deg/s per m/s). Call before the first input; negative or not
+    /// finite: ignored.
+    pub fn set_speed_proportional_bias(&mut self, sigma_deg_per_m: f64) {
+        if !(sigma_deg_per_m.is_finite() && sigma_deg_per_m >= 0.0) {
+            return;
+        }
+        self.kin.speed_regressor = true;
+        self.filter.cal.temp_coeff = 0.0;
+        self.filter.cal.temp_ref = Some(0.0);
+        self.noise.temp_coeff0 = sigma_deg_per_m * DEG;
+        self.filter
+            .reset_state(TEMP, self.noise.temp_coeff0.powi(2));
+        self.start_stretch(0);
     }
 
     /// The estimate as of the last input.
@@ -1072,7 +1099,7 @@ impl Engine {
             noise::UNKNOWN_HEADING_SIGMA_RAD
         };
         let cal = &self.filter.cal;
-        let dtemp = cal.dtemp(k.temperature());
+        let dtemp = cal.dtemp(k.regressor());
         let bias_dps = cal.total_bias(dtemp) / DEG;
         let g = &self.cfg.gyro;
         Estimate {
@@ -1156,6 +1183,7 @@ impl Engine {
                 yaw_scale_error: cal.scale,
                 odometer_scale_error: cal.odo_scale,
                 covariance,
+                bias_per_speed: self.kin.speed_regressor,
             }),
             position: match (&self.frame, e.mode) {
                 (Some(f), m) if m != Mode::NoPosition => {
@@ -1196,6 +1224,12 @@ impl Engine {
     fn restore_calibration(&mut self, p: &PersistedState) {
         let bound = self.cfg.gyro.max_sensitivity_correction;
         let g = &self.cfg.gyro;
+        let per_speed = self.kin.speed_regressor;
+        let prior_coeff = if per_speed {
+            0.0
+        } else {
+            g.temperature_coefficient_mv_per_c / g.sensitivity_mv_per_dps * DEG
+        };
         let f = &mut self.filter;
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         match &p.calibration {
@@ -1230,6 +1264,16 @@ impl Engine {
                             f.p[(i, j)] = c.covariance[r * 5 + cc] * unit[r] * unit[cc];
                         }
                     }
+                }
+                if c.bias_per_speed != per_speed {
+                    // saved with the other regressor (the yaw-rate source changed): that
+                    // coefficient means nothing here, it starts from its prior
+                    f.cal.temp_coeff = prior_coeff;
+                    f.cal.temp_ref = None;
+                    f.reset_state(TEMP, self.noise.temp_coeff0.powi(2));
+                }
+                if per_speed {
+                    f.cal.temp_ref = Some(0.0);
                 }
             }
             _ => {

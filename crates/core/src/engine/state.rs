@@ -10,12 +10,14 @@
 //! | [`PSI`] | heading (clockwise) | rad |
 //! | [`BIAS`] | yaw-rate bias | rad/s |
 //! | [`DRIFT`] | bias drift rate | rad/s^2 |
-//! | [`TEMP`] | bias temperature coefficient | rad/s/degC |
+//! | [`TEMP`] | bias temperature coefficient (a yaw rate from wheel speeds: bias per m/s of speed) | rad/s/degC (rad/m) |
 //! | [`SCALE`] | yaw-rate scale error | 1 |
 //! | [`ODO`] | odometer scale error | 1 |
 //!
 //! and propagates it with each sensor step. The yaw-rate sensor model is
-//! `measured = (1 + scale) x true + bias + temp_coeff x (T - T_ref) + white noise`, the
+//! `measured = (1 + scale) x true + bias + temp_coeff x (T - T_ref) + white noise` (for a
+//! yaw rate from two wheels' speeds `T - T_ref` is the signed speed: unequal tyres read a
+//! turn proportional to it; [`super::Kinematics::regressor`]), the
 //! bias an integrated random walk (`d bias/dt = drift`, both with white noise); the
 //! odometer `true distance = (1 + odo) x measured + white noise`.
 //!
@@ -278,6 +280,15 @@ impl Filter {
         self.p[(N, E)] = r[(1, 0)];
         self.p[(N, N)] = r[(1, 1)].max(VARIANCE_FLOOR);
         self.p[(PSI, PSI)] = VARIANCE_FLOOR;
+    }
+
+    /// State `i` uncorrelated with the others, with variance `var` (a prior restored).
+    pub fn reset_state(&mut self, i: usize, var: f64) {
+        for j in 0..DIM {
+            self.p[(i, j)] = 0.0;
+            self.p[(j, i)] = 0.0;
+        }
+        self.p[(i, i)] = var.max(VARIANCE_FLOOR);
     }
 
     /// Keep `P` symmetric and its diagonal at or above the floor.

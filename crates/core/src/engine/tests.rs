@@ -598,6 +598,122 @@ fn the_uncorrected_baseline_keeps_its_calibration_and_its_honesty() {
     assert!(e.error_radius_m >= 0.99 * learnt.est().error_radius_m);
 }
 
+/// A yaw rate from two wheels' speeds: tyres of unequal size read a turn proportional to
+/// the speed (here 0.014 deg/s per m/s, the RAV4's rear wheels), and exactly zero at rest.
+/// With the speed as the bias's regressor the filter learns that coefficient from the fixes
+/// on a straight road driven at two speeds; a constant bias cannot follow it.
+#[test]
+fn unequal_tyres_are_learnt_as_a_bias_per_unit_of_speed() {
+    const KAPPA: f64 = 0.014; // deg/s per m/s
+    // east along a straight road: 10 m/s, then 20, then 10 again, a unit every leg
+    let legs = [
+        (30.0, 10.0),
+        (20.0, 20.0),
+        (30.0, 10.0),
+        (20.0, 20.0),
+        (30.0, 10.0),
+    ];
+    let run = |per_speed: bool| {
+        let mut engine = Engine::new(&cfg());
+        if per_speed {
+            engine.set_speed_proportional_bias(0.1);
+        }
+        let (mut t, mut east) = (1_000_000i64, 0.0);
+        let mut feed = |engine: &mut Engine, secs: f64, speed: f64, t: &mut i64, east: &mut f64| {
+            for _ in 0..(secs * 100.0).round() as i64 {
+                *t += 10_000;
+                let yaw = Input::YawRate {
+                    deg_s: KAPPA * speed,
+                    temperature_c: None,
+                };
+                engine.handle(*t, yaw);
+                engine.handle(
+                    *t + 1,
+                    Input::Odometer {
+                        metres: speed * 0.01,
+                    },
+                );
+                *east += speed * 0.01;
+            }
+        };
+        // at rest the wheels read no turn: the zero point is 0
+        feed(&mut engine, 5.0, 0.0, &mut t, &mut east);
+        let fix = |engine: &mut Engine, id: u16, t: i64, east: f64| {
+            let (lat, lon) = at(east - OFFSET, 0.0);
+            engine.handle(
+                t,
+                Input::BeaconLatitude {
+                    beacon_id: id,
+                    latitude_deg: lat,
+                },
+            );
+            engine.handle(
+                t,
+                Input::BeaconLongitude {
+                    beacon_id: id,
+                    longitude_deg: lon,
+                },
+            );
+            engine.handle(
+                t,
+                Input::BeaconPassage {
+                    beacon_id: id,
+                    detection_delay_s: 0.0,
+                },
+            );
+        };
+        fix(&mut engine, 1, t, east);
+        let mut before = Vec::new();
+        for (k, &(secs, speed)) in legs.iter().enumerate() {
+            feed(&mut engine, secs, speed, &mut t, &mut east);
+            let e = engine.estimate();
+            let (te, tn) = (east, 0.0);
+            before.push((e.east_m - te).hypot(e.north_m - tn));
+            fix(&mut engine, 2 + k as u16, t, east);
+        }
+        (before, engine)
+    };
+    let (learnt, engine) = run(true);
+    let e = engine.estimate();
+    // after the fixes the yaw rate's "bias" is the coefficient times the speed now (10 m/s)
+    assert!(
+        (e.yaw_bias_dps - KAPPA * 10.0).abs() < 0.01,
+        "bias at 10 m/s {:.4} deg/s",
+        e.yaw_bias_dps
+    );
+    let (constant, _) = run(false);
+    // the legs after the speed changed twice: the coefficient is known
+    for k in 3..legs.len() {
+        assert!(
+            learnt[k] < 1.0 && learnt[k] < 0.5 * constant[k],
+            "leg {k}: {:.2} m with the speed regressor, {:.2} m with a constant bias ({learnt:?} / {constant:?})",
+            learnt[k],
+            constant[k]
+        );
+    }
+    // saved and restored with the same meaning; a gateway whose yaw rate has another
+    // source starts that coefficient from its own prior
+    let saved = engine.persisted_state();
+    let c = saved.calibration.as_ref().unwrap();
+    assert!(c.bias_per_speed && (c.temperature_coefficient_dps_per_c - KAPPA).abs() < 0.002);
+    let mut wheels = Engine::new(&cfg());
+    wheels.set_speed_proportional_bias(0.1);
+    wheels.restore(&saved, 0);
+    let kept = wheels.persisted_state().calibration.unwrap();
+    assert_eq!(
+        kept.temperature_coefficient_dps_per_c,
+        c.temperature_coefficient_dps_per_c
+    );
+    let mut gyro_car = Engine::new(&cfg());
+    gyro_car.restore(&saved, 0);
+    let other = gyro_car.persisted_state().calibration.unwrap();
+    assert!(!other.bias_per_speed && other.reference_temperature_c.is_none());
+    assert!((other.temperature_coefficient_dps_per_c - 0.9 / 25.0).abs() < 1e-9);
+    wheels.restore(&gyro_car.persisted_state(), 0);
+    let back = wheels.persisted_state().calibration.unwrap();
+    assert!(back.bias_per_speed && back.temperature_coefficient_dps_per_c == 0.0);
+}
+
 #[test]
 fn persisted_state_round_trips_and_a_discarded_position_waits_for_a_beacon() {
     let mut car = Car::new(&cfg());

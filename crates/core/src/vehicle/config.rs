@@ -18,7 +18,12 @@ pub struct VehicleBusConfig {
     pub interface: String,
     /// The car's DBC file, relative to the configuration file (or absolute).
     pub dbc: PathBuf,
-    pub yaw_rate: YawRateConfig,
+    /// The car's yaw-rate signal (its ESC's sensor); for a car without one,
+    /// `wheel_yaw_rate` instead (exactly one of the two).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yaw_rate: Option<YawRateConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wheel_yaw_rate: Option<WheelYawRateConfig>,
     pub distance: DistanceConfig,
     /// The reverse gear, if the distance signals do not carry the direction.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -115,6 +120,40 @@ pub struct YawRateConfig {
 
 fn default_max_yaw_rate() -> f64 {
     180.0
+}
+
+/// `[vehicle_bus.wheel_yaw_rate]`: a car without a yaw-rate signal turns at the difference
+/// of the speeds of the two wheels of one axle over the axle's track, `(right - left) /
+/// track_m`, positive left. Use the rear axle of a front-steered car: its wheels roll
+/// along the car. The speeds are magnitudes (as DBCs give them): while
+/// `[vehicle_bus.reverse]` says reverse, the rate's sign is flipped. The estimator learns
+/// the track's error as the yaw-rate scale and unequal tyres (a rate proportional to the
+/// speed; a standing car reads exactly zero) as the bias per m/s.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct WheelYawRateConfig {
+    /// The message carrying both wheels' speeds (one frame, one instant).
+    pub message: MessageRef,
+    /// The left and the right wheel's speed signals.
+    pub left: String,
+    pub right: String,
+    /// Unit of the speeds after the DBC's factor and offset.
+    pub unit: SpeedUnit,
+    /// Distance between the two wheels' centres across the car (m): the axle's track
+    /// from the car's data sheet.
+    pub track_m: f64,
+    /// Prior 1 sigma of the rate unequal tyres read per m/s of speed (deg/s per m/s, =
+    /// deg/m): tyres `d` apart in rolling radius read `d / track` rad per metre driven;
+    /// 0.1 covers `d` of about 0.3 % on a 1.6 m track (wear, pressure, load).
+    #[serde(default = "default_tyre_mismatch")]
+    pub tyre_mismatch_sigma_deg_per_m: f64,
+    /// Frames reading beyond this magnitude (deg/s) are rejected and counted.
+    #[serde(default = "default_max_yaw_rate")]
+    pub max_abs_deg_s: f64,
+}
+
+fn default_tyre_mismatch() -> f64 {
+    0.1
 }
 
 /// `[vehicle_bus.distance]`: `kind = "counter"` or `kind = "speed"`.
@@ -250,13 +289,60 @@ impl VehicleBusConfig {
         if self.dbc.as_os_str().is_empty() {
             bad("[vehicle_bus] dbc", "\"\"".into(), "a DBC file's path");
         }
-        let y = &self.yaw_rate;
-        if y.signal.is_empty() {
-            bad(
-                "[vehicle_bus.yaw_rate] signal",
-                "\"\"".into(),
-                "a signal name",
-            );
+        match (&self.yaw_rate, &self.wheel_yaw_rate) {
+            (Some(y), None) => {
+                if y.signal.is_empty() {
+                    bad(
+                        "[vehicle_bus.yaw_rate] signal",
+                        "\"\"".into(),
+                        "a signal name",
+                    );
+                }
+                if !(y.max_abs_deg_s.is_finite() && y.max_abs_deg_s > 0.0) {
+                    bad(
+                        "[vehicle_bus.yaw_rate] max_abs_deg_s",
+                        y.max_abs_deg_s.to_string(),
+                        "> 0",
+                    );
+                }
+            }
+            (None, Some(w)) => {
+                if w.left.is_empty() || w.right.is_empty() || w.left == w.right {
+                    bad(
+                        "[vehicle_bus.wheel_yaw_rate] left, right",
+                        format!("{:?}, {:?}", w.left, w.right),
+                        "two different signal names",
+                    );
+                }
+                if !(w.track_m.is_finite() && (0.5..=3.0).contains(&w.track_m)) {
+                    bad(
+                        "[vehicle_bus.wheel_yaw_rate] track_m",
+                        w.track_m.to_string(),
+                        "a number >= 0.5 and <= 3 (m)",
+                    );
+                }
+                let t = w.tyre_mismatch_sigma_deg_per_m;
+                if !(t.is_finite() && (0.0..=5.0).contains(&t)) {
+                    bad(
+                        "[vehicle_bus.wheel_yaw_rate] tyre_mismatch_sigma_deg_per_m",
+                        t.to_string(),
+                        "a number >= 0 and <= 5",
+                    );
+                }
+                if !(w.max_abs_deg_s.is_finite() && w.max_abs_deg_s > 0.0) {
+                    bad(
+                        "[vehicle_bus.wheel_yaw_rate] max_abs_deg_s",
+                        w.max_abs_deg_s.to_string(),
+                        "> 0",
+                    );
+                }
+            }
+            (y, _) => bad(
+                "[vehicle_bus] yaw_rate, wheel_yaw_rate",
+                if y.is_some() { "both" } else { "neither" }.into(),
+                "exactly one: [vehicle_bus.yaw_rate] (the car's yaw-rate signal) or \
+                 [vehicle_bus.wheel_yaw_rate] (from two wheels' speeds)",
+            ),
         }
         if !(self.signal_age_sigma_s.is_finite() && (0.0..=1.0).contains(&self.signal_age_sigma_s))
         {
@@ -264,13 +350,6 @@ impl VehicleBusConfig {
                 "[vehicle_bus] signal_age_sigma_s",
                 self.signal_age_sigma_s.to_string(),
                 "a number >= 0 and <= 1",
-            );
-        }
-        if !(y.max_abs_deg_s.is_finite() && y.max_abs_deg_s > 0.0) {
-            bad(
-                "[vehicle_bus.yaw_rate] max_abs_deg_s",
-                y.max_abs_deg_s.to_string(),
-                "> 0",
             );
         }
         let signals = self.distance.signals();

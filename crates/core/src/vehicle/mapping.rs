@@ -10,8 +10,10 @@
 //!
 //! What a frame becomes ([`Mapped`]):
 //! - **yaw rate**: the signal's physical value, converted to deg/s (`unit`), made
-//!   positive-left (`positive`): [`Mapped::yaw_rate_deg_s`]. Beyond `max_abs_deg_s` or not
-//!   finite: rejected (counted as out of range).
+//!   positive-left (`positive`): [`Mapped::yaw_rate_deg_s`]; or, for a car without one
+//!   (`[vehicle_bus.wheel_yaw_rate]`), the right wheel's speed less the left's over the
+//!   track, negated while reversing. Beyond `max_abs_deg_s` or not finite: rejected
+//!   (counted as out of range).
 //! - **distance, counters**: each counter's raw value through its own
 //!   [`CounterTracker`] (wrap at 2^bits, lost frames, late frames, jumps); the mean of the
 //!   increments of the counters that advanced, times `metres_per_count`, negative while
@@ -27,7 +29,9 @@
 
 use std::path::Path;
 
-use super::config::{DistanceConfig, RateUnit, VehicleBusConfig};
+use super::config::{
+    DistanceConfig, RateUnit, VehicleBusConfig, WheelYawRateConfig, YawRateConfig,
+};
 use super::dbc::{DbcError, DbcFile, DbcSignal, EXTENDED_FLAG};
 use super::field::{RawKind, Words};
 use crate::frames::RawFrame;
@@ -49,6 +53,11 @@ pub enum MappingError {
         role: &'static str,
         error: Box<DbcError>,
     },
+    /// Neither `[vehicle_bus.yaw_rate]` nor `[vehicle_bus.wheel_yaw_rate]`.
+    #[error(
+        "[vehicle_bus]: no yaw rate: add [vehicle_bus.yaw_rate] or [vehicle_bus.wheel_yaw_rate]"
+    )]
+    NoYawRate,
     #[error("{path}:{line}: [vehicle_bus.{role}] {signal}: {reason}")]
     Unsuitable {
         path: String,
@@ -103,12 +112,56 @@ pub struct VehicleStats {
 
 #[derive(Debug, Clone)]
 struct YawPlan {
-    signal: DbcSignal,
-    /// The direction signal of a sign-magnitude encoding, in the same message.
-    sign: Option<DbcSignal>,
-    /// physical -> deg/s positive-left
-    scale: f64,
+    source: YawSource,
     max_abs: f64,
+}
+
+#[derive(Debug, Clone)]
+enum YawSource {
+    /// The car's yaw-rate signal.
+    Signal {
+        signal: DbcSignal,
+        /// The direction signal of a sign-magnitude encoding, in the same message.
+        sign: Option<DbcSignal>,
+        /// physical -> deg/s positive-left
+        scale: f64,
+    },
+    /// Two wheels' speeds: `(right - left) x scale`, negated while reversing.
+    Wheels {
+        left: DbcSignal,
+        right: DbcSignal,
+        /// physical speed difference -> deg/s positive-left (`to_mps / track`, in degrees)
+        scale: f64,
+    },
+}
+
+impl YawPlan {
+    fn signals(&self) -> Vec<DbcSignal> {
+        match &self.source {
+            YawSource::Signal { signal, sign, .. } => [Some(signal.clone()), sign.clone()]
+                .into_iter()
+                .flatten()
+                .collect(),
+            YawSource::Wheels { left, right, .. } => vec![left.clone(), right.clone()],
+        }
+    }
+
+    /// The rate in deg/s positive-left, before the range check; `None` if the frame is
+    /// another page of a multiplexed message.
+    fn decode(&self, w: Words, reversing: bool) -> Option<f64> {
+        match &self.source {
+            YawSource::Signal {
+                signal,
+                sign,
+                scale,
+            } => signal.decode_signed(sign.as_ref(), w).map(|v| v * scale),
+            YawSource::Wheels { left, right, scale } => {
+                let (l, r) = (left.decode_signed(None, w)?, right.decode_signed(None, w)?);
+                let d = (r - l) * scale;
+                Some(if reversing { -d } else { d })
+            }
+        }
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -156,6 +209,9 @@ pub struct VehicleMapping {
     distance: DistancePlan,
     reverse_plan: Option<ReversePlan>,
     reversing: bool,
+    /// `[vehicle_bus.wheel_yaw_rate] tyre_mismatch_sigma_deg_per_m` (unused for a yaw-rate
+    /// signal).
+    tyre_mismatch_sigma: f64,
     stats: VehicleStats,
     interface: String,
 }
@@ -189,7 +245,47 @@ impl VehicleMapping {
     /// Compiles `cfg` against `dbc`.
     pub fn new(cfg: &VehicleBusConfig, dbc: &DbcFile) -> Result<Self, MappingError> {
         let path = dbc.path();
-        let y = &cfg.yaw_rate;
+        let yaw = match (&cfg.yaw_rate, &cfg.wheel_yaw_rate) {
+            (Some(y), _) => Self::yaw_signal(y, dbc)?,
+            (None, Some(wy)) => Self::wheel_yaw(wy, dbc)?,
+            (None, None) => {
+                return Err(MappingError::NoYawRate);
+            }
+        };
+        Self::compile(cfg, dbc, path, yaw)
+    }
+
+    /// `[vehicle_bus.wheel_yaw_rate]`: both speeds in one message, on one page.
+    fn wheel_yaw(wy: &WheelYawRateConfig, dbc: &DbcFile) -> Result<YawPlan, MappingError> {
+        let left = dbc
+            .signal(&wy.message, &wy.left)
+            .map_err(in_role("wheel_yaw_rate"))?;
+        let right = dbc
+            .signal(&wy.message, &wy.right)
+            .map_err(in_role("wheel_yaw_rate"))?;
+        if left.conditions != right.conditions {
+            return Err(unsuitable(
+                &right,
+                dbc.path(),
+                "wheel_yaw_rate",
+                format!(
+                    "multiplexed differently from {}: no frame carries both",
+                    left.name
+                ),
+            ));
+        }
+        Ok(YawPlan {
+            source: YawSource::Wheels {
+                left,
+                right,
+                scale: wy.unit.to_mps() / wy.track_m * 180.0 / std::f64::consts::PI,
+            },
+            max_abs: wy.max_abs_deg_s,
+        })
+    }
+
+    fn yaw_signal(y: &YawRateConfig, dbc: &DbcFile) -> Result<YawPlan, MappingError> {
+        let path = dbc.path();
         let yaw_signal = dbc
             .signal(&y.message, &y.signal)
             .map_err(in_role("yaw_rate"))?;
@@ -231,12 +327,22 @@ impl VehicleMapping {
             }
             None => None,
         };
-        let yaw = YawPlan {
-            scale: unit_scale * y.positive.to_left(),
+        Ok(YawPlan {
+            source: YawSource::Signal {
+                scale: unit_scale * y.positive.to_left(),
+                signal: yaw_signal,
+                sign,
+            },
             max_abs: y.max_abs_deg_s,
-            signal: yaw_signal,
-            sign,
-        };
+        })
+    }
+
+    fn compile(
+        cfg: &VehicleBusConfig,
+        dbc: &DbcFile,
+        path: &str,
+        yaw: YawPlan,
+    ) -> Result<Self, MappingError> {
         let distance = match &cfg.distance {
             DistanceConfig::Counter {
                 message,
@@ -308,14 +414,14 @@ impl VehicleMapping {
             distance,
             reverse_plan,
             reversing: false,
+            tyre_mismatch_sigma: cfg
+                .wheel_yaw_rate
+                .as_ref()
+                .map_or(0.0, |w| w.tyre_mismatch_sigma_deg_per_m),
             stats: VehicleStats::default(),
             interface: cfg.interface.clone(),
         };
-        let yaw_sigs: Vec<DbcSignal> = [Some(m.yaw.signal.clone()), m.yaw.sign.clone()]
-            .into_iter()
-            .flatten()
-            .collect();
-        for s in &yaw_sigs {
+        for s in &m.yaw.signals() {
             m.add(s, |p| p.yaw = true);
         }
         let dist: Vec<DbcSignal> = match &m.distance {
@@ -436,9 +542,8 @@ impl VehicleMapping {
         let w = Words::new(&frame.data);
         // check everything first: a rejected frame changes no state
         let yaw = if do_yaw {
-            match self.yaw.signal.decode_signed(self.yaw.sign.as_ref(), w) {
-                Some(v) => {
-                    let d = v * self.yaw.scale;
+            match self.yaw.decode(w, self.reversing) {
+                Some(d) => {
                     if !(d.is_finite() && d.abs() <= self.yaw.max_abs) {
                         self.stats.range_errors += 1;
                         return Outcome::OutOfRange;
@@ -500,9 +605,23 @@ impl VehicleMapping {
     /// The yaw rate's reading step (deg/s), for the estimator's noise model: the DBC's
     /// factor in deg/s (0 for a float signal, which has no fixed step).
     pub fn yaw_rate_step_deg_s(&self) -> f64 {
-        match self.yaw.signal.field.kind {
-            RawKind::Unsigned | RawKind::Signed => (self.yaw.signal.factor * self.yaw.scale).abs(),
+        let (signal, scale) = match &self.yaw.source {
+            YawSource::Signal { signal, scale, .. } => (signal, scale),
+            // a difference of two readings in the same steps moves in those steps
+            YawSource::Wheels { right, scale, .. } => (right, scale),
+        };
+        match signal.field.kind {
+            RawKind::Unsigned | RawKind::Signed => (signal.factor * scale).abs(),
             _ => 0.0,
+        }
+    }
+
+    /// For a yaw rate from wheel speeds, the prior sigma of the bias per m/s that unequal
+    /// tyres read (deg/m): the estimator learns it ([`crate::engine::Engine::set_speed_proportional_bias`]).
+    pub fn speed_proportional_bias_sigma(&self) -> Option<f64> {
+        match self.yaw.source {
+            YawSource::Signal { .. } => None,
+            YawSource::Wheels { .. } => Some(self.tyre_mismatch_sigma),
         }
     }
 
@@ -641,14 +760,15 @@ BO_ 300 MUXED: 8 XXX
         VehicleBusConfig {
             interface: "can0".into(),
             dbc: "toyota.dbc".into(),
-            yaw_rate: YawRateConfig {
+            yaw_rate: Some(YawRateConfig {
                 message: MessageRef::Name("KINEMATICS".into()),
                 signal: "YAW_RATE".into(),
                 unit: RateUnit::DegPerS,
                 positive: Positive::Left,
                 sign_signal: None,
                 max_abs_deg_s: 180.0,
-            },
+            }),
+            wheel_yaw_rate: None,
             distance,
             reverse: Some(ReverseConfig {
                 message: MessageRef::Name("GEAR_PACKET".into()),
@@ -690,6 +810,87 @@ BO_ 300 MUXED: 8 XXX
         frame(956, |d| f.insert(d, v))
     }
 
+    /// A car without a yaw-rate signal: the right wheel's speed less the left's over the
+    /// track, positive left, turned round while reversing (the speeds are magnitudes).
+    #[test]
+    fn a_yaw_rate_from_two_wheels_is_their_speed_difference_over_the_track() {
+        let mut c = cfg(encoder());
+        c.yaw_rate = None;
+        c.wheel_yaw_rate = Some(WheelYawRateConfig {
+            message: MessageRef::Name("WHEEL_SPEEDS".into()),
+            left: "WHEEL_SPEED_FL".into(),
+            right: "WHEEL_SPEED_FR".into(),
+            unit: super::super::config::SpeedUnit::KmPerH,
+            track_m: 1.6,
+            tyre_mismatch_sigma_deg_per_m: 0.1,
+            max_abs_deg_s: 180.0,
+        });
+        assert!(c.problems().is_empty(), "{:?}", c.problems());
+        let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "t")).unwrap();
+        let field =
+            |start| super::super::field::BitField::new(start, 15, true, RawKind::Unsigned).unwrap();
+        // raw = (km/h + 67.67) / 0.01
+        let wheels = |left_kmh: f64, right_kmh: f64| {
+            frame(170, |d| {
+                field(22).insert(d, ((left_kmh + 67.67) / 0.01).round() as u64);
+                field(6).insert(d, ((right_kmh + 67.67) / 0.01).round() as u64);
+            })
+        };
+        let rate = |m: &mut VehicleMapping, f: &RawFrame| match m.handle(0, f) {
+            Outcome::Mapped(o) => o.yaw_rate_deg_s.unwrap(),
+            o => panic!("{o:?}"),
+        };
+        // 0.36 km/h = 0.1 m/s faster on the right: 0.1 / 1.6 rad/s to the left
+        let left_turn = (0.1f64 / 1.6).to_degrees();
+        assert!((rate(&mut m, &wheels(36.0, 36.36)) - left_turn).abs() < 1e-9);
+        assert!((rate(&mut m, &wheels(36.36, 36.0)) + left_turn).abs() < 1e-9);
+        assert_eq!(rate(&mut m, &wheels(0.0, 0.0)), 0.0);
+        // reversing, the same speeds turn the other way
+        m.handle(0, &gear(16));
+        assert!((rate(&mut m, &wheels(36.0, 36.36)) + left_turn).abs() < 1e-9);
+        m.handle(0, &gear(0));
+        // a difference of two 0.01 km/h readings moves in 0.01 km/h over the track
+        assert!((m.yaw_rate_step_deg_s() - (0.01f64 / 3.6 / 1.6).to_degrees()).abs() < 1e-12);
+        // the estimator learns unequal tyres as a bias per m/s, from this prior
+        assert_eq!(m.speed_proportional_bias_sigma(), Some(0.1));
+        assert_eq!(mapping(encoder()).speed_proportional_bias_sigma(), None);
+        // beyond max_abs_deg_s: rejected
+        assert_eq!(m.handle(0, &wheels(0.0, 200.0)), Outcome::OutOfRange);
+        // exactly one yaw source
+        let mut both = c.clone();
+        both.yaw_rate = cfg(encoder()).yaw_rate;
+        let mut neither = c.clone();
+        neither.wheel_yaw_rate = None;
+        for bad in [both, neither] {
+            let p = bad.problems();
+            assert!(
+                p.iter()
+                    .any(|p| p.key == "[vehicle_bus] yaw_rate, wheel_yaw_rate"),
+                "{p:?}"
+            );
+        }
+        let mut same = c.clone();
+        same.wheel_yaw_rate.as_mut().unwrap().right = "WHEEL_SPEED_FL".into();
+        assert_eq!(
+            same.problems()[0].key,
+            "[vehicle_bus.wheel_yaw_rate] left, right"
+        );
+        let mut no_track = c.clone();
+        no_track.wheel_yaw_rate.as_mut().unwrap().track_m = 0.0;
+        assert_eq!(
+            no_track.problems()[0].key,
+            "[vehicle_bus.wheel_yaw_rate] track_m"
+        );
+        // a signal the DBC lacks names the section
+        let mut typo = c;
+        typo.wheel_yaw_rate.as_mut().unwrap().left = "WHEEL_SPEED_XX".into();
+        let e = VehicleMapping::new(&typo, &DbcFile::index(DBC, "t")).unwrap_err();
+        assert!(
+            e.to_string().contains("[vehicle_bus.wheel_yaw_rate]"),
+            "{e}"
+        );
+    }
+
     #[test]
     fn yaw_rate_is_the_dbc_value_in_deg_s_positive_left() {
         let mut m = mapping(encoder());
@@ -705,7 +906,7 @@ BO_ 300 MUXED: 8 XXX
         assert_eq!(o.odometer_m, None);
         // positive = right flips it
         let mut c = cfg(encoder());
-        c.yaw_rate.positive = Positive::Right;
+        c.yaw_rate.as_mut().unwrap().positive = Positive::Right;
         let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "t")).unwrap();
         let Outcome::Mapped(o) = m.handle(0, &f) else {
             panic!()
@@ -718,14 +919,14 @@ BO_ 300 MUXED: 8 XXX
         // VW's ESP_02: magnitude ESP_Gierrate (0.01 deg/s), direction ESP_VZ_Gierrate
         // (1: negative), as openpilot reads it
         let mut c = cfg(encoder());
-        c.yaw_rate = YawRateConfig {
+        c.yaw_rate = Some(YawRateConfig {
             message: MessageRef::Name("ESP_02".into()),
             signal: "ESP_Gierrate".into(),
             unit: RateUnit::DegPerS,
             positive: Positive::Left,
             sign_signal: Some("ESP_VZ_Gierrate".into()),
             max_abs_deg_s: 180.0,
-        };
+        });
         let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap();
         let magnitude =
             super::super::field::BitField::new(40, 14, false, RawKind::Unsigned).unwrap();
@@ -743,17 +944,17 @@ BO_ 300 MUXED: 8 XXX
         assert!((rate(&mut m, &esp(1234, 0)) - 12.34).abs() < 1e-9);
         assert!((rate(&mut m, &esp(1234, 1)) + 12.34).abs() < 1e-9);
         // positive = "right" flips both
-        c.yaw_rate.positive = Positive::Right;
+        c.yaw_rate.as_mut().unwrap().positive = Positive::Right;
         let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap();
         assert!((rate(&mut m, &esp(1234, 1)) - 12.34).abs() < 1e-9);
         // the direction signal must be in the yaw-rate message: a name it lacks is refused
-        c.yaw_rate.sign_signal = Some("YAW_RATE".into());
+        c.yaw_rate.as_mut().unwrap().sign_signal = Some("YAW_RATE".into());
         let e = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap_err();
         assert!(e.to_string().contains("YAW_RATE"), "{e}");
         // ... and one on another multiplexed page than the rate would never be read
-        c.yaw_rate.message = MessageRef::Name("MUXED".into());
-        c.yaw_rate.signal = "RATE".into();
-        c.yaw_rate.sign_signal = Some("DIR".into());
+        c.yaw_rate.as_mut().unwrap().message = MessageRef::Name("MUXED".into());
+        c.yaw_rate.as_mut().unwrap().signal = "RATE".into();
+        c.yaw_rate.as_mut().unwrap().sign_signal = Some("DIR".into());
         let e = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap_err();
         assert!(e.to_string().contains("multiplexed differently"), "{e}");
     }
@@ -870,14 +1071,14 @@ BO_ 300 MUXED: 8 XXX
         assert_eq!(ids, vec![36, 180, 956]);
         // a 29-bit yaw-rate message in rad/s
         let mut c = cfg(encoder());
-        c.yaw_rate = YawRateConfig {
+        c.yaw_rate = Some(YawRateConfig {
             message: MessageRef::Name("EXT_YAW".into()),
             signal: "YAW".into(),
             unit: RateUnit::RadPerS,
             positive: Positive::Left,
             sign_signal: None,
             max_abs_deg_s: 180.0,
-        };
+        });
         let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "t")).unwrap();
         let id = (2566844926u32 & 0x1FFF_FFFF) | EXTENDED_FLAG;
         let f = frame(id, |d| d[..2].copy_from_slice(&(-100i16).to_le_bytes()));
