@@ -190,7 +190,7 @@ fn the_civic_preset_turns_with_its_rear_wheels() {
         "/config/vehicles/honda-civic-2016.toml"
     );
     let cfg = Config::load(Some(std::path::Path::new(path))).expect("the preset parses");
-    assert_eq!(cfg.filter.angle_random_walk_deg_per_sqrt_s, 0.1);
+    assert_eq!(cfg.filter.angle_random_walk_deg_per_sqrt_s, 0.15);
     let vb = cfg.vehicle_bus.as_ref().unwrap();
     let dbc = DbcFile::index(
         CIVIC_DBC_LINES,

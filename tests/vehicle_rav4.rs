@@ -410,10 +410,64 @@ fn other_beacon_seeds_and_spacings_are_covered_too() {
     }
 }
 
+/// The preset with its yaw rate from the rear wheels' speeds (`swapped`: left and right
+/// exchanged, the likeliest mistake).
+fn wheels_preset(pack: &Path, swapped: bool) -> Config {
+    let mut cfg = preset(pack);
+    let vb = cfg.vehicle_bus.as_mut().unwrap();
+    vb.yaw_rate = None;
+    let (left, right) = if swapped {
+        ("WHEEL_SPEED_RR", "WHEEL_SPEED_RL")
+    } else {
+        ("WHEEL_SPEED_RL", "WHEEL_SPEED_RR")
+    };
+    vb.wheel_yaw_rate = Some(WheelYawRateConfig {
+        message: MessageRef::Name("WHEEL_SPEEDS".into()),
+        left: left.into(),
+        right: right.into(),
+        unit: SpeedUnit::KmPerH,
+        track_m: 1.57,
+        tyre_mismatch_sigma_deg_per_m: 0.1,
+        max_abs_deg_s: 180.0,
+    });
+    cfg
+}
+
+/// `vehicle check` judges a wheels' rate's sign on its half-second mean (sample by sample
+/// it is too noisy to correlate with the steering) and catches left and right swapped.
+#[test]
+fn vehicle_check_tells_the_rear_wheels_the_right_way_round() {
+    let Some(pack) = pack("vehicle_check_tells_the_rear_wheels_the_right_way_round") else {
+        return;
+    };
+    for (swapped, expected) in [(false, "ok"), (true, "check")] {
+        let cfg = wheels_preset(&pack, swapped);
+        let r = beacon_dr::analysis::vehicle_check::check_file(
+            &cfg,
+            None,
+            &pack.join("rav4-seg40.log"),
+        )
+        .unwrap();
+        let sign = r
+            .verdicts
+            .iter()
+            .find(|v| v.what == "yaw-rate sign")
+            .unwrap();
+        assert_eq!(sign.verdict, expected, "swapped {swapped}: {}", r.text());
+        if swapped {
+            assert!(
+                sign.detail.contains("swap `left` and `right`"),
+                "{}",
+                sign.detail
+            );
+        }
+    }
+}
+
 /// A car without a yaw-rate signal turns at its rear wheels' speed difference over the
 /// track (`[vehicle_bus.wheel_yaw_rate]`): the RAV4's own WHEEL_SPEEDS (0.01 km/h steps,
 /// 0.1 deg/s over its 1.57 m track) instead of its YAW_RATE. Unequal tyres read a rate
-/// proportional to the speed (here about -0.014 deg/s per m/s, -0.25 deg/s at 60 km/h); the
+/// proportional to the speed (here about -0.014 deg/s per m/s, -0.24 deg/s at 60 km/h); the
 /// filter learns it as the bias per m/s, so the numbers hold as with the car's yaw
 /// sensor: from the fourth fix on within 2 % of the leg, and the radius covers >= 95 %.
 #[test]
@@ -421,23 +475,13 @@ fn without_a_yaw_rate_signal_the_rear_wheels_give_the_turn_rate() {
     let Some(pack) = pack("without_a_yaw_rate_signal_the_rear_wheels_give_the_turn_rate") else {
         return;
     };
-    let mut cfg = preset(&pack);
-    let vb = cfg.vehicle_bus.as_mut().unwrap();
-    vb.yaw_rate = None;
-    vb.wheel_yaw_rate = Some(WheelYawRateConfig {
-        message: MessageRef::Name("WHEEL_SPEEDS".into()),
-        left: "WHEEL_SPEED_RL".into(),
-        right: "WHEEL_SPEED_RR".into(),
-        unit: SpeedUnit::KmPerH,
-        track_m: 1.57,
-        tyre_mismatch_sigma_deg_per_m: 0.1,
-        max_abs_deg_s: 180.0,
-    });
+    let mut cfg = wheels_preset(&pack, false);
+    let vb = cfg.vehicle_bus.as_ref().unwrap();
     assert!(vb.problems().is_empty(), "{:?}", vb.problems());
     // a rate from two wheels is noisier than a yaw-rate sensor: over 1 s its heading is
-    // 0.1 deg off the reference's (after its mean offset; 0.05 for this car's YAW_RATE),
-    // so the sensor's angle random walk is 0.1 deg/sqrt(s) (README "Your car")
-    cfg.filter.angle_random_walk_deg_per_sqrt_s = 0.1;
+    // 0.10-0.14 deg off the reference's (after its offset per m/s; 0.05 for this car's
+    // YAW_RATE), so the sensor's angle random walk is 0.15 deg/sqrt(s) (README "Your car")
+    cfg.filter.angle_random_walk_deg_per_sqrt_s = 0.15;
     for every_m in [150.0, 200.0] {
         for seed in 1..=3 {
             let d = replay_with_beacons_as(&cfg, &pack, every_m, seed);

@@ -100,6 +100,10 @@ pub const EXIT_CHECK: u8 = 3;
 
 /// Yaw-rate samples needed for a verdict on its level (a second of a 100 Hz signal).
 const MIN_YAW_SAMPLES: u64 = 100;
+/// A yaw rate from wheel speeds is compared with the steering angle as its mean over this
+/// long (us): half a second averages the samples' noise and still follows a turn.
+const WHEEL_SIGN_WINDOW_US: i64 = 500_000;
+
 /// The largest median |yaw rate| while moving (deg/s) that a drive has: city driving with
 /// a turn every block stays near 2 deg/s; 10 is a drive of nothing but roundabouts.
 const MAX_MEDIAN_MOVING_YAW_DPS: f64 = 10.0;
@@ -377,7 +381,7 @@ pub fn check<R: std::io::BufRead>(
         }
         (None, Some(wy)) => (
             Acc::new(
-                "yaw rate from wheels",
+                "wheel yaw",
                 dbc.signal(&wy.message, &wy.right)?,
                 1.0,
                 "deg/s",
@@ -466,6 +470,7 @@ pub fn check<R: std::io::BufRead>(
     // yaw-rate samples with the steering angle and speed then
     let (mut last_steer, mut last_speed) = (None::<f64>, None::<f64>);
     let (mut pair_yaw, mut pair_steer) = (Vec::new(), Vec::new());
+    let mut wheel_window = std::collections::VecDeque::new();
     let (mut stand_yaw, mut stand_time) = (Vec::new(), 0.0);
     // |yaw rate| while moving, for its level
     let mut moving_yaw = Vec::new();
@@ -538,6 +543,20 @@ pub fn check<R: std::io::BufRead>(
             if moving {
                 moving_yaw.push(v.abs());
             }
+            // a rate from two wheels is noisy sample by sample (the RAV4's: 1.9 deg/s at
+            // 83 Hz): its sign is judged on its mean over the last WHEEL_SIGN_WINDOW_US
+            let v = if from_wheels {
+                wheel_window.push_back((t, v));
+                while wheel_window
+                    .front()
+                    .is_some_and(|&(t0, _)| t - t0 > WHEEL_SIGN_WINDOW_US)
+                {
+                    wheel_window.pop_front();
+                }
+                wheel_window.iter().map(|w| w.1).sum::<f64>() / wheel_window.len() as f64
+            } else {
+                v
+            };
             if let (Some(s), true) = (last_steer, moving) {
                 pair_yaw.push(v);
                 pair_steer.push(s);
@@ -703,7 +722,12 @@ pub fn check<R: std::io::BufRead>(
             "yaw-rate sign",
             "check",
             format!(
-                "OPPOSITE to the steering angle (correlation {r:+.2}): flip `positive` of the yaw rate or of the steering"
+                "OPPOSITE to the steering angle (correlation {r:+.2}): {}",
+                if from_wheels {
+                    "swap `left` and `right` of [vehicle_bus.wheel_yaw_rate], or flip `positive` of the steering"
+                } else {
+                    "flip `positive` of the yaw rate or of the steering"
+                }
             ),
         ),
         (Some(_), true) => v(

@@ -1048,12 +1048,41 @@ impl Engine {
             return;
         }
         self.kin.speed_regressor = true;
-        self.filter.cal.temp_coeff = 0.0;
-        self.filter.cal.temp_ref = Some(0.0);
         self.noise.temp_coeff0 = sigma_deg_per_m * DEG;
-        self.filter
-            .reset_state(TEMP, self.noise.temp_coeff0.powi(2));
+        // no zero point of its own, so none that drifts (`noise::WHEEL_ZERO_SIGMA_RAD_S`)
+        self.noise.bias0 = noise::WHEEL_ZERO_SIGMA_RAD_S;
+        self.noise.drift0 = 0.0;
+        self.noise.drift_rw = 0.0;
+        self.reset_yaw_calibration();
+        self.filter.cal.temp_ref = Some(0.0);
         self.start_stretch(0);
+    }
+
+    /// The yaw-rate calibration back to nominal with its priors (a new yaw-rate source):
+    /// bias, drift, the bias's coefficient and the scale; the odometer's is kept.
+    fn reset_yaw_calibration(&mut self) {
+        let g = &self.cfg.gyro;
+        let f = &mut self.filter;
+        f.cal.bias = 0.0;
+        f.cal.drift = 0.0;
+        f.cal.scale = 0.0;
+        (f.cal.temp_coeff, f.cal.temp_ref) = if self.kin.speed_regressor {
+            (0.0, Some(0.0))
+        } else {
+            (
+                g.temperature_coefficient_mv_per_c / g.sensitivity_mv_per_dps * DEG,
+                None,
+            )
+        };
+        let n = &self.noise;
+        for (i, sigma) in [
+            (BIAS, n.bias0),
+            (DRIFT, n.drift0),
+            (TEMP, n.temp_coeff0),
+            (SCALE, n.scale0),
+        ] {
+            f.reset_state(i, sigma * sigma);
+        }
     }
 
     /// The estimate as of the last input.
@@ -1209,7 +1238,9 @@ impl Engine {
     /// Restore persisted calibration and position at time `t_us`.
     ///
     /// The calibration resumes with its uncertainty, the bias's grown by
-    /// [`noise::RESTART_BIAS_SIGMA_RAD_S`] (time and temperature passed while off). The
+    /// [`noise::RESTART_BIAS_SIGMA_RAD_S`] (time and temperature passed while off; for a yaw
+    /// rate from wheels the tyres' coefficient by [`noise::RESTART_TYRE_FRACTION`] of its
+    /// prior instead); one saved from another yaw-rate source starts from its priors. The
     /// position is restored as saved; the node discards it
     /// ([`Engine::discard_restored_position`]) if the odometer proves the car moved.
     pub fn restore(&mut self, p: &PersistedState, t_us: i64) {
@@ -1225,11 +1256,7 @@ impl Engine {
         let bound = self.cfg.gyro.max_sensitivity_correction;
         let g = &self.cfg.gyro;
         let per_speed = self.kin.speed_regressor;
-        let prior_coeff = if per_speed {
-            0.0
-        } else {
-            g.temperature_coefficient_mv_per_c / g.sensitivity_mv_per_dps * DEG
-        };
+        let mut source_changed = false;
         let f = &mut self.filter;
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         match &p.calibration {
@@ -1265,16 +1292,7 @@ impl Engine {
                         }
                     }
                 }
-                if c.bias_per_speed != per_speed {
-                    // saved with the other regressor (the yaw-rate source changed): that
-                    // coefficient means nothing here, it starts from its prior
-                    f.cal.temp_coeff = prior_coeff;
-                    f.cal.temp_ref = None;
-                    f.reset_state(TEMP, self.noise.temp_coeff0.powi(2));
-                }
-                if per_speed {
-                    f.cal.temp_ref = Some(0.0);
-                }
+                source_changed = c.bias_per_speed != per_speed;
             }
             _ => {
                 // a file without the filter's calibration: its display values
@@ -1295,13 +1313,25 @@ impl Engine {
                 }
             }
         }
+        // (two wheels have no zero point of their own to wander while the car is off)
         f.p[(BIAS, BIAS)] += noise::RESTART_BIAS_SIGMA_RAD_S.powi(2)
-            * if self.cfg.stop.zero_point_correction {
+            * if self.cfg.stop.zero_point_correction && !per_speed {
                 1.0
             } else {
                 0.0
             };
+        if per_speed {
+            f.p[(TEMP, TEMP)] += (noise::RESTART_TYRE_FRACTION * self.noise.temp_coeff0).powi(2);
+        }
         f.tidy();
+        if source_changed {
+            // saved from another yaw-rate source (a gyro, a car's sensor, wheels): its
+            // zero point, coefficient and scale mean nothing for this one
+            self.reset_yaw_calibration();
+        }
+        if per_speed {
+            self.filter.cal.temp_ref = Some(0.0);
+        }
     }
 
     fn restore_position(&mut self, pos: &PersistedPosition) {

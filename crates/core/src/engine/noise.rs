@@ -38,6 +38,18 @@ pub const ZERO_RATE_MAX_CHANGE_RAD_S: f64 = 0.5 * DEG;
 /// 1 sigma), half the nominal tolerance of the contract gyro.
 pub const RESTART_BIAS_SIGMA_RAD_S: f64 = 0.1 * DEG;
 
+/// A yaw rate from two wheels' speeds ([`super::Engine::set_speed_proportional_bias`]) has
+/// no zero point of its own: a standing car's wheels both read zero, and a moving car's
+/// error is the tyres' (per m/s). What remains is an offset between the two wheels'
+/// readings, a few hundredths of a deg/s at most: the bias's prior (rad/s, 1 sigma), with
+/// no drift rate.
+pub const WHEEL_ZERO_SIGMA_RAD_S: f64 = 0.02 * DEG;
+
+/// ... and between two drives the tyres' difference changes (pressure, temperature, load, a
+/// tyre changed): at a restart the learnt bias per m/s is widened by this fraction of its
+/// prior sigma.
+pub const RESTART_TYRE_FRACTION: f64 = 0.25;
+
 /// Before two beacons the heading is unknown: the position is only known up to a rotation
 /// about the first fix. The 95 % radius is then bounded by the chord's full swing
 /// (`2 x` the distance from that fix, the largest a rotation can move it) plus the

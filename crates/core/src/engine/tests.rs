@@ -599,7 +599,8 @@ fn the_uncorrected_baseline_keeps_its_calibration_and_its_honesty() {
 }
 
 /// A yaw rate from two wheels' speeds: tyres of unequal size read a turn proportional to
-/// the speed (here 0.014 deg/s per m/s, the RAV4's rear wheels), and exactly zero at rest.
+/// the speed (here 0.014 deg/s per m/s; the RAV4's rear wheels read -0.014), and exactly
+/// zero at rest.
 /// With the speed as the bias's regressor the filter learns that coefficient from the fixes
 /// on a straight road driven at two speeds; a constant bias cannot follow it.
 #[test]
@@ -673,7 +674,7 @@ fn unequal_tyres_are_learnt_as_a_bias_per_unit_of_speed() {
         }
         (before, engine)
     };
-    let (learnt, engine) = run(true);
+    let (learnt, mut engine) = run(true);
     let e = engine.estimate();
     // after the fixes the yaw rate's "bias" is the coefficient times the speed now (10 m/s)
     assert!(
@@ -691,6 +692,24 @@ fn unequal_tyres_are_learnt_as_a_bias_per_unit_of_speed() {
             constant[k]
         );
     }
+    // backing out at 2 m/s, the wheels' rate (turned round by the mapping) reads the tyres'
+    // turn for a speed of -2 m/s: the regressor is the signed speed
+    let t0 = 1_000_000_000;
+    for k in 0..300 {
+        let t = t0 + k * 10_000;
+        let yaw = Input::YawRate {
+            deg_s: -KAPPA * 2.0,
+            temperature_c: None,
+        };
+        engine.handle(t, yaw);
+        engine.handle(t + 1, Input::Odometer { metres: -0.02 });
+    }
+    let back = engine.estimate();
+    assert!(
+        (back.yaw_bias_dps + KAPPA * 2.0).abs() < 0.005,
+        "bias backing out at 2 m/s {:.4} deg/s",
+        back.yaw_bias_dps
+    );
     // saved and restored with the same meaning; a gateway whose yaw rate has another
     // source starts that coefficient from its own prior
     let saved = engine.persisted_state();
@@ -709,6 +728,13 @@ fn unequal_tyres_are_learnt_as_a_bias_per_unit_of_speed() {
     let other = gyro_car.persisted_state().calibration.unwrap();
     assert!(!other.bias_per_speed && other.reference_temperature_c.is_none());
     assert!((other.temperature_coefficient_dps_per_c - 0.9 / 25.0).abs() < 1e-9);
+    // the zero point and scale learnt of the wheels are not the gyro's either
+    assert_eq!((other.yaw_bias_dps, other.yaw_scale_error), (0.0, 0.0));
+    assert!(
+        (other.covariance[0].sqrt() - 0.5).abs() < 1e-9,
+        "the bias starts from its prior: {}",
+        other.covariance[0].sqrt()
+    );
     wheels.restore(&gyro_car.persisted_state(), 0);
     let back = wheels.persisted_state().calibration.unwrap();
     assert!(back.bias_per_speed && back.temperature_coefficient_dps_per_c == 0.0);

@@ -125,8 +125,9 @@ fn default_max_yaw_rate() -> f64 {
 /// `[vehicle_bus.wheel_yaw_rate]`: a car without a yaw-rate signal turns at the difference
 /// of the speeds of the two wheels of one axle over the axle's track, `(right - left) /
 /// track_m`, positive left. Use the rear axle of a front-steered car: its wheels roll
-/// along the car. The speeds are magnitudes (as DBCs give them): while
-/// `[vehicle_bus.reverse]` says reverse, the rate's sign is flipped. The estimator learns
+/// along the car. The speeds are taken as magnitudes: while `[vehicle_bus.reverse]`
+/// (required with this table) says reverse, the rate's sign is flipped; it is held within
+/// the mean speed over [`super::mapping::MIN_TURN_RADIUS_M`]. The estimator learns
 /// the track's error as the yaw-rate scale and unequal tyres (a rate proportional to the
 /// speed; a standing car reads exactly zero) as the bias per m/s.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -307,6 +308,14 @@ impl VehicleBusConfig {
                 }
             }
             (None, Some(w)) => {
+                if self.reverse.is_none() {
+                    bad(
+                        "[vehicle_bus.wheel_yaw_rate]",
+                        "without [vehicle_bus.reverse]".into(),
+                        "a [vehicle_bus.reverse] section: wheel speeds are magnitudes, and \
+                         only the gear tells the turn's sign while reversing",
+                    );
+                }
                 if w.left.is_empty() || w.right.is_empty() || w.left == w.right {
                     bad(
                         "[vehicle_bus.wheel_yaw_rate] left, right",

@@ -41,6 +41,12 @@ use crate::odometer::{CounterStats, CounterTracker, MAX_SPEED_MPS, Step};
 /// longer silence is unknown.
 pub const MAX_SPEED_GAP_S: f64 = 1.0;
 
+/// A yaw rate from two wheels is held within their mean speed over this radius (m): no car
+/// turns tighter about its axle's middle (a small city car's kerb-to-kerb circle is about
+/// 9 m across), so a larger difference is one wheel's sensor dropping to zero before the
+/// other's near a standstill, not a turn.
+pub const MIN_TURN_RADIUS_M: f64 = 2.5;
+
 /// Why the mapping cannot be built.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum MappingError {
@@ -126,12 +132,14 @@ enum YawSource {
         /// physical -> deg/s positive-left
         scale: f64,
     },
-    /// Two wheels' speeds: `(right - left) x scale`, negated while reversing.
+    /// Two wheels' speeds: `(|right| - |left|) x scale`, negated while reversing.
     Wheels {
         left: DbcSignal,
         right: DbcSignal,
         /// physical speed difference -> deg/s positive-left (`to_mps / track`, in degrees)
         scale: f64,
+        /// physical speed -> m/s
+        to_mps: f64,
     },
 }
 
@@ -146,19 +154,30 @@ impl YawPlan {
         }
     }
 
-    /// The rate in deg/s positive-left, before the range check; `None` if the frame is
+    /// The rate in deg/s positive-left driving forwards, before the range check (a rate
+    /// from wheels is turned round while reversing by the caller); `None` if the frame is
     /// another page of a multiplexed message.
-    fn decode(&self, w: Words, reversing: bool) -> Option<f64> {
+    fn decode(&self, w: Words) -> Option<f64> {
         match &self.source {
             YawSource::Signal {
                 signal,
                 sign,
                 scale,
             } => signal.decode_signed(sign.as_ref(), w).map(|v| v * scale),
-            YawSource::Wheels { left, right, scale } => {
-                let (l, r) = (left.decode_signed(None, w)?, right.decode_signed(None, w)?);
-                let d = (r - l) * scale;
-                Some(if reversing { -d } else { d })
+            YawSource::Wheels {
+                left,
+                right,
+                scale,
+                to_mps,
+            } => {
+                // magnitudes: a DBC whose speeds carry a sign would otherwise flip twice
+                let l = left.decode_signed(None, w)?.abs();
+                let r = right.decode_signed(None, w)?.abs();
+                // no car turns tighter than MIN_TURN_RADIUS_M about its axle's middle: a
+                // wheel that stops reading before the other near a standstill is not a
+                // pivot on the spot
+                let max = (l + r) / 2.0 * to_mps / MIN_TURN_RADIUS_M * 180.0 / std::f64::consts::PI;
+                Some(((r - l) * scale).clamp(-max, max))
             }
         }
     }
@@ -246,11 +265,9 @@ impl VehicleMapping {
     pub fn new(cfg: &VehicleBusConfig, dbc: &DbcFile) -> Result<Self, MappingError> {
         let path = dbc.path();
         let yaw = match (&cfg.yaw_rate, &cfg.wheel_yaw_rate) {
-            (Some(y), _) => Self::yaw_signal(y, dbc)?,
+            (Some(y), None) => Self::yaw_signal(y, dbc)?,
             (None, Some(wy)) => Self::wheel_yaw(wy, dbc)?,
-            (None, None) => {
-                return Err(MappingError::NoYawRate);
-            }
+            _ => return Err(MappingError::NoYawRate),
         };
         Self::compile(cfg, dbc, path, yaw)
     }
@@ -279,6 +296,7 @@ impl VehicleMapping {
                 left,
                 right,
                 scale: wy.unit.to_mps() / wy.track_m * 180.0 / std::f64::consts::PI,
+                to_mps: wy.unit.to_mps(),
             },
             max_abs: wy.max_abs_deg_s,
         })
@@ -541,8 +559,8 @@ impl VehicleMapping {
         let (do_rev, do_dist, do_yaw) = (plan.reverse, plan.distance, plan.yaw);
         let w = Words::new(&frame.data);
         // check everything first: a rejected frame changes no state
-        let yaw = if do_yaw {
-            match self.yaw.decode(w, self.reversing) {
+        let mut yaw = if do_yaw {
+            match self.yaw.decode(w) {
                 Some(d) => {
                     if !(d.is_finite() && d.abs() <= self.yaw.max_abs) {
                         self.stats.range_errors += 1;
@@ -579,6 +597,10 @@ impl VehicleMapping {
         } else {
             None
         };
+        // a rate from wheels turns round in reverse (the gear of this frame counts)
+        if self.reversing && matches!(self.yaw.source, YawSource::Wheels { .. }) {
+            yaw = yaw.map(|v| -v);
+        }
         if yaw.is_some() {
             self.stats.yaw_rate += 1;
         }
@@ -854,8 +876,17 @@ BO_ 300 MUXED: 8 XXX
         // the estimator learns unequal tyres as a bias per m/s, from this prior
         assert_eq!(m.speed_proportional_bias_sigma(), Some(0.1));
         assert_eq!(mapping(encoder()).speed_proportional_bias_sigma(), None);
+        // no car turns tighter than MIN_TURN_RADIUS_M: one wheel still reading 3 km/h as
+        // the other drops to 0 is held at the mean speed over that radius
+        let held = (1.5f64 / 3.6 / MIN_TURN_RADIUS_M).to_degrees();
+        assert!((rate(&mut m, &wheels(0.0, 3.0)) - held).abs() < 1e-9);
+        assert!((rate(&mut m, &wheels(3.0, 0.0)) + held).abs() < 1e-9);
         // beyond max_abs_deg_s: rejected
         assert_eq!(m.handle(0, &wheels(0.0, 200.0)), Outcome::OutOfRange);
+        // only the gear tells the turn's sign in reverse: the section is required
+        let mut no_gear = c.clone();
+        no_gear.reverse = None;
+        assert_eq!(no_gear.problems()[0].key, "[vehicle_bus.wheel_yaw_rate]");
         // exactly one yaw source
         let mut both = c.clone();
         both.yaw_rate = cfg(encoder()).yaw_rate;
