@@ -6,7 +6,8 @@ use beacon_dr::config::Config;
 use beacon_dr::engine::Mode;
 use beacon_dr::frames::{Encoder, GyroYaw, Message, RawFrame, VehicleSpeedPulse};
 use beacon_dr::node::{Node, PersistedPosition, PersistedState};
-use beacon_dr::vehicle::{DbcFile, VehicleMapping};
+use beacon_dr::vehicle::config::SpeedUnit;
+use beacon_dr::vehicle::{DbcFile, MessageRef, VehicleMapping};
 
 mod car_common;
 use car_common::{CAR_DBC, CAR_TOML};
@@ -176,6 +177,10 @@ BO_ 330 STEERING_SENSORS: 8 EPS
  SG_ STEER_ANGLE : 7|16@0- (-0.1,0) [-500|500] "deg" EON
  SG_ STEER_ANGLE_RATE : 23|16@0- (-1,0) [-3000|3000] "deg/s" EON
 
+BO_ 344 ENGINE_DATA: 8 PCM
+ SG_ XMISSION_SPEED : 7|16@0+ (0.01,0) [0|250] "kph" EON
+ SG_ ENGINE_RPM : 23|16@0+ (1,0) [0|15000] "rpm" EON
+
 BO_ 401 GEARBOX: 8 PCM
  SG_ GEAR_SHIFTER : 5|6@0+ (1,0) [0|63] "" EON
  SG_ GEAR : 43|4@0+ (1,0) [0|15] "" EON
@@ -204,6 +209,21 @@ fn the_civic_preset_turns_with_its_rear_wheels() {
     assert_eq!(ids, vec![401, 464]);
     let steering = vb.steering.as_ref().unwrap();
     assert!(dbc.signal(&steering.message, &steering.signal).is_ok());
+    let speed = vb.speed.as_ref().unwrap();
+    let xmission = dbc.signal(&speed.message, &speed.signals[0]).unwrap();
+    // the DBC's "kph" is the preset's km/h
+    for s in [
+        &xmission,
+        &dbc.signal(&MessageRef::Name("WHEEL_SPEEDS".into()), "WHEEL_SPEED_RL")
+            .unwrap(),
+    ] {
+        assert_eq!(
+            SpeedUnit::from_dbc(&s.unit),
+            Some(SpeedUnit::KmPerH),
+            "{}",
+            s.name
+        );
+    }
     // Motorola fields: RL starts at bit 25, RR at 42, both 15 bits of 0.01 km/h
     let field = |start| {
         beacon_dr::vehicle::field::BitField::new(

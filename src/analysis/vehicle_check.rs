@@ -389,7 +389,21 @@ pub fn check<R: std::io::BufRead>(
             true,
             wy.max_abs_deg_s,
         ),
-        (None, None) => anyhow::bail!(crate::vehicle::mapping::MappingError::NoYawRate),
+        _ => anyhow::bail!(crate::vehicle::mapping::MappingError::NoYawRate),
+    };
+    // a wheel speed in the wrong unit turns the car by that factor too much or too little
+    let wheel_units: Option<Vec<String>> = match &vb.wheel_yaw_rate {
+        Some(wy) => Some(
+            [&wy.left, &wy.right]
+                .into_iter()
+                .filter_map(|name| {
+                    let s = dbc.signal(&wy.message, name).ok()?;
+                    crate::vehicle::mapping::wheel_unit_contradiction(&s.unit, wy.unit)
+                        .map(|why| format!("{}.{} is {why}", s.message, s.name))
+                })
+                .collect(),
+        ),
+        None => None,
     };
     let (mut dist_accs, counter) = match &vb.distance {
         DistanceConfig::Counter {
@@ -697,6 +711,17 @@ pub fn check<R: std::io::BufRead>(
             ),
         );
     }
+    if let Some(problems) = &wheel_units {
+        match problems.first() {
+            Some(p) => v("wheel-speed unit", "check", p.clone()),
+            None => v(
+                "wheel-speed unit",
+                "ok",
+                "the DBC's unit of both wheel speeds agrees with `unit` (or names none known)"
+                    .into(),
+            ),
+        }
+    }
     // yaw-rate sign against steering
     let r = correlation(&pair_yaw, &pair_steer);
     match (&steering, r.is_finite()) {
@@ -764,7 +789,12 @@ pub fn check<R: std::io::BufRead>(
                 "yaw-rate level",
                 "check",
                 format!(
-                    "median |yaw rate| {m:.1} deg/s while moving ({n} samples): a car drives mostly straight (a degree per second or so); check `unit` (rad/s read as deg/s is 57 times too large) and the DBC's factor"
+                    "median |yaw rate| {m:.1} deg/s while moving ({n} samples): a car drives mostly straight (a degree per second or so); {}",
+                    if from_wheels {
+                        "check the wheels' `unit`, `track_m` (in metres) and that `left` and `right` are the two wheel speeds of one axle"
+                    } else {
+                        "check `unit` (rad/s read as deg/s is 57 times too large) and the DBC's factor"
+                    }
                 ),
             );
         }

@@ -78,7 +78,8 @@ impl Positive {
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 pub enum SpeedUnit {
-    #[serde(rename = "km/h")]
+    /// (also written "kph", as Honda's DBCs do)
+    #[serde(rename = "km/h", alias = "kph")]
     KmPerH,
     #[serde(rename = "m/s")]
     MPerS,
@@ -87,6 +88,25 @@ pub enum SpeedUnit {
 }
 
 impl SpeedUnit {
+    /// The unit a DBC's unit string names, if it names one of these (case-insensitive:
+    /// "km/h", "kph", "kmh", "m/s", "mph").
+    pub fn from_dbc(unit: &str) -> Option<Self> {
+        match unit.trim().to_ascii_lowercase().as_str() {
+            "km/h" | "kph" | "kmh" | "km/hr" => Some(SpeedUnit::KmPerH),
+            "m/s" | "mps" => Some(SpeedUnit::MPerS),
+            "mph" => Some(SpeedUnit::Mph),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SpeedUnit::KmPerH => "km/h",
+            SpeedUnit::MPerS => "m/s",
+            SpeedUnit::Mph => "mph",
+        }
+    }
+
     pub fn to_mps(self) -> f64 {
         match self {
             SpeedUnit::KmPerH => 1.0 / 3.6,

@@ -30,7 +30,7 @@
 use std::path::Path;
 
 use super::config::{
-    DistanceConfig, RateUnit, VehicleBusConfig, WheelYawRateConfig, YawRateConfig,
+    DistanceConfig, RateUnit, SpeedUnit, VehicleBusConfig, WheelYawRateConfig, YawRateConfig,
 };
 use super::dbc::{DbcError, DbcFile, DbcSignal, EXTENDED_FLAG};
 use super::field::{RawKind, Words};
@@ -40,6 +40,20 @@ use crate::odometer::{CounterStats, CounterTracker, MAX_SPEED_MPS, Step};
 /// A speed-signal interval longer than this (s) is not integrated: the distance of a
 /// longer silence is unknown.
 pub const MAX_SPEED_GAP_S: f64 = 1.0;
+
+/// What is wrong when a speed signal's DBC unit names another unit than the configured one
+/// (`None`: they agree, or the DBC names none this knows). A wheel speed read in the wrong
+/// unit is a turn rate off by that factor (3.6 for m/s against km/h).
+pub fn wheel_unit_contradiction(dbc_unit: &str, configured: SpeedUnit) -> Option<String> {
+    let said = SpeedUnit::from_dbc(dbc_unit)?;
+    (said != configured).then(|| {
+        format!(
+            "in \"{dbc_unit}\" according to the DBC, the configuration says unit = \"{}\" (a factor of {:.2})",
+            configured.name(),
+            configured.to_mps() / said.to_mps()
+        )
+    })
+}
 
 /// A yaw rate from two wheels is held within their mean speed over this radius (m): no car
 /// turns tighter about its axle's middle (a small city car's kerb-to-kerb circle is about
@@ -280,6 +294,11 @@ impl VehicleMapping {
         let right = dbc
             .signal(&wy.message, &wy.right)
             .map_err(in_role("wheel_yaw_rate"))?;
+        for s in [&left, &right] {
+            if let Some(said) = wheel_unit_contradiction(&s.unit, wy.unit) {
+                tracing::warn!("{}:{}: {}: {said}", dbc.path(), s.line, s.name);
+            }
+        }
         if left.conditions != right.conditions {
             return Err(unsuitable(
                 &right,
@@ -883,6 +902,15 @@ BO_ 300 MUXED: 8 XXX
         assert!((rate(&mut m, &wheels(3.0, 0.0)) + held).abs() < 1e-9);
         // beyond max_abs_deg_s: rejected
         assert_eq!(m.handle(0, &wheels(0.0, 200.0)), Outcome::OutOfRange);
+        // a wheel speed read in another unit than its DBC's is a turn off by that factor:
+        // said (a warning here, a `check` verdict in `vehicle check`)
+        let said = wheel_unit_contradiction("km/h", SpeedUnit::MPerS).unwrap();
+        assert!(said.contains("3.60"), "{said}");
+        assert_eq!(wheel_unit_contradiction("kph", SpeedUnit::KmPerH), None);
+        assert_eq!(wheel_unit_contradiction("", SpeedUnit::Mph), None);
+        let kph: super::super::config::SpeedSignalConfig =
+            toml::from_str("message = 1\nsignals = [\"S\"]\nunit = \"kph\"").unwrap();
+        assert_eq!(kph.unit, SpeedUnit::KmPerH);
         // only the gear tells the turn's sign in reverse: the section is required
         let mut no_gear = c.clone();
         no_gear.reverse = None;
