@@ -392,19 +392,16 @@ pub fn check<R: std::io::BufRead>(
         _ => anyhow::bail!(crate::vehicle::mapping::MappingError::NoYawRate),
     };
     // a wheel speed in the wrong unit turns the car by that factor too much or too little
-    let wheel_units: Option<Vec<String>> = match &vb.wheel_yaw_rate {
-        Some(wy) => Some(
-            [&wy.left, &wy.right]
-                .into_iter()
-                .filter_map(|name| {
-                    let s = dbc.signal(&wy.message, name).ok()?;
-                    crate::vehicle::mapping::wheel_unit_contradiction(&s.unit, wy.unit)
-                        .map(|why| format!("{}.{} is {why}", s.message, s.name))
-                })
-                .collect(),
-        ),
-        None => None,
-    };
+    let wheel_units: Option<Vec<String>> = vb.wheel_yaw_rate.as_ref().map(|wy| {
+        [&wy.left, &wy.right]
+            .into_iter()
+            .filter_map(|name| {
+                let s = dbc.signal(&wy.message, name).ok()?;
+                crate::vehicle::mapping::wheel_unit_contradiction(&s.unit, wy.unit)
+                    .map(|why| format!("{}.{} is {why}", s.message, s.name))
+            })
+            .collect()
+    });
     let (mut dist_accs, counter) = match &vb.distance {
         DistanceConfig::Counter {
             message,
