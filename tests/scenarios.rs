@@ -275,7 +275,8 @@ fn percent_before_fixes_from(r: &ScenarioResult, first: usize) -> Vec<f64> {
 /// it observable; from the fourth on, each arrives with the estimate within 2 % of the leg
 /// (the issue asks 1 %: 1.28 % on this seed, median 1.16 % and max 1.95 % over seeds 1-40),
 /// and the bias at the gyro's temperature is known to a few hundredths of a deg/s from the
-/// third fix on (two from the fourth), within three of the sigmas DR_CALIBRATION reports.
+/// third fix on (two from the fourth), within three of the sigmas the estimate reports
+/// (`Estimate::calibration_sigma`, the one ZeroPointValid tests).
 #[test]
 fn no_stop_bias_is_learnt_from_the_fixes() {
     let r = run("no-stop-bias", None);

@@ -365,7 +365,7 @@ pub fn check<R: std::io::BufRead>(
     // a yaw rate from wheel speeds is read as the mapping makes it (its frames' right wheel
     // stands for the message)
     let (mut yaw, from_wheels, max_abs_yaw) = match (&vb.yaw_rate, &vb.wheel_yaw_rate) {
-        (Some(y), _) => {
+        (Some(y), None) => {
             let yaw_scale = match y.unit {
                 crate::vehicle::config::RateUnit::DegPerS => 1.0,
                 crate::vehicle::config::RateUnit::RadPerS => 180.0 / std::f64::consts::PI,

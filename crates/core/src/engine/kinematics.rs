@@ -127,13 +127,8 @@ impl Kinematics {
         }
     }
 
-    /// The smoothed sensor temperature, if the sensor reports one.
-    pub fn temperature(&self) -> Option<f64> {
-        self.temperature
-    }
-
     /// What the bias's coefficient state (`TEMP`) multiplies: the smoothed sensor
-    /// temperature (against the calibration's reference), or, for a yaw rate from wheel
+    /// temperature, if the sensor reports one (against the calibration's reference), or, for a yaw rate from wheel
     /// speeds, the signed speed (m/s, reference 0): unequal tyres read as a rate
     /// proportional to it.
     pub fn regressor(&self) -> Option<f64> {

@@ -1054,7 +1054,6 @@ impl Engine {
         self.noise.drift0 = 0.0;
         self.noise.drift_rw = 0.0;
         self.reset_yaw_calibration();
-        self.filter.cal.temp_ref = Some(0.0);
         self.start_stretch(0);
     }
 

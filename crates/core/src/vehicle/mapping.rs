@@ -73,9 +73,9 @@ pub enum MappingError {
         role: &'static str,
         error: Box<DbcError>,
     },
-    /// Neither `[vehicle_bus.yaw_rate]` nor `[vehicle_bus.wheel_yaw_rate]`.
+    /// Not exactly one of `[vehicle_bus.yaw_rate]` and `[vehicle_bus.wheel_yaw_rate]`.
     #[error(
-        "[vehicle_bus]: no yaw rate: add [vehicle_bus.yaw_rate] or [vehicle_bus.wheel_yaw_rate]"
+        "[vehicle_bus]: exactly one yaw rate: [vehicle_bus.yaw_rate] or [vehicle_bus.wheel_yaw_rate]"
     )]
     NoYawRate,
     #[error("{path}:{line}: [vehicle_bus.{role}] {signal}: {reason}")]
@@ -152,8 +152,10 @@ enum YawSource {
         right: DbcSignal,
         /// physical speed difference -> deg/s positive-left (`to_mps / track`, in degrees)
         scale: f64,
-        /// physical speed -> m/s
-        to_mps: f64,
+        /// physical mean speed -> the largest rate in deg/s ([`MIN_TURN_RADIUS_M`])
+        max_per_speed: f64,
+        /// `[vehicle_bus.wheel_yaw_rate] tyre_mismatch_sigma_deg_per_m`
+        tyre_mismatch_sigma: f64,
     },
 }
 
@@ -182,7 +184,8 @@ impl YawPlan {
                 left,
                 right,
                 scale,
-                to_mps,
+                max_per_speed,
+                ..
             } => {
                 // magnitudes: a DBC whose speeds carry a sign would otherwise flip twice
                 let l = left.decode_signed(None, w)?.abs();
@@ -190,7 +193,7 @@ impl YawPlan {
                 // no car turns tighter than MIN_TURN_RADIUS_M about its axle's middle: a
                 // wheel that stops reading before the other near a standstill is not a
                 // pivot on the spot
-                let max = (l + r) / 2.0 * to_mps / MIN_TURN_RADIUS_M * 180.0 / std::f64::consts::PI;
+                let max = (l + r) / 2.0 * max_per_speed;
                 Some(((r - l) * scale).clamp(-max, max))
             }
         }
@@ -242,9 +245,6 @@ pub struct VehicleMapping {
     distance: DistancePlan,
     reverse_plan: Option<ReversePlan>,
     reversing: bool,
-    /// `[vehicle_bus.wheel_yaw_rate] tyre_mismatch_sigma_deg_per_m` (unused for a yaw-rate
-    /// signal).
-    tyre_mismatch_sigma: f64,
     stats: VehicleStats,
     interface: String,
 }
@@ -314,8 +314,9 @@ impl VehicleMapping {
             source: YawSource::Wheels {
                 left,
                 right,
-                scale: wy.unit.to_mps() / wy.track_m * 180.0 / std::f64::consts::PI,
-                to_mps: wy.unit.to_mps(),
+                scale: (wy.unit.to_mps() / wy.track_m).to_degrees(),
+                max_per_speed: (wy.unit.to_mps() / MIN_TURN_RADIUS_M).to_degrees(),
+                tyre_mismatch_sigma: wy.tyre_mismatch_sigma_deg_per_m,
             },
             max_abs: wy.max_abs_deg_s,
         })
@@ -451,10 +452,6 @@ impl VehicleMapping {
             distance,
             reverse_plan,
             reversing: false,
-            tyre_mismatch_sigma: cfg
-                .wheel_yaw_rate
-                .as_ref()
-                .map_or(0.0, |w| w.tyre_mismatch_sigma_deg_per_m),
             stats: VehicleStats::default(),
             interface: cfg.interface.clone(),
         };
@@ -662,7 +659,10 @@ impl VehicleMapping {
     pub fn speed_proportional_bias_sigma(&self) -> Option<f64> {
         match self.yaw.source {
             YawSource::Signal { .. } => None,
-            YawSource::Wheels { .. } => Some(self.tyre_mismatch_sigma),
+            YawSource::Wheels {
+                tyre_mismatch_sigma,
+                ..
+            } => Some(tyre_mismatch_sigma),
         }
     }
 
