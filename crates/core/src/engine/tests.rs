@@ -620,7 +620,7 @@ fn unequal_tyres_are_learnt_as_a_bias_per_unit_of_speed() {
             engine.set_speed_proportional_bias(0.1);
         }
         let (mut t, mut east) = (1_000_000i64, 0.0);
-        let mut feed = |engine: &mut Engine, secs: f64, speed: f64, t: &mut i64, east: &mut f64| {
+        let feed = |engine: &mut Engine, secs: f64, speed: f64, t: &mut i64, east: &mut f64| {
             for _ in 0..(secs * 100.0).round() as i64 {
                 *t += 10_000;
                 let yaw = Input::YawRate {
