@@ -289,7 +289,7 @@ fn frames_the_project_encodes_decode_to_the_same_values_in_cantools() {
     let frames = encoded_cases();
     let input: Vec<Value> = frames
         .iter()
-        .map(|f| json!({"id": f.id, "data": hex(&f.data)}))
+        .map(|f| json!({"id": f.id, "data": hex(f.payload())}))
         .collect();
     let out = run_script("decode", tempdir().path(), &Value::from(input));
     let out = out.as_array().unwrap();
@@ -344,17 +344,13 @@ fn frames_cantools_encodes_are_identical_and_decode_identically_in_the_project()
         for (i, b) in data.iter_mut().enumerate() {
             *b = u8::from_str_radix(&text[2 * i..2 * i + 2], 16).unwrap();
         }
-        let frame = RawFrame {
-            id: theirs["id"].as_u64().unwrap() as u32,
-            len: 8,
-            data,
-        };
+        let frame = RawFrame::classic(theirs["id"].as_u64().unwrap() as u32, data);
         assert_eq!(
             frame,
             *mine,
             "{}: cantools bytes {text} vs project {}",
             m.name(),
-            hex(&mine.data)
+            hex(mine.payload())
         );
         let decoded = decode_frame(&frame).unwrap_or_else(|e| panic!("{}: {e}", m.name()));
         let (want, got) = (signals_of(m), signals_of(&decoded));

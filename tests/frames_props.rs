@@ -1,6 +1,6 @@
 //! Properties of the codec and the log reader over arbitrary input.
 
-use beacon_dr::candump::{CAN_EFF_FLAG, Reader, Writer, parse_log_line};
+use beacon_dr::candump::{CAN_EFF_FLAG, CAN_RTR_FLAG, Reader, Writer, parse_log_line};
 use beacon_dr::frames::*;
 use proptest::prelude::*;
 
@@ -10,7 +10,13 @@ fn any_frame() -> impl Strategy<Value = RawFrame> {
         0u32..0x800,
         prop::sample::select(sig::MESSAGES.iter().map(|m| m.id).collect::<Vec<_>>()),
     ];
-    (id, any::<u8>(), any::<[u8; 8]>()).prop_map(|(id, len, data)| RawFrame { id, len, data })
+    let data = prop::collection::vec(any::<u8>(), 64);
+    (id, any::<u8>(), any::<bool>(), data).prop_map(|(id, len, fd, data)| RawFrame {
+        id,
+        len,
+        fd,
+        data: data.try_into().unwrap(),
+    })
 }
 
 /// A frame of a known message with a valid CRC: exercises the range checks behind it.
@@ -18,7 +24,7 @@ fn known_frame_with_crc() -> impl Strategy<Value = RawFrame> {
     let ids: Vec<u32> = sig::MESSAGES.iter().map(|m| m.id).collect();
     (prop::sample::select(ids), any::<[u8; 8]>()).prop_map(|(id, mut data)| {
         data[7] = crc8(&data[..7]);
-        RawFrame { id, len: 8, data }
+        RawFrame::classic(id, data)
     })
 }
 
@@ -98,12 +104,17 @@ proptest! {
         let records: Vec<_> = records
             .into_iter()
             .map(|(t, mut f)| {
-                // A log holds what candump can write: 11-bit or flagged 29-bit ids, len <= 8.
+                // A log holds what candump can write: 11-bit or flagged 29-bit ids, len <= 8
+                // (classic) or an FD length (no remote FD frames).
                 f.id = if f.id & CAN_EFF_FLAG != 0 { f.id & 0x9FFF_FFFF } else { f.id & 0x7FF };
-                f.len %= 9;
-                let mut data = [0; 8];
-                data[..f.len as usize].copy_from_slice(f.payload());
-                f.data = data;
+                if f.fd {
+                    f.id &= !CAN_RTR_FLAG;
+                    const FD_LENS: [u8; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64];
+                    f.len = FD_LENS[usize::from(f.len % 16)];
+                } else {
+                    f.len %= 9;
+                }
+                let f = if f.fd { RawFrame::fd(f.id, f.payload()) } else { RawFrame::new(f.id, f.payload()) };
                 (t, f)
             })
             .collect();

@@ -478,18 +478,7 @@ async fn three_interfaces_each_filtered_outputs_only_on_the_output_bus() {
                 // before the next arrives, as the log's order says
                 tokio::task::yield_now().await;
                 // a foreign frame on each input bus is filtered out by its socket
-                assert_eq!(
-                    bus.deliver(
-                        on,
-                        RawFrame {
-                            id: 0x7DF,
-                            len: 8,
-                            data: [0; 8]
-                        },
-                        None
-                    ),
-                    0
-                );
+                assert_eq!(bus.deliver(on, RawFrame::classic(0x7DF, [0; 8]), None), 0);
                 // contract ids of the other bus are not read here
                 let other = if on == "can0" { "can1" } else { "can0" };
                 assert_eq!(bus.deliver(other, f.frame, None), 0);

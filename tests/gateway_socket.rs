@@ -50,27 +50,15 @@ fn user_space_applies_the_same_filter_as_the_kernel() {
 
 #[test]
 fn frames_convert_both_ways_and_odd_frames_stay_odd() {
-    let f = RawFrame {
-        id: 0x301,
-        len: 8,
-        data: [1, 2, 3, 4, 5, 6, 7, 8],
-    };
+    let f = RawFrame::classic(0x301, [1, 2, 3, 4, 5, 6, 7, 8]);
     let c = can_from_raw(&f);
-    assert_eq!((c.can_id, c.can_dlc, c.data), (0x301, 8, f.data));
+    assert_eq!((c.can_id, c.can_dlc, c.data), (0x301, 8, f.first8()));
     assert_eq!(raw_from_can(&c), f);
     // A short frame keeps its DLC (the node rejects it as a DLC error).
-    let short = RawFrame {
-        id: 0x120,
-        len: 5,
-        data: [9, 9, 9, 9, 9, 0, 0, 0],
-    };
+    let short = RawFrame::new(0x120, &[9, 9, 9, 9, 9]);
     assert_eq!(raw_from_can(&can_from_raw(&short)), short);
     // Extended and remote frames keep their flags, so their id is > 0x7FF (unknown).
-    let mut ext = can_from_raw(&RawFrame {
-        id: 0x120,
-        len: 8,
-        data: [0; 8],
-    });
+    let mut ext = can_from_raw(&RawFrame::classic(0x120, [0; 8]));
     ext.can_id |= libc::CAN_EFF_FLAG;
     assert!(raw_from_can(&ext).id > 0x7FF);
     let mut rtr = ext;

@@ -33,7 +33,14 @@ fn replay(extra: &[(usize, RawFrame)]) -> (Vec<(i64, RawFrame)>, Node) {
 }
 
 fn garbage() -> impl Strategy<Value = RawFrame> {
-    (0u32..0x900, 0u8..=15, any::<[u8; 8]>()).prop_map(|(id, len, data)| RawFrame { id, len, data })
+    // classic and CAN FD frames, any length byte (also ones no frame has)
+    let data = prop::collection::vec(any::<u8>(), 64);
+    (0u32..0x900, 0u8..=70, any::<bool>(), data).prop_map(|(id, len, fd, data)| RawFrame {
+        id,
+        len,
+        fd,
+        data: data.try_into().unwrap(),
+    })
 }
 
 proptest! {

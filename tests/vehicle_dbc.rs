@@ -163,8 +163,22 @@ fn extended_ids_either_way_and_a_message_above_8_bytes() {
     assert_eq!(s.id, 0x18FE_F1FE | 0x8000_0000);
     let s = f.signal(&name("BARE_29BIT"), "S").unwrap();
     assert_eq!(s.id, 0x1000 | 0x8000_0000);
-    let e = f.signal(&name("FD"), "LATE").unwrap_err();
-    assert!(e.to_string().contains("beyond the 8 bytes"), "{e}");
+    // a CAN FD message's signal past byte 7 is read from its own 8-byte window
+    let late = f.signal(&name("FD"), "LATE").unwrap();
+    assert_eq!(
+        (late.field.window, late.field.shift, late.field.bytes),
+        (56, 52, 64)
+    );
+    let mut d = [0u8; 64];
+    d[62] = 0xA0;
+    d[63] = 0x0B;
+    assert_eq!(late.decode(Words::new(&d)), Some(f64::from(0xBAu8)));
+    // ... and beyond 64 bytes it is refused
+    let text = "BO_ 81 FD2: 64 X\n SG_ PAST : 510|8@1+ (1,0) [0|0] \"\" X\n";
+    let e = DbcFile::index(text, "fd.dbc")
+        .signal(&name("FD2"), "PAST")
+        .unwrap_err();
+    assert!(e.to_string().contains("past byte 63"), "{e}");
 }
 
 // ---- real files -------------------------------------------------------------------------
@@ -317,15 +331,19 @@ fn check_file(path: &Path, cantools: bool, t: &mut Tally) {
     if !cantools {
         return;
     }
-    // random payloads of every classic message, with the multiplexors' values drawn too
+    // random payloads of every message, classic and CAN FD, with the multiplexors' values
+    // drawn too
     let mut rng = Rng(0x9E37_79B9_7F4A_7C15 ^ path.to_string_lossy().len() as u64);
     let mut frames = Vec::new();
     for (id, _, sigs) in &compiled {
-        if sigs.is_empty() || sigs[0].message_size > 8 {
+        if sigs.is_empty() || sigs[0].message_size > 64 {
             continue;
         }
         for _ in 0..8 {
-            let mut data = rng.next().to_le_bytes();
+            let mut data = [0u8; 64];
+            for chunk in data.chunks_mut(8) {
+                chunk.copy_from_slice(&rng.next().to_le_bytes());
+            }
             let size = sigs[0].message_size as usize;
             data[size..].fill(0);
             frames.push((*id, data, size));
@@ -368,7 +386,7 @@ fn check_file(path: &Path, cantools: bool, t: &mut Tally) {
         let Some(tv) = t_values.as_object() else {
             continue; // cantools could not decode this frame
         };
-        let w = Words::new(data);
+        let w = Words::new(&data[..]);
         for s in by_id[id].iter() {
             if s.conditions.iter().any(|c| !c.declared) {
                 t.undeclared_mux += 1;
@@ -387,7 +405,7 @@ fn check_file(path: &Path, cantools: bool, t: &mut Tally) {
                         id,
                         s.message,
                         s.name,
-                        data
+                        &data[..]
                     );
                     t.compared_values += 1;
                 }
@@ -397,7 +415,7 @@ fn check_file(path: &Path, cantools: bool, t: &mut Tally) {
                     path.display(),
                     s.message,
                     s.name,
-                    data,
+                    &data[..],
                     a.is_some(),
                     b.is_some()
                 ),

@@ -254,3 +254,105 @@ fn the_civic_preset_turns_with_its_rear_wheels() {
     assert!(m.reversing());
     assert!((rate(&mut m, &wheels(36.0, 36.36), 20_000) + left).abs() < 1e-9);
 }
+
+/// Lines of opendbc's `hyundai_canfd.dbc` (generator/hyundai): a car whose yaw rate, wheel
+/// speeds and gear are in CAN FD frames of 32, 24 and 16 bytes, every signal past byte 7.
+const HYUNDAI_CANFD_DBC_LINES: &str = r#"
+BO_ 74 IMU_01_10ms: 32 CGW_CCU
+ SG_ IMU_Crc1Val : 0|16@1+ (1,0) [0|0] ""  ECS,ESC,FCU_C,GW_RGW,ICSC,MDPS,RCU,RWS,SFA,VPC_C
+ SG_ IMU_AlvCnt1Val : 16|8@1+ (1,0) [0|0] ""  ECS,ESC,FCU_C,GW_RGW,ICSC,MDPS,RCU,RWS,SFA,VPC_C
+ SG_ IMU_YawSigSta : 24|4@1+ (1,0) [0|15] ""  CLU,ADAS_PRK,FR_CMR,RR_C_RDR
+ SG_ IMU_YawRtVal : 64|16@1+ (0.005,-163.84) [-163.84|163.835] "Deg/s"  CLU,ADAS_PRK,FR_CMR,RR_C_RDR
+ SG_ IMU_LatAccelVal : 80|16@1+ (0.000127465,-4.17677312) [-4.17677312|4.176645655] "g"  CLU,ADAS_PRK,FR_CMR,RR_C_RDR
+
+BO_ 160 WHEEL_SPEEDS: 24 XXX
+ SG_ WHL_SpdFLVal : 64|14@1+ (0.03125,0) [0|0] "km^h" XXX
+ SG_ WHL_SpdFRVal : 80|14@1+ (0.03125,0) [0|0] "km^h" XXX
+ SG_ WHL_SpdRLVal : 96|14@1+ (0.03125,0) [0|0] "km^h" XXX
+ SG_ WHL_SpdRRVal : 112|14@1+ (0.03125,0) [0|0] "km^h" XXX
+
+BO_ 304 GEAR_SHIFTER: 16 XXX
+ SG_ GEAR : 64|3@1+ (1,0) [0|7] "" XXX
+
+VAL_ 304 GEAR 0 "P" 5 "D" 6 "N" 7 "R";
+"#;
+
+#[test]
+fn a_car_that_sends_can_fd_frames_is_read_from_a_candump_log() {
+    use beacon_dr::candump::Reader;
+    let cfg = Config::from_toml_str(
+        r#"
+[vehicle_bus]
+interface = "can0"
+dbc = "hyundai_canfd.dbc"
+[vehicle_bus.yaw_rate]
+message = "IMU_01_10ms"
+signal = "IMU_YawRtVal"
+unit = "deg/s"
+positive = "left"
+[vehicle_bus.distance]
+kind = "speed"
+message = "WHEEL_SPEEDS"
+signals = ["WHL_SpdRLVal", "WHL_SpdRRVal"]
+unit = "km/h"
+[vehicle_bus.reverse]
+message = "GEAR_SHIFTER"
+signal = "GEAR"
+values = [7]
+"#,
+        "canfd.toml",
+    )
+    .unwrap();
+    let dbc = DbcFile::index(HYUNDAI_CANFD_DBC_LINES, "hyundai_canfd.dbc");
+    let m = VehicleMapping::new(cfg.vehicle_bus.as_ref().unwrap(), &dbc)
+        .expect("signals past byte 7 of FD messages compile");
+    let mut node = Node::with_vehicle(&cfg, m);
+    // 10 s at 100 Hz: 9 deg/s to the left at 36 km/h (raw 32768 is zero; 0.005 deg/s per
+    // step), as candump -l writes FD frames (`##` and a flags digit)
+    let mut log = String::new();
+    let hex = |d: &[u8]| d.iter().map(|b| format!("{b:02X}")).collect::<String>();
+    let t0 = 1_700_000_000_000_000i64;
+    for k in 0..=1000i64 {
+        let t = t0 + k * 10_000;
+        let mut imu = [0u8; 32];
+        imu[8..10].copy_from_slice(&(32768u16 + 1800).to_le_bytes());
+        let mut wheels = [0u8; 24];
+        let v = (36.0f64 / 0.03125) as u16;
+        wheels[12..14].copy_from_slice(&v.to_le_bytes());
+        wheels[14..16].copy_from_slice(&v.to_le_bytes());
+        let gear = {
+            let mut g = [0u8; 16];
+            g[8] = 5;
+            g
+        };
+        let (s, us) = (t / 1_000_000, t % 1_000_000);
+        log.push_str(&format!("({s}.{us:06}) can0 04A##1{}\n", hex(&imu)));
+        log.push_str(&format!("({s}.{us:06}) can0 0A0##1{}\n", hex(&wheels)));
+        log.push_str(&format!("({s}.{us:06}) can0 130##1{}\n", hex(&gear)));
+    }
+    let mut reader = Reader::new(log.as_bytes());
+    let mut out = Vec::new();
+    let mut first_heading = None;
+    for item in reader.by_ref() {
+        let f = item.expect("FD lines parse");
+        assert!(f.frame.fd);
+        node.handle_frame(f.t_us, Port::Vehicle, &f.frame, &mut out);
+        first_heading.get_or_insert(node.estimate().heading_deg);
+    }
+    assert_eq!(reader.parse_errors(), 0);
+    let s = node.stats();
+    assert_eq!((s.vehicle.frames, s.vehicle.reverse), (3003, 1001));
+    assert_eq!((s.vehicle.yaw_rate, s.vehicle.odometer), (1001, 1000));
+    assert_eq!(
+        (s.dlc_errors, s.range_errors, s.vehicle_unmapped),
+        (0, 0, 0)
+    );
+    // 10 s at 9 deg/s to the left: heading (clockwise from north) 90 deg less
+    let turned = (first_heading.unwrap() - node.estimate().heading_deg).rem_euclid(360.0);
+    assert!((turned - 90.0).abs() < 0.5, "turned {turned} deg");
+    // an FD frame with a contract id is refused by the contract decoder, and counted
+    let mut shared = Node::new(&Config::default());
+    let fd_gyro = RawFrame::fd(0x121, &[0x85, 0x61, 0x98, 0x08, 0, 0, 0, 0x87]);
+    shared.handle_frame(t0, Port::VehicleAndBeacon, &fd_gyro, &mut out);
+    assert_eq!(shared.stats().dlc_errors, 1);
+}

@@ -138,7 +138,11 @@ fn frame() -> impl Strategy<Value = RawFrame> {
             any::<f64>().prop_map(|x| x.to_be_bytes())
         ],
     )
-        .prop_map(|(id, len, data)| RawFrame { id, len, data })
+        .prop_map(|(id, len, data)| {
+            let mut f = RawFrame::classic(id, data);
+            f.len = len;
+            f
+        })
 }
 
 /// Frames with times that mostly advance (jitter, repeats, gaps, going backwards).
@@ -240,11 +244,7 @@ fn edge_payloads_of_every_path_are_rejected_or_finite() {
         let mut m = mapping(&cfg);
         for (k, id) in IDS.iter().enumerate() {
             for fill in [0x00u8, 0xFF, 0x80, 0x7F] {
-                let f = RawFrame {
-                    id: *id,
-                    len: 8,
-                    data: [fill; 8],
-                };
+                let f = RawFrame::classic(*id, [fill; 8]);
                 if let Outcome::Mapped(o) = m.handle(k as i64 * 10_000, &f) {
                     assert!(o.yaw_rate_deg_s.is_none_or(f64::is_finite));
                     assert!(o.odometer_m.is_none_or(f64::is_finite));

@@ -5,7 +5,7 @@ use crate::frames::{
     ID_BEACON_INFO, ID_BEACON_PASSAGE, ID_GYRO_YAW, ID_VEHICLE_SPEED_PULSE, RawFrame,
 };
 use socketcan::SocketOptions;
-use socketcan::tokio::CanSocket;
+use socketcan::tokio::{CanFdSocket, CanSocket};
 use std::io;
 use std::time::{Duration, SystemTime};
 
@@ -70,10 +70,23 @@ pub fn rx_error_needs_reopen(e: &io::Error) -> bool {
 /// RawFrame from the kernel's frame: flags (EFF, RTR) stay in `id`, so such frames have
 /// `id > 0x7FF` and the node rejects them as unknown.
 pub fn raw_from_can(f: &libc::can_frame) -> RawFrame {
-    RawFrame {
-        id: f.can_id,
-        len: f.can_dlc.min(8),
-        data: f.data,
+    RawFrame::new(f.can_id, &f.data[..usize::from(f.can_dlc.min(8))])
+}
+
+/// RawFrame from the kernel's CAN FD frame (flags in `id` as for classic frames; the FD
+/// flags byte, bit-rate switch and error state, is not kept).
+pub fn raw_from_canfd(f: &libc::canfd_frame) -> RawFrame {
+    RawFrame::fd(f.can_id, &f.data[..usize::from(f.len).min(f.data.len())])
+}
+
+/// RawFrame from whatever an FD-mode socket received.
+fn raw_from_any(f: &socketcan::CanAnyFrame) -> RawFrame {
+    use socketcan::CanAnyFrame as Any;
+    match f {
+        Any::Normal(d) => raw_from_can(d.as_ref()),
+        Any::Remote(r) => raw_from_can(r.as_ref()),
+        Any::Error(e) => raw_from_can(e.as_ref()),
+        Any::Fd(d) => raw_from_canfd(d.as_ref()),
     }
 }
 
@@ -87,13 +100,30 @@ pub fn can_from_raw(f: &RawFrame) -> libc::can_frame {
         f.id
     };
     c.can_dlc = f.len.min(8);
-    c.data = f.data;
+    c.data = f.first8();
     c
+}
+
+/// A CAN_RAW socket in CAN FD mode (it receives classic and FD frames: a car's own bus
+/// may carry FD frames a vehicle mapping reads), or classic where the kernel has no FD.
+enum Sock {
+    Fd(CanFdSocket),
+    Classic(CanSocket),
+}
+
+/// The same call on either kind of socket.
+macro_rules! on_sock {
+    ($sock:expr, $s:ident => $e:expr) => {
+        match $sock {
+            Sock::Fd($s) => $e,
+            Sock::Classic($s) => $e,
+        }
+    };
 }
 
 /// An open, filtered, non-blocking CAN_RAW socket.
 pub struct Bus {
-    sock: CanSocket,
+    sock: Sock,
     /// Kernel receive stamps are enabled (else the service stamps on read).
     pub timestamps: bool,
     filter: Filter,
@@ -198,24 +228,32 @@ impl Bus {
         Self::open_filtered(iface, &filter)
     }
 
-    /// Open `iface`: bind, set the filter and enable `SO_TIMESTAMPNS`.
+    /// Open `iface` in CAN FD mode (classic if the kernel refuses it): bind, set the
+    /// filter and enable `SO_TIMESTAMPNS`.
     pub fn open_filtered(iface: &str, filter: &Filter) -> io::Result<Bus> {
-        let sock = CanSocket::open(iface)?;
+        let sock = match CanFdSocket::open(iface) {
+            Ok(s) => Sock::Fd(s),
+            Err(e) => {
+                let s = CanSocket::open(iface)?;
+                tracing::warn!("{iface}: no CAN FD ({e}); classic frames only");
+                Sock::Classic(s)
+            }
+        };
         match filter {
             Filter::All => {}
-            Filter::Nothing => sock.set_filter_drop_all()?,
+            Filter::Nothing => on_sock!(&sock, s => s.set_filter_drop_all())?,
             Filter::Ids(pairs) => {
                 let filters: Vec<socketcan::CanFilter> = pairs
                     .iter()
                     .map(|&(id, mask)| socketcan::CanFilter::new(id, mask))
                     .collect();
-                sock.set_filters(&filters)?;
+                on_sock!(&sock, s => s.set_filters(&filters))?;
             }
         }
         // A deeper receive queue rides out a slow fsync of the state file; the kernel caps
         // the request at net.core.rmem_max without error.
-        let _ = sock.set_socket_option(libc::SOL_SOCKET, libc::SO_RCVBUF, &RCVBUF_BYTES);
-        let timestamps = match sock.set_recv_timestamp(true) {
+        let _ = on_sock!(&sock, s => s.set_socket_option(libc::SOL_SOCKET, libc::SO_RCVBUF, &RCVBUF_BYTES));
+        let timestamps = match on_sock!(&sock, s => s.set_recv_timestamp(true)) {
             Ok(()) => true,
             Err(e) => {
                 tracing::warn!("no kernel receive timestamps on {iface} ({e}); stamping on read");
@@ -233,12 +271,17 @@ impl Bus {
     /// queued between bind and setting the filters are skipped here by the same rule.
     pub async fn recv(&self) -> io::Result<(RawFrame, Option<SystemTime>)> {
         loop {
-            let (frame, stamp) = if self.timestamps {
-                let (frame, ts) = self.sock.read_frame_with_timestamps().await?;
-                (raw_from_can(frame.as_ref()), ts.socket)
-            } else {
-                let frame = self.sock.read_frame().await?;
-                (raw_from_can(frame.as_ref()), None)
+            let (frame, stamp) = match (&self.sock, self.timestamps) {
+                (Sock::Fd(s), true) => {
+                    let (frame, ts) = s.read_frame_with_timestamps().await?;
+                    (raw_from_any(&frame), ts.socket)
+                }
+                (Sock::Fd(s), false) => (raw_from_any(&s.read_frame().await?), None),
+                (Sock::Classic(s), true) => {
+                    let (frame, ts) = s.read_frame_with_timestamps().await?;
+                    (raw_from_can(frame.as_ref()), ts.socket)
+                }
+                (Sock::Classic(s), false) => (raw_from_can(s.read_frame().await?.as_ref()), None),
             };
             if self.filter.passes(frame.id) {
                 return Ok((frame, stamp));
@@ -249,9 +292,11 @@ impl Bus {
     /// Send without ever waiting: a frame the kernel does not take at once is an error.
     pub fn send(&self, frame: &RawFrame) -> Result<(), TxError> {
         let f = socketcan::CanFrame::from(can_from_raw(frame));
-        self.sock
-            .try_write_frame(f)
-            .map_err(|e| classify_tx_error(&e))
+        match &self.sock {
+            Sock::Fd(s) => s.try_write_frame(&f),
+            Sock::Classic(s) => s.try_write_frame(f),
+        }
+        .map_err(|e| classify_tx_error(&e))
     }
 }
 

@@ -137,10 +137,10 @@ pub fn apply(frames: &mut Vec<Tagged>, f: &Faults, rng: &mut ChaCha8Rng, report:
 /// (the Encoder clamps to the DBC range, so an out-of-range value is made by hand).
 pub fn set_latitude_raw(f: &mut RawFrame, raw: i32) {
     debug_assert_eq!(f.id, ID_BEACON_INFO);
-    let mut w = u64::from_le_bytes(f.data);
+    let mut w = u64::from_le_bytes(f.first8());
     let mask = 0xFFFF_FFFFu64 << 20;
     w = (w & !mask) | ((u64::from(raw as u32)) << 20);
-    f.data = w.to_le_bytes();
+    f.data[..8].copy_from_slice(&w.to_le_bytes());
     f.data[7] = crc8(&f.data[..7]);
 }
 
@@ -158,7 +158,7 @@ pub fn unknown_frames(
             let len: u8 = rng.random_range(0..=8);
             let mut data = [0u8; 8];
             rng.fill(&mut data[..usize::from(len)]);
-            (t, RawFrame { id, len, data })
+            (t, RawFrame::new(id, &data[..usize::from(len)]))
         })
         .collect();
     out.sort_by_key(|x| x.0);

@@ -14,8 +14,10 @@
 //!   after the frame (`candump -x` appends ` R`/` T`), `\r\n` line ends;
 //! - blank lines and lines starting with `#` (comments) are skipped without counting.
 //!
-//! CAN FD lines (`123##1...`) are a [`ParseError::CanFd`]: this contract is classic CAN, so an
-//! FD frame in the log is reported and counted like any other bad line, and reading goes on.
+//! CAN FD lines (`123##1<up to 64 bytes>`, the flags digit not kept) are FD frames
+//! ([`RawFrame::fd`]): a car's own bus may carry them and a vehicle mapping reads them; the
+//! contract decoder refuses them. A payload longer than 64 bytes or of a length no FD
+//! frame has is a malformed line.
 //!
 //! Plain `candump` output (what `candump can0` prints on a terminal, no `-l`:
 //! `  can0  121   [8]  85 61 98 08 00 00 00 87`) is tried only for a line that is not in the
@@ -43,7 +45,7 @@
 
 use std::io::{self, BufRead, BufWriter, Write};
 
-use crate::frames::RawFrame;
+use crate::frames::{MAX_FD_LEN, RawFrame};
 
 /// Set in [`RawFrame::id`] for an extended (29-bit) frame read from a log.
 pub const CAN_EFF_FLAG: u32 = 0x8000_0000;
@@ -83,8 +85,6 @@ pub const MAX_INTERFACES: usize = 255;
 pub enum ParseError {
     #[error("line {line}: {reason}")]
     Malformed { line: u64, reason: &'static str },
-    #[error("line {line}: CAN FD frame (`##`), not part of this classic CAN bus")]
-    CanFd { line: u64 },
     #[error("line {line}: plain `candump` output without timestamps (record with `candump -l`)")]
     PlainWithoutTime { line: u64 },
     #[error(
@@ -104,7 +104,6 @@ impl ParseError {
     pub fn line(&self) -> u64 {
         match self {
             ParseError::Malformed { line, .. }
-            | ParseError::CanFd { line }
             | ParseError::PlainWithoutTime { line }
             | ParseError::PlainDateTime { line }
             | ParseError::Io { line, .. } => *line,
@@ -115,7 +114,6 @@ impl ParseError {
     pub fn reason(&self) -> &'static str {
         match self {
             ParseError::Malformed { reason, .. } => reason,
-            ParseError::CanFd { .. } => "CAN FD frame",
             ParseError::PlainWithoutTime { .. } => "plain `candump` output without timestamps",
             ParseError::PlainDateTime { .. } => "plain `candump -tA` output",
             ParseError::Io { .. } => "read error",
@@ -126,7 +124,6 @@ impl ParseError {
 /// Why a line did not parse (the reader adds the line number).
 enum Bad {
     Malformed(&'static str),
-    CanFd,
     PlainWithoutTime,
     PlainDateTime,
 }
@@ -401,7 +398,6 @@ impl<R: BufRead> Reader<R> {
         self.errors += 1;
         Err(match bad {
             Bad::Malformed(reason) => ParseError::Malformed { line, reason },
-            Bad::CanFd => ParseError::CanFd { line },
             Bad::PlainWithoutTime => ParseError::PlainWithoutTime { line },
             Bad::PlainDateTime => ParseError::PlainDateTime { line },
         })
@@ -416,7 +412,6 @@ pub fn parse_log_line(line: &str) -> Result<Option<(LogFrame, &str)>, String> {
         Ok(None) => Ok(None),
         Err(b) => Err(match b {
             Bad::Malformed(r) => r.to_string(),
-            Bad::CanFd => "CAN FD frame".to_string(),
             Bad::PlainWithoutTime => "plain candump output without timestamps".to_string(),
             Bad::PlainDateTime => "plain candump -tA output".to_string(),
         }),
@@ -489,15 +484,17 @@ fn parse_plain(raw: &[u8]) -> Option<Result<Parsed, Bad>> {
     if digits.is_empty() || !digits.iter().all(u8::is_ascii_digit) {
         return None;
     }
-    if digits.len() > 1 {
-        // `[08]`, `[64]`: CAN FD
-        return Some(Err(Bad::CanFd));
-    }
-    let len = digits[0] - b'0';
-    if len > 8 {
+    // `[8]` classic, `[08]` / `[64]` (two digits) CAN FD
+    let fd = match digits.len() {
+        1 => false,
+        2 => true,
+        _ => return None,
+    };
+    let len = digits.iter().fold(0u8, |a, d| a * 10 + (d - b'0'));
+    if (!fd && len > 8) || (fd && !is_fd_len(usize::from(len))) {
         return None;
     }
-    let mut data = [0u8; 8];
+    let mut data = [0u8; MAX_FD_LEN];
     let mut id = id;
     let mut rest = tokens.peekable();
     if rest.peek() == Some(&&b"remote"[..]) {
@@ -517,7 +514,7 @@ fn parse_plain(raw: &[u8]) -> Option<Result<Parsed, Bad>> {
             LogFrame {
                 t_us,
                 iface: 0,
-                frame: RawFrame { id, len, data },
+                frame: RawFrame { id, len, fd, data },
             },
             iface_range,
         )),
@@ -680,8 +677,14 @@ fn parse_frame(c: &mut Cur) -> Result<RawFrame, Bad> {
     if !c.eat(b'#') {
         return Err(Bad::Malformed("expected `#` after the CAN id"));
     }
-    if c.peek() == Some(b'#') {
-        return Err(Bad::CanFd);
+    let fd = c.eat(b'#');
+    if fd {
+        // `ID##<flags><payload>`: one hex digit of FD flags (bit-rate switch, error state
+        // indicator), not kept
+        if c.peek().and_then(hex).is_none() {
+            return Err(Bad::Malformed("expected a hex flags digit after `##`"));
+        }
+        c.i += 1;
     }
     if c.eat(b'R') {
         let len = match c.peek().and_then(hex) {
@@ -694,10 +697,12 @@ fn parse_frame(c: &mut Cur) -> Result<RawFrame, Bad> {
         return Ok(RawFrame {
             id: id | CAN_RTR_FLAG,
             len,
-            data: [0; 8],
+            fd: false,
+            data: [0; MAX_FD_LEN],
         });
     }
-    let mut data = [0u8; 8];
+    let mut data = [0u8; MAX_FD_LEN];
+    let max = if fd { MAX_FD_LEN } else { 8 };
     let mut len = 0usize;
     while let Some(&b) = c.s.get(c.i) {
         let hi = HEX[usize::from(b)];
@@ -712,12 +717,29 @@ fn parse_frame(c: &mut Cur) -> Result<RawFrame, Bad> {
         if lo == 0xFF {
             return Err(Bad::Malformed("odd number of payload hex digits"));
         }
-        if len == 8 {
-            return Err(Bad::Malformed("more than 8 payload bytes"));
+        if len == max {
+            return Err(Bad::Malformed(if fd {
+                "more than 64 payload bytes"
+            } else {
+                "more than 8 payload bytes"
+            }));
         }
         data[len] = (hi << 4) | lo;
         len += 1;
         c.i += 2;
+    }
+    if fd {
+        if !is_fd_len(len) {
+            return Err(Bad::Malformed(
+                "a CAN FD payload of a length no FD frame has (0-8, 12, 16, 20, 24, 32, 48, 64)",
+            ));
+        }
+        return Ok(RawFrame {
+            id,
+            len: len as u8,
+            fd: true,
+            data,
+        });
     }
     // Classic CAN with a len8_dlc (DLC 9..F on an 8-byte frame): `_<dlc>`, ignored.
     if c.eat(b'_') {
@@ -729,8 +751,14 @@ fn parse_frame(c: &mut Cur) -> Result<RawFrame, Bad> {
     Ok(RawFrame {
         id,
         len: len as u8,
+        fd: false,
         data,
     })
+}
+
+/// The payload lengths a CAN FD frame can have (its DLC codes 0-15).
+pub fn is_fd_len(len: usize) -> bool {
+    matches!(len, 0..=8 | 12 | 16 | 20 | 24 | 32 | 48 | 64)
 }
 
 const HEX_UPPER: &[u8; 16] = b"0123456789ABCDEF";
@@ -796,7 +824,11 @@ pub fn format_line(l: &mut Vec<u8>, t_us: i64, iface: &[u8], f: &RawFrame) {
         }
     }
     l.push(b'#');
-    if f.id & CAN_RTR_FLAG != 0 {
+    if f.fd {
+        // flags digit 0: no bit-rate switch (not kept), no error state
+        l.extend_from_slice(b"#0");
+    }
+    if f.id & CAN_RTR_FLAG != 0 && !f.fd {
         l.push(b'R');
         if f.len > 0 {
             l.push(HEX_UPPER[usize::from(f.len.min(8))]);
@@ -880,14 +912,7 @@ mod tests {
             got[2].frame,
             RawFrame::new(0x1234_5678 | CAN_EFF_FLAG, &[0xDE, 0xAD, 0xBE, 0xEF])
         );
-        assert_eq!(
-            got[3].frame,
-            RawFrame {
-                id: 0x123 | CAN_RTR_FLAG,
-                len: 0,
-                data: [0; 8]
-            }
-        );
+        assert_eq!(got[3].frame, RawFrame::new(0x123 | CAN_RTR_FLAG, &[]));
         assert_eq!(got[4].frame.len, 8);
         assert_eq!(got[5].frame, RawFrame::new(0xAB, &[0x11, 0x22, 0x33]));
         assert_eq!(got[6].frame.len, 8);
@@ -898,7 +923,7 @@ mod tests {
         let text = "\
 (1.000000) can0 120#0000000000000000
 garbage
-(2.000000) can0 120##10011
+(2.000000) can0 120##1001122334455667788
 (3.000000) can0 800#00
 (4.000000) can0 120#0
 (5.000000) can0 120#112233445566778899
@@ -913,12 +938,51 @@ garbage
             .map(ParseError::line)
             .collect();
         assert_eq!(lines, vec![2, 3, 4, 5, 6]);
-        assert!(matches!(items[2], Err(ParseError::CanFd { line: 3 })));
+        // nine bytes: no CAN FD frame has that length
+        assert!(matches!(
+            items[2],
+            Err(ParseError::Malformed { line: 3, .. })
+        ));
         assert_eq!(
             items[1].as_ref().unwrap_err().to_string(),
             "line 2: expected `(` and a timestamp"
         );
         assert_eq!(items[6].as_ref().unwrap().t_us, 6_000_000);
+    }
+
+    #[test]
+    fn can_fd_lines_are_fd_frames_and_are_written_back_the_same() {
+        let payload: Vec<u8> = (0..32).collect();
+        let hex: String = payload.iter().map(|b| format!("{b:02X}")).collect();
+        let text = format!(
+            "(1.000000) can0 1A0##1{hex}\n\
+             (2.000000) can0 12345678##0\n\
+             (3.000000)  can1  1A0  [32]  {}\n",
+            payload
+                .iter()
+                .map(|b| format!("{b:02X}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+        let mut r = Reader::new(text.as_bytes());
+        let got: Vec<_> = r.by_ref().map(Result::unwrap).collect();
+        assert_eq!(got[0].frame, RawFrame::fd(0x1A0, &payload));
+        assert_eq!(got[0].frame.payload(), &payload[..]);
+        assert_eq!(got[1].frame, RawFrame::fd(0x1234_5678 | CAN_EFF_FLAG, &[]));
+        assert_eq!(got[2].frame, got[0].frame);
+        let mut line = Vec::new();
+        format_line(&mut line, 1_000_000, b"can0", &got[0].frame);
+        assert_eq!(
+            String::from_utf8(line).unwrap(),
+            format!("(0000000001.000000) can0 1A0##0{hex}\n")
+        );
+        // more than 64 bytes, a length no FD frame has, no flags digit
+        let (_, errors) = read_all(&format!(
+            "(1.0) can0 1A0##1{}\n(1.0) can0 1A0##1{}\n(1.0) can0 1A0##\n",
+            "00".repeat(65),
+            "00".repeat(10)
+        ));
+        assert_eq!(errors, 3);
     }
 
     #[test]
@@ -954,7 +1018,7 @@ garbage
         let (items, errors) = read_all(
             "  can0  121   [8]  85 61 98 08 00 00 00 87\n\
              (2023-11-14 22:13:20.000500)  can0  121   [2]  85 61\n\
-             (1.0)  can0  121  [12]  85 61 98 08 00 00 00 87 00 00 00 00\n\
+             (1.0)  can0  121  [12]  85 61 98 08 00 00 00 87\n\
              (1.0)  can0  121   [3]  85 61\n",
         );
         assert_eq!(errors, 4);
@@ -966,7 +1030,11 @@ garbage
             items[1],
             Err(ParseError::PlainDateTime { line: 2 })
         ));
-        assert!(matches!(items[2], Err(ParseError::CanFd { line: 3 })));
+        // an FD length of 12 with 8 bytes shown
+        assert!(matches!(
+            items[2],
+            Err(ParseError::Malformed { line: 3, .. })
+        ));
         assert!(matches!(
             items[3],
             Err(ParseError::Malformed { line: 4, .. })
@@ -1009,14 +1077,11 @@ garbage
             ),
             (5, RawFrame::new(0x00A, &[0xAB])),
             (42_000_000, RawFrame::new(0x1ABC_DEF0 | CAN_EFF_FLAG, &[])),
-            (
-                43_000_000,
-                RawFrame {
-                    id: 0x300 | CAN_RTR_FLAG,
-                    len: 8,
-                    data: [0; 8],
-                },
-            ),
+            (43_000_000, {
+                let mut f = RawFrame::new(0x300 | CAN_RTR_FLAG, &[]);
+                f.len = 8;
+                f
+            }),
         ];
         let mut w = Writer::new(Vec::new(), "can0");
         for (t, f) in &frames {

@@ -303,7 +303,7 @@ impl Node {
             Err(e) => {
                 match e {
                     FrameError::UnknownId { .. } => self.stats.unknown_id += 1,
-                    FrameError::Dlc { .. } => self.stats.dlc_errors += 1,
+                    FrameError::Dlc { .. } | FrameError::CanFd { .. } => self.stats.dlc_errors += 1,
                     FrameError::Crc { .. } => self.stats.crc_errors += 1,
                     FrameError::OutOfRange { .. } => self.stats.range_errors += 1,
                 }

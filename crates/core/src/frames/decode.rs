@@ -15,6 +15,10 @@ pub enum FrameError {
     UnknownId { id: u32 },
     #[error("frame {id:#05X}: DLC {len}, expected 8")]
     Dlc { id: u32, len: u8 },
+    /// A CAN FD frame with a contract id: the contract is classic CAN (counted with the
+    /// DLC errors: the frame's format is wrong).
+    #[error("frame {id:#05X}: a CAN FD frame, the contract's frames are classic CAN")]
+    CanFd { id: u32 },
     #[error("frame {id:#05X}: CRC {actual:#04X}, expected {expected:#04X}")]
     Crc { id: u32, expected: u8, actual: u8 },
     /// A signal outside its DBC `[min|max]`, or a multiplexor value without a page
@@ -89,7 +93,7 @@ impl Decoder {
                 let s = &mut self.stats;
                 match e {
                     FrameError::UnknownId { .. } => s.unknown_id += 1,
-                    FrameError::Dlc { .. } => s.dlc += 1,
+                    FrameError::Dlc { .. } | FrameError::CanFd { .. } => s.dlc += 1,
                     FrameError::Crc { .. } => s.crc += 1,
                     FrameError::OutOfRange { .. } => s.out_of_range += 1,
                 }
@@ -120,11 +124,14 @@ fn decode_checked(f: &RawFrame) -> Result<(Message, usize), FrameError> {
     let id = f.id;
     let idx = message_index(id).ok_or(FrameError::UnknownId { id })?;
     let spec = &sig::MESSAGES[idx];
+    if f.fd {
+        return Err(FrameError::CanFd { id });
+    }
     if f.len != spec.dlc {
         return Err(FrameError::Dlc { id, len: f.len });
     }
     if spec.has_trailer {
-        let expected = trailer_crc(&f.data);
+        let expected = trailer_crc(&f.first8());
         if f.data[7] != expected {
             return Err(FrameError::Crc {
                 id,
@@ -133,7 +140,7 @@ fn decode_checked(f: &RawFrame) -> Result<(Message, usize), FrameError> {
             });
         }
     }
-    let w = u64::from_le_bytes(f.data);
+    let w = u64::from_le_bytes(f.first8());
     Ok((unpack(id, w)?, idx))
 }
 

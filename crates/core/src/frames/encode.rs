@@ -37,7 +37,7 @@ impl Encoder {
         if sig::MESSAGES[idx].has_trailer {
             data[7] = trailer_crc(&data);
         }
-        RawFrame { id, len: 8, data }
+        RawFrame::classic(id, data)
     }
 }
 

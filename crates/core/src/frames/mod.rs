@@ -119,19 +119,43 @@ pub(crate) fn message_index(id: u32) -> Option<usize> {
 impl RawFrame {
     /// A classic frame from up to 8 payload bytes (longer input is truncated to 8).
     pub fn new(id: u32, payload: &[u8]) -> Self {
-        let n = payload.len().min(8);
-        let mut data = [0u8; 8];
+        Self::with_payload(id, payload, false)
+    }
+
+    /// A classic frame of 8 bytes.
+    pub fn classic(id: u32, data: [u8; 8]) -> Self {
+        Self::new(id, &data)
+    }
+
+    /// A CAN FD frame from up to 64 payload bytes (longer input is truncated to 64).
+    pub fn fd(id: u32, payload: &[u8]) -> Self {
+        Self::with_payload(id, payload, true)
+    }
+
+    fn with_payload(id: u32, payload: &[u8], fd: bool) -> Self {
+        let n = payload.len().min(if fd { MAX_FD_LEN } else { 8 });
+        let mut data = [0u8; MAX_FD_LEN];
         data[..n].copy_from_slice(&payload[..n]);
         Self {
             id,
             len: n as u8,
+            fd,
             data,
         }
     }
 
-    /// The `len` payload bytes (all 8 if `len` is out of range).
+    /// The `len` payload bytes (capped at 8 for a classic frame, 64 for FD).
     pub fn payload(&self) -> &[u8] {
-        &self.data[..usize::from(self.len).min(8)]
+        let cap = if self.fd { MAX_FD_LEN } else { 8 };
+        &self.data[..usize::from(self.len).min(cap)]
+    }
+
+    /// The first 8 payload bytes (a classic frame's whole data field).
+    #[inline(always)]
+    pub fn first8(&self) -> [u8; 8] {
+        let mut d = [0u8; 8];
+        d.copy_from_slice(&self.data[..8]);
+        d
     }
 }
 
@@ -163,15 +187,24 @@ impl Message {
 #[cfg(test)]
 mod tests;
 
-/// A classic CAN 2.0A frame, independent of any socket library.
+/// Largest CAN FD payload (bytes).
+pub const MAX_FD_LEN: usize = 64;
+
+/// A CAN frame, independent of any socket library: classic (up to 8 data bytes) or CAN FD
+/// (up to 64). The contract's frames are classic; a car's own buses may carry FD frames,
+/// which only a vehicle mapping reads (the contract decoder refuses them).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RawFrame {
     /// 11-bit identifier (an extended or remote frame is represented with `id > 0x7FF`
     /// by the reader and is rejected as unknown by the decoder).
     pub id: u32,
-    /// Data length code (0..=8).
+    /// Payload length in bytes: a classic frame's data length code (0..=8), or an FD
+    /// frame's length (0..=8, 12, 16, 20, 24, 32, 48, 64).
     pub len: u8,
-    pub data: [u8; 8],
+    /// A CAN FD frame.
+    pub fd: bool,
+    /// The payload; bytes beyond `len` are zero.
+    pub data: [u8; MAX_FD_LEN],
 }
 
 pub const ID_VEHICLE_SPEED_PULSE: u32 = 0x120;

@@ -20,7 +20,7 @@ fn speed(n: u16) -> Message {
 fn frame_with_counter(id: u32, mut data: [u8; 8], counter: u8) -> RawFrame {
     data[6] = (data[6] & 0x0F) | (counter << 4);
     data[7] = crc8(&data[..7]);
-    RawFrame { id, len: 8, data }
+    RawFrame::classic(id, data)
 }
 
 fn one_of_each() -> Vec<Message> {
@@ -364,6 +364,6 @@ fn reserved_bits_are_zero_and_dlc_is_eight() {
     let f = enc.encode(&speed(0xFFFF));
     assert_eq!(f.len, 8);
     // PulseCount 0..15, Reverse 16: bits 17..51 reserved.
-    let w = u64::from_le_bytes(f.data);
+    let w = u64::from_le_bytes(f.first8());
     assert_eq!(w & (((1u64 << 35) - 1) << 17), 0);
 }

@@ -91,9 +91,11 @@ impl SpeedUnit {
     /// The unit a DBC's unit string names, if it names one of these (case-insensitive:
     /// "km/h", "kph", "kmh", "m/s", "mph").
     pub fn from_dbc(unit: &str) -> Option<Self> {
-        match unit.trim().to_ascii_lowercase().as_str() {
-            "km/h" | "kph" | "kmh" | "km/hr" => Some(SpeedUnit::KmPerH),
-            "m/s" | "mps" => Some(SpeedUnit::MPerS),
+        // the spellings opendbc's files use ("km / h": Ford, "km^h": Hyundai CAN FD)
+        let u: String = unit.chars().filter(|c| !c.is_whitespace()).collect();
+        match u.to_ascii_lowercase().as_str() {
+            "km/h" | "kph" | "kmh" | "km/hr" | "km^h" => Some(SpeedUnit::KmPerH),
+            "m/s" | "mps" | "meters/sec" => Some(SpeedUnit::MPerS),
             "mph" => Some(SpeedUnit::Mph),
             _ => None,
         }

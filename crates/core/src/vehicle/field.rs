@@ -1,13 +1,16 @@
 //! A DBC signal's bits, precomputed: extracting a signal from a frame is a shift and a mask
 //! of one 64-bit word, whatever the byte order.
 //!
-//! A frame's payload is read as two words, little-endian (`u64::from_le_bytes`) and
-//! big-endian (`u64::from_be_bytes`). An Intel (`@1`) signal with start bit `s` (its least
-//! significant bit) is `(le >> s) & mask`. A Motorola (`@0`) signal's start bit is its most
-//! significant bit in the DBC's "sawtooth" numbering (byte `s / 8`, bit `s % 8` of that
-//! byte, bit 7 the byte's MSB); in the big-endian word that bit is at
-//! `56 - 8 * (s / 8) + s % 8`, and the signal's least significant bit `len - 1` below it, so
-//! it is `(be >> shift) & mask` too. Both words cost one byte swap at most per frame.
+//! A signal is read from an 8-byte window of the payload: bytes 0-7 for every signal of a
+//! classic frame (and every signal of an FD frame that lies in them), else the window
+//! that starts at the signal's first byte (at most byte 56 of a 64-byte CAN FD frame). The
+//! window is read as a little-endian and as a big-endian word. An Intel (`@1`) signal with
+//! start bit `s` (its least significant bit) is `(le >> (s - 8 * window)) & mask`. A
+//! Motorola (`@0`) signal's start bit is its most significant bit in the DBC's "sawtooth"
+//! numbering (byte `s / 8`, bit `s % 8` of that byte, bit 7 the byte's MSB); in the
+//! big-endian word that bit is at `56 - 8 * (s / 8 - window) + s % 8`, and the signal's
+//! least significant bit `len - 1` below it, so it is `(be >> shift) & mask` too. A
+//! signal that spans more than 8 bytes is refused.
 
 /// How the raw bits are read as a number.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -21,10 +24,15 @@ pub enum RawKind {
     Float64,
 }
 
+/// Largest payload a signal can be in (bytes): a CAN FD frame's.
+pub const MAX_PAYLOAD_BYTES: u64 = 64;
+
 /// One signal's position in the payload.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BitField {
-    /// Right shift of the word that puts the signal's LSB at bit 0.
+    /// First byte of the 8-byte window the signal is read from (0 for a classic frame).
+    pub window: u8,
+    /// Right shift of the window's word that puts the signal's LSB at bit 0.
     pub shift: u8,
     /// Width in bits, 1..=64.
     pub len: u8,
@@ -35,26 +43,38 @@ pub struct BitField {
     pub bytes: u8,
 }
 
-/// The two views of a payload a [`BitField`] reads from.
+/// The payload a [`BitField`] reads from: a frame's data bytes (bytes past the frame's
+/// length read as zero; the caller checks the length first).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Words {
-    pub le: u64,
-    pub be: u64,
+pub struct Words<'a> {
+    data: &'a [u8],
 }
 
-impl Words {
+impl<'a> Words<'a> {
     #[inline(always)]
-    pub fn new(data: &[u8; 8]) -> Self {
-        Self {
-            le: u64::from_le_bytes(*data),
-            be: u64::from_be_bytes(*data),
+    pub fn new(data: &'a [u8]) -> Self {
+        Self { data }
+    }
+
+    /// The 8 bytes from `at` (zero beyond the data).
+    #[inline(always)]
+    fn window(&self, at: usize) -> [u8; 8] {
+        match self.data.get(at..).and_then(<[u8]>::first_chunk::<8>) {
+            Some(w) => *w,
+            None => {
+                let mut w = [0u8; 8];
+                if let Some(rest) = self.data.get(at..) {
+                    w[..rest.len()].copy_from_slice(rest);
+                }
+                w
+            }
         }
     }
 }
 
 impl BitField {
-    /// The field of a DBC signal `start|len@order`, or why it cannot be read from a classic
-    /// (8-byte) frame.
+    /// The field of a DBC signal `start|len@order`, or why it cannot be read from a frame
+    /// of at most 64 bytes.
     pub fn new(start: u64, len: u64, big_endian: bool, kind: RawKind) -> Result<Self, String> {
         if len == 0 || len > 64 {
             return Err(format!("length {len} is not 1..64 bits"));
@@ -68,30 +88,46 @@ impl BitField {
             }
             _ => {}
         }
-        if start > 63 {
+        if start >= 8 * MAX_PAYLOAD_BYTES {
             return Err(format!(
-                "start bit {start} is beyond the 8 bytes of a classic CAN frame"
+                "start bit {start} is beyond the 64 bytes of a CAN FD frame"
             ));
         }
-        let (shift, bytes) = if big_endian {
-            let msb = 56 - 8 * (start / 8) + start % 8;
-            if len > msb + 1 {
-                return Err(format!(
-                    "a Motorola signal of {len} bits from start bit {start} runs past byte 7"
-                ));
-            }
-            let lsb = msb + 1 - len;
-            // the LSB's byte counted from byte 0
-            (lsb, (63 - lsb) / 8 + 1)
+        let first = start / 8;
+        // the byte of the signal's other end: an Intel signal runs up from its LSB, a
+        // Motorola one down from its MSB into the following bytes
+        let last = if big_endian {
+            first + (len - 1 + 7 - start % 8) / 8
         } else {
-            if start + len > 64 {
-                return Err(format!(
-                    "an Intel signal of {len} bits from start bit {start} runs past byte 7"
-                ));
-            }
-            (start, (start + len - 1) / 8 + 1)
+            (start + len - 1) / 8
         };
+        if last >= MAX_PAYLOAD_BYTES {
+            return Err(format!(
+                "a {} signal of {len} bits from start bit {start} runs past byte 63",
+                if big_endian { "Motorola" } else { "Intel" }
+            ));
+        }
+        if last - first >= 8 {
+            return Err(format!(
+                "a signal of {len} bits from start bit {start} spans more than 8 bytes"
+            ));
+        }
+        // (window, shift) if the signal lies in the 8 bytes from `window`
+        let place = |window: u64| -> Option<(u64, u64)> {
+            if big_endian {
+                let msb = (56 + start % 8).checked_sub(8 * (first.checked_sub(window)?))?;
+                Some((window, (msb + 1).checked_sub(len)?))
+            } else {
+                let shift = start.checked_sub(8 * window)?;
+                (shift + len <= 64).then_some((window, shift))
+            }
+        };
+        let (window, shift) = place(0)
+            .or_else(|| place(first.min(MAX_PAYLOAD_BYTES - 8)))
+            .ok_or_else(|| format!("signal {start}|{len} does not fit a window"))?;
+        let bytes = last + 1;
         Ok(Self {
+            window: window as u8,
             shift: shift as u8,
             len: len as u8,
             big_endian,
@@ -112,7 +148,12 @@ impl BitField {
     /// The field's bits, right-aligned (no sign extension).
     #[inline(always)]
     pub fn bits(&self, w: Words) -> u64 {
-        let word = if self.big_endian { w.be } else { w.le };
+        let bytes = w.window(usize::from(self.window));
+        let word = if self.big_endian {
+            u64::from_be_bytes(bytes)
+        } else {
+            u64::from_le_bytes(bytes)
+        };
         (word >> self.shift) & self.mask()
     }
 
@@ -153,17 +194,22 @@ impl BitField {
         self.mask()
     }
 
-    /// Writes `bits` (truncated to the field) into `data` (for tests and tools).
-    pub fn insert(&self, data: &mut [u8; 8], bits: u64) {
+    /// Writes `bits` (truncated to the field) into `data` (for tests and tools; `data`
+    /// must hold the field's window, which an 8-byte array does for a classic frame).
+    pub fn insert(&self, data: &mut [u8], bits: u64) {
         let m = self.mask();
+        let at = usize::from(self.window);
+        let Some(win) = data.get_mut(at..).and_then(<[u8]>::first_chunk_mut::<8>) else {
+            return;
+        };
         if self.big_endian {
-            let w = u64::from_be_bytes(*data);
+            let w = u64::from_be_bytes(*win);
             let w = (w & !(m << self.shift)) | ((bits & m) << self.shift);
-            *data = w.to_be_bytes();
+            *win = w.to_be_bytes();
         } else {
-            let w = u64::from_le_bytes(*data);
+            let w = u64::from_le_bytes(*win);
             let w = (w & !(m << self.shift)) | ((bits & m) << self.shift);
-            *data = w.to_le_bytes();
+            *win = w.to_le_bytes();
         }
     }
 }
@@ -172,18 +218,14 @@ impl BitField {
 mod tests {
     use super::*;
 
-    fn words(d: [u8; 8]) -> Words {
-        Words::new(&d)
-    }
-
     #[test]
     fn intel_fields_are_shift_and_mask_of_the_little_endian_word() {
         let f = BitField::new(4, 12, false, RawKind::Unsigned).unwrap();
         assert_eq!(f.bytes, 2);
-        assert_eq!(f.bits(words([0xA0, 0xCB, 0, 0, 0, 0, 0, 0])), 0xCBA);
+        assert_eq!(f.bits(Words::new(&[0xA0, 0xCB, 0, 0, 0, 0, 0, 0])), 0xCBA);
         let s = BitField::new(8, 8, false, RawKind::Signed).unwrap();
-        assert_eq!(s.raw(words([0, 0xFF, 0, 0, 0, 0, 0, 0])), -1);
-        assert_eq!(s.value(words([0, 0x80, 0, 0, 0, 0, 0, 0])), -128.0);
+        assert_eq!(s.raw(Words::new(&[0, 0xFF, 0, 0, 0, 0, 0, 0])), -1);
+        assert_eq!(s.value(Words::new(&[0, 0x80, 0, 0, 0, 0, 0, 0])), -128.0);
     }
 
     #[test]
@@ -191,17 +233,17 @@ mod tests {
         // Toyota KINEMATICS YAW_RATE 1|10@0+: byte 0 bits 1..0 then byte 1
         let f = BitField::new(1, 10, true, RawKind::Unsigned).unwrap();
         assert_eq!((f.shift, f.bytes), (48, 2));
-        assert_eq!(f.bits(words([0x02, 0x01, 0, 0, 0, 0, 0, 0])), 0x201);
+        assert_eq!(f.bits(Words::new(&[0x02, 0x01, 0, 0, 0, 0, 0, 0])), 0x201);
         // Toyota SPEED ENCODER 39|8@0+: exactly byte 4
         let e = BitField::new(39, 8, true, RawKind::Unsigned).unwrap();
-        assert_eq!(e.bits(words([0, 0, 0, 0, 0xC7, 0, 0, 0])), 0xC7);
+        assert_eq!(e.bits(Words::new(&[0, 0, 0, 0, 0xC7, 0, 0, 0])), 0xC7);
         assert_eq!(e.bytes, 5);
         // STEER_ANGLE 3|12@0-: byte 0 bits 3..0, byte 1; signed
         let s = BitField::new(3, 12, true, RawKind::Signed).unwrap();
-        assert_eq!(s.raw(words([0x0F, 0xFE, 0, 0, 0, 0, 0, 0])), -2);
+        assert_eq!(s.raw(Words::new(&[0x0F, 0xFE, 0, 0, 0, 0, 0, 0])), -2);
         // a single bit in the middle of a byte
         let b = BitField::new(13, 1, true, RawKind::Unsigned).unwrap();
-        assert_eq!(b.bits(words([0, 0b0010_0000, 0, 0, 0, 0, 0, 0])), 1);
+        assert_eq!(b.bits(Words::new(&[0, 0b0010_0000, 0, 0, 0, 0, 0, 0])), 1);
     }
 
     #[test]
@@ -216,13 +258,59 @@ mod tests {
 
     #[test]
     fn fields_outside_the_frame_are_refused() {
-        assert!(BitField::new(60, 8, false, RawKind::Unsigned).is_err());
         assert!(BitField::new(3, 12, true, RawKind::Unsigned).is_ok());
-        // Motorola from byte 7 bit 0 has one bit left
-        assert!(BitField::new(56, 2, true, RawKind::Unsigned).is_err());
-        assert!(BitField::new(64, 1, false, RawKind::Unsigned).is_err());
+        // beyond 64 bytes, or spanning more than 8
+        assert!(BitField::new(512, 1, false, RawKind::Unsigned).is_err());
+        assert!(BitField::new(500, 16, false, RawKind::Unsigned).is_err());
+        assert!(BitField::new(4, 64, false, RawKind::Unsigned).is_err());
+        // Motorola from byte 63 bit 0 has one bit left
+        assert!(BitField::new(504, 2, true, RawKind::Unsigned).is_err());
         assert!(BitField::new(0, 0, false, RawKind::Unsigned).is_err());
         assert!(BitField::new(0, 16, false, RawKind::Float32).is_err());
+        // past byte 7: a field of an FD frame, which a classic message's size refuses
+        // (`DbcFile`)
+        assert_eq!(
+            BitField::new(60, 8, false, RawKind::Unsigned)
+                .unwrap()
+                .bytes,
+            9
+        );
+        assert_eq!(
+            BitField::new(56, 2, true, RawKind::Unsigned).unwrap().bytes,
+            9
+        );
+    }
+
+    #[test]
+    fn fd_fields_are_read_from_the_window_at_their_first_byte() {
+        let mut d = [0u8; 64];
+        for (i, b) in d.iter_mut().enumerate() {
+            *b = i as u8;
+        }
+        // Intel 16 bits at byte 20: bytes 20, 21
+        let f = BitField::new(160, 16, false, RawKind::Unsigned).unwrap();
+        assert_eq!((f.window, f.shift, f.bytes), (20, 0, 22));
+        assert_eq!(f.bits(Words::new(&d)), 0x1514);
+        // Motorola 16 bits, MSB at byte 30 bit 7: bytes 30, 31
+        let m = BitField::new(247, 16, true, RawKind::Unsigned).unwrap();
+        assert_eq!((m.window, m.bytes), (30, 32));
+        assert_eq!(m.bits(Words::new(&d)), 0x1E1F);
+        // the last byte of a 64-byte frame
+        let l = BitField::new(504, 8, false, RawKind::Unsigned).unwrap();
+        assert_eq!((l.window, l.bytes), (56, 64));
+        assert_eq!(l.bits(Words::new(&d)), 63);
+        // a classic field reads the same from an 8-byte payload as from the full 64
+        let c = BitField::new(39, 8, true, RawKind::Unsigned).unwrap();
+        assert_eq!(c.window, 0);
+        assert_eq!(c.bits(Words::new(&d[..8])), c.bits(Words::new(&d)));
+        // insert is the inverse of bits in a window too
+        for f in [f, m, l] {
+            let mut e = [0xA5u8; 64];
+            f.insert(&mut e, 0x0BCD);
+            assert_eq!(f.bits(Words::new(&e)), 0x0BCD & f.max_bits());
+        }
+        // a payload shorter than the window reads zeros past its end
+        assert_eq!(f.bits(Words::new(&d[..21])), 0x14);
     }
 
     #[test]

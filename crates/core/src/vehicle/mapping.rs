@@ -839,7 +839,7 @@ BO_ 300 MUXED: 8 XXX
     fn frame(id: u32, fill: impl FnOnce(&mut [u8; 8])) -> RawFrame {
         let mut data = [0u8; 8];
         fill(&mut data);
-        RawFrame { id, len: 8, data }
+        RawFrame::classic(id, data)
     }
 
     fn speed_frame(encoder: u8) -> RawFrame {
@@ -1119,11 +1119,7 @@ BO_ 300 MUXED: 8 XXX
             m.handle(0, &frame(36 | EXTENDED_FLAG, |_| {})),
             Outcome::Unmapped
         );
-        let short = RawFrame {
-            id: 180,
-            len: 4,
-            data: [0; 8],
-        };
+        let short = RawFrame::new(180, &[0; 4]);
         assert_eq!(m.handle(0, &short), Outcome::Dlc);
         let mut ids = m.ids();
         ids.sort_unstable();
