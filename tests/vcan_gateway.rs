@@ -20,26 +20,38 @@
 //!      `config/vehicles/toyota-rav4-2018.toml` renamed onto the VM's buses (car on vcan0,
 //!      beacons and outputs on vcan1) accepts only the virtual beacons' BEACON_INFO (the car's
 //!      own 0x130 is on can3), its DR_LOCAL equals the replay of its captured input (check 1's
-//!      comparison and tolerance) and, within check 2's 1 m, the replay of the recording itself.
+//!      comparison and tolerance) and, within check 2's 1 m, the replay of the recording itself;
+//!   8. the same for a car that sends CAN FD frames (the simulated drive's yaw rate, speed and
+//!      gear as opendbc's `hyundai_canfd.dbc` lays them out, the gear in the car's own 0x130,
+//!      beacons on a second bus), played on FD-mode vcans (MTU 72).
 //!
 //! The RAV4 pack is read from `../shared/realdata/` and never copied into the repository
 //! (the VM gets the prepared drive, the preset and the pack's DBC from the scratch directory);
 //! where the pack is absent, check 7 is skipped with a line saying so and checks 1-6 still run.
 //!
-//! It takes 4-6 minutes (the drives are played in real time, the VM runs under TCG). Missing VM
+//! It takes 5-7 minutes (the drives are played in real time, the VM runs under TCG). Missing VM
 //! prerequisites are a failure, not a skip: run `tools/install-test-deps.sh`. Everything the
 //! checks captured and logged stays in `target/tmp/vcan_gateway/` for inspection.
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use beacon_dr::candump::{Reader, format_line};
+use beacon_dr::frames::{
+    ID_BEACON_INFO, ID_BEACON_PASSAGE, ID_GYRO_YAW, ID_VEHICLE_SPEED_PULSE, Message, RawFrame,
+    decode_frame,
+};
+
+mod car_common;
+use car_common::{CANFD_CAR_TOML, HYUNDAI_CANFD_DBC_LINES};
+
 const BIN: &str = env!("CARGO_BIN_EXE_beacon-dr");
 /// The checks integration.sh runs; each must print at least one PASS line and no FAIL line
 /// (check 7 only where the RAV4 pack is present).
-const CHECKS: [u32; 7] = [1, 2, 3, 4, 5, 6, 7];
+const CHECKS: [u32; 8] = [1, 2, 3, 4, 5, 6, 7, 8];
 /// The check that plays the RAV4 recording.
 const RAV4_CHECK: u32 = 7;
-/// The VM is killed after this long (the checks take about 5 minutes under TCG).
-const VM_TIMEOUT_S: u32 = 540;
+/// The VM is killed after this long (the checks take about 6 minutes under TCG).
+const VM_TIMEOUT_S: u32 = 660;
 /// The comma2k19 RAV4 pack (see its README), and the files of it check 7 uses.
 const PACK: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -145,6 +157,78 @@ fn rav4_drive(data: &Path) -> bool {
     true
 }
 
+/// Check 8's input in `data/canfd/`: the simulated drive from 30 s to 90 s as a car that
+/// sends CAN FD frames would carry it, on two buses. On can0 the car's frames in the layout
+/// of opendbc's `hyundai_canfd.dbc` ([`HYUNDAI_CANFD_DBC_LINES`]): each GYRO_YAW becomes an
+/// IMU_01_10ms (32 bytes) with the nominal yaw rate, each VEHICLE_SPEED_PULSE a
+/// WHEEL_SPEEDS (24 bytes) with the speed since the previous pulse frame and a
+/// GEAR_SHIFTER (16 bytes, id 0x130 as the contract's BEACON_INFO) with D or R. On can1
+/// the beacon receiver's frames as they are. `vehicle.toml` maps it ([`CANFD_CAR_TOML`],
+/// beacons on can1) and `hyundai_canfd.dbc` is beside it.
+fn canfd_drive(data: &Path) {
+    const FROM_US: i64 = 30_000_000;
+    const TO_US: i64 = 90_000_000;
+    let gyro = beacon_dr::config::Config::default().gyro;
+    let dpp = beacon_dr::config::Config::default()
+        .vehicle
+        .distance_per_pulse_m;
+    let dir = data.join("canfd");
+    std::fs::create_dir_all(&dir).unwrap();
+    let log = std::fs::read(data.join("input.log")).expect("the simulated drive");
+    let mut out = Vec::new();
+    let mut t0 = None;
+    let mut last_pulse: Option<(i64, u16)> = None;
+    for item in Reader::new(&log[..]) {
+        let f = item.expect("simulate writes clean logs");
+        let t = f.t_us - *t0.get_or_insert(f.t_us);
+        if !(FROM_US..TO_US).contains(&t) {
+            continue;
+        }
+        let mut car_frames = Vec::new();
+        match (f.frame.id, decode_frame(&f.frame)) {
+            (ID_GYRO_YAW, Ok(Message::GyroYaw(g))) => {
+                let dps = (g.rate_voltage_mv - gyro.zero_point_mv) / gyro.sensitivity_mv_per_dps;
+                let raw = ((dps + 163.84) / 0.005).round().clamp(0.0, 65534.0) as u16;
+                let mut imu = [0u8; 32];
+                imu[8..10].copy_from_slice(&raw.to_le_bytes());
+                car_frames.push(RawFrame::fd(0x04A, &imu));
+            }
+            (ID_VEHICLE_SPEED_PULSE, Ok(Message::VehicleSpeedPulse(p))) => {
+                let kmh = match last_pulse {
+                    Some((tp, c)) if f.t_us > tp => {
+                        f64::from(p.pulse_count.wrapping_sub(c)) * dpp * 3.6e6
+                            / (f.t_us - tp) as f64
+                    }
+                    _ => 0.0,
+                };
+                last_pulse = Some((f.t_us, p.pulse_count));
+                let raw = (kmh / 0.03125).round().min(16383.0) as u16;
+                let mut wheels = [0u8; 24];
+                wheels[12..14].copy_from_slice(&raw.to_le_bytes());
+                wheels[14..16].copy_from_slice(&raw.to_le_bytes());
+                car_frames.push(RawFrame::fd(0x0A0, &wheels));
+                let mut gear = [0u8; 16];
+                gear[8] = if p.reverse { 7 } else { 5 };
+                car_frames.push(RawFrame::fd(0x130, &gear));
+            }
+            (ID_BEACON_INFO | ID_BEACON_PASSAGE, _) => {
+                format_line(&mut out, f.t_us, b"can1", &f.frame)
+            }
+            _ => {}
+        }
+        for c in car_frames {
+            format_line(&mut out, f.t_us, b"can0", &c);
+        }
+    }
+    std::fs::write(dir.join("drive.log"), out).unwrap();
+    std::fs::write(dir.join("hyundai_canfd.dbc"), HYUNDAI_CANFD_DBC_LINES).unwrap();
+    std::fs::write(
+        dir.join("vehicle.toml"),
+        format!("{CANFD_CAR_TOML}\n[beacon_bus]\ninterface = \"can1\"\n"),
+    )
+    .unwrap();
+}
+
 /// The `PASS: check N: ...` / `FAIL: check N: ...` lines of integration.sh, as (N, passed, line).
 fn verdicts(stdout: &str) -> Vec<(u32, bool, String)> {
     stdout
@@ -169,6 +253,7 @@ fn the_gateway_passes_the_five_checks_of_issue_4_on_a_real_vcan_bus() {
     let dir = scratch("vcan_gateway");
     let data = simulated_drive(&dir);
     let rav4 = rav4_drive(&data);
+    canfd_drive(&data);
     let artifacts = dir.join("out");
 
     let out = Command::new("bash")

@@ -120,6 +120,18 @@ fn missing_files_messages_and_duplicates_are_reported_not_panicked_on() {
         e.to_string(),
         "bad.dbc: no message NAME (no `BO_` line names it; 1 unreadable `BO_` line(s), the first on line 3: `BO_ 12 NAME 8`)"
     );
+    // an opendbc generator source without the files it imports
+    let f = DbcFile::index(
+        "CM_ \"IMPORT _honda_common.dbc\";\nBO_ 464 WHEEL_SPEEDS: 8 VSA\n",
+        "honda_civic_touring_2016_can.dbc",
+    );
+    let e = f.signal(&name("GEARBOX"), "GEAR_SHIFTER").unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "honda_civic_touring_2016_can.dbc: no message GEARBOX (no `BO_` line names it; this file \
+         imports 1 other file(s) (line 1: `_honda_common.dbc`) whose messages it does not hold: \
+         concatenate them into one DBC, as opendbc's generator does)"
+    );
     let dup = "BO_ 1 TWICE: 8 X\n SG_ A : 0|8@1+ (1,0) [0|0] \"\" X\nBO_ 2 TWICE: 8 X\n SG_ A : 8|8@1+ (1,0) [0|0] \"\" X\n SG_ B : 0|8@1+ (1,0) [0|0] \"\" X\n SG_ B : 16|2@1+ (1,0) [0|0] \"\" X\n";
     let f = DbcFile::index(dup, "dup.dbc");
     let e = f.signal(&name("TWICE"), "A").unwrap_err();

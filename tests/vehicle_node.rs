@@ -10,7 +10,7 @@ use beacon_dr::vehicle::config::SpeedUnit;
 use beacon_dr::vehicle::{DbcFile, MessageRef, VehicleMapping};
 
 mod car_common;
-use car_common::{CAR_DBC, CAR_TOML};
+use car_common::{CANFD_CAR_TOML, CAR_DBC, CAR_TOML, HYUNDAI_CANFD_DBC_LINES};
 
 /// The car, and an id of its own that collides with the contract's BEACON_INFO.
 fn dbc() -> String {
@@ -255,81 +255,16 @@ fn the_civic_preset_turns_with_its_rear_wheels() {
     assert!((rate(&mut m, &wheels(36.0, 36.36), 20_000) + left).abs() < 1e-9);
 }
 
-/// Lines of opendbc's `hyundai_canfd.dbc` (generator/hyundai): a car whose yaw rate, wheel
-/// speeds and gear are in CAN FD frames of 32, 24 and 16 bytes, every signal past byte 7.
-const HYUNDAI_CANFD_DBC_LINES: &str = r#"
-BO_ 74 IMU_01_10ms: 32 CGW_CCU
- SG_ IMU_Crc1Val : 0|16@1+ (1,0) [0|0] ""  ECS,ESC,FCU_C,GW_RGW,ICSC,MDPS,RCU,RWS,SFA,VPC_C
- SG_ IMU_AlvCnt1Val : 16|8@1+ (1,0) [0|0] ""  ECS,ESC,FCU_C,GW_RGW,ICSC,MDPS,RCU,RWS,SFA,VPC_C
- SG_ IMU_YawSigSta : 24|4@1+ (1,0) [0|15] ""  CLU,ADAS_PRK,FR_CMR,RR_C_RDR
- SG_ IMU_YawRtVal : 64|16@1+ (0.005,-163.84) [-163.84|163.835] "Deg/s"  CLU,ADAS_PRK,FR_CMR,RR_C_RDR
- SG_ IMU_LatAccelVal : 80|16@1+ (0.000127465,-4.17677312) [-4.17677312|4.176645655] "g"  CLU,ADAS_PRK,FR_CMR,RR_C_RDR
-
-BO_ 160 WHEEL_SPEEDS: 24 XXX
- SG_ WHL_SpdFLVal : 64|14@1+ (0.03125,0) [0|0] "km^h" XXX
- SG_ WHL_SpdFRVal : 80|14@1+ (0.03125,0) [0|0] "km^h" XXX
- SG_ WHL_SpdRLVal : 96|14@1+ (0.03125,0) [0|0] "km^h" XXX
- SG_ WHL_SpdRRVal : 112|14@1+ (0.03125,0) [0|0] "km^h" XXX
-
-BO_ 304 GEAR_SHIFTER: 16 XXX
- SG_ GEAR : 64|3@1+ (1,0) [0|7] "" XXX
-
-VAL_ 304 GEAR 0 "P" 5 "D" 6 "N" 7 "R";
-"#;
-
 #[test]
 fn a_car_that_sends_can_fd_frames_is_read_from_a_candump_log() {
     use beacon_dr::candump::Reader;
-    let cfg = Config::from_toml_str(
-        r#"
-[vehicle_bus]
-interface = "can0"
-dbc = "hyundai_canfd.dbc"
-[vehicle_bus.yaw_rate]
-message = "IMU_01_10ms"
-signal = "IMU_YawRtVal"
-unit = "deg/s"
-positive = "left"
-[vehicle_bus.distance]
-kind = "speed"
-message = "WHEEL_SPEEDS"
-signals = ["WHL_SpdRLVal", "WHL_SpdRRVal"]
-unit = "km/h"
-[vehicle_bus.reverse]
-message = "GEAR_SHIFTER"
-signal = "GEAR"
-values = [7]
-"#,
-        "canfd.toml",
-    )
-    .unwrap();
+    let cfg = Config::from_toml_str(CANFD_CAR_TOML, "canfd.toml").unwrap();
     let dbc = DbcFile::index(HYUNDAI_CANFD_DBC_LINES, "hyundai_canfd.dbc");
     let m = VehicleMapping::new(cfg.vehicle_bus.as_ref().unwrap(), &dbc)
         .expect("signals past byte 7 of FD messages compile");
     let mut node = Node::with_vehicle(&cfg, m);
-    // 10 s at 100 Hz: 9 deg/s to the left at 36 km/h (raw 32768 is zero; 0.005 deg/s per
-    // step), as candump -l writes FD frames (`##` and a flags digit)
-    let mut log = String::new();
-    let hex = |d: &[u8]| d.iter().map(|b| format!("{b:02X}")).collect::<String>();
     let t0 = 1_700_000_000_000_000i64;
-    for k in 0..=1000i64 {
-        let t = t0 + k * 10_000;
-        let mut imu = [0u8; 32];
-        imu[8..10].copy_from_slice(&(32768u16 + 1800).to_le_bytes());
-        let mut wheels = [0u8; 24];
-        let v = (36.0f64 / 0.03125) as u16;
-        wheels[12..14].copy_from_slice(&v.to_le_bytes());
-        wheels[14..16].copy_from_slice(&v.to_le_bytes());
-        let gear = {
-            let mut g = [0u8; 16];
-            g[8] = 5;
-            g
-        };
-        let (s, us) = (t / 1_000_000, t % 1_000_000);
-        log.push_str(&format!("({s}.{us:06}) can0 04A##1{}\n", hex(&imu)));
-        log.push_str(&format!("({s}.{us:06}) can0 0A0##1{}\n", hex(&wheels)));
-        log.push_str(&format!("({s}.{us:06}) can0 130##1{}\n", hex(&gear)));
-    }
+    let log = canfd_log(t0);
     let mut reader = Reader::new(log.as_bytes());
     let mut out = Vec::new();
     let mut first_heading = None;
@@ -340,6 +275,8 @@ values = [7]
         first_heading.get_or_insert(node.estimate().heading_deg);
     }
     assert_eq!(reader.parse_errors(), 0);
+    // the DBC's "km^h" is km/h
+    assert_eq!(SpeedUnit::from_dbc("km^h"), Some(SpeedUnit::KmPerH));
     let s = node.stats();
     assert_eq!((s.vehicle.frames, s.vehicle.reverse), (3003, 1001));
     assert_eq!((s.vehicle.yaw_rate, s.vehicle.odometer), (1001, 1000));
@@ -355,4 +292,71 @@ values = [7]
     let fd_gyro = RawFrame::fd(0x121, &[0x85, 0x61, 0x98, 0x08, 0, 0, 0, 0x87]);
     shared.handle_frame(t0, Port::VehicleAndBeacon, &fd_gyro, &mut out);
     assert_eq!(shared.stats().dlc_errors, 1);
+}
+
+/// 10 s at 100 Hz of the CAN FD car ([`HYUNDAI_CANFD_DBC_LINES`]) turning 9 deg/s to the left
+/// at 36 km/h in D, as `candump -l` writes FD frames (`##` and a flags digit), from `t0`.
+fn canfd_log(t0: i64) -> String {
+    let mut log = String::new();
+    let hex = |d: &[u8]| d.iter().map(|b| format!("{b:02X}")).collect::<String>();
+    for k in 0..=1000i64 {
+        let t = t0 + k * 10_000;
+        // raw 32768 is zero, 0.005 deg/s per step
+        let mut imu = [0u8; 32];
+        imu[8..10].copy_from_slice(&(32768u16 + 1800).to_le_bytes());
+        let mut wheels = [0u8; 24];
+        let v = (36.0f64 / 0.03125) as u16;
+        wheels[12..14].copy_from_slice(&v.to_le_bytes());
+        wheels[14..16].copy_from_slice(&v.to_le_bytes());
+        let mut gear = [0u8; 16];
+        gear[8] = 5;
+        let (s, us) = (t / 1_000_000, t % 1_000_000);
+        log.push_str(&format!("({s}.{us:06}) can0 04A##1{}\n", hex(&imu)));
+        log.push_str(&format!("({s}.{us:06}) can0 0A0##1{}\n", hex(&wheels)));
+        log.push_str(&format!("({s}.{us:06}) can0 130##1{}\n", hex(&gear)));
+    }
+    log
+}
+
+#[test]
+fn vehicle_check_reads_can_fd_frames_and_names_a_speed_in_the_wrong_unit() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("hyundai_canfd.dbc"),
+        HYUNDAI_CANFD_DBC_LINES,
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("drive.log"),
+        canfd_log(1_700_000_000_000_000),
+    )
+    .unwrap();
+    let config_path = dir.path().join("car.toml");
+    for (unit, verdict) in [("km/h", "ok"), ("m/s", "check")] {
+        let text = CANFD_CAR_TOML.replace("unit = \"km/h\"", &format!("unit = \"{unit}\""));
+        let cfg = Config::from_toml_str(&text, "car.toml").unwrap();
+        let r = beacon_dr::analysis::vehicle_check::check_file(
+            &cfg,
+            Some(&config_path),
+            &dir.path().join("drive.log"),
+        )
+        .unwrap();
+        let v = r.verdicts.iter().find(|v| v.what == "speed unit").unwrap();
+        assert_eq!(v.verdict, verdict, "{unit}: {}", r.text());
+        if unit == "m/s" {
+            // the DBC's "km^h" against m/s, both rear wheels
+            assert!(
+                v.detail.contains("a factor of 3.60") && v.detail.contains("1 more"),
+                "{}",
+                v.detail
+            );
+        }
+        // the FD frames' signals are read: 9 deg/s on every IMU frame
+        assert!(
+            r.text().contains("IMU_01_10ms.IMU_YawRtVal"),
+            "{}",
+            r.text()
+        );
+        assert!(r.text().contains("9.0000"), "{}", r.text());
+    }
 }

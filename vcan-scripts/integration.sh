@@ -11,9 +11,10 @@
 #                 beacons add`) and DIR/vehicle.toml (the preset config/vehicles/
 #                 toyota-rav4-2018.toml) with its DBC beside it. Default: DATA/rav4 if it exists;
 #                 without it check 7 prints `SKIP: check 7: ...`.
-#   --checks      which checks to run (default all: 1,2,3,4,5,6,7; 6: permanent errors on the
+#   --checks      which checks to run (default all: 1,2,3,4,5,6,7,8; 6: permanent errors on the
 #                 real kernel: `--can lo` exits 68, a missing interface is waited for; 7: the
-#                 RAV4 drive, car on vcan0 and beacons on vcan1, live == replay).
+#                 RAV4 drive, car on vcan0 and beacons on vcan1, live == replay; 8: the same
+#                 for a car that sends CAN FD frames, DATA/canfd/).
 #   --start S     where the played clip starts in input.log, seconds (default 32: the last 8 s of
 #                 the initial stop, so the zero point is measured, then the first beacon fix).
 #   --drive S     length of the played clip, seconds (default 50). Played in real time.
@@ -44,7 +45,7 @@ set -u
 # ---------------------------------------------------------------------------------------------
 # Options and environment
 # ---------------------------------------------------------------------------------------------
-DATA="" RAV4="" CHECKS="1,2,3,4,5,6,7" START_S=32 DRIVE_S=50
+DATA="" RAV4="" CHECKS="1,2,3,4,5,6,7,8" START_S=32 DRIVE_S=50
 while [ $# -gt 0 ]; do
     case "$1" in
     --data) DATA="$2"; shift 2 ;;
@@ -327,7 +328,7 @@ cleanup() {
     cp -a "$WORK"/. "$ART"/ 2>/dev/null
     rm -rf "$WORK"
 }
-MADE_IFACES=() # vcan interfaces this script created (check 7), deleted at the end
+MADE_IFACES=() # vcan interfaces this script created (checks 7, 8), deleted at the end
 trap cleanup EXIT
 
 # One live run: gateway + captures + canplayer of CLIP; NAME.in.log / NAME.out.log.
@@ -776,30 +777,31 @@ rav4_config() {
     cat "$2.gateway" >>"$2" && rm -f "$2.gateway"
 }
 
-check_7() {
-    [ -n "$RAV4" ] || { [ -d "$DATA/rav4" ] && RAV4="$DATA/rav4"; }
-    if [ -z "$RAV4" ] || [ ! -s "$RAV4/drive.log" ] || [ ! -s "$RAV4/vehicle.toml" ]; then
-        echo "SKIP: check 7: no RAV4 drive (--rav4 DIR with drive.log and vehicle.toml; tests/vcan_gateway.rs prepares it where ../shared/realdata/comma2k19-rav4/ exists)"
-        return
-    fi
-    local cfg="$WORK/c7.toml" dense="$WORK/c7.dense.toml" rec="$WORK/c7.recording.log" r why=""
-    rav4_config "$RAV4/vehicle.toml" "$cfg" 100 "$WORK/c7.state"
-    rav4_config "$RAV4/vehicle.toml" "$dense" "$DENSE_PERIOD_MS" "$WORK/c7.state"
+# car_check N DIR WHAT: a car's recording DIR/drive.log (buses canN) with its mapping
+# DIR/vehicle.toml, played on vcanN in FD mode (MTU 72: classic and CAN FD frames).
+car_check() {
+    local n="$1" RAV4="$2" what="$3" c="c$1"
+    local cfg="$WORK/$c.toml" dense="$WORK/$c.dense.toml" rec="$WORK/$c.recording.log" r why=""
+    rav4_config "$RAV4/vehicle.toml" "$cfg" 100 "$WORK/$c.state"
+    rav4_config "$RAV4/vehicle.toml" "$dense" "$DENSE_PERIOD_MS" "$WORK/$c.state"
     local veh bea
     veh=$(toml_get "$cfg" vehicle_bus interface)
     bea=$(toml_get "$cfg" beacon_bus interface)
     [ -n "$bea" ] || bea="$veh"
-    [ -n "$veh" ] || { fail 7 "$RAV4/vehicle.toml has no [vehicle_bus] interface"; return; }
+    [ -n "$veh" ] || { fail "$n" "$RAV4/vehicle.toml has no [vehicle_bus] interface"; return; }
     # every recorded bus canN is played on vcanN (canplayer fails on a bus without one)
     # (no process substitution: the VM has no /dev/fd)
     local ifs=() assign=() i
     ifs=($(awk '/^\(/ && !($2 in s) { s[$2] = 1; print $2 }' "$RAV4/drive.log" | sort))
     for i in "${ifs[@]}"; do
-        [[ "$i" =~ ^can[0-9]+$ ]] || { fail 7 "the recording has a bus '$i': only canN are played (on vcanN)"; return; }
+        [[ "$i" =~ ^can[0-9]+$ ]] || { fail "$n" "the recording has a bus '$i': only canN are played (on vcanN)"; return; }
         if ! ip link show dev "v$i" >/dev/null 2>&1; then
-            ip link add dev "v$i" type vcan || { fail 7 "cannot create v$i"; return; }
+            ip link add dev "v$i" type vcan || { fail "$n" "cannot create v$i"; return; }
             MADE_IFACES+=("v$i")
         fi
+        # an FD-capable bus (a vcan's MTU is changed only while it is down)
+        ip link set dev "v$i" down
+        ip link set dev "v$i" mtu 72 || { fail "$n" "cannot set v$i's MTU to 72 (CAN FD)"; return; }
         ip link set dev "v$i" txqueuelen 1000 up
         assign+=("v$i=$i")
     done
@@ -812,15 +814,15 @@ check_7() {
         $2 == b && id == "130" { n++ } $2 == b && id == "131" { m++ } $2 != b && id == "130" { f++ }
         END { print n + 0, m + 0, f + 0 }' "$rec")
     read -r pages passages foreign <<<"$counts"
-    info "check 7: the RAV4 recording: $(lines "$rec") frames on ${#ifs[@]} buses, played as ${assign[*]}; on $bea $pages BEACON_INFO pages and $passages BEACON_PASSAGE of virtual beacons, elsewhere $foreign frames of id 0x130 (the car's own)"
+    info "check $n: the recording ($what): $(lines "$rec") frames on ${#ifs[@]} buses, played as ${assign[*]}; on $bea $pages BEACON_INFO pages and $passages BEACON_PASSAGE of virtual beacons, elsewhere $foreign frames of id 0x130 (the car's own)"
 
     # the bus as the gateway sees it (without its own outputs), and its outputs
-    dump_start_on "$WORK/c7.in.raw" "$veh" "$bea,300~7F8"
-    dump_start_on "$WORK/c7.out.raw" "$bea,300:7F8"
+    dump_start_on "$WORK/$c.in.raw" "$veh" "$bea,300~7F8"
+    dump_start_on "$WORK/$c.out.raw" "$bea,300:7F8"
     sleep 0.3
-    if ! gw_start c7 "$cfg" || ! wait_line "$GW_LOG" "listening on $bea" 10; then
+    if ! gw_start "$c" "$cfg" || ! wait_line "$GW_LOG" "listening on $bea" 10; then
         dump_stop_all; gw_alive && gw_kill9
-        fail 7 "the gateway did not start listening on $veh and $bea: $(plain "$GW_LOG" | tail -n 3)"
+        fail "$n" "the gateway did not start listening on $veh and $bea: $(plain "$GW_LOG" | tail -n 3)"
         return
     fi
     local t0 t1 rc=0
@@ -830,20 +832,20 @@ check_7() {
     sleep 0.5 # the last outputs
     if ! gw_alive; then
         dump_stop_all
-        wait "$GW_PID"; fail 7 "the gateway died during the drive (status $?)"; GW_PID=""
+        wait "$GW_PID"; fail "$n" "the gateway died during the drive (status $?)"; GW_PID=""
         return
     fi
     gw_stop
     dump_stop_all
-    frames_only "$WORK/c7.in.raw" >"$WORK/c7.in.log"
-    frames_only "$WORK/c7.out.raw" >"$WORK/c7.out.log"
+    frames_only "$WORK/$c.in.raw" >"$WORK/$c.in.log"
+    frames_only "$WORK/$c.out.raw" >"$WORK/$c.out.log"
     local drops
-    drops=$(dropped "$WORK/c7.in.raw" "$WORK/c7.out.raw")
-    [ -z "$drops" ] || info "check 7: candump itself dropped frames: $drops"
-    info "check 7: played in $(elapsed "$t0" "$t1") s; captured $(lines "$WORK/c7.in.log") input frames on $veh and $bea, $(lines "$WORK/c7.out.log") output frames; $(plain "$GW_LOG" | grep -o 'summary: .*' | tail -n1)"
-    plain "$GW_LOG" | grep -o 'listening on .*' | sed 's/^/info: check 7: /'
-    [ "$rc" = 0 ] || { fail 7 "canplayer ${assign[*]} failed (status $rc)"; return; }
-    [ "$GW_STATUS" = 0 ] || { fail 7 "the gateway exited with status $GW_STATUS after SIGTERM"; return; }
+    drops=$(dropped "$WORK/$c.in.raw" "$WORK/$c.out.raw")
+    [ -z "$drops" ] || info "check $n: candump itself dropped frames: $drops"
+    info "check $n: played in $(elapsed "$t0" "$t1") s; captured $(lines "$WORK/$c.in.log") input frames on $veh and $bea, $(lines "$WORK/$c.out.log") output frames; $(plain "$GW_LOG" | grep -o 'summary: .*' | tail -n1)"
+    plain "$GW_LOG" | grep -o 'listening on .*' | sed "s/^/info: check $n: /"
+    [ "$rc" = 0 ] || { fail "$n" "canplayer ${assign[*]} failed (status $rc)"; return; }
+    [ "$GW_STATUS" = 0 ] || { fail "$n" "the gateway exited with status $GW_STATUS after SIGTERM"; return; }
 
     # routing: BEACON_INFO and BEACON_PASSAGE read from the beacon bus only (the car's own
     # 0x130 is on another bus), every one of them
@@ -852,36 +854,60 @@ check_7() {
     [ "$inf/$pa" = "$pages/$passages" ] || why="accepted BEACON_INFO/BEACON_PASSAGE $inf/$pa, the virtual beacons sent $pages/$passages on $bea"
     [ -z "$why" ] && [ "$pages" -gt 0 ] && [ "$passages" -gt 0 ] || why="${why:-precondition: no virtual beacons on $bea in the recording}"
     if [ -z "$why" ]; then
-        pass 7 "routing: BEACON_INFO/BEACON_PASSAGE accepted $inf/$pa = the virtual beacons' on $bea (the $foreign frames of the car's own 0x130 on other buses not read; unknown_id=$unk)"
+        pass "$n" "routing: BEACON_INFO/BEACON_PASSAGE accepted $inf/$pa = the virtual beacons' on $bea (the $foreign frames of the car's own 0x130 on other buses not read; unknown_id=$unk)"
     else
-        fail 7 "routing: $why"
+        fail "$n" "routing: $why"
     fi
 
     # live == replay of the captured input (check 1's comparison, same tolerance)
-    if ! dense_replay c7 "$cfg" "$dense"; then fail 7 "$REPLAY_WHY"; return; fi
-    info "check 7: $(same_slot "$WORK/c7.live.track" "$WORK/c7.replay.track")"
-    if r=$(compare_tracks "$WORK/c7.live.track" "$WORK/c7.dense.track"); then
-        pass 7 "RAV4 drive, car on $veh through the preset's mapping, beacons and outputs on $bea: live DR_LOCAL == replay of the captured input within $TOL_M m ($r)"
+    if ! dense_replay "$c" "$cfg" "$dense"; then fail "$n" "$REPLAY_WHY"; return; fi
+    info "check $n: $(same_slot "$WORK/$c.live.track" "$WORK/$c.replay.track")"
+    if r=$(compare_tracks "$WORK/$c.live.track" "$WORK/$c.dense.track"); then
+        pass "$n" "$what, car on $veh through the preset's mapping, beacons and outputs on $bea: live DR_LOCAL == replay of the captured input within $TOL_M m ($r)"
     else
-        fail 7 "RAV4 drive: live DR_LOCAL differs from the replay of its capture ($r; tolerance $TOL_M m; see $ART/c7.*.track)"
+        fail "$n" "$what: live DR_LOCAL differs from the replay of its capture ($r; tolerance $TOL_M m; see $ART/$c.*.track)"
     fi
-    plain "$GW_LOG" | grep -o 'latency: .*' | sed 's/^/info: check 7: /'
+    plain "$GW_LOG" | grep -o 'latency: .*' | sed "s/^/info: check $n: /"
 
     # live == replay of the recording itself, at the same drive time: canplayer's timing moves
     # the stamps, so within TOL_RUNS_M as two plays of a drive (check 2)
-    if ! replay "$rec" "$WORK/c7.recording.dense.log" "$dense"; then
-        fail 7 "beacon-dr replay of the recording failed: $(tail -n 3 "$WORK/c7.recording.dense.log.stderr")"
+    if ! replay "$rec" "$WORK/$c.recording.dense.log" "$dense"; then
+        fail "$n" "beacon-dr replay of the recording failed: $(tail -n 3 "$WORK/$c.recording.dense.log.stderr")"
         return
     fi
-    grep -E 'interfaces:|accepted inputs:|beacons:' "$WORK/c7.recording.dense.log.stderr" | sed 's/^ */info: check 7: replay of the recording: /'
-    local_track "$WORK/c7.recording.dense.log" >"$WORK/c7.recording.track"
+    grep -E 'interfaces:|accepted inputs:|beacons:' "$WORK/$c.recording.dense.log.stderr" | sed "s/^ */info: check $n: replay of the recording: /"
+    local_track "$WORK/$c.recording.dense.log" >"$WORK/$c.recording.track"
     local b0
     b0=$(awk -v v="$veh" -v b="$bea" '/^\(/ && ($2 == v || $2 == b) { print substr($1, 2, length($1) - 2); exit }' "$rec")
-    if r=$(TOL_M="$TOL_RUNS_M" compare_relative "$WORK/c7.live.track" "$WORK/c7.recording.track" "$(first_time "$WORK/c7.in.log")" "$b0"); then
-        pass 7 "live DR_LOCAL == replay of the recording itself, at the same drive time, within $TOL_RUNS_M m ($r)"
+    if r=$(TOL_M="$TOL_RUNS_M" compare_relative "$WORK/$c.live.track" "$WORK/$c.recording.track" "$(first_time "$WORK/$c.in.log")" "$b0"); then
+        pass "$n" "live DR_LOCAL == replay of the recording itself, at the same drive time, within $TOL_RUNS_M m ($r)"
     else
-        fail 7 "live DR_LOCAL differs from the replay of the recording ($r; tolerance $TOL_RUNS_M m)"
+        fail "$n" "live DR_LOCAL differs from the replay of the recording ($r; tolerance $TOL_RUNS_M m)"
     fi
+}
+
+check_7() {
+    [ -n "$RAV4" ] || { [ -d "$DATA/rav4" ] && RAV4="$DATA/rav4"; }
+    if [ -z "$RAV4" ] || [ ! -s "$RAV4/drive.log" ] || [ ! -s "$RAV4/vehicle.toml" ]; then
+        echo "SKIP: check 7: no RAV4 drive (--rav4 DIR with drive.log and vehicle.toml; tests/vcan_gateway.rs prepares it where ../shared/realdata/comma2k19-rav4/ exists)"
+        return
+    fi
+    car_check 7 "$RAV4" "RAV4 drive"
+}
+
+# ---------------------------------------------------------------------------------------------
+# Check 8: a car that sends CAN FD frames. DATA/canfd/drive.log is the simulated drive with its
+# yaw rate, wheel speeds and gear as a CAN FD car's frames (opendbc's hyundai_canfd layout,
+# 32/24/16 bytes, the gear in the car's own id 0x130) on can0 and the beacons on can1, and
+# DATA/canfd/vehicle.toml its mapping (tests/vcan_gateway.rs writes both). The same checks as
+# check 7: routing, live == replay of the capture, live == replay of the recording.
+# ---------------------------------------------------------------------------------------------
+check_8() {
+    if [ ! -s "$DATA/canfd/drive.log" ] || [ ! -s "$DATA/canfd/vehicle.toml" ]; then
+        fail 8 "no CAN FD drive in $DATA/canfd (drive.log and vehicle.toml; tests/vcan_gateway.rs writes them)"
+        return
+    fi
+    car_check 8 "$DATA/canfd" "CAN FD car"
 }
 
 wants 1 && check_1
@@ -890,6 +916,7 @@ wants 2 && check_2
 wants 5 && check_5
 wants 6 && check_6
 wants 7 && check_7
+wants 8 && check_8
 info "integration checks took $(elapsed "$t_all" "$(now)") s; artifacts in $ART"
 echo "integration: $passed passed, $failed failed"
 [ "$failed" = 0 ] && [ "$passed" -gt 0 ]

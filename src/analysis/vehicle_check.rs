@@ -22,9 +22,9 @@ use super::stats::cell;
 use crate::bus::Routing;
 use crate::candump::Reader;
 use crate::config::Config;
-use crate::vehicle::config::{DistanceConfig, VehicleBusConfig};
+use crate::vehicle::config::{DistanceConfig, SpeedUnit, VehicleBusConfig};
 use crate::vehicle::field::Words;
-use crate::vehicle::{DbcError, DbcFile, DbcSignal, Outcome, VehicleMapping};
+use crate::vehicle::{DbcError, DbcFile, DbcSignal, MessageRef, Outcome, VehicleMapping};
 use anyhow::Context;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -391,13 +391,28 @@ pub fn check<R: std::io::BufRead>(
         ),
         _ => anyhow::bail!(crate::vehicle::mapping::MappingError::NoYawRate),
     };
-    // a wheel speed in the wrong unit turns the car by that factor too much or too little
-    let wheel_units: Option<Vec<String>> = vb.wheel_yaw_rate.as_ref().map(|wy| {
-        [&wy.left, &wy.right]
-            .into_iter()
-            .filter_map(|name| {
-                let s = dbc.signal(&wy.message, name).ok()?;
-                crate::vehicle::mapping::wheel_unit_contradiction(&s.unit, wy.unit)
+    // a speed in the wrong unit is a distance (or, from wheels, a turn) off by that factor
+    let mut speeds: Vec<(&MessageRef, &String, SpeedUnit)> = Vec::new();
+    if let Some(wy) = &vb.wheel_yaw_rate {
+        speeds.extend([&wy.left, &wy.right].map(|n| (&wy.message, n, wy.unit)));
+    }
+    if let DistanceConfig::Speed {
+        message,
+        signals,
+        unit,
+    } = &vb.distance
+    {
+        speeds.extend(signals.iter().map(|n| (message, n, *unit)));
+    }
+    if let Some(sp) = &vb.speed {
+        speeds.extend(sp.signals.iter().map(|n| (&sp.message, n, sp.unit)));
+    }
+    let speed_units: Option<Vec<String>> = (!speeds.is_empty()).then(|| {
+        speeds
+            .iter()
+            .filter_map(|(message, name, unit)| {
+                let s = dbc.signal(message, name).ok()?;
+                crate::vehicle::mapping::speed_unit_contradiction(&s.unit, *unit)
                     .map(|why| format!("{}.{} is {why}", s.message, s.name))
             })
             .collect()
@@ -708,13 +723,18 @@ pub fn check<R: std::io::BufRead>(
             ),
         );
     }
-    if let Some(problems) = &wheel_units {
+    if let Some(problems) = &speed_units {
         match problems.first() {
-            Some(p) => v("wheel-speed unit", "check", p.clone()),
+            Some(p) if problems.len() > 1 => v(
+                "speed unit",
+                "check",
+                format!("{p} (and {} more)", problems.len() - 1),
+            ),
+            Some(p) => v("speed unit", "check", p.clone()),
             None => v(
-                "wheel-speed unit",
+                "speed unit",
                 "ok",
-                "the DBC's unit of both wheel speeds agrees with `unit` (or names none known)"
+                "the DBC's unit of every mapped speed agrees with `unit` (or names none known)"
                     .into(),
             ),
         }

@@ -168,6 +168,9 @@ pub struct DbcFile {
     messages: Vec<MessageEntry>,
     /// `BO_` lines the index could not read: (line, text), for the "no message" hint.
     bad_headers: Vec<(u64, String)>,
+    /// Files an opendbc generator source imports (`CM_ "IMPORT _x.dbc";`): (line, file), for
+    /// the "no message" hint (their messages are not in this file).
+    imports: Vec<(u64, String)>,
     /// (DBC id, signal) -> value names, from `VAL_` lines (parsed lazily, text kept).
     value_lines: HashMap<(u64, String), (u64, String)>,
     /// (DBC id, signal) -> IEEE float width (1: 32-bit, 2: 64-bit), from `SIG_VALTYPE_`.
@@ -334,6 +337,7 @@ impl DbcFile {
             path: path.to_string(),
             messages: Vec::new(),
             bad_headers: Vec::new(),
+            imports: Vec::new(),
             value_lines: HashMap::new(),
             float_types: HashMap::new(),
             mux_values: HashMap::new(),
@@ -369,6 +373,10 @@ impl DbcFile {
             }
             if t.is_empty() || t.starts_with("//") {
                 continue;
+            }
+            if let Some(rest) = t.strip_prefix("CM_ \"IMPORT ") {
+                let file = rest.split('"').next().unwrap_or("").trim();
+                f.imports.push((n, file.to_string()));
             }
             let kw = keyword(t);
             match kw {
@@ -503,6 +511,13 @@ impl DbcFile {
                     if !similar.is_empty() {
                         hint = format!("; similar: {}", similar.join(", "));
                     }
+                }
+                if let Some((line, file)) = self.imports.first() {
+                    hint.push_str(&format!(
+                        "; this file imports {} other file(s) (line {line}: `{file}`) whose messages \
+                         it does not hold: concatenate them into one DBC, as opendbc's generator does",
+                        self.imports.len()
+                    ));
                 }
                 if let Some((line, text)) = self.bad_headers.first() {
                     hint.push_str(&format!(

@@ -43,8 +43,9 @@ pub const MAX_SPEED_GAP_S: f64 = 1.0;
 
 /// What is wrong when a speed signal's DBC unit names another unit than the configured one
 /// (`None`: they agree, or the DBC names none this knows). A wheel speed read in the wrong
-/// unit is a turn rate off by that factor (3.6 for m/s against km/h).
-pub fn wheel_unit_contradiction(dbc_unit: &str, configured: SpeedUnit) -> Option<String> {
+/// unit is a turn rate off by that factor (3.6 for m/s against km/h), a distance from speeds
+/// a distance off by it.
+pub fn speed_unit_contradiction(dbc_unit: &str, configured: SpeedUnit) -> Option<String> {
     let said = SpeedUnit::from_dbc(dbc_unit)?;
     (said != configured).then(|| {
         format!(
@@ -295,7 +296,7 @@ impl VehicleMapping {
             .signal(&wy.message, &wy.right)
             .map_err(in_role("wheel_yaw_rate"))?;
         for s in [&left, &right] {
-            if let Some(said) = wheel_unit_contradiction(&s.unit, wy.unit) {
+            if let Some(said) = speed_unit_contradiction(&s.unit, wy.unit) {
                 tracing::warn!("{}:{}: {}: {said}", dbc.path(), s.line, s.name);
             }
         }
@@ -428,6 +429,11 @@ impl VehicleMapping {
                     .iter()
                     .map(|n| dbc.signal(message, n).map_err(in_role("distance")))
                     .collect::<Result<Vec<_>, _>>()?;
+                for s in &out {
+                    if let Some(said) = speed_unit_contradiction(&s.unit, *unit) {
+                        tracing::warn!("{}:{}: {}: {said}", dbc.path(), s.line, s.name);
+                    }
+                }
                 DistancePlan::Speed {
                     signals: out,
                     to_mps: unit.to_mps(),
@@ -904,10 +910,10 @@ BO_ 300 MUXED: 8 XXX
         assert_eq!(m.handle(0, &wheels(0.0, 200.0)), Outcome::OutOfRange);
         // a wheel speed read in another unit than its DBC's is a turn off by that factor:
         // said (a warning here, a `check` verdict in `vehicle check`)
-        let said = wheel_unit_contradiction("km/h", SpeedUnit::MPerS).unwrap();
+        let said = speed_unit_contradiction("km/h", SpeedUnit::MPerS).unwrap();
         assert!(said.contains("3.60"), "{said}");
-        assert_eq!(wheel_unit_contradiction("kph", SpeedUnit::KmPerH), None);
-        assert_eq!(wheel_unit_contradiction("", SpeedUnit::Mph), None);
+        assert_eq!(speed_unit_contradiction("kph", SpeedUnit::KmPerH), None);
+        assert_eq!(speed_unit_contradiction("", SpeedUnit::Mph), None);
         let kph: super::super::config::SpeedSignalConfig =
             toml::from_str("message = 1\nsignals = [\"S\"]\nunit = \"kph\"").unwrap();
         assert_eq!(kph.unit, SpeedUnit::KmPerH);
