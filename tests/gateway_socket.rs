@@ -3,7 +3,7 @@
 use beacon_dr::frames::RawFrame;
 use beacon_dr::gateway::socket::{
     Backoff, INPUT_IDS, TxError, can_from_raw, classify_tx_error, input_filters,
-    passes_input_filter, raw_from_can, rx_error_needs_reopen,
+    passes_input_filter, raw_from_can, raw_from_canfd, rx_error_needs_reopen,
 };
 use std::io;
 use std::time::Duration;
@@ -68,6 +68,29 @@ fn frames_convert_both_ways_and_odd_frames_stay_odd() {
     let mut long = can_from_raw(&f);
     long.can_dlc = 15;
     assert_eq!(raw_from_can(&long).len, 8);
+}
+
+#[test]
+fn can_fd_frames_from_the_kernel_keep_their_length_and_flags() {
+    // SAFETY: canfd_frame is plain old data; all-zero is a valid value.
+    let mut k: libc::canfd_frame = unsafe { std::mem::zeroed() };
+    k.can_id = 0x04A;
+    k.len = 32;
+    for (i, b) in k.data.iter_mut().enumerate() {
+        *b = i as u8;
+    }
+    let f = raw_from_canfd(&k);
+    assert!(f.fd);
+    assert_eq!((f.id, f.len), (0x04A, 32));
+    assert_eq!(f.payload(), &k.data[..32]);
+    // bytes past the length are not the frame's
+    assert!(f.data[32..].iter().all(|&b| b == 0));
+    // a length field past 64 (never from a kernel) is held to the 64 data bytes
+    k.len = 200;
+    assert_eq!(raw_from_canfd(&k).len, 64);
+    // an extended FD frame keeps its flag: not a contract id
+    k.can_id = 0x18FE_F100 | libc::CAN_EFF_FLAG;
+    assert!(raw_from_canfd(&k).id > 0x7FF);
 }
 
 #[test]

@@ -351,12 +351,12 @@ fn vehicle_check_reads_can_fd_frames_and_names_a_speed_in_the_wrong_unit() {
                 v.detail
             );
         }
-        // the FD frames' signals are read: 9 deg/s on every IMU frame
-        assert!(
-            r.text().contains("IMU_01_10ms.IMU_YawRtVal"),
-            "{}",
-            r.text()
-        );
-        assert!(r.text().contains("9.0000"), "{}", r.text());
+        // the FD frames' signals are read: 9 deg/s on every IMU frame (min, max and mean)
+        let text = r.text();
+        let row = text
+            .lines()
+            .find(|l| l.contains("IMU_01_10ms.IMU_YawRtVal"))
+            .unwrap_or_else(|| panic!("{text}"));
+        assert_eq!(row.matches(" 9.0000").count(), 3, "{row}");
     }
 }

@@ -407,6 +407,9 @@ pub fn check<R: std::io::BufRead>(
     if let Some(sp) = &vb.speed {
         speeds.extend(sp.signals.iter().map(|n| (&sp.message, n, sp.unit)));
     }
+    // a signal mapped twice (the wheels' rate and distance from the same two) is named once
+    let mut seen = std::collections::HashSet::new();
+    speeds.retain(|(m, n, u)| seen.insert((m.to_string(), (*n).clone(), u.name())));
     let speed_units: Option<Vec<String>> = (!speeds.is_empty()).then(|| {
         speeds
             .iter()

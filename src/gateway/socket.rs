@@ -90,8 +90,10 @@ fn raw_from_any(f: &socketcan::CanAnyFrame) -> RawFrame {
     }
 }
 
-/// The kernel's frame for a RawFrame to send.
+/// The kernel's frame for a RawFrame to send (a classic frame: the gateway sends only the
+/// contract's frames).
 pub fn can_from_raw(f: &RawFrame) -> libc::can_frame {
+    debug_assert!(!f.fd, "the gateway sends classic frames only");
     // SAFETY: can_frame is plain old data; all-zero is a valid value.
     let mut c: libc::can_frame = unsafe { std::mem::zeroed() };
     c.can_id = if f.id > libc::CAN_SFF_MASK && f.id & libc::CAN_EFF_FLAG == 0 {

@@ -498,6 +498,10 @@ fn parse_plain(raw: &[u8]) -> Option<Result<Parsed, Bad>> {
     let mut id = id;
     let mut rest = tokens.peekable();
     if rest.peek() == Some(&&b"remote"[..]) {
+        if fd {
+            // CAN FD has no remote frames
+            return None;
+        }
         id |= CAN_RTR_FLAG;
     } else {
         for d in data.iter_mut().take(usize::from(len)) {
@@ -686,7 +690,7 @@ fn parse_frame(c: &mut Cur) -> Result<RawFrame, Bad> {
         }
         c.i += 1;
     }
-    if c.eat(b'R') {
+    if !fd && c.eat(b'R') {
         let len = match c.peek().and_then(hex) {
             Some(l) => {
                 c.i += 1;
@@ -951,7 +955,7 @@ garbage
     }
 
     #[test]
-    fn can_fd_lines_are_fd_frames_and_are_written_back_the_same() {
+    fn can_fd_lines_are_fd_frames_and_are_written_back_without_their_flags() {
         let payload: Vec<u8> = (0..32).collect();
         let hex: String = payload.iter().map(|b| format!("{b:02X}")).collect();
         let text = format!(
@@ -976,13 +980,15 @@ garbage
             String::from_utf8(line).unwrap(),
             format!("(0000000001.000000) can0 1A0##0{hex}\n")
         );
-        // more than 64 bytes, a length no FD frame has, no flags digit
+        // more than 64 bytes, a length no FD frame has, no flags digit, a remote FD frame
+        // (CAN FD has none), plain or in the log format
         let (_, errors) = read_all(&format!(
-            "(1.0) can0 1A0##1{}\n(1.0) can0 1A0##1{}\n(1.0) can0 1A0##\n",
+            "(1.0) can0 1A0##1{}\n(1.0) can0 1A0##1{}\n(1.0) can0 1A0##\n\
+             (1.0) can0 1A0##1R\n(1.0)  can0  1A0  [08]  remote request\n",
             "00".repeat(65),
             "00".repeat(10)
         ));
-        assert_eq!(errors, 3);
+        assert_eq!(errors, 5);
     }
 
     #[test]

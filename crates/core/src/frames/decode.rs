@@ -54,7 +54,7 @@ pub struct RxStats {
 
 /// Stateful decoder: validates frames, tracks every message's alive counter, counts.
 ///
-/// Checks, in order: known id, DLC == 8, CRC (messages with the trailer), every signal
+/// Checks, in order: known id, a classic frame (not CAN FD), DLC == 8, CRC (messages with the trailer), every signal
 /// within its DBC range, multiplexor value. A rejected frame changes only the statistics,
 /// never the alive-counter tracking (so a corrupted frame cannot fake or hide a gap).
 #[derive(Debug, Clone, Default)]

@@ -88,8 +88,9 @@ pub enum SpeedUnit {
 }
 
 impl SpeedUnit {
-    /// The unit a DBC's unit string names, if it names one of these (case-insensitive:
-    /// "km/h", "kph", "kmh", "m/s", "mph").
+    /// The unit a DBC's unit string names, if it names one of these (case-insensitive,
+    /// blanks ignored: "km/h", "kph", "kmh", "km/hr", "km^h", "m/s", "mps", "meters/sec",
+    /// "mph").
     pub fn from_dbc(unit: &str) -> Option<Self> {
         // the spellings opendbc's files use ("km / h": Ford, "km^h": Hyundai CAN FD)
         let u: String = unit.chars().filter(|c| !c.is_whitespace()).collect();

@@ -194,23 +194,35 @@ impl BitField {
         self.mask()
     }
 
-    /// Writes `bits` (truncated to the field) into `data` (for tests and tools; `data`
-    /// must hold the field's window, which an 8-byte array does for a classic frame).
+    /// Writes `bits` (truncated to the field) into `data` (for tests and tools). A window
+    /// that runs past the end of `data` is written where it overlaps it.
+    ///
+    /// # Panics
+    /// If `data` is shorter than the field's `bytes`.
     pub fn insert(&self, data: &mut [u8], bits: u64) {
+        assert!(
+            data.len() >= usize::from(self.bytes),
+            "a payload of {} bytes has no room for a field that needs {}",
+            data.len(),
+            self.bytes
+        );
         let m = self.mask();
         let at = usize::from(self.window);
-        let Some(win) = data.get_mut(at..).and_then(<[u8]>::first_chunk_mut::<8>) else {
-            return;
-        };
-        if self.big_endian {
-            let w = u64::from_be_bytes(*win);
-            let w = (w & !(m << self.shift)) | ((bits & m) << self.shift);
-            *win = w.to_be_bytes();
+        let end = (at + 8).min(data.len());
+        let mut win = [0u8; 8];
+        win[..end - at].copy_from_slice(&data[at..end]);
+        let w = if self.big_endian {
+            u64::from_be_bytes(win)
         } else {
-            let w = u64::from_le_bytes(*win);
-            let w = (w & !(m << self.shift)) | ((bits & m) << self.shift);
-            *win = w.to_le_bytes();
-        }
+            u64::from_le_bytes(win)
+        };
+        let w = (w & !(m << self.shift)) | ((bits & m) << self.shift);
+        let win = if self.big_endian {
+            w.to_be_bytes()
+        } else {
+            w.to_le_bytes()
+        };
+        data[at..end].copy_from_slice(&win[..end - at]);
     }
 }
 
@@ -309,8 +321,13 @@ mod tests {
             f.insert(&mut e, 0x0BCD);
             assert_eq!(f.bits(Words::new(&e)), 0x0BCD & f.max_bits());
         }
-        // a payload shorter than the window reads zeros past its end
+        // a payload shorter than the window reads zeros past its end, and is written
+        // where the window overlaps it
         assert_eq!(f.bits(Words::new(&d[..21])), 0x14);
+        let mut short = [0u8; 24];
+        f.insert(&mut short, 0xBEEF);
+        assert_eq!(f.bits(Words::new(&short)), 0xBEEF);
+        assert_eq!(&short[20..22], &[0xEF, 0xBE]);
     }
 
     #[test]
