@@ -1514,6 +1514,21 @@ fn replay_without_a_mapping_warns_that_no_motion_input_arrived() {
     ] {
         assert!(warning.contains(part), "`{part}` in {warning}");
     }
+    // a mapping on a bus the log does not have: the interface is named
+    write(&d.path().join("car.dbc"), car_common::CAR_DBC.as_bytes());
+    let toml = car_common::CAR_TOML.replace("interface = \"can0\"", "interface = \"can1\"");
+    write(&d.path().join("car.toml"), toml.as_bytes());
+    let r = run_in(
+        d.path(),
+        &["replay", "--config", "car.toml", "car.log", "-o", "o2.log"],
+    );
+    r.succeeds();
+    assert!(
+        r.stderr
+            .contains("The [vehicle_bus] interface is \"can1\", which the log has no frame on"),
+        "{}",
+        r.stderr
+    );
     // a drive with motion input: no such warning
     let d = workdir(&[]);
     let r = run_in(d.path(), &["replay", "input.log", "-o", "o.log"]);

@@ -2,8 +2,8 @@
 //! conversion, transmit-error classes, the reopen backoff.
 use beacon_dr::frames::RawFrame;
 use beacon_dr::gateway::socket::{
-    Backoff, INPUT_IDS, TxError, can_from_raw, classify_tx_error, input_filters,
-    passes_input_filter, raw_from_can, raw_from_canfd, rx_error_needs_reopen,
+    Backoff, INPUT_IDS, TxError, can_from_raw, classify_tx_error, fd_mode_missing_in,
+    input_filters, passes_input_filter, raw_from_can, raw_from_canfd, rx_error_needs_reopen,
 };
 use std::io;
 use std::time::Duration;
@@ -137,4 +137,22 @@ fn reopening_backs_off_from_100_ms_doubling_to_5_s() {
     let mut custom = Backoff::new(Duration::from_millis(30), Duration::from_millis(100));
     let ms: Vec<u128> = (0..4).map(|_| custom.next_delay().as_millis()).collect();
     assert_eq!(ms, [30, 60, 100, 100]);
+}
+
+#[test]
+fn a_classic_bus_under_a_mapping_of_fd_frames_is_named_with_the_fix() {
+    let root = tempfile::tempdir().unwrap();
+    for (iface, mtu) in [("can0", "16\n"), ("can1", "72\n")] {
+        std::fs::create_dir_all(root.path().join(iface)).unwrap();
+        std::fs::write(root.path().join(iface).join("mtu"), mtu).unwrap();
+    }
+    let why = fd_mode_missing_in(root.path(), "can0", 32).expect("MTU 16 carries no FD frame");
+    assert!(
+        why.contains("MTU 16") && why.contains("up to byte 32") && why.contains("fd on"),
+        "{why}"
+    );
+    // an FD bus, a mapping of classic frames, an interface sysfs does not know: nothing
+    assert_eq!(fd_mode_missing_in(root.path(), "can1", 32), None);
+    assert_eq!(fd_mode_missing_in(root.path(), "can0", 8), None);
+    assert_eq!(fd_mode_missing_in(root.path(), "vcan9", 32), None);
 }

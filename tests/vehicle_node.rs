@@ -262,6 +262,8 @@ fn a_car_that_sends_can_fd_frames_is_read_from_a_candump_log() {
     let dbc = DbcFile::index(HYUNDAI_CANFD_DBC_LINES, "hyundai_canfd.dbc");
     let m = VehicleMapping::new(cfg.vehicle_bus.as_ref().unwrap(), &dbc)
         .expect("signals past byte 7 of FD messages compile");
+    // IMU_YawRtVal ends in byte 9, the rear wheels' speeds in byte 15, the gear in byte 8
+    assert_eq!(m.largest_frame(), 16);
     let mut node = Node::with_vehicle(&cfg, m);
     let t0 = 1_700_000_000_000_000i64;
     let log = canfd_log(t0);

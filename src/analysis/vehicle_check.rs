@@ -539,7 +539,9 @@ pub fn check<R: std::io::BufRead>(
         if let Outcome::Mapped(m) = outcome
             && let Some(d) = m.odometer_m
         {
-            mapped_distance += d;
+            // the distance rolled, reversing included: the speed signal it is compared
+            // with is a magnitude
+            mapped_distance += d.abs();
             // standing: no distance for 1 s
             if d == 0.0 {
                 standing_since.get_or_insert(t);
@@ -586,7 +588,9 @@ pub fn check<R: std::io::BufRead>(
             } else {
                 v
             };
-            if let (Some(s), true) = (last_steer, moving) {
+            // in reverse a car turns against its steering: those samples say nothing of the
+            // sign
+            if let (Some(s), true) = (last_steer, moving && !mapping.reversing()) {
                 pair_yaw.push(v);
                 pair_steer.push(s);
             }
@@ -1081,6 +1085,56 @@ unit = "km/h"
         );
         assert_eq!(v.verdict, "check", "{text}");
         assert!(v.detail.contains("never changes"), "{}", v.detail);
+    }
+
+    /// 40 s of the slalom forward at 10 m/s, then 20 s reversing at 3 m/s with the wheel
+    /// turned left (the car turns clockwise: -2 deg/s against +100 deg), the counter
+    /// counting up and the speed signal positive in both.
+    #[test]
+    fn reversing_does_not_fail_the_sign_or_the_distance() {
+        let dbc_text = format!("{DBC}BO_ 300 GEAR: 8 X\n SG_ R : 0|1@1+ (1,0) [0|1] \"\" X\n");
+        let dbc = DbcFile::index(&dbc_text, "x.dbc");
+        let mut w = Writer::new(Vec::new(), "can0");
+        let mut count = 0.0f64;
+        for i in 0..6000 {
+            let t_s = i as f64 * 0.01;
+            let t_us = 1_000_000_000 + i * 10_000;
+            let reversing = t_s >= 40.0;
+            let (rate, steer, v) = if reversing {
+                (-2.0, 100.0, 3.0)
+            } else {
+                (5.0 * t_s.sin(), 50.0 * t_s.sin(), 10.0)
+            };
+            let mut d = [0u8; 8];
+            d[..2].copy_from_slice(&((rate / 0.01).round() as i16).to_le_bytes());
+            d[2..4].copy_from_slice(&((steer / 0.1).round() as i16).to_le_bytes());
+            w.write(t_us, &RawFrame::new(100, &d)).unwrap();
+            if i % 2 == 0 {
+                count += v * 0.02 / 0.1;
+                let mut d = [0u8; 8];
+                d[0] = (count.round() as u64 % 256) as u8;
+                d[1..3].copy_from_slice(&(((v * 3.6) / 0.01).round() as u16).to_le_bytes());
+                w.write(t_us, &RawFrame::new(200, &d)).unwrap();
+                w.write(t_us, &RawFrame::new(300, &[u8::from(reversing)]))
+                    .unwrap();
+            }
+        }
+        let log = w.into_inner().unwrap();
+        let mut cfg = config("left");
+        let vb = cfg.vehicle_bus.as_mut().unwrap();
+        vb.reverse = Some(crate::vehicle::config::ReverseConfig {
+            message: crate::vehicle::MessageRef::Name("GEAR".into()),
+            signal: "R".into(),
+            values: vec![1],
+        });
+        let vb = vb.clone();
+        let r = check(&cfg, &vb, &dbc, &log[..]).unwrap();
+        assert_eq!(verdict(&r, "yaw-rate sign").verdict, "ok", "{}", r.text());
+        // 400 m forward and 60 m back: 460 m rolled by both
+        let d = verdict(&r, "distance against speed");
+        assert_eq!(d.verdict, "ok", "{}", r.text());
+        let mapped: f64 = d.detail.split(' ').next().unwrap().parse().unwrap();
+        assert!((mapped - 460.0).abs() < 2.0, "{}", d.detail);
     }
 
     #[test]

@@ -72,6 +72,14 @@ impl RunArgs {
             gw.receive_all_ids,
         )
         .map_err(anyhow::Error::msg)?;
+        if let Some(m) = &vehicle
+            && !self.test_bus
+        {
+            let bytes = m.largest_frame();
+            if let Some(why) = socket::fd_mode_missing(m.interface(), bytes) {
+                tracing::warn!("{why}");
+            }
+        }
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()

@@ -546,7 +546,8 @@ impl ReplayArgs {
         if let Some(n) = nmea {
             n.commit()?;
         }
-        if let Some(w) = no_motion_warning(&summary, self.config.is_some()) {
+        let vehicle_iface = cfg.vehicle_bus.as_ref().map(|v| v.interface.as_str());
+        if let Some(w) = no_motion_warning(&summary, self.config.is_some(), vehicle_iface) {
             tracing::warn!("{shown}: {w}");
         }
         if summary.lines_plain > 0 {
@@ -567,8 +568,14 @@ impl ReplayArgs {
 /// What to say when a replay accepted no motion input at all (no speed pulse or gyro
 /// frame of the contract, no yaw rate or distance through a `[vehicle_bus]` mapping): the
 /// engine never moved, its outputs say "speed 0". Most likely a car's own bus replayed
-/// without its mapping. `None`: some motion input arrived.
-pub fn no_motion_warning(s: &ReplaySummary, with_config: bool) -> Option<String> {
+/// without its mapping, or a mapping on an interface the log does not have.
+/// `vehicle_iface`: the `[vehicle_bus]` interface, if there is one. `None`: some motion
+/// input arrived.
+pub fn no_motion_warning(
+    s: &ReplaySummary,
+    with_config: bool,
+    vehicle_iface: Option<&str>,
+) -> Option<String> {
     let st = &s.stats;
     let motion = st.accepted_by_input[0]
         + st.accepted_by_input[1]
@@ -582,14 +589,25 @@ pub fn no_motion_warning(s: &ReplaySummary, with_config: bool) -> Option<String>
         .iter()
         .map(|i| format!("{} {} frames ({})", i.name, i.frames, i.role))
         .collect();
+    let listed = if ifaces.is_empty() {
+        "none".to_string()
+    } else {
+        ifaces.join(", ")
+    };
+    let advice = match vehicle_iface {
+        Some(v) if !s.interfaces.iter().any(|i| i.name == v) => format!(
+            "The [vehicle_bus] interface is \"{v}\", which the log has no frame on: set its `interface` to the bus the car's frames are on (`vehicle check` tests it)"
+        ),
+        Some(v) => format!(
+            "The [vehicle_bus] mapping read nothing on {v}: are its messages on that bus? (`vehicle check` shows each mapped signal's frames)"
+        ),
+        None => format!(
+            "A car's own bus needs a [vehicle_bus] section in the configuration ({}see config/beacon-dr.toml; `vehicle check` tests it)",
+            if with_config { "" } else { "--config FILE; " }
+        ),
+    };
     Some(format!(
-        "no motion input arrived: no odometer and no yaw-rate input accepted (no VEHICLE_SPEED_PULSE 0x120 or GYRO_YAW 0x121 frame, no mapped distance or yaw rate), the outputs never move; interfaces in the log: {}. A car's own bus needs a [vehicle_bus] section in the configuration ({}see config/beacon-dr.toml; `vehicle check` tests it)",
-        if ifaces.is_empty() {
-            "none".to_string()
-        } else {
-            ifaces.join(", ")
-        },
-        if with_config { "" } else { "--config FILE; " }
+        "no motion input arrived: no odometer and no yaw-rate input accepted (no VEHICLE_SPEED_PULSE 0x120 or GYRO_YAW 0x121 frame, no mapped distance or yaw rate), the outputs never move; interfaces in the log: {listed}. {advice}"
     ))
 }
 

@@ -155,6 +155,33 @@ pub fn link_info(iface: &str) -> LinkInfo {
     link_info_in(std::path::Path::new("/sys/class/net"), iface)
 }
 
+/// Why `iface` will not deliver the CAN FD frames a mapping needs (`bytes` > 8): its MTU in
+/// sysfs is a classic bus's 16 (an FD bus's is 72). `None` when it is FD, when no frame
+/// needs FD, or when sysfs cannot tell.
+pub fn fd_mode_missing(iface: &str, bytes: u8) -> Option<String> {
+    fd_mode_missing_in(std::path::Path::new("/sys/class/net"), iface, bytes)
+}
+
+/// [`fd_mode_missing`] under another sysfs root (tests).
+pub fn fd_mode_missing_in(root: &std::path::Path, iface: &str, bytes: u8) -> Option<String> {
+    if bytes <= 8 {
+        return None;
+    }
+    let mtu: u32 = std::fs::read_to_string(root.join(iface).join("mtu"))
+        .ok()?
+        .trim()
+        .parse()
+        .ok()?;
+    (mtu < 72).then(|| {
+        format!(
+            "{iface} is a classic CAN bus (MTU {mtu}), but the [vehicle_bus] mapping reads signals \
+             up to byte {bytes} of its frames: CAN FD frames will not arrive until it is in FD mode \
+             (`ip link set {iface} type can bitrate 500000 dbitrate 2000000 fd on`; a vcan: \
+             `ip link set {iface} mtu 72`, while it is down)"
+        )
+    })
+}
+
 /// [`link_info`] under another sysfs root (tests).
 pub fn link_info_in(root: &std::path::Path, iface: &str) -> LinkInfo {
     if !root.is_dir() {

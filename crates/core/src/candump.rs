@@ -719,7 +719,11 @@ fn parse_frame(c: &mut Cur) -> Result<RawFrame, Bad> {
         }
         let lo = c.s.get(c.i + 1).map_or(0xFF, |&x| HEX[usize::from(x)]);
         if lo == 0xFF {
-            return Err(Bad::Malformed("odd number of payload hex digits"));
+            return Err(Bad::Malformed(if fd {
+                "odd number of payload hex digits (an FD line has one flags digit after `##`, then the payload)"
+            } else {
+                "odd number of payload hex digits"
+            }));
         }
         if len == max {
             return Err(Bad::Malformed(if fd {

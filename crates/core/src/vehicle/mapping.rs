@@ -636,6 +636,11 @@ impl VehicleMapping {
         })
     }
 
+    /// The most payload bytes a mapped frame must have (more than 8: CAN FD frames).
+    pub fn largest_frame(&self) -> u8 {
+        self.plans.iter().map(|p| p.min_len).max().unwrap_or(0)
+    }
+
     /// The nominal metres per count of a counter mapping (`None` for speed signals).
     pub fn metres_per_count(&self) -> Option<f64> {
         match &self.distance {
