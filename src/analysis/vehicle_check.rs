@@ -512,11 +512,18 @@ pub fn check<R: std::io::BufRead>(
     let (mut reverse_time, mut last_rev): (f64, Option<(i64, bool)>) = (0.0, None);
     let mut stats_before = *mapping.stats();
     let (mut lines, mut unreadable) = (0u64, 0u64);
+    // the first unreadable line's error, and the first frame too short for its signals
+    let mut first_unreadable: Option<String> = None;
+    let mut first_short: Option<(u64, u32, u8)> = None;
     while let Some(item) = reader.next() {
         lines += 1;
-        let Ok(f) = item else {
-            unreadable += 1;
-            continue;
+        let f = match item {
+            Ok(f) => f,
+            Err(e) => {
+                unreadable += 1;
+                first_unreadable.get_or_insert_with(|| e.to_string());
+                continue;
+            }
         };
         if reader.interface_names().len() > names_seen {
             names_seen = reader.interface_names().len();
@@ -536,6 +543,9 @@ pub fn check<R: std::io::BufRead>(
         let w = Words::new(&f.frame.data);
         let id = f.frame.id;
         let outcome = mapping.handle(t, &f.frame);
+        if outcome == Outcome::Dlc {
+            first_short.get_or_insert((reader.line_number(), id, f.frame.len));
+        }
         if let Outcome::Mapped(m) = outcome
             && let Some(d) = m.odometer_m
         {
@@ -708,7 +718,8 @@ pub fn check<R: std::io::BufRead>(
             "unreadable lines",
             if damaged { "check" } else { "ok" },
             format!(
-                "{unreadable} of {lines} lines of the log are not `candump -l` frames and were skipped{}",
+                "{unreadable} of {lines} lines of the log are not `candump -l` frames and were skipped (the first: {}){}",
+                first_unreadable.as_deref().unwrap_or("?"),
                 if damaged {
                     format!(
                         ": a damaged or mixed log (replay refuses it above --max-bad-lines-ratio {ratio})"
@@ -725,8 +736,13 @@ pub fn check<R: std::io::BufRead>(
             "rejected frames",
             "check",
             format!(
-                "{} too short for the mapped signals, {} out of range (|yaw rate| > {} deg/s or a speed > 100 m/s)",
-                st.dlc_errors, st.range_errors, max_abs_yaw
+                "{} too short for the mapped signals{}, {} out of range (|yaw rate| > {} deg/s or a speed > 100 m/s)",
+                st.dlc_errors,
+                first_short.map_or(String::new(), |(line, id, len)| format!(
+                    " (the first on line {line}: id {id:#X} with {len} bytes)"
+                )),
+                st.range_errors,
+                max_abs_yaw
             ),
         );
     }
@@ -1085,6 +1101,34 @@ unit = "km/h"
         );
         assert_eq!(v.verdict, "check", "{text}");
         assert!(v.detail.contains("never changes"), "{}", v.detail);
+    }
+
+    #[test]
+    fn an_unreadable_line_and_a_short_frame_are_named_by_their_line() {
+        let mut log = log();
+        log.extend_from_slice(b"(1000070.000000) can0 064#01\nnot a frame\n");
+        let cfg = config("left");
+        let dbc = DbcFile::index(DBC, "x.dbc");
+        let r = check(&cfg, cfg.vehicle_bus.as_ref().unwrap(), &dbc, &log[..]).unwrap();
+        let n = 7000 + 3500;
+        let bad = verdict(&r, "unreadable lines");
+        assert!(
+            bad.detail.contains(&format!(
+                "(the first: line {}: expected `(` and a timestamp)",
+                n + 2
+            )),
+            "{}",
+            bad.detail
+        );
+        let short = verdict(&r, "rejected frames");
+        assert!(
+            short.detail.contains(&format!(
+                "(the first on line {}: id 0x64 with 1 bytes)",
+                n + 1
+            )),
+            "{}",
+            short.detail
+        );
     }
 
     /// 40 s of the slalom forward at 10 m/s, then 20 s reversing at 3 m/s with the wheel
