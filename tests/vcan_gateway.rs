@@ -168,10 +168,8 @@ fn rav4_drive(data: &Path) -> bool {
 fn canfd_drive(data: &Path) {
     const FROM_US: i64 = 30_000_000;
     const TO_US: i64 = 90_000_000;
-    let gyro = beacon_dr::config::Config::default().gyro;
-    let dpp = beacon_dr::config::Config::default()
-        .vehicle
-        .distance_per_pulse_m;
+    let defaults = beacon_dr::config::Config::default();
+    let (gyro, dpp) = (defaults.gyro, defaults.vehicle.distance_per_pulse_m);
     let dir = data.join("canfd");
     std::fs::create_dir_all(&dir).unwrap();
     let log = std::fs::read(data.join("input.log")).expect("the simulated drive");

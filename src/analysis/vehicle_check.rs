@@ -748,12 +748,14 @@ pub fn check<R: std::io::BufRead>(
     }
     if let Some(problems) = &speed_units {
         match problems.first() {
-            Some(p) if problems.len() > 1 => v(
+            Some(p) => v(
                 "speed unit",
                 "check",
-                format!("{p} (and {} more)", problems.len() - 1),
+                match problems.len() {
+                    1 => p.clone(),
+                    n => format!("{p} (and {} more)", n - 1),
+                },
             ),
-            Some(p) => v("speed unit", "check", p.clone()),
             None => v(
                 "speed unit",
                 "ok",

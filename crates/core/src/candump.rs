@@ -706,7 +706,7 @@ fn parse_frame(c: &mut Cur) -> Result<RawFrame, Bad> {
         });
     }
     let mut data = [0u8; MAX_FD_LEN];
-    let max = if fd { MAX_FD_LEN } else { 8 };
+    let max = RawFrame::capacity(fd);
     let mut len = 0usize;
     while let Some(&b) = c.s.get(c.i) {
         let hi = HEX[usize::from(b)];

@@ -132,8 +132,13 @@ impl RawFrame {
         Self::with_payload(id, payload, true)
     }
 
+    /// The most payload bytes a frame of this kind has: 64 for CAN FD, 8 for classic.
+    pub const fn capacity(fd: bool) -> usize {
+        if fd { MAX_FD_LEN } else { 8 }
+    }
+
     fn with_payload(id: u32, payload: &[u8], fd: bool) -> Self {
-        let n = payload.len().min(if fd { MAX_FD_LEN } else { 8 });
+        let n = payload.len().min(Self::capacity(fd));
         let mut data = [0u8; MAX_FD_LEN];
         data[..n].copy_from_slice(&payload[..n]);
         Self {
@@ -146,8 +151,7 @@ impl RawFrame {
 
     /// The `len` payload bytes (capped at 8 for a classic frame, 64 for FD).
     pub fn payload(&self) -> &[u8] {
-        let cap = if self.fd { MAX_FD_LEN } else { 8 };
-        &self.data[..usize::from(self.len).min(cap)]
+        &self.data[..usize::from(self.len).min(Self::capacity(self.fd))]
     }
 
     /// The first 8 payload bytes (a classic frame's whole data field).

@@ -112,19 +112,19 @@ impl BitField {
                 "a signal of {len} bits from start bit {start} spans more than 8 bytes"
             ));
         }
-        // (window, shift) if the signal lies in the 8 bytes from `window`
-        let place = |window: u64| -> Option<(u64, u64)> {
-            if big_endian {
-                let msb = (56 + start % 8).checked_sub(8 * (first.checked_sub(window)?))?;
-                Some((window, (msb + 1).checked_sub(len)?))
-            } else {
-                let shift = start.checked_sub(8 * window)?;
-                (shift + len <= 64).then_some((window, shift))
-            }
+        // bytes 0-7 if the signal lies in them, else the 8 bytes from its first byte (held
+        // within the 64): with the checks above the signal lies in the window either way
+        let window = if last < 8 {
+            0
+        } else {
+            first.min(MAX_PAYLOAD_BYTES - 8)
         };
-        let (window, shift) = place(0)
-            .or_else(|| place(first.min(MAX_PAYLOAD_BYTES - 8)))
-            .ok_or_else(|| format!("signal {start}|{len} does not fit a window"))?;
+        let shift = if big_endian {
+            // the MSB's bit in the window's big-endian word, the LSB `len - 1` below it
+            56 + start % 8 - 8 * (first - window) + 1 - len
+        } else {
+            start - 8 * window
+        };
         let bytes = last + 1;
         Ok(Self {
             window: window as u8,
@@ -209,8 +209,7 @@ impl BitField {
         let m = self.mask();
         let at = usize::from(self.window);
         let end = (at + 8).min(data.len());
-        let mut win = [0u8; 8];
-        win[..end - at].copy_from_slice(&data[at..end]);
+        let win = Words::new(data).window(at);
         let w = if self.big_endian {
             u64::from_be_bytes(win)
         } else {
@@ -291,6 +290,70 @@ mod tests {
             BitField::new(56, 2, true, RawKind::Unsigned).unwrap().bytes,
             9
         );
+    }
+
+    /// Every field a DBC can name in 64 bytes, against the DBC's definition bit by bit: an
+    /// Intel signal's bit `i` is payload bit `start + i` (byte `k / 8`, bit `k % 8`); a
+    /// Motorola signal runs from its MSB at `start` down each byte and on into bit 7 of
+    /// the next.
+    #[test]
+    fn every_field_reads_the_bits_the_dbc_defines() {
+        let mut d = [0u8; 64];
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        for b in d.iter_mut() {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            *b = x as u8;
+        }
+        let bit = |k: u64| u64::from(d[(k / 8) as usize] >> (k % 8)) & 1;
+        let (mut read, mut refused) = (0, 0);
+        for big_endian in [false, true] {
+            for start in 0..512u64 {
+                for len in 1..=64u64 {
+                    // the payload bits from the LSB up, or None past byte 63
+                    let positions: Option<Vec<u64>> = if big_endian {
+                        let mut p = vec![start];
+                        for _ in 1..len {
+                            let k = *p.last().unwrap();
+                            p.push(if k % 8 == 0 { k + 15 } else { k - 1 });
+                        }
+                        p.reverse();
+                        p.iter().all(|&k| k < 512).then_some(p)
+                    } else {
+                        (start + len <= 512).then(|| (start..start + len).collect())
+                    };
+                    let spans = positions.as_ref().map(|p| {
+                        let (lo, hi) = (p.iter().min().unwrap() / 8, p.iter().max().unwrap() / 8);
+                        (hi - lo + 1, hi + 1)
+                    });
+                    match (
+                        BitField::new(start, len, big_endian, RawKind::Unsigned),
+                        spans,
+                    ) {
+                        (Ok(f), Some((span, bytes))) => {
+                            assert!(span <= 8, "{start}|{len}@{big_endian} spans {span} bytes");
+                            assert_eq!(u64::from(f.bytes), bytes, "{start}|{len}@{big_endian}");
+                            let want = positions
+                                .unwrap()
+                                .iter()
+                                .enumerate()
+                                .fold(0u64, |v, (i, &k)| v | (bit(k) << i));
+                            assert_eq!(f.bits(Words::new(&d)), want, "{start}|{len}@{big_endian}");
+                            read += 1;
+                        }
+                        (Err(_), None) => refused += 1,
+                        (Err(_), Some((span, _))) => {
+                            assert!(span > 8, "{start}|{len}@{big_endian} refused");
+                            refused += 1;
+                        }
+                        (Ok(_), None) => panic!("{start}|{len}@{big_endian} runs past byte 63"),
+                    }
+                }
+            }
+        }
+        assert_eq!(read + refused, 2 * 512 * 64);
+        assert!(read > 40_000, "{read} fields read");
     }
 
     #[test]
