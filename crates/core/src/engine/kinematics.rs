@@ -92,6 +92,8 @@ pub struct Kinematics {
     /// Time between the last two odometer frames (us): the odometer's period.
     odometer_period_us: i64,
     last_motion_us: Option<i64>,
+    /// Length of the last odometer step that moved (m, as corrected, unsigned).
+    last_step_m: f64,
     stop_detected_us: i64,
 }
 
@@ -123,6 +125,7 @@ impl Kinematics {
             reversing: false,
             odometer_period_us: 0,
             last_motion_us: None,
+            last_step_m: 0.0,
             stop_detected_us: 0,
         }
     }
@@ -259,6 +262,7 @@ impl Kinematics {
         self.reversing = metres < 0.0;
         let distance = metres * (1.0 + cal.odo_scale);
         self.odometer_m += distance.abs();
+        self.last_step_m = distance.abs();
         self.update_speed(t_us);
         self.last_motion_us = Some(t_us);
         self.stopped = false;
@@ -281,17 +285,26 @@ impl Kinematics {
         })
     }
 
-    /// The position at `t_us`, at or after the last odometer frame: the odometer's count
-    /// is that of its frame, and the car has moved on since at its speed, along its
-    /// heading, for at most one odometer period (the next frame is due by then: a bus
-    /// that falls silent leaves the estimate one period ahead, not running on) and at most
-    /// `[integration] max_gap_s`; none while standing. An output stamped `t_us` carries
-    /// this, not the position of up to one odometer period before.
+    /// The position at `t_us`, at or after the last odometer frame. The pose is that of
+    /// the last frame that moved it (a counter reads its count there; frames between two
+    /// counts carry no motion), and the car has moved on since at its speed, along its
+    /// heading: for at most the time the next count takes at this speed, and at least one
+    /// odometer period (a bus that falls silent leaves the estimate one count or one
+    /// period ahead, not running on), and at most `[integration] max_gap_s`; none while
+    /// standing. An output stamped `t_us` carries this, not the position at the last count
+    /// (a pulse counter read every 20 ms at 6 m/s lags by up to its 0.39 m between counts).
     pub fn position_at(&self, cfg: &Config, t_us: i64) -> [f64; 2] {
-        let Some(last) = self.last_odometer_us.filter(|_| !self.stopped) else {
+        let Some(last) = self.last_motion_us.filter(|_| !self.stopped) else {
             return [self.east, self.north];
         };
-        let dt = ((t_us - last).min(self.odometer_period_us) as f64 * 1e-6)
+        let period = self.odometer_period_us as f64 * 1e-6;
+        let next_count = if self.speed > 0.0 {
+            self.last_step_m / self.speed
+        } else {
+            0.0
+        };
+        let dt = ((t_us - last) as f64 * 1e-6)
+            .min(period.max(next_count))
             .clamp(0.0, cfg.integration.max_gap_s);
         let v = if self.reversing {
             -self.speed

@@ -193,31 +193,53 @@ fn an_output_between_odometer_frames_is_where_the_car_is_then() {
     let last = car.engine.estimate();
     let later = car.engine.estimate_at(car.t_us + 15_000);
     let moved = later.north_m - last.north_m;
-    // the last odometer frame is 1 us after the last yaw sample: 14.999 ms at ~7 m/s
+    // at 7 m/s a count (0.39 m) takes 56 ms: 15 ms after the last odometer frame the car
+    // has moved on at its speed for at least those 15 ms (more if that frame held no count)
     assert!(
-        (moved - last.speed_mps * 0.014_999).abs() < 1e-9,
+        moved >= last.speed_mps * 0.014_999 - 1e-9 && moved <= DPP + 1e-9,
         "moved {moved} m at {} m/s",
         last.speed_mps
     );
-    assert!((moved - 0.105).abs() < 0.005, "{moved}");
     assert!((later.east_m - last.east_m).abs() < 1e-9);
-    // at most one odometer period (20 ms) on: a bus that falls silent does not run on
+    // a bus that falls silent does not run on: at most one count (the next is due)
     let far = car.engine.estimate_at(car.t_us + 60_000_000);
-    assert!(
-        (far.north_m - last.north_m - last.speed_mps * 0.020).abs() < 1e-9,
-        "{}",
-        far.north_m - last.north_m
-    );
+    let ahead = far.north_m - last.north_m;
+    assert!(ahead > 0.0 && ahead <= DPP + 1e-9, "{ahead}");
     car.reverse = true;
     car.drive(2.0, 2.0, 0.0);
     let back = car.engine.estimate_at(car.t_us + 10_000).north_m - car.est().north_m;
-    assert!(back < 0.0 && back > -0.03, "{back}");
+    assert!(back < 0.0 && back >= -DPP - 1e-9, "{back}");
     car.stand(3.0);
     let e = car.est();
     assert!(e.stopped);
     assert_eq!(
         car.engine.estimate_at(car.t_us + 500_000).north_m,
         e.north_m
+    );
+}
+
+#[test]
+fn outputs_advance_smoothly_between_the_counts_of_a_pulse_counter() {
+    // At 3 m/s the contract's counter (0.39 m a count, read every 20 ms) changes every
+    // 131 ms: six frames of seven carry no motion. An output moves on from the last count
+    // at the car's speed, so it is off the true position only by where the count fell in
+    // its frame (up to 3 m/s x 20 ms = 0.06 m), not by the distance since the count (a
+    // sawtooth of up to 0.33 m when extrapolating from the last frame).
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(10.0, 3.0, 0.0);
+    let mut off = Vec::new();
+    for _ in 0..100 {
+        car.drive(0.02, 3.0, 0.0);
+        let deadline = car.t_us + 10_000;
+        let truth = car.distance + 3.0 * 0.01;
+        off.push(car.engine.estimate_at(deadline).north_m - truth);
+    }
+    let spread =
+        off.iter().cloned().fold(f64::MIN, f64::max) - off.iter().cloned().fold(f64::MAX, f64::min);
+    assert!(
+        spread < 0.08,
+        "the outputs' offset from the truth varies by {spread} m"
     );
 }
 
