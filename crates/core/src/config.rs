@@ -510,7 +510,9 @@ impl ConfigError {
 /// A toml error with the file, line and `[section] key` it is about.
 fn parse_error(text: &str, path: &str, e: &toml::de::Error) -> ConfigError {
     let located = e.span().filter(|s| s.start <= text.len()).map(|span| {
-        let start = unknown_key_in(text, span.clone(), e.message()).unwrap_or(span.start);
+        let start = unknown_key_in(text, span.clone(), e.message())
+            .or_else(|| key_with_value_in(text, span.clone(), e.message()))
+            .unwrap_or(span.start);
         let before = &text[..start];
         let line_no = before.matches('\n').count() + 1;
         let line_start = before.rfind('\n').map_or(0, |i| i + 1);
@@ -580,6 +582,47 @@ fn unknown_key_in(text: &str, span: std::ops::Range<usize>, message: &str) -> Op
         offset += line.len();
     }
     None
+}
+
+/// Where the one key inside `span` sets the value an error `message` quotes (`unknown
+/// variant `mph2``, `invalid type: string "8"`): toml points a table that serde reads as a
+/// whole (`[vehicle_bus.distance]`, whose `kind` picks its keys) at its header, and the
+/// key whose value is wrong is found by that value. None when no key or several set it.
+fn key_with_value_in(text: &str, span: std::ops::Range<usize>, message: &str) -> Option<usize> {
+    let quoted = |open: &str, close: char| -> Option<String> {
+        let (_, rest) = message.split_once(open)?;
+        rest.split_once(close).map(|(v, _)| v.to_string())
+    };
+    let value = quoted("unknown variant `", '`')
+        .or_else(|| quoted("invalid type: string \"", '"'))
+        .or_else(|| quoted("invalid value: string \"", '"'))
+        .or_else(|| {
+            // `invalid type: integer `8``, `invalid value: floating point `1.5``
+            let (_, rest) = message.split_once("invalid ")?;
+            let (_, v) = rest.split_once('`')?;
+            v.split_once('`').map(|(v, _)| v.to_string())
+        })?;
+    let inside = text.get(span.start..span.end.min(text.len()))?;
+    let mut offset = span.start;
+    let mut found = None;
+    for line in inside.split_inclusive('\n') {
+        let set = line.split('#').next().and_then(|l| l.split_once('='));
+        if let Some((k, v)) = set {
+            let v = v.trim();
+            let v = v
+                .strip_prefix('"')
+                .and_then(|v| v.strip_suffix('"'))
+                .unwrap_or(v);
+            if !k.trim().is_empty() && v == value {
+                if found.is_some() {
+                    return None;
+                }
+                found = Some(offset + (line.len() - line.trim_start().len()));
+            }
+        }
+        offset += line.len();
+    }
+    found
 }
 
 /// The values a numeric key may take: a finite number between two bounds.
@@ -1123,6 +1166,21 @@ unit = "km/h"
             e.starts_with(
                 "invalid configuration cfg.toml:12: [vehicle_bus.distance] bogus: unknown field `bogus`"
             ),
+            "{e}"
+        );
+        // ... and a value of the wrong kind or type there names its key by that value
+        let table = "[vehicle_bus]\ninterface = \"can0\"\ndbc = \"car.dbc\"\n[vehicle_bus.yaw_rate]\nmessage = \"K\"\nsignal = \"Y\"\nunit = \"deg/s\"\npositive = \"left\"\n[vehicle_bus.distance]\nkind = \"speed\"\nmessage = \"S\"\nsignals = [\"V\"]\n";
+        let e = error(&format!("{table}unit = \"mph2\"   # typo\n"));
+        assert!(
+            e.starts_with(
+                "invalid configuration cfg.toml:13: [vehicle_bus.distance] unit: unknown variant `mph2`"
+            ),
+            "{e}"
+        );
+        let counter = table.replace("kind = \"speed\"", "kind = \"counter\"");
+        let e = error(&format!("{counter}metres_per_count = 0.05\nbits = \"8\"\n"));
+        assert!(
+            e.starts_with("invalid configuration cfg.toml:14: [vehicle_bus.distance] bits: invalid type: string \"8\""),
             "{e}"
         );
         let e = error("[output\n");
