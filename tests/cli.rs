@@ -1605,3 +1605,33 @@ fn an_output_that_is_the_input_is_named_as_the_input_before_two_outputs_on_one_f
     fs::remove_file(d.path().join("truth.csv")).unwrap();
     assert_eq!(snapshot(d.path()), before);
 }
+
+#[test]
+fn a_message_or_signal_the_dbc_lacks_is_named_where_the_configuration_names_it() {
+    // the configuration's file, line and key, then the DBC's own error (file, line, what
+    // it has), once, in replay, vehicle check and the same for a signal
+    let d = workdir(&[]);
+    write(&d.path().join("car.dbc"), CAR_DBC.as_bytes());
+    let no_message = CAR_TOML.replace("message = \"SPEED\"", "message = \"SPEEDO\"");
+    write(&d.path().join("a.toml"), no_message.as_bytes());
+    let no_signal = CAR_TOML.replace("signal = \"YAW_RATE\"", "signal = \"YAWRATE\"");
+    write(&d.path().join("b.toml"), no_signal.as_bytes());
+    for cmd in [
+        &["replay", "--config", "a.toml", "input.log", "-o", "o.log"][..],
+        &["vehicle", "check", "--config", "a.toml", "input.log"][..],
+    ] {
+        run_in(d.path(), cmd).fails_with(&[
+            "a.toml:12: [vehicle_bus.distance] message: car.dbc: no message SPEEDO",
+            "similar: SPEED",
+        ]);
+    }
+    for cmd in [
+        &["replay", "--config", "b.toml", "input.log", "-o", "o.log"][..],
+        &["vehicle", "check", "--config", "b.toml", "input.log"][..],
+    ] {
+        run_in(d.path(), cmd).fails_with(&[
+            "b.toml:7: [vehicle_bus.yaw_rate] signal: car.dbc:2: message KINEMATICS has no signal YAWRATE",
+        ]);
+    }
+    assert!(!d.path().join("o.log").exists());
+}

@@ -24,7 +24,9 @@ use crate::candump::Reader;
 use crate::config::Config;
 use crate::vehicle::config::{DistanceConfig, SpeedUnit, VehicleBusConfig};
 use crate::vehicle::field::Words;
-use crate::vehicle::{DbcError, DbcFile, DbcSignal, MessageRef, Outcome, VehicleMapping};
+use crate::vehicle::{
+    DbcError, DbcFile, DbcSignal, MappingError, MessageRef, Outcome, VehicleMapping,
+};
 use anyhow::Context;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -341,6 +343,10 @@ pub fn check_file(
         &dbc,
         std::io::BufReader::with_capacity(1 << 20, file),
     )
+    .map_err(|e| match e.downcast::<MappingError>() {
+        Ok(m) => m.located(config_path).into(),
+        Err(e) => e,
+    })
 }
 
 /// Checks `vb` (compiled against `dbc`) on a candump stream.

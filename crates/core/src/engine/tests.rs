@@ -208,7 +208,7 @@ fn an_output_between_odometer_frames_is_where_the_car_is_then() {
     car.reverse = true;
     car.drive(2.0, 2.0, 0.0);
     let back = car.engine.estimate_at(car.t_us + 10_000).north_m - car.est().north_m;
-    assert!(back < 0.0 && back >= -DPP - 1e-9, "{back}");
+    assert!((-DPP - 1e-9..0.0).contains(&back), "{back}");
     car.stand(3.0);
     let e = car.est();
     assert!(e.stopped);

@@ -131,6 +131,19 @@ pub enum DbcError {
     },
 }
 
+impl DbcError {
+    /// The message or signal name the lookup was for (what a configuration names).
+    pub fn named(&self) -> Option<&str> {
+        match self {
+            DbcError::NoMessage { message, .. } | DbcError::AmbiguousMessage { message, .. } => {
+                Some(message)
+            }
+            DbcError::NoSignal { signal, .. } | DbcError::BadSignal { signal, .. } => Some(signal),
+            _ => None,
+        }
+    }
+}
+
 /// One `SG_` line of the index.
 #[derive(Debug, Clone, PartialEq)]
 struct SignalLine {

@@ -68,11 +68,14 @@ pub enum MappingError {
     /// The DBC cannot be read.
     #[error(transparent)]
     Dbc(#[from] DbcError),
-    /// A message or signal a section names is not in the DBC.
-    #[error("[vehicle_bus.{role}]: {error}")]
+    /// A message or signal a section names is not in the DBC; `at` is where the
+    /// configuration file names it (`car.toml:25: [vehicle_bus.distance] message`), when
+    /// known ([`VehicleMapping::load`]).
+    #[error("{}: {error}", at.clone().unwrap_or_else(|| format!("[vehicle_bus.{role}]")))]
     Lookup {
         role: &'static str,
         error: Box<DbcError>,
+        at: Option<String>,
     },
     /// Not exactly one of `[vehicle_bus.yaw_rate]` and `[vehicle_bus.wheel_yaw_rate]`.
     #[error(
@@ -255,6 +258,55 @@ fn in_role(role: &'static str) -> impl Fn(DbcError) -> MappingError {
     move |error| MappingError::Lookup {
         role,
         error: Box::new(error),
+        at: None,
+    }
+}
+
+impl MappingError {
+    /// The error with the line of the configuration `text` (read from `path`) that names
+    /// what the DBC lacks: the first line of `[vehicle_bus.ROLE]` that quotes the name, else
+    /// the section's header.
+    /// [`MappingError::in_config`] of the configuration file at `config_path` (read
+    /// moments ago; unreadable now, or none, the error names the section only).
+    pub fn located(self, config_path: Option<&Path>) -> Self {
+        match config_path.map(|c| (c, std::fs::read_to_string(c))) {
+            Some((c, Ok(text))) => self.in_config(&c.display().to_string(), &text),
+            _ => self,
+        }
+    }
+
+    pub fn in_config(self, path: &str, text: &str) -> Self {
+        let MappingError::Lookup { role, error, .. } = self else {
+            return self;
+        };
+        let header = format!("[vehicle_bus.{role}]");
+        let name = error.named().map(|n| format!("\"{n}\""));
+        let mut at = None;
+        let mut inside = false;
+        for (i, line) in text.lines().enumerate() {
+            let code = line.split('#').next().unwrap_or("").trim();
+            if code.starts_with('[') {
+                if inside {
+                    break;
+                }
+                inside = code == header;
+                if inside {
+                    at = Some(format!("{path}:{}: {header}", i + 1));
+                }
+                continue;
+            }
+            if let (true, Some(n), Some((key, value))) = (inside, &name, code.split_once('='))
+                && value.contains(n.as_str())
+            {
+                at = Some(format!("{path}:{}: {header} {}", i + 1, key.trim()));
+                break;
+            }
+        }
+        MappingError::Lookup {
+            role,
+            error,
+            at: at.or_else(|| Some(format!("{path}: {header}"))),
+        }
     }
 }
 
@@ -273,7 +325,7 @@ impl VehicleMapping {
     pub fn load(cfg: &VehicleBusConfig, config_path: Option<&Path>) -> Result<Self, MappingError> {
         let path = super::dbc::resolve(config_path, &cfg.dbc);
         let dbc = DbcFile::load(&path)?;
-        Self::new(cfg, &dbc)
+        Self::new(cfg, &dbc).map_err(|e| e.located(config_path))
     }
 
     /// Compiles `cfg` against `dbc`.
