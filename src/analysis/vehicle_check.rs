@@ -234,7 +234,13 @@ impl Acc {
         self
     }
 
-    fn take(&mut self, t_us: i64, w: Words) -> Option<f64> {
+    /// The value in a frame of `len` bytes (none if the frame is too short for it: the
+    /// mapping refuses such a frame, and so does the check).
+    fn take(&mut self, t_us: i64, w: Words, len: u8) -> Option<f64> {
+        let needed = self.sign.iter().map(DbcSignal::bytes_needed);
+        if needed.chain([self.sig.bytes_needed()]).max().unwrap_or(1) > len {
+            return None;
+        }
         let v = self.sig.decode_signed(self.sign.as_ref(), w)? * self.scale;
         self.record(t_us, v)
     }
@@ -547,7 +553,7 @@ pub fn check<R: std::io::BufRead>(
         t_last = t;
         frames += 1;
         let w = Words::new(&f.frame.data);
-        let id = f.frame.id;
+        let (id, len) = (f.frame.id, f.frame.len);
         let outcome = mapping.handle(t, &f.frame);
         if outcome == Outcome::Dlc {
             first_short.get_or_insert((reader.line_number(), id, f.frame.len));
@@ -573,7 +579,7 @@ pub fn check<R: std::io::BufRead>(
                 if from_wheels {
                     m.yaw_rate_deg_s.and_then(|v| yaw.record(t, v))
                 } else {
-                    yaw.take(t, w)
+                    yaw.take(t, w, len)
                 }
             }
             _ => None,
@@ -613,14 +619,14 @@ pub fn check<R: std::io::BufRead>(
         }
         if let Some(s) = steering.as_mut()
             && id == s.sig.id
-            && let Some(v) = s.take(t, w)
+            && let Some(v) = s.take(t, w, len)
         {
             last_steer = Some(v);
         }
         let mut sp_sum = 0.0;
         let mut sp_n = 0;
         for a in speed_ref.iter_mut().filter(|a| a.sig.id == id) {
-            if let Some(v) = a.take(t, w) {
+            if let Some(v) = a.take(t, w, len) {
                 sp_sum += v;
                 sp_n += 1;
             }
@@ -634,7 +640,7 @@ pub fn check<R: std::io::BufRead>(
             if a.sig.id != id {
                 continue;
             }
-            if let Some(v) = a.take(t, w)
+            if let Some(v) = a.take(t, w, len)
                 && counter.is_none()
                 && k == 0
             {
@@ -642,6 +648,7 @@ pub fn check<R: std::io::BufRead>(
             }
             if k == 0
                 && let Some((bits, step)) = counter
+                && a.sig.bytes_needed() <= len
                 && a.sig.conditions.iter().all(|c| c.holds(w))
             {
                 let m = 1u64 << bits;
@@ -662,7 +669,7 @@ pub fn check<R: std::io::BufRead>(
         }
         if let Some((acc, values)) = reverse.as_mut()
             && id == acc.sig.id
-            && acc.take(t, w).is_some()
+            && acc.take(t, w, len).is_some()
         {
             let raw = acc.sig.field.raw(w) as i64;
             *reverse_values.entry(raw).or_default() += 1;
@@ -1137,6 +1144,54 @@ unit = "km/h"
             "{}",
             short.detail
         );
+    }
+
+    #[test]
+    fn frames_too_short_for_their_signals_are_counted_and_left_out_of_the_table_and_verdicts() {
+        // empty and 1-byte frames of the counter's and the yaw rate's ids among the good
+        // ones (a damaged log): the mapping refuses them, and so does every row and
+        // verdict (read as zeros they were a counter jumping back and a 0 deg/s yaw rate)
+        let clean = log();
+        let mut damaged = Vec::new();
+        for (i, line) in clean.split_inclusive(|&b| b == b'\n').enumerate() {
+            damaged.extend_from_slice(line);
+            if i % 300 == 150 {
+                let t = std::str::from_utf8(&line[1..18]).unwrap();
+                damaged.extend_from_slice(format!("({t}) can0 0C8#\n").as_bytes());
+                damaged.extend_from_slice(format!("({t}) can0 064#\n").as_bytes());
+                damaged.extend_from_slice(format!("({t}) can0 064#01\n").as_bytes());
+            }
+        }
+        let cfg = config("left");
+        let vb = cfg.vehicle_bus.as_ref().unwrap();
+        let dbc = DbcFile::index(DBC, "x.dbc");
+        let a = check(&cfg, vb, &dbc, &clean[..]).unwrap();
+        let b = check(&cfg, vb, &dbc, &damaged[..]).unwrap();
+        let added = (b.vehicle_frames - a.vehicle_frames) as usize;
+        assert!(added >= 90, "{added}");
+        let rejected = verdict(&b, "rejected frames");
+        assert!(
+            rejected.detail.starts_with(&format!("{added} too short")),
+            "{}",
+            rejected.detail
+        );
+        for (x, y) in a.signals.iter().zip(&b.signals) {
+            assert_eq!(
+                (x.frames, x.min, x.max, x.mean),
+                (y.frames, y.min, y.max, y.mean),
+                "{}",
+                y.signal
+            );
+        }
+        for what in [
+            "counter wrap and step",
+            "yaw-rate sign",
+            "distance against speed",
+        ] {
+            let (x, y) = (verdict(&a, what), verdict(&b, what));
+            assert_eq!((&x.verdict, &x.detail), (&y.verdict, &y.detail), "{what}");
+        }
+        assert_eq!(a.mapped_distance_m, b.mapped_distance_m);
     }
 
     /// 40 s of the slalom forward at 10 m/s, then 20 s reversing at 3 m/s with the wheel

@@ -237,6 +237,16 @@ pub struct DbcSignal {
 }
 
 impl DbcSignal {
+    /// The payload bytes a frame needs to carry this signal and its multiplexers.
+    pub fn bytes_needed(&self) -> u8 {
+        self.conditions
+            .iter()
+            .map(|c| c.field.bytes)
+            .chain([self.field.bytes])
+            .max()
+            .unwrap_or(1)
+    }
+
     /// Raw -> physical, as the DBC says: `raw * factor + offset` (exactly what cantools
     /// computes, so the two agree to the bit).
     #[inline(always)]

@@ -532,13 +532,7 @@ impl VehicleMapping {
     }
 
     fn add(&mut self, s: &DbcSignal, set: impl FnOnce(&mut MessagePlan)) {
-        let need = s
-            .conditions
-            .iter()
-            .map(|c| c.field.bytes)
-            .chain([s.field.bytes])
-            .max()
-            .unwrap_or(1);
+        let need = s.bytes_needed();
         let idx = match self.plans.iter().position(|p| p.id == s.id) {
             Some(i) => i,
             None => {
