@@ -498,6 +498,15 @@ fn demo_out_refuses_a_scenario_directory_that_is_not_empty_unless_forced() {
         fs::read(dir.join("notes.txt")).unwrap(),
         b"lap 3 looked odd\n"
     );
+    // one file that cannot be replaced (read-only): --force writes none of the six, so
+    // the directory never holds the log of one seed beside the replay of another
+    let svg = dir.join("drive.svg");
+    fs::set_permissions(&svg, fs::Permissions::from_mode(0o444)).unwrap();
+    let before = snapshot(&dir);
+    demo(&["--seed", "3", "--force"]).fails_with(&["drive.svg", "read-only"]);
+    assert_eq!(snapshot(&dir), before);
+    no_temp_files(&dir);
+    fs::set_permissions(&svg, fs::Permissions::from_mode(0o644)).unwrap();
     // another scenario's directory is its own: no --force needed
     run_in(
         d.path(),

@@ -385,20 +385,25 @@ fn write_files(
     r: &ScenarioResult,
 ) -> anyhow::Result<()> {
     let sc = sim::scenarios::by_name(name).with_context(|| unknown_scenario(name))?;
-    sim::cli::write_run(dir, &sc, run)?;
+    // all six files or none: the simulator's written first (not yet in place), then the
+    // replay of its log and the plot; one that cannot be written leaves the directory as
+    // it was
+    let mut files = sim::cli::prepare_run(dir, &sc, run)?;
     let input_path = dir.join("input.log");
-    let input = std::io::BufReader::new(
-        std::fs::File::open(&input_path)
-            .with_context(|| format!("cannot open {}", input_path.display()))?,
-    );
     let mut inputs = vec![input_path.as_path()];
     inputs.extend(config);
     let [output_log, drive_svg] = DEMO_FILES;
     let mut output = OutFile::create(&dir.join(output_log), &inputs, true)?;
-    crate::gateway::replay::replay_stream(cfg, input, &mut output, "can0", |_| {})?;
     let plot = OutFile::create(&dir.join(drive_svg), &inputs, true)?;
+    let written = files[0].write_path();
+    let input = std::io::BufReader::new(
+        std::fs::File::open(written)
+            .with_context(|| format!("cannot open {}", written.display()))?,
+    );
+    crate::gateway::replay::replay_stream(cfg, input, &mut output, "can0", |_| {})?;
     crate::analysis::plot::drive_plot(plot.write_path(), &r.corrected, &run.truth, &run.beacons)
         .with_context(|| format!("cannot draw {}", plot.path().display()))?;
-    outfile::commit_all(vec![output, plot])?;
+    files.extend([output, plot]);
+    outfile::commit_all(files)?;
     Ok(())
 }

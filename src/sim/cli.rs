@@ -144,6 +144,12 @@ pub const RUN_FILES: [&str; 4] = ["input.log", "truth.csv", "beacons.csv", "scen
 
 /// Writes a run's four files into `dir` (created if missing), all or none.
 pub fn write_run(dir: &Path, sc: &Scenario, run: &SimRun) -> Result<(), OutputError> {
+    outfile::commit_all(prepare_run(dir, sc, run)?)
+}
+
+/// [`RUN_FILES`] written but not committed (in that order): a caller that writes more
+/// files beside them commits all together, or none when one of its own fails.
+pub fn prepare_run(dir: &Path, sc: &Scenario, run: &SimRun) -> Result<Vec<OutFile>, OutputError> {
     OutFile::create_dir(dir)?;
     let [log, truth_csv, beacons_csv, json] =
         RUN_FILES.map(|n| OutFile::create(&dir.join(n), &[], true));
@@ -165,7 +171,7 @@ pub fn write_run(dir: &Path, sc: &Scenario, run: &SimRun) -> Result<(), OutputEr
     let mut text = serde_json::to_string_pretty(&doc).map_err(|e| json.error(e.into()))?;
     text.push('\n');
     json.write_all(text.as_bytes()).map_err(|e| json.error(e))?;
-    outfile::commit_all(vec![log, truth_csv, beacons_csv, json])
+    Ok(vec![log, truth_csv, beacons_csv, json])
 }
 
 /// The content of `scenario.json`.
