@@ -12,8 +12,9 @@
 //!   panic) removes its temporary file, so a failed command leaves no partial output.
 //! - **Never over a file a command cannot make again**: an existing file is replaced only
 //!   if it is something these commands write and can write again (the gateway's output log
-//!   of DR_* frames, a plot, `evaluate`'s GeoJSON, an empty file; [`replaceable`]); a
-//!   recorded drive, a truth CSV, NMEA, a configuration, a DBC, anything else is refused
+//!   of DR_* frames, its dead-reckoned NMEA, a plot, `evaluate`'s GeoJSON, an empty file;
+//!   [`replaceable`]); a recorded drive, a truth CSV, a receiver's NMEA, a table of beacon
+//!   sites, a configuration, a DBC, anything else is refused
 //!   unless the command was given `--force`.
 //! - A symbolic link as the output is followed: the file it points to is replaced (as a
 //!   plain write through the link would), the link stays. An existing output that is not a
@@ -298,7 +299,8 @@ const SNIFF_BYTES: usize = 16 * 1024;
 /// Is the file `r` reads one that these commands write and can write again? An empty
 /// file; a PNG or SVG plot; `evaluate`'s GeoJSON (features with a `kind`); a candump log
 /// whose every line is one of the gateway's output frames (standard ids 0x300..0x30F, what
-/// `replay` writes; blank lines and `#` comments aside), read to its end. `Err` says what
+/// `replay` writes; blank lines and `#` comments aside), or NMEA whose every sentence is one
+/// `replay --nmea` writes, read to its end. `Err` says what
 /// it holds instead: a candump log with any other frame is a recorded drive (the one thing
 /// a user cannot make again), anything else some data of the user's (a truth CSV, a
 /// configuration, a DBC, another program's NMEA or XML).
@@ -315,6 +317,14 @@ pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<(), &'static str> {
         || (start.starts_with('{') && start.contains("\"features\"") && start.contains("\"kind\""))
     {
         return Ok(());
+    }
+    if start.starts_with("$GP") {
+        return beacon_dr_nmea(r);
+    }
+    if start.starts_with("id,latitude_deg,longitude_deg,") {
+        return Err(
+            "a table of beacon sites (beacons add --sites and simulate write one, but it may be a survey of yours)",
+        );
     }
     // the gateway's output frames, every line: `(time) iface 3XX#data`
     let output_frame = |l: &str| {
@@ -343,6 +353,38 @@ pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<(), &'static str> {
         if !output_frame(l) {
             return Err(if l.starts_with('(') { DRIVE } else { NOT_OURS });
         }
+    }
+    Ok(())
+}
+
+/// Is every line one of the NMEA sentences `replay --nmea` writes? GGA, RMC, VTG, HDT and
+/// GST with their checksum, the position dead-reckoned (GGA quality 6, RMC and VTG mode E)
+/// or absent (0, N). A receiver's log has satellite fixes (quality 1, 2, 4, 5; mode A, D):
+/// a recording that cannot be made again.
+fn beacon_dr_nmea<R: io::BufRead>(r: R) -> Result<(), &'static str> {
+    const RECEIVER: &str =
+        "NMEA sentences that are not beacon-dr's dead-reckoned ones (a receiver's recording)";
+    for line in r.lines() {
+        let line = line.map_err(|_| RECEIVER)?;
+        let l = line.trim();
+        if l.is_empty() {
+            continue;
+        }
+        let ours = (|| {
+            let (body, sum) = l.strip_prefix('$')?.rsplit_once('*')?;
+            let sum = u8::from_str_radix(sum, 16).ok()?;
+            let f: Vec<&str> = body.split(',').collect();
+            let mode = |m: &str| m == "E" || m == "N";
+            let valid = body.bytes().fold(0u8, |a, b| a ^ b) == sum
+                && match f[0] {
+                    "GPGGA" => f.get(6).is_some_and(|q| *q == "6" || *q == "0"),
+                    "GPRMC" | "GPVTG" => f.last().is_some_and(|m| mode(m)),
+                    "GPHDT" | "GPGST" => true,
+                    _ => false,
+                };
+            valid.then_some(())
+        })();
+        ours.ok_or(RECEIVER)?;
     }
     Ok(())
 }
@@ -826,7 +868,6 @@ mod tests {
             b"[gateway]\nstate_dir = \"/var/lib/beacon-dr\"\n",
             b"VERSION \"\"\nBO_ 36 KINEMATICS: 8 XXX\n",
             b"{\"not\": \"geojson\"}",
-            b"$GPGGA,120000.00,3442.0000,N*00\r\n", // a receiver's NMEA recording
             b"<?xml version=\"1.0\"?>\n<gpx version=\"1.1\">",
             b"\xff\xfe\x00garbage",
         ] {
@@ -837,6 +878,52 @@ mod tests {
                 String::from_utf8_lossy(data)
             );
         }
+
+        // NMEA: what `replay --nmea` writes is made again; a receiver's fixes are not
+        let nmea = |bodies: &[&str]| -> Vec<u8> {
+            let mut text = String::new();
+            for b in bodies {
+                let sum = b.bytes().fold(0u8, |a, c| a ^ c);
+                text.push_str(&format!("${b}*{sum:02X}\r\n"));
+            }
+            text.into_bytes()
+        };
+        let ours = [
+            "GPGGA,221523.45,3540.874202,N,13946.027518,E,6,00,0.129,,M,,M,,",
+            "GPRMC,221523.45,A,3540.874202,N,13946.027518,E,19.44,91.25,141123,,,E",
+            "GPVTG,91.25,T,,M,19.44,N,36.00,K,E",
+            "GPHDT,91.25,T",
+            "GPGST,221523.45,,1.00,1.00,0.0,1.00,1.00,",
+            "GPGGA,221523.55,,,,,0,00,,,M,,M,,",
+            "GPRMC,221523.55,V,,,,,,,141123,,,N",
+        ];
+        assert_eq!(replaceable(&nmea(&ours)[..]), Ok(()));
+        for receiver in [
+            "GPGGA,221523.45,3540.874202,N,13946.027518,E,1,08,0.9,12.0,M,,M,,",
+            "GPRMC,221523.45,A,3540.874202,N,13946.027518,E,19.44,91.25,141123,,,A",
+            "GPGSV,3,1,11,01,45,120,42",
+        ] {
+            let mut log = nmea(&ours[..3]);
+            log.extend(nmea(&[receiver]));
+            assert!(
+                replaceable(&log[..])
+                    .unwrap_err()
+                    .contains("receiver's recording"),
+                "{receiver}"
+            );
+        }
+        // a sentence whose checksum is wrong is not one we wrote
+        let mut bad_sum = nmea(&ours);
+        let n = bad_sum.len();
+        bad_sum[n - 3] ^= 1;
+        assert!(replaceable(&bad_sum[..]).is_err());
+        let sites =
+            b"id,latitude_deg,longitude_deg,east_m,north_m,spoofed\n101,34.7,137.7,0,0,false\n";
+        assert!(
+            replaceable(&sites[..])
+                .unwrap_err()
+                .contains("beacon sites")
+        );
 
         let d = tempfile::tempdir().unwrap();
         let truth = d.path().join("truth.csv");

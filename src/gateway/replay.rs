@@ -56,8 +56,8 @@ pub struct ReplayArgs {
     #[arg(long, value_name = "FILE")]
     pub nmea: Option<PathBuf>,
     /// Replace an existing output file whatever it holds (without it, only an earlier
-    /// `replay` output, a plot or `evaluate`'s GeoJSON is replaced: never a recorded drive,
-    /// NMEA or other data).
+    /// `replay` output or NMEA file, a plot or `evaluate`'s GeoJSON is replaced: never a
+    /// recorded drive, a receiver's NMEA or other data).
     #[arg(long)]
     pub force: bool,
 }
