@@ -1644,3 +1644,33 @@ fn a_message_or_signal_the_dbc_lacks_is_named_where_the_configuration_names_it()
     }
     assert!(!d.path().join("o.log").exists());
 }
+
+#[test]
+fn a_device_that_never_ends_a_line_is_refused_not_read_forever() {
+    // `/dev/zero` as a configuration, a truth, a log: an error naming it, in bounded memory
+    let d = workdir(&[]);
+    let out = [
+        "replay",
+        "input.log",
+        "-o",
+        "o.log",
+        "--config",
+        "/dev/zero",
+    ];
+    run_in(d.path(), &out).fails_with(&["/dev/zero", "not a configuration"]);
+    run_in(d.path(), &["replay", "/dev/zero", "-o", "o.log"]).fails_with(&[
+        "/dev/zero",
+        "no line break",
+        "not a candump log",
+    ]);
+    run_in(d.path(), &["evaluate", "--truth", "/dev/zero", "input.log"])
+        .fails_with(&["/dev/zero", "not a CSV of rows"]);
+    write(&d.path().join("car.dbc"), CAR_DBC.as_bytes());
+    write(&d.path().join("car.toml"), CAR_TOML.as_bytes());
+    run_in(
+        d.path(),
+        &["vehicle", "check", "--config", "car.toml", "/dev/zero"],
+    )
+    .fails_with(&["checking /dev/zero", "no line break"]);
+    assert!(!d.path().join("o.log").exists());
+}

@@ -351,7 +351,7 @@ pub fn check_file(
     )
     .map_err(|e| match e.downcast::<MappingError>() {
         Ok(m) => m.located(config_path).into(),
-        Err(e) => e,
+        Err(e) => e.context(format!("checking {}", log.display())),
     })
 }
 
@@ -533,7 +533,10 @@ pub fn check<R: std::io::BufRead>(
             Ok(f) => f,
             Err(e) => {
                 unreadable += 1;
-                first_unreadable.get_or_insert_with(|| e.to_string());
+                first_unreadable.get_or_insert_with(|| match std::error::Error::source(&e) {
+                    Some(cause) => format!("{e}: {cause}"),
+                    None => e.to_string(),
+                });
                 continue;
             }
         };
@@ -695,8 +698,11 @@ pub fn check<R: std::io::BufRead>(
     if frames == 0 {
         let names: Vec<&str> = reader.interface_names().iter().map(|n| &**n).collect();
         if names.is_empty() {
+            let first = first_unreadable
+                .as_ref()
+                .map_or(String::new(), |e| format!("the first unreadable: {e}; "));
             anyhow::bail!(
-                "no candump frame in the log (expected `candump -l` lines such as `(1700000000.000500) can0 024#0000000000000000`)"
+                "no candump frame in the log ({first}expected `candump -l` lines such as `(1700000000.000500) can0 024#0000000000000000`)"
             );
         }
         anyhow::bail!(

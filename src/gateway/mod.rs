@@ -238,10 +238,7 @@ impl ServiceConfig {
             }
             return Ok(d);
         };
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
-            path: path.display().to_string(),
-            source: e,
-        })?;
+        let text = crate::config::read_config_text(path)?;
         Self::from_toml_str_with(&text, &path.display().to_string(), state_dir)
     }
 }

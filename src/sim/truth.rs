@@ -148,6 +148,38 @@ pub fn write_truth_csv(path: &Path, rows: &[TruthRow]) -> Result<(), TruthFileEr
     write_file(path, |w| write_truth(w, rows))
 }
 
+/// A row of a truth or beacons CSV is some tens of bytes; a "line" longer than this (a
+/// binary file, `/dev/zero`) is an error rather than read whole.
+const MAX_ROW_BYTES: u64 = 64 * 1024;
+
+/// The lines of `r` without their line breaks, each at most [`MAX_ROW_BYTES`].
+fn capped_lines<R: BufRead>(mut r: R) -> impl Iterator<Item = std::io::Result<String>> {
+    std::iter::from_fn(move || {
+        let mut line = String::new();
+        match std::io::Read::take(std::io::Read::by_ref(&mut r), MAX_ROW_BYTES + 1)
+            .read_line(&mut line)
+        {
+            Ok(0) => None,
+            Ok(_) if line.len() as u64 > MAX_ROW_BYTES && !line.ends_with('\n') => {
+                Some(Err(std::io::Error::new(
+                    std::io::ErrorKind::InvalidData,
+                    format!("a line of more than {MAX_ROW_BYTES} bytes: not a CSV of rows"),
+                )))
+            }
+            Ok(_) => {
+                if line.ends_with('\n') {
+                    line.pop();
+                    if line.ends_with('\r') {
+                        line.pop();
+                    }
+                }
+                Some(Ok(line))
+            }
+            Err(e) => Some(Err(e)),
+        }
+    })
+}
+
 /// Makes a row's error (its path and line already filled in).
 type RowError<'a> = &'a dyn Fn(String) -> TruthFileError;
 
@@ -161,7 +193,7 @@ fn read_rows<R: BufRead, T>(
     mut parse: impl FnMut(&[&str], RowError) -> Result<T, TruthFileError>,
 ) -> Result<Vec<T>, TruthFileError> {
     let mut out = Vec::new();
-    for (i, line) in r.lines().enumerate() {
+    for (i, line) in capped_lines(r).enumerate() {
         let line = line.map_err(|e| TruthFileError::Io {
             path: path.into(),
             source: e,
@@ -249,7 +281,7 @@ pub fn read_truth_csv(path: &Path) -> Result<Vec<TruthRow>, TruthFileError> {
 ///
 /// Rows must be in time order (strictly increasing `t`).
 pub fn read_truth_any<R: BufRead>(r: R, path: &str) -> Result<Vec<TruthRow>, TruthFileError> {
-    let mut lines = r.lines();
+    let mut lines = capped_lines(r);
     let header = match lines.next() {
         Some(l) => l.map_err(|e| TruthFileError::Io {
             path: path.into(),

@@ -53,6 +53,10 @@ pub const CAN_EFF_FLAG: u32 = 0x8000_0000;
 pub const CAN_RTR_FLAG: u32 = 0x4000_0000;
 /// Longest line kept in memory; longer lines are consumed and reported as malformed.
 pub const MAX_LINE: usize = 4096;
+/// A "line" this long without a line break ends the read with an error: not a log at all
+/// (`/dev/zero`, a disk image), which would otherwise be read forever as one line. A
+/// shorter over-long line (a damaged log's tail) is one bad line, skipped.
+pub const MAX_UNBROKEN: usize = 64 << 20;
 
 /// One log record: the frame, its timestamp in microseconds, and its interface.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -221,7 +225,17 @@ impl<R: BufRead> Reader<R> {
         self.buf.clear();
         let mut any = false;
         let mut fits = true;
+        let mut consumed = 0usize;
         loop {
+            if consumed > MAX_UNBROKEN {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidData,
+                    format!(
+                        "no line break in {} MiB: not a candump log",
+                        MAX_UNBROKEN >> 20
+                    ),
+                ));
+            }
             let chunk = match self.inner.fill_buf() {
                 Ok(c) => c,
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
@@ -239,6 +253,7 @@ impl<R: BufRead> Reader<R> {
             fits &= take <= room;
             self.buf.extend_from_slice(&chunk[..take.min(room)]);
             self.inner.consume(take + usize::from(end));
+            consumed += take;
             if end {
                 return Ok(Some(fits));
             }
@@ -1076,6 +1091,19 @@ garbage
         assert_eq!(r.next().unwrap().unwrap().t_us, 1_000_000);
         assert!(r.next().is_none());
         assert_eq!(r.line_number(), 2);
+    }
+
+    #[test]
+    fn a_stream_without_line_breaks_ends_with_an_error_not_never() {
+        // `/dev/zero` as the log: one "line" that never ends
+        let mut r = Reader::new(io::BufReader::new(io::repeat(0)));
+        match r.next() {
+            Some(Err(ParseError::Io { line: 1, source })) => {
+                assert!(source.to_string().contains("no line break"), "{source}")
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(r.next().is_none());
     }
 
     #[test]

@@ -435,10 +435,7 @@ impl Config {
     }
 
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
-            path: path.display().to_string(),
-            source: e,
-        })?;
+        let text = read_config_text(path)?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -623,6 +620,30 @@ fn key_with_value_in(text: &str, span: std::ops::Range<usize>, message: &str) ->
         offset += line.len();
     }
     found
+}
+
+/// A configuration is a few kilobytes; a file larger than this (a log given as `--config`,
+/// `/dev/zero`) is refused, not read whole.
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// The text of the configuration file at `path`, at most [`MAX_CONFIG_BYTES`].
+pub fn read_config_text(path: &Path) -> Result<String, ConfigError> {
+    use std::io::Read;
+    let err = |source| ConfigError::Read {
+        path: path.display().to_string(),
+        source,
+    };
+    let mut text = String::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_CONFIG_BYTES + 1).read_to_string(&mut text))
+        .map_err(err)?;
+    if text.len() as u64 > MAX_CONFIG_BYTES {
+        return Err(err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("more than {MAX_CONFIG_BYTES} bytes: not a configuration"),
+        )));
+    }
+    Ok(text)
 }
 
 /// The values a numeric key may take: a finite number between two bounds.
