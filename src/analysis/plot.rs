@@ -20,8 +20,28 @@ pub enum PlotError {
     Empty(&'static str),
 }
 
-fn draw_err<E: std::fmt::Debug>(e: E) -> PlotError {
-    PlotError::Draw(format!("{e:?}"))
+/// The drawing error as its messages say it, outermost first (`cannot write the image:
+/// No space left on device`), not as its nested types.
+fn draw_err<E: std::error::Error>(e: E) -> PlotError {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let more = c.to_string();
+        if !text.contains(&more) {
+            text.push_str(": ");
+            text.push_str(&more);
+        }
+        cause = c.source();
+    }
+    // the bitmap backend shows the image encoder's error by its Debug form
+    // (`ImageError(IoError(Custom { kind: Other, error: "No space left on device" }))`):
+    // its message is the quoted part
+    if let Some((_, inner)) = text.split_once("error: \"")
+        && let Some((message, _)) = inner.split_once('"')
+    {
+        text = message.to_string();
+    }
+    PlotError::Draw(text.replace("backend error: Drawing backend error: ", ""))
 }
 
 /// Whether `path` names a format the plots can be drawn in (`.svg`, `.png`).
@@ -506,4 +526,28 @@ fn draw_spacing<DB: DrawingBackend>(
         .draw()
         .map_err(draw_err)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug)]
+    struct Said(&'static str);
+    impl std::fmt::Display for Said {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str(self.0)
+        }
+    }
+    impl std::error::Error for Said {}
+
+    #[test]
+    fn a_drawing_error_is_told_by_its_message_not_its_types() {
+        // what plotters says when the disk is full, through each backend
+        let full = "drawing failed: No space left on device (os error 28)";
+        let png = "backend error: Drawing backend error: ImageError(IoError(Custom { kind: Other, error: \"No space left on device (os error 28)\" }))";
+        let svg = "backend error: Drawing backend error: No space left on device (os error 28)";
+        assert_eq!(draw_err(Said(png)).to_string(), full);
+        assert_eq!(draw_err(Said(svg)).to_string(), full);
+    }
 }
