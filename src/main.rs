@@ -90,6 +90,9 @@ fn main() -> ExitCode {
         // a closed stderr: drop the lines, do not complain on it (which would panic)
         .log_internal_errors(false)
         .init();
+    if !matches!(cli.command, Command::Run(_)) {
+        beacon_dr::outfile::remove_temporary_files_on_signal();
+    }
     let result = match cli.command {
         #[cfg(feature = "tools")]
         Command::Demo(a) => a.run(),

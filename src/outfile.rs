@@ -501,8 +501,10 @@ pub struct OutFile {
     /// The path the user gave (for messages).
     shown: PathBuf,
     target: Target,
-    /// The temporary file (atomic targets), removed on drop unless committed.
+    /// The temporary file (atomic targets), removed on drop unless committed, and its
+    /// entry in [`interrupted`]'s list.
     temp: Option<PathBuf>,
+    slot: Option<usize>,
     file: File,
 }
 
@@ -525,6 +527,7 @@ impl OutFile {
                     shown: path.to_path_buf(),
                     target,
                     temp: None,
+                    slot: None,
                     file,
                 })
             }
@@ -540,6 +543,7 @@ impl OutFile {
                 })?;
                 let out = OutFile {
                     shown: path.to_path_buf(),
+                    slot: interrupted::register(&temp),
                     temp: Some(temp),
                     file,
                     target,
@@ -605,7 +609,75 @@ impl Drop for OutFile {
         if let Some(t) = self.temp.take() {
             let _ = fs::remove_file(t);
         }
+        interrupted::forget(self.slot.take());
     }
+}
+
+/// Temporary files an interrupted command leaves no trace of: [`remove_temporary_files_on_signal`]
+/// makes SIGINT, SIGTERM and SIGHUP remove every [`OutFile`]'s temporary file that is not
+/// committed or dropped yet, then end the process as the signal would have. The list is a
+/// fixed array of C strings read by the handler without locks or allocation (`unlink` is
+/// async-signal-safe); a path stays allocated once listed (a handler may be reading it),
+/// a few hundred bytes per output file of a command.
+mod interrupted {
+    use std::ffi::CString;
+    use std::os::unix::ffi::OsStrExt;
+    use std::path::Path;
+    use std::ptr::null_mut;
+    use std::sync::atomic::{AtomicPtr, Ordering::SeqCst};
+
+    const SLOTS: usize = 64;
+    static TEMPS: [AtomicPtr<libc::c_char>; SLOTS] = [const { AtomicPtr::new(null_mut()) }; SLOTS];
+
+    /// Lists `path`; None if the list is full (the file is then left to the usual drop).
+    pub fn register(path: &Path) -> Option<usize> {
+        let c = CString::new(path.as_os_str().as_bytes()).ok()?.into_raw();
+        let slot = TEMPS
+            .iter()
+            .position(|s| s.compare_exchange(null_mut(), c, SeqCst, SeqCst).is_ok());
+        if slot.is_none() {
+            // SAFETY: `c` came from `into_raw` above and was never shared.
+            drop(unsafe { CString::from_raw(c) });
+        }
+        slot
+    }
+
+    /// Takes a path off the list (its file was renamed or removed).
+    pub fn forget(slot: Option<usize>) {
+        if let Some(i) = slot {
+            TEMPS[i].store(null_mut(), SeqCst);
+        }
+    }
+
+    extern "C" fn on_signal(sig: libc::c_int) {
+        for s in &TEMPS {
+            let p = s.load(SeqCst);
+            if !p.is_null() {
+                // SAFETY: a NUL-terminated path that is never freed; unlink(2) is
+                // async-signal-safe.
+                unsafe { libc::unlink(p) };
+            }
+        }
+        // SAFETY: signal(2) and raise(2) are async-signal-safe: the default action (end
+        // the process, with the signal as its status) as if no handler had been set.
+        unsafe {
+            libc::signal(sig, libc::SIG_DFL);
+            libc::raise(sig);
+        }
+    }
+
+    pub fn install() {
+        for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+            // SAFETY: the handler only does async-signal-safe work (above).
+            unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
+        }
+    }
+}
+
+/// See [`interrupted`]: for the commands that write files (not `run`, whose signals end
+/// its loop and save its state).
+pub fn remove_temporary_files_on_signal() {
+    interrupted::install();
 }
 
 /// Commits several outputs together: all are synced before the first is renamed, so a
@@ -626,8 +698,12 @@ pub fn commit_all(files: Vec<OutFile>) -> Result<(), OutputError> {
             continue;
         };
         let dest = f.target.path().to_path_buf();
-        if let Err(e) = fs::rename(&temp, &dest) {
+        let renamed = fs::rename(&temp, &dest);
+        if renamed.is_err() {
             let _ = fs::remove_file(&temp);
+        }
+        interrupted::forget(f.slot.take());
+        if let Err(e) = renamed {
             return Err(f.error(e));
         }
         let dir = parent_of(&dest);

@@ -1674,3 +1674,43 @@ fn a_device_that_never_ends_a_line_is_refused_not_read_forever() {
     .fails_with(&["checking /dev/zero", "no line break"]);
     assert!(!d.path().join("o.log").exists());
 }
+
+#[test]
+fn an_interrupted_command_leaves_neither_its_output_nor_a_temporary_file() {
+    // replay reading a log that stalls half-way (a pipe): SIGINT, SIGTERM or SIGHUP while
+    // its temporary output exists ends it as the signal does, and removes that file
+    use std::io::Write as _;
+    use std::os::unix::process::ExitStatusExt;
+    let d = workdir(&[]);
+    let log = fs::read(d.path().join("input.log")).unwrap();
+    write(&d.path().join("k.out"), b"");
+    for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+        let mut child = bin()
+            .current_dir(d.path())
+            .args(["replay", "-", "-o", "k.out", "--force"])
+            .stdin(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut stdin = child.stdin.take().unwrap();
+        stdin.write_all(&log[..log.len() / 2]).unwrap();
+        stdin.flush().unwrap();
+        let temp = || snapshot(d.path()).iter().any(|(n, _)| n.contains(".tmp"));
+        let waited = std::time::Instant::now();
+        while !temp() {
+            assert!(
+                waited.elapsed().as_secs() < 20,
+                "no temporary file appeared"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        // SAFETY: kill(2) on our own child's pid.
+        assert_eq!(unsafe { libc::kill(child.id() as i32, sig) }, 0);
+        let status = child.wait().unwrap();
+        drop(stdin);
+        assert_eq!(status.signal(), Some(sig), "{status:?}");
+        no_temp_files(d.path());
+        // the old output is untouched
+        assert_eq!(fs::read(d.path().join("k.out")).unwrap(), b"");
+    }
+}
