@@ -1476,7 +1476,7 @@ fn a_negative_number_reaches_its_flags_check() {
     )
     .fails_with(&["--every must be positive, got -5"]);
     run_in(d.path(), &["plan-spacing", "--lateral-m", "-1"])
-        .fails_with(&["--lateral-m must be >= 0"]);
+        .fails_with(&["--lateral-m must be a finite number >= 0"]);
 }
 
 #[test]

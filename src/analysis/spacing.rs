@@ -292,19 +292,25 @@ pub fn plan(
     }
     // each rule with the flag it is about, so that the error names the one that broke it
     let rules: [(bool, &'static str); 6] = [
-        (non_negative(inputs.lateral_m), "--lateral-m must be >= 0"),
-        (non_negative(inputs.dr_error_m), "--dr-error-m must be >= 0"),
+        (
+            non_negative(inputs.lateral_m),
+            "--lateral-m must be a finite number >= 0",
+        ),
+        (
+            non_negative(inputs.dr_error_m),
+            "--dr-error-m must be a finite number >= 0",
+        ),
         (
             positive(inputs.dr_distance_m),
-            "--dr-distance-m must be > 0",
+            "--dr-distance-m must be a finite number > 0",
         ),
         (
             positive(inputs.growth_exponent),
-            "--growth-exponent must be > 0",
+            "--growth-exponent must be a finite number > 0",
         ),
         (
             inputs.drive_on_m.is_none_or(positive),
-            "--drive-on-m must be > 0",
+            "--drive-on-m must be a finite number > 0",
         ),
         (
             inputs.long_min_m.is_finite()

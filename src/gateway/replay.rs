@@ -640,12 +640,14 @@ pub fn format_summary(s: &ReplaySummary) -> String {
     if v.frames > 0 || st.vehicle_unmapped > 0 {
         let _ = writeln!(
             t,
-            "  vehicle bus: {} mapped frames (yaw rate {}, odometer {}, reverse {}), {} other ids; \
+            "  vehicle bus: {} frames of mapped ids (yaw rate {}, odometer {}, reverse {}; refused: {} too short, {} out of range), {} other ids; \
              counters: {} late, {} jumps, {} gaps across a wrap; speed gaps {}",
             v.frames,
             v.yaw_rate,
             v.odometer,
             v.reverse,
+            v.dlc_errors,
+            v.range_errors,
             st.vehicle_unmapped,
             v.counters.stale,
             v.counters.jumps,
