@@ -59,7 +59,7 @@ fn test_course_every_lap_closes_within_the_papers_2_6_m_after_calibration() {
         "five lap closures at the start-line beacon: {laps:?}"
     );
     // the paper's 2.6 m; the filter issue asks 1.0 m, which the engine misses today
-    // (1.39 m on this seed, median 0.97 m and max 1.69 m over seeds 1-40): held at 1.6 m
+    // (1.39 m on this seed, median 0.89 m and max 1.69 m over seeds 1-40): held at 1.6 m
     for (i, e) in laps.iter().enumerate().skip(1) {
         assert!(*e <= 1.6, "lap {} closes with {e:.2} m", i + 1);
     }
@@ -273,7 +273,7 @@ fn percent_before_fixes_from(r: &ScenarioResult, first: usize) -> Vec<f64> {
 
 /// No stop at all and a 0.4 deg/s bias: only the fixes can tell the bias. Three fixes make
 /// it observable; from the fourth on, each arrives with the estimate within 2 % of the leg
-/// (the issue asks 1 %: 1.28 % on this seed, median 1.16 % and max 1.95 % over seeds 1-40),
+/// (the issue asks 1 %: 1.26 % on this seed, median 1.08 % and max 1.95 % over seeds 1-40),
 /// and the bias at the gyro's temperature is known to a few hundredths of a deg/s from the
 /// third fix on (two from the fourth), within three of the sigmas the estimate reports
 /// (`Estimate::calibration_sigma`, the one ZeroPointValid tests).
@@ -318,7 +318,7 @@ fn no_stop_bias_is_learnt_from_the_fixes() {
 /// A gyro 8 % less sensitive than nominal and pulses 3 % longer, no loop: the scales are
 /// learnt from the chords, within 1 % of the truth from the fifth fix on (the issue's
 /// number; today within 0.2 %), and from the fourth fix on the estimate arrives within 2 %
-/// of the leg (the issue asks 1 %: 1.45 % on this seed, median 0.83 % and max 1.50 % over
+/// of the leg (the issue asks 1 %: 1.46 % on this seed, median 0.81 % and max 1.50 % over
 /// seeds 1-40).
 #[test]
 fn scale_chords_learn_both_scales_from_the_chords() {
