@@ -8,11 +8,13 @@
 //! shutdown future (SIGTERM/SIGINT in `beacon-dr run`). Its monotonic time is tokio's, so
 //! tests run it in paused, virtual time.
 //!
-//! One task, one `select!` loop, in priority order: shutdown, received frames (the one that
-//! woke the loop and whatever the 1..=3 interfaces hold already, fed in the order of their
-//! kernel stamps as replay reads a capture: [`collect_ready`]), the node's next output deadline (polled as of the due time,
-//! `[gateway] output_delay_ms` after it), reopening interfaces, the periodic save, the
-//! rejected-frame warning, the watchdog ping. Every send is non-blocking: a frame the kernel
+//! One task, one `select!` loop, in priority order: shutdown; the periodic work, each due at
+//! most once a period (the watchdog ping, the save, the rejected-frame warning, reopening
+//! interfaces), so that a bus that always has a frame ready cannot starve it; received
+//! frames (the one that woke the loop and whatever the 1..=3 interfaces hold already, fed
+//! in the order of their kernel stamps as replay reads a capture: [`collect_ready`]); the
+//! node's next output deadline (polled as of the due time, `[gateway] output_delay_ms`
+//! after it; under a flood the frames' own times bring the outputs due). Every send is non-blocking: a frame the kernel
 //! does not take at once is dropped and counted, so reading never waits for writing. The
 //! watchdog is pinged from this same loop, so a stuck loop stops the pings and systemd
 //! restarts the service.
@@ -317,21 +319,20 @@ pub async fn run<B: CanBackend, W: WallClock>(
         tokio::select! {
             biased;
             _ = &mut shutdown => break,
-            // a frame wakes the loop; it and what else is queued are fed in the next pass
-            (i, r) = recv_any(&slots), if queued.iter().all(VecDeque::is_empty) => {
-                queued[i].push_back(r);
-            }
-            () = std::future::ready(()), if queued.iter().any(|q| !q.is_empty()) => {
-                let more = collect_ready(&slots, &mut queued).await;
-                feed_in_stamp_order(&mut queued, &more, |i, r| {
-                    svc.on_rx(i, r, &wall, &mut slots, output, nmea.as_mut());
-                });
-            }
-            _ = sleep_until(deadline.map(|(_, wake)| wake)) => {
-                let due = deadline.map_or(0, |(due, _)| due);
-                if svc.on_timer(due, &mut slots, nmea.as_mut()) {
-                    slots[output].lost("transmit: interface gone");
+            // the periodic work first: each is due at most once a period, and a bus that
+            // always has a frame ready must not starve the watchdog (systemd would restart
+            // the service) or the save
+            _ = watchdog_tick.tick(), if watchdog.is_some() => notify::watchdog(),
+            _ = tick(&mut persist_tick) => svc.save(&store),
+            _ = tick(&mut reject_tick) => {
+                let now = svc.reject_counts();
+                if let Some(line) = diag::reject_summary(&reject_prev, &now, gw.reject_log_interval_s) {
+                    match svc.last_tx_error.take() {
+                        Some(e) => tracing::warn!("{line} (last transmit error: {e:?})"),
+                        None => tracing::warn!("{line}"),
+                    }
                 }
+                reject_prev = now;
             }
             _ = sleep_until(reopen_at) => {
                 let now = Instant::now();
@@ -350,18 +351,22 @@ pub async fn run<B: CanBackend, W: WallClock>(
                     notify::status(&format!("listening on {}", plan.names()));
                 }
             }
-            _ = tick(&mut persist_tick) => svc.save(&store),
-            _ = tick(&mut reject_tick) => {
-                let now = svc.reject_counts();
-                if let Some(line) = diag::reject_summary(&reject_prev, &now, gw.reject_log_interval_s) {
-                    match svc.last_tx_error.take() {
-                        Some(e) => tracing::warn!("{line} (last transmit error: {e:?})"),
-                        None => tracing::warn!("{line}"),
-                    }
-                }
-                reject_prev = now;
+            // a frame wakes the loop; it and what else is queued are fed in the next pass
+            (i, r) = recv_any(&slots), if queued.iter().all(VecDeque::is_empty) => {
+                queued[i].push_back(r);
             }
-            _ = watchdog_tick.tick(), if watchdog.is_some() => notify::watchdog(),
+            () = std::future::ready(()), if queued.iter().any(|q| !q.is_empty()) => {
+                let more = collect_ready(&slots, &mut queued).await;
+                feed_in_stamp_order(&mut queued, &more, |i, r| {
+                    svc.on_rx(i, r, &wall, &mut slots, output, nmea.as_mut());
+                });
+            }
+            _ = sleep_until(deadline.map(|(_, wake)| wake)) => {
+                let due = deadline.map_or(0, |(due, _)| due);
+                if svc.on_timer(due, &mut slots, nmea.as_mut()) {
+                    slots[output].lost("transmit: interface gone");
+                }
+            }
         }
     }
 
