@@ -364,6 +364,10 @@ pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<(), &'static str> {
 fn beacon_dr_nmea<R: io::BufRead>(r: R) -> Result<(), &'static str> {
     const RECEIVER: &str =
         "NMEA sentences that are not beacon-dr's dead-reckoned ones (a receiver's recording)";
+    // the exact shapes `crate::nmea` writes: GGA with 00 satellites and quality 6 (or 0
+    // without a position), RMC of 13 fields with mode E (N), VTG of 10 with mode E (N);
+    // HDT and GST only after one of those GGA
+    let mut seen_gga = false;
     for line in r.lines() {
         let line = line.map_err(|_| RECEIVER)?;
         let l = line.trim();
@@ -373,15 +377,23 @@ fn beacon_dr_nmea<R: io::BufRead>(r: R) -> Result<(), &'static str> {
         let ours = (|| {
             let (body, sum) = l.strip_prefix('$')?.rsplit_once('*')?;
             let sum = u8::from_str_radix(sum, 16).ok()?;
+            if body.bytes().fold(0u8, |a, b| a ^ b) != sum {
+                return None;
+            }
             let f: Vec<&str> = body.split(',').collect();
-            let mode = |m: &str| m == "E" || m == "N";
-            let valid = body.bytes().fold(0u8, |a, b| a ^ b) == sum
-                && match f[0] {
-                    "GPGGA" => f.get(6).is_some_and(|q| *q == "6" || *q == "0"),
-                    "GPRMC" | "GPVTG" => f.last().is_some_and(|m| mode(m)),
-                    "GPHDT" | "GPGST" => true,
-                    _ => false,
-                };
+            let mode = |i: usize| f.get(i).is_some_and(|m| *m == "E" || *m == "N");
+            let valid = match f[0] {
+                "GPGGA" => {
+                    seen_gga = f.len() == 15
+                        && f[7] == "00"
+                        && (f[6] == "6" || (f[6] == "0" && f[2].is_empty()));
+                    seen_gga
+                }
+                "GPRMC" => f.len() == 13 && mode(12),
+                "GPVTG" => f.len() == 10 && mode(9),
+                "GPHDT" | "GPGST" => seen_gga,
+                _ => false,
+            };
             valid.then_some(())
         })();
         ours.ok_or(RECEIVER)?;
@@ -666,10 +678,18 @@ mod interrupted {
         }
     }
 
+    /// For a signal the process was started with ignored (`nohup` ignores SIGHUP, a
+    /// shell's `cmd &` SIGINT), nothing changes: it stays ignored.
     pub fn install() {
         for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
-            // SAFETY: the handler only does async-signal-safe work (above).
-            unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
+            // SAFETY: the handler only does async-signal-safe work (above); the previous
+            // disposition is put back at once if it was "ignore".
+            unsafe {
+                let before = libc::signal(sig, on_signal as *const () as libc::sighandler_t);
+                if before == libc::SIG_IGN {
+                    libc::signal(sig, libc::SIG_IGN);
+                }
+            }
         }
     }
 }
@@ -978,6 +998,8 @@ mod tests {
             "GPGGA,221523.45,3540.874202,N,13946.027518,E,1,08,0.9,12.0,M,,M,,",
             "GPRMC,221523.45,A,3540.874202,N,13946.027518,E,19.44,91.25,141123,,,A",
             "GPGSV,3,1,11,01,45,120,42",
+            // NMEA 2.0 RMC (no mode field): its last field is the variation's E or W
+            "GPRMC,221523.45,A,3540.874202,N,13946.027518,E,19.44,91.25,141123,003.1,E",
         ] {
             let mut log = nmea(&ours[..3]);
             log.extend(nmea(&[receiver]));
@@ -987,6 +1009,13 @@ mod tests {
                     .contains("receiver's recording"),
                 "{receiver}"
             );
+        }
+        // a heading receiver's log of HDT alone, a receiver's GGA without a fix
+        for receiver in [
+            &["GPHDT,91.25,T", "GPHDT,91.30,T"][..],
+            &["GPGGA,221523.45,3540.8742,N,13946.0275,E,0,04,,,M,,M,,"][..],
+        ] {
+            assert!(replaceable(&nmea(receiver)[..]).is_err(), "{receiver:?}");
         }
         // a sentence whose checksum is wrong is not one we wrote
         let mut bad_sum = nmea(&ours);

@@ -1642,6 +1642,17 @@ fn a_message_or_signal_the_dbc_lacks_is_named_where_the_configuration_names_it()
             "b.toml:7: [vehicle_bus.yaw_rate] signal: car.dbc:2: message KINEMATICS has no signal YAWRATE",
         ]);
     }
+    // a signal named as its message (SPEED.SPEED, common in real DBCs): the key is
+    // `signals`, not the `message` line that quotes the same name
+    let same = CAR_TOML.replace("signals = [\"ENCODER\"]", "signals = [\"SPEED\"]");
+    write(&d.path().join("c.toml"), same.as_bytes());
+    run_in(
+        d.path(),
+        &["replay", "--config", "c.toml", "input.log", "-o", "o.log"],
+    )
+    .fails_with(&[
+        "c.toml:13: [vehicle_bus.distance] signals: car.dbc:4: message SPEED has no signal SPEED",
+    ]);
     assert!(!d.path().join("o.log").exists());
 }
 
@@ -1658,11 +1669,8 @@ fn a_device_that_never_ends_a_line_is_refused_not_read_forever() {
         "/dev/zero",
     ];
     run_in(d.path(), &out).fails_with(&["/dev/zero", "not a configuration"]);
-    run_in(d.path(), &["replay", "/dev/zero", "-o", "o.log"]).fails_with(&[
-        "/dev/zero",
-        "no line break",
-        "not a candump log",
-    ]);
+    run_in(d.path(), &["replay", "/dev/zero", "-o", "o.log"])
+        .fails_with(&["/dev/zero", "no line break in 64 MiB"]);
     run_in(d.path(), &["evaluate", "--truth", "/dev/zero", "input.log"])
         .fails_with(&["/dev/zero", "not a CSV of rows"]);
     write(&d.path().join("car.dbc"), CAR_DBC.as_bytes());
@@ -1713,4 +1721,38 @@ fn an_interrupted_command_leaves_neither_its_output_nor_a_temporary_file() {
         // the old output is untouched
         assert_eq!(fs::read(d.path().join("k.out")).unwrap(), b"");
     }
+    // started with SIGHUP ignored (`nohup`): a hang-up changes nothing, the replay ends
+    // with its output
+    use std::os::unix::process::CommandExt;
+    let mut cmd = bin();
+    cmd.current_dir(d.path())
+        .args(["replay", "-", "-o", "k.out", "--force"])
+        .stdin(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null());
+    // SAFETY: signal(2) is async-signal-safe, as pre_exec requires.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::signal(libc::SIGHUP, libc::SIG_IGN);
+            Ok(())
+        });
+    }
+    let mut child = cmd.spawn().unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    stdin.write_all(&log[..log.len() / 2]).unwrap();
+    let waited = std::time::Instant::now();
+    while !snapshot(d.path()).iter().any(|(n, _)| n.contains(".tmp")) {
+        assert!(
+            waited.elapsed().as_secs() < 20,
+            "no temporary file appeared"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGHUP) }, 0);
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    stdin.write_all(&log[log.len() / 2..]).unwrap();
+    drop(stdin);
+    assert!(child.wait().unwrap().success());
+    assert!(!fs::read(d.path().join("k.out")).unwrap().is_empty());
+    no_temp_files(d.path());
 }
