@@ -269,7 +269,12 @@ impl MappingError {
     /// [`MappingError::in_config`] of the configuration file at `config_path` (read
     /// moments ago; unreadable now, or none, the error names the section only).
     pub fn located(self, config_path: Option<&Path>) -> Self {
-        match config_path.map(|c| (c, std::fs::read_to_string(c))) {
+        // a regular file only: a pipe (`--config <(...)`) was read once and would block
+        let regular = |c: &Path| std::fs::metadata(c).is_ok_and(|m| m.is_file());
+        match config_path
+            .filter(|c| regular(c))
+            .map(|c| (c, crate::config::read_config_text(c)))
+        {
             Some((c, Ok(text))) => self.in_config(&c.display().to_string(), &text),
             _ => self,
         }
@@ -281,6 +286,12 @@ impl MappingError {
         };
         let header = format!("[vehicle_bus.{role}]");
         let name = error.named().map(|n| format!("\"{n}\""));
+        // a message is named by a `message` key, a signal by any other (`signal`,
+        // `signals`, `left`, ...): a message and its signal often share a name (SPEED)
+        let for_message = matches!(
+            *error,
+            DbcError::NoMessage { .. } | DbcError::AmbiguousMessage { .. }
+        );
         let mut at = None;
         let mut inside = false;
         for (i, line) in text.lines().enumerate() {
@@ -297,6 +308,7 @@ impl MappingError {
             }
             if let (true, Some(n), Some((key, value))) = (inside, &name, code.split_once('='))
                 && value.contains(n.as_str())
+                && (key.trim() == "message") == for_message
             {
                 at = Some(format!("{path}:{}: {header} {}", i + 1, key.trim()));
                 break;
