@@ -53,10 +53,20 @@ pub const CAN_EFF_FLAG: u32 = 0x8000_0000;
 pub const CAN_RTR_FLAG: u32 = 0x4000_0000;
 /// Longest line kept in memory; longer lines are consumed and reported as malformed.
 pub const MAX_LINE: usize = 4096;
-/// A "line" this long without a line break ends the read with an error: not a log at all
-/// (`/dev/zero`, a disk image), which would otherwise be read forever as one line. A
-/// shorter over-long line (a damaged log's tail) is one bad line, skipped.
+/// A "line" this long without a line break ends the log: one bad line, and the rest is not
+/// read (`/dev/zero`, a disk image, a log's preallocated tail of NUL bytes would otherwise
+/// be read forever as one line). A shorter over-long line is one bad line, skipped.
 pub const MAX_UNBROKEN: usize = 64 << 20;
+
+/// How much of a line [`Reader::read_line`] kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kept {
+    Whole,
+    /// Longer than [`MAX_LINE`]: cut, the rest consumed.
+    Cut,
+    /// No line break in [`MAX_UNBROKEN`] bytes: reading stops.
+    Endless,
+}
 
 /// One log record: the frame, its timestamp in microseconds, and its interface.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -220,21 +230,15 @@ impl<R: BufRead> Reader<R> {
     }
 
     /// Reads the next line into `buf`, at most [`MAX_LINE`] bytes of it (the rest is consumed
-    /// and dropped). Returns `Ok(None)` at the end of input, else whether the line fit.
-    fn read_line(&mut self) -> io::Result<Option<bool>> {
+    /// and dropped). Returns `Ok(None)` at the end of input, else how much of it was kept.
+    fn read_line(&mut self) -> io::Result<Option<Kept>> {
         self.buf.clear();
         let mut any = false;
         let mut fits = true;
         let mut consumed = 0usize;
         loop {
             if consumed > MAX_UNBROKEN {
-                return Err(io::Error::new(
-                    io::ErrorKind::InvalidData,
-                    format!(
-                        "no line break in {} MiB: not a candump log",
-                        MAX_UNBROKEN >> 20
-                    ),
-                ));
+                return Ok(Some(Kept::Endless));
             }
             let chunk = match self.inner.fill_buf() {
                 Ok(c) => c,
@@ -242,7 +246,7 @@ impl<R: BufRead> Reader<R> {
                 Err(e) => return Err(e),
             };
             if chunk.is_empty() {
-                return Ok(any.then_some(fits));
+                return Ok(any.then_some(if fits { Kept::Whole } else { Kept::Cut }));
             }
             any = true;
             let (take, end) = match chunk.iter().position(|&b| b == b'\n') {
@@ -255,7 +259,7 @@ impl<R: BufRead> Reader<R> {
             self.inner.consume(take + usize::from(end));
             consumed += take;
             if end {
-                return Ok(Some(fits));
+                return Ok(Some(if fits { Kept::Whole } else { Kept::Cut }));
             }
         }
     }
@@ -367,8 +371,8 @@ impl<R: BufRead> Iterator for Reader<R> {
                 }
             }
             // Slow path: the line continues past the buffer (or is over-long): copy it.
-            let fits = match self.read_line() {
-                Ok(Some(fits)) => fits,
+            let kept = match self.read_line() {
+                Ok(Some(kept)) => kept,
                 Ok(None) => {
                     self.done = true;
                     return None;
@@ -384,10 +388,15 @@ impl<R: BufRead> Iterator for Reader<R> {
                 }
             };
             self.line += 1;
-            let result = if fits {
-                parse_interned(&mut self.names, &mut self.last_name, &self.buf)
-            } else {
-                Err(Bad::Malformed("line too long"))
+            let result = match kept {
+                Kept::Whole => parse_interned(&mut self.names, &mut self.last_name, &self.buf),
+                Kept::Cut => Err(Bad::Malformed("line too long")),
+                Kept::Endless => {
+                    self.done = true;
+                    Err(Bad::Malformed(
+                        "no line break in 64 MiB: the rest of the file is not read",
+                    ))
+                }
             };
             match result {
                 Ok(Some(frame)) => return Some(Ok(frame)),
@@ -1094,15 +1103,22 @@ garbage
     }
 
     #[test]
-    fn a_stream_without_line_breaks_ends_with_an_error_not_never() {
+    fn a_stream_without_line_breaks_ends_as_one_bad_line_not_never() {
         // `/dev/zero` as the log: one "line" that never ends
         let mut r = Reader::new(io::BufReader::new(io::repeat(0)));
         match r.next() {
-            Some(Err(ParseError::Io { line: 1, source })) => {
-                assert!(source.to_string().contains("no line break"), "{source}")
+            Some(Err(ParseError::Malformed { line: 1, reason })) => {
+                assert!(reason.contains("no line break in 64 MiB"), "{reason}")
             }
             other => panic!("{other:?}"),
         }
+        assert!(r.next().is_none());
+        // a log whose tail is a long run without a line break: its frames, then that
+        let mut log = b"(1.000000) can0 120#00\n".to_vec();
+        log.extend(std::iter::repeat_n(0u8, MAX_UNBROKEN + 10));
+        let mut r = Reader::new(io::BufReader::new(&log[..]));
+        assert!(r.next().unwrap().is_ok());
+        assert!(r.next().unwrap().is_err());
         assert!(r.next().is_none());
     }
 
