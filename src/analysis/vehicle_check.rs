@@ -559,7 +559,11 @@ pub fn check<R: std::io::BufRead>(
         let (id, len) = (f.frame.id, f.frame.len);
         let outcome = mapping.handle(t, &f.frame);
         if outcome == Outcome::Dlc {
+            // too short for one of its message's mapped signals: the mapping refuses the
+            // whole frame, and so does every row and verdict
             first_short.get_or_insert((reader.line_number(), id, f.frame.len));
+            stats_before = *mapping.stats();
+            continue;
         }
         if let Outcome::Mapped(m) = outcome
             && let Some(d) = m.odometer_m
@@ -1198,6 +1202,45 @@ unit = "km/h"
             assert_eq!((&x.verdict, &x.detail), (&y.verdict, &y.detail), "{what}");
         }
         assert_eq!(a.mapped_distance_m, b.mapped_distance_m);
+    }
+
+    #[test]
+    fn a_frame_the_mapping_refuses_is_refused_by_every_row() {
+        // the counter in byte 0 and the reverse flag in byte 7 of one message: a 5-byte
+        // frame carries the counter's byte but the mapping refuses it (it needs 8)
+        let dbc_text = DBC.replace(
+            " SG_ KMH : 8|16@1+ (0.01,0) [0|0] \"km/h\" X\n",
+            " SG_ KMH : 8|16@1+ (0.01,0) [0|0] \"km/h\" X\n SG_ R : 56|1@1+ (1,0) [0|1] \"\" X\n",
+        );
+        assert_ne!(dbc_text, DBC);
+        let dbc = DbcFile::index(&dbc_text, "x.dbc");
+        let mut cfg = config("left");
+        let vb = cfg.vehicle_bus.as_mut().unwrap();
+        vb.reverse = Some(crate::vehicle::config::ReverseConfig {
+            message: crate::vehicle::MessageRef::Name("ODO".into()),
+            signal: "R".into(),
+            values: vec![1],
+        });
+        let vb = vb.clone();
+        let clean = log();
+        let mut damaged = Vec::new();
+        for (i, line) in clean.split_inclusive(|&b| b == b'\n').enumerate() {
+            damaged.extend_from_slice(line);
+            if i % 300 == 150 {
+                let t = std::str::from_utf8(&line[1..18]).unwrap();
+                damaged.extend_from_slice(format!("({t}) can0 0C8#0000000000\n").as_bytes());
+            }
+        }
+        let a = check(&cfg, &vb, &dbc, &clean[..]).unwrap();
+        let b = check(&cfg, &vb, &dbc, &damaged[..]).unwrap();
+        for (x, y) in a.signals.iter().zip(&b.signals) {
+            assert_eq!((x.frames, x.min), (y.frames, y.min), "{}", y.signal);
+        }
+        let (x, y) = (
+            verdict(&a, "counter wrap and step"),
+            verdict(&b, "counter wrap and step"),
+        );
+        assert_eq!((&x.verdict, &x.detail), (&y.verdict, &y.detail));
     }
 
     /// 40 s of the slalom forward at 10 m/s, then 20 s reversing at 3 m/s with the wheel
