@@ -294,15 +294,8 @@ impl Kinematics {
     /// standing. An output stamped `t_us` carries this, not the position at the last count
     /// (a pulse counter read every 20 ms at 6 m/s lags by up to its 0.39 m between counts).
     pub fn position_at(&self, cfg: &Config, t_us: i64) -> [f64; 2] {
-        let [de, dn] = self.moved_on(cfg.integration.max_gap_s, t_us);
-        [self.east + de, self.north + dn]
-    }
-
-    /// How far the car has moved on from the pose at `t_us` (see [`Kinematics::position_at`];
-    /// `max_gap_s` is `[integration] max_gap_s`).
-    fn moved_on(&self, max_gap_s: f64, t_us: i64) -> [f64; 2] {
         let Some(last) = self.last_motion_us.filter(|_| !self.stopped) else {
-            return [0.0, 0.0];
+            return [self.east, self.north];
         };
         let period = self.odometer_period_us as f64 * 1e-6;
         let next_count = if self.speed > 0.0 {
@@ -312,14 +305,14 @@ impl Kinematics {
         };
         let dt = ((t_us - last) as f64 * 1e-6)
             .min(period.max(next_count))
-            .clamp(0.0, max_gap_s);
+            .clamp(0.0, cfg.integration.max_gap_s);
         let v = if self.reversing {
             -self.speed
         } else {
             self.speed
         };
         let (sin, cos) = self.heading.sin_cos();
-        [v * dt * sin, v * dt * cos]
+        [self.east + v * dt * sin, self.north + v * dt * cos]
     }
 
     fn update_speed(&mut self, t_us: i64) {
@@ -356,15 +349,9 @@ impl Kinematics {
         self.push_history(t_us);
     }
 
-    /// The displacement from `t_us` to now (the pose) and the heading at `t_us`
-    /// (interpolated in the recent history; before it, the oldest entry). After the last
-    /// step the car was already ahead of the pose ([`Kinematics::position_at`]: a counter
-    /// reads its count until the next), and the displacement is negative.
-    pub fn since(&self, max_gap_s: f64, t_us: i64) -> ([f64; 2], f64) {
-        if self.history.back().is_some_and(|p| t_us > p.0) {
-            let [de, dn] = self.moved_on(max_gap_s, t_us);
-            return ([-de, -dn], self.heading);
-        }
+    /// The displacement from `t_us` to now and the heading at `t_us` (interpolated in the
+    /// recent history; before it, the oldest entry).
+    pub fn since(&self, t_us: i64) -> ([f64; 2], f64) {
         let h = &self.history;
         let (track, heading) = match h.iter().rposition(|p| p.0 <= t_us) {
             None => h.front().map_or((self.track, self.heading), |p| (p.1, p.2)),

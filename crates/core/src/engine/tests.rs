@@ -244,40 +244,6 @@ fn outputs_advance_smoothly_between_the_counts_of_a_pulse_counter() {
 }
 
 #[test]
-fn a_fix_between_two_counts_puts_the_car_where_it_was_then() {
-    // The car passes a unit some milliseconds after its counter's last count: it is
-    // already that far on from the count's pose, and so are the outputs after the fix (the
-    // fix read at the last count's pose left them a count's fraction ahead: +0.17 m on
-    // average at 3 m/s). Noise-free unit at the car; the mean offset is taken out.
-    let mut c = cfg();
-    c.beacons.fix_longitudinal_offset_m = 0.0;
-    let mut mean_after = Vec::new();
-    for phase in 0..20 {
-        let mut car = Car::new(&c);
-        car.beacon(1, LAT0, LON0);
-        car.drive(10.0 + 0.02 * f64::from(phase), 3.0, 0.0);
-        car.beacon_at(2, 0.0, car.distance);
-        let mut off = Vec::new();
-        for _ in 0..50 {
-            car.drive(0.02, 3.0, 0.0);
-            let truth = car.distance + 3.0 * 0.01;
-            off.push(car.engine.estimate_at(car.t_us + 10_000).north_m - truth);
-        }
-        mean_after.push(off.iter().sum::<f64>() / off.len() as f64);
-    }
-    let mean = mean_after.iter().sum::<f64>() / mean_after.len() as f64;
-    let worst = mean_after.iter().fold(0.0f64, |a, m| a.max(m.abs()));
-    assert!(
-        mean.abs() < 0.03,
-        "outputs after a fix are {mean:+.3} m off on average"
-    );
-    assert!(
-        worst < 0.1,
-        "and up to {worst:.3} m after one fix: {mean_after:?}"
-    );
-}
-
-#[test]
 fn reverse_counts_distance_backwards_without_turning_the_car() {
     let mut car = Car::new(&cfg());
     car.beacon(1, LAT0, LON0);
@@ -384,18 +350,12 @@ fn two_beacons_align_the_heading() {
     car.stand(5.0);
     car.beacon(1, LAT0, LON0);
     car.drive(30.0, 10.0, 0.0);
-    // the unit is where the car truly is (some way past its counter's last count)
-    let travelled = car.distance;
+    let travelled = car.pulses as f64 * DPP;
     assert!(car.beacon_at(2, travelled, 0.0).fixed);
-    let e = car.engine.estimate_at(car.t_us);
+    let e = car.est();
     assert_eq!(e.mode, Mode::Aligned);
     assert!((e.heading_deg - 90.0).abs() < 0.05, "{}", e.heading_deg);
-    assert!(
-        (e.east_m - travelled - OFFSET).abs() < 0.05 && e.north_m.abs() < 0.05,
-        "{} {}",
-        e.east_m - travelled - OFFSET,
-        e.north_m
-    );
+    assert!((e.east_m - travelled - OFFSET).abs() < 0.05 && e.north_m.abs() < 0.05);
     // a 300 m chord between two 0.3 m fixes: the heading is known to about 0.1 deg
     assert!(e.heading_sigma_deg < 0.2, "{}", e.heading_sigma_deg);
     // the second fix's error area lies across and along the road on the map, not across
