@@ -357,16 +357,15 @@ pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<(), &'static str> {
     Ok(())
 }
 
-/// Is every line one of the NMEA sentences `replay --nmea` writes? GGA, RMC, VTG, HDT and
-/// GST with their checksum, the position dead-reckoned (GGA quality 6, RMC and VTG mode E)
-/// or absent (0, N). A receiver's log has satellite fixes (quality 1, 2, 4, 5; mode A, D):
-/// a recording that cannot be made again.
+/// Is every line one of the NMEA sentences `replay --nmea` writes ([`crate::nmea`]), in
+/// exactly its shape, with its checksum: GGA of 15 fields with 00 satellites and quality 6
+/// (or 0 without a position), RMC of 13 fields with mode E (N) last, VTG of 10 with mode E
+/// (N) last, HDT and GST only after such a GGA. A receiver's log (satellite fixes:
+/// quality 1, 2, 4, 5, mode A, D; an NMEA 2.0 RMC; a heading receiver's HDT) is a
+/// recording that cannot be made again.
 fn beacon_dr_nmea<R: io::BufRead>(r: R) -> Result<(), &'static str> {
     const RECEIVER: &str =
         "NMEA sentences that are not beacon-dr's dead-reckoned ones (a receiver's recording)";
-    // the exact shapes `crate::nmea` writes: GGA with 00 satellites and quality 6 (or 0
-    // without a position), RMC of 13 fields with mode E (N), VTG of 10 with mode E (N);
-    // HDT and GST only after one of those GGA
     let mut seen_gga = false;
     for line in r.lines() {
         let line = line.map_err(|_| RECEIVER)?;
@@ -377,7 +376,7 @@ fn beacon_dr_nmea<R: io::BufRead>(r: R) -> Result<(), &'static str> {
         let ours = (|| {
             let (body, sum) = l.strip_prefix('$')?.rsplit_once('*')?;
             let sum = u8::from_str_radix(sum, 16).ok()?;
-            if body.bytes().fold(0u8, |a, b| a ^ b) != sum {
+            if crate::nmea::checksum(body.as_bytes()) != sum {
                 return None;
             }
             let f: Vec<&str> = body.split(',').collect();
@@ -979,21 +978,35 @@ mod tests {
         let nmea = |bodies: &[&str]| -> Vec<u8> {
             let mut text = String::new();
             for b in bodies {
-                let sum = b.bytes().fold(0u8, |a, c| a ^ c);
+                let sum = crate::nmea::checksum(b.as_bytes());
                 text.push_str(&format!("${b}*{sum:02X}\r\n"));
             }
             text.into_bytes()
         };
+        // what the writer makes of epochs without a position, with one beacon, calibrated
+        let mut writer = crate::nmea::SentenceWriter::new();
+        let mut written = String::new();
+        for (mode, position) in [
+            (0, None),
+            (1, Some((34.7, 137.7))),
+            (3, Some((34.7, 137.7))),
+        ] {
+            written.push_str(writer.epoch(&crate::nmea::Fix {
+                t_us: 1_700_000_123_456_789,
+                position,
+                heading_deg: 91.25,
+                speed_mps: 10.0,
+                mode,
+                error_radius_m: 2.4,
+                sigma: None,
+            }));
+        }
+        assert_eq!(replaceable(written.as_bytes()), Ok(()), "{written}");
         let ours = [
             "GPGGA,221523.45,3540.874202,N,13946.027518,E,6,00,0.129,,M,,M,,",
             "GPRMC,221523.45,A,3540.874202,N,13946.027518,E,19.44,91.25,141123,,,E",
             "GPVTG,91.25,T,,M,19.44,N,36.00,K,E",
-            "GPHDT,91.25,T",
-            "GPGST,221523.45,,1.00,1.00,0.0,1.00,1.00,",
-            "GPGGA,221523.55,,,,,0,00,,,M,,M,,",
-            "GPRMC,221523.55,V,,,,,,,141123,,,N",
         ];
-        assert_eq!(replaceable(&nmea(&ours)[..]), Ok(()));
         for receiver in [
             "GPGGA,221523.45,3540.874202,N,13946.027518,E,1,08,0.9,12.0,M,,M,,",
             "GPRMC,221523.45,A,3540.874202,N,13946.027518,E,19.44,91.25,141123,,,A",
@@ -1018,7 +1031,7 @@ mod tests {
             assert!(replaceable(&nmea(receiver)[..]).is_err(), "{receiver:?}");
         }
         // a sentence whose checksum is wrong is not one we wrote
-        let mut bad_sum = nmea(&ours);
+        let mut bad_sum = written.into_bytes();
         let n = bad_sum.len();
         bad_sum[n - 3] ^= 1;
         assert!(replaceable(&bad_sum[..]).is_err());

@@ -1688,32 +1688,46 @@ fn an_interrupted_command_leaves_neither_its_output_nor_a_temporary_file() {
     // replay reading a log that stalls half-way (a pipe): SIGINT, SIGTERM or SIGHUP while
     // its temporary output exists ends it as the signal does, and removes that file
     use std::io::Write as _;
-    use std::os::unix::process::ExitStatusExt;
+    use std::os::unix::process::{CommandExt, ExitStatusExt};
     let d = workdir(&[]);
     let log = fs::read(d.path().join("input.log")).unwrap();
     write(&d.path().join("k.out"), b"");
-    for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
-        let mut child = bin()
-            .current_dir(d.path())
+    // a replay fed half the log, once its temporary output exists; `ignore_hup`: started
+    // with SIGHUP ignored, as `nohup` starts it
+    let stalled = |ignore_hup: bool| {
+        let mut cmd = bin();
+        cmd.current_dir(d.path())
             .args(["replay", "-", "-o", "k.out", "--force"])
             .stdin(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap();
+            .stderr(std::process::Stdio::null());
+        if ignore_hup {
+            // SAFETY: signal(2) is async-signal-safe, as pre_exec requires.
+            unsafe {
+                cmd.pre_exec(|| {
+                    libc::signal(libc::SIGHUP, libc::SIG_IGN);
+                    Ok(())
+                });
+            }
+        }
+        let mut child = cmd.spawn().unwrap();
         let mut stdin = child.stdin.take().unwrap();
         stdin.write_all(&log[..log.len() / 2]).unwrap();
         stdin.flush().unwrap();
-        let temp = || snapshot(d.path()).iter().any(|(n, _)| n.contains(".tmp"));
         let waited = std::time::Instant::now();
-        while !temp() {
+        while !snapshot(d.path()).iter().any(|(n, _)| n.contains(".tmp")) {
             assert!(
                 waited.elapsed().as_secs() < 20,
                 "no temporary file appeared"
             );
             std::thread::sleep(std::time::Duration::from_millis(20));
         }
-        // SAFETY: kill(2) on our own child's pid.
-        assert_eq!(unsafe { libc::kill(child.id() as i32, sig) }, 0);
+        (child, stdin)
+    };
+    // SAFETY: kill(2) on our own child's pid.
+    let kill = |child: &std::process::Child, sig| unsafe { libc::kill(child.id() as i32, sig) };
+    for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+        let (mut child, stdin) = stalled(false);
+        assert_eq!(kill(&child, sig), 0);
         let status = child.wait().unwrap();
         drop(stdin);
         assert_eq!(status.signal(), Some(sig), "{status:?}");
@@ -1723,32 +1737,8 @@ fn an_interrupted_command_leaves_neither_its_output_nor_a_temporary_file() {
     }
     // started with SIGHUP ignored (`nohup`): a hang-up changes nothing, the replay ends
     // with its output
-    use std::os::unix::process::CommandExt;
-    let mut cmd = bin();
-    cmd.current_dir(d.path())
-        .args(["replay", "-", "-o", "k.out", "--force"])
-        .stdin(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null());
-    // SAFETY: signal(2) is async-signal-safe, as pre_exec requires.
-    unsafe {
-        cmd.pre_exec(|| {
-            libc::signal(libc::SIGHUP, libc::SIG_IGN);
-            Ok(())
-        });
-    }
-    let mut child = cmd.spawn().unwrap();
-    let mut stdin = child.stdin.take().unwrap();
-    stdin.write_all(&log[..log.len() / 2]).unwrap();
-    let waited = std::time::Instant::now();
-    while !snapshot(d.path()).iter().any(|(n, _)| n.contains(".tmp")) {
-        assert!(
-            waited.elapsed().as_secs() < 20,
-            "no temporary file appeared"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    // SAFETY: kill(2) on our own child's pid.
-    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGHUP) }, 0);
+    let (mut child, mut stdin) = stalled(true);
+    assert_eq!(kill(&child, libc::SIGHUP), 0);
     std::thread::sleep(std::time::Duration::from_millis(100));
     stdin.write_all(&log[log.len() / 2..]).unwrap();
     drop(stdin);

@@ -234,8 +234,9 @@ impl Acc {
         self
     }
 
-    /// The value in a frame of `len` bytes (none if the frame is too short for it: the
-    /// mapping refuses such a frame, and so does the check).
+    /// The value in a frame of `len` bytes (none if the frame is too short for it: a
+    /// frame of a mapped message is left out before, as the mapping refuses it; this is
+    /// for the signals only the check reads, steering and the speed reference).
     fn take(&mut self, t_us: i64, w: Words, len: u8) -> Option<f64> {
         let needed = self.sign.iter().map(DbcSignal::bytes_needed);
         if needed.chain([self.sig.bytes_needed()]).max().unwrap_or(1) > len {
@@ -561,7 +562,7 @@ pub fn check<R: std::io::BufRead>(
         if outcome == Outcome::Dlc {
             // too short for one of its message's mapped signals: the mapping refuses the
             // whole frame, and so does every row and verdict
-            first_short.get_or_insert((reader.line_number(), id, f.frame.len));
+            first_short.get_or_insert((reader.line_number(), id, len));
             stats_before = *mapping.stats();
             continue;
         }
@@ -655,7 +656,6 @@ pub fn check<R: std::io::BufRead>(
             }
             if k == 0
                 && let Some((bits, step)) = counter
-                && a.sig.bytes_needed() <= len
                 && a.sig.conditions.iter().all(|c| c.holds(w))
             {
                 let m = 1u64 << bits;
@@ -1087,6 +1087,34 @@ unit = "km/h"
         w.into_inner().unwrap()
     }
 
+    /// `clean` with `lines` (each with `{t}` for the time stamp) after every 300th line.
+    fn damaged(clean: &[u8], lines: &[&str]) -> Vec<u8> {
+        let mut out = Vec::new();
+        for (i, line) in clean.split_inclusive(|&b| b == b'\n').enumerate() {
+            out.extend_from_slice(line);
+            if i % 300 == 150 {
+                let t = std::str::from_utf8(&line[1..18]).unwrap();
+                for l in lines {
+                    out.extend_from_slice(format!("({t}) {l}\n").as_bytes());
+                }
+            }
+        }
+        out
+    }
+
+    /// `config("left")` with the reverse flag `R` of `message` (1: reversing).
+    fn with_reverse(message: &str) -> (Config, VehicleBusConfig) {
+        let mut cfg = config("left");
+        let vb = cfg.vehicle_bus.as_mut().unwrap();
+        vb.reverse = Some(crate::vehicle::config::ReverseConfig {
+            message: crate::vehicle::MessageRef::Name(message.into()),
+            signal: "R".into(),
+            values: vec![1],
+        });
+        let vb = vb.clone();
+        (cfg, vb)
+    }
+
     fn verdict<'a>(r: &'a CheckReport, what: &str) -> &'a Verdict {
         r.verdicts.iter().find(|v| v.what == what).unwrap()
     }
@@ -1162,16 +1190,7 @@ unit = "km/h"
         // ones (a damaged log): the mapping refuses them, and so does every row and
         // verdict (read as zeros they were a counter jumping back and a 0 deg/s yaw rate)
         let clean = log();
-        let mut damaged = Vec::new();
-        for (i, line) in clean.split_inclusive(|&b| b == b'\n').enumerate() {
-            damaged.extend_from_slice(line);
-            if i % 300 == 150 {
-                let t = std::str::from_utf8(&line[1..18]).unwrap();
-                damaged.extend_from_slice(format!("({t}) can0 0C8#\n").as_bytes());
-                damaged.extend_from_slice(format!("({t}) can0 064#\n").as_bytes());
-                damaged.extend_from_slice(format!("({t}) can0 064#01\n").as_bytes());
-            }
-        }
+        let damaged = damaged(&clean, &["can0 0C8#", "can0 064#", "can0 064#01"]);
         let cfg = config("left");
         let vb = cfg.vehicle_bus.as_ref().unwrap();
         let dbc = DbcFile::index(DBC, "x.dbc");
@@ -1214,23 +1233,9 @@ unit = "km/h"
         );
         assert_ne!(dbc_text, DBC);
         let dbc = DbcFile::index(&dbc_text, "x.dbc");
-        let mut cfg = config("left");
-        let vb = cfg.vehicle_bus.as_mut().unwrap();
-        vb.reverse = Some(crate::vehicle::config::ReverseConfig {
-            message: crate::vehicle::MessageRef::Name("ODO".into()),
-            signal: "R".into(),
-            values: vec![1],
-        });
-        let vb = vb.clone();
+        let (cfg, vb) = with_reverse("ODO");
         let clean = log();
-        let mut damaged = Vec::new();
-        for (i, line) in clean.split_inclusive(|&b| b == b'\n').enumerate() {
-            damaged.extend_from_slice(line);
-            if i % 300 == 150 {
-                let t = std::str::from_utf8(&line[1..18]).unwrap();
-                damaged.extend_from_slice(format!("({t}) can0 0C8#0000000000\n").as_bytes());
-            }
-        }
+        let damaged = damaged(&clean, &["can0 0C8#0000000000"]);
         let a = check(&cfg, &vb, &dbc, &clean[..]).unwrap();
         let b = check(&cfg, &vb, &dbc, &damaged[..]).unwrap();
         for (x, y) in a.signals.iter().zip(&b.signals) {
@@ -1276,14 +1281,7 @@ unit = "km/h"
             }
         }
         let log = w.into_inner().unwrap();
-        let mut cfg = config("left");
-        let vb = cfg.vehicle_bus.as_mut().unwrap();
-        vb.reverse = Some(crate::vehicle::config::ReverseConfig {
-            message: crate::vehicle::MessageRef::Name("GEAR".into()),
-            signal: "R".into(),
-            values: vec![1],
-        });
-        let vb = vb.clone();
+        let (cfg, vb) = with_reverse("GEAR");
         let r = check(&cfg, &vb, &dbc, &log[..]).unwrap();
         assert_eq!(verdict(&r, "yaw-rate sign").verdict, "ok", "{}", r.text());
         // 400 m forward and 60 m back: 460 m rolled by both
