@@ -56,22 +56,35 @@ fn table() -> &'static [f64; GRID] {
     })
 }
 
-/// Bisection for `f(rho)` between the 1-D and the circular values.
+/// `f(rho)`: the root of `containment(r) - 0.95` between the 1-D and the circular values, by
+/// regula falsi with the Illinois modification (the bracket always holds the root, and
+/// convergence is superlinear): about eight quadratures per `rho` where bisection to the
+/// same precision takes forty, so building the table costs a few milliseconds at start.
 fn solve(rho: f64) -> f64 {
+    let g = |r: f64| containment(r, rho) - PROBABILITY;
     let (mut lo, mut hi) = (1.9, 2.5);
+    let (mut g_lo, mut g_hi) = (g(lo), g(hi));
+    let mut r = 0.5 * (lo + hi);
     for _ in 0..60 {
-        let mid = 0.5 * (lo + hi);
-        if containment(mid, rho) < PROBABILITY {
-            lo = mid;
+        r = hi - g_hi * (hi - lo) / (g_hi - g_lo);
+        let g_r = g(r);
+        if g_r == 0.0 || (hi - lo).abs() < 1e-12 {
+            break;
+        }
+        if (g_r > 0.0) == (g_hi > 0.0) {
+            // the same end moved twice: halve the other's weight (Illinois)
+            g_lo *= 0.5;
         } else {
-            hi = mid;
+            (lo, g_lo) = (hi, g_hi);
+        }
+        (hi, g_hi) = (r, g_r);
+        if (hi - lo).abs() < 1e-12 {
+            break;
         }
     }
-    0.5 * (lo + hi)
+    r
 }
 
-/// `P(x1^2 + x2^2 <= r^2)`, `x1 ~ N(0, 1)`, `x2 ~ N(0, rho)`: Simpson's rule over `x1`
-/// of the density times `P(|x2| <= sqrt(r^2 - x1^2))`.
 fn containment(r: f64, rho: f64) -> f64 {
     const STEPS: usize = 400;
     let h = 2.0 * r / STEPS as f64;
@@ -116,6 +129,30 @@ fn erf(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_table_s_roots_are_those_bisection_finds() {
+        // the solver is faster than bisection, not different: on a grid of shapes its root
+        // and a plain 60-step bisection's agree to 1e-9 and both hold 95 %
+        for k in 0..=16 {
+            let rho = f64::from(k) / 16.0;
+            let (mut lo, mut hi) = (1.9, 2.5);
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                if containment(mid, rho) < PROBABILITY {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            let r = solve(rho);
+            assert!((r - 0.5 * (lo + hi)).abs() < 1e-9, "rho {rho}: {r} vs {lo}");
+            assert!(
+                (containment(r, rho) - PROBABILITY).abs() < 1e-9,
+                "rho {rho}"
+            );
+        }
+    }
 
     #[test]
     fn a_circular_error_has_the_rayleigh_radius() {
