@@ -679,8 +679,12 @@ pub fn format_summary(s: &ReplaySummary) -> String {
     );
     let _ = writeln!(
         t,
-        "  stops: {} bias observations ({} rejected), {} retrospective corrections; scale bounds reached {}",
-        e.zero_point_measurements, e.zero_point_rejected, e.retro_corrections, e.scale_limited
+        "  stops: {} bias observations ({} rejected), {} retrospective corrections ({} without a re-run); scale bounds reached {}",
+        e.zero_point_measurements,
+        e.zero_point_rejected,
+        e.retro_corrections,
+        e.linear_updates,
+        e.scale_limited
     );
     t
 }

@@ -74,6 +74,9 @@ pub struct Kinematics {
     /// The sum of every step (never reset, never corrected): the displacement between two
     /// instants is the difference of its values, whatever corrections happened meanwhile.
     track: [f64; 2],
+    /// The sum of the heading's absolute changes (rad; never reset), as [`Kinematics::travelled`]
+    /// is of the distances: how much the car has turned between two instants.
+    pub turned: f64,
     /// (time, track, heading) of recent steps.
     history: VecDeque<(i64, [f64; 2], f64)>,
     odometer_m: f64,
@@ -113,6 +116,7 @@ impl Kinematics {
             stopped: false,
             distance_since_fix: 0.0,
             track: [0.0; 2],
+            turned: 0.0,
             history: VecDeque::with_capacity(HISTORY),
             odometer_m: 0.0,
             motion: VecDeque::with_capacity(64),
@@ -227,12 +231,19 @@ impl Kinematics {
         }
         let true_rate = cal.true_rate(rate, dtemp);
         self.heading -= true_rate * dt;
+        self.turned += (true_rate * dt).abs();
         self.rate_cw = -true_rate;
         YawStep::Turn {
             dt,
             rate: true_rate,
             dtemp,
         }
+    }
+
+    /// The distance travelled, forwards or backwards (m; never reset, the odometer scale
+    /// applied as it was at each step).
+    pub fn travelled(&self) -> f64 {
+        self.odometer_m
     }
 
     /// True if this odometer increment means the standing car moves again.

@@ -35,6 +35,8 @@
 //!   stretch since the last anchor (a fix or a stop observation) and keeps the inputs;
 //!   after a stop observation it smooths the stretch and re-integrates it with the
 //!   smoothed calibration: the estimate jumps to the corrected one (DR_STATUS.Corrected).
+//!   A stop whose correction is small enough that the re-integration could not move the
+//!   estimate by a millimetre (`smoother::second_order_m`) keeps the filter's update.
 //! - **ErrorRadius** is the 95 % radius of the position covariance (`radius`) plus the
 //!   odometer's reading step along the road and, once aligned, the heading's spread across
 //!   the ellipse's long axis (`observe::heading_spread`); in Mode 1 it adds the full swing
@@ -183,6 +185,8 @@ pub struct EngineCounters {
     pub zero_point_measurements: u64,
     pub zero_point_rejected: u64,
     pub retro_corrections: u64,
+    /// ... of which stops' updates exact to first order (no re-run of the stretch).
+    pub linear_updates: u64,
     /// Fixes whose innovation said the covariance had become too confident (inflated).
     pub covariance_inflations: u64,
     /// Smoother passes that could not factor a covariance (the filter's result stands).
@@ -523,9 +527,8 @@ impl Engine {
         self.filter.close_node(t_us);
         let before = [self.kin.east, self.kin.north, self.kin.heading];
         let dx = inn.apply(&mut self.filter);
-        let relinearised = self.relinearise(&dx, &observe);
-        match relinearised {
-            Some((r, offset, m, delta)) => {
+        match self.relinearise(&dx, stop.is_some(), &observe) {
+            Relinearised::Rerun(r, offset, m, delta) => {
                 let distance_since_fix = self.kin.distance_since_fix;
                 self.kin = r.kin;
                 // the distance since the last fix is the live one (the re-run started mid-way)
@@ -541,8 +544,13 @@ impl Engine {
                     .settle_last(&self.filter.p, &delta, &m, &lin);
                 self.counters.retro_corrections += 1;
             }
-            None => {
-                self.counters.smoother_failures += 1;
+            outcome @ (Relinearised::Linear | Relinearised::Failed) => {
+                if matches!(outcome, Relinearised::Linear) {
+                    self.counters.retro_corrections += 1;
+                    self.counters.linear_updates += 1;
+                } else {
+                    self.counters.smoother_failures += 1;
+                }
                 let pre = self.filter.cal;
                 self.inject(&dx);
                 self.filter
@@ -578,24 +586,42 @@ impl Engine {
     }
 
     /// Gauss-Newton iterations of the smoother about the trajectory the last one found,
-    /// from the filter's update `dx` (see `smoother`): the last re-run, its start offset
-    /// from the stretch's start, the estimate's offset from it at the end before the
-    /// observation, and the correction the observation makes there; `None` when a
-    /// covariance could not be factored.
+    /// from the filter's update `dx` (see `smoother`). None for an observation linear in
+    /// the state (`linear_observation`: a stop's bias) whose update is already exact to a
+    /// millimetre along the stretch ([`smoother::second_order_m`]: most stops, whose
+    /// corrections are small); a fix's or a chord's depends on the heading and is always
+    /// iterated.
     fn relinearise<const M: usize>(
         &mut self,
         dx: &Vector,
+        linear_observation: bool,
         observe: &impl Fn(&Noise, &Kinematics, &Filter) -> Option<Innovation<M>>,
-    ) -> Option<(smoother::Rerun, Vector, Vector, Vector)> {
+    ) -> Relinearised {
         let learn = self.filter.learn;
         let nodes = self.filter.log.nodes();
-        let node0 = nodes.first()?.clone();
+        let (Some(node0), Some(node_end)) = (nodes.first().cloned(), nodes.last()) else {
+            return Relinearised::Failed;
+        };
+        let travelled = self.kin.travelled() - self.stretch.start.travelled();
+        let turned = self.kin.turned - self.stretch.start.turned;
+        let duration = (node_end.t_us - node0.t_us) as f64 * 1e-6;
         let mut end_dx = *dx;
         let mut offset = self.stretch.lin_offset;
         let mut last: Option<(smoother::Rerun, Vector, Vector, Vector)> = None;
         for _ in 0..noise::SMOOTHER_ITERATIONS {
             let nodes = last.as_ref().map_or(nodes, |(r, ..)| r.filter.log.nodes());
-            let start = smoother::smooth(nodes, &end_dx, &learn, &mut self.smoothed)?;
+            let Some(smoothed) = smoother::smooth(nodes, &end_dx, &learn, &mut self.smoothed)
+            else {
+                return Relinearised::Failed;
+            };
+            if linear_observation
+                && last.is_none()
+                && smoother::second_order_m(&smoothed.largest, travelled, turned, duration)
+                    < self.noise.linear_update_m
+            {
+                return Relinearised::Linear;
+            }
+            let start = smoothed.start;
             // the last re-run's linearisation point is where the estimate is: another
             // would re-integrate the same trajectory
             let converged = start[E].hypot(start[N]) < noise::SMOOTHER_CONVERGED_M
@@ -604,7 +630,7 @@ impl Engine {
                 break;
             }
             offset += start;
-            let mut r = smoother::rerun(
+            let Some(mut r) = smoother::rerun(
                 &self.cfg,
                 &self.noise,
                 &self.stretch,
@@ -613,8 +639,12 @@ impl Engine {
                 &learn,
                 &offset,
                 &self.smoothed,
-            )?;
-            let again = observe(&self.noise, &r.kin, &r.filter)?;
+            ) else {
+                return Relinearised::Failed;
+            };
+            let Some(again) = observe(&self.noise, &r.kin, &r.filter) else {
+                return Relinearised::Failed;
+            };
             let m = r.filter.dx;
             end_dx = again.apply_about(&mut r.filter, &m);
             last = Some((r, offset, m, end_dx));
@@ -622,7 +652,10 @@ impl Engine {
                 break;
             }
         }
-        last
+        match last {
+            Some((r, offset, m, delta)) => Relinearised::Rerun(r, offset, m, delta),
+            None => Relinearised::Failed,
+        }
     }
 
     /// Add an error-state correction to the nominal state (pose and calibration), holding
@@ -1407,6 +1440,20 @@ struct Fix {
     speed: f64,
     /// The dead-reckoned position at the cut-off.
     p_then: [f64; 2],
+}
+
+/// What [`Engine::relinearise`] made of an observation. (Returned once per observation and
+/// moved straight into the engine: the large variant is not worth a box.)
+#[allow(clippy::large_enum_variant)]
+enum Relinearised {
+    /// The last re-run, its start offset from the stretch's start, the estimate's offset
+    /// from it at the end before the observation, and the correction the observation makes
+    /// there.
+    Rerun(smoother::Rerun, Vector, Vector, Vector),
+    /// The filter's first-order update is exact to a millimetre: no re-run.
+    Linear,
+    /// A covariance could not be factored: the filter's first-order update stands.
+    Failed,
 }
 
 #[cfg(test)]

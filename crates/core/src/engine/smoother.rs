@@ -187,17 +187,27 @@ pub fn rerun(
         .then_some(Rerun { kin, filter })
 }
 
-/// The smoothed correction of the first node (the stretch's start), and the smoothed
-/// calibration at every node into `out` (time, calibration), given the correction `dx_end`
-/// at the last node; all relative to the nodes' linearisation point (each node's `dx` is
-/// the prior's mean there). `None` when a predicted covariance cannot be factored (the
-/// caller keeps the filter's first-order result).
+/// The smoothed corrections of the stretch, given the correction `dx_end` at its last node.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Smoothed {
+    /// The first node's (the stretch's start) ...
+    pub start: Vector,
+    /// ... and the largest of every state's over all the nodes (absolute values): how far
+    /// the smoothed trajectory lies from the one the filter linearised about.
+    pub largest: Vector,
+}
+
+/// The smoothed corrections ([`Smoothed`]), and the smoothed calibration at every node into
+/// `out` (time, calibration), given the correction `dx_end` at the last node; all relative
+/// to the nodes' linearisation point (each node's `dx` is the prior's mean there). `None`
+/// when a predicted covariance cannot be factored (the caller keeps the filter's
+/// first-order result).
 pub fn smooth(
     nodes: &[Node],
     dx_end: &Vector,
     learn: &[bool; DIM],
     out: &mut Vec<(i64, Calibration)>,
-) -> Option<Vector> {
+) -> Option<Smoothed> {
     out.clear();
     let last = nodes.last()?;
     // a consider state is never corrected, at no node
@@ -210,6 +220,7 @@ pub fn smooth(
         v
     };
     let mut dx = keep(*dx_end);
+    let mut largest = dx.abs();
     let mut smoothed = last.cal;
     smoothed.inject(&dx);
     out.push((last.t_us, smoothed));
@@ -223,12 +234,28 @@ pub fn smooth(
         if dx.iter().any(|x| !x.is_finite()) {
             return None;
         }
+        largest = largest.sup(&dx.abs());
         let mut cal = node.cal;
         cal.inject(&dx);
         out.push((node.t_us, cal));
     }
     out.reverse();
-    Some(dx)
+    Some(Smoothed { start: dx, largest })
+}
+
+/// How far the filter's first-order update can be off at the stretch's end (m): the
+/// terms of second order in the smoothed corrections ([`Smoothed::largest`]: heading
+/// `dpsi`, bias `db`, scale `ds`, odometer scale `dodo`) that linearising about the old
+/// trajectory leaves out, over a stretch of `travelled` m, `turned` rad (the sum of the
+/// heading's absolute changes) and `duration` s. A heading off by `dpsi` moves a position
+/// `dpsi^2 / 2` per metre along its direction, and `dodo dpsi` with the odometer scale;
+/// the heading itself is second order in the scale (`(rate - b) / (1 + s)`): off by up
+/// to `ds^2 turned + ds db duration`, which the position carries over the stretch.
+/// [`super::Engine`] re-runs the stretch only where this exceeds a millimetre.
+pub fn second_order_m(largest: &Vector, travelled: f64, turned: f64, duration: f64) -> f64 {
+    let (dpsi, db, ds, dodo) = (largest[PSI], largest[BIAS], largest[SCALE], largest[ODO]);
+    let heading = ds * (ds * turned + db * duration);
+    travelled.abs() * (0.5 * dpsi * dpsi + dodo * dpsi + heading)
 }
 
 /// `A^-1 b` for a symmetric positive definite `A`, by Cholesky on `D A D` with `D` the
@@ -346,7 +373,9 @@ mod tests {
         let step = 0.1f64.to_radians();
         let dx = f.p.column(BIAS) * (step / f.p[(BIAS, BIAS)]);
         let mut out = Vec::new();
-        let start = smooth(f.log.nodes(), &dx, &[true; DIM], &mut out).unwrap();
+        let start = smooth(f.log.nodes(), &dx, &[true; DIM], &mut out)
+            .unwrap()
+            .start;
         assert!(
             start[BIAS].abs() < 1e-9 && start[PSI].abs() < 1e-6,
             "{start:?}"
@@ -361,5 +390,29 @@ mod tests {
         }
         let mid = calibration_at(&out, t / 2).unwrap();
         assert!((mid.bias - step / 2.0).abs() < 1e-3 * step);
+    }
+
+    #[test]
+    fn the_second_order_terms_are_the_heading_s_square_and_the_scale_s() {
+        let mut d = Vector::zeros();
+        assert_eq!(second_order_m(&d, 1000.0, 10.0, 100.0), 0.0);
+        // a milliradian over a kilometre: the position along it is off by 1 - cos, half a
+        // millimetre
+        d[PSI] = 1e-3;
+        let e = second_order_m(&d, 1000.0, 0.0, 0.0);
+        assert!((e - 1000.0 * (1.0 - 1e-3f64.cos())).abs() < 1e-9, "{e}");
+        // ... and with the odometer scale corrected too, their product
+        d[ODO] = 1e-3;
+        assert!((second_order_m(&d, 1000.0, 0.0, 0.0) - 1.5e-3).abs() < 1e-9);
+        // a scale correction of 1e-3 over a full turn bends the heading by 2 pi 1e-6, and a
+        // bias correction with it by the product over the stretch's time
+        let mut s = Vector::zeros();
+        s[SCALE] = 1e-3;
+        let turn = std::f64::consts::TAU;
+        let e = second_order_m(&s, 1000.0, turn, 0.0);
+        assert!((e - 1000.0 * turn * 1e-6).abs() < 1e-12, "{e}");
+        s[BIAS] = 1e-4;
+        let e = second_order_m(&s, 1000.0, turn, 100.0);
+        assert!((e - 1000.0 * (turn * 1e-6 + 1e-5)).abs() < 1e-12, "{e}");
     }
 }

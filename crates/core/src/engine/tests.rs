@@ -323,6 +323,49 @@ fn between_two_stops_a_drifting_bias_is_smoothed_out() {
 }
 
 #[test]
+fn a_stop_whose_correction_is_small_needs_no_re_run_and_lands_where_one_would() {
+    // The same drive twice: two beacons align the heading, then turns both ways, a
+    // drifting zero point and six stops. Once as the engine runs, once with the stretch
+    // re-run at every stop. The stops after the first barely move the estimate, so their
+    // first-order update stands; the two estimates agree to the millimetre per stop the
+    // shortcut allows.
+    let drive = |rerun_always: bool| {
+        let mut car = Car::new(&cfg());
+        if rerun_always {
+            car.engine.noise.linear_update_m = 0.0;
+        }
+        car.zero_mv = 2502.0;
+        car.beacon(1, LAT0, LON0);
+        car.drive(20.0, 10.0, 0.0);
+        car.beacon_at(2, 0.0, car.distance);
+        for k in 0..6 {
+            car.zero_mv += 0.3;
+            car.drive(15.0, 10.0, if k % 2 == 0 { 6.0 } else { -6.0 });
+            car.stand(20.0);
+        }
+        car.drive(0.5, 10.0, 0.0);
+        let linear = car.engine.counters().linear_updates;
+        (
+            car.est(),
+            linear,
+            car.engine.counters().zero_point_measurements,
+        )
+    };
+    let (fast, linear, stops) = drive(false);
+    let (exact, none, _) = drive(true);
+    assert_eq!(none, 0);
+    assert!(
+        linear >= 3 && stops >= 6,
+        "{linear} of {stops} stops without a re-run"
+    );
+    let moved = (fast.east_m - exact.east_m).hypot(fast.north_m - exact.north_m);
+    assert!(moved < 6e-3, "{moved} m from the re-run's estimate");
+    assert!((fast.heading_deg - exact.heading_deg).abs() < 1e-3);
+    assert!((fast.yaw_bias_dps - exact.yaw_bias_dps).abs() < 1e-5);
+    assert!((fast.error_radius_m - exact.error_radius_m).abs() < 1e-3 * exact.error_radius_m);
+}
+
+#[test]
 fn a_standing_car_keeps_its_heading_and_its_buffers_bounded() {
     let mut car = Car::new(&cfg());
     car.zero_mv = 2510.0; // 10 mV off: 0.4 deg/s if it were integrated
