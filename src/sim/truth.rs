@@ -56,6 +56,11 @@ pub enum TruthFileError {
     },
     #[error(transparent)]
     Output(#[from] crate::outfile::OutputError),
+    #[error("{path}: the file is empty, expected a header `{expected}` and rows")]
+    Empty {
+        path: String,
+        expected: &'static str,
+    },
     #[error("{path}: header is `{found}`, expected `{expected}`")]
     Header {
         path: String,
@@ -193,12 +198,14 @@ fn read_rows<R: BufRead, T>(
     mut parse: impl FnMut(&[&str], RowError) -> Result<T, TruthFileError>,
 ) -> Result<Vec<T>, TruthFileError> {
     let mut out = Vec::new();
+    let mut lines = 0;
     for (i, line) in capped_lines(r).enumerate() {
         let line = line.map_err(|e| TruthFileError::Io {
             path: path.into(),
             source: e,
         })?;
         let line = line.trim_end();
+        lines += 1;
         if i == 0 {
             if line != header {
                 let mut found: String = line.chars().take(80).collect();
@@ -226,6 +233,13 @@ fn read_rows<R: BufRead, T>(
             return Err(bad(format!("{} fields, expected {n_fields}", f.len())));
         }
         out.push(parse(&f, &bad)?);
+    }
+    if lines == 0 {
+        // an empty file is not a table without rows: it was never written as one
+        return Err(TruthFileError::Empty {
+            path: path.into(),
+            expected: header,
+        });
     }
     Ok(out)
 }
@@ -609,6 +623,17 @@ mod tests {
         let mut buf = Vec::new();
         write_beacons(&mut buf, &b).unwrap();
         assert_eq!(read_beacons(&buf[..], "b").unwrap(), b);
+        // a header without rows is a table of no beacons; an empty file is refused
+        let header = format!("{BEACONS_HEADER}\n");
+        assert_eq!(read_beacons(header.as_bytes(), "b").unwrap(), vec![]);
+        let empty = read_beacons(&b""[..], "beacons.csv").unwrap_err();
+        assert!(matches!(empty, TruthFileError::Empty { .. }));
+        assert!(
+            empty
+                .to_string()
+                .starts_with("beacons.csv: the file is empty"),
+            "{empty}"
+        );
     }
 
     #[test]
