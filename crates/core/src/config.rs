@@ -459,7 +459,7 @@ impl Config {
                 if !r.contains(v) {
                     problems.push(Problem {
                         key: key(k),
-                        value: v.to_string(),
+                        value: shown_number(v),
                         allowed: r.to_string(),
                     });
                 }
@@ -712,6 +712,17 @@ impl fmt::Display for Range {
     }
 }
 
+/// A configured number as an error message shows it: as written for everyday values, in
+/// exponent form beyond 1e15 or below 1e-6 (`1e308` is not echoed as 309 digits).
+pub fn shown_number(v: f64) -> String {
+    let a = v.abs();
+    if v.is_finite() && a != 0.0 && !(1e-6..1e15).contains(&a) {
+        format!("{v:e}")
+    } else {
+        v.to_string()
+    }
+}
+
 /// The range of one numeric key of a `C` (the configuration, or a section a service parses).
 pub struct Check<C = Config> {
     pub section: &'static str,
@@ -757,7 +768,7 @@ impl<C> Check<C> {
         let v = (self.get)(cfg)?;
         (!self.range.contains(v)).then(|| Problem {
             key: self.name(),
-            value: v.to_string(),
+            value: shown_number(v),
             allowed: self.range.to_string(),
         })
     }
@@ -1084,6 +1095,9 @@ unit = "km/h"
             ("inf", "inf"),
             ("-3.0", "-3"),
             ("0.4", "0.4"),
+            // extremes in exponent form, not hundreds of digits
+            ("1e-9", "1e-9"),
+            ("-2.5e300", "-2.5e300"),
         ] {
             assert_eq!(
                 error(&format!("[beacons]\ngate_probability = {v}\n")),
@@ -1105,7 +1119,7 @@ unit = "km/h"
             "[stop] settling_time_s = NaN",
             "[stop] min_measure_time_s = inf",
             "[gyro] max_sensitivity_correction = -1",
-            "[gyro] temperature_coefficient_mv_per_c = 1000000",
+            "[gyro] temperature_coefficient_mv_per_c = 1e300:",
             "[beacons] fix_lateral_sigma_m = NaN",
             "[beacons] info_max_age_s = NaN",
         ] {

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
 use super::dbc::MessageRef;
-use crate::config::Problem;
+use crate::config::{Problem, shown_number};
 
 /// `[vehicle_bus]`: the car's own bus, read through the car's DBC.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -325,7 +325,7 @@ impl VehicleBusConfig {
                 if !(y.max_abs_deg_s.is_finite() && y.max_abs_deg_s > 0.0) {
                     bad(
                         "[vehicle_bus.yaw_rate] max_abs_deg_s",
-                        y.max_abs_deg_s.to_string(),
+                        shown_number(y.max_abs_deg_s),
                         "> 0",
                     );
                 }
@@ -349,7 +349,7 @@ impl VehicleBusConfig {
                 if !(w.track_m.is_finite() && (0.5..=3.0).contains(&w.track_m)) {
                     bad(
                         "[vehicle_bus.wheel_yaw_rate] track_m",
-                        w.track_m.to_string(),
+                        shown_number(w.track_m),
                         "a number >= 0.5 and <= 3 (m)",
                     );
                 }
@@ -357,14 +357,14 @@ impl VehicleBusConfig {
                 if !(t.is_finite() && (0.0..=5.0).contains(&t)) {
                     bad(
                         "[vehicle_bus.wheel_yaw_rate] tyre_mismatch_sigma_deg_per_m",
-                        t.to_string(),
+                        shown_number(t),
                         "a number >= 0 and <= 5",
                     );
                 }
                 if !(w.max_abs_deg_s.is_finite() && w.max_abs_deg_s > 0.0) {
                     bad(
                         "[vehicle_bus.wheel_yaw_rate] max_abs_deg_s",
-                        w.max_abs_deg_s.to_string(),
+                        shown_number(w.max_abs_deg_s),
                         "> 0",
                     );
                 }
@@ -380,7 +380,7 @@ impl VehicleBusConfig {
         {
             bad(
                 "[vehicle_bus] signal_age_sigma_s",
-                self.signal_age_sigma_s.to_string(),
+                shown_number(self.signal_age_sigma_s),
                 "a number >= 0 and <= 1",
             );
         }
@@ -408,7 +408,7 @@ impl VehicleBusConfig {
             {
                 bad(
                     "[vehicle_bus.distance] metres_per_count",
-                    metres_per_count.to_string(),
+                    shown_number(*metres_per_count),
                     "> 0 and < 100",
                 );
             }
