@@ -535,11 +535,12 @@ impl ReplayArgs {
         drop(span);
         bar.finish();
         let summary = summary.with_context(|| {
-            format!(
-                "replaying {} into {}",
-                self.input.display(),
-                self.output.display()
-            )
+            let into = if self.output == Path::new("-") {
+                "standard output".to_string()
+            } else {
+                self.output.display().to_string()
+            };
+            format!("replaying {shown} into {into}")
         })?;
         check_usable(&summary, &shown, self.max_bad_lines_ratio)?;
         output.commit()?;
