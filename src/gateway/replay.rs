@@ -680,7 +680,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
     );
     let _ = writeln!(
         t,
-        "  stops: {} bias observations ({} rejected), {} retrospective corrections ({} without a re-run); scale bounds reached {}",
+        "  stops: {} bias observations ({} rejected), {} retrospective corrections at stops and fixes ({} stops needed no re-run); scale bounds reached {}",
         e.zero_point_measurements,
         e.zero_point_rejected,
         e.retro_corrections,

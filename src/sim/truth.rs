@@ -56,7 +56,7 @@ pub enum TruthFileError {
     },
     #[error(transparent)]
     Output(#[from] crate::outfile::OutputError),
-    #[error("{path}: the file is empty, expected a header `{expected}` and rows")]
+    #[error("{path}: the file is empty (a table starts with its header `{expected}`)")]
     Empty {
         path: String,
         expected: &'static str,

@@ -74,9 +74,13 @@ pub struct Kinematics {
     /// The sum of every step (never reset, never corrected): the displacement between two
     /// instants is the difference of its values, whatever corrections happened meanwhile.
     track: [f64; 2],
-    /// The sum of the heading's absolute changes (rad; never reset), as [`Kinematics::travelled`]
-    /// is of the distances: how much the car has turned between two instants.
-    pub turned: f64,
+    /// Sums over the moving yaw steps (never reset), as [`Kinematics::travelled`] is of the
+    /// distances: of the heading's absolute changes (rad), and of the bias regressor's
+    /// absolute value times the step (degC s, or m for the speed regressor). Between two
+    /// instants: how much the car turned, and how much a temperature coefficient's error
+    /// could turn it ([`super::smoother::SecondOrder`]).
+    turned: f64,
+    regressed: f64,
     /// (time, track, heading) of recent steps.
     history: VecDeque<(i64, [f64; 2], f64)>,
     odometer_m: f64,
@@ -117,6 +121,7 @@ impl Kinematics {
             distance_since_fix: 0.0,
             track: [0.0; 2],
             turned: 0.0,
+            regressed: 0.0,
             history: VecDeque::with_capacity(HISTORY),
             odometer_m: 0.0,
             motion: VecDeque::with_capacity(64),
@@ -232,6 +237,7 @@ impl Kinematics {
         let true_rate = cal.true_rate(rate, dtemp);
         self.heading -= true_rate * dt;
         self.turned += (true_rate * dt).abs();
+        self.regressed += (dtemp * dt).abs();
         self.rate_cw = -true_rate;
         YawStep::Turn {
             dt,
@@ -244,6 +250,17 @@ impl Kinematics {
     /// applied as it was at each step).
     pub fn travelled(&self) -> f64 {
         self.odometer_m
+    }
+
+    /// The sum of the heading's absolute changes while moving (rad; never reset).
+    pub fn turned(&self) -> f64 {
+        self.turned
+    }
+
+    /// The sum of the bias regressor's absolute value over the moving yaw steps, times
+    /// their length (degC s, or m for the speed regressor; never reset).
+    pub fn regressed(&self) -> f64 {
+        self.regressed
     }
 
     /// True if this odometer increment means the standing car moves again.

@@ -35,8 +35,9 @@
 //!   stretch since the last anchor (a fix or a stop observation) and keeps the inputs;
 //!   after a stop observation it smooths the stretch and re-integrates it with the
 //!   smoothed calibration: the estimate jumps to the corrected one (DR_STATUS.Corrected).
-//!   A stop whose correction is small enough that the re-integration could not move the
-//!   estimate by a millimetre (`smoother::second_order_m`) keeps the filter's update.
+//!   A stop whose correction is small enough that the re-integration would move the
+//!   estimate by less than the iterations' tolerances (`smoother::SecondOrder`) keeps the
+//!   filter's update.
 //! - **ErrorRadius** is the 95 % radius of the position covariance (`radius`) plus the
 //!   odometer's reading step along the road and, once aligned, the heading's spread across
 //!   the ellipse's long axis (`observe::heading_spread`); in Mode 1 it adds the full swing
@@ -185,7 +186,8 @@ pub struct EngineCounters {
     pub zero_point_measurements: u64,
     pub zero_point_rejected: u64,
     pub retro_corrections: u64,
-    /// ... of which stops' updates exact to first order (no re-run of the stretch).
+    /// Stops' updates exact to a millimetre as they were (no re-run of the stretch; counted
+    /// in `retro_corrections` too).
     pub linear_updates: u64,
     /// Fixes whose innovation said the covariance had become too confident (inflated).
     pub covariance_inflations: u64,
@@ -586,11 +588,12 @@ impl Engine {
     }
 
     /// Gauss-Newton iterations of the smoother about the trajectory the last one found,
-    /// from the filter's update `dx` (see `smoother`). None for an observation linear in
-    /// the state (`linear_observation`: a stop's bias) whose update is already exact to a
-    /// millimetre along the stretch ([`smoother::second_order_m`]: most stops, whose
-    /// corrections are small); a fix's or a chord's depends on the heading and is always
-    /// iterated.
+    /// from the filter's update `dx` (see `smoother`). No re-run for an observation linear
+    /// in the state (`linear_observation`: a stop's bias) whose update is already exact to
+    /// the iterations' tolerances, a millimetre at the stretch's end and
+    /// `SMOOTHER_CONVERGED_RAD` in the heading ([`smoother::SecondOrder`]: most stops,
+    /// whose corrections are small); a fix's or a chord's depends on the heading and is
+    /// always iterated.
     fn relinearise<const M: usize>(
         &mut self,
         dx: &Vector,
@@ -602,9 +605,14 @@ impl Engine {
         let (Some(node0), Some(node_end)) = (nodes.first().cloned(), nodes.last()) else {
             return Relinearised::Failed;
         };
-        let travelled = self.kin.travelled() - self.stretch.start.travelled();
-        let turned = self.kin.turned - self.stretch.start.turned;
-        let duration = (node_end.t_us - node0.t_us) as f64 * 1e-6;
+        let (k, k0) = (&self.kin, &self.stretch.start);
+        let shape = smoother::StretchShape {
+            travelled_m: k.travelled() - k0.travelled(),
+            turned_rad: k.turned() - k0.turned(),
+            regressed: k.regressed() - k0.regressed(),
+            duration_s: (node_end.t_us - node0.t_us) as f64 * 1e-6,
+            scale: self.filter.cal.scale,
+        };
         let mut end_dx = *dx;
         let mut offset = self.stretch.lin_offset;
         let mut last: Option<(smoother::Rerun, Vector, Vector, Vector)> = None;
@@ -614,12 +622,13 @@ impl Engine {
             else {
                 return Relinearised::Failed;
             };
-            if linear_observation
-                && last.is_none()
-                && smoother::second_order_m(&smoothed.largest, travelled, turned, duration)
-                    < self.noise.linear_update_m
-            {
-                return Relinearised::Linear;
+            if linear_observation && last.is_none() {
+                let left_out = smoother::SecondOrder::of(&smoothed.largest, &shape);
+                if left_out.position_m < self.noise.linear_update_m
+                    && left_out.heading_rad < noise::SMOOTHER_CONVERGED_RAD
+                {
+                    return Relinearised::Linear;
+                }
             }
             let start = smoothed.start;
             // the last re-run's linearisation point is where the estimate is: another
@@ -1450,7 +1459,7 @@ enum Relinearised {
     /// from it at the end before the observation, and the correction the observation makes
     /// there.
     Rerun(smoother::Rerun, Vector, Vector, Vector),
-    /// The filter's first-order update is exact to a millimetre: no re-run.
+    /// The filter's first-order update is exact to the iterations' tolerances: no re-run.
     Linear,
     /// A covariance could not be factored: the filter's first-order update stands.
     Failed,

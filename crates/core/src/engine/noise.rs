@@ -76,10 +76,10 @@ pub const SMOOTHER_ITERATIONS: usize = 12;
 pub const SMOOTHER_CONVERGED_M: f64 = 1e-3;
 pub const SMOOTHER_CONVERGED_RAD: f64 = 1.7e-5;
 /// A stop's update (linear in the state) is not iterated at all when the terms of second
-/// order it leaves out along the stretch are below this (m; `smoother::second_order_m`):
-/// the same millimetre, so a re-run would move the estimate less than the iterations'
-/// own tolerance. Most stops' corrections are that small, and the re-run of the stretch
-/// was most of the node's work.
+/// order it leaves out are below the iterations' own tolerances (`smoother::SecondOrder`):
+/// this (m) in the position at the stretch's end, and [`SMOOTHER_CONVERGED_RAD`] in the
+/// heading, which the car carries on to the next re-run. Most stops' corrections are that
+/// small, and the re-run of the stretch was most of the node's work.
 pub const SMOOTHER_LINEAR_M: f64 = SMOOTHER_CONVERGED_M;
 
 /// The filter's noise model in SI units, derived once from the configuration.
@@ -134,11 +134,11 @@ pub struct Noise {
     pub yaw_rate_step: f64,
     /// Chi-square threshold of the fix gate (2 degrees of freedom).
     pub gate_chi2: f64,
+    /// The 1-degree-of-freedom threshold of the same probability (chord-length gate).
+    pub gate_chi2_1d: f64,
     /// [`SMOOTHER_LINEAR_M`] (a field so that a test can compare with a re-run at every
     /// stop).
     pub linear_update_m: f64,
-    /// The 1-degree-of-freedom threshold of the same probability (chord-length gate).
-    pub gate_chi2_1d: f64,
 }
 
 impl Noise {
@@ -199,8 +199,8 @@ impl Noise {
                 * DEG,
             // chi-square quantiles: 2 dof in closed form, 1 dof through the normal quantile
             gate_chi2: -2.0 * (1.0 - p).ln(),
-            linear_update_m: SMOOTHER_LINEAR_M,
             gate_chi2_1d: normal_quantile(0.5 + p / 2.0).powi(2),
+            linear_update_m: SMOOTHER_LINEAR_M,
         }
     }
 }

@@ -4,9 +4,9 @@
 //! 95 % probability. For an error `x ~ N(0, P)` with eigenvalues `l1 >= l2` of `P` the
 //! radius is `sqrt(l1) f(l2 / l1)`, where `f(rho)` solves
 //! `P(x1^2 + x2^2 <= f^2) = 0.95` for `x1 ~ N(0, 1)`, `x2 ~ N(0, rho)`: from 1.960 (all the
-//! error along one axis) to 2.448 (a circular error). `f` is computed once by quadrature
-//! and bisection on a grid of `rho` and interpolated, so the radius is exact for a
-//! Gaussian to better than 1e-4 relative.
+//! error along one axis) to 2.448 (a circular error). `f` is computed once, by quadrature
+//! and a bracketing root finder, on a grid of `rho` and interpolated, so the radius is
+//! exact for a Gaussian to better than 1e-4 relative.
 
 use std::sync::OnceLock;
 
@@ -85,6 +85,8 @@ fn solve(rho: f64) -> f64 {
     r
 }
 
+/// `P(x1^2 + x2^2 <= r^2)`, `x1 ~ N(0, 1)`, `x2 ~ N(0, rho)`: Simpson's rule over `x1`
+/// of the density times `P(|x2| <= sqrt(r^2 - x1^2))`.
 fn containment(r: f64, rho: f64) -> f64 {
     const STEPS: usize = 400;
     let h = 2.0 * r / STEPS as f64;

@@ -243,19 +243,56 @@ pub fn smooth(
     Some(Smoothed { start: dx, largest })
 }
 
-/// How far the filter's first-order update can be off at the stretch's end (m): the
-/// terms of second order in the smoothed corrections ([`Smoothed::largest`]: heading
-/// `dpsi`, bias `db`, scale `ds`, odometer scale `dodo`) that linearising about the old
-/// trajectory leaves out, over a stretch of `travelled` m, `turned` rad (the sum of the
-/// heading's absolute changes) and `duration` s. A heading off by `dpsi` moves a position
-/// `dpsi^2 / 2` per metre along its direction, and `dodo dpsi` with the odometer scale;
-/// the heading itself is second order in the scale (`(rate - b) / (1 + s)`): off by up
-/// to `ds^2 turned + ds db duration`, which the position carries over the stretch.
-/// [`super::Engine`] re-runs the stretch only where this exceeds a millimetre.
-pub fn second_order_m(largest: &Vector, travelled: f64, turned: f64, duration: f64) -> f64 {
-    let (dpsi, db, ds, dodo) = (largest[PSI], largest[BIAS], largest[SCALE], largest[ODO]);
-    let heading = ds * (ds * turned + db * duration);
-    travelled.abs() * (0.5 * dpsi * dpsi + dodo * dpsi + heading)
+/// The stretch a correction applies to: what the car did over it (differences of
+/// [`Kinematics::travelled`], [`Kinematics::turned`], [`Kinematics::regressed`]), how long
+/// it lasted (s), and the yaw-rate scale's nominal value at its end.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StretchShape {
+    pub travelled_m: f64,
+    pub turned_rad: f64,
+    pub regressed: f64,
+    pub duration_s: f64,
+    pub scale: f64,
+}
+
+/// How far the filter's first-order update can be off at the stretch's end: the terms of
+/// second order in the smoothed corrections ([`Smoothed::largest`]: heading `dpsi`, bias
+/// `db`, temperature coefficient `dc`, scale `ds`, odometer scale `dodo`) that linearising
+/// about the old trajectory leaves out.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SecondOrder {
+    /// In the heading (rad), which the car then carries on: the rate is
+    /// `(measured - b - c dT) / (1 + s)`, of second order in the scale with itself
+    /// (`ds^2 turned`) and with the bias and the coefficient (`ds db duration`,
+    /// `ds dc regressed`), each over `(1 + s)^2` from the derivatives of `1 / (1 + s)`.
+    pub heading_rad: f64,
+    /// In the position (m): a heading off by `dpsi` moves it `dpsi^2 / 2` per metre along
+    /// its direction, and `dodo dpsi` with the odometer scale; and the heading's own
+    /// second-order error, carried over the stretch.
+    pub position_m: f64,
+}
+
+impl SecondOrder {
+    pub fn of(largest: &Vector, shape: &StretchShape) -> Self {
+        let (dpsi, db, dc, ds, dodo) = (
+            largest[PSI],
+            largest[BIAS],
+            largest[TEMP],
+            largest[SCALE],
+            largest[ODO],
+        );
+        let k = (1.0 + shape.scale).max(0.5).powi(-2);
+        let heading_rad = k
+            * ds
+            * (ds * shape.turned_rad.abs()
+                + db * shape.duration_s.abs()
+                + dc * shape.regressed.abs());
+        let position_m = shape.travelled_m.abs() * (0.5 * dpsi * dpsi + dodo * dpsi + heading_rad);
+        Self {
+            heading_rad,
+            position_m,
+        }
+    }
 }
 
 /// `A^-1 b` for a symmetric positive definite `A`, by Cholesky on `D A D` with `D` the
@@ -394,25 +431,51 @@ mod tests {
 
     #[test]
     fn the_second_order_terms_are_the_heading_s_square_and_the_scale_s() {
+        let shape = |travelled_m, turned_rad, regressed, duration_s| StretchShape {
+            travelled_m,
+            turned_rad,
+            regressed,
+            duration_s,
+            scale: 0.0,
+        };
+        let of = |d: &Vector, s: StretchShape| SecondOrder::of(d, &s);
         let mut d = Vector::zeros();
-        assert_eq!(second_order_m(&d, 1000.0, 10.0, 100.0), 0.0);
+        let none = of(&d, shape(1000.0, 10.0, 100.0, 100.0));
+        assert_eq!((none.heading_rad, none.position_m), (0.0, 0.0));
         // a milliradian over a kilometre: the position along it is off by 1 - cos, half a
-        // millimetre
+        // millimetre; the heading itself is exact (linear in every correction but the scale)
         d[PSI] = 1e-3;
-        let e = second_order_m(&d, 1000.0, 0.0, 0.0);
-        assert!((e - 1000.0 * (1.0 - 1e-3f64.cos())).abs() < 1e-9, "{e}");
+        let e = of(&d, shape(1000.0, 0.0, 0.0, 0.0));
+        assert!(
+            (e.position_m - 1000.0 * (1.0 - 1e-3f64.cos())).abs() < 1e-9,
+            "{e:?}"
+        );
+        assert_eq!(e.heading_rad, 0.0);
         // ... and with the odometer scale corrected too, their product
         d[ODO] = 1e-3;
-        assert!((second_order_m(&d, 1000.0, 0.0, 0.0) - 1.5e-3).abs() < 1e-9);
-        // a scale correction of 1e-3 over a full turn bends the heading by 2 pi 1e-6, and a
-        // bias correction with it by the product over the stretch's time
+        assert!((of(&d, shape(1000.0, 0.0, 0.0, 0.0)).position_m - 1.5e-3).abs() < 1e-9);
+        // a scale correction of 1e-3 over a full turn bends the heading by 2 pi 1e-6 (the
+        // second derivative of turn / (1 + s)), a bias correction with it by the product
+        // over the stretch's time, a coefficient's over the regressor's integral
         let mut s = Vector::zeros();
         s[SCALE] = 1e-3;
         let turn = std::f64::consts::TAU;
-        let e = second_order_m(&s, 1000.0, turn, 0.0);
-        assert!((e - 1000.0 * turn * 1e-6).abs() < 1e-12, "{e}");
+        let e = of(&s, shape(1000.0, turn, 0.0, 0.0));
+        assert!((e.heading_rad - turn * 1e-6).abs() < 1e-15, "{e:?}");
+        assert!((e.position_m - 1000.0 * turn * 1e-6).abs() < 1e-12, "{e:?}");
         s[BIAS] = 1e-4;
-        let e = second_order_m(&s, 1000.0, turn, 100.0);
-        assert!((e - 1000.0 * (turn * 1e-6 + 1e-5)).abs() < 1e-12, "{e}");
+        s[TEMP] = 1e-5;
+        let e = of(&s, shape(1000.0, turn, 300.0, 100.0));
+        let heading = 1e-3 * (1e-3 * turn + 1e-4 * 100.0 + 1e-5 * 300.0);
+        assert!((e.heading_rad - heading).abs() < 1e-15, "{e:?}");
+        // a scale already 10 % low makes the same corrections weigh 1 / 0.9^2 more
+        let low = SecondOrder::of(
+            &s,
+            &StretchShape {
+                scale: -0.1,
+                ..shape(1000.0, turn, 300.0, 100.0)
+            },
+        );
+        assert!((low.heading_rad - heading / 0.81).abs() < 1e-15, "{low:?}");
     }
 }

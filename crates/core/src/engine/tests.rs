@@ -324,11 +324,13 @@ fn between_two_stops_a_drifting_bias_is_smoothed_out() {
 
 #[test]
 fn a_stop_whose_correction_is_small_needs_no_re_run_and_lands_where_one_would() {
-    // The same drive twice: two beacons align the heading, then turns both ways, a
-    // drifting zero point and six stops. Once as the engine runs, once with the stretch
-    // re-run at every stop. The stops after the first barely move the estimate, so their
-    // first-order update stands; the two estimates agree to the millimetre per stop the
-    // shortcut allows.
+    // The same drive twice: two beacons align the heading, then turns both ways, a zero
+    // point drifting with the warming case and six stops, and a third beacon at the end.
+    // Once as the engine runs, once with the stretch re-run at every stop. The first stop
+    // after the alignment corrects much and is re-run; the later ones barely move the
+    // estimate and keep their first-order update. The two estimates agree to the
+    // millimetre each such stop may leave, at the last stop and after the fix that re-runs
+    // the whole stretch with every stop in it.
     let drive = |rerun_always: bool| {
         let mut car = Car::new(&cfg());
         if rerun_always {
@@ -340,29 +342,35 @@ fn a_stop_whose_correction_is_small_needs_no_re_run_and_lands_where_one_would() 
         car.beacon_at(2, 0.0, car.distance);
         for k in 0..6 {
             car.zero_mv += 0.3;
+            car.temperature += 1.0;
             car.drive(15.0, 10.0, if k % 2 == 0 { 6.0 } else { -6.0 });
             car.stand(20.0);
         }
+        car.drive(2.0, 10.0, 0.0);
+        let at_stop = car.est();
+        let c = car.engine.counters();
+        let (linear, stops) = (c.linear_updates, c.zero_point_measurements);
+        // the third unit, where the dead reckoning puts the car (the test compares the two
+        // runs, not their accuracy)
+        car.beacon_at(3, at_stop.east_m, at_stop.north_m);
         car.drive(0.5, 10.0, 0.0);
-        let linear = car.engine.counters().linear_updates;
-        (
-            car.est(),
-            linear,
-            car.engine.counters().zero_point_measurements,
-        )
+        (at_stop, car.est(), linear, stops)
     };
-    let (fast, linear, stops) = drive(false);
-    let (exact, none, _) = drive(true);
+    let (fast, fast_fixed, linear, stops) = drive(false);
+    let (exact, exact_fixed, none, _) = drive(true);
     assert_eq!(none, 0);
     assert!(
-        linear >= 3 && stops >= 6,
-        "{linear} of {stops} stops without a re-run"
+        linear >= 3 && linear < stops,
+        "{linear} of {stops} stop observations without a re-run"
     );
-    let moved = (fast.east_m - exact.east_m).hypot(fast.north_m - exact.north_m);
-    assert!(moved < 6e-3, "{moved} m from the re-run's estimate");
-    assert!((fast.heading_deg - exact.heading_deg).abs() < 1e-3);
-    assert!((fast.yaw_bias_dps - exact.yaw_bias_dps).abs() < 1e-5);
-    assert!((fast.error_radius_m - exact.error_radius_m).abs() < 1e-3 * exact.error_radius_m);
+    let allowed = 1e-3 * linear as f64;
+    for (a, b) in [(&fast, &exact), (&fast_fixed, &exact_fixed)] {
+        let moved = (a.east_m - b.east_m).hypot(a.north_m - b.north_m);
+        assert!(moved < allowed, "{moved} m from the re-run's estimate");
+        assert!((a.heading_deg - b.heading_deg).abs() < 1e-3);
+        assert!((a.yaw_bias_dps - b.yaw_bias_dps).abs() < 1e-5);
+        assert!((a.error_radius_m - b.error_radius_m).abs() < 1e-3 * b.error_radius_m);
+    }
 }
 
 #[test]
