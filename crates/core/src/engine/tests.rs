@@ -342,7 +342,7 @@ fn a_stop_whose_correction_is_small_needs_no_re_run_and_lands_where_one_would() 
         car.beacon_at(2, 0.0, car.distance);
         for k in 0..6 {
             car.zero_mv += 0.3;
-            car.temperature += 1.0;
+            car.temperature += 0.2;
             car.drive(15.0, 10.0, if k % 2 == 0 { 6.0 } else { -6.0 });
             car.stand(20.0);
         }
