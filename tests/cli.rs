@@ -811,7 +811,7 @@ fn a_bad_configuration_names_the_file_the_key_the_value_and_the_range() {
         ),
         (
             "[vehicle]\ndistance_per_pulse_m = -0.0\n",
-            &["[vehicle] distance_per_pulse_m = -0: allowed a number > 0"],
+            &["[vehicle] distance_per_pulse_m = -0: allowed a number >= 0.00001"],
         ),
         (
             "[beacons]\norigin_latitude_deg = 200.0\norigin_longitude_deg = 900.0\n",

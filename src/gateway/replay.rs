@@ -680,11 +680,11 @@ pub fn format_summary(s: &ReplaySummary) -> String {
     );
     let _ = writeln!(
         t,
-        "  stops: {} bias observations ({} rejected), {} retrospective corrections at stops and fixes ({} stops needed no re-run); scale bounds reached {}",
+        "  stops: {} bias observations ({} rejected; {} of them needed no re-run of the stretch), {} retrospective corrections at stops and fixes; scale bounds reached {}",
         e.zero_point_measurements,
         e.zero_point_rejected,
-        e.retro_corrections,
         e.linear_updates,
+        e.retro_corrections,
         e.scale_limited
     );
     t

@@ -831,10 +831,11 @@ use crate::frames::sig::{dr_calibration as cal, gyro_yaw as gyro};
 /// Every numeric key and its range. The bounds are what the engine and the bus can carry
 /// (the DBC's signal ranges where a key ends up in a frame), not what is typical.
 pub const CHECKS: &[Check] = &[
-    // the value is sent in DR_CALIBRATION.DistancePerPulse
+    // the value is sent in DR_CALIBRATION.DistancePerPulse, to its resolution (a smaller
+    // one reads as no distance there)
     check!(
         vehicle.distance_per_pulse_m,
-        Range::above(0.0).to(cal::DISTANCE_PER_PULSE.max)
+        Range::from(cal::DISTANCE_PER_PULSE.factor).to(cal::DISTANCE_PER_PULSE.max)
     ),
     // a GYRO_YAW.RateVoltage, sent in DR_CALIBRATION.ZeroPoint
     check!(
@@ -1134,7 +1135,7 @@ unit = "km/h"
         assert_eq!(c.stop.settling_time_s, 0.0);
         assert!(
             error("[vehicle]\ndistance_per_pulse_m = -0.0\n")
-                .contains("= -0: allowed a number > 0")
+                .contains("= -0: allowed a number >= 0.00001")
         );
     }
 
