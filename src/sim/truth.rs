@@ -198,14 +198,14 @@ fn read_rows<R: BufRead, T>(
     mut parse: impl FnMut(&[&str], RowError) -> Result<T, TruthFileError>,
 ) -> Result<Vec<T>, TruthFileError> {
     let mut out = Vec::new();
-    let mut lines = 0;
+    let mut empty = true;
     for (i, line) in capped_lines(r).enumerate() {
         let line = line.map_err(|e| TruthFileError::Io {
             path: path.into(),
             source: e,
         })?;
         let line = line.trim_end();
-        lines += 1;
+        empty = false;
         if i == 0 {
             if line != header {
                 let mut found: String = line.chars().take(80).collect();
@@ -234,7 +234,7 @@ fn read_rows<R: BufRead, T>(
         }
         out.push(parse(&f, &bad)?);
     }
-    if lines == 0 {
+    if empty {
         // an empty file is not a table without rows: it was never written as one
         return Err(TruthFileError::Empty {
             path: path.into(),

@@ -68,7 +68,7 @@ fn solve(rho: f64) -> f64 {
     for _ in 0..60 {
         r = hi - g_hi * (hi - lo) / (g_hi - g_lo);
         let g_r = g(r);
-        if g_r == 0.0 || (hi - lo).abs() < 1e-12 {
+        if g_r == 0.0 {
             break;
         }
         if (g_r > 0.0) == (g_hi > 0.0) {
