@@ -18,10 +18,11 @@
 //! The verdicts are `ok`, `check` (something a user must look at) or `n/a` (this log
 //! cannot tell, e.g. a drive too straight for the sign test).
 
-use super::stats::cell;
+use super::stats::{cell, median};
 use crate::bus::Routing;
 use crate::candump::Reader;
 use crate::config::Config;
+use crate::odometer::MAX_SPEED_MPS;
 use crate::vehicle::config::{DistanceConfig, SpeedUnit, VehicleBusConfig};
 use crate::vehicle::field::Words;
 use crate::vehicle::{
@@ -439,13 +440,13 @@ pub fn check<R: std::io::BufRead>(
             signals,
             bits,
             step,
-            ..
+            metres_per_count,
         } => (
             signals
                 .iter()
                 .map(|s| Ok(Acc::new("counter", dbc.signal(message, s)?, 1.0, "counts")))
                 .collect::<anyhow::Result<Vec<_>>>()?,
-            Some((*bits, *step)),
+            Some((*bits, *step, *metres_per_count)),
         ),
         DistanceConfig::Speed {
             message,
@@ -520,7 +521,12 @@ pub fn check<R: std::io::BufRead>(
     let mut last_yaw_t: Option<i64> = None;
     // counter increments per frame (first counter)
     let mut prev_raw: Option<u64> = None;
+    // and the intervals between its frames (s), for the speed at which it wraps between two
+    let mut counter_intervals = Vec::new();
+    let mut last_counter_t: Option<i64> = None;
     let (mut off_step, mut max_delta, mut wraps, mut deltas) = (0u64, 0u64, 0u64, 0u64);
+    // their sum: the counts, if the counter never wrapped twice between two frames
+    let mut raw_counts = 0u64;
     let mut reverse_values: std::collections::BTreeMap<i64, u64> = Default::default();
     let (mut reverse_time, mut last_rev): (f64, Option<(i64, bool)>) = (0.0, None);
     let mut stats_before = *mapping.stats();
@@ -655,14 +661,18 @@ pub fn check<R: std::io::BufRead>(
                 last_speed = Some(v);
             }
             if k == 0
-                && let Some((bits, step)) = counter
+                && let Some((bits, step, _)) = counter
                 && a.sig.conditions.iter().all(|c| c.holds(w))
             {
+                if let Some(t0) = last_counter_t.replace(t) {
+                    counter_intervals.push((t - t0) as f64 * 1e-6);
+                }
                 let m = 1u64 << bits;
                 let raw = a.sig.field.bits(w) & (m - 1);
                 if let Some(p) = prev_raw {
                     let d = raw.wrapping_sub(p) & (m - 1);
                     deltas += 1;
+                    raw_counts += d;
                     max_delta = max_delta.max(d);
                     if !d.is_multiple_of(step) {
                         off_step += 1;
@@ -889,15 +899,28 @@ pub fn check<R: std::io::BufRead>(
     }
     // counters
     let mut mpc_from_speed = None;
-    if let Some((bits, step)) = counter {
+    if let Some((bits, step, metres_per_count)) = counter {
         let m = 1u64 << bits;
         let half = m / 2;
         let c = st.counters;
-        let detail = format!(
-            "{deltas} increments: largest {max_delta} counts (half the wrap: {half}), {wraps} wraps, {off_step} not a multiple of step {step}; tracker: {} late, {} jumps, {} gaps across a wrap",
-            c.stale, c.jumps, c.wraps_resolved
+        let mut detail = format!(
+            "{deltas} increments: largest {max_delta} counts (half the wrap: {half}), {wraps} wraps, {off_step} not a multiple of step {step}; tracker: {} late, {} jumps, {} gaps across a wrap, {} unresolved",
+            c.stale, c.jumps, c.wraps_resolved, c.unresolved
         );
-        let bad = max_delta >= half || off_step > 0 || c.jumps > 0;
+        // a counter that a car at the top speed wraps between two frames cannot be unwrapped
+        // before a standstill gives its count rate
+        let wrap_m = m as f64 * metres_per_count;
+        if c.unresolved > 0
+            && !counter_intervals.is_empty()
+            && wrap_m <= MAX_SPEED_MPS * median(&counter_intervals)
+        {
+            detail.push_str(&format!(
+                ": the counter wraps every {wrap_m:.2} m, less than a car at {MAX_SPEED_MPS:.0} m/s covers between two of its frames ({:.0} ms), so until the car stands still nothing tells how often it wrapped and it gives no distance. Is metres_per_count = {} right?",
+                median(&counter_intervals) * 1e3,
+                crate::config::shown_number(metres_per_count)
+            ));
+        }
+        let bad = max_delta >= half || off_step > 0 || c.jumps > 0 || c.unresolved > 0;
         v(
             "counter wrap and step",
             if deltas == 0 {
@@ -937,7 +960,13 @@ pub fn check<R: std::io::BufRead>(
                 metres_per_count, ..
             } = &vb.distance
             {
-                let counts = mapped_distance / metres_per_count;
+                // where the tracker took values without distance, the frames' own increments
+                let lost = st.counters.jumps + st.counters.unresolved > 0;
+                let counts = if lost {
+                    raw_counts as f64
+                } else {
+                    mapped_distance / metres_per_count
+                };
                 if counts > 0.0 {
                     let implied = sd / counts;
                     mpc_from_speed = Some(implied);
@@ -1154,6 +1183,41 @@ unit = "km/h"
         );
         assert_eq!(v.verdict, "check", "{text}");
         assert!(v.detail.contains("never changes"), "{}", v.detail);
+    }
+
+    #[test]
+    fn a_counter_too_fine_to_unwrap_between_frames_is_named_with_its_metres_per_count() {
+        // the 0.1 m counter configured as 1 mm a count: it would wrap every 0.26 m, which a
+        // car covers between two frames 20 ms apart at 13 m/s, so the drive (rolling from
+        // its first frame) gives no distance; the frames' own increments give the count
+        let mut cfg = config("left");
+        let vb = cfg.vehicle_bus.as_mut().unwrap();
+        let DistanceConfig::Counter {
+            metres_per_count, ..
+        } = &mut vb.distance
+        else {
+            unreachable!()
+        };
+        *metres_per_count = 0.001;
+        let dbc = DbcFile::index(DBC, "x.dbc");
+        let r = check(&cfg, cfg.vehicle_bus.as_ref().unwrap(), &dbc, &log()[..]).unwrap();
+        let wrap = verdict(&r, "counter wrap and step");
+        assert_eq!(wrap.verdict, "check", "{}", wrap.detail);
+        assert!(
+            wrap.detail.contains(
+                "the counter wraps every 0.26 m, less than a car at 100 m/s covers between two of its frames (20 ms)"
+            ) && wrap.detail.contains("Is metres_per_count = 0.001 right?"),
+            "{}",
+            wrap.detail
+        );
+        let implied = r.metres_per_count_from_speed.unwrap();
+        assert!((implied - 0.1).abs() < 1e-3, "{implied}");
+        // with the right value, nothing is unresolved
+        let cfg = config("left");
+        let r = check(&cfg, cfg.vehicle_bus.as_ref().unwrap(), &dbc, &log()[..]).unwrap();
+        let wrap = verdict(&r, "counter wrap and step");
+        assert_eq!(wrap.verdict, "ok", "{}", wrap.detail);
+        assert!(wrap.detail.ends_with("0 unresolved"), "{}", wrap.detail);
     }
 
     #[test]

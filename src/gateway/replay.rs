@@ -642,7 +642,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
         let _ = writeln!(
             t,
             "  vehicle bus: {} frames of mapped ids (yaw rate {}, odometer {}, reverse {}; refused: {} too short, {} out of range), {} other ids; \
-             counters: {} late, {} jumps, {} gaps across a wrap; speed gaps {}",
+             counters: {} late, {} jumps, {} gaps across a wrap, {} unresolved (restarted: how often the counter wrapped could not be told); speed gaps {}",
             v.frames,
             v.yaw_rate,
             v.odometer,
@@ -653,6 +653,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
             v.counters.stale,
             v.counters.jumps,
             v.counters.wraps_resolved,
+            v.counters.unresolved,
             v.speed_gaps
         );
     }

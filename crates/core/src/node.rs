@@ -27,7 +27,7 @@ use crate::frames::{
     BeaconInfoPage, Decoder, DrAccuracy, DrCalibration, DrDiag, DrFilter, DrLocal, DrPosition,
     DrStatus, Encoder, FrameError, ID_GYRO_YAW, ID_VEHICLE_SPEED_PULSE, Message, RawFrame,
 };
-use crate::odometer::{CounterTracker, Step};
+use crate::odometer::{CounterStats, CounterTracker, Step};
 use crate::vehicle::{Outcome as VehicleOutcome, VehicleMapping, VehicleStats};
 
 pub use crate::bus::Port;
@@ -62,7 +62,8 @@ pub struct NodeStats {
     pub time_backwards: u64,
     /// Engine integration steps ended by a time gap or a backward step of one sensor.
     pub time_warnings: u64,
-    /// Odometer counter increments dropped as implausible (sensor reset, corrupt value).
+    /// Odometer counter values taken without distance: implausible (a sensor reset, a
+    /// corrupt value) or a possible wrap the count rate could not tell (`unresolved`).
     pub odometer_jumps: u64,
     pub sent: u64,
     pub tx_dropped: u64,
@@ -403,10 +404,11 @@ impl Node {
         s.rejected_fixes = c.rejected_fixes;
         s.fixes = c.fixes;
         s.time_warnings = c.time_backwards + c.time_gaps;
-        s.odometer_jumps = self.contract.pulses.stats().jumps;
+        let lost = |c: &CounterStats| c.jumps + c.unresolved;
+        s.odometer_jumps = lost(self.contract.pulses.stats());
         if let Some(v) = &self.vehicle {
             s.vehicle = *v.stats();
-            s.odometer_jumps += v.stats().counters.jumps;
+            s.odometer_jumps += lost(&v.stats().counters);
         }
         s
     }

@@ -16,6 +16,15 @@
 //!   the increment and picks the number of wraps, if the prediction cannot be off by half
 //!   a wrap (an acceleration of [`MAX_ACCEL_MPS2`] over the gap); otherwise the gap is
 //!   unresolvable and the tracker restarts from the new value (no distance, counted).
+//! - Several, and no count rate yet (the first values of a drive that starts rolling, or
+//!   the first after a restart): the fewest wraps, if one more would need the car above
+//!   [`MAX_SPEED_MPS`] over the stamped interval itself. The slack is left out here: a
+//!   fine counter (an 8-bit wheel encoder of 2 cm a count wraps every 5 m) can wrap within
+//!   a frame interval plus the slack at a speed no car drives, and without this it could
+//!   only start counting at a standstill. Stamps are late by their jitter, never early
+//!   by more than it, so the speed this needs over the true interval is off by only the
+//!   jitter's share of the interval.
+//!   Otherwise the value is unresolved: a restart, counted apart from jumps.
 //! - A backward candidate that is nearer the prediction than any forward one: the frame
 //!   is stale; it is ignored and the previous value kept.
 //! - Nothing possible: a jump (a reset counter, a corrupted frame): the tracker restarts
@@ -58,7 +67,12 @@ pub struct CounterStats {
     /// shown (a gap resolved by the count rate).
     pub wraps_resolved: u64,
     pub stale: u64,
+    /// Changes no car can make (a reset counter, a corrupted frame): restarts.
     pub jumps: u64,
+    /// Gaps the counter may have wrapped in, with no count rate that could tell how often
+    /// (a gap too long, or a counter that can wrap between two frames before its rate is
+    /// known): restarts.
+    pub unresolved: u64,
 }
 
 /// Unwraps one free-running counter. See the module documentation.
@@ -167,20 +181,23 @@ impl CounterTracker {
             0
         } else {
             // the counter may have wrapped in the gap: the count rate must tell how often
-            let Some(p) = predicted else {
-                self.restart(value, t_us);
-                self.stats.jumps += 1;
-                return Step::Jump;
-            };
-            let uncertainty = 0.5 * self.max_rate_change * (dt + TIME_SLACK_S).powi(2);
-            if uncertainty >= m as f64 / 2.0 {
-                self.restart(value, t_us);
-                self.stats.jumps += 1;
-                return Step::Jump;
+            match predicted {
+                Some(p)
+                    if 0.5 * self.max_rate_change * (dt + TIME_SLACK_S).powi(2)
+                        < m as f64 / 2.0 =>
+                {
+                    ((p - fwd as f64) / m as f64)
+                        .round()
+                        .clamp(0.0, max_wraps as f64) as u64
+                }
+                // no rate yet: one more wrap than none would need more than the top speed
+                None if ((fwd + m) as f64) > self.max_rate * dt => 0,
+                _ => {
+                    self.restart(value, t_us);
+                    self.stats.unresolved += 1;
+                    return Step::Jump;
+                }
             }
-            ((p - fwd as f64) / m as f64)
-                .round()
-                .clamp(0.0, max_wraps as f64) as u64
         };
         let counts = fwd + wraps * m;
         if back_ok {
@@ -285,7 +302,55 @@ mod tests {
             c.update(last + 17, 59 * 24 * MS + 3024 * MS),
             Step::Advance(10)
         );
-        assert_eq!(c.stats().jumps, 1);
+        assert_eq!((c.stats().unresolved, c.stats().jumps), (1, 0));
+    }
+
+    #[test]
+    fn a_fine_encoder_starts_counting_while_the_car_rolls() {
+        // 8 bits of 2 cm: a wrap every 5.12 m, which 100 m/s covers in 20 ms plus the
+        // stamps' slack; the drive starts at 30 m/s (30 counts a frame)
+        let mut c = CounterTracker::new(8, 0.02);
+        assert_eq!(c.update(100, 0), Step::Start);
+        // one more wrap would be 286 counts (5.7 m) in 20 ms: 286 m/s
+        assert_eq!(c.update(130, 20 * MS), Step::Advance(30));
+        assert_eq!(drive(&mut c, 160, 40 * MS, 200, 20, 30), 200 * 30);
+        assert_eq!((c.stats().jumps, c.stats().unresolved), (0, 0));
+        // after a gap that cannot be told (3 s) it starts again at the next frame
+        let last = c.last_value().unwrap();
+        let t = 219 * 20 * MS + 3000 * MS;
+        assert_eq!(c.update(last + 5, t), Step::Jump);
+        assert_eq!(c.update(last + 35, t + 20 * MS), Step::Advance(30));
+        assert_eq!(c.stats().unresolved, 1);
+    }
+
+    #[test]
+    fn a_counter_that_can_wrap_between_frames_waits_for_a_standstill() {
+        // 8 bits of 4.9 mm wrap every 1.25 m: 52 m/s does it between two frames 24 ms apart
+        let mut c = CounterTracker::new(8, 0.0049);
+        c.update(0, 0);
+        // 20 m/s: 98 counts a frame, or 354, or 610: nothing tells them apart
+        for k in 1..10u64 {
+            assert_eq!(c.update((k * 98) % 256, k as i64 * 24 * MS), Step::Jump);
+        }
+        assert_eq!(c.stats().unresolved, 9);
+        // standing still gives the count rate (zero), and from there it counts
+        let t0 = 10 * 24 * MS;
+        for k in 0..5 {
+            c.update(200, t0 + k * 24 * MS);
+        }
+        let mut total = 0;
+        let mut value = 200u64;
+        for k in 0..200u64 {
+            // 2 m/s^2 from rest: the increments grow by 2 counts a frame
+            let step = 2 * (k + 1) / 2 + k % 2;
+            value += step;
+            total += step;
+            let got = c.update(value % 256, t0 + (5 + k as i64) * 24 * MS);
+            assert_eq!(got, Step::Advance(step), "frame {k}");
+        }
+        assert!(total > 10 * 256, "{total} counts: many wraps");
+        // the only other unresolved value: the first at rest, after the last moving one
+        assert_eq!(c.stats().unresolved, 10);
     }
 
     #[test]
@@ -343,6 +408,42 @@ mod tests {
         let mut c = encoder();
         c.update(250, 0);
         assert_eq!(c.update(256 + 6, 24 * MS), Step::Advance(12));
+    }
+
+    proptest::proptest! {
+        /// A counter that no car wraps twice between two frames gives every count of a
+        /// drive, from the first frame on, whatever speed the drive starts at.
+        #[test]
+        fn a_drive_rolling_from_its_first_frame_gives_every_count(
+            bits in 8u8..=16,
+            // the wrap over what 100 m/s covers between two frames (with the jitter)
+            margin in 1.01f64..10.0,
+            period_ms in 10i64..=50,
+            start_mps in 0.0f64..60.0,
+            accels in proptest::collection::vec(-4.0f64..4.0, 1..20),
+            jitter_us in proptest::collection::vec(0i64..1000, 50),
+            first in 0u64..65536,
+        ) {
+            let period_s = period_ms as f64 * 1e-3;
+            let wrap_m = margin * MAX_SPEED_MPS * (period_s + 0.001);
+            let metres_per_count = wrap_m / (1u64 << bits) as f64;
+            let mut c = CounterTracker::new(bits, metres_per_count);
+            let (mut v, mut metres, mut taken) = (start_mps, 0.0f64, 0u64);
+            let counts_at = |m: f64| first + (m / metres_per_count).floor() as u64;
+            c.update(counts_at(0.0), 0);
+            for k in 1..1000i64 {
+                // a new acceleration every second, within what a car can
+                v = (v + accels[(k as usize * period_ms as usize / 1000) % accels.len()] * period_s)
+                    .clamp(0.0, 60.0);
+                metres += v * period_s;
+                let t_us = k * period_ms * 1000 + jitter_us[k as usize % jitter_us.len()];
+                if let Step::Advance(n) = c.update(counts_at(metres), t_us) {
+                    taken += n;
+                }
+            }
+            proptest::prop_assert_eq!(taken, counts_at(metres) - first);
+            proptest::prop_assert_eq!((c.stats().jumps, c.stats().unresolved), (0, 0));
+        }
     }
 
     #[test]

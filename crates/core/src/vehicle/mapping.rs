@@ -836,6 +836,7 @@ fn add_counter_stats(total: &mut CounterStats, before: &CounterStats, after: &Co
     total.wraps_resolved += after.wraps_resolved - before.wraps_resolved;
     total.stale += after.stale - before.stale;
     total.jumps += after.jumps - before.jumps;
+    total.unresolved += after.unresolved - before.unresolved;
 }
 
 #[cfg(test)]
