@@ -1327,6 +1327,15 @@ fn every_command_with_a_config_checks_gateway_and_nmea_as_run_does() {
             "[gateway]\npersist_interval_s = 99999999999\n",
             "[gateway] persist_interval_s = 99999999999",
         ),
+        // a number the key's type cannot hold, told with the key's range
+        (
+            "[gateway]\npersist_interval_s = -1\n",
+            "[gateway] persist_interval_s = -1: allowed a whole number >= 0 and <= 604800",
+        ),
+        (
+            "[nmea]\nmax_clients = 2.5\n",
+            "[nmea] max_clients = 2.5: allowed a whole number >= 1 and <= 1024",
+        ),
     ] {
         write(
             &d.path().join("bad.toml"),

@@ -197,8 +197,12 @@ impl ServiceConfig {
             nmea: nmea_server::NmeaConfig,
         }
         let core = Config::from_toml_str_unchecked(text, path)?;
-        let mut s: Sections =
-            toml::from_str(text).map_err(|e| ConfigError::toml(text, path, &e))?;
+        let mut s: Sections = toml::from_str(text).map_err(|e| {
+            ConfigError::toml(text, path, &e, &|k| {
+                crate::config::whole_numbers_in(GATEWAY_CHECKS, k)
+                    .or_else(|| crate::config::whole_numbers_in(nmea_server::NMEA_CHECKS, k))
+            })
+        })?;
         if let Some(dir) = state_dir {
             s.gateway.state_dir = dir.to_path_buf();
         }

@@ -431,7 +431,11 @@ impl Config {
     /// Parses `text` without [`Config::validate`] (for a caller that checks more sections
     /// and reports every problem at once).
     pub fn from_toml_str_unchecked(text: &str, path: &str) -> Result<Self, ConfigError> {
-        toml::from_str(text).map_err(|e| parse_error(text, path, &e))
+        toml::from_str(text).map_err(|e| {
+            ConfigError::toml(text, path, &e, &|k| {
+                whole_numbers_in(CHECKS, k).or_else(|| crate::vehicle::config::allowed_integer(k))
+            })
+        })
     }
 
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
@@ -498,10 +502,82 @@ impl Config {
 }
 
 impl ConfigError {
-    /// A toml error of `text` (read from `path`), with its line and `[section] key`.
-    pub fn toml(text: &str, path: &str, e: &toml::de::Error) -> Self {
-        parse_error(text, path, e)
+    /// A toml error of `text` (read from `path`), with its line and `[section] key`; a
+    /// number that does not fit an integer key is told with what the key allows
+    /// (`allowed_of` `[section] key`, e.g. by [`whole_numbers_in`]), as a value out of its
+    /// range is.
+    pub fn toml(
+        text: &str,
+        path: &str,
+        e: &toml::de::Error,
+        allowed_of: &dyn Fn(&str) -> Option<String>,
+    ) -> Self {
+        let error = parse_error(text, path, e);
+        let ConfigError::Parse {
+            path,
+            line,
+            key: Some(key),
+            message,
+        } = &error
+        else {
+            return error;
+        };
+        match not_an_integer(message, allowed_of(key)) {
+            Some((value, allowed)) => ConfigError::Invalid {
+                path: path.clone(),
+                problems: vec![Problem {
+                    key: key.clone(),
+                    value,
+                    allowed,
+                }],
+                lines: vec![*line],
+            },
+            None => error,
+        }
     }
+}
+
+/// The range of `key` (`[section] key`) among `checks`, in whole numbers.
+pub fn whole_numbers_in<C>(checks: &[Check<C>], key: &str) -> Option<String> {
+    let (section, name) = key.strip_prefix('[')?.split_once("] ")?;
+    checks
+        .iter()
+        .find(|c| c.section == section && c.key == name)
+        .map(|c| whole_numbers(c.range))
+}
+
+fn whole_numbers(r: Range) -> String {
+    r.to_string().replacen("a number", "a whole number", 1)
+}
+
+/// serde's message for a number that an integer key cannot take (`invalid type: floating
+/// point `100.5`, expected u32`, `invalid value: integer `-5`, expected u32`), as the value
+/// and what is allowed: `allowed`, or the type's own bounds.
+fn not_an_integer(message: &str, allowed: Option<String>) -> Option<(String, String)> {
+    let (head, ty) = message.rsplit_once(", expected ")?;
+    let (signed, bits) = match ty.split_at_checked(1)? {
+        ("u", b) => (false, b.parse::<u32>().ok()?),
+        ("i", b) => (true, b.parse::<u32>().ok()?),
+        _ => return None,
+    };
+    if !(head.starts_with("invalid type: floating point `")
+        || head.starts_with("invalid value: integer `"))
+    {
+        return None;
+    }
+    let value = head.split_once('`')?.1.split_once('`')?.0;
+    let shown = value.parse::<f64>().map_or(value.to_string(), shown_number);
+    let allowed = match allowed {
+        Some(a) => a,
+        // a 64-bit type's bounds say nothing a user needs
+        None if bits >= 53 && signed => "a whole number".into(),
+        None if bits >= 53 => "a whole number >= 0".into(),
+        None => {
+            let max = 2f64.powi(bits as i32 - i32::from(signed)) - 1.0;
+            whole_numbers(Range::from(if signed { -max - 1.0 } else { 0.0 }).to(max))
+        }
+    };
+    Some((shown, allowed))
 }
 
 /// A toml error with the file, line and `[section] key` it is about.
@@ -610,7 +686,10 @@ fn key_with_value_in(text: &str, span: std::ops::Range<usize>, message: &str) ->
                 .strip_prefix('"')
                 .and_then(|v| v.strip_suffix('"'))
                 .unwrap_or(v);
-            if !k.trim().is_empty() && v == value {
+            // `1e300` is shown as its 301 digits
+            let same = v == value
+                || matches!((v.parse::<f64>(), value.parse::<f64>()), (Ok(a), Ok(b)) if a == b);
+            if !k.trim().is_empty() && same {
                 if found.is_some() {
                     return None;
                 }
@@ -1191,8 +1270,16 @@ unit = "km/h"
         assert!(e.starts_with("invalid configuration cfg.toml:3: [beacons] gate_probability: invalid type: string \"3\""), "{e}");
         let e = error("[gyro]\nzero_pint_mv = 1.0\n");
         assert!(e.starts_with("invalid configuration cfg.toml:2: [gyro] zero_pint_mv: unknown field `zero_pint_mv`"), "{e}");
-        let e = error("[output]\nperiod_ms = -5\n");
-        assert!(e.contains("cfg.toml:2: [output] period_ms: "), "{e}");
+        // a number an integer key cannot hold is told as a value out of its range is
+        for (value, shown) in [("-5", "-5"), ("100.5", "100.5"), ("1e300", "1e300")] {
+            let e = error(&format!("[output]\nperiod_ms = {value}\n"));
+            assert_eq!(
+                e,
+                format!(
+                    "invalid configuration cfg.toml:2: [output] period_ms = {shown}: allowed a whole number >= 10 and <= 60000"
+                )
+            );
+        }
         // a table read as a tagged enum (its `kind` picks the variant): toml points at the
         // table, the error names the key's own line
         let e = error(
@@ -1218,6 +1305,26 @@ unit = "km/h"
         assert!(
             e.starts_with("invalid configuration cfg.toml:14: [vehicle_bus.distance] bits: invalid type: string \"8\""),
             "{e}"
+        );
+        // ... a number there, by its value even where toml shows it in another form
+        let e = error(&format!(
+            "{counter}metres_per_count = 0.05\nbits = 8\nstep = 1e300\n"
+        ));
+        assert_eq!(
+            e,
+            "invalid configuration cfg.toml:15: [vehicle_bus.distance] step = 1e300: allowed 1 or more, below half the counter's range"
+        );
+        let e = error(&format!("{counter}metres_per_count = 0.05\nbits = 8.5\n"));
+        assert_eq!(
+            e,
+            "invalid configuration cfg.toml:14: [vehicle_bus.distance] bits = 8.5: allowed 1 to 32"
+        );
+        // an integer key without a range check: its type's bounds
+        let e =
+            error("[[beacons.table]]\nid = 70000\nlatitude_deg = 35.0\nlongitude_deg = 139.0\n");
+        assert_eq!(
+            e,
+            "invalid configuration cfg.toml:2: [[beacons.table]] id = 70000: allowed a whole number >= 0 and <= 65535"
         );
         let e = error("[output\n");
         assert!(e.starts_with("invalid configuration cfg.toml:1: "), "{e}");

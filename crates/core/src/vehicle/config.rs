@@ -291,6 +291,20 @@ pub fn check_interface_name(s: &str) -> Result<(), String> {
     }
 }
 
+/// What `[vehicle_bus.distance]`'s integers allow.
+const COUNTER_BITS: &str = "1 to 32";
+const COUNTER_STEP: &str = "1 or more, below half the counter's range";
+
+/// What an integer key of `[vehicle_bus]` allows (`[section] key`), for a value its type
+/// cannot hold (`bits = 8.5`).
+pub fn allowed_integer(key: &str) -> Option<String> {
+    match key {
+        "[vehicle_bus.distance] bits" => Some(COUNTER_BITS.into()),
+        "[vehicle_bus.distance] step" => Some(COUNTER_STEP.into()),
+        _ => None,
+    }
+}
+
 impl VehicleBusConfig {
     /// Range and consistency checks, every problem found (the DBC itself is checked when
     /// the mapping is built).
@@ -400,7 +414,11 @@ impl VehicleBusConfig {
         } = &self.distance
         {
             if !(1..=32).contains(bits) {
-                bad("[vehicle_bus.distance] bits", bits.to_string(), "1 to 32");
+                bad(
+                    "[vehicle_bus.distance] bits",
+                    bits.to_string(),
+                    COUNTER_BITS,
+                );
             }
             if !(metres_per_count.is_finite()
                 && *metres_per_count > 0.0
@@ -417,7 +435,7 @@ impl VehicleBusConfig {
                 bad(
                     "[vehicle_bus.distance] step",
                     step.to_string(),
-                    "1 or more, below half the counter's range",
+                    COUNTER_STEP,
                 );
             }
         }
