@@ -1483,7 +1483,10 @@ fn a_negative_number_reaches_its_flags_check() {
             "b.log",
         ],
     )
-    .fails_with(&["--every must be positive, got -5"]);
+    .fails_with(&[
+        "--every must be at least the communication area's 30 m",
+        "got -5",
+    ]);
     run_in(d.path(), &["plan-spacing", "--lateral-m", "-1"])
         .fails_with(&["--lateral-m must be a finite number >= 0"]);
 }

@@ -767,14 +767,17 @@ impl Evaluation {
         if c.nees_outputs > 0 {
             let _ = writeln!(
                 s,
-                "consistency: NEES mean {:.2} (2 if consistent), {:.1} % of {} outputs in the 95 % band ({:.1} % below, {:.1} % above); fix NIS mean {:.2} over {} fixes",
+                "consistency: NEES mean {:.2} (2 if consistent), {:.1} % of {} outputs in the 95 % band ({:.1} % below, {:.1} % above); {}",
                 c.nees_mean,
                 100.0 * c.nees_in_band,
                 c.nees_outputs,
                 100.0 * c.nees_below,
                 100.0 * c.nees_above,
-                c.nis_mean,
-                c.nis_fixes
+                match c.nis_fixes {
+                    0 => "no fix NIS (no fix after the first)".to_string(),
+                    1 => format!("fix NIS {:.2} (one fix)", c.nis_mean),
+                    n => format!("fix NIS mean {:.2} over {n} fixes", c.nis_mean),
+                }
             );
         }
         if !self.fixes.is_empty() {

@@ -35,7 +35,8 @@ pub struct AddArgs {
     /// truth.csv.
     #[arg(long)]
     pub truth: PathBuf,
-    /// Path distance between units (m).
+    /// Path distance between units (m; at least the 30 m communication area, which a car
+    /// reads one unit in at a time).
     #[arg(long, value_name = "METRES", allow_negative_numbers = true)]
     pub every: f64,
     /// Path distance of the first unit from the truth's start (m; default: --every).
@@ -130,7 +131,7 @@ impl AddArgs {
             anyhow::bail!(
                 "no unit fits on the truth track inside the log's time span ({:.0} m of path; first at {} m)",
                 rows.last().map_or(0.0, |r| r.distance_m),
-                cfg.first_m
+                crate::config::shown_number(cfg.first_m)
             );
         }
         // units of the same ids already on that interface (an earlier `beacons add` of
@@ -171,8 +172,8 @@ impl AddArgs {
         let mut t = format!(
             "beacons add: {} units every {} m from {} m on {}, {} frames merged into {} input lines\n",
             placed.len(),
-            cfg.every_m,
-            cfg.first_m,
+            crate::config::shown_number(cfg.every_m),
+            crate::config::shown_number(cfg.first_m),
             self.interface,
             frames.len(),
             lines

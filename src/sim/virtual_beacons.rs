@@ -19,6 +19,7 @@
 //! moved by the lateral draw; the truth is interpolated linearly between its rows.
 
 use crate::candump::{self, LogFrame};
+use crate::config::shown_number;
 use crate::frames::{BeaconInfo, BeaconInfoPage, BeaconPassage, Encoder, Message, RawFrame};
 use crate::geo::LocalFrame;
 use crate::sim::truth::{BeaconSite, TruthRow};
@@ -146,11 +147,19 @@ fn time_at(rows: &[TruthRow], d: f64) -> Option<i64> {
 /// path length taken from consecutive rows, so any truth format serves.
 pub fn place(truth: &[TruthRow], cfg: &VirtualBeacons) -> Result<Placement, String> {
     let first = truth.first().ok_or("the truth is empty")?;
-    if !(cfg.every_m.is_finite() && cfg.every_m > 0.0) {
-        return Err(format!("--every must be positive, got {}", cfg.every_m));
+    // a car is in one unit's communication area at a time
+    if !(cfg.every_m.is_finite() && cfg.every_m >= cfg.area_before_m) {
+        return Err(format!(
+            "--every must be at least the communication area's {} m (the receiver reads one unit at a time), got {}",
+            cfg.area_before_m,
+            shown_number(cfg.every_m)
+        ));
     }
     if !(cfg.first_m.is_finite() && cfg.first_m >= 0.0) {
-        return Err(format!("--first must be 0 or more, got {}", cfg.first_m));
+        return Err(format!(
+            "--first must be 0 or more, got {}",
+            shown_number(cfg.first_m)
+        ));
     }
     let plane = LocalFrame::new(first.latitude_deg, first.longitude_deg);
     let mut rows: Vec<TruthRow> = Vec::with_capacity(truth.len());
@@ -496,7 +505,7 @@ mod tests {
             place(
                 &truth,
                 &VirtualBeacons {
-                    every_m: 0.0,
+                    every_m: 29.0,
                     ..cfg
                 }
             )
