@@ -1002,9 +1002,13 @@ pub fn check<R: std::io::BufRead>(
             })
             .collect();
         let any_reverse = reverse_values.keys().any(|k| values.contains(k));
-        v(
-            "reverse",
-            if acc.n == 0 { "check" } else { "n/a" },
+        // without a frame, the signal's own verdict says so (once)
+        let detail = if acc.n == 0 {
+            format!(
+                "no value: no frame of {} in this log (its verdict above)",
+                acc.sig.message
+            )
+        } else {
             format!(
                 "values seen: {}; reverse ({values:?}) {}",
                 if seen.is_empty() {
@@ -1017,8 +1021,9 @@ pub fn check<R: std::io::BufRead>(
                 } else {
                     "never in this log (the direction is not tested)".into()
                 }
-            ),
-        );
+            )
+        };
+        v("reverse", "n/a", detail);
     }
     let mut signals = vec![yaw.stats()];
     signals.extend(dist_accs.iter().map(Acc::stats));

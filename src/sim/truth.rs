@@ -302,10 +302,9 @@ pub fn read_truth_any<R: BufRead>(r: R, path: &str) -> Result<Vec<TruthRow>, Tru
             source: e,
         })?,
         None => {
-            return Err(TruthFileError::Row {
+            return Err(TruthFileError::Empty {
                 path: path.into(),
-                line: 1,
-                message: "empty file".into(),
+                expected: "t,lat,lon,... or the simulator's time_s,...",
             });
         }
     };
