@@ -80,7 +80,7 @@ fn main() -> ExitCode {
     // says so; decide here, before any error exists and before any thread.
     // SAFETY: single-threaded at this point; nothing reads the environment concurrently.
     unsafe { std::env::set_var("RUST_LIB_BACKTRACE", if backtrace { "1" } else { "0" }) };
-    tracing_subscriber::fmt()
+    let logger = tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
@@ -88,8 +88,14 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         // a closed stderr: drop the lines, do not complain on it (which would panic)
-        .log_internal_errors(false)
-        .init();
+        .log_internal_errors(false);
+    if matches!(cli.command, Command::Run(_)) || debug_logging() {
+        // the service's log: when and where, for its journal
+        logger.init();
+    } else {
+        // a command's warnings beside its summary: the level, the input and the message
+        logger.without_time().with_target(false).init();
+    }
     if !matches!(cli.command, Command::Run(_)) {
         beacon_dr::outfile::remove_temporary_files_on_signal();
     }
