@@ -671,8 +671,8 @@ pub fn format_summary(s: &ReplaySummary) -> String {
     );
     let _ = writeln!(
         t,
-        "  alive-counter gaps {} ({} frames lost); frames stamped backwards {}; integration steps ended {}",
-        st.counter_gaps, st.lost_frames, st.time_backwards, st.time_warnings
+        "  alive-counter gaps {} ({} frames lost); frames stamped backwards {}; integration steps ended {}; odometer lost {} times (the distance it did not see is in the radius)",
+        st.counter_gaps, st.lost_frames, st.time_backwards, st.time_warnings, e.odometer_losses
     );
     let _ = writeln!(
         t,

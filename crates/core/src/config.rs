@@ -286,7 +286,9 @@ impl Default for FilterConfig {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
 pub struct StopConfig {
-    /// The car is standing when the odometer has not moved for this long (s).
+    /// The car is standing when the odometer's frames have shown no motion for this long (s).
+    /// A silent odometer (no frames) is no stop: the radius takes the distance the car may
+    /// have gone (`max_gap_s`).
     pub no_pulse_time_s: f64,
     /// Yaw-rate samples this long after the stop is detected are not used (s):
     /// suspension settling.
@@ -316,7 +318,9 @@ impl Default for StopConfig {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
 pub struct IntegrationConfig {
-    /// A gap between two samples longer than this ends the integration step (counted).
+    /// A gap between two samples longer than this ends the integration step (counted); an
+    /// odometer silent for longer has lost track: the distance the car may have gone since
+    /// is in the position's covariance.
     pub max_gap_s: f64,
     /// Minutes of inputs kept for the retrospective correction (bounded memory).
     pub buffer_minutes: f64,

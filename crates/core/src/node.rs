@@ -172,7 +172,9 @@ impl ContractInputs {
                             metres: if p.reverse { -m } else { m },
                         })
                     }
-                    Step::Start | Step::Stale | Step::Jump => None,
+                    // the distance since the previous value is lost
+                    Step::Jump => Some(Input::OdometerLost),
+                    Step::Start | Step::Stale => None,
                 };
                 (0, input)
             }
@@ -359,6 +361,9 @@ impl Node {
             if now.is_none() || now != saved {
                 self.engine.discard_restored_position();
             }
+        }
+        if m.odometer_lost {
+            self.engine.handle(t_us, Input::OdometerLost);
         }
         if let Some(metres) = m.odometer_m {
             self.engine.handle(t_us, Input::Odometer { metres });

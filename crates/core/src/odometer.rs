@@ -411,21 +411,30 @@ mod tests {
     }
 
     proptest::proptest! {
-        /// A counter that no car wraps twice between two frames gives every count of a
-        /// drive, from the first frame on, whatever speed the drive starts at.
+        /// A counter that no car takes half round between two frames (else a late frame
+        /// reads as well as a new one) gives every count of a drive, from the first frame
+        /// on, whatever speed the drive starts at: also one that the car can wrap within a
+        /// frame interval plus the stamps' slack.
         #[test]
         fn a_drive_rolling_from_its_first_frame_gives_every_count(
             bits in 8u8..=16,
-            // the wrap over what 100 m/s covers between two frames (with the jitter)
-            margin in 1.01f64..10.0,
-            period_ms in 10i64..=50,
+            // where between the two bounds below the wrap lies
+            within in 0.0f64..1.0,
+            period_ms in 10i64..=40,
             start_mps in 0.0f64..60.0,
             accels in proptest::collection::vec(-4.0f64..4.0, 1..20),
             jitter_us in proptest::collection::vec(0i64..1000, 50),
             first in 0u64..65536,
         ) {
             let period_s = period_ms as f64 * 1e-3;
-            let wrap_m = margin * MAX_SPEED_MPS * (period_s + 0.001);
+            // at least twice what 100 m/s covers between two frames (with the jitter), and
+            // within what it covers in a frame interval plus the stamps' slack, where the
+            // count rate was needed from the first frame
+            let (lo, hi) = (
+                2.0 * MAX_SPEED_MPS * (period_s + 0.001),
+                MAX_SPEED_MPS * (period_s + TIME_SLACK_S),
+            );
+            let wrap_m = lo + within * (hi - lo);
             let metres_per_count = wrap_m / (1u64 << bits) as f64;
             let mut c = CounterTracker::new(bits, metres_per_count);
             let (mut v, mut metres, mut taken) = (start_mps, 0.0f64, 0u64);

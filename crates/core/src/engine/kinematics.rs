@@ -13,7 +13,7 @@
 //! radians, not wrapped; yaw rates counter-clockwise positive (the sensors' convention), so
 //! a positive rate turns the heading down.
 
-use super::noise::{TEMPERATURE_SETTLED_TAUS, TEMPERATURE_TAU_S};
+use super::noise::{self, TEMPERATURE_SETTLED_TAUS, TEMPERATURE_TAU_S};
 use super::state::Calibration;
 use crate::config::Config;
 use std::collections::VecDeque;
@@ -60,6 +60,9 @@ pub struct Step {
     /// Sine and cosine of the heading the step was taken at (the middle of the odometer
     /// interval).
     pub heading_sin_cos: (f64, f64),
+    /// Where the odometer lost track: 1 sigma (m) of the distance it did not see, in any
+    /// direction ([`noise::unseen_travel_sigma`]); 0 for a step it saw.
+    pub unseen_m: f64,
 }
 
 /// The nominal pose and the sensors' running state.
@@ -99,6 +102,13 @@ pub struct Kinematics {
     /// Time between the last two odometer frames (us): the odometer's period.
     odometer_period_us: i64,
     last_motion_us: Option<i64>,
+    /// The first input's time: without any odometer input since, the odometer is silent
+    /// since then.
+    started_us: Option<i64>,
+    /// An odometer input has arrived (its speed is known, if stale).
+    odometer_seen: bool,
+    /// The odometer lost track, and no input has come since.
+    odometer_lost: bool,
     /// Length of the last odometer step that moved (m, as corrected, unsigned).
     last_step_m: f64,
     stop_detected_us: i64,
@@ -134,6 +144,9 @@ impl Kinematics {
             reversing: false,
             odometer_period_us: 0,
             last_motion_us: None,
+            started_us: None,
+            odometer_seen: false,
+            odometer_lost: false,
             last_step_m: 0.0,
             stop_detected_us: 0,
         }
@@ -161,12 +174,17 @@ impl Kinematics {
     }
 
     /// Has the standing car been still long enough? Returns true when it just stopped.
+    /// Standing is what the odometer reports (frames without motion for `[stop]
+    /// no_pulse_time_s`), never its silence: a bus that falls silent is not a stop.
     pub fn update_stopped(&mut self, cfg: &Config, t_us: i64) -> bool {
+        self.started_us.get_or_insert(t_us);
         if self.stopped {
             return false;
         }
-        match self.last_motion_us {
-            Some(last) if (t_us - last) as f64 * 1e-6 >= cfg.stop.no_pulse_time_s => {
+        match (self.last_motion_us, self.last_odometer_us) {
+            (Some(moved), Some(reported))
+                if (reported - moved) as f64 * 1e-6 >= cfg.stop.no_pulse_time_s =>
+            {
                 self.stopped = true;
                 self.stop_detected_us = t_us;
                 self.speed = 0.0;
@@ -277,6 +295,8 @@ impl Kinematics {
         t_us: i64,
         metres: f64,
     ) -> Option<Step> {
+        self.odometer_seen = true;
+        self.odometer_lost = false;
         let Some(tp) = self.last_odometer_us.replace(t_us) else {
             self.last_motion_us = Some(t_us);
             return None;
@@ -310,7 +330,52 @@ impl Kinematics {
             measured: metres,
             distance,
             heading_sin_cos: (sin, cos),
+            unseen_m: 0.0,
         })
+    }
+
+    /// How long (s) the odometer has been silent at `t_us`: since its last input, or since
+    /// the first input of any kind. `None` while it speaks: a silence up to `[integration]
+    /// max_gap_s` is a frame late, unless it has lost track or never spoke.
+    pub fn odometer_silent_s(&self, cfg: &Config, t_us: i64) -> Option<f64> {
+        let since = self.last_odometer_us.or(self.started_us)?;
+        let s = ((t_us - since) as f64 * 1e-6).max(0.0);
+        let speaking = self.odometer_seen && !self.odometer_lost;
+        (!speaking || s > cfg.integration.max_gap_s).then_some(s)
+    }
+
+    /// 1 sigma (m) of the distance the car may have gone in `silent_s` without odometer
+    /// input ([`noise::unseen_travel_sigma`]): from its last speed, or from the top speed
+    /// of any car if the odometer never spoke (its speed is unknown, not zero).
+    pub fn unseen_sigma(&self, silent_s: f64) -> f64 {
+        let speed = if self.odometer_seen {
+            self.speed
+        } else {
+            crate::odometer::MAX_SPEED_MPS
+        };
+        noise::unseen_travel_sigma(speed, silent_s)
+    }
+
+    /// The odometer lost track at `t_us` (a counter restarted, a gap in a speed signal, a
+    /// fix while it is silent): the distance since its last input is unseen. The pose
+    /// stays; the step carries the distance the car may have gone meanwhile, and the
+    /// odometer starts again from here.
+    pub fn odometer_lost(&mut self, t_us: i64) -> Step {
+        let since = self.last_odometer_us.or(self.started_us).unwrap_or(t_us);
+        let silent_s = ((t_us - since) as f64 * 1e-6).max(0.0);
+        let unseen_m = self.unseen_sigma(silent_s);
+        // it starts again from here, as if it had just seen motion: silence is no stop
+        self.last_odometer_us = Some(t_us.max(since));
+        self.last_motion_us = self.last_odometer_us;
+        self.odometer_lost = true;
+        self.motion.clear();
+        let (sin, cos) = self.heading.sin_cos();
+        Step {
+            measured: 0.0,
+            distance: 0.0,
+            heading_sin_cos: (sin, cos),
+            unseen_m,
+        }
     }
 
     /// The position at `t_us`, at or after the last odometer frame. The pose is that of

@@ -95,6 +95,9 @@ pub enum Input {
     /// reversing. Sent for every odometer frame, 0.0 while standing (that is how a stop
     /// is seen).
     Odometer { metres: f64 },
+    /// The odometer lost track (a counter that restarted, a gap in a speed signal): the
+    /// distance since its last input is unknown, and the next input counts from here.
+    OdometerLost,
     /// A roadside unit's surveyed latitude (BEACON_INFO page 0).
     BeaconLatitude { beacon_id: u16, latitude_deg: f64 },
     /// ... and longitude (page 1).
@@ -198,6 +201,9 @@ pub struct EngineCounters {
     pub time_gaps: u64,
     pub invalid_inputs: u64,
     pub restored_positions_discarded: u64,
+    /// The odometer lost track: a counter that restarted, a gap in a speed signal, a fix
+    /// while it was silent for over `[integration] max_gap_s`.
+    pub odometer_losses: u64,
 }
 
 /// What survives a restart (serialised by the gateway's persistence).
@@ -375,11 +381,13 @@ impl Engine {
                         step.measured,
                         step.distance,
                         step.heading_sin_cos,
+                        step.unseen_m,
                     );
                 }
                 self.filter.record(t_us);
                 self.buffer(t_us, input);
             }
+            Input::OdometerLost => self.lose_odometer(t_us),
             Input::BeaconLatitude {
                 beacon_id,
                 latitude_deg,
@@ -406,6 +414,18 @@ impl Engine {
             } => return self.passage(t_us, beacon_id, detection_delay_s),
         }
         Outcome::default()
+    }
+
+    /// The odometer saw nothing since its last input: the position's covariance takes the
+    /// distance the car may have gone ([`Kinematics::odometer_lost`]); buffered, so that a
+    /// re-run of the stretch takes it too.
+    fn lose_odometer(&mut self, t_us: i64) {
+        self.counters.odometer_losses += 1;
+        let step = self.kin.odometer_lost(t_us);
+        self.filter
+            .predict_step(&self.noise, 0.0, 0.0, step.heading_sin_cos, step.unseen_m);
+        self.filter.record(t_us);
+        self.buffer(t_us, Input::OdometerLost);
     }
 
     /// Let the time pass without input (live: stop detection while the bus is quiet).
@@ -695,6 +715,14 @@ impl Engine {
             return Outcome::default();
         }
         let t_fix = t_us.saturating_sub((delay_s * 1e6).round() as i64);
+        // a fix while the odometer is silent: the car may be anywhere it could have gone
+        if self
+            .kin
+            .odometer_silent_s(&self.cfg, t_us)
+            .is_some_and(|s| s > 0.0)
+        {
+            self.lose_odometer(t_us);
+        }
         let max_age = (self.cfg.beacons.info_max_age_s * 1e6) as i64;
         let Some((lat, lon)) = self
             .pages
@@ -1128,16 +1156,19 @@ impl Engine {
 
     /// The estimate as of the last input.
     pub fn estimate(&self) -> Estimate {
-        self.estimate_with([self.kin.east, self.kin.north])
+        self.estimate_with([self.kin.east, self.kin.north], None)
     }
 
     /// The estimate at `t_us`, at or after the last input (an output's deadline): the
     /// position moved on from the last odometer frame ([`Kinematics::position_at`]).
     pub fn estimate_at(&self, t_us: i64) -> Estimate {
-        self.estimate_with(self.kin.position_at(&self.cfg, t_us))
+        self.estimate_with(self.kin.position_at(&self.cfg, t_us), Some(t_us))
     }
 
-    fn estimate_with(&self, [east, north]: [f64; 2]) -> Estimate {
+    /// The estimate with the pose at `[east, north]`; at `t_us`, where the odometer has
+    /// been silent too long, the position's covariance takes the distance the car may have
+    /// gone since ([`noise::unseen_travel_sigma`]).
+    fn estimate_with(&self, [east, north]: [f64; 2], t_us: Option<i64>) -> Estimate {
         let k = &self.kin;
         let mode = self.mode_now();
         let (lat, lon) = match (&self.frame, mode) {
@@ -1146,10 +1177,13 @@ impl Engine {
         };
         let p = &self.filter.p;
         let read = observe::reading_noise(&self.noise, k.heading, k.speed);
+        let unseen = t_us
+            .and_then(|t| k.odometer_silent_s(&self.cfg, t))
+            .map_or(0.0, |s| k.unseen_sigma(s).powi(2));
         let mut cov = [
-            p[(E, E)] + read[0],
+            p[(E, E)] + read[0] + unseen,
             p[(E, N)] + read[1],
-            p[(N, N)] + read[2],
+            p[(N, N)] + read[2] + unseen,
         ];
         if mode >= Mode::Aligned {
             let spread = observe::heading_spread(cov, p[(PSI, PSI)]);

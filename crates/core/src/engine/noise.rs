@@ -56,6 +56,16 @@ pub const RESTART_TYRE_FRACTION: f64 = 0.25;
 /// covariance's own radius.
 pub const UNALIGNED_RADIUS_FACTOR: f64 = 2.0;
 
+/// Where the odometer saw nothing for `silent_s` (a bus that fell silent, a counter that
+/// restarted), the car may have gone on at its last speed `speed_mps` and sped up as fast
+/// as a car can ([`crate::odometer::MAX_ACCEL_MPS2`]), in any direction the gyro did not
+/// see: that distance, taken as 2 sigma, is the 1 sigma (m) of the unseen travel. (Braking
+/// to a stop covers less, and is inside it.)
+pub fn unseen_travel_sigma(speed_mps: f64, silent_s: f64) -> f64 {
+    let s = silent_s.max(0.0);
+    (speed_mps.abs() * s + 0.5 * crate::odometer::MAX_ACCEL_MPS2 * s * s) / 2.0
+}
+
 /// Heading uncertainty shown while the heading is unknown (rad): half a turn.
 pub const UNKNOWN_HEADING_SIGMA_RAD: f64 = std::f64::consts::PI;
 

@@ -170,8 +170,18 @@ pub fn rerun(
             },
             Input::Odometer { metres } => {
                 if let Some(step) = kin.odometer(cfg, &filter.cal, t_us, metres) {
-                    filter.predict_step(noise, step.measured, step.distance, step.heading_sin_cos);
+                    filter.predict_step(
+                        noise,
+                        step.measured,
+                        step.distance,
+                        step.heading_sin_cos,
+                        step.unseen_m,
+                    );
                 }
+            }
+            Input::OdometerLost => {
+                let step = kin.odometer_lost(t_us);
+                filter.predict_step(noise, 0.0, 0.0, step.heading_sin_cos, step.unseen_m);
             }
             _ => {}
         }

@@ -253,6 +253,7 @@ impl Filter {
         measured: f64,
         distance: f64,
         (s, c): (f64, f64),
+        unseen_m: f64,
     ) {
         self.apply(E, &[(PSI, distance * c), (ODO, measured * s)]);
         self.apply(N, &[(PSI, -distance * s), (ODO, measured * c)]);
@@ -264,6 +265,9 @@ impl Filter {
         self.p[(E, N)] += (qa - qc) * s * c;
         self.p[(N, E)] += (qa - qc) * s * c;
         self.p[(ODO, ODO)] += noise.odo_scale_rw.powi(2) * len;
+        // a distance the odometer did not see, in any direction
+        self.p[(E, E)] += unseen_m * unseen_m;
+        self.p[(N, N)] += unseen_m * unseen_m;
     }
 
     /// Forget the pose: position known to `r` (the fix noise), heading exactly in a frame of
@@ -586,7 +590,7 @@ mod tests {
         let mut f = Filter::new(Calibration::nominal(0.0), &noise);
         f.p[(PSI, PSI)] = 1f64.to_radians().powi(2);
         for _ in 0..100 {
-            f.predict_step(&noise, 1.0, 1.0, (0.0, 1.0)); // north
+            f.predict_step(&noise, 1.0, 1.0, (0.0, 1.0), 0.0); // north
         }
         assert!(
             (f.sigma(E) - 100.0 * 1f64.to_radians()).abs() < 1e-6,
@@ -604,7 +608,7 @@ mod tests {
         let mut f = Filter::new(Calibration::nominal(0.0), &noise);
         f.p[(ODO, ODO)] = 0.0;
         for _ in 0..400 {
-            f.predict_step(&noise, 1.0, 1.0, (1.0, 0.0)); // east
+            f.predict_step(&noise, 1.0, 1.0, (1.0, 0.0), 0.0); // east
         }
         assert!((f.sigma(E) - noise.along * 20.0).abs() < 1e-9);
         assert!((f.sigma(N) - noise.cross * 20.0).abs() < 1e-9);

@@ -546,6 +546,70 @@ fn an_implausible_beacon_is_rejected_and_two_that_agree_re_anchor() {
     assert!((e.east_m - 2200.0).abs() < 1.0, "{}", e.east_m);
 }
 
+/// The gyro runs on, the odometer falls silent (its bus, its counter): the car is not taken
+/// for standing, the radius takes the distance it may have gone, and the next fix is
+/// accepted where the car is.
+#[test]
+fn a_silent_odometer_is_no_stop_and_its_unseen_distance_is_in_the_radius() {
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(30.0, 10.0, 0.0);
+    let d = car.pulses as f64 * DPP;
+    car.beacon_at(2, d, 0.0);
+    car.drive(10.0, 10.0, 0.0);
+    let before = car.est();
+    let stops = car.engine.counters().zero_point_measurements;
+    // 20 s of yaw rate alone (a gentle turn the odometer never sees), the car at 10 m/s
+    for _ in 0..2000 {
+        car.t_us += 10_000;
+        car.engine.handle(car.t_us, gyro(2500.0 + 25.0 * 1.0, 25.0));
+    }
+    let e = car.engine.estimate_at(car.t_us);
+    assert!(!e.stopped, "a silent odometer is no standstill");
+    assert_eq!(car.engine.counters().zero_point_measurements, stops);
+    // 20 s at 10 m/s and faster: 200 m at least, and the radius says so
+    assert!(e.error_radius_m > 200.0, "{}", e.error_radius_m);
+    assert!(before.error_radius_m < 50.0, "{}", before.error_radius_m);
+    // a unit where the car really is (300 m on) is a fix, not an implausible one
+    let east = d + 100.0 + 200.0;
+    assert!(car.beacon_at(3, east, 0.0).fixed);
+    assert_eq!(car.engine.counters().rejected_fixes, 0);
+    assert_eq!(car.engine.counters().odometer_losses, 1);
+    let e = car.est();
+    assert!((e.east_m - east).abs() < 2.0, "{}", e.east_m);
+    // and when the odometer speaks again it counts from there: the radius is the heading's
+    // (this car has never stood still, its bias is known to tenths of a deg/s), not the
+    // silence's
+    let silent = car.engine.estimate_at(car.t_us).error_radius_m;
+    car.drive(10.0, 10.0, 0.0);
+    let e = car.engine.estimate_at(car.t_us);
+    assert!(e.error_radius_m < 100.0, "{} {silent}", e.error_radius_m);
+}
+
+/// A counter that restarted (or a speed signal's gap) loses the distance since its last
+/// value: the position's uncertainty takes what the car may have gone meanwhile.
+#[test]
+fn a_lost_odometer_reading_widens_the_position_by_what_the_car_may_have_gone() {
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(30.0, 10.0, 0.0);
+    let d = car.pulses as f64 * DPP;
+    car.beacon_at(2, d, 0.0);
+    car.drive(5.0, 10.0, 0.0);
+    let before = car.engine.filter.p[(E, E)] + car.engine.filter.p[(N, N)];
+    // 3 s after the last odometer input: 10 m/s x 3 s + 10 m/s^2 x 9 s^2 / 2 = 75 m (2 sigma)
+    car.t_us += 3_000_000;
+    car.engine.handle(car.t_us, Input::OdometerLost);
+    let after = car.engine.filter.p[(E, E)] + car.engine.filter.p[(N, N)];
+    let sigma = noise::unseen_travel_sigma(10.0, 3.0);
+    assert!((sigma - 37.5).abs() < 0.5, "{sigma}");
+    let added = after - before;
+    assert!(
+        (added / (2.0 * sigma * sigma) - 1.0).abs() < 0.01,
+        "{added}"
+    );
+}
+
 #[test]
 fn a_passage_without_position_is_unusable_and_the_table_stands_in() {
     let mut car = Car::new(&cfg());

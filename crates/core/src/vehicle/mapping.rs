@@ -103,6 +103,9 @@ pub struct Mapped {
     /// The frame carried the distance signals (even if it gave no distance: a first
     /// counter value, a late frame).
     pub distance_frame: bool,
+    /// The distance since the previous odometer value is lost: a counter restarted (a
+    /// jump, a wrap it could not tell), or a speed signal's gap.
+    pub odometer_lost: bool,
 }
 
 /// What the mapping did with one frame.
@@ -672,11 +675,13 @@ impl VehicleMapping {
             self.reversing = r.values.iter().any(|&v| i128::from(v) == raw);
             self.stats.reverse += 1;
         }
+        let lost_before = self.lost_count();
         let odometer = if do_dist {
             self.distance_of(t_us, w, speed)
         } else {
             None
         };
+        let odometer_lost = self.lost_count() > lost_before;
         // a rate from wheels turns round in reverse (the gear of this frame counts)
         if self.reversing && matches!(self.yaw.source, YawSource::Wheels { .. }) {
             yaw = yaw.map(|v| -v);
@@ -691,7 +696,14 @@ impl VehicleMapping {
             yaw_rate_deg_s: yaw,
             odometer_m: odometer,
             distance_frame: do_dist,
+            odometer_lost,
         })
+    }
+
+    /// Restarts of the counters and gaps of the speed signal so far: the distance lost.
+    fn lost_count(&self) -> u64 {
+        let c = &self.stats.counters;
+        c.jumps + c.unresolved + self.stats.speed_gaps
     }
 
     /// The most payload bytes a mapped frame must have (more than 8: CAN FD frames).
@@ -1119,6 +1131,7 @@ BO_ 300 MUXED: 8 XXX
                 yaw_rate_deg_s: None,
                 odometer_m: Some(4.0 * 0.05),
                 distance_frame: true,
+                odometer_lost: false,
             })
         );
         let Outcome::Mapped(o) = m.handle(t(2), &speed_frame(4)) else {
@@ -1169,11 +1182,12 @@ BO_ 300 MUXED: 8 XXX
         assert!((o.odometer_m.unwrap() - 1.01).abs() < 1e-9, "{o:?}");
         // an integrated speed has no reading step
         assert_eq!(m.odometer_step(), 0.0);
-        // a 2 s silence is not integrated
+        // a 2 s silence is not integrated: its distance is lost
         assert_eq!(
             m.handle(2_100_000, &w(36.0, 36.0)),
             Outcome::Mapped(Mapped {
                 distance_frame: true,
+                odometer_lost: true,
                 ..Mapped::default()
             })
         );
