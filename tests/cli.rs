@@ -1507,6 +1507,39 @@ fn replay_refuses_an_interface_name_no_bus_can_have() {
     assert!(!d.path().join("o.log").exists());
 }
 
+/// The receiver's frames on another bus than `[beacon_bus] interface`: no fix, and a warning
+/// that names the cause (not only counts in the summary).
+#[test]
+fn replay_warns_when_the_beacon_frames_come_on_another_bus_than_configured() {
+    let d = workdir(&[]);
+    write(
+        &d.path().join("b.toml"),
+        b"[beacon_bus]\ninterface = \"can1\"\n",
+    );
+    let r = run_in(
+        d.path(),
+        &["replay", "--config", "b.toml", "input.log", "-o", "o.log"],
+    );
+    r.succeeds();
+    // (can0 is unused with the beacon bus elsewhere: no motion input either, said apart)
+    let warning = r
+        .stderr
+        .lines()
+        .find(|l| l.contains("WARN") && l.contains("no fix"))
+        .unwrap_or_else(|| panic!("a warning: {}", r.stderr));
+    for part in [
+        "input.log: no fix: ",
+        "beacon frames (BEACON_INFO 0x130, BEACON_PASSAGE 0x131, their CRC right) arrived on an interface that is not the beacon bus",
+        "Set `[beacon_bus] interface` to the receiver's bus",
+    ] {
+        assert!(warning.contains(part), "`{part}` in {warning}");
+    }
+    // where they come on the beacon bus, nothing is said
+    let r = run_in(d.path(), &["replay", "input.log", "-o", "o2.log"]);
+    r.succeeds();
+    assert!(!r.stderr.contains("WARN"), "{}", r.stderr);
+}
+
 #[test]
 fn replay_without_a_mapping_warns_that_no_motion_input_arrived() {
     let d = tempfile::tempdir().unwrap();

@@ -882,12 +882,19 @@ pub fn check<R: std::io::BufRead>(
     }
     if stand_time >= 1.0 && !stand_yaw.is_empty() {
         let mean = stand_yaw.iter().sum::<f64>() / stand_yaw.len() as f64;
+        let ok = mean.abs() < 2.0;
         v(
             "yaw-rate zero",
-            if mean.abs() < 2.0 { "ok" } else { "check" },
-            format!(
-                "{mean:+.3} deg/s while standing ({stand_time:.1} s): the offset the estimator measures and removes at stops"
-            ),
+            if ok { "ok" } else { "check" },
+            if ok {
+                format!(
+                    "{mean:+.3} deg/s while standing ({stand_time:.1} s): the offset the estimator measures and removes at stops"
+                )
+            } else {
+                format!(
+                    "{mean:+.3} deg/s while standing ({stand_time:.1} s): far beyond a yaw-rate sensor's offset (tenths of a deg/s); check `unit` (rad/s read as deg/s is 57 times too large) and the DBC's factor and offset"
+                )
+            },
         );
     } else {
         let why = if yaw.n == 0 || dist_accs.iter().all(|a| a.n == 0) {

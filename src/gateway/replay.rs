@@ -551,6 +551,9 @@ impl ReplayArgs {
         if let Some(w) = no_motion_warning(&summary, self.config.is_some(), vehicle_iface) {
             tracing::warn!("{shown}: {w}");
         }
+        if let Some(w) = beacons_elsewhere_warning(&summary) {
+            tracing::warn!("{shown}: {w}");
+        }
         if summary.lines_plain > 0 {
             tracing::info!(
                 "{shown}: {} lines in plain `candump` format with timestamps, read as such",
@@ -572,6 +575,26 @@ impl ReplayArgs {
 /// without its mapping, or a mapping on an interface the log does not have.
 /// `vehicle_iface`: the `[vehicle_bus]` interface, if there is one. `None`: some motion
 /// input arrived.
+/// What to say when no beacon reached the engine while beacon frames (their CRC right) came
+/// on another interface than the beacon bus: a receiver on another bus than configured.
+pub fn beacons_elsewhere_warning(s: &ReplaySummary) -> Option<String> {
+    let st = &s.stats;
+    let beacon_inputs = st.accepted_by_input[2] + st.accepted_by_input[3];
+    if beacon_inputs > 0 || st.beacon_frames_elsewhere == 0 {
+        return None;
+    }
+    let ifaces: Vec<String> = s
+        .interfaces
+        .iter()
+        .map(|i| format!("{} {} frames ({})", i.name, i.frames, i.role))
+        .collect();
+    Some(format!(
+        "no fix: {} beacon frames (BEACON_INFO 0x130, BEACON_PASSAGE 0x131, their CRC right) arrived on an interface that is not the beacon bus, and none on it; interfaces in the log: {}. Set `[beacon_bus] interface` to the receiver's bus",
+        st.beacon_frames_elsewhere,
+        ifaces.join(", ")
+    ))
+}
+
 pub fn no_motion_warning(
     s: &ReplaySummary,
     with_config: bool,

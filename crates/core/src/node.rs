@@ -25,7 +25,8 @@ use crate::config::Config;
 use crate::engine::{Engine, Estimate, Input, Mode};
 use crate::frames::{
     BeaconInfoPage, Decoder, DrAccuracy, DrCalibration, DrDiag, DrFilter, DrLocal, DrPosition,
-    DrStatus, Encoder, FrameError, ID_GYRO_YAW, ID_VEHICLE_SPEED_PULSE, Message, RawFrame,
+    DrStatus, Encoder, FrameError, ID_BEACON_INFO, ID_BEACON_PASSAGE, ID_GYRO_YAW,
+    ID_VEHICLE_SPEED_PULSE, Message, RawFrame,
 };
 use crate::odometer::{CounterStats, CounterTracker, Step};
 use crate::vehicle::{Outcome as VehicleOutcome, VehicleMapping, VehicleStats};
@@ -72,6 +73,10 @@ pub struct NodeStats {
     pub other_interface: u64,
     /// Frames of the vehicle bus whose id the mapping does not use (the car's other traffic).
     pub vehicle_unmapped: u64,
+    /// BEACON_INFO / BEACON_PASSAGE frames that decode (their CRC right) on an interface
+    /// that is not the beacon bus: a receiver on another bus than the configured one?
+    /// (A car's own frame of such an id fails the CRC.)
+    pub beacon_frames_elsewhere: u64,
     /// The vehicle mapping's counters (all zero without a `[vehicle_bus]`); its rejected
     /// frames are also in `dlc_errors` and `range_errors`.
     pub vehicle: VehicleStats,
@@ -289,6 +294,11 @@ impl Node {
             }
         }
         if !port.beacon() {
+            if (frame.id == ID_BEACON_INFO || frame.id == ID_BEACON_PASSAGE)
+                && crate::frames::decode_frame(frame).is_ok()
+            {
+                self.stats.beacon_frames_elsewhere += 1;
+            }
             // a vehicle bus without a mapping carries the contract's sensor frames (speed
             // pulses, gyro) and nothing else the node reads
             let sensor = frame.id == ID_VEHICLE_SPEED_PULSE || frame.id == ID_GYRO_YAW;

@@ -46,6 +46,20 @@ pub const MAX_SPEED_GAP_S: f64 = 1.0;
 /// unit is a turn rate off by that factor (3.6 for m/s against km/h), a distance from speeds
 /// a distance off by it.
 pub fn speed_unit_contradiction(dbc_unit: &str, configured: SpeedUnit) -> Option<String> {
+    // "km/h or MPH" (Hyundai's cluster speed: the car's market decides): either may be right
+    let either: Option<Vec<SpeedUnit>> = dbc_unit
+        .to_ascii_lowercase()
+        .split(" or ")
+        .map(SpeedUnit::from_dbc)
+        .collect();
+    if let Some(units) = either.filter(|u| u.len() > 1) {
+        return (!units.contains(&configured)).then(|| {
+            format!(
+                "in \"{dbc_unit}\" according to the DBC (which one, the car's market decides), the configuration says unit = \"{}\"",
+                configured.name()
+            )
+        });
+    }
     let said = SpeedUnit::from_dbc(dbc_unit)?;
     (said != configured).then(|| {
         format!(
@@ -989,6 +1003,16 @@ BO_ 300 MUXED: 8 XXX
         let said = speed_unit_contradiction("km/h", SpeedUnit::MPerS).unwrap();
         assert!(said.contains("3.60"), "{said}");
         assert_eq!(speed_unit_contradiction("kph", SpeedUnit::KmPerH), None);
+        // a DBC that names two: either is right, another is not
+        assert_eq!(
+            speed_unit_contradiction("km/h or MPH", SpeedUnit::Mph),
+            None
+        );
+        let said = speed_unit_contradiction("km/h or MPH", SpeedUnit::MPerS).unwrap();
+        assert!(
+            said.starts_with("in \"km/h or MPH\" according to the DBC"),
+            "{said}"
+        );
         assert_eq!(speed_unit_contradiction("", SpeedUnit::Mph), None);
         let kph: super::super::config::SpeedSignalConfig =
             toml::from_str("message = 1\nsignals = [\"S\"]\nunit = \"kph\"").unwrap();
