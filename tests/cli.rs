@@ -1511,7 +1511,7 @@ fn replay_refuses_an_interface_name_no_bus_can_have() {
 /// that names the cause (not only counts in the summary).
 #[test]
 fn replay_warns_when_the_beacon_frames_come_on_another_bus_than_configured() {
-    let d = workdir(&[]);
+    let d = workdir(&["truth.csv"]);
     write(
         &d.path().join("b.toml"),
         b"[beacon_bus]\ninterface = \"can1\"\n",
@@ -1534,6 +1534,11 @@ fn replay_warns_when_the_beacon_frames_come_on_another_bus_than_configured() {
     ] {
         assert!(warning.contains(part), "`{part}` in {warning}");
     }
+    // evaluate says the gateway never had a position, not that this is no output of it
+    run_in(d.path(), &["evaluate", "--truth", "truth.csv", "o.log"]).fails_with(&[
+        "the gateway had no position in this output (",
+        "DR_STATUS frames, none with a DR_POSITION): no beacon fix was made",
+    ]);
     // where they come on the beacon bus, nothing is said
     let r = run_in(d.path(), &["replay", "input.log", "-o", "o2.log"]);
     r.succeeds();

@@ -83,6 +83,8 @@ pub struct OutputLog {
     /// Frames of the gateway's inputs (speed, gyro, beacons): a log of only these is the
     /// gateway's input, not its output.
     pub input_frames: u64,
+    /// DR_STATUS frames: the gateway's outputs, with or without a position.
+    pub status_frames: u64,
 }
 
 /// Accumulates the messages of one timestamp, then emits a sample and maybe a fix.
@@ -107,7 +109,10 @@ impl Grouper {
         }
         match msg {
             Message::DrPosition(p) => self.position = Some((p.latitude_deg, p.longitude_deg)),
-            Message::DrStatus(s) => self.status = Some(*s),
+            Message::DrStatus(s) => {
+                self.status = Some(*s);
+                self.log.status_frames += 1;
+            }
             Message::DrAccuracy(a) => self.accuracy = Some(*a),
             Message::DrFilter(f) => self.nis = Some(f.fix_nis),
             Message::DrDiag(d) => self.diag_distance = Some(d.distance_since_fix_m),
@@ -451,6 +456,10 @@ pub enum EvaluateError {
     )]
     NoPositions { frames: u64, parse_errors: u64 },
     #[error(
+        "the gateway had no position in this output ({status_frames} DR_STATUS frames, none with a DR_POSITION): no beacon fix was made; replay's summary says what the beacons did"
+    )]
+    NeverFixed { status_frames: u64 },
+    #[error(
         "the truth covers {} and {what} {}: they overlap {overlap_s:.1} s, less than half of the span of {what}; is it the truth of another drive?",
         span_text(*truth_us),
         span_text(*other_us)
@@ -522,7 +531,11 @@ fn span_text((t0, t1): (i64, i64)) -> String {
 pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, EvaluateError> {
     let first = truth.first().ok_or(EvaluateError::EmptyTruth)?;
     if outputs.samples.is_empty() {
-        return Err(if outputs.input_frames > 0 {
+        return Err(if outputs.status_frames > 0 {
+            EvaluateError::NeverFixed {
+                status_frames: outputs.status_frames,
+            }
+        } else if outputs.input_frames > 0 {
             EvaluateError::NoPositionsInput {
                 frames: outputs.frames,
                 input_frames: outputs.input_frames,

@@ -203,6 +203,9 @@ struct Acc {
     sign: Option<DbcSignal>,
     /// physical -> the unit shown
     scale: f64,
+    /// The raw value, not the DBC's physical one (a counter: `bits` and `metres_per_count`
+    /// count raw steps, whatever factor the DBC gives it).
+    raw: bool,
     unit: String,
     n: u64,
     first_t: i64,
@@ -219,6 +222,7 @@ impl Acc {
             sig,
             sign: None,
             scale,
+            raw: false,
             unit: unit.to_string(),
             n: 0,
             first_t: 0,
@@ -227,6 +231,12 @@ impl Acc {
             max: f64::NEG_INFINITY,
             sum: 0.0,
         }
+    }
+
+    /// Raw values (see `raw`).
+    fn raw(mut self) -> Self {
+        self.raw = true;
+        self
     }
 
     /// With the direction signal `sign` of the same message (`None`: the value is signed).
@@ -243,7 +253,14 @@ impl Acc {
         if needed.chain([self.sig.bytes_needed()]).max().unwrap_or(1) > len {
             return None;
         }
-        let v = self.sig.decode_signed(self.sign.as_ref(), w)? * self.scale;
+        let v = if self.raw {
+            if !self.sig.conditions.iter().all(|c| c.holds(w)) {
+                return None;
+            }
+            self.sig.field.bits(w) as f64
+        } else {
+            self.sig.decode_signed(self.sign.as_ref(), w)? * self.scale
+        };
         self.record(t_us, v)
     }
 
@@ -444,7 +461,7 @@ pub fn check<R: std::io::BufRead>(
         } => (
             signals
                 .iter()
-                .map(|s| Ok(Acc::new("counter", dbc.signal(message, s)?, 1.0, "counts")))
+                .map(|s| Ok(Acc::new("counter", dbc.signal(message, s)?, 1.0, "raw counts").raw()))
                 .collect::<anyhow::Result<Vec<_>>>()?,
             Some((*bits, *step, *metres_per_count)),
         ),

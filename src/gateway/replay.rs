@@ -554,6 +554,9 @@ impl ReplayArgs {
         if let Some(w) = beacons_elsewhere_warning(&summary) {
             tracing::warn!("{shown}: {w}");
         }
+        if let Some(w) = rejected_fixes_warning(&summary) {
+            tracing::warn!("{shown}: {w}");
+        }
         if summary.lines_plain > 0 {
             tracing::info!(
                 "{shown}: {} lines in plain `candump` format with timestamps, read as such",
@@ -593,6 +596,19 @@ pub fn beacons_elsewhere_warning(s: &ReplaySummary) -> Option<String> {
         st.beacon_frames_elsewhere,
         ifaces.join(", ")
     ))
+}
+
+/// What to say when most beacons were refused as implausible: the dead reckoning and the
+/// beacons disagree, which a wrong mapping does (a spoofed unit now and then does not).
+pub fn rejected_fixes_warning(s: &ReplaySummary) -> Option<String> {
+    let e = &s.engine;
+    (e.rejected_fixes >= 3 && e.rejected_fixes >= e.fixes).then(|| {
+        format!(
+            "{} of {} beacon passages were rejected as implausible: the dead reckoning disagrees with the beacons. A wrong `metres_per_count` or speed `unit`, or a yaw rate of the wrong `unit` or sign, does this: `vehicle check` tests the mapping",
+            e.rejected_fixes,
+            e.rejected_fixes + e.fixes
+        )
+    })
 }
 
 pub fn no_motion_warning(
