@@ -572,12 +572,20 @@ impl ReplayArgs {
     }
 }
 
-/// What to say when a replay accepted no motion input at all (no speed pulse or gyro
-/// frame of the contract, no yaw rate or distance through a `[vehicle_bus]` mapping): the
-/// engine never moved, its outputs say "speed 0". Most likely a car's own bus replayed
-/// without its mapping, or a mapping on an interface the log does not have.
-/// `vehicle_iface`: the `[vehicle_bus]` interface, if there is one. `None`: some motion
-/// input arrived.
+/// The log's interfaces with their frames and roles, for a warning.
+fn interfaces_listed(s: &ReplaySummary) -> String {
+    let ifaces: Vec<String> = s
+        .interfaces
+        .iter()
+        .map(|i| format!("{} {} frames ({})", i.name, i.frames, i.role))
+        .collect();
+    if ifaces.is_empty() {
+        "none".to_string()
+    } else {
+        ifaces.join(", ")
+    }
+}
+
 /// What to say when no beacon reached the engine while beacon frames (their CRC right) came
 /// on another interface than the beacon bus: a receiver on another bus than configured.
 pub fn beacons_elsewhere_warning(s: &ReplaySummary) -> Option<String> {
@@ -586,15 +594,10 @@ pub fn beacons_elsewhere_warning(s: &ReplaySummary) -> Option<String> {
     if beacon_inputs > 0 || st.beacon_frames_elsewhere == 0 {
         return None;
     }
-    let ifaces: Vec<String> = s
-        .interfaces
-        .iter()
-        .map(|i| format!("{} {} frames ({})", i.name, i.frames, i.role))
-        .collect();
     Some(format!(
         "no fix: {} beacon frames (BEACON_INFO 0x130, BEACON_PASSAGE 0x131, their CRC right) arrived on an interface that is not the beacon bus, and none on it; interfaces in the log: {}. Set `[beacon_bus] interface` to the receiver's bus",
         st.beacon_frames_elsewhere,
-        ifaces.join(", ")
+        interfaces_listed(s)
     ))
 }
 
@@ -611,6 +614,12 @@ pub fn rejected_fixes_warning(s: &ReplaySummary) -> Option<String> {
     })
 }
 
+/// What to say when a replay accepted no motion input at all (no speed pulse or gyro
+/// frame of the contract, no yaw rate or distance through a `[vehicle_bus]` mapping): the
+/// engine never moved, its outputs say "speed 0". Most likely a car's own bus replayed
+/// without its mapping, or a mapping on an interface the log does not have.
+/// `vehicle_iface`: the `[vehicle_bus]` interface, if there is one. `None`: some motion
+/// input arrived.
 pub fn no_motion_warning(
     s: &ReplaySummary,
     with_config: bool,
@@ -624,16 +633,7 @@ pub fn no_motion_warning(
     if motion > 0 {
         return None;
     }
-    let ifaces: Vec<String> = s
-        .interfaces
-        .iter()
-        .map(|i| format!("{} {} frames ({})", i.name, i.frames, i.role))
-        .collect();
-    let listed = if ifaces.is_empty() {
-        "none".to_string()
-    } else {
-        ifaces.join(", ")
-    };
+    let listed = interfaces_listed(s);
     let advice = match vehicle_iface {
         Some(v) if !s.interfaces.iter().any(|i| i.name == v) => format!(
             "The [vehicle_bus] interface is \"{v}\", which the log has no frame on: set its `interface` to the bus the car's frames are on (`vehicle check` tests it)"

@@ -119,6 +119,17 @@ impl Car {
     fn est(&self) -> Estimate {
         self.engine.estimate()
     }
+
+    /// A car that passed unit 1, drove 30 s east at 10 m/s and passed unit 2 there (`d` m
+    /// on): its heading aligned, its bias not known (it never stood).
+    fn aligned_east() -> (Self, f64) {
+        let mut car = Car::new(&cfg());
+        car.beacon(1, LAT0, LON0);
+        car.drive(30.0, 10.0, 0.0);
+        let d = car.pulses as f64 * DPP;
+        car.beacon_at(2, d, 0.0);
+        (car, d)
+    }
 }
 
 /// The contract gyro's voltage as the engine's input (nominal zero point and sensitivity).
@@ -524,11 +535,7 @@ fn successive_chords_teach_the_odometer_scale() {
 
 #[test]
 fn an_implausible_beacon_is_rejected_and_two_that_agree_re_anchor() {
-    let mut car = Car::new(&cfg());
-    car.beacon(1, LAT0, LON0);
-    car.drive(30.0, 10.0, 0.0);
-    let d = car.pulses as f64 * DPP;
-    car.beacon_at(2, d, 0.0); // aligned: the road goes east
+    let (mut car, _) = Car::aligned_east();
     car.drive(20.0, 10.0, 0.0);
     let before = car.est();
     // a unit 2 km away cannot be where the car is
@@ -551,11 +558,7 @@ fn an_implausible_beacon_is_rejected_and_two_that_agree_re_anchor() {
 /// accepted where the car is.
 #[test]
 fn a_silent_odometer_is_no_stop_and_its_unseen_distance_is_in_the_radius() {
-    let mut car = Car::new(&cfg());
-    car.beacon(1, LAT0, LON0);
-    car.drive(30.0, 10.0, 0.0);
-    let d = car.pulses as f64 * DPP;
-    car.beacon_at(2, d, 0.0);
+    let (mut car, d) = Car::aligned_east();
     car.drive(10.0, 10.0, 0.0);
     let before = car.est();
     let stops = car.engine.counters().zero_point_measurements;
@@ -590,11 +593,7 @@ fn a_silent_odometer_is_no_stop_and_its_unseen_distance_is_in_the_radius() {
 /// value: the position's uncertainty takes what the car may have gone meanwhile.
 #[test]
 fn a_lost_odometer_reading_widens_the_position_by_what_the_car_may_have_gone() {
-    let mut car = Car::new(&cfg());
-    car.beacon(1, LAT0, LON0);
-    car.drive(30.0, 10.0, 0.0);
-    let d = car.pulses as f64 * DPP;
-    car.beacon_at(2, d, 0.0);
+    let (mut car, _) = Car::aligned_east();
     car.drive(5.0, 10.0, 0.0);
     let before = car.engine.filter.p[(E, E)] + car.engine.filter.p[(N, N)];
     // 3 s after the last odometer input: 10 m/s x 3 s + 10 m/s^2 x 9 s^2 / 2 = 75 m (2 sigma)
