@@ -885,7 +885,7 @@ pub fn check<R: std::io::BufRead>(
                     if from_wheels {
                         "check the wheels' `unit`, `track_m` (in metres) and that `left` and `right` are the two wheel speeds of one axle"
                     } else {
-                        "check `unit` (rad/s read as deg/s is 57 times too large) and the DBC's factor"
+                        "check `unit` (a deg/s signal configured as unit = \"rad/s\" reads 57 times too large) and the DBC's factor"
                     }
                 ),
             );
@@ -909,7 +909,7 @@ pub fn check<R: std::io::BufRead>(
                 )
             } else {
                 format!(
-                    "{mean:+.3} deg/s while standing ({stand_time:.1} s): far beyond a yaw-rate sensor's offset (tenths of a deg/s); check `unit` (rad/s read as deg/s is 57 times too large) and the DBC's factor and offset"
+                    "{mean:+.3} deg/s while standing ({stand_time:.1} s): far beyond a yaw-rate sensor's offset (tenths of a deg/s); check `unit` (a deg/s signal configured as unit = \"rad/s\" reads 57 times too large) and the DBC's factor and offset"
                 )
             },
         );
@@ -984,8 +984,9 @@ pub fn check<R: std::io::BufRead>(
                 metres_per_count, ..
             } = &vb.distance
             {
-                // where the tracker took values without distance, the frames' own increments
-                let lost = st.counters.jumps + st.counters.unresolved > 0;
+                // where the tracker took most values without distance (a counter it cannot
+                // unwrap), the frames' own increments
+                let lost = 2 * (st.counters.jumps + st.counters.unresolved) > deltas;
                 let counts = if lost {
                     raw_counts as f64
                 } else {

@@ -607,7 +607,7 @@ pub fn rejected_fixes_warning(s: &ReplaySummary) -> Option<String> {
     let e = &s.engine;
     (e.rejected_fixes >= 3 && e.rejected_fixes >= e.fixes).then(|| {
         format!(
-            "{} of {} beacon passages were rejected as implausible: the dead reckoning disagrees with the beacons. A wrong `metres_per_count` or speed `unit`, or a yaw rate of the wrong `unit` or sign, does this: `vehicle check` tests the mapping",
+            "{} of {} beacon fixes were rejected as implausible: the dead reckoning disagrees with the beacons. A wrong `metres_per_count` or speed `unit`, or a yaw rate of the wrong `unit` or sign, does this: `vehicle check` tests the mapping",
             e.rejected_fixes,
             e.rejected_fixes + e.fixes
         )

@@ -526,16 +526,40 @@ impl ConfigError {
         else {
             return error;
         };
+        // a key, not a table's header (where the key could not be told apart)
+        if !key.contains("] ") {
+            return error;
+        }
+        // the value as the line writes it (toml shows `100.0` as `100`)
+        let written = line
+            .and_then(|l| text.lines().nth(l.checked_sub(1)?))
+            .and_then(|l| l.split('#').next()?.split_once('='))
+            .map(|(_, v)| v.trim().to_string())
+            .filter(|v| !v.is_empty());
         match not_an_integer(message, allowed_of(key)) {
-            Some((value, allowed)) => ConfigError::Invalid {
-                path: path.clone(),
-                problems: vec![Problem {
-                    key: key.clone(),
-                    value,
-                    allowed,
-                }],
-                lines: vec![*line],
-            },
+            Some((shown, allowed)) => {
+                let value = written.unwrap_or(shown);
+                // a whole number written as a float is refused for its form
+                let allowed = match value.parse::<f64>() {
+                    Ok(v)
+                        if v.fract() == 0.0
+                            && v.abs() < 1e15
+                            && value.contains(['.', 'e', 'E']) =>
+                    {
+                        format!("{allowed}, written without a decimal point or exponent")
+                    }
+                    _ => allowed,
+                };
+                ConfigError::Invalid {
+                    path: path.clone(),
+                    problems: vec![Problem {
+                        key: key.clone(),
+                        value,
+                        allowed,
+                    }],
+                    lines: vec![*line],
+                }
+            }
             None => error,
         }
     }
@@ -1284,6 +1308,12 @@ unit = "km/h"
                 )
             );
         }
+        // ... and a whole number written as a float, for its form (toml shows it as `100`)
+        let e = error("[output]\nperiod_ms = 100.0  # ms\n");
+        assert_eq!(
+            e,
+            "invalid configuration cfg.toml:2: [output] period_ms = 100.0: allowed a whole number >= 10 and <= 60000, written without a decimal point or exponent"
+        );
         // a table read as a tagged enum (its `kind` picks the variant): toml points at the
         // table, the error names the key's own line
         let e = error(

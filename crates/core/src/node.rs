@@ -178,7 +178,7 @@ impl ContractInputs {
                         })
                     }
                     // the distance since the previous value is lost
-                    Step::Jump => Some(Input::OdometerLost),
+                    Step::Jump => Some(Input::OdometerLost { restarted: true }),
                     Step::Start | Step::Stale => None,
                 };
                 (0, input)
@@ -373,7 +373,8 @@ impl Node {
             }
         }
         if m.odometer_lost {
-            self.engine.handle(t_us, Input::OdometerLost);
+            self.engine
+                .handle(t_us, Input::OdometerLost { restarted: true });
         }
         if let Some(metres) = m.odometer_m {
             self.engine.handle(t_us, Input::Odometer { metres });

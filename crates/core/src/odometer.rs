@@ -23,7 +23,8 @@
 //!   a frame interval plus the slack at a speed no car drives, and without this it could
 //!   only start counting at a standstill. Stamps are late by their jitter, never early
 //!   by more than it, so the speed this needs over the true interval is off by only the
-//!   jitter's share of the interval.
+//!   jitter's share of the interval; an interval of a batch (frames stamped microseconds
+//!   apart) says nothing, and is not used.
 //!   Otherwise the value is unresolved: a restart, counted apart from jumps.
 //! - A backward candidate that is nearer the prediction than any forward one: the frame
 //!   is stale; it is ignored and the previous value kept.
@@ -41,6 +42,9 @@ pub const MAX_ACCEL_MPS2: f64 = 10.0;
 /// Receive stamps are jittery (a device reading frames in batches stamps several at once):
 /// this much time is added to every interval before the speed bound applies (s).
 pub const TIME_SLACK_S: f64 = 0.05;
+/// A stamped interval shorter than this (s) is a batch's (a device stamping several frames
+/// at once), not the frames' own: it cannot tell the wraps of a counter without a rate.
+const MIN_BOOTSTRAP_INTERVAL_S: f64 = 0.001;
 /// Time constant of the count-rate estimate (s).
 const RATE_TAU_S: f64 = 0.5;
 
@@ -191,7 +195,12 @@ impl CounterTracker {
                         .clamp(0.0, max_wraps as f64) as u64
                 }
                 // no rate yet: one more wrap than none would need more than the top speed
-                None if ((fwd + m) as f64) > self.max_rate * dt => 0,
+                // (over an interval that is not a batch's: those say nothing of the true one)
+                None if dt >= MIN_BOOTSTRAP_INTERVAL_S
+                    && ((fwd + m) as f64) > self.max_rate * dt =>
+                {
+                    0
+                }
                 _ => {
                     self.restart(value, t_us);
                     self.stats.unresolved += 1;
@@ -320,6 +329,16 @@ mod tests {
         let t = 219 * 20 * MS + 3000 * MS;
         assert_eq!(c.update(last + 5, t), Step::Jump);
         assert_eq!(c.update(last + 35, t + 20 * MS), Step::Advance(30));
+        assert_eq!(c.stats().unresolved, 1);
+    }
+
+    #[test]
+    fn two_frames_stamped_in_one_batch_cannot_start_a_fine_counter() {
+        // 4.9 mm a count, 293 counts between two frames a batch stamped 10 us apart: the
+        // stamps cannot tell one wrap from none
+        let mut c = CounterTracker::new(8, 0.0049);
+        c.update(0, 0);
+        assert_eq!(c.update(293 % 256, 10), Step::Jump);
         assert_eq!(c.stats().unresolved, 1);
     }
 

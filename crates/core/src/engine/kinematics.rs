@@ -109,6 +109,9 @@ pub struct Kinematics {
     odometer_seen: bool,
     /// The odometer lost track, and no input has come since.
     odometer_lost: bool,
+    /// The odometer's last input before a fix found it silent: its next increment may
+    /// reach back to it ([`Self::odometer_lost`]).
+    bridged_from_us: Option<i64>,
     /// Length of the last odometer step that moved (m, as corrected, unsigned).
     last_step_m: f64,
     stop_detected_us: i64,
@@ -147,6 +150,7 @@ impl Kinematics {
             started_us: None,
             odometer_seen: false,
             odometer_lost: false,
+            bridged_from_us: None,
             last_step_m: 0.0,
             stop_detected_us: 0,
         }
@@ -173,17 +177,23 @@ impl Kinematics {
         self.last_yaw_us
     }
 
-    /// Has the standing car been still long enough? Returns true when it just stopped.
-    /// Standing is what the odometer reports (frames without motion for `[stop]
-    /// no_pulse_time_s`), never its silence: a bus that falls silent is not a stop.
+    /// Has the standing car been still long enough, or has a standing car's odometer gone
+    /// silent? Returns true when it just stopped, or is no longer known to stand (then
+    /// the samples of the stop say nothing). Standing is what the odometer reports (frames
+    /// without motion for `[stop] no_pulse_time_s`), never its silence: a bus that falls
+    /// silent is not a stop, and a car that stood may have driven off since.
     pub fn update_stopped(&mut self, cfg: &Config, t_us: i64) -> bool {
-        self.started_us.get_or_insert(t_us);
         if self.stopped {
+            if self.odometer_silent_s(cfg, t_us).is_some() {
+                self.stopped = false;
+                return true;
+            }
             return false;
         }
         match (self.last_motion_us, self.last_odometer_us) {
             (Some(moved), Some(reported))
-                if (reported - moved) as f64 * 1e-6 >= cfg.stop.no_pulse_time_s =>
+                if (reported - moved) as f64 * 1e-6 >= cfg.stop.no_pulse_time_s
+                    && self.odometer_silent_s(cfg, t_us).is_none() =>
             {
                 self.stopped = true;
                 self.stop_detected_us = t_us;
@@ -208,6 +218,7 @@ impl Kinematics {
         if !rate.is_finite() || temperature_c.is_some_and(|t| !t.is_finite()) {
             return YawStep::Invalid;
         }
+        self.started_us.get_or_insert(t_us);
         let Some(prev) = self.last_yaw_us.replace(t_us) else {
             self.temperature = temperature_c;
             self.first_temperature_us = temperature_c.map(|_| t_us);
@@ -295,8 +306,17 @@ impl Kinematics {
         t_us: i64,
         metres: f64,
     ) -> Option<Step> {
+        self.started_us.get_or_insert(t_us);
         self.odometer_seen = true;
         self.odometer_lost = false;
+        // the first increment after a fix that found the odometer silent may span the
+        // silence (a counter that bridged it): only its part after the fix is new
+        let metres = match (self.bridged_from_us.take(), self.last_odometer_us) {
+            (Some(from), Some(lost_at)) if t_us > from => {
+                metres * ((t_us - lost_at.max(from)) as f64 / (t_us - from) as f64)
+            }
+            _ => metres,
+        };
         let Some(tp) = self.last_odometer_us.replace(t_us) else {
             self.last_motion_us = Some(t_us);
             return None;
@@ -344,6 +364,19 @@ impl Kinematics {
         (!speaking || s > cfg.integration.max_gap_s).then_some(s)
     }
 
+    /// An input at `t_us` that is not motion (a fix): without any motion input yet, the
+    /// odometer is silent from here.
+    pub fn note_input(&mut self, t_us: i64) {
+        self.started_us.get_or_insert(t_us);
+    }
+
+    /// The time (s) the next odometer increment at `t_us` spans: since the last input, or
+    /// since the one before a fix that found the odometer silent (a bridging increment).
+    pub fn odometer_span_s(&self, t_us: i64) -> Option<f64> {
+        let from = self.bridged_from_us.or(self.last_odometer_us)?;
+        Some(((t_us - from) as f64 * 1e-6).max(0.0))
+    }
+
     /// 1 sigma (m) of the distance the car may have gone in `silent_s` without odometer
     /// input ([`noise::unseen_travel_sigma`]): from its last speed, or from the top speed
     /// of any car if the odometer never spoke (its speed is unknown, not zero).
@@ -357,11 +390,18 @@ impl Kinematics {
     }
 
     /// The odometer lost track at `t_us` (a counter restarted, a gap in a speed signal, a
-    /// fix while it is silent): the distance since its last input is unseen. The pose
-    /// stays; the step carries the distance the car may have gone meanwhile, and the
-    /// odometer starts again from here.
-    pub fn odometer_lost(&mut self, t_us: i64) -> Step {
+    /// fix while it is silent: `bridgeable`, the counter may yet deliver the distance):
+    /// the distance since its last input is unseen. The pose stays; the step carries the
+    /// distance the car may have gone meanwhile, and the odometer starts again from here.
+    pub fn odometer_lost(&mut self, t_us: i64, bridgeable: bool) -> Step {
+        self.started_us.get_or_insert(t_us);
         let since = self.last_odometer_us.or(self.started_us).unwrap_or(t_us);
+        // a restart's next increment starts at the restart; a bridging one at the last input
+        self.bridged_from_us = if bridgeable {
+            self.bridged_from_us.or(self.last_odometer_us)
+        } else {
+            None
+        };
         let silent_s = ((t_us - since) as f64 * 1e-6).max(0.0);
         let unseen_m = self.unseen_sigma(silent_s);
         // it starts again from here, as if it had just seen motion: silence is no stop

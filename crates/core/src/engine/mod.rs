@@ -95,9 +95,11 @@ pub enum Input {
     /// reversing. Sent for every odometer frame, 0.0 while standing (that is how a stop
     /// is seen).
     Odometer { metres: f64 },
-    /// The odometer lost track (a counter that restarted, a gap in a speed signal): the
-    /// distance since its last input is unknown, and the next input counts from here.
-    OdometerLost,
+    /// The odometer lost track: the distance since its last input is unknown, and the
+    /// next input counts from here. `restarted`: for good (a counter that restarted, a gap
+    /// in a speed signal); else a fix found it silent, and its next increment may yet span
+    /// the silence (only its part after the fix counts).
+    OdometerLost { restarted: bool },
     /// A roadside unit's surveyed latitude (BEACON_INFO page 0).
     BeaconLatitude { beacon_id: u16, latitude_deg: f64 },
     /// ... and longitude (page 1).
@@ -363,10 +365,17 @@ impl Engine {
                 self.buffer(t_us, input);
             }
             Input::Odometer { metres } => {
-                if !metres.is_finite()
-                    || metres.abs() > MAX_SPEED_MPS * self.cfg.integration.max_gap_s
-                {
+                // what the car can cover in the time the increment spans (a counter may
+                // bridge a silence), and in any case in `max_gap_s`
+                let span = self.kin.odometer_span_s(t_us).unwrap_or(0.0);
+                let most = MAX_SPEED_MPS
+                    * (span + crate::odometer::TIME_SLACK_S).max(self.cfg.integration.max_gap_s);
+                if !metres.is_finite() || metres.abs() > most {
                     self.counters.invalid_inputs += 1;
+                    // its distance is lost
+                    if metres.is_finite() {
+                        self.lose_odometer(t_us, true);
+                    }
                     return Outcome::default();
                 }
                 if self.kin.starts_moving(metres) {
@@ -387,7 +396,7 @@ impl Engine {
                 self.filter.record(t_us);
                 self.buffer(t_us, input);
             }
-            Input::OdometerLost => self.lose_odometer(t_us),
+            Input::OdometerLost { restarted } => self.lose_odometer(t_us, restarted),
             Input::BeaconLatitude {
                 beacon_id,
                 latitude_deg,
@@ -419,16 +428,17 @@ impl Engine {
     /// The odometer saw nothing since its last input: the position's covariance takes the
     /// distance the car may have gone ([`Kinematics::odometer_lost`]); buffered, so that a
     /// re-run of the stretch takes it too.
-    fn lose_odometer(&mut self, t_us: i64) {
+    fn lose_odometer(&mut self, t_us: i64, restarted: bool) {
         self.counters.odometer_losses += 1;
-        let step = self.kin.odometer_lost(t_us);
+        let step = self.kin.odometer_lost(t_us, !restarted);
         self.filter
             .predict_step(&self.noise, 0.0, 0.0, step.heading_sin_cos, step.unseen_m);
         self.filter.record(t_us);
-        self.buffer(t_us, Input::OdometerLost);
+        self.buffer(t_us, Input::OdometerLost { restarted });
     }
 
-    /// Let the time pass without input (live: stop detection while the bus is quiet).
+    /// Let the time pass without input (live: a quiet bus). A standing car whose odometer
+    /// falls silent is no longer known to stand ([`Kinematics::update_stopped`]).
     pub fn tick(&mut self, t_us: i64) {
         if self.kin.update_stopped(&self.cfg, t_us) {
             self.batch.clear();
@@ -716,12 +726,13 @@ impl Engine {
         }
         let t_fix = t_us.saturating_sub((delay_s * 1e6).round() as i64);
         // a fix while the odometer is silent: the car may be anywhere it could have gone
+        self.kin.note_input(t_us);
         if self
             .kin
             .odometer_silent_s(&self.cfg, t_us)
             .is_some_and(|s| s > 0.0)
         {
-            self.lose_odometer(t_us);
+            self.lose_odometer(t_us, false);
         }
         let max_age = (self.cfg.beacons.info_max_age_s * 1e6) as i64;
         let Some((lat, lon)) = self

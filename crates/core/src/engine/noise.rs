@@ -59,11 +59,16 @@ pub const UNALIGNED_RADIUS_FACTOR: f64 = 2.0;
 /// Where the odometer saw nothing for `silent_s` (a bus that fell silent, a counter that
 /// restarted), the car may have gone on at its last speed `speed_mps` and sped up as fast
 /// as a car can ([`crate::odometer::MAX_ACCEL_MPS2`]), in any direction the gyro did not
-/// see: that distance, taken as 2 sigma, is the 1 sigma (m) of the unseen travel. (Braking
-/// to a stop covers less, and is inside it.)
+/// see, up to the top speed ([`crate::odometer::MAX_SPEED_MPS`]): that distance, taken as
+/// 2 sigma, is the 1 sigma (m) of the unseen travel. (Braking to a stop covers less, and is
+/// inside it.)
 pub fn unseen_travel_sigma(speed_mps: f64, silent_s: f64) -> f64 {
+    use crate::odometer::{MAX_ACCEL_MPS2 as A, MAX_SPEED_MPS as TOP};
     let s = silent_s.max(0.0);
-    (speed_mps.abs() * s + 0.5 * crate::odometer::MAX_ACCEL_MPS2 * s * s) / 2.0
+    let v = speed_mps.abs().min(TOP);
+    // accelerating for t1, then at the top speed
+    let t1 = ((TOP - v) / A).min(s);
+    (v * t1 + 0.5 * A * t1 * t1 + TOP * (s - t1)) / 2.0
 }
 
 /// Heading uncertainty shown while the heading is unknown (rad): half a turn.

@@ -179,8 +179,8 @@ pub fn rerun(
                     );
                 }
             }
-            Input::OdometerLost => {
-                let step = kin.odometer_lost(t_us);
+            Input::OdometerLost { restarted } => {
+                let step = kin.odometer_lost(t_us, !restarted);
                 filter.predict_step(noise, 0.0, 0.0, step.heading_sin_cos, step.unseen_m);
             }
             _ => {}

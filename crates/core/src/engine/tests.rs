@@ -120,6 +120,28 @@ impl Car {
         self.engine.estimate()
     }
 
+    /// `secs` with yaw-rate samples only (turning at `rate_dps`), the car rolling on at
+    /// `speed` m/s unseen: the odometer silent (its counter goes on counting).
+    fn silent_odometer(&mut self, secs: f64, speed: f64, rate_dps: f64) {
+        for _ in 0..(secs * 100.0).round() as i64 {
+            self.t_us += 10_000;
+            self.engine.handle(
+                self.t_us,
+                gyro(self.zero_mv + self.sens * rate_dps, self.temperature),
+            );
+            self.distance += speed * 0.01;
+        }
+    }
+
+    /// The odometer speaks again: one increment with every count since its last frame.
+    fn bridging_increment(&mut self) {
+        let before = self.pulses;
+        self.pulses = (self.distance / self.dpp).floor() as u64;
+        let metres = (self.pulses - before) as f64 * DPP;
+        self.engine
+            .handle(self.t_us + 1, Input::Odometer { metres });
+    }
+
     /// A car that passed unit 1, drove 30 s east at 10 m/s and passed unit 2 there (`d` m
     /// on): its heading aligned, its bias not known (it never stood).
     fn aligned_east() -> (Self, f64) {
@@ -589,6 +611,78 @@ fn a_silent_odometer_is_no_stop_and_its_unseen_distance_is_in_the_radius() {
     assert!(e.error_radius_m < 100.0, "{} {silent}", e.error_radius_m);
 }
 
+/// A car that stood, then its odometer falls silent: it is no longer taken for standing
+/// (it may have driven off), its yaw rate turns it again, and no stop is observed from a
+/// car that may be turning.
+#[test]
+fn a_standing_car_whose_odometer_falls_silent_is_no_longer_standing() {
+    let (mut car, _) = Car::aligned_east();
+    car.stand(3.0);
+    assert!(car.est().stopped);
+    let heading = car.est().heading_deg;
+    // 1 s of silence (max_gap_s), then 29 s more, turning left at 0.4 deg/s
+    car.silent_odometer(1.2, 10.0, 0.4);
+    let stops = car.engine.counters().zero_point_measurements;
+    car.silent_odometer(28.8, 10.0, 0.4);
+    assert!(!car.est().stopped);
+    assert_eq!(car.engine.counters().zero_point_measurements, stops);
+    // it turned 12 deg (left: the heading decreases), less the first second's
+    let turned = (heading - car.est().heading_deg + 360.0) % 360.0;
+    assert!((11.0..12.5).contains(&turned), "{turned}");
+}
+
+/// No motion input at all (the car's bus on another interface than configured): the
+/// position is the last fix's, the radius grows at the top speed of any car, and every
+/// unit passed is a fix.
+#[test]
+fn without_any_motion_input_every_beacon_is_a_fix_and_the_radius_grows() {
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.t_us += 14_000_000;
+    let e = car.engine.estimate_at(car.t_us);
+    // 14 s at up to 100 m/s: 1.4 km, and the radius says so
+    assert!(e.error_radius_m > 1400.0, "{}", e.error_radius_m);
+    assert!(car.beacon_at(2, 150.0, 60.0).fixed);
+    car.t_us += 14_000_000;
+    assert!(car.beacon_at(3, 300.0, 0.0).fixed);
+    assert_eq!(car.engine.counters().rejected_fixes, 0);
+}
+
+/// A counter that bridges a silence (the contract's 16 bits do for minutes) gives the
+/// distance back: it is taken, not refused as too long for one step.
+#[test]
+fn a_counter_that_bridges_a_silence_gives_its_distance_back() {
+    let (mut car, d) = Car::aligned_east();
+    car.drive(2.0, 20.0, 0.0);
+    car.silent_odometer(8.0, 20.0, 0.0);
+    car.bridging_increment();
+    let e = car.est();
+    let east = d + car.distance - 30.0 * 10.0;
+    assert!((e.east_m - east).abs() < 2.0, "{} {east}", e.east_m);
+    assert_eq!(car.engine.counters().invalid_inputs, 0);
+    assert_eq!(car.engine.counters().odometer_losses, 0);
+}
+
+/// A fix finds the odometer silent, then the counter bridges the silence: only the part
+/// of its increment after the fix is new (the fix already put the car where it was).
+#[test]
+fn after_a_fix_in_a_silence_a_bridging_increment_counts_only_its_part_after_it() {
+    let (mut car, d) = Car::aligned_east();
+    car.drive(2.0, 10.0, 0.0);
+    car.silent_odometer(6.0, 10.0, 0.0);
+    let at_fix = d + car.distance - 300.0;
+    assert!(car.beacon_at(3, at_fix, 0.0).fixed);
+    car.silent_odometer(0.5, 10.0, 0.0);
+    car.bridging_increment();
+    let e = car.est();
+    // 5 m on from the unit, not the whole silence's 65 m
+    assert!(
+        (e.east_m - (at_fix + 5.0)).abs() < 1.5,
+        "{}",
+        e.east_m - at_fix
+    );
+}
+
 /// A counter that restarted (or a speed signal's gap) loses the distance since its last
 /// value: the position's uncertainty takes what the car may have gone meanwhile.
 #[test]
@@ -598,7 +692,8 @@ fn a_lost_odometer_reading_widens_the_position_by_what_the_car_may_have_gone() {
     let before = car.engine.filter.p[(E, E)] + car.engine.filter.p[(N, N)];
     // 3 s after the last odometer input: 10 m/s x 3 s + 10 m/s^2 x 9 s^2 / 2 = 75 m (2 sigma)
     car.t_us += 3_000_000;
-    car.engine.handle(car.t_us, Input::OdometerLost);
+    car.engine
+        .handle(car.t_us, Input::OdometerLost { restarted: true });
     let after = car.engine.filter.p[(E, E)] + car.engine.filter.p[(N, N)];
     let sigma = noise::unseen_travel_sigma(10.0, 3.0);
     assert!((sigma - 37.5).abs() < 0.5, "{sigma}");
