@@ -80,22 +80,23 @@ fn main() -> ExitCode {
     // says so; decide here, before any error exists and before any thread.
     // SAFETY: single-threaded at this point; nothing reads the environment concurrently.
     unsafe { std::env::set_var("RUST_LIB_BACKTRACE", if backtrace { "1" } else { "0" }) };
-    let logger = tracing_subscriber::fmt()
+    // the service's log says where, for its journal; a command's warnings beside its
+    // summary say the level, the input and the message
+    let service_log = matches!(cli.command, Command::Run(_)) || debug_logging();
+    tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        // no time of its own: the service runs under systemd, whose journal stamps each line
+        // (`journalctl -o short-precise`); a command's lines stand beside its summary
+        .without_time()
+        .with_target(service_log)
         // a closed stderr: drop the lines, do not complain on it (which would panic)
-        .log_internal_errors(false);
-    if matches!(cli.command, Command::Run(_)) || debug_logging() {
-        // the service's log: when and where, for its journal
-        logger.init();
-    } else {
-        // a command's warnings beside its summary: the level, the input and the message
-        logger.without_time().with_target(false).init();
-    }
+        .log_internal_errors(false)
+        .init();
     if !matches!(cli.command, Command::Run(_)) {
         beacon_dr::outfile::remove_temporary_files_on_signal();
     }

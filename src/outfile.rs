@@ -305,7 +305,7 @@ const SNIFF_BYTES: usize = 16 * 1024;
 /// a user cannot make again), anything else some data of the user's (a truth CSV, a
 /// configuration, a DBC, another program's NMEA or XML).
 pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<(), &'static str> {
-    const NOT_OURS: &str = "data of another kind than the outputs a command here replaces (a plot, its GeoJSON, the gateway's output log or NMEA)";
+    const NOT_OURS: &str = "other data than a plot, its GeoJSON, an output log or NMEA";
     const DRIVE: &str = "a recorded drive (CAN frames other than the gateway's outputs)";
     let head = r.fill_buf().map_err(|_| NOT_OURS)?;
     let text = String::from_utf8_lossy(head);
@@ -320,10 +320,11 @@ pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<(), &'static str> {
     if start.starts_with("$GP") {
         return beacon_dr_nmea(r);
     }
-    if start.starts_with(crate::sim::truth::TRUTH_HEADER) {
-        return Err(
-            "a truth table (simulate writes one, but only from its scenario and seed: it is not a replay's output)",
-        );
+    // the simulator's `truth.csv` (`sim::truth::TRUTH_HEADER`; the service build has no
+    // simulator, and must still not replace one)
+    if start.starts_with("time_s,east_m,north_m,heading_deg,speed_mps,latitude_deg,longitude_deg,")
+    {
+        return Err("a truth table");
     }
     if start.starts_with("id,latitude_deg,longitude_deg,") {
         return Err(
@@ -972,7 +973,7 @@ mod tests {
         ] {
             let e = replaceable(data).unwrap_err();
             assert!(
-                e.contains("data of another kind than the outputs"),
+                e.contains("other data than a plot, its GeoJSON, an output log or NMEA"),
                 "{e}: {:?}",
                 String::from_utf8_lossy(data)
             );

@@ -364,7 +364,7 @@ fn an_output_never_replaces_a_recording_or_other_data_unless_forced() {
         ),
         (
             vec!["replay", "input.log", "-o", "truth.csv"],
-            "refusing to replace truth.csv: it holds a truth table (simulate writes one",
+            "refusing to replace truth.csv: it holds a truth table, which",
         ),
         (
             vec!["replay", "input.log", "-o", "-", "--nmea", "truth.csv"],

@@ -548,13 +548,15 @@ impl ReplayArgs {
             n.commit()?;
         }
         let vehicle_iface = cfg.vehicle_bus.as_ref().map(|v| v.interface.as_str());
-        if let Some(w) = no_motion_warning(&summary, self.config.is_some(), vehicle_iface) {
-            tracing::warn!("{shown}: {w}");
-        }
-        if let Some(w) = beacons_elsewhere_warning(&summary) {
-            tracing::warn!("{shown}: {w}");
-        }
-        if let Some(w) = rejected_fixes_warning(&summary) {
+        let warnings = [
+            no_motion_warning(&summary, self.config.is_some(), vehicle_iface),
+            // (the ECU build keeps to the counts in the summary: its image is held to 2 MiB)
+            #[cfg(feature = "tools")]
+            beacons_elsewhere_warning(&summary),
+            #[cfg(feature = "tools")]
+            rejected_fixes_warning(&summary),
+        ];
+        for w in warnings.into_iter().flatten() {
             tracing::warn!("{shown}: {w}");
         }
         if summary.lines_plain > 0 {
@@ -586,6 +588,7 @@ fn interfaces_listed(s: &ReplaySummary) -> String {
     }
 }
 
+#[cfg(feature = "tools")]
 /// What to say when no beacon reached the engine while beacon frames (their CRC right) came
 /// on another interface than the beacon bus: a receiver on another bus than configured.
 pub fn beacons_elsewhere_warning(s: &ReplaySummary) -> Option<String> {
@@ -601,6 +604,7 @@ pub fn beacons_elsewhere_warning(s: &ReplaySummary) -> Option<String> {
     ))
 }
 
+#[cfg(feature = "tools")]
 /// What to say when most beacons were refused as implausible: the dead reckoning and the
 /// beacons disagree, which a wrong mapping does (a spoofed unit now and then does not).
 pub fn rejected_fixes_warning(s: &ReplaySummary) -> Option<String> {
@@ -681,7 +685,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
         let _ = writeln!(
             t,
             "  vehicle bus: {} frames of mapped ids (yaw rate {}, odometer {}, reverse {}; refused: {} too short, {} out of range), {} other ids; \
-             counters: {} late, {} jumps, {} gaps across a wrap, {} unresolved (restarted: how often the counter wrapped could not be told); speed gaps {}",
+             counters: {} late, {} jumps, {} gaps across a wrap, {} wraps it could not tell; speed gaps {}",
             v.frames,
             v.yaw_rate,
             v.odometer,
@@ -710,7 +714,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
     );
     let _ = writeln!(
         t,
-        "  alive-counter gaps {} ({} frames lost); frames stamped backwards {}; integration steps ended {}; odometer lost {} times (the distance it did not see is in the radius)",
+        "  alive-counter gaps {} ({} frames lost); frames stamped backwards {}; integration steps ended {}; odometer lost {} times",
         st.counter_gaps, st.lost_frames, st.time_backwards, st.time_warnings, e.odometer_losses
     );
     let _ = writeln!(

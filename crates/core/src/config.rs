@@ -546,7 +546,7 @@ impl ConfigError {
                             && v.abs() < 1e15
                             && value.contains(['.', 'e', 'E']) =>
                     {
-                        format!("{allowed}, written without a decimal point or exponent")
+                        format!("{allowed}, written as an integer")
                     }
                     _ => allowed,
                 };
@@ -1312,7 +1312,7 @@ unit = "km/h"
         let e = error("[output]\nperiod_ms = 100.0  # ms\n");
         assert_eq!(
             e,
-            "invalid configuration cfg.toml:2: [output] period_ms = 100.0: allowed a whole number >= 10 and <= 60000, written without a decimal point or exponent"
+            "invalid configuration cfg.toml:2: [output] period_ms = 100.0: allowed a whole number >= 10 and <= 60000, written as an integer"
         );
         // a table read as a tagged enum (its `kind` picks the variant): toml points at the
         // table, the error names the key's own line

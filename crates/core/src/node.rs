@@ -73,7 +73,7 @@ pub struct NodeStats {
     pub other_interface: u64,
     /// Frames of the vehicle bus whose id the mapping does not use (the car's other traffic).
     pub vehicle_unmapped: u64,
-    /// BEACON_INFO / BEACON_PASSAGE frames that decode (their CRC right) on an interface
+    /// BEACON_INFO / BEACON_PASSAGE frames with their CRC right on an interface
     /// that is not the beacon bus: a receiver on another bus than the configured one?
     /// (A car's own frame of such an id fails the CRC.)
     pub beacon_frames_elsewhere: u64,
@@ -294,8 +294,12 @@ impl Node {
             }
         }
         if !port.beacon() {
+            // the receiver's 8-byte frames end in their CRC (a car's own frame of such an
+            // id, 1 in 256 aside, does not)
             if (frame.id == ID_BEACON_INFO || frame.id == ID_BEACON_PASSAGE)
-                && crate::frames::decode_frame(frame).is_ok()
+                && frame.len == 8
+                && !frame.fd
+                && frame.data[7] == crate::frames::trailer_crc(&frame.first8())
             {
                 self.stats.beacon_frames_elsewhere += 1;
             }

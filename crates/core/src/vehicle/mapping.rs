@@ -47,13 +47,11 @@ pub const MAX_SPEED_GAP_S: f64 = 1.0;
 /// a distance off by it.
 pub fn speed_unit_contradiction(dbc_unit: &str, configured: SpeedUnit) -> Option<String> {
     // "km/h or MPH" (Hyundai's cluster speed: the car's market decides): either may be right
-    let either: Option<Vec<SpeedUnit>> = dbc_unit
-        .to_ascii_lowercase()
-        .split(" or ")
-        .map(SpeedUnit::from_dbc)
-        .collect();
-    if let Some(units) = either.filter(|u| u.len() > 1) {
-        return (!units.contains(&configured)).then(|| {
+    let lower = dbc_unit.to_ascii_lowercase();
+    if let Some((a, b)) = lower.split_once(" or ")
+        && let (Some(a), Some(b)) = (SpeedUnit::from_dbc(a), SpeedUnit::from_dbc(b))
+    {
+        return (a != configured && b != configured).then(|| {
             format!(
                 "in \"{dbc_unit}\" according to the DBC (which one, the car's market decides), the configuration says unit = \"{}\"",
                 configured.name()
