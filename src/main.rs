@@ -8,6 +8,9 @@
 //! of a process ended by SIGPIPE; a closed standard error is ignored.
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
+use tracing_subscriber::filter::Targets;
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
 
 #[derive(Parser)]
 #[command(
@@ -60,6 +63,21 @@ fn debug_logging() -> bool {
     })
 }
 
+/// Which lines are logged: `RUST_LOG` as `level` or `target=level,...` (for example
+/// `debug`, `beacon_dr=debug,tokio=warn`), else info. A filter it cannot read is reported
+/// and info is used.
+fn log_filter() -> (Targets, Option<String>) {
+    let info = Targets::new().with_default(tracing::Level::INFO);
+    match std::env::var("RUST_LOG") {
+        Err(_) => (info, None),
+        Ok(v) if v.trim().is_empty() => (info, None),
+        Ok(v) => match v.parse::<Targets>() {
+            Ok(t) => (t, None),
+            Err(e) => (info, Some(format!("{v:?}: {e}"))),
+        },
+    }
+}
+
 /// The exit status of a failed command: 1, or the command's own for a failure it
 /// documents (`vehicle check`: a verdict `check`).
 fn exit_status(e: &anyhow::Error) -> u8 {
@@ -83,11 +101,8 @@ fn main() -> ExitCode {
     // the service's log says where, for its journal; a command's warnings beside its
     // summary say the level, the input and the message
     let service_log = matches!(cli.command, Command::Run(_)) || debug_logging();
+    let (filter, bad_filter) = log_filter();
     tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         // no time of its own: the service runs under systemd, whose journal stamps each line
@@ -96,7 +111,14 @@ fn main() -> ExitCode {
         .with_target(service_log)
         // a closed stderr: drop the lines, do not complain on it (which would panic)
         .log_internal_errors(false)
+        // every level passes the formatter; `filter` chooses
+        .with_max_level(tracing::Level::TRACE)
+        .finish()
+        .with(filter)
         .init();
+    if let Some(e) = bad_filter {
+        tracing::warn!("RUST_LOG: {e}; logging at info");
+    }
     if !matches!(cli.command, Command::Run(_)) {
         beacon_dr::outfile::remove_temporary_files_on_signal();
     }

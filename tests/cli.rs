@@ -919,6 +919,39 @@ fn an_error_is_one_line_without_a_backtrace_unless_asked_for() {
     assert!(r.stderr.contains("backtrace:"), "{}", r.stderr);
 }
 
+#[test]
+fn rust_log_chooses_the_lines_and_one_it_cannot_read_is_named() {
+    let d = workdir(&["input.log"]);
+    let replay = |log: &str| {
+        run_cmd(bin().current_dir(d.path()).env("RUST_LOG", log).args([
+            "replay",
+            "input.log",
+            "-o",
+            "o.log",
+            "--force",
+        ]))
+    };
+    let debug = replay("beacon_dr=debug");
+    assert_eq!(debug.code, Some(0), "{}", debug.stderr);
+    assert!(
+        debug.stderr.contains("bias observed at a stop"),
+        "the engine's debug lines: {}",
+        debug.stderr
+    );
+    let quiet = replay("warn,beacon_dr=warn");
+    assert_eq!(quiet.code, Some(0), "{}", quiet.stderr);
+    assert!(!quiet.stderr.contains("DEBUG"), "{}", quiet.stderr);
+    let bad = replay("beacon_dr=loud");
+    assert_eq!(bad.code, Some(0), "{}", bad.stderr);
+    assert!(
+        bad.stderr.contains("RUST_LOG: \"beacon_dr=loud\"")
+            && bad.stderr.contains("logging at info"),
+        "{}",
+        bad.stderr
+    );
+    assert!(!bad.stderr.contains("DEBUG"), "{}", bad.stderr);
+}
+
 /// A pipe whose reading end is closed: every write to it fails with EPIPE.
 fn closed_pipe() -> std::io::PipeWriter {
     let (reader, writer) = std::io::pipe().unwrap();
