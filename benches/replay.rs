@@ -17,7 +17,16 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 mod cpu_time;
 use cpu_time::ThreadCpuTime;
 
-fn replay(c: &mut Criterion) {
+fn replay_wall(c: &mut Criterion<WallTime>) {
+    replay(c, "");
+}
+fn replay_cpu(c: &mut Criterion<ThreadCpuTime>) {
+    replay(c, " (thread CPU time)");
+}
+
+/// The long drive, in wall time and in the thread's CPU time (on a shared machine the
+/// wall time also counts what other work took the core).
+fn replay<M: Measurement>(c: &mut Criterion<M>, suffix: &str) {
     let sc = beacon_dr::sim::scenarios::by_name("long-drive").expect("scenario");
     let run = beacon_dr::sim::simulate(&sc, sc.default_seed);
     let mut log = Vec::new();
@@ -32,7 +41,7 @@ fn replay(c: &mut Criterion) {
     let mut g = c.benchmark_group("replay");
     g.sample_size(10);
     g.throughput(Throughput::Elements(run.frames.len() as u64));
-    g.bench_function("long-drive frames (node only)", |b| {
+    g.bench_function(format!("long-drive frames (node only){suffix}"), |b| {
         b.iter(|| {
             let mut node = Node::new(&cfg);
             let mut out = Vec::new();
@@ -42,13 +51,16 @@ fn replay(c: &mut Criterion) {
             }
         })
     });
-    g.bench_function("long-drive candump log -> candump log", |b| {
-        b.iter(|| {
-            let mut sink = Vec::with_capacity(log.len() / 4);
-            beacon_dr::gateway::replay::replay_stream(&cfg, &log[..], &mut sink, "can0", |_| {})
-                .expect("replay")
-        })
-    });
+    g.bench_function(
+        format!("long-drive candump log -> candump log{suffix}"),
+        |b| {
+            b.iter(|| {
+                let mut sink = Vec::with_capacity(log.len() / 4);
+                beacon_dr::gateway::replay::replay_stream(&cfg, &log[..], &mut sink, "can0", |_| {})
+                    .expect("replay")
+            })
+        },
+    );
     g.finish();
 }
 
@@ -124,10 +136,10 @@ fn replay_rav4<M: Measurement>(c: &mut Criterion<M>, suffix: &str) {
     g.finish();
 }
 
-criterion_group!(benches, replay, replay_rav4_wall);
+criterion_group!(benches, replay_wall, replay_rav4_wall);
 criterion_group! {
     name = cpu;
     config = Criterion::default().with_measurement(ThreadCpuTime);
-    targets = replay_rav4_cpu
+    targets = replay_cpu, replay_rav4_cpu
 }
 criterion_main!(benches, cpu);

@@ -15,6 +15,11 @@ pub struct LocalFrame {
     lon0_rad: f64,
 }
 
+/// [`LocalFrame::to_wgs84`]'s altitude is solved to this (m): an altitude error `h` at
+/// `d` from the origin moves the point by `h d / R` across the ground, a hundredth of a
+/// millimetre for a millimetre at 60 km.
+const ALTITUDE_SOLVED_M: f64 = 1e-3;
+
 impl LocalFrame {
     pub fn new(lat0_deg: f64, lon0_deg: f64) -> Self {
         Self {
@@ -45,7 +50,8 @@ impl LocalFrame {
     /// (east, north) metres -> WGS84 (latitude, longitude) degrees: the point on the
     /// ellipsoid whose local east/north are these (the tangent plane lies above the
     /// surface away from the origin, so the up coordinate is solved for altitude 0; two
-    /// steps reach a tenth of a millimetre at 10 km).
+    /// steps reach a tenth of a millimetre at 10 km, and the steps stop once the altitude is
+    /// within [`ALTITUDE_SOLVED_M`]).
     pub fn to_wgs84(&self, east_m: f64, north_m: f64) -> (f64, f64) {
         let mut up = 0.0;
         let mut lat_lon = (0.0, 0.0);
@@ -60,6 +66,9 @@ impl LocalFrame {
                 Ellipsoid::WGS84,
             );
             lat_lon = (lat.to_degrees(), lon.to_degrees());
+            if alt.abs() < ALTITUDE_SOLVED_M {
+                break;
+            }
             up -= alt;
         }
         lat_lon

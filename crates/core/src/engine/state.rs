@@ -133,40 +133,38 @@ impl Calibration {
 /// `M <- (I + e_i a^T) M (I + a e_i^T)` for a sparse row `a` (without entry `i`): the
 /// covariance after a transition whose row `i` is the identity's plus `a`.
 #[inline]
-fn shear(p: &mut Matrix, i: usize, a: &[(usize, f64)]) {
+fn shear<const K: usize>(p: &mut Matrix, i: usize, a: &[(usize, f64); K]) {
+    // the matrix's columns (nalgebra stores it column by column)
+    let cols = &mut p.data.0;
+    // w = P a
     let mut w = [0.0; DIM];
     for &(j, aj) in a {
-        for (r, wr) in w.iter_mut().enumerate() {
-            *wr += p[(r, j)] * aj;
+        for (wr, pr) in w.iter_mut().zip(&cols[j]) {
+            *wr += pr * aj;
         }
     }
     let awa: f64 = a.iter().map(|&(j, aj)| aj * w[j]).sum();
+    // row i and column i (P is symmetric, so is the result)
     for (r, &wr) in w.iter().enumerate() {
-        p[(i, r)] += wr;
+        cols[r][i] += wr;
     }
-    for (r, &wr) in w.iter().enumerate() {
-        p[(r, i)] += wr;
+    for (pr, &wr) in cols[i].iter_mut().zip(&w) {
+        *pr += wr;
     }
-    p[(i, i)] += awa;
+    cols[i][i] += awa;
 }
 
 /// `v <- (I + e_i a^T) v`: the same transition applied to a vector (the error mean).
 #[inline]
-fn shear_vec(v: &mut Vector, i: usize, a: &[(usize, f64)]) {
+fn shear_vec<const K: usize>(v: &mut Vector, i: usize, a: &[(usize, f64); K]) {
     v[i] += a.iter().map(|&(j, aj)| aj * v[j]).sum::<f64>();
 }
 
 /// `Phi <- (I + e_i a^T) Phi`: the same transition, accumulated.
 #[inline]
-fn shear_left(phi: &mut Matrix, i: usize, a: &[(usize, f64)]) {
-    let mut row = [0.0; DIM];
-    for &(j, aj) in a {
-        for (c, rc) in row.iter_mut().enumerate() {
-            *rc += aj * phi[(j, c)];
-        }
-    }
-    for (c, &rc) in row.iter().enumerate() {
-        phi[(i, c)] += rc;
+fn shear_left<const K: usize>(phi: &mut Matrix, i: usize, a: &[(usize, f64); K]) {
+    for col in phi.data.0.iter_mut() {
+        col[i] += a.iter().map(|&(j, aj)| aj * col[j]).sum::<f64>();
     }
 }
 
@@ -213,7 +211,11 @@ impl Filter {
         }
     }
 
-    fn apply(&mut self, i: usize, a: &[(usize, f64)]) {
+    /// The transition `I + e_i a^T` (`a`: the few states row `i` depends on, a constant
+    /// number of them, so that the loops unroll) applied to the covariance, the smoother's
+    /// accumulated transition and the error mean.
+    #[inline]
+    fn apply<const K: usize>(&mut self, i: usize, a: &[(usize, f64); K]) {
         shear(&mut self.p, i, a);
         shear_left(&mut self.log.phi, i, a);
         shear_vec(&mut self.dx, i, a);
