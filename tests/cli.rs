@@ -1576,6 +1576,51 @@ fn replay_warns_when_the_beacon_frames_come_on_another_bus_than_configured() {
     let r = run_in(d.path(), &["replay", "input.log", "-o", "o2.log"]);
     r.succeeds();
     assert!(!r.stderr.contains("WARN"), "{}", r.stderr);
+    // a capture that filtered DR_POSITION (0x300) out of a gateway that had a position
+    let out = fs::read_to_string(d.path().join("o2.log")).unwrap();
+    let filtered: String = out
+        .lines()
+        .filter(|l| !l.contains(" can0 300#") && !l.contains(" can0 300##"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert!(filtered.len() < out.len());
+    write(&d.path().join("filtered.log"), filtered.as_bytes());
+    run_in(d.path(), &["evaluate", "--truth", "truth.csv", "filtered.log"]).fails_with(&[
+        "this log has no DR_POSITION frames, but ",
+        "DR_STATUS frames say the gateway had a position (Mode >= 1): were they filtered out of the capture",
+        "Capture DR_POSITION (0x300) too",
+    ]);
+}
+
+/// Distance without any yaw rate (the gyro's frames missing from the log): said, not only
+/// counted; and the radius of a heading that never turned grows as if it could have.
+#[test]
+fn replay_warns_when_no_yaw_rate_arrived() {
+    let d = workdir(&["truth.csv"]);
+    let input = fs::read_to_string(d.path().join("input.log")).unwrap();
+    let no_gyro: String = input
+        .lines()
+        .filter(|l| !l.contains(" can0 121#"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert!(no_gyro.len() < input.len());
+    write(&d.path().join("no-gyro.log"), no_gyro.as_bytes());
+    let r = run_in(d.path(), &["replay", "no-gyro.log", "-o", "o.log"]);
+    r.succeeds();
+    assert!(
+        r.stderr.contains("WARN") && r.stderr.contains("no yaw-rate input arrived ("),
+        "{}",
+        r.stderr
+    );
+    // the outputs say the heading is unknown: their radius covers the truth
+    let r = run_in(
+        d.path(),
+        &["evaluate", "--truth", "truth.csv", "o.log", "--json"],
+    );
+    r.succeeds();
+    let v: serde_json::Value = serde_json::from_str(&r.stdout).unwrap();
+    let coverage = v["coverage"].as_f64().unwrap();
+    assert!(coverage >= 0.95, "coverage {coverage}");
 }
 
 #[test]

@@ -85,6 +85,8 @@ pub struct OutputLog {
     pub input_frames: u64,
     /// DR_STATUS frames: the gateway's outputs, with or without a position.
     pub status_frames: u64,
+    /// ... of them with a Mode that has a position (>= 1).
+    pub status_frames_with_position: u64,
 }
 
 /// Accumulates the messages of one timestamp, then emits a sample and maybe a fix.
@@ -112,6 +114,7 @@ impl Grouper {
             Message::DrStatus(s) => {
                 self.status = Some(*s);
                 self.log.status_frames += 1;
+                self.log.status_frames_with_position += u64::from(s.mode >= 1);
             }
             Message::DrAccuracy(a) => self.accuracy = Some(*a),
             Message::DrFilter(f) => self.nis = Some(f.fix_nis),
@@ -460,6 +463,14 @@ pub enum EvaluateError {
     )]
     NeverFixed { status_frames: u64 },
     #[error(
+        "this log has no DR_POSITION frames, but {with_position} of its {status_frames} DR_STATUS frames say the gateway had a position (Mode >= 1): were they filtered out of the capture (`candump` with an id filter)? Capture DR_POSITION (0x{:03X}) too",
+        crate::frames::ID_DR_POSITION
+    )]
+    PositionsMissing {
+        status_frames: u64,
+        with_position: u64,
+    },
+    #[error(
         "the truth covers {} and {what} {}: they overlap {overlap_s:.1} s, less than half of the span of {what}; is it the truth of another drive?",
         span_text(*truth_us),
         span_text(*other_us)
@@ -531,7 +542,12 @@ fn span_text((t0, t1): (i64, i64)) -> String {
 pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, EvaluateError> {
     let first = truth.first().ok_or(EvaluateError::EmptyTruth)?;
     if outputs.samples.is_empty() {
-        return Err(if outputs.status_frames > 0 {
+        return Err(if outputs.status_frames_with_position > 0 {
+            EvaluateError::PositionsMissing {
+                status_frames: outputs.status_frames,
+                with_position: outputs.status_frames_with_position,
+            }
+        } else if outputs.status_frames > 0 {
             EvaluateError::NeverFixed {
                 status_frames: outputs.status_frames,
             }

@@ -550,10 +550,8 @@ impl ReplayArgs {
         let vehicle_iface = cfg.vehicle_bus.as_ref().map(|v| v.interface.as_str());
         let warnings = [
             no_motion_warning(&summary, self.config.is_some(), vehicle_iface),
-            // (the ECU build keeps to the counts in the summary: its image is held to 2 MiB)
-            #[cfg(feature = "tools")]
+            no_yaw_rate_warning(&summary),
             beacons_elsewhere_warning(&summary),
-            #[cfg(feature = "tools")]
             rejected_fixes_warning(&summary),
         ];
         for w in warnings.into_iter().flatten() {
@@ -588,7 +586,6 @@ fn interfaces_listed(s: &ReplaySummary) -> String {
     }
 }
 
-#[cfg(feature = "tools")]
 /// What to say when no beacon reached the engine while beacon frames (their CRC right) came
 /// on another interface than the beacon bus: a receiver on another bus than configured.
 pub fn beacons_elsewhere_warning(s: &ReplaySummary) -> Option<String> {
@@ -604,16 +601,32 @@ pub fn beacons_elsewhere_warning(s: &ReplaySummary) -> Option<String> {
     ))
 }
 
-#[cfg(feature = "tools")]
-/// What to say when most beacons were refused as implausible: the dead reckoning and the
-/// beacons disagree, which a wrong mapping does (a spoofed unit now and then does not).
+/// What to say when a quarter of the beacons or more were refused as implausible: the dead
+/// reckoning and the beacons disagree, which a wrong mapping does (a spoofed unit now and
+/// then does not).
 pub fn rejected_fixes_warning(s: &ReplaySummary) -> Option<String> {
     let e = &s.engine;
-    (e.rejected_fixes >= 3 && e.rejected_fixes >= e.fixes).then(|| {
+    // (a spoofed unit now and then is one in tens; a quarter says the mapping)
+    (e.rejected_fixes >= 3 && 4 * e.rejected_fixes >= e.rejected_fixes + e.fixes).then(|| {
         format!(
             "{} of {} beacon fixes were rejected as implausible: the dead reckoning disagrees with the beacons. A wrong `metres_per_count` or speed `unit`, or a yaw rate of the wrong `unit` or sign, does this: `vehicle check` tests the mapping",
             e.rejected_fixes,
             e.rejected_fixes + e.fixes
+        )
+    })
+}
+
+/// What to say when distance came but no yaw rate at all (a yaw-rate message the log does
+/// not have, on another bus, or all of it out of range): the heading never turned, and
+/// the radius grows as if the car could have turned anywhere.
+pub fn no_yaw_rate_warning(s: &ReplaySummary) -> Option<String> {
+    let st = &s.stats;
+    let yaw = st.accepted_by_input[1] + st.vehicle.yaw_rate;
+    let distance = st.accepted_by_input[0] + st.vehicle.odometer;
+    (yaw == 0 && distance > 0).then(|| {
+        format!(
+            "no yaw-rate input arrived ({distance} distance inputs, {} vehicle frames out of range): the heading never turned and the radius grows as if the car could have turned anywhere. Is the yaw-rate message on this bus, and in the log? (`vehicle check` shows each mapped signal's frames)",
+            st.vehicle.range_errors
         )
     })
 }

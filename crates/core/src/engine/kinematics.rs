@@ -32,8 +32,10 @@ pub enum YawStep {
     None,
     /// Time ran backwards (counted by the engine).
     Backwards,
-    /// A gap longer than `max_gap_s` (counted; not integrated).
-    Gap,
+    /// A gap longer than `max_gap_s` (counted; not integrated). The heading's variance
+    /// grows by `unseen_turn_var` (rad^2) for the turn the car may have made meanwhile
+    /// (its part not already given with the odometer's steps in the gap).
+    Gap { unseen_turn_var: f64 },
     /// A non-finite value (counted).
     Invalid,
     /// The moving car turned: `dt` seconds at `rate` rad/s (the corrected, true rate), the
@@ -63,6 +65,10 @@ pub struct Step {
     /// Where the odometer lost track: 1 sigma (m) of the distance it did not see, in any
     /// direction ([`noise::unseen_travel_sigma`]); 0 for a step it saw.
     pub unseen_m: f64,
+    /// Where the yaw rate is silent: what the heading's variance grows by (rad^2) before
+    /// this step, for the turn the gyro did not see ([`noise::unseen_turn_sigma`]); 0 while
+    /// it speaks.
+    pub unseen_turn_var: f64,
 }
 
 /// The nominal pose and the sensors' running state.
@@ -89,6 +95,15 @@ pub struct Kinematics {
     odometer_m: f64,
     motion: VecDeque<(i64, f64)>,
     last_yaw_us: Option<i64>,
+    /// Since the last yaw-rate sample (or the first input, if none came), or since a fix
+    /// started the heading afresh in that silence: the distance driven (m) and the 1 sigma
+    /// of the unseen turn given to the filter so far (rad).
+    unseen_turn: (f64, f64),
+    /// ... and when that fix was (us).
+    heading_found_us: Option<i64>,
+    /// The unseen turn grew past what a linear update can take
+    /// ([`noise::HEADING_LOST_SIGMA_RAD`]): the heading is lost until a fix starts afresh.
+    heading_lost: bool,
     /// Clockwise rate of the last moving sample (rad/s), for the mid-interval heading.
     rate_cw: f64,
     temperature: Option<f64>,
@@ -139,6 +154,9 @@ impl Kinematics {
             odometer_m: 0.0,
             motion: VecDeque::with_capacity(64),
             last_yaw_us: None,
+            unseen_turn: (0.0, 0.0),
+            heading_found_us: None,
+            heading_lost: false,
             rate_cw: 0.0,
             temperature: None,
             first_temperature_us: None,
@@ -219,6 +237,8 @@ impl Kinematics {
             return YawStep::Invalid;
         }
         self.started_us.get_or_insert(t_us);
+        // a sample ends any silence of the gyro
+        let unseen_turn = std::mem::take(&mut self.unseen_turn);
         let Some(prev) = self.last_yaw_us.replace(t_us) else {
             self.temperature = temperature_c;
             self.first_temperature_us = temperature_c.map(|_| t_us);
@@ -248,7 +268,9 @@ impl Kinematics {
             }
         }
         if dt > cfg.integration.max_gap_s {
-            return YawStep::Gap;
+            return YawStep::Gap {
+                unseen_turn_var: self.gap_turn_var(cfg, t_us, dt, unseen_turn),
+            };
         }
         let dtemp = cal.dtemp(self.regressor());
         if self.stopped {
@@ -351,7 +373,73 @@ impl Kinematics {
             distance,
             heading_sin_cos: (sin, cos),
             unseen_m: 0.0,
+            unseen_turn_var: self.unseen_turn_var(cfg, t_us, distance.abs()),
         })
+    }
+
+    /// A step of `length` m at `t_us`: while the yaw rate has been silent for over
+    /// `[integration] max_gap_s` (or never spoke), the variance the heading grows by, so
+    /// that its sigma is that of the turn a car can make over the silence's distance and
+    /// time ([`noise::unseen_turn_sigma`]).
+    fn unseen_turn_var(&mut self, cfg: &Config, t_us: i64, length: f64) -> f64 {
+        let Some(since) = self.last_yaw_us.or(self.started_us) else {
+            return 0.0;
+        };
+        self.unseen_turn.0 += length;
+        let silent_s = (t_us - since) as f64 * 1e-6;
+        if silent_s <= cfg.integration.max_gap_s {
+            return 0.0;
+        }
+        let (driven, given) = self.unseen_turn;
+        let unseen_s = (t_us - since.max(self.heading_found_us.unwrap_or(since))) as f64 * 1e-6;
+        let sigma = noise::unseen_turn_sigma(driven, unseen_s).max(given);
+        self.unseen_turn.1 = sigma;
+        self.heading_lost |= sigma > noise::HEADING_LOST_SIGMA_RAD;
+        sigma * sigma - given * given
+    }
+
+    /// A gap of `dt` s in the yaw rate ending at `t_us`, in which the odometer's steps
+    /// drove `driven` m and gave the filter an unseen turn of `given` rad (1 sigma): what the
+    /// heading's variance grows by now. A car the odometer showed standing did not turn;
+    /// where the odometer was silent too, the distance is unknown and the turn is bounded by
+    /// the time alone ([`noise::unseen_turn_sigma_in`]).
+    fn gap_turn_var(
+        &mut self,
+        cfg: &Config,
+        t_us: i64,
+        dt: f64,
+        (driven, given): (f64, f64),
+    ) -> f64 {
+        if self.stopped {
+            return 0.0;
+        }
+        // (since a fix that started the heading afresh in the gap, if one did)
+        let found = self
+            .heading_found_us
+            .map_or(0.0, |f| (t_us - f) as f64 * 1e-6);
+        let dt = if found > 0.0 { dt.min(found) } else { dt };
+        let sigma = if self.odometer_silent_s(cfg, t_us).is_some() {
+            noise::unseen_turn_sigma_in(dt)
+        } else {
+            noise::unseen_turn_sigma(driven, dt)
+        }
+        .max(given);
+        self.heading_lost |= sigma > noise::HEADING_LOST_SIGMA_RAD;
+        sigma * sigma - given * given
+    }
+
+    /// The gyro was silent while the car may have turned more than a linear update can
+    /// take: the heading is lost ([`noise::HEADING_LOST_SIGMA_RAD`]).
+    pub fn heading_lost(&self) -> bool {
+        self.heading_lost
+    }
+
+    /// A fix at `t_us` starts the heading afresh (the unaligned frame).
+    pub fn heading_found(&mut self, t_us: i64) {
+        self.heading_lost = false;
+        // the unseen turn counts afresh from here
+        self.unseen_turn = (0.0, 0.0);
+        self.heading_found_us = Some(t_us);
     }
 
     /// How long (s) the odometer has been silent at `t_us`: since its last input, or since
@@ -389,6 +477,12 @@ impl Kinematics {
         noise::unseen_travel_sigma(speed, silent_s)
     }
 
+    /// The odometer has lost track (a restart, a gap, a fix in its silence) and no input
+    /// has come since: a further loss is the same silence.
+    pub fn odometer_is_lost(&self) -> bool {
+        self.odometer_lost
+    }
+
     /// The odometer lost track at `t_us` (a counter restarted, a gap in a speed signal, a
     /// fix while it is silent: `bridgeable`, the counter may yet deliver the distance):
     /// the distance since its last input is unseen. The pose stays; the step carries the
@@ -415,6 +509,7 @@ impl Kinematics {
             distance: 0.0,
             heading_sin_cos: (sin, cos),
             unseen_m,
+            unseen_turn_var: 0.0,
         }
     }
 

@@ -206,6 +206,9 @@ pub struct EngineCounters {
     /// The odometer lost track: a counter that restarted, a gap in a speed signal, a fix
     /// while it was silent for over `[integration] max_gap_s`.
     pub odometer_losses: u64,
+    /// Fixes that found the heading lost (the yaw rate silent while the car may have
+    /// turned more than a linear update can take): the unaligned frame started there.
+    pub headings_lost: u64,
 }
 
 /// What survives a restart (serialised by the gateway's persistence).
@@ -299,6 +302,8 @@ pub struct Engine {
     counters: EngineCounters,
     corrected: bool,
     last_fix_nis: Option<f64>,
+    /// The latest time an input or a tick brought (us).
+    now_us: Option<i64>,
 }
 
 impl Engine {
@@ -342,6 +347,7 @@ impl Engine {
             counters: EngineCounters::default(),
             corrected: false,
             last_fix_nis: None,
+            now_us: None,
         };
         e.start_stretch(0);
         e
@@ -349,6 +355,7 @@ impl Engine {
 
     /// Process one input at time `t_us`.
     pub fn handle(&mut self, t_us: i64, input: Input) -> Outcome {
+        self.now_us = Some(self.now_us.map_or(t_us, |n| n.max(t_us)));
         if self.kin.update_stopped(&self.cfg, t_us) {
             self.batch.clear();
             self.pending.clear();
@@ -385,13 +392,7 @@ impl Engine {
                     self.batch.clear();
                 }
                 if let Some(step) = self.kin.odometer(&self.cfg, &self.filter.cal, t_us, metres) {
-                    self.filter.predict_step(
-                        &self.noise,
-                        step.measured,
-                        step.distance,
-                        step.heading_sin_cos,
-                        step.unseen_m,
-                    );
+                    self.filter.predict_step(&self.noise, &step);
                 }
                 self.filter.record(t_us);
                 self.buffer(t_us, input);
@@ -429,10 +430,10 @@ impl Engine {
     /// distance the car may have gone ([`Kinematics::odometer_lost`]); buffered, so that a
     /// re-run of the stretch takes it too.
     fn lose_odometer(&mut self, t_us: i64, restarted: bool) {
-        self.counters.odometer_losses += 1;
+        // one silence is one loss, however many fixes and restarts it holds
+        self.counters.odometer_losses += u64::from(!self.kin.odometer_is_lost());
         let step = self.kin.odometer_lost(t_us, !restarted);
-        self.filter
-            .predict_step(&self.noise, 0.0, 0.0, step.heading_sin_cos, step.unseen_m);
+        self.filter.predict_step(&self.noise, &step);
         self.filter.record(t_us);
         self.buffer(t_us, Input::OdometerLost { restarted });
     }
@@ -440,6 +441,7 @@ impl Engine {
     /// Let the time pass without input (live: a quiet bus). A standing car whose odometer
     /// falls silent is no longer known to stand ([`Kinematics::update_stopped`]).
     pub fn tick(&mut self, t_us: i64) {
+        self.now_us = Some(self.now_us.map_or(t_us, |n| n.max(t_us)));
         if self.kin.update_stopped(&self.cfg, t_us) {
             self.batch.clear();
             self.pending.clear();
@@ -453,7 +455,10 @@ impl Engine {
         {
             YawStep::None => {}
             YawStep::Backwards => self.counters.time_backwards += 1,
-            YawStep::Gap => self.counters.time_gaps += 1,
+            YawStep::Gap { unseen_turn_var } => {
+                self.counters.time_gaps += 1;
+                self.filter.predict_unseen_turn(unseen_turn_var);
+            }
             YawStep::Invalid => self.counters.invalid_inputs += 1,
             YawStep::Turn { dt, rate, dtemp } => {
                 self.filter.predict_turn(&self.noise, dt, rate, dtemp)
@@ -771,7 +776,16 @@ impl Engine {
                 self.start_frame(&fix);
                 true
             }
-            (Mode::Fixed, Some(a)) if a.beacon_id != Some(beacon_id) => self.first_chord(&fix, a),
+            (Mode::Fixed, Some(a)) if a.beacon_id != Some(beacon_id) => {
+                if self.kin.heading_lost() {
+                    // the frame's heading is lost: no chord from its pivot, a new pivot
+                    self.counters.headings_lost += 1;
+                    self.start_frame(&fix);
+                    true
+                } else {
+                    self.first_chord(&fix, a)
+                }
+            }
             _ => self.position_fix(&fix),
         };
         if !accepted {
@@ -816,6 +830,12 @@ impl Engine {
                 "implausible beacon fix rejected"
             );
             return self.reject(f);
+        }
+        if self.kin.heading_lost() {
+            // the gyro missed a turn a linear update cannot mend: start afresh here
+            self.counters.headings_lost += 1;
+            self.start_frame(f);
+            return true;
         }
         self.last_fix_nis = Some(nis);
         let (t_fix, beacon, speed) = (f.t_fix, f.beacon, f.speed);
@@ -1053,6 +1073,7 @@ impl Engine {
         tracing::trace!(z = ?f.z, delta = ?f.delta, p_then = ?f.p_then, "unaligned frame starts at a fix");
         self.kin.east = f.z[0] + f.delta[0];
         self.kin.north = f.z[1] + f.delta[1];
+        self.kin.heading_found(f.t_us);
         self.filter.reset_pose(&observe::fix_noise(
             &self.noise,
             CarThen {
@@ -1165,9 +1186,10 @@ impl Engine {
         }
     }
 
-    /// The estimate as of the last input.
+    /// The estimate as of the last input or tick: the pose of the last odometer frame,
+    /// the radius with any silence of the odometer until then (what a saved state keeps).
     pub fn estimate(&self) -> Estimate {
-        self.estimate_with([self.kin.east, self.kin.north], None)
+        self.estimate_with([self.kin.east, self.kin.north], self.now_us)
     }
 
     /// The estimate at `t_us`, at or after the last input (an output's deadline): the
@@ -1181,7 +1203,12 @@ impl Engine {
     /// gone since ([`noise::unseen_travel_sigma`]).
     fn estimate_with(&self, [east, north]: [f64; 2], t_us: Option<i64>) -> Estimate {
         let k = &self.kin;
-        let mode = self.mode_now();
+        // a lost heading is not aligned: the radius is the unaligned frame's bound
+        let mode = if k.heading_lost() {
+            self.mode_now().min(Mode::Fixed)
+        } else {
+            self.mode_now()
+        };
         let (lat, lon) = match (&self.frame, mode) {
             (Some(f), m) if m != Mode::NoPosition => f.to_wgs84(east, north),
             _ => (0.0, 0.0),

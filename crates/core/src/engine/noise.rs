@@ -71,6 +71,43 @@ pub fn unseen_travel_sigma(speed_mps: f64, silent_s: f64) -> f64 {
     (v * t1 + 0.5 * A * t1 * t1 + TOP * (s - t1)) / 2.0
 }
 
+/// The tightest turn of a car (m): a turning circle of about 10 m.
+pub const MIN_TURN_RADIUS_M: f64 = 5.0;
+/// The largest lateral acceleration of a car (m/s^2): the grip of a dry road, 0.8 g.
+pub const MAX_LATERAL_ACCEL_MPS2: f64 = 8.0;
+
+/// Where the yaw rate was silent for `silent_s` (its bus, its frames lost, never mapped)
+/// while the car drove `driven_m`, it may have turned as a car can: no tighter than
+/// [`MIN_TURN_RADIUS_M`] (`driven / R`), nor faster than its grip allows at the mean speed
+/// `v = driven / silent` (`a / v` rad/s, `a silent^2 / driven` in all). That angle, taken as
+/// 2 sigma and at most a whole turn, is the 1 sigma (rad) of the unseen turn. (A car at
+/// 10 m/s silent for 1.2 s: 55 deg, sigma 27 deg; for 10 s: unknown.)
+pub fn unseen_turn_sigma(driven_m: f64, silent_s: f64) -> f64 {
+    let d = driven_m.max(0.0);
+    let s = silent_s.max(0.0);
+    let radius_bound = d / MIN_TURN_RADIUS_M;
+    let grip_bound = if d > 0.0 {
+        MAX_LATERAL_ACCEL_MPS2 * s * s / d
+    } else {
+        0.0
+    };
+    radius_bound.min(grip_bound).min(std::f64::consts::TAU) / 2.0
+}
+
+/// [`unseen_turn_sigma`] where the distance is unknown too (the odometer silent as well):
+/// the largest over every distance, `silent sqrt(a / R)` (a car's fastest turn, 72 deg/s,
+/// at 6.3 m/s), taken as 2 sigma and at most a whole turn.
+pub fn unseen_turn_sigma_in(silent_s: f64) -> f64 {
+    let rate = (MAX_LATERAL_ACCEL_MPS2 / MIN_TURN_RADIUS_M).sqrt();
+    (rate * silent_s.max(0.0)).min(std::f64::consts::TAU) / 2.0
+}
+
+/// An unseen turn whose sigma exceeds this (rad) has lost the heading: at 2 sigma, 60 deg,
+/// a linear update errs by a fifth (`sin` against the angle), and the iterations that mend
+/// tens of degrees need a start within them. The next fix starts the unaligned frame
+/// afresh (Mode 1) and the unit after it aligns the heading again.
+pub const HEADING_LOST_SIGMA_RAD: f64 = 30.0 * DEG;
+
 /// Heading uncertainty shown while the heading is unknown (rad): half a turn.
 pub const UNKNOWN_HEADING_SIGMA_RAD: f64 = std::f64::consts::PI;
 

@@ -162,6 +162,7 @@ pub fn rerun(
                     filter.predict_turn(noise, dt, rate, dtemp);
                     mean.bias += mean.drift * dt;
                 }
+                YawStep::Gap { unseen_turn_var } => filter.predict_unseen_turn(unseen_turn_var),
                 YawStep::Standing { dt, .. } => {
                     filter.predict_idle(noise, dt);
                     mean.bias += mean.drift * dt;
@@ -170,18 +171,12 @@ pub fn rerun(
             },
             Input::Odometer { metres } => {
                 if let Some(step) = kin.odometer(cfg, &filter.cal, t_us, metres) {
-                    filter.predict_step(
-                        noise,
-                        step.measured,
-                        step.distance,
-                        step.heading_sin_cos,
-                        step.unseen_m,
-                    );
+                    filter.predict_step(noise, &step);
                 }
             }
             Input::OdometerLost { restarted } => {
                 let step = kin.odometer_lost(t_us, !restarted);
-                filter.predict_step(noise, 0.0, 0.0, step.heading_sin_cos, step.unseen_m);
+                filter.predict_step(noise, &step);
             }
             _ => {}
         }

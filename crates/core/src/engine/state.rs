@@ -36,6 +36,7 @@
 //! `nalgebra` matrices). The same shears accumulate the transition matrix between the
 //! smoother's nodes ([`NodeLog`]).
 
+use super::kinematics::Step;
 use super::noise::Noise;
 use nalgebra::{SMatrix, SVector};
 
@@ -248,15 +249,17 @@ impl Filter {
     }
 
     /// An odometer step of `measured` m (true `distance`) at the heading whose sine and
-    /// cosine are `(s, c)`.
-    pub fn predict_step(
-        &mut self,
-        noise: &Noise,
-        measured: f64,
-        distance: f64,
-        (s, c): (f64, f64),
-        unseen_m: f64,
-    ) {
+    /// cosine are `(s, c)`, after the heading's unseen turn (where the gyro was silent) and
+    /// with the distance the odometer did not see ([`Step`]).
+    pub fn predict_step(&mut self, noise: &Noise, step: &Step) {
+        let Step {
+            measured,
+            distance,
+            heading_sin_cos: (s, c),
+            unseen_m,
+            unseen_turn_var,
+        } = *step;
+        self.predict_unseen_turn(unseen_turn_var);
         self.apply(E, &[(PSI, distance * c), (ODO, measured * s)]);
         self.apply(N, &[(PSI, -distance * s), (ODO, measured * c)]);
         let len = distance.abs();
@@ -270,6 +273,12 @@ impl Filter {
         // a distance the odometer did not see, in any direction
         self.p[(E, E)] += unseen_m * unseen_m;
         self.p[(N, N)] += unseen_m * unseen_m;
+    }
+
+    /// A turn the gyro did not see (it was silent): the heading's variance grows by `var`
+    /// (rad^2; [`Step::unseen_turn_var`], [`super::kinematics::YawStep::Gap`]).
+    pub fn predict_unseen_turn(&mut self, var: f64) {
+        self.p[(PSI, PSI)] += var;
     }
 
     /// Forget the pose: position known to `r` (the fix noise), heading exactly in a frame of
@@ -580,6 +589,18 @@ mod tests {
         );
     }
 
+    /// A step of one metre, seen by the odometer and the gyro, at the heading whose sine
+    /// and cosine are these.
+    fn metre(heading_sin_cos: (f64, f64)) -> Step {
+        Step {
+            measured: 1.0,
+            distance: 1.0,
+            heading_sin_cos,
+            unseen_m: 0.0,
+            unseen_turn_var: 0.0,
+        }
+    }
+
     #[test]
     fn a_heading_error_moves_the_position_across_the_track() {
         // 1 deg of heading sigma, then 100 m north: 1.745 m of east sigma, no north
@@ -592,7 +613,7 @@ mod tests {
         let mut f = Filter::new(Calibration::nominal(0.0), &noise);
         f.p[(PSI, PSI)] = 1f64.to_radians().powi(2);
         for _ in 0..100 {
-            f.predict_step(&noise, 1.0, 1.0, (0.0, 1.0), 0.0); // north
+            f.predict_step(&noise, &metre((0.0, 1.0))); // north
         }
         assert!(
             (f.sigma(E) - 100.0 * 1f64.to_radians()).abs() < 1e-6,
@@ -610,7 +631,7 @@ mod tests {
         let mut f = Filter::new(Calibration::nominal(0.0), &noise);
         f.p[(ODO, ODO)] = 0.0;
         for _ in 0..400 {
-            f.predict_step(&noise, 1.0, 1.0, (1.0, 0.0), 0.0); // east
+            f.predict_step(&noise, &metre((1.0, 0.0))); // east
         }
         assert!((f.sigma(E) - noise.along * 20.0).abs() < 1e-9);
         assert!((f.sigma(N) - noise.cross * 20.0).abs() < 1e-9);

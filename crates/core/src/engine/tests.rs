@@ -133,6 +133,20 @@ impl Car {
         }
     }
 
+    /// `secs` with odometer inputs only (50 Hz), the car at `speed` m/s: the yaw rate
+    /// silent (its frames lost, its bus down), whatever the car turns.
+    fn silent_gyro(&mut self, secs: f64, speed: f64) {
+        for _ in 0..(secs * 50.0).round() as i64 {
+            self.t_us += 20_000;
+            self.distance += speed * 0.02;
+            let before = self.pulses;
+            self.pulses = (self.distance / self.dpp).floor() as u64;
+            let metres = (self.pulses - before) as f64 * DPP;
+            self.engine
+                .handle(self.t_us + 1, Input::Odometer { metres });
+        }
+    }
+
     /// The odometer speaks again: one increment with every count since its last frame.
     fn bridging_increment(&mut self) {
         let before = self.pulses;
@@ -592,13 +606,20 @@ fn a_silent_odometer_is_no_stop_and_its_unseen_distance_is_in_the_radius() {
     let e = car.engine.estimate_at(car.t_us);
     assert!(!e.stopped, "a silent odometer is no standstill");
     assert_eq!(car.engine.counters().zero_point_measurements, stops);
-    // 20 s at 10 m/s and faster: 200 m at least, and the radius says so
+    // 20 s at 10 m/s and faster: 200 m at least, and the radius says so; so does the
+    // state a gateway saves now
     assert!(e.error_radius_m > 200.0, "{}", e.error_radius_m);
+    let saved = car.engine.persisted_state().position.unwrap();
+    assert!(saved.error_radius_m > 200.0, "{}", saved.error_radius_m);
     assert!(before.error_radius_m < 50.0, "{}", before.error_radius_m);
     // a unit where the car really is (300 m on) is a fix, not an implausible one
     let east = d + 100.0 + 200.0;
     assert!(car.beacon_at(3, east, 0.0).fixed);
     assert_eq!(car.engine.counters().rejected_fixes, 0);
+    assert_eq!(car.engine.counters().odometer_losses, 1);
+    // the counter's restart when its frames resume is the same silence: one loss
+    car.engine
+        .handle(car.t_us, Input::OdometerLost { restarted: true });
     assert_eq!(car.engine.counters().odometer_losses, 1);
     let e = car.est();
     assert!((e.east_m - east).abs() < 2.0, "{}", e.east_m);
@@ -609,6 +630,85 @@ fn a_silent_odometer_is_no_stop_and_its_unseen_distance_is_in_the_radius() {
     car.drive(10.0, 10.0, 0.0);
     let e = car.engine.estimate_at(car.t_us);
     assert!(e.error_radius_m < 100.0, "{} {silent}", e.error_radius_m);
+}
+
+/// The yaw rate falls silent for 10 s while the car turns 90 deg left unseen: the heading's
+/// uncertainty grows with the turn a car can make meanwhile, the radius covers the error
+/// it leaves, and the next unit, where the car really is, is a fix.
+#[test]
+fn a_silent_yaw_rate_is_an_unknown_turn_in_the_heading_and_the_radius() {
+    let (mut car, d) = Car::aligned_east();
+    car.drive(10.0, 10.0, 0.0);
+    // (a bias not yet known from a stop: tens of degrees a minute)
+    let before = car.est();
+    assert!(
+        before.heading_sigma_deg < 20.0,
+        "{}",
+        before.heading_sigma_deg
+    );
+    // 10 s at 10 m/s turning 9 deg/s: a quarter circle of radius 63.7 m, the gyro silent
+    car.silent_gyro(10.0, 10.0);
+    let r = 10.0 / 9f64.to_radians();
+    // the heading is lost: the gateway says it is not aligned, and its radius bounds any
+    // turn about the last fix
+    let during = car.est();
+    assert_eq!(during.mode, Mode::Fixed);
+    assert!(
+        during.heading_sigma_deg > 90.0,
+        "{}",
+        during.heading_sigma_deg
+    );
+    // then 10 s north, the gyro back (the engine still heads east)
+    car.drive(10.0, 10.0, 0.0);
+    let truth = [d + 100.0 + r, r + 100.0];
+    let e = car.est();
+    let (east, north) = LocalFrame::new(LAT0, LON0).to_local(e.latitude_deg, e.longitude_deg);
+    let error = (east - truth[0]).hypot(north - truth[1]);
+    assert!(error > 100.0, "the turn was unseen: {error}");
+    assert!(e.error_radius_m > error, "{} <= {error}", e.error_radius_m);
+    assert!(car.beacon_at(3, truth[0], truth[1]).fixed);
+    assert_eq!(car.engine.counters().rejected_fixes, 0);
+    assert_eq!(car.engine.counters().time_gaps, 1);
+    // that fix started the unaligned frame afresh; the next unit aligns the heading
+    assert_eq!(car.engine.counters().headings_lost, 1);
+    assert_eq!(car.est().mode, Mode::Fixed);
+    for k in 1..=2 {
+        car.drive(20.0, 10.0, 0.0);
+        let north = truth[1] + 200.0 * k as f64;
+        let e = car.est();
+        let (ee, en) = LocalFrame::new(LAT0, LON0).to_local(e.latitude_deg, e.longitude_deg);
+        let error = (ee - truth[0]).hypot(en - north);
+        assert!(error < e.error_radius_m, "{error} {}", e.error_radius_m);
+        assert!(car.beacon_at(3 + k, truth[0], north).fixed);
+    }
+    let e = car.est();
+    assert!(e.mode >= Mode::Aligned);
+    let off = (e.heading_deg + 180.0).rem_euclid(360.0) - 180.0;
+    assert!(off.abs() < 2.0, "heading {}", e.heading_deg);
+    assert_eq!(car.engine.counters().rejected_fixes, 0);
+}
+
+/// The whole bus falls silent for 10 s in a turn (neither yaw rate nor odometer): when the
+/// gyro speaks again the heading has lost what a car can turn in 10 s, and the next fix
+/// starts afresh.
+#[test]
+fn a_silent_bus_in_a_turn_loses_the_heading() {
+    let (mut car, d) = Car::aligned_east();
+    car.drive(10.0, 10.0, 0.0);
+    // 10 s unseen: the quarter circle of radius 63.7 m
+    car.t_us += 10_000_000;
+    car.distance += 100.0;
+    let r = 10.0 / 9f64.to_radians();
+    car.drive(10.0, 10.0, 0.0);
+    let e = car.est();
+    assert_eq!(e.mode, Mode::Fixed, "the heading is lost");
+    assert_eq!(car.engine.counters().time_gaps, 1);
+    let truth = [d + 100.0 + r, r + 100.0];
+    let (east, north) = LocalFrame::new(LAT0, LON0).to_local(e.latitude_deg, e.longitude_deg);
+    let error = (east - truth[0]).hypot(north - truth[1]);
+    assert!(e.error_radius_m > error, "{} <= {error}", e.error_radius_m);
+    assert!(car.beacon_at(3, truth[0], truth[1]).fixed);
+    assert_eq!(car.engine.counters().headings_lost, 1);
 }
 
 /// A car that stood, then its odometer falls silent: it is no longer taken for standing

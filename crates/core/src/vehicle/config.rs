@@ -90,14 +90,20 @@ pub enum SpeedUnit {
 impl SpeedUnit {
     /// The unit a DBC's unit string names, if it names one of these (case-insensitive,
     /// blanks ignored: "km/h", "kph", "kmh", "km/hr", "km^h", "m/s", "mps", "meters/sec",
-    /// "mph").
+    /// "mph", and VW's "Unit_KiloMeterPerHour", "Unit_MeterPerSecon", "Unit_MilePerHour").
     pub fn from_dbc(unit: &str) -> Option<Self> {
-        // the spellings opendbc's files use ("km / h": Ford, "km^h": Hyundai CAN FD)
+        // the spellings opendbc's files use ("km / h": Ford, "km^h": Hyundai CAN FD, VW's
+        // words truncated to five letters: "Unit_MeterPerSeconSquar")
         let u: String = unit.chars().filter(|c| !c.is_whitespace()).collect();
-        match u.to_ascii_lowercase().as_str() {
-            "km/h" | "kph" | "kmh" | "km/hr" | "km^h" => Some(SpeedUnit::KmPerH),
-            "m/s" | "mps" | "meters/sec" => Some(SpeedUnit::MPerS),
-            "mph" => Some(SpeedUnit::Mph),
+        let u = u.to_ascii_lowercase();
+        match u.strip_prefix("unit_").unwrap_or(&u) {
+            "km/h" | "kph" | "kmh" | "km/hr" | "km^h" | "kilometerperhour" => {
+                Some(SpeedUnit::KmPerH)
+            }
+            "m/s" | "mps" | "meters/sec" | "meterpersecon" | "meterpersecond" => {
+                Some(SpeedUnit::MPerS)
+            }
+            "mph" | "mileperhour" => Some(SpeedUnit::Mph),
             _ => None,
         }
     }

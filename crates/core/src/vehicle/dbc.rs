@@ -265,6 +265,33 @@ impl DbcSignal {
         }
     }
 
+    /// The values the DBC's `[min|max]` says are valid, where it says so: a range narrower
+    /// than the field can carry (VW's yaw rate `[0|163.82]` in 14 bits of 0.01, whose
+    /// 163.83 is "invalid"). `[0|0]`, or a range as wide as the field's or wider (Toyota's
+    /// `[0|65535]` on a rate of -125..+124.6 deg/s: the raw counts), says nothing: `None`.
+    pub fn valid_range(&self) -> Option<(f64, f64)> {
+        use super::field::RawKind;
+        if self.min >= self.max || !(self.min.is_finite() && self.max.is_finite()) {
+            return None;
+        }
+        let bits = u32::from(self.field.len);
+        let (lo, hi) = match self.field.kind {
+            RawKind::Unsigned if bits < 64 => (0.0, ((1u64 << bits) - 1) as f64),
+            RawKind::Signed if bits < 64 => {
+                let half = (1u64 << (bits - 1)) as f64;
+                (-half, half - 1.0)
+            }
+            _ => return None,
+        };
+        let (a, b) = (self.physical(lo), self.physical(hi));
+        let (field_min, field_max) = (a.min(b), a.max(b));
+        // half a step of slack: a range written with rounded decimals
+        let slack = 0.5 * self.factor.abs();
+        let narrower = self.min > field_min + slack || self.max < field_max - slack;
+        let inside = self.min >= field_min - slack && self.max <= field_max + slack;
+        (narrower && inside).then_some((self.min - slack, self.max + slack))
+    }
+
     /// This signal's value with the direction `sign` gives it (sign-magnitude encoding):
     /// negated while `sign`'s raw value is not 0. `None` when either is absent from the
     /// frame (another multiplexed page).

@@ -164,6 +164,9 @@ enum YawSource {
         sign: Option<DbcSignal>,
         /// physical -> deg/s positive-left
         scale: f64,
+        /// The DBC's valid range of the signal, where it gives one
+        /// ([`DbcSignal::valid_range`]): a value outside it is rejected.
+        valid: Option<(f64, f64)>,
     },
     /// Two wheels' speeds: `(|right| - |left|) x scale`, negated while reversing.
     Wheels {
@@ -198,7 +201,16 @@ impl YawPlan {
                 signal,
                 sign,
                 scale,
-            } => signal.decode_signed(sign.as_ref(), w).map(|v| v * scale),
+                valid,
+            } => {
+                let v = signal.decode_signed(sign.as_ref(), w)?;
+                // the signal's own value outside the DBC's valid range (an "invalid" code)
+                // is no rate: NaN, which the range check rejects
+                let valid = valid.is_none_or(|(lo, hi)| {
+                    signal.decode(w).is_some_and(|m| (lo..=hi).contains(&m))
+                });
+                Some(if valid { v * scale } else { f64::NAN })
+            }
             YawSource::Wheels {
                 left,
                 right,
@@ -448,6 +460,7 @@ impl VehicleMapping {
         Ok(YawPlan {
             source: YawSource::Signal {
                 scale: unit_scale * y.positive.to_left(),
+                valid: yaw_signal.valid_range(),
                 signal: yaw_signal,
                 sign,
             },
@@ -1012,6 +1025,17 @@ BO_ 300 MUXED: 8 XXX
             "{said}"
         );
         assert_eq!(speed_unit_contradiction("", SpeedUnit::Mph), None);
+        // VW's unit words
+        assert!(speed_unit_contradiction("Unit_KiloMeterPerHour", SpeedUnit::MPerS).is_some());
+        assert_eq!(
+            speed_unit_contradiction("Unit_KiloMeterPerHour", SpeedUnit::KmPerH),
+            None
+        );
+        assert_eq!(
+            SpeedUnit::from_dbc("Unit_MeterPerSeconSquar"),
+            None,
+            "an acceleration"
+        );
         let kph: super::super::config::SpeedSignalConfig =
             toml::from_str("message = 1\nsignals = [\"S\"]\nunit = \"kph\"").unwrap();
         assert_eq!(kph.unit, SpeedUnit::KmPerH);
@@ -1106,6 +1130,18 @@ BO_ 300 MUXED: 8 XXX
         };
         assert!((rate(&mut m, &esp(1234, 0)) - 12.34).abs() < 1e-9);
         assert!((rate(&mut m, &esp(1234, 1)) + 12.34).abs() < 1e-9);
+        // the DBC's range [0|163.82] is narrower than 14 bits of 0.01: 163.83 (0x3FFF, VW's
+        // "invalid") is no rate, either way round; 163.82 is
+        assert!((rate(&mut m, &esp(16382, 1)) + 163.82).abs() < 1e-9);
+        for negative in [0, 1] {
+            assert_eq!(m.handle(0, &esp(0x3FFF, negative)), Outcome::OutOfRange);
+        }
+        // (Toyota's [0|65535] on a field of -125..+124.6 deg/s, the raw counts, says nothing)
+        let dbc = DbcFile::index(DBC, "t.dbc");
+        let toyota = dbc
+            .signal(&MessageRef::Name("KINEMATICS".into()), "YAW_RATE")
+            .unwrap();
+        assert_eq!(toyota.valid_range(), None);
         // positive = "right" flips both
         c.yaw_rate.as_mut().unwrap().positive = Positive::Right;
         let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap();
