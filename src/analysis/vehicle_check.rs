@@ -135,6 +135,11 @@ pub struct SignalStats {
     pub mean: f64,
 }
 
+/// A yaw rate that never changes sign while the steering goes beyond this either way (deg)
+/// or while it reads beyond [`BOTH_WAYS_YAW_DPS`] (deg/s) has lost its direction.
+const BOTH_WAYS_STEERING_DEG: f64 = 10.0;
+const BOTH_WAYS_YAW_DPS: f64 = 5.0;
+
 /// A verdict on one aspect of the mapping.
 #[derive(Debug, Clone, Serialize)]
 pub struct Verdict {
@@ -786,7 +791,7 @@ pub fn check<R: std::io::BufRead>(
             "rejected frames",
             "check",
             format!(
-                "{} too short for the mapped signals{}, {} out of range (|yaw rate| > {} deg/s or a speed > 100 m/s)",
+                "{} too short for the mapped signals{}, {} out of range (|yaw rate| > {} deg/s or outside the DBC's own range, or a speed > 100 m/s)",
                 st.dlc_errors,
                 first_short.map_or(String::new(), |(line, id, len)| format!(
                     " (the first on line {line}: id {id:#X} with {len} bytes)"
@@ -852,6 +857,35 @@ pub fn check<R: std::io::BufRead>(
             "n/a",
             format!("the drive turns too little to tell (correlation {r:+.2}; drive a few turns)"),
         ),
+    }
+    // a sign-magnitude rate read without its direction (VW's ESP_VZ_Gierrate left out)
+    // turns one way only, whatever the steering does
+    let one_way =
+        yaw.n >= MIN_YAW_SAMPLES && yaw.min < yaw.max && (yaw.min >= 0.0 || yaw.max <= 0.0);
+    let steers_both = steering.as_ref().is_some_and(|s| {
+        s.n > 0 && s.min < -BOTH_WAYS_STEERING_DEG && s.max > BOTH_WAYS_STEERING_DEG
+    });
+    let turned = yaw.min.abs().max(yaw.max.abs()) > BOTH_WAYS_YAW_DPS;
+    if one_way && (steers_both || turned) {
+        v(
+            "yaw-rate direction",
+            "check",
+            format!(
+                "the yaw rate is never {} ({:+.2} to {:+.2} deg/s) {}: a rate sent as a magnitude and a direction bit needs that bit as `sign_signal`",
+                if yaw.max <= 0.0 {
+                    "positive"
+                } else {
+                    "negative"
+                },
+                yaw.min,
+                yaw.max,
+                if steers_both {
+                    "while the steering turns both ways"
+                } else {
+                    "in a drive that turns"
+                }
+            ),
+        );
     }
     // the level: a car drives mostly straight, so while it moves its yaw rate is mostly
     // within a few degrees per second (the RAV4's drive: median 0.32 deg/s, at most 2.3);
@@ -1213,6 +1247,22 @@ unit = "km/h"
         );
         assert_eq!(v.verdict, "check", "{text}");
         assert!(v.detail.contains("never changes"), "{}", v.detail);
+        // a rate that never changes sign while the steering turns both ways (here +10 deg/s
+        // added): a sign-magnitude rate without its direction bit
+        let one_way = DBC.replace("(0.01,0) [0|0] \"deg/s\"", "(0.01,10) [0|0] \"deg/s\"");
+        let r = check(&cfg, vb, &DbcFile::index(&one_way, "x.dbc"), &log[..]).unwrap();
+        let v = verdict(&r, "yaw-rate direction");
+        assert_eq!(v.verdict, "check", "{}", r.text());
+        assert!(
+            v.detail.contains("the yaw rate is never negative (")
+                && v.detail.contains("while the steering turns both ways")
+                && v.detail.contains("`sign_signal`"),
+            "{}",
+            v.detail
+        );
+        // the right mapping turns both ways
+        let r = check(&cfg, vb, &DbcFile::index(DBC, "x.dbc"), &log[..]).unwrap();
+        assert!(r.verdicts.iter().all(|v| v.what != "yaw-rate direction"));
     }
 
     #[test]

@@ -601,13 +601,13 @@ pub fn beacons_elsewhere_warning(s: &ReplaySummary) -> Option<String> {
     ))
 }
 
-/// What to say when a quarter of the beacons or more were refused as implausible: the dead
+/// What to say when a fifth of the beacons or more were refused as implausible: the dead
 /// reckoning and the beacons disagree, which a wrong mapping does (a spoofed unit now and
 /// then does not).
 pub fn rejected_fixes_warning(s: &ReplaySummary) -> Option<String> {
     let e = &s.engine;
-    // (a spoofed unit now and then is one in tens; a quarter says the mapping)
-    (e.rejected_fixes >= 3 && 4 * e.rejected_fixes >= e.rejected_fixes + e.fixes).then(|| {
+    // (a spoofed unit now and then is one in tens; a fifth says the mapping)
+    (e.rejected_fixes >= 3 && 5 * e.rejected_fixes >= e.rejected_fixes + e.fixes).then(|| {
         format!(
             "{} of {} beacon fixes were rejected as implausible: the dead reckoning disagrees with the beacons. A wrong `metres_per_count` or speed `unit`, or a yaw rate of the wrong `unit` or sign, does this: `vehicle check` tests the mapping",
             e.rejected_fixes,

@@ -74,6 +74,10 @@ pub fn speed_unit_contradiction(dbc_unit: &str, configured: SpeedUnit) -> Option
 /// other's near a standstill, not a turn.
 pub const MIN_TURN_RADIUS_M: f64 = 2.5;
 
+/// The narrowest field a yaw-rate signal can be (bits): 256 steps, 0.25 deg/s over
+/// +-32 deg/s (the RAV4's is 10 bits of 0.244 deg/s, VW's 14 of 0.01).
+pub const MIN_YAW_RATE_BITS: u8 = 8;
+
 /// Why the mapping cannot be built.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum MappingError {
@@ -419,6 +423,19 @@ impl VehicleMapping {
         let yaw_signal = dbc
             .signal(&y.message, &y.signal)
             .map_err(in_role("yaw_rate"))?;
+        // a rate of tens of deg/s read to a fraction of one needs a few hundred steps: a
+        // field narrower than that is a flag (a direction bit, a validity bit)
+        if yaw_signal.field.len < MIN_YAW_RATE_BITS {
+            return Err(unsuitable(
+                &yaw_signal,
+                path,
+                "yaw_rate",
+                format!(
+                    "{} bits wide: a yaw rate needs {MIN_YAW_RATE_BITS} at least (a direction bit belongs in `sign_signal`)",
+                    yaw_signal.field.len
+                ),
+            ));
+        }
         let unit_scale = match y.unit {
             RateUnit::DegPerS => 1.0,
             RateUnit::RadPerS => 180.0 / std::f64::consts::PI,
@@ -1146,6 +1163,16 @@ BO_ 300 MUXED: 8 XXX
         c.yaw_rate.as_mut().unwrap().positive = Positive::Right;
         let mut m = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap();
         assert!((rate(&mut m, &esp(1234, 1)) - 12.34).abs() < 1e-9);
+        // the direction bit is no yaw rate
+        let mut swapped = c.clone();
+        let y = swapped.yaw_rate.as_mut().unwrap();
+        (y.signal, y.sign_signal) = ("ESP_VZ_Gierrate".into(), Some("ESP_Gierrate".into()));
+        let e = VehicleMapping::new(&swapped, &DbcFile::index(DBC, "vw.dbc")).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("ESP_02.ESP_VZ_Gierrate: 1 bits wide: a yaw rate needs 8 at least"),
+            "{e}"
+        );
         // the direction signal must be in the yaw-rate message: a name it lacks is refused
         c.yaw_rate.as_mut().unwrap().sign_signal = Some("YAW_RATE".into());
         let e = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap_err();
