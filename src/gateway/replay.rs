@@ -698,7 +698,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
         let _ = writeln!(
             t,
             "  vehicle bus: {} frames of mapped ids (yaw rate {}, odometer {}, reverse {}; refused: {} too short, {} out of range), {} other ids; \
-             counters: {} late, {} jumps, {} gaps across a wrap, {} wraps it could not tell; speed gaps {}",
+             counters: {} late, {} jumps, {} gaps across a wrap, {} wraps it could not tell, {} stuck while the others moved; speed gaps {}",
             v.frames,
             v.yaw_rate,
             v.odometer,
@@ -710,6 +710,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
             v.counters.jumps,
             v.counters.wraps_resolved,
             v.counters.unresolved,
+            v.stuck_counters,
             v.speed_gaps
         );
     }

@@ -298,6 +298,9 @@ pub fn check_interface_name(s: &str) -> Result<(), String> {
 }
 
 /// What `[vehicle_bus.distance]`'s integers allow.
+/// At most this many distance (or speed) signals, averaged: four wheels, twice over.
+pub const MAX_DISTANCE_SIGNALS: usize = 8;
+
 const COUNTER_BITS: &str = "1 to 32";
 const COUNTER_STEP: &str = "1 or more, below half the counter's range";
 
@@ -405,7 +408,10 @@ impl VehicleBusConfig {
             );
         }
         let signals = self.distance.signals();
-        if signals.is_empty() || signals.len() > 8 || signals.iter().any(String::is_empty) {
+        if signals.is_empty()
+            || signals.len() > MAX_DISTANCE_SIGNALS
+            || signals.iter().any(String::is_empty)
+        {
             bad(
                 "[vehicle_bus.distance] signals",
                 format!("{signals:?}"),
@@ -453,7 +459,7 @@ impl VehicleBusConfig {
             );
         }
         if let Some(s) = &self.speed
-            && (s.signals.is_empty() || s.signals.len() > 8)
+            && (s.signals.is_empty() || s.signals.len() > MAX_DISTANCE_SIGNALS)
         {
             bad(
                 "[vehicle_bus.speed] signals",

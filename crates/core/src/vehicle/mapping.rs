@@ -30,7 +30,8 @@
 use std::path::Path;
 
 use super::config::{
-    DistanceConfig, RateUnit, SpeedUnit, VehicleBusConfig, WheelYawRateConfig, YawRateConfig,
+    DistanceConfig, MAX_DISTANCE_SIGNALS, RateUnit, SpeedUnit, VehicleBusConfig,
+    WheelYawRateConfig, YawRateConfig,
 };
 use super::dbc::{DbcError, DbcFile, DbcSignal, EXTENDED_FLAG};
 use super::field::{RawKind, Words};
@@ -73,6 +74,11 @@ pub fn speed_unit_contradiction(dbc_unit: &str, configured: SpeedUnit) -> Option
 /// 9 m across), so a larger difference is one wheel's sensor dropping to zero before the
 /// other's near a standstill, not a turn.
 pub const MIN_TURN_RADIUS_M: f64 = 2.5;
+
+/// A counter that stands while the mean of the others moves this many counts (a wheel
+/// sensor that failed, a frozen signal; a turn's inner wheel turns too) is stuck, and left
+/// out of the distance until it moves again: 50 counts, 2 m of VW's 48 teeth a turn.
+pub const STUCK_COUNTS: f64 = 50.0;
 
 /// The narrowest field a yaw-rate signal can be (bits): 256 steps, 0.25 deg/s over
 /// +-32 deg/s (the RAV4's is 10 bits of 0.244 deg/s, VW's 14 of 0.01).
@@ -151,6 +157,9 @@ pub struct VehicleStats {
     pub speed_gaps: u64,
     /// Every distance counter's tracker, summed.
     pub counters: CounterStats,
+    /// Times a wheel counter stood while the others moved [`STUCK_COUNTS`] counts (a failed
+    /// wheel sensor): it is left out of the distance until it moves again.
+    pub stuck_counters: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -242,6 +251,8 @@ enum DistancePlan {
         metres_per_count: f64,
         /// The counters move in steps of this many raw counts.
         count_step: u64,
+        /// Per counter: the counts the others moved while it stood ([`STUCK_COUNTS`]).
+        behind: [f64; MAX_DISTANCE_SIGNALS],
     },
     Speed {
         signals: Vec<DbcSignal>,
@@ -527,6 +538,7 @@ impl VehicleMapping {
                     signals: out,
                     metres_per_count: *metres_per_count,
                     count_step: *step,
+                    behind: [0.0; MAX_DISTANCE_SIGNALS],
                 }
             }
             DistanceConfig::Speed {
@@ -660,10 +672,13 @@ impl VehicleMapping {
     /// of the bus or a jump in a log): the next frames are references again.
     pub fn reset(&mut self) {
         match &mut self.distance {
-            DistancePlan::Counter { signals, .. } => {
+            DistancePlan::Counter {
+                signals, behind, ..
+            } => {
                 for (_, t) in signals {
                     t.reset();
                 }
+                *behind = [0.0; MAX_DISTANCE_SIGNALS];
             }
             DistancePlan::Speed { last, .. } => *last = None,
         }
@@ -801,6 +816,7 @@ impl VehicleMapping {
                 signals,
                 metres_per_count,
                 count_step,
+                ..
             } => *count_step as f64 * *metres_per_count / (signals.len().max(1) as f64).sqrt(),
             DistancePlan::Speed { .. } => 0.0,
         }
@@ -849,24 +865,49 @@ impl VehicleMapping {
             DistancePlan::Counter {
                 signals,
                 metres_per_count,
+                behind,
                 ..
             } => {
-                let mut sum = 0u64;
-                let mut n = 0u32;
-                for (s, tracker) in signals.iter_mut() {
+                let mut steps = [None; MAX_DISTANCE_SIGNALS];
+                for ((s, tracker), step) in signals.iter_mut().zip(&mut steps) {
                     if !s.conditions.iter().all(|c| c.holds(w)) {
                         continue;
                     }
                     let before = *tracker.stats();
-                    let step = tracker.update(s.field.bits(w), t_us);
+                    if let Step::Advance(k) = tracker.update(s.field.bits(w), t_us) {
+                        *step = Some(k);
+                    }
                     let after = *tracker.stats();
                     add_counter_stats(&mut self.stats.counters, &before, &after);
-                    if let Step::Advance(k) = step {
-                        sum += k;
-                        n += 1;
+                }
+                // a counter that stands while the others move is stuck: left out
+                let (sum, n) = steps
+                    .iter()
+                    .flatten()
+                    .fold((0, 0u64), |(s, n), &k| (s + k, n + 1));
+                let mut kept = (0u64, 0u64);
+                for (step, behind) in steps.iter().zip(behind.iter_mut()) {
+                    let Some(k) = *step else { continue };
+                    let others = if n > 1 {
+                        (sum - k) as f64 / (n - 1) as f64
+                    } else {
+                        0.0
+                    };
+                    if k > 0 || others == 0.0 {
+                        *behind = 0.0;
+                    } else {
+                        let was = *behind;
+                        *behind += others;
+                        if was < STUCK_COUNTS && *behind >= STUCK_COUNTS {
+                            self.stats.stuck_counters += 1;
+                        }
+                    }
+                    if *behind < STUCK_COUNTS {
+                        kept = (kept.0 + k, kept.1 + 1);
                     }
                 }
-                (n > 0).then(|| sign * (sum as f64 / f64::from(n)) * *metres_per_count)
+                let (sum, n) = kept;
+                (n > 0).then(|| sign * (sum as f64 / n as f64) * *metres_per_count)
             }
             DistancePlan::Speed { last, .. } => {
                 let v = speed?;
@@ -915,6 +956,11 @@ BO_ 2566844926 EXT_YAW: 8 XXX
 BO_ 257 ESP_02: 8 XXX
  SG_ ESP_Gierrate : 40|14@1+ (0.01,0) [0|163.82] "Unit_DegreOfArcPerSecon" XXX
  SG_ ESP_VZ_Gierrate : 54|1@1+ (1,0) [0|1] "" XXX
+BO_ 190 PULSES: 8 XXX
+ SG_ FL : 0|8@1+ (1,0) [0|255] "" XXX
+ SG_ FR : 8|8@1+ (1,0) [0|255] "" XXX
+ SG_ RL : 16|8@1+ (1,0) [0|255] "" XXX
+ SG_ RR : 24|8@1+ (1,0) [0|255] "" XXX
 BO_ 300 MUXED: 8 XXX
  SG_ PAGE M : 0|2@1+ (1,0) [0|3] "" XXX
  SG_ RATE m0 : 8|16@1+ (0.01,0) [0|0] "deg/s" XXX
@@ -1183,6 +1229,53 @@ BO_ 300 MUXED: 8 XXX
         c.yaw_rate.as_mut().unwrap().sign_signal = Some("DIR".into());
         let e = VehicleMapping::new(&c, &DbcFile::index(DBC, "vw.dbc")).unwrap_err();
         assert!(e.to_string().contains("multiplexed differently"), "{e}");
+    }
+
+    /// Four wheel counters, one of which stops counting (a failed sensor): once the others
+    /// have gone `STUCK_COUNTS` without it, it is left out, and back in when it moves.
+    #[test]
+    fn a_wheel_counter_that_stands_while_the_others_move_is_left_out() {
+        let mut m = mapping(DistanceConfig::Counter {
+            message: MessageRef::Name("PULSES".into()),
+            signals: ["FL", "FR", "RL", "RR"].map(String::from).to_vec(),
+            bits: 8,
+            metres_per_count: 0.04,
+            step: 1,
+        });
+        let mut counts = [0u8; 4];
+        let mut t = 0;
+        let mut step = |m: &mut VehicleMapping, moving: [bool; 4]| {
+            for (c, &on) in counts.iter_mut().zip(&moving) {
+                if on {
+                    *c = c.wrapping_add(2);
+                }
+            }
+            t += 20_000;
+            let f = frame(190, |d| d[..4].copy_from_slice(&counts));
+            match m.handle(t, &f) {
+                Outcome::Mapped(o) => o.odometer_m,
+                other => panic!("{other:?}"),
+            }
+        };
+        for _ in 0..20 {
+            step(&mut m, [true; 4]);
+        }
+        assert!((step(&mut m, [true; 4]).unwrap() - 0.08).abs() < 1e-12);
+        // RL freezes: a quarter short at first ...
+        let frozen = [true, true, false, true];
+        assert!((step(&mut m, frozen).unwrap() - 0.06).abs() < 1e-12);
+        assert_eq!(m.stats().stuck_counters, 0);
+        // ... until the others have gone 50 counts without it
+        let later: Vec<f64> = (0..30).map(|_| step(&mut m, frozen).unwrap()).collect();
+        assert!((later[29] - 0.08).abs() < 1e-12, "{later:?}");
+        assert_eq!(m.stats().stuck_counters, 1);
+        // it moves again: counted again
+        assert!((step(&mut m, [true; 4]).unwrap() - 0.08).abs() < 1e-12);
+        // standing, all four: nothing is stuck
+        for _ in 0..100 {
+            step(&mut m, [false; 4]);
+        }
+        assert_eq!(m.stats().stuck_counters, 1);
     }
 
     #[test]
