@@ -698,7 +698,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
         let _ = writeln!(
             t,
             "  vehicle bus: {} frames of mapped ids (yaw rate {}, odometer {}, reverse {}; refused: {} too short, {} out of range), {} other ids; \
-             counters: {} late, {} jumps, {} gaps across a wrap, {} wraps it could not tell, {} stuck while the others moved; speed gaps {}",
+             yaw-rate jumps not taken {}; counters: {} late, {} jumps, {} gaps across a wrap, {} wraps it could not tell, {} stuck while the others moved; speed gaps {}",
             v.frames,
             v.yaw_rate,
             v.odometer,
@@ -706,6 +706,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
             v.dlc_errors,
             v.range_errors,
             st.vehicle_unmapped,
+            v.yaw_jumps,
             v.counters.stale,
             v.counters.jumps,
             v.counters.wraps_resolved,

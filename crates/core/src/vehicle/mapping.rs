@@ -157,6 +157,9 @@ pub struct VehicleStats {
     pub speed_gaps: u64,
     /// Every distance counter's tracker, summed.
     pub counters: CounterStats,
+    /// Yaw-rate samples not taken: too far from the last one for a car to turn
+    /// ([`MAX_YAW_ACCEL_DPS2`]).
+    pub yaw_jumps: u64,
     /// Times a wheel counter stood while the others moved [`STUCK_COUNTS`] counts (a failed
     /// wheel sensor): it is left out of the distance until it moves again.
     pub stuck_counters: u64,
@@ -166,6 +169,45 @@ pub struct VehicleStats {
 struct YawPlan {
     source: YawSource,
     max_abs: f64,
+    guard: YawJumpGuard,
+}
+
+/// A car's yaw rate (its sensor's) cannot jump: from full lock at 10 m/s it changes by a few hundred
+/// deg/s per second. A sample further from the last one taken than
+/// [`YAW_JUMP_DPS`] + [`MAX_YAW_ACCEL_DPS2`] x the time between them is a corrupted frame (a
+/// car's own checksum this gateway does not check, a bit flip) and is not taken; two such
+/// samples that agree with each other are the rate that really changed (after a gap).
+#[derive(Debug, Clone, Default)]
+struct YawJumpGuard {
+    /// The last sample taken (us, deg/s).
+    last: Option<(i64, f64)>,
+    /// The last sample not taken.
+    candidate: Option<(i64, f64)>,
+}
+
+/// [`YawJumpGuard`]: the change a sample may have beyond the car's yaw acceleration
+/// (deg/s: the signal's noise and steps), ...
+pub const YAW_JUMP_DPS: f64 = 3.0;
+/// ... and the yaw acceleration of a car (deg/s^2): full lock from straight ahead in half a
+/// second at 10 m/s is 230; a spin is faster.
+pub const MAX_YAW_ACCEL_DPS2: f64 = 500.0;
+
+impl YawJumpGuard {
+    /// Is the sample `deg_s` at `t_us` a rate the car can have?
+    fn take(&mut self, t_us: i64, deg_s: f64) -> bool {
+        let near = |(t0, v0): (i64, f64)| {
+            let dt = (t_us - t0).max(0) as f64 * 1e-6;
+            (deg_s - v0).abs() <= YAW_JUMP_DPS + MAX_YAW_ACCEL_DPS2 * dt
+        };
+        let taken = self.last.is_none_or(near) || self.candidate.is_some_and(near);
+        if taken {
+            self.last = Some((t_us, deg_s));
+            self.candidate = None;
+        } else {
+            self.candidate = Some((t_us, deg_s));
+        }
+        taken
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -426,6 +468,7 @@ impl VehicleMapping {
                 tyre_mismatch_sigma: wy.tyre_mismatch_sigma_deg_per_m,
             },
             max_abs: wy.max_abs_deg_s,
+            guard: YawJumpGuard::default(),
         })
     }
 
@@ -493,6 +536,7 @@ impl VehicleMapping {
                 sign,
             },
             max_abs: y.max_abs_deg_s,
+            guard: YawJumpGuard::default(),
         })
     }
 
@@ -682,6 +726,7 @@ impl VehicleMapping {
             }
             DistancePlan::Speed { last, .. } => *last = None,
         }
+        self.yaw.guard = YawJumpGuard::default();
     }
 
     /// One frame stamped `t_us` (the caller's clock, never going backwards).
@@ -742,6 +787,16 @@ impl VehicleMapping {
         // a rate from wheels turns round in reverse (the gear of this frame counts)
         if self.reversing && matches!(self.yaw.source, YawSource::Wheels { .. }) {
             yaw = yaw.map(|v| -v);
+        }
+        // a sensor's rate the car cannot have turned to since the last one: the frame's yaw
+        // rate is not taken (its distance is). (A rate from two wheels is their noisy
+        // difference, bounded by the tightest turn already: its spikes are noise both ways.)
+        if let Some(v) = yaw
+            && matches!(self.yaw.source, YawSource::Signal { .. })
+            && !self.yaw.guard.take(t_us, v)
+        {
+            self.stats.yaw_jumps += 1;
+            yaw = None;
         }
         if yaw.is_some() {
             self.stats.yaw_rate += 1;
@@ -1047,7 +1102,11 @@ BO_ 300 MUXED: 8 XXX
                 field(6).insert(d, ((right_kmh + 67.67) / 0.01).round() as u64);
             })
         };
-        let rate = |m: &mut VehicleMapping, f: &RawFrame| match m.handle(0, f) {
+        // (a second apart: any rate a car can turn to in that time is taken)
+        let t = std::cell::Cell::new(0);
+        let rate = |m: &mut VehicleMapping, f: &RawFrame| match m
+            .handle(t.replace(t.get() + 1_000_000), f)
+        {
             Outcome::Mapped(o) => o.yaw_rate_deg_s.unwrap(),
             o => panic!("{o:?}"),
         };
@@ -1187,7 +1246,11 @@ BO_ 300 MUXED: 8 XXX
                 sign.insert(d, negative);
             })
         };
-        let rate = |m: &mut VehicleMapping, f: &RawFrame| match m.handle(0, f) {
+        // (a second apart: any rate a car can turn to in that time is taken)
+        let t = std::cell::Cell::new(0);
+        let rate = |m: &mut VehicleMapping, f: &RawFrame| match m
+            .handle(t.replace(t.get() + 1_000_000), f)
+        {
             Outcome::Mapped(o) => o.yaw_rate_deg_s.unwrap(),
             other => panic!("{other:?}"),
         };
@@ -1276,6 +1339,36 @@ BO_ 300 MUXED: 8 XXX
             step(&mut m, [false; 4]);
         }
         assert_eq!(m.stats().stuck_counters, 1);
+    }
+
+    /// One corrupted sample (a frame whose own checksum is not checked) is not a turn; a
+    /// rate that changed while the frames were away, or that two samples agree on, is.
+    #[test]
+    fn a_yaw_rate_the_car_cannot_jump_to_is_not_taken() {
+        let mut m = mapping(encoder());
+        let yaw = |m: &mut VehicleMapping, t_ms: i64, raw: u64| {
+            let f = super::super::field::BitField::new(1, 10, true, RawKind::Unsigned).unwrap();
+            match m.handle(t_ms * 1000, &frame(36, |d| f.insert(d, raw))) {
+                Outcome::Mapped(o) => o.yaw_rate_deg_s,
+                other => panic!("{other:?}"),
+            }
+        };
+        // raw 512: +0 deg/s (0.244 a count, -125), every 10 ms
+        for t in 0..10 {
+            assert!(yaw(&mut m, t * 10, 512).is_some());
+        }
+        // one sample at +94 deg/s: not taken; the next at the old rate is
+        assert_eq!(yaw(&mut m, 100, 900), None);
+        assert_eq!(m.stats().yaw_jumps, 1);
+        assert!(yaw(&mut m, 110, 513).is_some());
+        // a turn builds up within the car's yaw acceleration: taken
+        assert!(yaw(&mut m, 120, 530).is_some(), "+4.4 deg/s in 10 ms");
+        // two samples that agree are the rate (it changed where the frames were lost)
+        assert_eq!(yaw(&mut m, 130, 900), None);
+        assert!(yaw(&mut m, 140, 901).is_some());
+        // after two seconds without frames anything a car can do is taken
+        assert!(yaw(&mut m, 2140, 512).is_some());
+        assert_eq!(m.stats().yaw_jumps, 2);
     }
 
     #[test]
