@@ -101,6 +101,9 @@ pub struct Kinematics {
     unseen_turn: (f64, f64),
     /// ... and when that fix was (us).
     heading_found_us: Option<i64>,
+    /// The odometer lost track since the last yaw-rate sample (or that fix): the distance
+    /// of the silence is unknown, and the unseen turn is bounded by its time alone.
+    distance_unseen_since_yaw: bool,
     /// The unseen turn grew past what a linear update can take
     /// ([`noise::HEADING_LOST_SIGMA_RAD`]): the heading is lost until a fix starts afresh.
     heading_lost: bool,
@@ -156,6 +159,7 @@ impl Kinematics {
             last_yaw_us: None,
             unseen_turn: (0.0, 0.0),
             heading_found_us: None,
+            distance_unseen_since_yaw: false,
             heading_lost: false,
             rate_cw: 0.0,
             temperature: None,
@@ -239,6 +243,7 @@ impl Kinematics {
         self.started_us.get_or_insert(t_us);
         // a sample ends any silence of the gyro
         let unseen_turn = std::mem::take(&mut self.unseen_turn);
+        let distance_unseen = std::mem::take(&mut self.distance_unseen_since_yaw);
         let Some(prev) = self.last_yaw_us.replace(t_us) else {
             self.temperature = temperature_c;
             self.first_temperature_us = temperature_c.map(|_| t_us);
@@ -269,7 +274,7 @@ impl Kinematics {
         }
         if dt > cfg.integration.max_gap_s {
             return YawStep::Gap {
-                unseen_turn_var: self.gap_turn_var(cfg, t_us, dt, unseen_turn),
+                unseen_turn_var: self.gap_turn_var(cfg, t_us, dt, unseen_turn, distance_unseen),
             };
         }
         let dtemp = cal.dtemp(self.regressor());
@@ -392,7 +397,12 @@ impl Kinematics {
         }
         let (driven, given) = self.unseen_turn;
         let unseen_s = (t_us - since.max(self.heading_found_us.unwrap_or(since))) as f64 * 1e-6;
-        let sigma = noise::unseen_turn_sigma(driven, unseen_s).max(given);
+        let sigma = if self.distance_unseen_since_yaw {
+            noise::unseen_turn_sigma_in(unseen_s)
+        } else {
+            noise::unseen_turn_sigma(driven, unseen_s)
+        }
+        .max(given);
         self.unseen_turn.1 = sigma;
         self.heading_lost |= sigma > noise::HEADING_LOST_SIGMA_RAD;
         sigma * sigma - given * given
@@ -401,14 +411,16 @@ impl Kinematics {
     /// A gap of `dt` s in the yaw rate ending at `t_us`, in which the odometer's steps
     /// drove `driven` m and gave the filter an unseen turn of `given` rad (1 sigma): what the
     /// heading's variance grows by now. A car the odometer showed standing did not turn;
-    /// where the odometer was silent too, the distance is unknown and the turn is bounded by
-    /// the time alone ([`noise::unseen_turn_sigma_in`]).
+    /// where the odometer was silent too, or lost track in the gap (`distance_unseen`), the
+    /// distance is unknown and the turn is bounded by the time alone
+    /// ([`noise::unseen_turn_sigma_in`]).
     fn gap_turn_var(
         &mut self,
         cfg: &Config,
         t_us: i64,
         dt: f64,
         (driven, given): (f64, f64),
+        distance_unseen: bool,
     ) -> f64 {
         if self.stopped {
             return 0.0;
@@ -418,7 +430,7 @@ impl Kinematics {
             .heading_found_us
             .map_or(0.0, |f| (t_us - f) as f64 * 1e-6);
         let dt = if found > 0.0 { dt.min(found) } else { dt };
-        let sigma = if self.odometer_silent_s(cfg, t_us).is_some() {
+        let sigma = if distance_unseen || self.odometer_silent_s(cfg, t_us).is_some() {
             noise::unseen_turn_sigma_in(dt)
         } else {
             noise::unseen_turn_sigma(driven, dt)
@@ -434,11 +446,31 @@ impl Kinematics {
         self.heading_lost
     }
 
+    /// An input at `t_us` that is not motion (a fix) while the yaw rate has been silent for
+    /// over `max_gap_s` and the odometer too (or it lost track meanwhile): the car may have
+    /// turned as fast as a car can for all that time, and the heading is lost if that is
+    /// past [`noise::HEADING_LOST_SIGMA_RAD`]. (With the odometer speaking, its steps have
+    /// grown the heading's variance already.)
+    pub fn check_yaw_silence(&mut self, cfg: &Config, t_us: i64) {
+        let Some(since) = self.last_yaw_us.or(self.started_us) else {
+            return;
+        };
+        let since = since.max(self.heading_found_us.unwrap_or(since));
+        let silent_s = (t_us - since) as f64 * 1e-6;
+        let distance_unseen =
+            self.distance_unseen_since_yaw || self.odometer_silent_s(cfg, t_us).is_some();
+        if !self.stopped && silent_s > cfg.integration.max_gap_s && distance_unseen {
+            self.heading_lost |=
+                noise::unseen_turn_sigma_in(silent_s) > noise::HEADING_LOST_SIGMA_RAD;
+        }
+    }
+
     /// A fix at `t_us` starts the heading afresh (the unaligned frame).
     pub fn heading_found(&mut self, t_us: i64) {
         self.heading_lost = false;
         // the unseen turn counts afresh from here
         self.unseen_turn = (0.0, 0.0);
+        self.distance_unseen_since_yaw = false;
         self.heading_found_us = Some(t_us);
     }
 
@@ -502,6 +534,7 @@ impl Kinematics {
         self.last_odometer_us = Some(t_us.max(since));
         self.last_motion_us = self.last_odometer_us;
         self.odometer_lost = true;
+        self.distance_unseen_since_yaw = true;
         self.motion.clear();
         let (sin, cos) = self.heading.sin_cos();
         Step {

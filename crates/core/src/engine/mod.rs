@@ -739,6 +739,8 @@ impl Engine {
         {
             self.lose_odometer(t_us, false);
         }
+        // ... and with the yaw rate silent as well, the heading may be lost
+        self.kin.check_yaw_silence(&self.cfg, t_us);
         let max_age = (self.cfg.beacons.info_max_age_s * 1e6) as i64;
         let Some((lat, lon)) = self
             .pages
@@ -793,6 +795,13 @@ impl Engine {
         }
         self.rejected = None;
         self.mode = self.mode_now();
+        if self.mode >= Mode::Aligned {
+            // the last fix: a heading lost from here on turns the track about it
+            self.anchor = Some(Anchor {
+                beacon_id: Some(beacon_id),
+                pos: [be, bn],
+            });
+        }
         self.kin.distance_since_fix = delta[0].hypot(delta[1]);
         self.kin.restart_history(t_us);
         self.counters.fixes += 1;

@@ -653,11 +653,8 @@ fn a_silent_yaw_rate_is_an_unknown_turn_in_the_heading_and_the_radius() {
     // turn about the last fix
     let during = car.est();
     assert_eq!(during.mode, Mode::Fixed);
-    assert!(
-        during.heading_sigma_deg > 90.0,
-        "{}",
-        during.heading_sigma_deg
-    );
+    let sigma = car.engine.filter.sigma(PSI) / DEG;
+    assert!(sigma > 90.0, "the filter's own heading sigma {sigma}");
     // then 10 s north, the gyro back (the engine still heads east)
     car.drive(10.0, 10.0, 0.0);
     let truth = [d + 100.0 + r, r + 100.0];
@@ -709,6 +706,58 @@ fn a_silent_bus_in_a_turn_loses_the_heading() {
     assert!(e.error_radius_m > error, "{} <= {error}", e.error_radius_m);
     assert!(car.beacon_at(3, truth[0], truth[1]).fixed);
     assert_eq!(car.engine.counters().headings_lost, 1);
+}
+
+/// The bus silent for 10 s in a turn, and the odometer's frames come back before the
+/// gyro's (a faster message, a yaw sensor still starting): the distance of the silence was
+/// not seen, so the turn is bounded by its time, and the heading is lost all the same.
+#[test]
+fn a_silence_whose_odometer_resumes_first_still_loses_the_heading() {
+    let (mut car, _) = Car::aligned_east();
+    car.drive(10.0, 10.0, 0.0);
+    car.t_us += 10_000_000;
+    car.distance += 100.0;
+    car.engine
+        .handle(car.t_us, Input::OdometerLost { restarted: true });
+    car.engine
+        .handle(car.t_us + 1, Input::Odometer { metres: 0.1 });
+    car.drive(1.0, 10.0, 0.0);
+    assert!(car.engine.kin.heading_lost());
+    assert_eq!(car.est().mode, Mode::Fixed);
+}
+
+/// A unit passed inside a silence of the whole bus (the receiver on a bus of its own): the
+/// heading is lost then, and that fix starts afresh rather than update a heading that may
+/// have turned round.
+#[test]
+fn a_fix_inside_a_silence_of_yaw_rate_and_odometer_starts_afresh() {
+    let (mut car, d) = Car::aligned_east();
+    car.drive(10.0, 10.0, 0.0);
+    let r = 10.0 / 9f64.to_radians();
+    car.t_us += 10_000_000;
+    car.distance += 100.0;
+    assert!(car.beacon_at(3, d + 100.0 + r, r).fixed);
+    assert_eq!(car.engine.counters().headings_lost, 1);
+    assert_eq!(car.est().mode, Mode::Fixed);
+    assert_eq!(car.engine.counters().rejected_fixes, 0);
+}
+
+/// A heading lost far from where the frame began is bounded about the last fix, not about
+/// the unit where the frame started kilometres back.
+#[test]
+fn a_lost_heading_is_bounded_about_the_last_fix() {
+    let (mut car, d) = Car::aligned_east();
+    for k in 1..=10 {
+        car.drive(20.0, 10.0, 0.0);
+        let east = d + car.pulses as f64 * DPP - d;
+        assert!(car.beacon_at(2 + k, east, 0.0).fixed, "{k}");
+    }
+    car.silent_gyro(3.0, 10.0);
+    let e = car.est();
+    assert_eq!(e.mode, Mode::Fixed);
+    // 30 m since the last fix: twice that, and the covariance's own
+    assert!(e.error_radius_m < 200.0, "{}", e.error_radius_m);
+    assert!(e.error_radius_m > 60.0, "{}", e.error_radius_m);
 }
 
 /// A car that stood, then its odometer falls silent: it is no longer taken for standing

@@ -75,9 +75,10 @@ pub fn speed_unit_contradiction(dbc_unit: &str, configured: SpeedUnit) -> Option
 /// other's near a standstill, not a turn.
 pub const MIN_TURN_RADIUS_M: f64 = 2.5;
 
-/// A counter that stands while the mean of the others moves this many counts (a wheel
-/// sensor that failed, a frozen signal; a turn's inner wheel turns too) is stuck, and left
-/// out of the distance until it moves again: 50 counts, 2 m of VW's 48 teeth a turn.
+/// A counter that stands while the median of all moves this many counts (a wheel sensor
+/// that failed, a frozen signal; a turn's inner wheel turns too) is stuck, and left out of
+/// the distance until it moves again: 50 counts, 2 m of VW's 48 teeth a turn. (The median:
+/// one wheel spinning on ice does not outvote three standing ones.)
 pub const STUCK_COUNTS: f64 = 50.0;
 
 /// The narrowest field a yaw-rate signal can be (bits): 256 steps, 0.25 deg/s over
@@ -160,7 +161,7 @@ pub struct VehicleStats {
     /// Yaw-rate samples not taken: too far from the last one for a car to turn
     /// ([`MAX_YAW_ACCEL_DPS2`]).
     pub yaw_jumps: u64,
-    /// Times a wheel counter stood while the others moved [`STUCK_COUNTS`] counts (a failed
+    /// Times a wheel counter stood while most moved [`STUCK_COUNTS`] counts (a failed
     /// wheel sensor): it is left out of the distance until it moves again.
     pub stuck_counters: u64,
 }
@@ -935,24 +936,29 @@ impl VehicleMapping {
                     let after = *tracker.stats();
                     add_counter_stats(&mut self.stats.counters, &before, &after);
                 }
-                // a counter that stands while the others move is stuck: left out
-                let (sum, n) = steps
-                    .iter()
-                    .flatten()
-                    .fold((0, 0u64), |(s, n), &k| (s + k, n + 1));
+                // a counter that stands while most move is stuck: left out (judged against
+                // the median, so that one spinning wheel does not outvote three standing)
+                let mut moved = [0u64; MAX_DISTANCE_SIGNALS];
+                let mut n = 0;
+                for &k in steps.iter().flatten() {
+                    moved[n] = k;
+                    n += 1;
+                }
+                let moved = &mut moved[..n];
+                moved.sort_unstable();
+                let median = match n {
+                    0 => 0.0,
+                    _ if n % 2 == 1 => moved[n / 2] as f64,
+                    _ => 0.5 * (moved[n / 2 - 1] + moved[n / 2]) as f64,
+                };
                 let mut kept = (0u64, 0u64);
                 for (step, behind) in steps.iter().zip(behind.iter_mut()) {
                     let Some(k) = *step else { continue };
-                    let others = if n > 1 {
-                        (sum - k) as f64 / (n - 1) as f64
-                    } else {
-                        0.0
-                    };
-                    if k > 0 || others == 0.0 {
+                    if k > 0 || n < 2 {
                         *behind = 0.0;
                     } else {
                         let was = *behind;
-                        *behind += others;
+                        *behind += median;
                         if was < STUCK_COUNTS && *behind >= STUCK_COUNTS {
                             self.stats.stuck_counters += 1;
                         }
@@ -960,6 +966,10 @@ impl VehicleMapping {
                     if *behind < STUCK_COUNTS {
                         kept = (kept.0 + k, kept.1 + 1);
                     }
+                }
+                if kept.1 == 0 {
+                    // (never all of them)
+                    kept = (moved.iter().sum(), n as u64);
                 }
                 let (sum, n) = kept;
                 (n > 0).then(|| sign * (sum as f64 / n as f64) * *metres_per_count)
@@ -1339,6 +1349,12 @@ BO_ 300 MUXED: 8 XXX
             step(&mut m, [false; 4]);
         }
         assert_eq!(m.stats().stuck_counters, 1);
+        // one wheel spinning while three stand does not outvote them
+        for _ in 0..200 {
+            step(&mut m, [true, false, false, false]);
+        }
+        assert_eq!(m.stats().stuck_counters, 1);
+        assert!((step(&mut m, [true, false, false, false]).unwrap() - 0.02).abs() < 1e-12);
     }
 
     /// One corrupted sample (a frame whose own checksum is not checked) is not a turn; a
