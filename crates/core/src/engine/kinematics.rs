@@ -452,17 +452,24 @@ impl Kinematics {
     /// past [`noise::HEADING_LOST_SIGMA_RAD`]. (With the odometer speaking, its steps have
     /// grown the heading's variance already.)
     pub fn check_yaw_silence(&mut self, cfg: &Config, t_us: i64) {
+        self.heading_lost = self.heading_lost_at(cfg, t_us);
+    }
+
+    /// Is the heading lost at `t_us`: lost already, or by a silence of the yaw rate and the
+    /// odometer until then ([`Self::check_yaw_silence`])? (The outputs during a silence.)
+    pub fn heading_lost_at(&self, cfg: &Config, t_us: i64) -> bool {
         let Some(since) = self.last_yaw_us.or(self.started_us) else {
-            return;
+            return self.heading_lost;
         };
         let since = since.max(self.heading_found_us.unwrap_or(since));
         let silent_s = (t_us - since) as f64 * 1e-6;
         let distance_unseen =
             self.distance_unseen_since_yaw || self.odometer_silent_s(cfg, t_us).is_some();
-        if !self.stopped && silent_s > cfg.integration.max_gap_s && distance_unseen {
-            self.heading_lost |=
-                noise::unseen_turn_sigma_in(silent_s) > noise::HEADING_LOST_SIGMA_RAD;
-        }
+        self.heading_lost
+            || (!self.stopped
+                && silent_s > cfg.integration.max_gap_s
+                && distance_unseen
+                && noise::unseen_turn_sigma_in(silent_s) > noise::HEADING_LOST_SIGMA_RAD)
     }
 
     /// A fix at `t_us` starts the heading afresh (the unaligned frame).

@@ -1213,7 +1213,8 @@ impl Engine {
     fn estimate_with(&self, [east, north]: [f64; 2], t_us: Option<i64>) -> Estimate {
         let k = &self.kin;
         // a lost heading is not aligned: the radius is the unaligned frame's bound
-        let mode = if k.heading_lost() {
+        let lost = t_us.map_or(k.heading_lost(), |t| k.heading_lost_at(&self.cfg, t));
+        let mode = if lost {
             self.mode_now().min(Mode::Fixed)
         } else {
             self.mode_now()

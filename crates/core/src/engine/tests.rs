@@ -736,6 +736,8 @@ fn a_fix_inside_a_silence_of_yaw_rate_and_odometer_starts_afresh() {
     let r = 10.0 / 9f64.to_radians();
     car.t_us += 10_000_000;
     car.distance += 100.0;
+    // the outputs in the silence say so already
+    assert_eq!(car.engine.estimate_at(car.t_us).mode, Mode::Fixed);
     assert!(car.beacon_at(3, d + 100.0 + r, r).fixed);
     assert_eq!(car.engine.counters().headings_lost, 1);
     assert_eq!(car.est().mode, Mode::Fixed);
