@@ -760,6 +760,21 @@ fn a_lost_heading_is_bounded_about_the_last_fix() {
     // 30 m since the last fix: twice that, and the covariance's own
     assert!(e.error_radius_m < 200.0, "{}", e.error_radius_m);
     assert!(e.error_radius_m > 60.0, "{}", e.error_radius_m);
+    // a state saved now says the same, and a gateway restarted from it resumes unaligned
+    let saved = car.engine.persisted_state();
+    let pos = saved.position.clone().unwrap();
+    assert_eq!(pos.mode, 1);
+    assert_eq!(pos.heading_sigma_deg, None);
+    assert!((pos.error_radius_m - e.error_radius_m).abs() < 1e-9);
+    let mut restarted = Engine::new(&cfg());
+    restarted.restore(&saved, car.t_us);
+    let back = restarted.estimate();
+    assert_eq!(back.mode, Mode::Fixed);
+    assert!(
+        back.error_radius_m >= 0.99 * e.error_radius_m,
+        "{}",
+        back.error_radius_m
+    );
 }
 
 /// A car that stood, then its odometer falls silent: it is no longer taken for standing
