@@ -1577,14 +1577,11 @@ fn replay_warns_when_the_beacon_frames_come_on_another_bus_than_configured() {
     r.succeeds();
     assert!(!r.stderr.contains("WARN"), "{}", r.stderr);
     // a capture that filtered DR_POSITION (0x300) out of a gateway that had a position
-    let out = fs::read_to_string(d.path().join("o2.log")).unwrap();
-    let filtered: String = out
-        .lines()
-        .filter(|l| !l.contains(" can0 300#") && !l.contains(" can0 300##"))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    assert!(filtered.len() < out.len());
-    write(&d.path().join("filtered.log"), filtered.as_bytes());
+    without_id(
+        &d.path().join("o2.log"),
+        "300",
+        &d.path().join("filtered.log"),
+    );
     run_in(d.path(), &["evaluate", "--truth", "truth.csv", "filtered.log"]).fails_with(&[
         "this log has no DR_POSITION frames, but ",
         "DR_STATUS frames say the gateway had a position (Mode >= 1): were they filtered out of the capture",
@@ -1592,19 +1589,33 @@ fn replay_warns_when_the_beacon_frames_come_on_another_bus_than_configured() {
     ]);
 }
 
+/// Writes the candump log `from` to `to` without the frames of can0 id `id` (hex; a
+/// capture with an id filter), which it must have had.
+fn without_id(from: &Path, id: &str, to: &Path) {
+    let log = fs::read_to_string(from).unwrap();
+    let kept: String = log
+        .lines()
+        .filter(|l| !l.contains(&format!(" can0 {id}#")))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert!(
+        kept.len() < log.len(),
+        "{} has frames of {id}",
+        from.display()
+    );
+    write(to, kept.as_bytes());
+}
+
 /// Distance without any yaw rate (the gyro's frames missing from the log): said, not only
 /// counted; and the radius of a heading that never turned grows as if it could have.
 #[test]
 fn replay_warns_when_no_yaw_rate_arrived() {
     let d = workdir(&["truth.csv"]);
-    let input = fs::read_to_string(d.path().join("input.log")).unwrap();
-    let no_gyro: String = input
-        .lines()
-        .filter(|l| !l.contains(" can0 121#"))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    assert!(no_gyro.len() < input.len());
-    write(&d.path().join("no-gyro.log"), no_gyro.as_bytes());
+    without_id(
+        &d.path().join("input.log"),
+        "121",
+        &d.path().join("no-gyro.log"),
+    );
     let r = run_in(d.path(), &["replay", "no-gyro.log", "-o", "o.log"]);
     r.succeeds();
     assert!(

@@ -71,6 +71,17 @@ pub struct Step {
     pub unseen_turn_var: f64,
 }
 
+/// The turn (1 sigma, rad) a car may have made unseen over `silent_s` having driven
+/// `driven_m` ([`noise::unseen_turn_sigma`]), or over the time alone where the distance
+/// was not seen either (`distance_unseen`: [`noise::unseen_turn_sigma_in`]).
+fn unseen_turn_bound(driven_m: f64, silent_s: f64, distance_unseen: bool) -> f64 {
+    if distance_unseen {
+        noise::unseen_turn_sigma_in(silent_s)
+    } else {
+        noise::unseen_turn_sigma(driven_m, silent_s)
+    }
+}
+
 /// The nominal pose and the sensors' running state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Kinematics {
@@ -397,13 +408,16 @@ impl Kinematics {
         }
         let (driven, given) = self.unseen_turn;
         let unseen_s = (t_us - since.max(self.heading_found_us.unwrap_or(since))) as f64 * 1e-6;
-        let sigma = if self.distance_unseen_since_yaw {
-            noise::unseen_turn_sigma_in(unseen_s)
-        } else {
-            noise::unseen_turn_sigma(driven, unseen_s)
-        }
-        .max(given);
-        self.unseen_turn.1 = sigma;
+        let sigma = unseen_turn_bound(driven, unseen_s, self.distance_unseen_since_yaw);
+        self.unseen_turn.1 = sigma.max(given);
+        self.give_unseen_turn(sigma, given)
+    }
+
+    /// The filter has an unseen turn of `given` (1 sigma, rad) and the silence now allows
+    /// `sigma`: the variance the heading grows by; past
+    /// [`noise::HEADING_LOST_SIGMA_RAD`] the heading is lost.
+    fn give_unseen_turn(&mut self, sigma: f64, given: f64) -> f64 {
+        let sigma = sigma.max(given);
         self.heading_lost |= sigma > noise::HEADING_LOST_SIGMA_RAD;
         sigma * sigma - given * given
     }
@@ -430,14 +444,8 @@ impl Kinematics {
             .heading_found_us
             .map_or(0.0, |f| (t_us - f) as f64 * 1e-6);
         let dt = if found > 0.0 { dt.min(found) } else { dt };
-        let sigma = if distance_unseen || self.odometer_silent_s(cfg, t_us).is_some() {
-            noise::unseen_turn_sigma_in(dt)
-        } else {
-            noise::unseen_turn_sigma(driven, dt)
-        }
-        .max(given);
-        self.heading_lost |= sigma > noise::HEADING_LOST_SIGMA_RAD;
-        sigma * sigma - given * given
+        let distance_unseen = distance_unseen || self.odometer_silent_s(cfg, t_us).is_some();
+        self.give_unseen_turn(unseen_turn_bound(driven, dt, distance_unseen), given)
     }
 
     /// The gyro was silent while the car may have turned more than a linear update can
@@ -469,7 +477,7 @@ impl Kinematics {
             || (!self.stopped
                 && silent_s > cfg.integration.max_gap_s
                 && distance_unseen
-                && noise::unseen_turn_sigma_in(silent_s) > noise::HEADING_LOST_SIGMA_RAD)
+                && unseen_turn_bound(0.0, silent_s, true) > noise::HEADING_LOST_SIGMA_RAD)
     }
 
     /// A fix at `t_us` starts the heading afresh (the unaligned frame).

@@ -355,11 +355,7 @@ impl Engine {
 
     /// Process one input at time `t_us`.
     pub fn handle(&mut self, t_us: i64, input: Input) -> Outcome {
-        self.now_us = Some(self.now_us.map_or(t_us, |n| n.max(t_us)));
-        if self.kin.update_stopped(&self.cfg, t_us) {
-            self.batch.clear();
-            self.pending.clear();
-        }
+        self.tick(t_us);
         match input {
             Input::YawRate {
                 deg_s,
@@ -781,9 +777,7 @@ impl Engine {
             (Mode::Fixed, Some(a)) if a.beacon_id != Some(beacon_id) => {
                 if self.kin.heading_lost() {
                     // the frame's heading is lost: no chord from its pivot, a new pivot
-                    self.counters.headings_lost += 1;
-                    self.start_frame(&fix);
-                    true
+                    self.start_afresh(&fix)
                 } else {
                     self.first_chord(&fix, a)
                 }
@@ -841,10 +835,8 @@ impl Engine {
             return self.reject(f);
         }
         if self.kin.heading_lost() {
-            // the gyro missed a turn a linear update cannot mend: start afresh here
-            self.counters.headings_lost += 1;
-            self.start_frame(f);
-            return true;
+            // the gyro missed a turn a linear update cannot mend
+            return self.start_afresh(f);
         }
         self.last_fix_nis = Some(nis);
         let (t_fix, beacon, speed) = (f.t_fix, f.beacon, f.speed);
@@ -1074,6 +1066,14 @@ impl Engine {
         let b = &self.cfg.beacons;
         travelled >= b.min_heading_baseline_m
             && (map - travelled).abs() <= b.gate_floor_m.max(0.05 * travelled)
+    }
+
+    /// A fix that found the heading lost: the unaligned frame starts afresh at it (counted).
+    /// Always accepted.
+    fn start_afresh(&mut self, f: &Fix) -> bool {
+        self.counters.headings_lost += 1;
+        self.start_frame(f);
+        true
     }
 
     /// Start the unaligned frame at a fix: the position is the fix's, the heading

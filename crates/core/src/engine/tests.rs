@@ -185,6 +185,13 @@ const LON0: f64 = 137.7;
 /// The fix's mean longitudinal offset (the car is this far ahead of the unit on average).
 const OFFSET: f64 = -0.09;
 
+/// The distance (m) of an estimate from the point `east`, `north` metres from the origin
+/// beacon.
+fn error_m(e: &Estimate, [east, north]: [f64; 2]) -> f64 {
+    let (ee, en) = LocalFrame::new(LAT0, LON0).to_local(e.latitude_deg, e.longitude_deg);
+    (ee - east).hypot(en - north)
+}
+
 /// A point `east`, `north` metres from the origin beacon.
 fn at(east: f64, north: f64) -> (f64, f64) {
     LocalFrame::new(LAT0, LON0).to_wgs84(east, north)
@@ -659,8 +666,7 @@ fn a_silent_yaw_rate_is_an_unknown_turn_in_the_heading_and_the_radius() {
     car.drive(10.0, 10.0, 0.0);
     let truth = [d + 100.0 + r, r + 100.0];
     let e = car.est();
-    let (east, north) = LocalFrame::new(LAT0, LON0).to_local(e.latitude_deg, e.longitude_deg);
-    let error = (east - truth[0]).hypot(north - truth[1]);
+    let error = error_m(&e, truth);
     assert!(error > 100.0, "the turn was unseen: {error}");
     assert!(e.error_radius_m > error, "{} <= {error}", e.error_radius_m);
     assert!(car.beacon_at(3, truth[0], truth[1]).fixed);
@@ -673,8 +679,7 @@ fn a_silent_yaw_rate_is_an_unknown_turn_in_the_heading_and_the_radius() {
         car.drive(20.0, 10.0, 0.0);
         let north = truth[1] + 200.0 * k as f64;
         let e = car.est();
-        let (ee, en) = LocalFrame::new(LAT0, LON0).to_local(e.latitude_deg, e.longitude_deg);
-        let error = (ee - truth[0]).hypot(en - north);
+        let error = error_m(&e, [truth[0], north]);
         assert!(error < e.error_radius_m, "{error} {}", e.error_radius_m);
         assert!(car.beacon_at(3 + k, truth[0], north).fixed);
     }
@@ -701,8 +706,7 @@ fn a_silent_bus_in_a_turn_loses_the_heading() {
     assert_eq!(e.mode, Mode::Fixed, "the heading is lost");
     assert_eq!(car.engine.counters().time_gaps, 1);
     let truth = [d + 100.0 + r, r + 100.0];
-    let (east, north) = LocalFrame::new(LAT0, LON0).to_local(e.latitude_deg, e.longitude_deg);
-    let error = (east - truth[0]).hypot(north - truth[1]);
+    let error = error_m(&e, truth);
     assert!(e.error_radius_m > error, "{} <= {error}", e.error_radius_m);
     assert!(car.beacon_at(3, truth[0], truth[1]).fixed);
     assert_eq!(car.engine.counters().headings_lost, 1);

@@ -297,7 +297,13 @@ impl DbcSignal {
     /// frame (another multiplexed page).
     #[inline]
     pub fn decode_signed(&self, sign: Option<&DbcSignal>, w: super::field::Words) -> Option<f64> {
-        let v = self.decode(w)?;
+        Self::with_sign(self.decode(w)?, sign, w)
+    }
+
+    /// `v`, this signal's value in `w`, with the direction `sign` gives it
+    /// ([`Self::decode_signed`]).
+    #[inline]
+    pub fn with_sign(v: f64, sign: Option<&DbcSignal>, w: super::field::Words) -> Option<f64> {
         match sign {
             None => Some(v),
             Some(s) if s.conditions.iter().all(|c| c.holds(w)) => {

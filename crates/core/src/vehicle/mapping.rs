@@ -259,12 +259,11 @@ impl YawPlan {
                 scale,
                 valid,
             } => {
-                let v = signal.decode_signed(sign.as_ref(), w)?;
+                let m = signal.decode(w)?;
+                let v = DbcSignal::with_sign(m, sign.as_ref(), w)?;
                 // the signal's own value outside the DBC's valid range (an "invalid" code)
                 // is no rate: NaN, which the range check rejects
-                let valid = valid.is_none_or(|(lo, hi)| {
-                    signal.decode(w).is_some_and(|m| (lo..=hi).contains(&m))
-                });
+                let valid = valid.is_none_or(|(lo, hi)| (lo..=hi).contains(&m));
                 Some(if valid { v * scale } else { f64::NAN })
             }
             YawSource::Wheels {
@@ -936,42 +935,7 @@ impl VehicleMapping {
                     let after = *tracker.stats();
                     add_counter_stats(&mut self.stats.counters, &before, &after);
                 }
-                // a counter that stands while most move is stuck: left out (judged against
-                // the median, so that one spinning wheel does not outvote three standing)
-                let mut moved = [0u64; MAX_DISTANCE_SIGNALS];
-                let mut n = 0;
-                for &k in steps.iter().flatten() {
-                    moved[n] = k;
-                    n += 1;
-                }
-                let moved = &mut moved[..n];
-                moved.sort_unstable();
-                let median = match n {
-                    0 => 0.0,
-                    _ if n % 2 == 1 => moved[n / 2] as f64,
-                    _ => 0.5 * (moved[n / 2 - 1] + moved[n / 2]) as f64,
-                };
-                let mut kept = (0u64, 0u64);
-                for (step, behind) in steps.iter().zip(behind.iter_mut()) {
-                    let Some(k) = *step else { continue };
-                    if k > 0 || n < 2 {
-                        *behind = 0.0;
-                    } else {
-                        let was = *behind;
-                        *behind += median;
-                        if was < STUCK_COUNTS && *behind >= STUCK_COUNTS {
-                            self.stats.stuck_counters += 1;
-                        }
-                    }
-                    if *behind < STUCK_COUNTS {
-                        kept = (kept.0 + k, kept.1 + 1);
-                    }
-                }
-                if kept.1 == 0 {
-                    // (never all of them)
-                    kept = (moved.iter().sum(), n as u64);
-                }
-                let (sum, n) = kept;
+                let (sum, n) = unstuck_increments(&steps, behind, &mut self.stats.stuck_counters);
                 (n > 0).then(|| sign * (sum as f64 / n as f64) * *metres_per_count)
             }
             DistancePlan::Speed { last, .. } => {
@@ -988,6 +952,50 @@ impl VehicleMapping {
             }
         }
     }
+}
+
+/// The counters' increments of one frame (`None`: not in it) summed over those not stuck,
+/// and how many: a counter that stands while the median of all moves is `behind` by that,
+/// and stuck past [`STUCK_COUNTS`] (counted in `stuck`) until it moves again. The median,
+/// so that one spinning wheel does not outvote three standing; never all of them left out.
+fn unstuck_increments(
+    steps: &[Option<u64>; MAX_DISTANCE_SIGNALS],
+    behind: &mut [f64; MAX_DISTANCE_SIGNALS],
+    stuck: &mut u64,
+) -> (u64, u64) {
+    let mut moved = [0u64; MAX_DISTANCE_SIGNALS];
+    let mut n = 0;
+    for &k in steps.iter().flatten() {
+        moved[n] = k;
+        n += 1;
+    }
+    let moved = &mut moved[..n];
+    moved.sort_unstable();
+    let median = match n {
+        0 => 0.0,
+        _ if n % 2 == 1 => moved[n / 2] as f64,
+        _ => 0.5 * (moved[n / 2 - 1] + moved[n / 2]) as f64,
+    };
+    let mut kept = (0u64, 0u64);
+    for (step, behind) in steps.iter().zip(behind.iter_mut()) {
+        let Some(k) = *step else { continue };
+        if k > 0 || n < 2 {
+            *behind = 0.0;
+        } else {
+            let was = *behind;
+            *behind += median;
+            if was < STUCK_COUNTS && *behind >= STUCK_COUNTS {
+                *stuck += 1;
+            }
+        }
+        if *behind < STUCK_COUNTS {
+            kept = (kept.0 + k, kept.1 + 1);
+        }
+    }
+    if kept.1 == 0 {
+        kept = (moved.iter().sum(), n as u64);
+    }
+    kept
 }
 
 fn add_counter_stats(total: &mut CounterStats, before: &CounterStats, after: &CounterStats) {
@@ -1378,7 +1386,7 @@ BO_ 300 MUXED: 8 XXX
         assert_eq!(m.stats().yaw_jumps, 1);
         assert!(yaw(&mut m, 110, 513).is_some());
         // a turn builds up within the car's yaw acceleration: taken
-        assert!(yaw(&mut m, 120, 530).is_some(), "+4.4 deg/s in 10 ms");
+        assert!(yaw(&mut m, 120, 530).is_some(), "+4.1 deg/s in 10 ms");
         // two samples that agree are the rate (it changed where the frames were lost)
         assert_eq!(yaw(&mut m, 130, 900), None);
         assert!(yaw(&mut m, 140, 901).is_some());
