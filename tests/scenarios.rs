@@ -4,7 +4,7 @@
 //! level it holds today with the number beside it in the test's comment (the README
 //! and the closing note say the same).
 
-use beacon_dr::analysis::demo::{ScenarioResult, run_scenario, sweep_drives};
+use beacon_dr::analysis::demo::{ScenarioResult, replay_and_evaluate, run_scenario, sweep_drives};
 use beacon_dr::analysis::evaluate::ModeStats;
 use beacon_dr::analysis::sweep::{Drive, Sweep, suite_nees_in_band};
 use beacon_dr::bus::Port;
@@ -345,5 +345,39 @@ fn scale_chords_learn_both_scales_from_the_chords() {
     assert!(before.len() >= 6, "{before:?}");
     for (i, p) in before.iter().enumerate() {
         assert!(*p <= 2.0, "fix {}: {p:.2} % of the leg ({before:?})", i + 4);
+    }
+}
+
+/// A gyro whose sensitivity is some percent off nominal (real yaw-rate sensors are, and
+/// the prior's sigma is 5 %): on the 1.8 km loop the calibration from the first chord and
+/// the first loop must carry the estimate 1.8 km with no fix, so a scale learnt wrongly
+/// there shows. The first chord's length bends with the scale through every turn since
+/// the pivot; it is applied iterated over that stretch, before the heading is aligned.
+/// (Applied once, linearised about the nominal scale, it left the scale 0.5 % off with a
+/// sigma of 0.13 %: 34 % of the outputs inside the radius at 8 % below nominal, 65 % at
+/// 6 % above.)
+#[test]
+fn a_gyro_scale_several_percent_off_nominal_keeps_the_radius_honest_on_the_loop() {
+    let cfg = Config::default();
+    for factor in [0.92, 0.96, 1.06] {
+        let mut sc = scenarios::by_name("loop-1800").unwrap();
+        sc.sensors.gyro.sensitivity_mv_per_dps = cfg.gyro.sensitivity_mv_per_dps * factor;
+        let (mut inside, mut outputs) = (0.0, 0.0);
+        for seed in 1..=4 {
+            let run = simulate(&sc, seed);
+            let (ev, _) = replay_and_evaluate(&cfg, &run).expect("evaluates");
+            assert!(
+                ev.coverage >= 0.9,
+                "sensitivity x{factor}, seed {seed}: ErrorRadius covers {:.1} %",
+                100.0 * ev.coverage
+            );
+            inside += ev.coverage * ev.outputs as f64;
+            outputs += ev.outputs as f64;
+        }
+        assert!(
+            inside / outputs >= 0.95,
+            "sensitivity x{factor}: ErrorRadius covers {:.1} % over seeds 1-4",
+            100.0 * inside / outputs
+        );
     }
 }

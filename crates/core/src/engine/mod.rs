@@ -598,8 +598,11 @@ impl Engine {
             dn = self.kin.north - before[1],
             dpsi_deg = (self.kin.heading - before[2]) / DEG,
             bias_dps = self.filter.cal.bias / DEG,
+            drift_dps_per_s = self.filter.cal.drift / DEG,
+            temp_dps_per_c = self.filter.cal.temp_coeff / DEG,
             scale = self.filter.cal.scale,
             odo = self.filter.cal.odo_scale,
+            sigma = ?self.filter.p.diagonal().map(f64::sqrt).as_slice(),
             "update"
         );
         match stop {
@@ -923,9 +926,10 @@ impl Engine {
         lo
     }
 
-    /// Unaligned, a second unit: align the heading by the chord from the pivot if it is
-    /// long enough and its length agrees with the dead reckoning; else start the
-    /// unaligned frame afresh here.
+    /// Unaligned, a second unit: if the chord from the pivot is long enough and its length
+    /// agrees with the dead reckoning, apply that length (iterated over the stretch since
+    /// the pivot) and align the heading by the chord's direction; else start the unaligned
+    /// frame afresh here.
     fn first_chord(&mut self, f: &Fix, a: Anchor) -> bool {
         let map = (f.beacon[0] - a.pos[0]).hypot(f.beacon[1] - a.pos[1]);
         if map < self.cfg.beacons.min_heading_baseline_m {
@@ -975,6 +979,28 @@ impl Engine {
             );
             return self.reject(f);
         }
+        // The chord's length is the same in either frame: apply it first, iterated over
+        // the stretch from the pivot. (Its dead-reckoned length depends on the scales
+        // through every turn since the pivot: an 8 % scale error bends a chord by metres,
+        // and one update linearised about the nominal scales learns them wrongly, for
+        // good.) Then turn the corrected trajectory onto the map.
+        self.last_fix_nis = Some(length.nis);
+        let (z, delta, speed) = (f.z, f.delta, f.speed);
+        let heading_unaligned = f.heading_then;
+        self.update(f.t_us, &length, None, |noise, kin, filter| {
+            observe::chord_length(
+                noise,
+                filter,
+                a.pos,
+                [kin.east, kin.north],
+                delta,
+                z,
+                CarThen {
+                    heading: heading_unaligned,
+                    speed,
+                },
+            )
+        });
         let mut pose = [self.kin.east, self.kin.north, self.kin.heading];
         let Some(theta) = observe::align(
             &self.noise,
@@ -992,9 +1018,6 @@ impl Engine {
             return true;
         };
         [self.kin.east, self.kin.north, self.kin.heading] = pose;
-        let delta = beacons::rotate(f.delta, theta);
-        let heading_then = f.heading_then - theta;
-        let p_now = [self.kin.east, self.kin.north];
         self.counters.heading_alignments += 1;
         self.mode = Mode::Aligned;
         tracing::debug!(
@@ -1004,35 +1027,6 @@ impl Engine {
         );
         // the stretch so far was dead-reckoned in the unaligned frame: it ends here
         self.start_stretch(f.t_us);
-        if let Some(inn) = observe::chord_length(
-            &self.noise,
-            &self.filter,
-            a.pos,
-            p_now,
-            delta,
-            f.z,
-            CarThen {
-                heading: heading_then,
-                speed: f.speed,
-            },
-        ) {
-            self.last_fix_nis = Some(inn.nis);
-            let (z, speed) = (f.z, f.speed);
-            self.update(f.t_us, &inn, None, |noise, kin, filter| {
-                observe::chord_length(
-                    noise,
-                    filter,
-                    a.pos,
-                    [kin.east, kin.north],
-                    delta,
-                    z,
-                    CarThen {
-                        heading: heading_then,
-                        speed,
-                    },
-                )
-            });
-        }
         true
     }
 
