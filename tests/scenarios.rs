@@ -170,10 +170,10 @@ fn loop_1800_heading_stays_within_a_degree_after_the_loop_and_the_chord_share_a_
 /// drive meets the paper's number, and the paper's scenarios are no worse than the engine
 /// before the filter (medians 1.78 m at the loop's end, 4.64 m at C). The median radius
 /// over the median error (Mode >= 2) is at most 3 on the long drive, as the issue asks; on
-/// the other scenarios it is 3.23-3.64 today (the radius counts the odometer's reading
+/// the other scenarios it is 3.39-3.64 today (the radius counts the odometer's reading
 /// step: every fix and every output include it), held at 3.7. The same radii over errors
 /// drawn from each output's own covariance (`pooled_consistent_ratio`: what this filter
-/// would show if its errors were what its covariance says) give 3.21 on the loop and 3.23
+/// would show if its errors were what its covariance says) give 3.16 on the loop and 3.15
 /// without stops: there making the radius honest cannot reach the target of 3.
 #[test]
 fn over_forty_seeds_the_radius_covers_95_percent_and_the_nees_is_consistent() {
