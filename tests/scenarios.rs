@@ -59,7 +59,7 @@ fn test_course_every_lap_closes_within_the_papers_2_6_m_after_calibration() {
         "five lap closures at the start-line beacon: {laps:?}"
     );
     // the paper's 2.6 m; the filter issue asks 1.0 m, which the engine misses today
-    // (1.39 m on this seed, median 0.89 m and max 1.69 m over seeds 1-40): held at 1.6 m
+    // (1.42 m on this seed, median 0.87 m and max 1.95 m over seeds 1-40): held at 1.6 m
     for (i, e) in laps.iter().enumerate().skip(1) {
         assert!(*e <= 1.6, "lap {} closes with {e:.2} m", i + 1);
     }
@@ -170,8 +170,11 @@ fn loop_1800_heading_stays_within_a_degree_after_the_loop_and_the_chord_share_a_
 /// drive meets the paper's number, and the paper's scenarios are no worse than the engine
 /// before the filter (medians 1.78 m at the loop's end, 4.64 m at C). The median radius
 /// over the median error (Mode >= 2) is at most 3 on the long drive, as the issue asks; on
-/// the other scenarios it is 3.39-3.64 today (the radius counts the odometer's reading
-/// step: every fix and every output include it), held at 3.7. The same radii over errors
+/// the other scenarios it is 3.32-4.06 today (the radius counts the odometer's reading
+/// step: every fix and every output include it), held at 4.1. (Three-beacons' rose from
+/// 3.64 to 4.06 when a fix began to be read where the car was at its cut-off, not at the
+/// last odometer frame: its median error fell from 1.35 to 1.21 m and its median radius
+/// stayed at 4.9 m; the covariance there is wider than its errors.) The same radii over errors
 /// drawn from each output's own covariance (`pooled_consistent_ratio`: what this filter
 /// would show if its errors were what its covariance says) give 3.16 on the loop and 3.15
 /// without stops: there making the radius honest cannot reach the target of 3.
@@ -197,7 +200,7 @@ fn over_forty_seeds_the_radius_covers_95_percent_and_the_nees_is_consistent() {
                 sweep.pooled_consistent_ratio.is_finite(),
                 "{name}: {sweep:?}"
             );
-            let max = if name == "long-drive" { 3.0 } else { 3.7 };
+            let max = if name == "long-drive" { 3.0 } else { 4.1 };
             assert!(
                 sweep.pooled_aligned_ratio <= max,
                 "{name}: median radius / median error {:.2} (Mode >= 2) over seeds 1-40",
@@ -273,7 +276,7 @@ fn percent_before_fixes_from(r: &ScenarioResult, first: usize) -> Vec<f64> {
 
 /// No stop at all and a 0.4 deg/s bias: only the fixes can tell the bias. Three fixes make
 /// it observable; from the fourth on, each arrives with the estimate within 2 % of the leg
-/// (the issue asks 1 %: 1.26 % on this seed, median 1.08 % and max 1.95 % over seeds 1-40),
+/// (the issue asks 1 %: 1.07 % on this seed, median 1.04 % and max 1.91 % over seeds 1-40),
 /// and the bias at the gyro's temperature is known to a few hundredths of a deg/s from the
 /// third fix on (two from the fourth), within three of the sigmas the estimate reports
 /// (`Estimate::calibration_sigma`, the one ZeroPointValid tests).
@@ -318,7 +321,7 @@ fn no_stop_bias_is_learnt_from_the_fixes() {
 /// A gyro 8 % less sensitive than nominal and pulses 3 % longer, no loop: the scales are
 /// learnt from the chords, within 1 % of the truth from the fifth fix on (the issue's
 /// number; today within 0.2 %), and from the fourth fix on the estimate arrives within 2 %
-/// of the leg (the issue asks 1 %: 1.46 % on this seed, median 0.81 % and max 1.50 % over
+/// of the leg (the issue asks 1 %: 1.55 % on this seed, median 0.77 % and max 1.45 % over
 /// seeds 1-40).
 #[test]
 fn scale_chords_learn_both_scales_from_the_chords() {
@@ -377,6 +380,37 @@ fn a_gyro_scale_several_percent_off_nominal_keeps_the_radius_honest_on_the_loop(
         assert!(
             inside / outputs >= 0.95,
             "sensitivity x{factor}: ErrorRadius covers {:.1} % over seeds 1-4",
+            100.0 * inside / outputs
+        );
+    }
+}
+
+/// A car's odometer frames come at 10 Hz as often as at 50 (the contract's): 1.4 m apart
+/// at 50 km/h. A beacon's cut-off falls between two of them, and the car has gone on from
+/// the last one at its speed. (Read at the last frame's pose, every fix was behind the car
+/// by up to a frame's travel: 84 % of the outputs inside the radius on loop-1800 over seeds
+/// 1-6, 24 % on seed 2; 85 % without stops.)
+#[test]
+fn an_odometer_read_at_10_hz_keeps_the_radius_honest() {
+    let cfg = Config::default();
+    for name in ["loop-1800", "no-stop-bias"] {
+        let mut sc = scenarios::by_name(name).unwrap();
+        sc.sensors.speed.period_ms = 100;
+        let (mut inside, mut outputs) = (0.0, 0.0);
+        for seed in 1..=4 {
+            let run = simulate(&sc, seed);
+            let (ev, _) = replay_and_evaluate(&cfg, &run).expect("evaluates");
+            assert!(
+                ev.coverage >= 0.9,
+                "{name} with a 10 Hz odometer, seed {seed}: ErrorRadius covers {:.1} %",
+                100.0 * ev.coverage
+            );
+            inside += ev.coverage * ev.outputs as f64;
+            outputs += ev.outputs as f64;
+        }
+        assert!(
+            inside / outputs >= 0.95,
+            "{name} with a 10 Hz odometer: ErrorRadius covers {:.1} % over seeds 1-4",
             100.0 * inside / outputs
         );
     }

@@ -570,6 +570,11 @@ impl Kinematics {
     /// standing. An output stamped `t_us` carries this, not the position at the last count
     /// (a pulse counter read every 20 ms at 6 m/s lags by up to its 0.39 m between counts).
     pub fn position_at(&self, cfg: &Config, t_us: i64) -> [f64; 2] {
+        self.extrapolated(cfg.integration.max_gap_s, t_us)
+    }
+
+    /// [`Kinematics::position_at`], an odometer silence of over `max_gap_s` standing still.
+    fn extrapolated(&self, max_gap_s: f64, t_us: i64) -> [f64; 2] {
         let Some(last) = self.last_motion_us.filter(|_| !self.stopped) else {
             return [self.east, self.north];
         };
@@ -581,7 +586,7 @@ impl Kinematics {
         };
         let dt = ((t_us - last) as f64 * 1e-6)
             .min(period.max(next_count))
-            .clamp(0.0, cfg.integration.max_gap_s);
+            .clamp(0.0, max_gap_s);
         let v = if self.reversing {
             -self.speed
         } else {
@@ -626,12 +631,25 @@ impl Kinematics {
     }
 
     /// The displacement from `t_us` to now and the heading at `t_us` (interpolated in the
-    /// recent history; before it, the oldest entry).
-    pub fn since(&self, t_us: i64) -> ([f64; 2], f64) {
+    /// recent history; before it, the oldest entry). "Now" is the pose, which the last
+    /// odometer frame moved: an instant after that frame (a beacon's cut-off between two
+    /// frames of a 10 Hz odometer, 1.4 m apart at 50 km/h) is where the car had gone on at
+    /// its speed since, as an output there says ([`Kinematics::position_at`]); the
+    /// displacement to it is negative.
+    pub fn since(&self, max_gap_s: f64, t_us: i64) -> ([f64; 2], f64) {
         let h = &self.history;
+        let ahead = || {
+            let p = self.extrapolated(max_gap_s, t_us);
+            [
+                self.track[0] + p[0] - self.east,
+                self.track[1] + p[1] - self.north,
+            ]
+        };
         let (track, heading) = match h.iter().rposition(|p| p.0 <= t_us) {
-            None => h.front().map_or((self.track, self.heading), |p| (p.1, p.2)),
-            Some(i) if i + 1 == h.len() => (self.track, self.heading),
+            None => h
+                .front()
+                .map_or_else(|| (ahead(), self.heading), |p| (p.1, p.2)),
+            Some(i) if i + 1 == h.len() => (ahead(), self.heading),
             Some(i) => {
                 let (a, b) = (h[i], h[i + 1]);
                 let f = (t_us - a.0) as f64 / (b.0 - a.0).max(1) as f64;

@@ -757,7 +757,7 @@ impl Engine {
             }
         });
         let (be, bn) = frame.to_local(lat, lon);
-        let (delta, heading_then) = self.kin.since(t_fix);
+        let (delta, heading_then) = self.kin.since(self.cfg.integration.max_gap_s, t_fix);
         let z = observe::fix_point(&self.noise, [be, bn], heading_then);
         let p_now = [self.kin.east, self.kin.north];
         let p_then = [p_now[0] - delta[0], p_now[1] - delta[1]];
@@ -843,8 +843,9 @@ impl Engine {
         }
         self.last_fix_nis = Some(nis);
         let (t_fix, beacon, speed) = (f.t_fix, f.beacon, f.speed);
+        let max_gap_s = self.cfg.integration.max_gap_s;
         let observe = |noise: &Noise, kin: &Kinematics, filter: &Filter| {
-            let (delta, heading_then) = kin.since(t_fix);
+            let (delta, heading_then) = kin.since(max_gap_s, t_fix);
             let z = observe::fix_point(noise, beacon, heading_then);
             observe::fix(
                 noise,

@@ -273,6 +273,34 @@ fn an_output_between_odometer_frames_is_where_the_car_is_then() {
 }
 
 #[test]
+fn a_cut_off_after_the_last_odometer_frame_is_where_the_car_had_gone_on_to() {
+    // A beacon's cut-off between two odometer frames: the car has gone on from the pose of
+    // the last frame at its speed, as an output there says. (Read as the pose of the last
+    // frame, every fix was behind the car by up to one odometer period at its speed: 1.4 m
+    // at 50 km/h with a 10 Hz odometer, a systematic error the fix noise does not have.)
+    let v = DPP / 0.02 * 1.000_001; // one count per 20 ms frame: the pose is exact at each
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(5.0, v, 0.0);
+    let last_frame = car.t_us + 1;
+    car.t_us += 10_000;
+    car.engine.handle(car.t_us, gyro(2500.0, 25.0));
+    let cut_off = last_frame + 15_000;
+    let (delta, heading) = car.engine.kin.since(1.0, cut_off);
+    // driving north: the displacement from the cut-off to the pose is 15 ms of travel back
+    assert!(
+        (delta[1] + v * 0.015).abs() < 0.01 && delta[0].abs() < 1e-9 && heading.abs() < 1e-6,
+        "{delta:?} {heading}"
+    );
+    // an output at the cut-off says the same
+    let at = car.engine.estimate_at(cut_off).north_m - car.est().north_m;
+    assert!((at + delta[1]).abs() < 1e-9, "{at} {delta:?}");
+    // and an instant between two frames is interpolated, as before
+    let (mid, _) = car.engine.kin.since(1.0, last_frame - 30_000);
+    assert!((mid[1] - v * 0.03).abs() < 0.01, "{mid:?}");
+}
+
+#[test]
 fn outputs_advance_smoothly_between_the_counts_of_a_pulse_counter() {
     // At 3 m/s the contract's counter (0.39 m a count, read every 20 ms) changes every
     // 131 ms: six frames of seven carry no motion. An output moves on from the last count
