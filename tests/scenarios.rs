@@ -359,19 +359,22 @@ fn scale_chords_learn_both_scales_from_the_chords() {
 /// (Applied once, linearised about the nominal scale, it left the scale 0.5 % off with a
 /// sigma of 0.13 %: 34 % of the outputs inside the radius at 8 % below nominal, 65 % at
 /// 6 % above.)
+/// A receiver that reports its passages up to 2 s late (the contract's DetectionDelay goes
+/// to 6.55 s) does too: the iterations re-read the cut-off on each re-run's track.
 #[test]
 fn a_gyro_scale_several_percent_off_nominal_keeps_the_radius_honest_on_the_loop() {
     let cfg = Config::default();
-    for factor in [0.92, 0.96, 1.06] {
+    for (factor, delay_s) in [(0.92, 0.02), (0.96, 0.02), (1.06, 0.02), (0.92, 2.0)] {
         let mut sc = scenarios::by_name("loop-1800").unwrap();
         sc.sensors.gyro.sensitivity_mv_per_dps = cfg.gyro.sensitivity_mv_per_dps * factor;
+        sc.sensors.beacon.max_detection_delay_s = delay_s;
         let (mut inside, mut outputs) = (0.0, 0.0);
         for seed in 1..=4 {
             let run = simulate(&sc, seed);
             let (ev, _) = replay_and_evaluate(&cfg, &run).expect("evaluates");
             assert!(
                 ev.coverage >= 0.9,
-                "sensitivity x{factor}, seed {seed}: ErrorRadius covers {:.1} %",
+                "sensitivity x{factor}, delays to {delay_s} s, seed {seed}: ErrorRadius covers {:.1} %",
                 100.0 * ev.coverage
             );
             inside += ev.coverage * ev.outputs as f64;
@@ -379,7 +382,7 @@ fn a_gyro_scale_several_percent_off_nominal_keeps_the_radius_honest_on_the_loop(
         }
         assert!(
             inside / outputs >= 0.95,
-            "sensitivity x{factor}: ErrorRadius covers {:.1} % over seeds 1-4",
+            "sensitivity x{factor}, delays to {delay_s} s: ErrorRadius covers {:.1} % over seeds 1-4",
             100.0 * inside / outputs
         );
     }

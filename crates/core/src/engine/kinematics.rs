@@ -630,6 +630,12 @@ impl Kinematics {
         self.push_history(t_us);
     }
 
+    /// Is `t_us` at or after the last step the pose took (so that [`Kinematics::since`]
+    /// extrapolates to it)?
+    pub fn after_last_step(&self, t_us: i64) -> bool {
+        self.history.back().is_none_or(|p| p.0 <= t_us)
+    }
+
     /// The displacement from `t_us` to now and the heading at `t_us` (interpolated in the
     /// recent history; before it, the oldest entry). "Now" is the pose, which the last
     /// odometer frame moved: an instant after that frame (a beacon's cut-off between two

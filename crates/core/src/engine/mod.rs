@@ -799,7 +799,9 @@ impl Engine {
                 pos: [be, bn],
             });
         }
-        self.kin.distance_since_fix = delta[0].hypot(delta[1]);
+        // (negative while the pose, at the last odometer frame, has not reached the cut-off)
+        let behind = self.kin.after_last_step(t_fix);
+        self.kin.distance_since_fix = delta[0].hypot(delta[1]) * if behind { -1.0 } else { 1.0 };
         self.kin.restart_history(t_us);
         self.counters.fixes += 1;
         Outcome { fixed: true }
@@ -986,9 +988,11 @@ impl Engine {
         // and one update linearised about the nominal scales learns them wrongly, for
         // good.) Then turn the corrected trajectory onto the map.
         self.last_fix_nis = Some(length.nis);
-        let (z, delta, speed) = (f.z, f.delta, f.speed);
-        let heading_unaligned = f.heading_then;
+        let (z, t_fix, speed) = (f.z, f.t_fix, f.speed);
+        let max_gap_s = self.cfg.integration.max_gap_s;
         self.update(f.t_us, &length, None, |noise, kin, filter| {
+            // the cut-off on the re-run's track, which the new calibration bent
+            let (delta, heading_then) = kin.since(max_gap_s, t_fix);
             observe::chord_length(
                 noise,
                 filter,
@@ -997,22 +1001,31 @@ impl Engine {
                 delta,
                 z,
                 CarThen {
-                    heading: heading_unaligned,
+                    heading: heading_then,
                     speed,
                 },
             )
         });
+        // the chord's direction, the car's offset from the unit and the heading on the map,
+        // as the corrected track has them
+        let (delta, heading_then) = self.kin.since(max_gap_s, t_fix);
+        let then = [self.kin.east - delta[0], self.kin.north - delta[1]];
+        let theta0 = beacons::rotation(
+            [then[0] - a.pos[0], then[1] - a.pos[1]],
+            [f.beacon[0] - a.pos[0], f.beacon[1] - a.pos[1]],
+        );
+        let heading_on_map = heading_then - theta0;
         let mut pose = [self.kin.east, self.kin.north, self.kin.heading];
         let Some(theta) = observe::align(
             &self.noise,
             &mut self.filter,
             &mut pose,
             a.pos,
-            f.delta,
-            f.z,
+            delta,
+            observe::fix_point(&self.noise, f.beacon, heading_on_map),
             CarThen {
                 heading: heading_on_map,
-                speed: f.speed,
+                speed,
             },
         ) else {
             self.start_frame(unaligned);
@@ -1263,7 +1276,7 @@ impl Engine {
             stopped: k.stopped,
             zero_point_valid: self.zero_point_valid(),
             sensitivity_valid: self.sensitivity_valid(),
-            distance_since_fix_m: k.distance_since_fix,
+            distance_since_fix_m: k.distance_since_fix.max(0.0),
             yaw_bias_dps: bias_dps,
             yaw_scale_error: cal.scale,
             odometer_scale_error: cal.odo_scale,

@@ -293,11 +293,20 @@ fn a_cut_off_after_the_last_odometer_frame_is_where_the_car_had_gone_on_to() {
         "{delta:?} {heading}"
     );
     // an output at the cut-off says the same
-    let at = car.engine.estimate_at(cut_off).north_m - car.est().north_m;
-    assert!((at + delta[1]).abs() < 1e-9, "{at} {delta:?}");
+    let output = car.engine.estimate_at(cut_off).north_m - car.est().north_m;
+    assert!((output + delta[1]).abs() < 1e-9, "{output} {delta:?}");
     // and an instant between two frames is interpolated, as before
     let (mid, _) = car.engine.kin.since(1.0, last_frame - 30_000);
     assert!((mid[1] - v * 0.03).abs() < 0.01, "{mid:?}");
+    // a fix there: the distance since it counts from the cut-off, which the pose has not
+    // reached yet (DR_DIAG says 0, not the 0.29 m back to it)
+    car.t_us = cut_off;
+    let (lat, lon) = at(0.0, car.distance + v * 0.015 - OFFSET);
+    assert!(car.beacon(2, lat, lon).fixed);
+    assert_eq!(car.est().distance_since_fix_m, 0.0);
+    car.drive(1.0, v, 0.0);
+    let since = car.est().distance_since_fix_m;
+    assert!((since - v * (1.0 - 0.015)).abs() < DPP, "{since}");
 }
 
 #[test]
@@ -483,12 +492,19 @@ fn two_beacons_align_the_heading() {
     car.stand(5.0);
     car.beacon(1, LAT0, LON0);
     car.drive(30.0, 10.0, 0.0);
-    let travelled = car.pulses as f64 * DPP;
+    // the unit where the car is at the passage (the last count is up to one count behind)
+    let travelled = car.distance;
     assert!(car.beacon_at(2, travelled, 0.0).fixed);
     let e = car.est();
     assert_eq!(e.mode, Mode::Aligned);
     assert!((e.heading_deg - 90.0).abs() < 0.05, "{}", e.heading_deg);
-    assert!((e.east_m - travelled - OFFSET).abs() < 0.05 && e.north_m.abs() < 0.05);
+    let then = car.engine.estimate_at(car.t_us);
+    assert!(
+        (then.east_m - travelled - OFFSET).abs() < 0.05 && then.north_m.abs() < 0.05,
+        "{} {}",
+        then.east_m - travelled,
+        then.north_m
+    );
     // a 300 m chord between two 0.3 m fixes: the heading is known to about 0.1 deg
     assert!(e.heading_sigma_deg < 0.2, "{}", e.heading_sigma_deg);
     // the second fix's error area lies across and along the road on the map, not across
