@@ -1,5 +1,6 @@
 //! The filter with sensors that are not what its configuration assumes: every scenario,
-//! with the simulator's gyro or odometer moved off the default configuration's prior, on
+//! with the simulator's gyro, odometer or receiver moved off the default configuration's
+//! prior or off the contract's frame rates, on
 //! seeds 1..=N. Prints, per variant and scenario, the pooled ErrorRadius coverage, the
 //! worst drive's, the worst error before a fix from the fourth on (% of the leg) and the
 //! fixes rejected.
@@ -22,7 +23,7 @@ use beacon_dr::sim::{self, sensors::SensorConfig};
 
 type Tweak = fn(&mut SensorConfig);
 
-const VARIANTS: [(&str, Tweak); 11] = [
+const VARIANTS: [(&str, Tweak); 14] = [
     ("default", |_| {}),
     ("gyro 8 % below nominal", |s| {
         s.gyro.sensitivity_mv_per_dps = 25.0 * 0.92
@@ -50,6 +51,11 @@ const VARIANTS: [(&str, Tweak); 11] = [
         s.gyro.temp_coeff_mv_per_c *= -1.0
     }),
     ("slow drift 20 mV", |s| s.gyro.drift_mv = 20.0),
+    ("odometer frames at 10 Hz", |s| s.speed.period_ms = 100),
+    ("gyro frames at 20 Hz", |s| s.gyro.period_ms = 50),
+    ("passages up to 2 s late", |s| {
+        s.beacon.max_detection_delay_s = 2.0
+    }),
 ];
 
 fn main() -> anyhow::Result<()> {

@@ -117,6 +117,24 @@ fn standing_still_after_a_fix_is_one_fix_not_many() {
 }
 
 #[test]
+fn a_passage_reported_late_is_a_fix_too() {
+    // A receiver that reports a passage late (its DetectionDelay): at the burst DR_DIAG
+    // already counts what the car drove since the cut-off, 5 m here (half a second at
+    // 10 m/s), not about zero.
+    let (_, mut msgs) = three_fix_drive();
+    let bursts = [T0 + 10_050_000, T0 + 40_050_000, T0 + 70_050_000];
+    for (t, m) in msgs.iter_mut() {
+        if let Message::DrDiag(d) = m
+            && bursts.contains(t)
+        {
+            d.distance_since_fix_m = 5.0;
+        }
+    }
+    let log = log_of(&msgs);
+    assert_eq!(log.fix_times_us, bursts.to_vec());
+}
+
+#[test]
 fn coverage_counts_the_outputs_inside_their_error_radius() {
     let truth = straight_truth(40.0);
     // Error 3 m everywhere; radius 3.5 m for t < 20 s, 2.5 m after: half covered.

@@ -11,8 +11,9 @@
 //!   outputs' time span is an error ([`EvaluateError::SpansApart`]): it is the truth of another
 //!   drive (every simulated drive starts at its own instant).
 //! - **Fixes.** A beacon fix shows in the output log as a burst (DR_POSITION, DR_STATUS,
-//!   DR_LOCAL, DR_DIAG at one timestamp) whose DR_DIAG `distance_since_fix_m` has dropped to
-//!   about zero. The *error before a fix* is the error of the last output before that burst:
+//!   DR_LOCAL, DR_DIAG at one timestamp) whose DR_DIAG `distance_since_fix_m` has dropped:
+//!   to about zero, or to the distance driven since the cut-off when the receiver reported
+//!   the passage late (its DetectionDelay: 11 m after 2 s at 20 km/h). The *error before a fix* is the error of the last output before that burst:
 //!   the dead-reckoning error accumulated since the previous fix, reported in metres and in %
 //!   of the distance the truth says was driven since the previous fix (the paper's measure).
 //! - **Accuracy claims.** DR_STATUS.ErrorRadius claims a 95 % bound: *coverage* is the
@@ -49,10 +50,9 @@ use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-/// A DR_DIAG `distance_since_fix_m` below this (metres) can be a fix burst.
-pub const FIX_DISTANCE_MAX_M: f64 = 1.0;
-/// ... and it must have dropped by at least this much from the previous DR_DIAG (a car
-/// standing still after a fix keeps sending the same small distance: that is not a new fix).
+/// A DR_DIAG `distance_since_fix_m` that dropped by at least this much from the previous
+/// DR_DIAG is a fix burst (the distance only grows between fixes; a car standing still
+/// after a fix keeps sending the same small distance: that is not a new fix).
 pub const FIX_DROP_MIN_M: f64 = 0.05;
 
 /// One DR_POSITION output, with the DR_STATUS sent at the same timestamp when there was one.
@@ -142,7 +142,7 @@ impl Grouper {
             // The first position ever is a fix too: before it the gateway had none (Mode 0)
             // and its distance since the (non-existent) fix may well have read zero all along.
             let first = position.is_some() && !self.seen_position;
-            if d < FIX_DISTANCE_MAX_M && position.is_some() && (dropped || first) {
+            if position.is_some() && (dropped || first) {
                 self.log.fix_times_us.push(t_us);
                 // the first fix has no innovation (it starts the estimate)
                 if let Some(nis) = nis.filter(|_| !first) {
