@@ -368,24 +368,36 @@ fn a_gyro_scale_several_percent_off_nominal_keeps_the_radius_honest_on_the_loop(
         let mut sc = scenarios::by_name("loop-1800").unwrap();
         sc.sensors.gyro.sensitivity_mv_per_dps = cfg.gyro.sensitivity_mv_per_dps * factor;
         sc.sensors.beacon.max_detection_delay_s = delay_s;
-        let (mut inside, mut outputs) = (0.0, 0.0);
-        for seed in 1..=4 {
-            let run = simulate(&sc, seed);
-            let (ev, _) = replay_and_evaluate(&cfg, &run).expect("evaluates");
-            assert!(
-                ev.coverage >= 0.9,
-                "sensitivity x{factor}, delays to {delay_s} s, seed {seed}: ErrorRadius covers {:.1} %",
-                100.0 * ev.coverage
-            );
-            inside += ev.coverage * ev.outputs as f64;
-            outputs += ev.outputs as f64;
-        }
-        assert!(
-            inside / outputs >= 0.95,
-            "sensitivity x{factor}, delays to {delay_s} s: ErrorRadius covers {:.1} % over seeds 1-4",
-            100.0 * inside / outputs
+        assert_honest_on_seeds_1_to_4(
+            &cfg,
+            &sc,
+            &format!("sensitivity x{factor}, delays to {delay_s} s"),
         );
     }
+}
+
+/// Every drive of `sc` on seeds 1-4 has >= 90 % of its outputs inside ErrorRadius, and
+/// >= 95 % of them all are.
+fn assert_honest_on_seeds_1_to_4(cfg: &Config, sc: &scenarios::Scenario, what: &str) {
+    let (mut inside, mut outputs) = (0.0, 0.0);
+    for seed in 1..=4 {
+        let run = simulate(sc, seed);
+        let (ev, _) = replay_and_evaluate(cfg, &run).expect("evaluates");
+        assert!(
+            ev.coverage >= 0.9,
+            "{} {what}, seed {seed}: ErrorRadius covers {:.1} %",
+            sc.name,
+            100.0 * ev.coverage
+        );
+        inside += ev.coverage * ev.outputs as f64;
+        outputs += ev.outputs as f64;
+    }
+    assert!(
+        inside / outputs >= 0.95,
+        "{} {what}: ErrorRadius covers {:.1} % over seeds 1-4",
+        sc.name,
+        100.0 * inside / outputs
+    );
 }
 
 /// A car's odometer frames come at 10 Hz as often as at 50 (the contract's): 1.4 m apart
@@ -399,22 +411,6 @@ fn an_odometer_read_at_10_hz_keeps_the_radius_honest() {
     for name in ["loop-1800", "no-stop-bias"] {
         let mut sc = scenarios::by_name(name).unwrap();
         sc.sensors.speed.period_ms = 100;
-        let (mut inside, mut outputs) = (0.0, 0.0);
-        for seed in 1..=4 {
-            let run = simulate(&sc, seed);
-            let (ev, _) = replay_and_evaluate(&cfg, &run).expect("evaluates");
-            assert!(
-                ev.coverage >= 0.9,
-                "{name} with a 10 Hz odometer, seed {seed}: ErrorRadius covers {:.1} %",
-                100.0 * ev.coverage
-            );
-            inside += ev.coverage * ev.outputs as f64;
-            outputs += ev.outputs as f64;
-        }
-        assert!(
-            inside / outputs >= 0.95,
-            "{name} with a 10 Hz odometer: ErrorRadius covers {:.1} % over seeds 1-4",
-            100.0 * inside / outputs
-        );
+        assert_honest_on_seeds_1_to_4(&cfg, &sc, "with a 10 Hz odometer");
     }
 }
