@@ -1,17 +1,21 @@
 //! The filter with sensors that are not what its configuration assumes: every scenario,
 //! with the simulator's gyro, odometer or receiver moved off the default configuration's
-//! prior or off the contract's frame rates, on
-//! seeds 1..=N. Prints, per variant and scenario, the pooled ErrorRadius coverage, the
-//! worst drive's, the worst error before a fix from the fourth on (% of the leg) and the
-//! fixes rejected.
+//! prior or off the contract's frame rates (odometer 50 Hz, gyro 100 Hz), on seeds 1..=N.
+//! Prints, per variant and scenario, the ErrorRadius coverage pooled over the drives and
+//! that of the worst drive, the worst error before a fix from the fourth on (% of the leg;
+//! `-` where a scenario has fewer fixes) and the fixes rejected (the long drive's spoofed
+//! beacon and bus faults are rejected on every variant).
 //!
 //! ```text
 //! cargo run --release --example off_prior -- [SEEDS] [VARIANT-SUBSTRING]
 //! ```
 //!
 //! `SCENARIO=loop-1800` runs one scenario; `PER_SEED=1` prints each drive's coverage and
-//! its errors / radii before each fix; `WRITE_SEED=K WRITE_DIR=D` writes drive K of the
-//! variant as `simulate` would (input.log, truth.csv, ...) for `replay` and `evaluate`.
+//! its errors / radii before each fix; `WRITE_SEED=K` writes drive K of each variant and
+//! scenario run as `simulate` would (input.log, truth.csv, ...), into
+//! `WRITE_DIR/<variant>-<scenario>/` (`WRITE_DIR` defaults to `off-prior`), for
+//! `beacon-dr replay DIR/input.log -o DIR/out.log` and `beacon-dr evaluate --truth
+//! DIR/truth.csv DIR/out.log`.
 //! A variant's numbers against the `default` line say how honest the radius stays when
 //! a car's sensors differ from the configuration; the configuration's `[filter]` keys
 //! are the way to tell the filter about another sensor.
@@ -58,31 +62,65 @@ const VARIANTS: [(&str, Tweak); 14] = [
     }),
 ];
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
         // `| head`: a closed pipe ends the sweep, it is not an error
-        Err(e) if outfile::is_broken_pipe(e.as_ref()) => Ok(()),
-        r => r,
+        Err(e) if outfile::is_broken_pipe(e.as_ref()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            outfile::eprint(&format!("off_prior: {e:#}\n"));
+            std::process::ExitCode::from(2)
+        }
     }
 }
 
 fn run() -> anyhow::Result<()> {
-    let seeds: u64 = std::env::args().nth(1).map_or(Ok(8), |s| s.parse())?;
+    let seeds: u64 =
+        match std::env::args().nth(1) {
+            None => 8,
+            Some(s) => s.parse().ok().filter(|&n| n >= 1).ok_or_else(|| {
+                anyhow::anyhow!("SEEDS: a whole number of seeds, 1 or more: {s:?}")
+            })?,
+        };
     let only = std::env::args().nth(2);
-    let one_scenario = std::env::var("SCENARIO").ok();
-    let per_seed = std::env::var("PER_SEED").is_ok();
-    let write_seed: Option<u64> = std::env::var("WRITE_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok());
-    let cfg = Config::default();
-    for (variant, tweak) in VARIANTS {
-        if only.as_ref().is_some_and(|o| !variant.contains(o.as_str())) {
-            continue;
+    let variants: Vec<_> = VARIANTS
+        .iter()
+        .filter(|(v, _)| only.as_ref().is_none_or(|o| v.contains(o.as_str())))
+        .collect();
+    let names = |it: &mut dyn Iterator<Item = &str>| it.collect::<Vec<_>>().join(", ");
+    if variants.is_empty() {
+        anyhow::bail!(
+            "no variant contains {:?}; the variants: {}",
+            only.unwrap_or_default(),
+            names(&mut VARIANTS.iter().map(|v| v.0))
+        );
+    }
+    let scenarios: Vec<&str> = match std::env::var("SCENARIO") {
+        Ok(s) if SCENARIOS.contains(&s.as_str()) => {
+            SCENARIOS.iter().copied().filter(|n| *n == s).collect()
         }
-        for name in SCENARIOS {
-            if one_scenario.as_ref().is_some_and(|s| s != name) {
-                continue;
-            }
+        Ok(s) => anyhow::bail!(
+            "SCENARIO: no scenario {s:?}; the scenarios: {}",
+            names(&mut SCENARIOS.iter().copied())
+        ),
+        Err(_) => SCENARIOS.to_vec(),
+    };
+    let per_seed = std::env::var("PER_SEED").is_ok();
+    let write_seed: Option<u64> = match std::env::var("WRITE_SEED") {
+        Ok(s) => Some(
+            s.parse()
+                .ok()
+                .filter(|k| (1..=seeds).contains(k))
+                .ok_or_else(|| {
+                    anyhow::anyhow!("WRITE_SEED: one of the seeds run, 1-{seeds}: {s:?}")
+                })?,
+        ),
+        Err(_) => None,
+    };
+    let write_dir = std::env::var("WRITE_DIR").unwrap_or_else(|_| "off-prior".into());
+    let cfg = Config::default();
+    for (variant, tweak) in variants {
+        for name in &scenarios {
             let mut sc = sim::scenarios::by_name(name).expect("a scenario of the list");
             tweak(&mut sc.sensors);
             let (mut inside, mut outputs, mut worst_drive) = (0.0, 0.0, 1.0f64);
@@ -90,9 +128,14 @@ fn run() -> anyhow::Result<()> {
             for seed in 1..=seeds {
                 let run = sim::simulate(&sc, seed);
                 if write_seed == Some(seed) {
-                    let dir = std::env::var("WRITE_DIR").unwrap_or_else(|_| "off-prior".into());
+                    let slug: String = variant
+                        .chars()
+                        .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+                        .collect();
+                    let dir = std::path::Path::new(&write_dir).join(format!("{slug}-{name}"));
                     std::fs::create_dir_all(&dir)?;
-                    sim::cli::write_run(std::path::Path::new(&dir), &sc, &run)?;
+                    sim::cli::write_run(&dir, &sc, &run)?;
+                    outfile::eprint(&format!("wrote seed {seed} to {}\n", dir.display()));
                 }
                 let (ev, node) = replay_and_evaluate(&cfg, &run)?;
                 inside += ev.coverage * ev.outputs as f64;
