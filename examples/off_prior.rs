@@ -96,13 +96,13 @@ fn run() -> anyhow::Result<()> {
         );
     }
     let scenarios: Vec<&str> = match std::env::var("SCENARIO") {
-        Ok(s) if SCENARIOS.contains(&s.as_str()) => {
-            SCENARIOS.iter().copied().filter(|n| *n == s).collect()
-        }
-        Ok(s) => anyhow::bail!(
-            "SCENARIO: no scenario {s:?}; the scenarios: {}",
-            names(&mut SCENARIOS.iter().copied())
-        ),
+        Ok(s) => match SCENARIOS.iter().find(|n| **n == s) {
+            Some(n) => vec![*n],
+            None => anyhow::bail!(
+                "SCENARIO: no scenario {s:?}; the scenarios: {}",
+                names(&mut SCENARIOS.iter().copied())
+            ),
+        },
         Err(_) => SCENARIOS.to_vec(),
     };
     let per_seed = std::env::var("PER_SEED").is_ok();

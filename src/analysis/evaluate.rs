@@ -13,9 +13,10 @@
 //! - **Fixes.** A beacon fix shows in the output log as a burst (DR_POSITION, DR_STATUS,
 //!   DR_LOCAL, DR_DIAG at one timestamp) whose DR_DIAG `distance_since_fix_m` has dropped:
 //!   to about zero, or to the distance driven since the cut-off when the receiver reported
-//!   the passage late (its DetectionDelay: 11 m after 2 s at 20 km/h). The *error before a fix* is the error of the last output before that burst:
-//!   the dead-reckoning error accumulated since the previous fix, reported in metres and in %
-//!   of the distance the truth says was driven since the previous fix (the paper's measure).
+//!   the passage late (its DetectionDelay: 11 m after 2 s at 20 km/h). The *error before a
+//!   fix* is the error of the last output before that burst: the dead-reckoning error
+//!   accumulated since the previous fix, reported in metres and in % of the distance the
+//!   truth says was driven since the previous fix (the paper's measure).
 //! - **Accuracy claims.** DR_STATUS.ErrorRadius claims a 95 % bound: *coverage* is the
 //!   fraction of outputs whose true error is within the radius sent at the same timestamp,
 //!   and *median radius / median error* says whether the bound is useful (a huge radius

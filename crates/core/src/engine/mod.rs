@@ -940,15 +940,18 @@ impl Engine {
             self.start_frame(f);
             return true;
         }
-        // the car's offset from the unit is along its heading on the map, which is the
-        // unaligned heading turned by the chord's angle
-        let theta0 = beacons::rotation(
-            [f.p_then[0] - a.pos[0], f.p_then[1] - a.pos[1]],
-            [f.beacon[0] - a.pos[0], f.beacon[1] - a.pos[1]],
-        );
-        // the fix's error area lies across and along the car's heading on the map: the
-        // unaligned heading turned by the same angle
-        let heading_on_map = f.heading_then - theta0;
+        // the car's offset from the unit, and the fix's error area across and along the
+        // car, lie along its heading on the map: the unaligned heading at the cut-off
+        // (`then`) turned by the angle from the dead-reckoned chord to the map's
+        let beacon = f.beacon;
+        let on_map = |then: [f64; 2], heading_then: f64| {
+            heading_then
+                - beacons::rotation(
+                    [then[0] - a.pos[0], then[1] - a.pos[1]],
+                    [beacon[0] - a.pos[0], beacon[1] - a.pos[1]],
+                )
+        };
+        let heading_on_map = on_map(f.p_then, f.heading_then);
         // (a frame started afresh here keeps the unaligned heading and the fix as it came)
         let unaligned = f;
         let f = &Fix {
@@ -1010,11 +1013,7 @@ impl Engine {
         // as the corrected track has them
         let (delta, heading_then) = self.kin.since(max_gap_s, t_fix);
         let then = [self.kin.east - delta[0], self.kin.north - delta[1]];
-        let theta0 = beacons::rotation(
-            [then[0] - a.pos[0], then[1] - a.pos[1]],
-            [f.beacon[0] - a.pos[0], f.beacon[1] - a.pos[1]],
-        );
-        let heading_on_map = heading_then - theta0;
+        let heading_on_map = on_map(then, heading_then);
         let mut pose = [self.kin.east, self.kin.north, self.kin.heading];
         let Some(theta) = observe::align(
             &self.noise,

@@ -147,6 +147,13 @@ impl Car {
         }
     }
 
+    /// `secs` with no input at all (the whole bus silent), the car rolling on at `speed`
+    /// m/s unseen (its counter goes on counting).
+    fn silent_bus(&mut self, secs: f64, speed: f64) {
+        self.t_us += (secs * 1e6).round() as i64;
+        self.distance += speed * secs;
+    }
+
     /// The odometer speaks again: one increment with every count since its last frame.
     fn bridging_increment(&mut self) {
         let before = self.pulses;
@@ -742,8 +749,7 @@ fn a_silent_bus_in_a_turn_loses_the_heading() {
     let (mut car, d) = Car::aligned_east();
     car.drive(10.0, 10.0, 0.0);
     // 10 s unseen: the quarter circle of radius 63.7 m
-    car.t_us += 10_000_000;
-    car.distance += 100.0;
+    car.silent_bus(10.0, 10.0);
     let r = 10.0 / 9f64.to_radians();
     car.drive(10.0, 10.0, 0.0);
     let e = car.est();
@@ -763,8 +769,7 @@ fn a_silent_bus_in_a_turn_loses_the_heading() {
 fn a_silence_whose_odometer_resumes_first_still_loses_the_heading() {
     let (mut car, _) = Car::aligned_east();
     car.drive(10.0, 10.0, 0.0);
-    car.t_us += 10_000_000;
-    car.distance += 100.0;
+    car.silent_bus(10.0, 10.0);
     car.engine
         .handle(car.t_us, Input::OdometerLost { restarted: true });
     car.engine
@@ -782,8 +787,7 @@ fn a_fix_inside_a_silence_of_yaw_rate_and_odometer_starts_afresh() {
     let (mut car, d) = Car::aligned_east();
     car.drive(10.0, 10.0, 0.0);
     let r = 10.0 / 9f64.to_radians();
-    car.t_us += 10_000_000;
-    car.distance += 100.0;
+    car.silent_bus(10.0, 10.0);
     // the outputs in the silence say so already
     assert_eq!(car.engine.estimate_at(car.t_us).mode, Mode::Fixed);
     assert!(car.beacon_at(3, d + 100.0 + r, r).fixed);
