@@ -109,6 +109,8 @@ pub struct ReplaySummary {
     pub interfaces: Vec<InterfaceSummary>,
     pub stats: NodeStats,
     pub engine: crate::engine::EngineCounters,
+    /// The angle random walk the stops measured and the one the filter used (deg/sqrt(s)).
+    pub angle_random_walk: (Option<f64>, f64),
 }
 
 /// `with_vehicle`: the configuration maps a car's own bus (without it the beacon port
@@ -268,6 +270,7 @@ pub fn replay_with<R: io::BufRead, W: io::Write, N: io::Write>(
     summary.plain_time_backwards = reader.plain_time_backwards();
     summary.stats = node.stats();
     summary.engine = node.engine_counters().clone();
+    summary.angle_random_walk = node.angle_random_walk();
     Ok(summary)
 }
 
@@ -746,6 +749,12 @@ pub fn format_summary(s: &ReplaySummary) -> String {
         e.retro_corrections,
         e.scale_limited
     );
+    if let (Some(measured), in_use) = s.angle_random_walk {
+        let _ = writeln!(
+            t,
+            "  gyro noise at standstill: angle random walk {measured:.4} deg/sqrt(s); the filter used {in_use:.4} (the configured one or, if louder, the stops')"
+        );
+    }
     t
 }
 

@@ -215,7 +215,9 @@ impl Default for GyroConfig {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
 pub struct FilterConfig {
-    /// White rate noise of the yaw-rate sensor (deg/sqrt(s), i.e. deg/s/sqrt(Hz)).
+    /// White rate noise of the yaw-rate sensor (deg/sqrt(s), i.e. deg/s/sqrt(Hz)). A floor:
+    /// where the stops show a louder sensor (the spread of its samples at standstill), the
+    /// filter uses theirs (`engine::noise::StandstillNoise`; `replay` prints both).
     pub angle_random_walk_deg_per_sqrt_s: f64,
     /// Initial bias uncertainty of the nominal zero point (deg/s, 1 sigma): the filter is for
     /// any yaw-rate sensor. The contract gyro's tolerance is 6 mV (0.24 deg/s); a car's own

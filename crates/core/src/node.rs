@@ -438,6 +438,12 @@ impl Node {
         self.engine.counters()
     }
 
+    /// The angle random walk the stops measured and the one the filter uses (deg/sqrt(s)):
+    /// [`crate::engine::Engine::angle_random_walk`].
+    pub fn angle_random_walk(&self) -> (Option<f64>, f64) {
+        self.engine.angle_random_walk()
+    }
+
     pub fn estimate(&self) -> Estimate {
         self.engine.estimate()
     }

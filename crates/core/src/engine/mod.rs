@@ -17,7 +17,9 @@
 //!   `[filter]`).
 //! - **Stops** (no odometer motion for `[stop] no_pulse_time_s`): the heading is frozen;
 //!   the settled samples observe the bias (`observe::zero_rate`, one observation per
-//!   batch of at most `[stop] batch_time_s`).
+//!   batch of at most `[stop] batch_time_s`). Their spread is the gyro's white noise at
+//!   least: where it is louder than `[filter] angle_random_walk_deg_per_sqrt_s`, the
+//!   propagation uses it (`noise::StandstillNoise`).
 //! - **Beacons.** A passage is a position observation at `frame time - DetectionDelay`
 //!   with the paper's error area (`observe::fix`), gated by a chi-square test of its
 //!   normalised innovation (with the spread of a heading known to degrees,
@@ -294,6 +296,8 @@ pub struct Engine {
     rejected: Option<Rejected>,
     pages: PageStore,
     batch: ZeroRateBatch,
+    /// The gyro's white noise as the stops showed it (`noise::StandstillNoise`).
+    standstill: noise::StandstillNoise,
     /// Standing samples waiting to join the batch (see `yaw`).
     pending: std::collections::VecDeque<(i64, f64, f64)>,
     stretch: Stretch,
@@ -342,6 +346,7 @@ impl Engine {
             rejected: None,
             pages: PageStore::default(),
             batch: ZeroRateBatch::default(),
+            standstill: noise::StandstillNoise::default(),
             pending: std::collections::VecDeque::new(),
             smoothed: Vec::new(),
             counters: EngineCounters::default(),
@@ -529,6 +534,14 @@ impl Engine {
                 factor,
                 "bias uncertainty too small: inflated"
             );
+        }
+        // the car stood still: its samples' spread is the gyro's white noise at least
+        if let (Some(var), Some(interval)) = (batch.variance(), batch.interval_s()) {
+            let dof = (batch.n - 1) as f64;
+            let step = self.noise.yaw_rate_step;
+            self.standstill.add(var, dof, interval, step);
+            let configured = self.cfg.filter.angle_random_walk_deg_per_sqrt_s * DEG;
+            self.noise.arw = self.standstill.arw_in_use(configured);
         }
         let Some(inn) = observe::zero_rate(&self.noise, &self.filter, &batch, t_us) else {
             return;
@@ -1135,6 +1148,13 @@ impl Engine {
         self.cfg.stop.zero_point_correction
             && self.filter.total_bias_sigma(dtemp)
                 <= (self.cfg.filter.bias_valid_sigma_dps * DEG).max(coarse)
+    }
+
+    /// The angle random walk the stops have measured (deg/sqrt(s); `None` before
+    /// [`noise::STANDSTILL_NOISE_MIN_SAMPLES`]), and the one the filter uses: the
+    /// configured one or, if louder, the stops'.
+    pub fn angle_random_walk(&self) -> (Option<f64>, f64) {
+        (self.standstill.arw().map(|a| a / DEG), self.noise.arw / DEG)
     }
 
     /// The odometer reads in steps of `metres` (what one count is worth; 0 for a distance

@@ -134,6 +134,51 @@ pub const SMOOTHER_CONVERGED_RAD: f64 = 1.7e-5;
 /// small, and the re-run of the stretch was most of the node's work.
 pub const SMOOTHER_LINEAR_M: f64 = SMOOTHER_CONVERGED_M;
 
+/// A standing car's yaw-rate samples show the gyro's white noise: their variance `s^2`
+/// (less the reading's step, `q^2 / 12`, Sheppard's correction) over one sample interval
+/// `dt` is an angle random walk `s^2 dt` (rad^2/s), pooled over the stops by their degrees
+/// of freedom ([`StandstillNoise`]). The filter takes the larger of it and the configured
+/// `[filter] angle_random_walk_deg_per_sqrt_s`: standstill is as quiet as a car gets (the
+/// road and a running drivetrain shake a moving one more, and a sensor's low-pass filter
+/// makes consecutive samples alike, which makes `s^2 dt` too small), so the measurement can
+/// only say that the configuration is too quiet; its value is then a floor. It takes this
+/// many degrees of freedom (samples) before it counts: the variance then known to 10 %
+/// (`sqrt(2 / 200)`), two seconds of a 100 Hz gyro.
+pub const STANDSTILL_NOISE_MIN_SAMPLES: f64 = 200.0;
+
+/// The white noise the stops have shown so far ([`STANDSTILL_NOISE_MIN_SAMPLES`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StandstillNoise {
+    /// Degrees of freedom pooled.
+    dof: f64,
+    /// Sum of `dof x s^2 dt` (rad^2/s).
+    sum: f64,
+}
+
+impl StandstillNoise {
+    /// A standstill's samples: variance `variance` ((rad/s)^2, `dof` degrees of freedom),
+    /// one every `interval_s`, read in steps of `step` (rad/s). Not finite or not positive:
+    /// ignored.
+    pub fn add(&mut self, variance: f64, dof: f64, interval_s: f64, step: f64) {
+        let arw2 = (variance - step * step / 12.0).max(0.0) * interval_s;
+        let valid = variance.is_finite() && dof.is_finite() && interval_s.is_finite();
+        if valid && arw2.is_finite() && dof > 0.0 && interval_s > 0.0 {
+            self.dof += dof;
+            self.sum += dof * arw2;
+        }
+    }
+
+    /// The pooled angle random walk (rad/sqrt(s)), once enough samples are in.
+    pub fn arw(&self) -> Option<f64> {
+        (self.dof >= STANDSTILL_NOISE_MIN_SAMPLES).then(|| (self.sum / self.dof).sqrt())
+    }
+
+    /// The angle random walk the filter uses: the configured one, or the stops' if louder.
+    pub fn arw_in_use(&self, configured: f64) -> f64 {
+        self.arw().map_or(configured, |a| a.max(configured))
+    }
+}
+
 /// The filter's noise model in SI units, derived once from the configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Noise {
@@ -309,6 +354,38 @@ pub fn normal_quantile(p: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn standstill_noise_is_pooled_by_degrees_of_freedom_less_the_reading_step() {
+        let mut s = StandstillNoise::default();
+        let interval = 0.01;
+        // 150 samples are not yet enough to count
+        s.add(4e-6, 150.0, interval, 0.0);
+        assert_eq!(s.arw(), None);
+        assert_eq!(s.arw_in_use(1e-4), 1e-4);
+        // 150 more at a quarter of the variance: (150 x 4 + 150 x 1) / 300 = 2.5e-6
+        s.add(1e-6, 150.0, interval, 0.0);
+        let pooled = (2.5e-6_f64 * interval).sqrt();
+        assert!((s.arw().unwrap() - pooled).abs() < 1e-12);
+        // louder than configured: the stops'; quieter: the configuration's
+        assert_eq!(s.arw_in_use(1e-4), pooled);
+        assert_eq!(s.arw_in_use(1e-3), 1e-3);
+        // readings that only toggle between steps of 0.01 rad/s spread by the step
+        // alone (variance q^2 / 12): no white noise in them
+        let mut steps = StandstillNoise::default();
+        steps.add(1e-4 / 12.0, 1000.0, interval, 0.01);
+        assert_eq!(steps.arw(), Some(0.0));
+        // what cannot be a measurement is ignored
+        for (var, dof, dt) in [
+            (f64::NAN, 500.0, 0.01),
+            (1e-6, 0.0, 0.01),
+            (1e-6, 500.0, 0.0),
+        ] {
+            let mut n = StandstillNoise::default();
+            n.add(var, dof, dt, 0.0);
+            assert_eq!(n.arw(), None, "{var} {dof} {dt}");
+        }
+    }
 
     #[test]
     fn the_gate_thresholds_are_chi_square_quantiles() {

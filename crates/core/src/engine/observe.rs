@@ -249,6 +249,21 @@ impl ZeroRateBatch {
     pub fn clear(&mut self) {
         *self = Self::default();
     }
+
+    /// The samples' variance about their mean ((rad/s)^2, `n - 1` degrees of freedom).
+    pub fn variance(&self) -> Option<f64> {
+        if self.n < 2 {
+            return None;
+        }
+        let n = self.n as f64;
+        let mean = self.sum / n;
+        Some(((self.sum_sq - n * mean * mean) / (n - 1.0)).max(0.0))
+    }
+
+    /// The mean interval between samples (s).
+    pub fn interval_s(&self) -> Option<f64> {
+        (self.n >= 2).then(|| self.duration_s() / (self.n - 1) as f64)
+    }
 }
 
 /// A stop's mean rate as an observation of the bias at `now_us`: measured mean minus
@@ -292,12 +307,9 @@ fn zero_rate_with(
 ) -> Option<Innovation<1>> {
     let floor = super::noise::ZERO_RATE_FLOOR_RAD_S;
     let first = batch.first_us?;
-    if batch.n < 2 {
-        return None;
-    }
+    let var = batch.variance()?;
     let n = batch.n as f64;
     let mean = batch.sum / n;
-    let var = ((batch.sum_sq - n * mean * mean) / (n - 1.0)).max(0.0);
     let dtemp = batch.sum_dtemp / n;
     let tau = (now_us - first) as f64 * 1e-6 - batch.sum_t / n;
     let cal = &filter.cal;

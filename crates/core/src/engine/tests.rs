@@ -65,6 +65,21 @@ impl Car {
         self.drive(secs, 0.0, 0.0);
     }
 
+    /// Stand for `secs` with the gyro reading `amplitude_dps` above and below its zero
+    /// point in turn (100 Hz): a white noise of that standard deviation.
+    fn stand_noisy(&mut self, secs: f64, amplitude_dps: f64) {
+        for i in 0..(secs * 100.0).round() as i64 {
+            self.t_us += 10_000;
+            let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+            let mv = self.zero_mv + self.sens * sign * amplitude_dps;
+            self.engine.handle(self.t_us, gyro(mv, self.temperature));
+            if i % 2 == 1 {
+                self.engine
+                    .handle(self.t_us + 1, Input::Odometer { metres: 0.0 });
+            }
+        }
+    }
+
     /// Stand for `secs` with a car's yaw-rate signal (100 Hz) reading `deg_s` throughout.
     fn stand_reading(&mut self, deg_s: f64, secs: f64) {
         for _ in 0..(secs * 100.0).round() as i64 {
@@ -418,6 +433,35 @@ fn between_two_stops_a_drifting_bias_is_smoothed_out() {
         corrected.abs() < 0.3,
         "smoothed bias keeps it straight: {corrected}"
     );
+}
+
+#[test]
+fn a_gyro_louder_at_a_stop_than_configured_sets_the_angle_random_walk() {
+    // configured: 0.005 deg/sqrt(s). This gyro's samples spread by 0.1 deg/s at 100 Hz
+    // while the car stands: 0.1 x sqrt(0.01 s) = 0.01 deg/sqrt(s), and a moving car is no
+    // quieter than a standing one
+    let configured = cfg().filter.angle_random_walk_deg_per_sqrt_s;
+    let mut car = Car::new(&cfg());
+    car.beacon(1, LAT0, LON0);
+    car.drive(10.0, 10.0, 0.0);
+    assert_eq!(car.engine.angle_random_walk(), (None, configured));
+    car.stand_noisy(10.0, 0.1);
+    car.drive(0.1, 10.0, 0.0);
+    let (measured, in_use) = car.engine.angle_random_walk();
+    let measured = measured.expect("a 10 s stop measures the noise");
+    assert!((measured - 0.01).abs() < 1e-4, "{measured}");
+    assert_eq!(in_use, measured);
+    assert!((car.engine.noise.arw - 0.01 * DEG).abs() < 1e-6);
+    // a quiet gyro (this test's readings are exact) leaves the configured value in use:
+    // the car's vibration, a sensor's filter and a moving car can only add to it
+    let mut quiet = Car::new(&cfg());
+    quiet.beacon(1, LAT0, LON0);
+    quiet.drive(10.0, 10.0, 0.0);
+    quiet.stand(10.0);
+    quiet.drive(0.1, 10.0, 0.0);
+    let (measured, in_use) = quiet.engine.angle_random_walk();
+    assert!(measured.expect("measured") < 1e-3, "{measured:?}");
+    assert_eq!(in_use, configured);
 }
 
 #[test]
