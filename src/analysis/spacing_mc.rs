@@ -183,7 +183,7 @@ pub fn scenario(spacing_m: f64, cfg: &McConfig, with_fix_errors: bool) -> Scenar
 pub fn run_one(spacing_m: f64, seed: u64, cfg: &McConfig, with_fix_errors: bool) -> Option<McRun> {
     let sc = scenario(spacing_m, cfg, with_fix_errors);
     let run = sim::simulate(&sc, seed);
-    let mut node = Node::new(&mc_engine_config());
+    let mut node = Node::new(&mc_engine_config(cfg));
     let mut outs = Vec::new();
     run_frames(&mut node, run.frames.iter().copied(), |t, f| {
         outs.push((t, *f))
@@ -464,7 +464,12 @@ impl McResult {
 
 /// The engine of the Monte Carlo: the paper's uncorrected dead reckoning between beacons
 /// (the gyro's zero point and sensitivity consider states, never updated; no temperature
-/// model: the simulated car does not warm up), as the spacing model assumes.
-pub fn mc_engine_config() -> Config {
-    Config::default().uncorrected()
+/// model: the simulated car does not warm up), as the spacing model assumes. The zero
+/// point's uncertainty is this car's: its residual `U(-b, b)` (`b / sqrt(3)` mV, 1 sigma,
+/// over the nominal sensitivity), not the default prior of a sensor never calibrated.
+pub fn mc_engine_config(cfg: &McConfig) -> Config {
+    let mut c = Config::default().uncorrected();
+    c.filter.bias_sigma_dps =
+        cfg.zero_point_residual_mv / 3f64.sqrt() / c.gyro.sensitivity_mv_per_dps;
+    c
 }
