@@ -336,6 +336,18 @@ fn replay_with_beacons(pack: &Path, every_m: f64, seed: u64) -> BeaconDrive {
 
 /// ... through `cfg`.
 fn replay_with_beacons_as(cfg: &Config, pack: &Path, every_m: f64, seed: u64) -> BeaconDrive {
+    let log = std::fs::read(pack.join("rav4-seg40.log")).unwrap();
+    replay_log_with_beacons(cfg, pack, &log, every_m, seed)
+}
+
+/// ... of the drive's log as `log` has it.
+fn replay_log_with_beacons(
+    cfg: &Config,
+    pack: &Path,
+    log: &[u8],
+    every_m: f64,
+    seed: u64,
+) -> BeaconDrive {
     let truth = read_truth_file(&pack.join("truth.csv")).unwrap();
     let virtual_beacons::Placement { placed, frames, .. } = virtual_beacons::place(
         &truth,
@@ -347,9 +359,8 @@ fn replay_with_beacons_as(cfg: &Config, pack: &Path, every_m: f64, seed: u64) ->
         },
     )
     .unwrap();
-    let log = std::fs::File::open(pack.join("rav4-seg40.log")).unwrap();
     let mut merged = Vec::new();
-    virtual_beacons::merge(std::io::BufReader::new(log), &frames, "can1", &mut merged).unwrap();
+    virtual_beacons::merge(log, &frames, "can1", &mut merged).unwrap();
     let mapping = VehicleMapping::load(cfg.vehicle_bus.as_ref().unwrap(), None).unwrap();
     let mut out = Vec::new();
     let summary = replay_with(
@@ -406,6 +417,82 @@ fn other_beacon_seeds_and_spacings_are_covered_too() {
                 c.nees_in_band >= 0.80,
                 "every {every_m} m, seed {seed}: {c:?}"
             );
+        }
+    }
+}
+
+/// The pack's log with every KINEMATICS frame's YAW_RATE moved by `offset_dps`: the
+/// DBC's `SG_ YAW_RATE : 1|10@0+ (0.244,-125)`, big-endian from bit 1 of byte 0, so
+/// byte 0's two low bits and byte 1 hold the raw value.
+fn with_yaw_offset(pack: &Path, offset_dps: f64) -> Vec<u8> {
+    let log = std::fs::read_to_string(pack.join("rav4-seg40.log")).unwrap();
+    let mut out = String::with_capacity(log.len());
+    let mut rewritten = 0;
+    for line in log.lines() {
+        let fields: Vec<&str> = line.split(' ').collect();
+        match fields[..] {
+            [t, "can0", frame] if frame.starts_with("024#") => {
+                let mut b: Vec<u8> = (4..frame.len())
+                    .step_by(2)
+                    .map(|i| u8::from_str_radix(&frame[i..i + 2], 16).unwrap())
+                    .collect();
+                let raw = (u32::from(b[0] & 0x03) << 8) | u32::from(b[1]);
+                let moved = (f64::from(raw) + offset_dps / 0.244)
+                    .round()
+                    .clamp(0.0, 1023.0);
+                let moved = moved as u32;
+                b[0] = (b[0] & 0xFC) | (moved >> 8) as u8;
+                b[1] = (moved & 0xFF) as u8;
+                let hex: String = b.iter().map(|x| format!("{x:02X}")).collect();
+                out.push_str(&format!("{t} can0 024#{hex}\n"));
+                rewritten += 1;
+            }
+            _ => {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+    }
+    assert!(rewritten > 4000, "{rewritten} KINEMATICS frames");
+    out.into_bytes()
+}
+
+/// A car's yaw-rate signal may read degrees per second at rest (an ESC sensor's data sheet
+/// allows 3.75 deg/s over life and temperature), and this drive never stops, so only the
+/// fixes can show it. Told so (`[filter] bias_sigma_dps = 1.25`, that limit at 3 sigma),
+/// the filter learns the drive with its yaw rate moved by +-2 deg/s (-1.6 and +2.4 deg/s at
+/// rest in all) like the drive as recorded: the radius covers the error and the error
+/// before each fix from the fourth on is within 2 % of the leg. (With the default prior,
+/// 0.5 deg/s, -2 deg/s covers 38-90 % of the outputs: a prior that small is trusted over
+/// the fixes.)
+#[test]
+fn a_yaw_rate_offset_of_degrees_per_second_is_learnt_from_the_fixes() {
+    let Some(pack) = pack("a_yaw_rate_offset_of_degrees_per_second_is_learnt_from_the_fixes")
+    else {
+        return;
+    };
+    let mut cfg = preset(&pack);
+    cfg.filter.bias_sigma_dps = 1.25;
+    for offset_dps in [-2.0, 2.0] {
+        let log = with_yaw_offset(&pack, offset_dps);
+        for every_m in [120.0, 150.0] {
+            let e = replay_log_with_beacons(&cfg, &pack, &log, every_m, 1).evaluation;
+            let worst = e
+                .fixes
+                .iter()
+                .skip(2)
+                .map(|f| f.percent)
+                .fold(0.0, f64::max);
+            eprintln!(
+                "offset {offset_dps:+} deg/s, every {every_m} m: coverage {:.1} %, worst error before fixes 4- {worst:.2} % of the leg",
+                100.0 * e.coverage
+            );
+            assert!(
+                e.coverage >= 0.95,
+                "{offset_dps} / {every_m}: {:.3}",
+                e.coverage
+            );
+            assert!(worst <= 2.0, "{offset_dps} / {every_m}: {worst:.2} %");
         }
     }
 }

@@ -697,6 +697,8 @@ fn an_implausible_beacon_is_rejected_and_two_that_agree_re_anchor() {
 #[test]
 fn a_silent_odometer_is_no_stop_and_its_unseen_distance_is_in_the_radius() {
     let (mut car, d) = Car::aligned_east();
+    // a stop shows the bias: before the silence the radius is the fixes' and the heading's
+    car.stand(5.0);
     car.drive(10.0, 10.0, 0.0);
     let before = car.est();
     let stops = car.engine.counters().zero_point_measurements;
@@ -725,9 +727,8 @@ fn a_silent_odometer_is_no_stop_and_its_unseen_distance_is_in_the_radius() {
     assert_eq!(car.engine.counters().odometer_losses, 1);
     let e = car.est();
     assert!((e.east_m - east).abs() < 2.0, "{}", e.east_m);
-    // and when the odometer speaks again it counts from there: the radius is the heading's
-    // (this car has never stood still, its bias is known to tenths of a deg/s), not the
-    // silence's
+    // and when the odometer speaks again it counts from there: the radius is the heading's,
+    // not the silence's
     let silent = car.engine.estimate_at(car.t_us).error_radius_m;
     car.drive(10.0, 10.0, 0.0);
     let e = car.engine.estimate_at(car.t_us);
@@ -740,11 +741,12 @@ fn a_silent_odometer_is_no_stop_and_its_unseen_distance_is_in_the_radius() {
 #[test]
 fn a_silent_yaw_rate_is_an_unknown_turn_in_the_heading_and_the_radius() {
     let (mut car, d) = Car::aligned_east();
+    // a stop shows the bias: before the silence the heading is known to a few degrees
+    car.stand(5.0);
     car.drive(10.0, 10.0, 0.0);
-    // (a bias not yet known from a stop: tens of degrees a minute)
     let before = car.est();
     assert!(
-        before.heading_sigma_deg < 20.0,
+        before.heading_sigma_deg < 5.0,
         "{}",
         before.heading_sigma_deg
     );
@@ -1224,7 +1226,7 @@ fn unequal_tyres_are_learnt_as_a_bias_per_unit_of_speed() {
     // the zero point and scale learnt of the wheels are not the gyro's either
     assert_eq!((other.yaw_bias_dps, other.yaw_scale_error), (0.0, 0.0));
     assert!(
-        (other.covariance[0].sqrt() - 0.5).abs() < 1e-9,
+        (other.covariance[0].sqrt() - cfg().filter.bias_sigma_dps).abs() < 1e-9,
         "the bias starts from its prior: {}",
         other.covariance[0].sqrt()
     );
