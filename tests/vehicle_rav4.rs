@@ -421,10 +421,11 @@ fn other_beacon_seeds_and_spacings_are_covered_too() {
     }
 }
 
-/// The pack's log with every KINEMATICS frame's YAW_RATE moved by `offset_dps`: the
+/// The pack's log with every KINEMATICS frame's YAW_RATE moved by `steps` of its
+/// 0.244 deg/s (held within the field's range): the
 /// DBC's `SG_ YAW_RATE : 1|10@0+ (0.244,-125)`, big-endian from bit 1 of byte 0, so
 /// byte 0's two low bits and byte 1 hold the raw value.
-fn with_yaw_offset(pack: &Path, offset_dps: f64) -> Vec<u8> {
+fn with_yaw_moved(pack: &Path, steps: i32) -> Vec<u8> {
     let log = std::fs::read_to_string(pack.join("rav4-seg40.log")).unwrap();
     let mut out = String::with_capacity(log.len());
     let mut rewritten = 0;
@@ -437,10 +438,7 @@ fn with_yaw_offset(pack: &Path, offset_dps: f64) -> Vec<u8> {
                     .map(|i| u8::from_str_radix(&frame[i..i + 2], 16).unwrap())
                     .collect();
                 let raw = (u32::from(b[0] & 0x03) << 8) | u32::from(b[1]);
-                let moved = (f64::from(raw) + offset_dps / 0.244)
-                    .round()
-                    .clamp(0.0, 1023.0);
-                let moved = moved as u32;
+                let moved = (raw as i32 + steps).clamp(0, 1023) as u32;
                 b[0] = (b[0] & 0xFC) | (moved >> 8) as u8;
                 b[1] = (moved & 0xFF) as u8;
                 let hex: String = b.iter().map(|x| format!("{x:02X}")).collect();
@@ -460,10 +458,10 @@ fn with_yaw_offset(pack: &Path, offset_dps: f64) -> Vec<u8> {
 /// A car's yaw-rate signal may read degrees per second at rest (an ESC sensor's data sheet
 /// allows 3.75 deg/s over life and temperature), and this drive never stops, so only the
 /// fixes can show it. Told so (`[filter] bias_sigma_dps = 1.25`, that limit at 3 sigma),
-/// the filter learns the drive with its yaw rate moved by +-2 deg/s (-1.6 and +2.4 deg/s at
-/// rest in all) like the drive as recorded: the radius covers the error and the error
+/// the filter learns the drive with its yaw rate moved by 8 steps, +-1.95 deg/s (-1.54 and
+/// +2.36 deg/s at rest in all) like the drive as recorded: the radius covers the error and the error
 /// before each fix from the fourth on is within 2 % of the leg. (With the default prior,
-/// 0.5 deg/s, -2 deg/s covers 38-90 % of the outputs: a prior that small is trusted over
+/// 0.5 deg/s, -1.95 deg/s covers 38-90 % of the outputs: a prior that small is trusted over
 /// the fixes.)
 #[test]
 fn a_yaw_rate_offset_of_degrees_per_second_is_learnt_from_the_fixes() {
@@ -473,8 +471,9 @@ fn a_yaw_rate_offset_of_degrees_per_second_is_learnt_from_the_fixes() {
     };
     let mut cfg = preset(&pack);
     cfg.filter.bias_sigma_dps = 1.25;
-    for offset_dps in [-2.0, 2.0] {
-        let log = with_yaw_offset(&pack, offset_dps);
+    for steps in [-8, 8] {
+        let offset_dps = f64::from(steps) * 0.244;
+        let log = with_yaw_moved(&pack, steps);
         for every_m in [120.0, 150.0] {
             let e = replay_log_with_beacons(&cfg, &pack, &log, every_m, 1).evaluation;
             let worst = e
@@ -484,7 +483,7 @@ fn a_yaw_rate_offset_of_degrees_per_second_is_learnt_from_the_fixes() {
                 .map(|f| f.percent)
                 .fold(0.0, f64::max);
             eprintln!(
-                "offset {offset_dps:+} deg/s, every {every_m} m: coverage {:.1} %, worst error before fixes 4- {worst:.2} % of the leg",
+                "offset {offset_dps:+.3} deg/s, every {every_m} m: coverage {:.1} %, worst error before fixes 4- {worst:.2} % of the leg",
                 100.0 * e.coverage
             );
             assert!(

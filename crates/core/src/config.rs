@@ -216,8 +216,9 @@ impl Default for GyroConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct FilterConfig {
     /// White rate noise of the yaw-rate sensor (deg/sqrt(s), i.e. deg/s/sqrt(Hz)). A floor:
-    /// where the stops show a louder sensor (the spread of its samples at standstill), the
-    /// filter uses theirs (`engine::noise::StandstillNoise`; `replay` prints both).
+    /// where the stops show a louder sensor (its samples at standstill), the filter uses
+    /// theirs from the next fix on (`engine::noise::StandstillNoise`; `replay` prints both).
+    /// Without stop correction (`[stop] zero_point_correction = false`) nothing is measured.
     pub angle_random_walk_deg_per_sqrt_s: f64,
     /// Initial bias uncertainty of the nominal zero point (deg/s, 1 sigma): the filter is for
     /// any yaw-rate sensor. The contract gyro's tolerance is 6 mV (0.24 deg/s); a car's own
@@ -227,7 +228,7 @@ pub struct FilterConfig {
     /// stops only the fixes show it, and until they do this is the heading's drift rate.
     /// Set it from the sensor's data sheet where the signal may read more at rest (an ESC
     /// sensor's allows 3.75 deg/s over life and temperature): a prior this small is trusted
-    /// over the fixes, and the RAV4's drive with its yaw rate moved by -2 deg/s covers 38-90 %
+    /// over the fixes, and the RAV4's drive with its yaw rate moved by -1.95 deg/s covers 38-90 %
     /// of its outputs with 0.5 and 100 % with 1.25. Not the default, because a wide prior
     /// costs drives without stops: there the first chord's length, shortened by a bend or by
     /// the odometer alike, cannot tell the two apart, and with 1.25 the simulated drive

@@ -17,9 +17,9 @@
 //!   `[filter]`).
 //! - **Stops** (no odometer motion for `[stop] no_pulse_time_s`): the heading is frozen;
 //!   the settled samples observe the bias (`observe::zero_rate`, one observation per
-//!   batch of at most `[stop] batch_time_s`). Their spread is the gyro's white noise at
-//!   least: where it is louder than `[filter] angle_random_walk_deg_per_sqrt_s`, the
-//!   propagation uses it (`noise::StandstillNoise`).
+//!   batch of at most `[stop] batch_time_s`). They show the gyro's white noise too: where
+//!   it is louder than `[filter] angle_random_walk_deg_per_sqrt_s`, the propagation uses it
+//!   from the next stretch on (`noise::StandstillNoise`).
 //! - **Beacons.** A passage is a position observation at `frame time - DetectionDelay`
 //!   with the paper's error area (`observe::fix`), gated by a chi-square test of its
 //!   normalised innovation (with the spread of a heading known to degrees,
@@ -482,7 +482,7 @@ impl Engine {
                     let wait = (self.cfg.stop.no_pulse_time_s * 1e6) as i64;
                     while let Some(&(t, m, d)) = self.pending.front().filter(|p| t_us - p.0 >= wait)
                     {
-                        self.batch.push(t, m, d);
+                        self.batch.push(t, m, d, self.noise.yaw_rate_step);
                         self.pending.pop_front();
                     }
                 }
@@ -503,6 +503,8 @@ impl Engine {
     }
 
     fn start_stretch(&mut self, t_us: i64) {
+        let configured = self.cfg.filter.angle_random_walk_deg_per_sqrt_s * DEG;
+        self.noise.arw = self.standstill.arw_in_use(configured);
         self.stretch.start = self.kin.clone();
         self.stretch.lin_offset = Vector::zeros();
         self.stretch.inputs.clear();
@@ -535,13 +537,10 @@ impl Engine {
                 "bias uncertainty too small: inflated"
             );
         }
-        // the car stood still: its samples' spread is the gyro's white noise at least
-        if let (Some(var), Some(interval)) = (batch.variance(), batch.interval_s()) {
-            let dof = (batch.n - 1) as f64;
-            let step = self.noise.yaw_rate_step;
-            self.standstill.add(var, dof, interval, step);
-            let configured = self.cfg.filter.angle_random_walk_deg_per_sqrt_s * DEG;
-            self.noise.arw = self.standstill.arw_in_use(configured);
+        // the car stood still: its samples show the gyro's white noise (used from the next
+        // stretch on, so that every re-run of this one integrates it as it was)
+        if let Some((sum, differences)) = batch.white_noise(self.noise.yaw_rate_step) {
+            self.standstill.add(sum, differences);
         }
         let Some(inn) = observe::zero_rate(&self.noise, &self.filter, &batch, t_us) else {
             return;
@@ -1151,8 +1150,8 @@ impl Engine {
     }
 
     /// The angle random walk the stops have measured (deg/sqrt(s); `None` before
-    /// [`noise::STANDSTILL_NOISE_MIN_SAMPLES`]), and the one the filter uses: the
-    /// configured one or, if louder, the stops'.
+    /// [`noise::STANDSTILL_NOISE_MIN_BLOCKS`]), and the one the filter uses: the configured
+    /// one or, if louder, the stops', from the stretch after they measured it.
     pub fn angle_random_walk(&self) -> (Option<f64>, f64) {
         (self.standstill.arw().map(|a| a / DEG), self.noise.arw / DEG)
     }

@@ -134,43 +134,44 @@ pub const SMOOTHER_CONVERGED_RAD: f64 = 1.7e-5;
 /// small, and the re-run of the stretch was most of the node's work.
 pub const SMOOTHER_LINEAR_M: f64 = SMOOTHER_CONVERGED_M;
 
-/// A standing car's yaw-rate samples show the gyro's white noise: their variance `s^2`
-/// (less the reading's step, `q^2 / 12`, Sheppard's correction) over one sample interval
-/// `dt` is an angle random walk `s^2 dt` (rad^2/s), pooled over the stops by their degrees
-/// of freedom ([`StandstillNoise`]). The filter takes the larger of it and the configured
-/// `[filter] angle_random_walk_deg_per_sqrt_s`: standstill is as quiet as a car gets (the
-/// road and a running drivetrain shake a moving one more, and a sensor's low-pass filter
-/// makes consecutive samples alike, which makes `s^2 dt` too small), so the measurement can
-/// only say that the configuration is too quiet; its value is then a floor. It takes this
-/// many degrees of freedom (samples) before it counts: the variance then known to 10 %
-/// (`sqrt(2 / 200)`), two seconds of a 100 Hz gyro.
-pub const STANDSTILL_NOISE_MIN_SAMPLES: f64 = 200.0;
+/// A standing car's yaw-rate samples show the gyro's white noise. They are taken in blocks
+/// of this length (s), and the difference of two consecutive blocks' means (`T_1`, `T_2`
+/// s long) has variance `arw^2 (1 / T_1 + 1 / T_2)` for white noise of angle random walk
+/// `arw`, as in an Allan variance: a slow drift of the bias cancels in the difference, and
+/// the car's shaking at idle (hertz and more) averages out within a block, as it does in
+/// the heading (what a block's mean keeps of a swing falls as one over its samples). Half a
+/// second: 50 samples of a 100 Hz gyro, 10 of a 20 Hz one.
+pub const STANDSTILL_BLOCK_S: f64 = 0.5;
+/// The differences pooled over the stops before their angle random walk counts: its
+/// square then known to about 18 % (`sqrt(2 / 60)`), half a minute of standing.
+pub const STANDSTILL_NOISE_MIN_BLOCKS: u64 = 60;
 
-/// The white noise the stops have shown so far ([`STANDSTILL_NOISE_MIN_SAMPLES`]).
+/// The white noise the stops have shown so far ([`STANDSTILL_BLOCK_S`]). The filter takes
+/// the larger of it and the configured `[filter] angle_random_walk_deg_per_sqrt_s`: the
+/// configuration may know the sensor is louder on the move (road, drivetrain), and a quiet
+/// standstill cannot say otherwise, but a louder standstill says the configuration is too
+/// quiet. Readings that do not dither ([`super::observe::ZeroRateBatch::white_noise`])
+/// tell nothing, nor does a car that never stops.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StandstillNoise {
-    /// Degrees of freedom pooled.
-    dof: f64,
-    /// Sum of `dof x s^2 dt` (rad^2/s).
+    /// Block differences pooled, and the sum of their `arw^2` estimates (rad^2/s).
+    differences: u64,
     sum: f64,
 }
 
 impl StandstillNoise {
-    /// A standstill's samples: variance `variance` ((rad/s)^2, `dof` degrees of freedom),
-    /// one every `interval_s`, read in steps of `step` (rad/s). Not finite or not positive:
-    /// ignored.
-    pub fn add(&mut self, variance: f64, dof: f64, interval_s: f64, step: f64) {
-        let arw2 = (variance - step * step / 12.0).max(0.0) * interval_s;
-        let valid = variance.is_finite() && dof.is_finite() && interval_s.is_finite();
-        if valid && arw2.is_finite() && dof > 0.0 && interval_s > 0.0 {
-            self.dof += dof;
-            self.sum += dof * arw2;
+    /// A standstill's estimates ([`super::observe::ZeroRateBatch::white_noise`]).
+    pub fn add(&mut self, sum_arw2: f64, differences: u64) {
+        if sum_arw2.is_finite() && differences > 0 {
+            self.differences += differences;
+            self.sum += sum_arw2;
         }
     }
 
-    /// The pooled angle random walk (rad/sqrt(s)), once enough samples are in.
+    /// The pooled angle random walk (rad/sqrt(s)), once enough blocks are in.
     pub fn arw(&self) -> Option<f64> {
-        (self.dof >= STANDSTILL_NOISE_MIN_SAMPLES).then(|| (self.sum / self.dof).sqrt())
+        (self.differences >= STANDSTILL_NOISE_MIN_BLOCKS)
+            .then(|| (self.sum / self.differences as f64).max(0.0).sqrt())
     }
 
     /// The angle random walk the filter uses: the configured one, or the stops' if louder.
@@ -356,35 +357,23 @@ mod tests {
     use super::*;
 
     #[test]
-    fn standstill_noise_is_pooled_by_degrees_of_freedom_less_the_reading_step() {
+    fn standstill_noise_is_pooled_over_the_stops_and_a_floor_under_the_configured_one() {
         let mut s = StandstillNoise::default();
-        let interval = 0.01;
-        // 150 samples are not yet enough to count
-        s.add(4e-6, 150.0, interval, 0.0);
+        // 40 block differences are not yet enough to count
+        s.add(40.0 * 4e-8, 40);
         assert_eq!(s.arw(), None);
         assert_eq!(s.arw_in_use(1e-4), 1e-4);
-        // 150 more at a quarter of the variance: (150 x 4 + 150 x 1) / 300 = 2.5e-6
-        s.add(1e-6, 150.0, interval, 0.0);
-        let pooled = (2.5e-6_f64 * interval).sqrt();
+        // 40 more at a quarter of the variance: (40 x 4 + 40 x 1) / 80 = 2.5e-8 rad^2/s
+        s.add(40.0 * 1e-8, 40);
+        let pooled = 2.5e-8_f64.sqrt();
         assert!((s.arw().unwrap() - pooled).abs() < 1e-12);
         // louder than configured: the stops'; quieter: the configuration's
         assert_eq!(s.arw_in_use(1e-4), pooled);
         assert_eq!(s.arw_in_use(1e-3), 1e-3);
-        // readings that only toggle between steps of 0.01 rad/s spread by the step
-        // alone (variance q^2 / 12): no white noise in them
-        let mut steps = StandstillNoise::default();
-        steps.add(1e-4 / 12.0, 1000.0, interval, 0.01);
-        assert_eq!(steps.arw(), Some(0.0));
         // what cannot be a measurement is ignored
-        for (var, dof, dt) in [
-            (f64::NAN, 500.0, 0.01),
-            (1e-6, 0.0, 0.01),
-            (1e-6, 500.0, 0.0),
-        ] {
-            let mut n = StandstillNoise::default();
-            n.add(var, dof, dt, 0.0);
-            assert_eq!(n.arw(), None, "{var} {dof} {dt}");
-        }
+        s.add(f64::NAN, 500);
+        s.add(1.0, 0);
+        assert!((s.arw().unwrap() - pooled).abs() < 1e-12);
     }
 
     #[test]

@@ -228,10 +228,65 @@ pub struct ZeroRateBatch {
     sum_t: f64,
     pub first_us: Option<i64>,
     pub last_us: i64,
+    /// The samples in blocks of [`super::noise::STANDSTILL_BLOCK_S`], for the white noise.
+    blocks: Blocks,
+}
+
+/// Consecutive blocks of a standstill's samples: the differences of their means measure
+/// the white noise the way an Allan variance does ([`ZeroRateBatch::white_noise`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Blocks {
+    /// The block being filled: its samples' sum and count, its first and last instants.
+    sum: f64,
+    n: u64,
+    first_us: i64,
+    last_us: i64,
+    /// The last closed block's mean and length (`n dt`, s).
+    previous: Option<(f64, f64)>,
+    /// Sum of `(m_k+1 - m_k)^2 / (1 / T_k + 1 / T_k+1)` (rad^2/s) and their count, less
+    /// the reading step's part.
+    sum_arw2: f64,
+    differences: u64,
+}
+
+impl Blocks {
+    fn push(&mut self, t_us: i64, measured: f64, step: f64) {
+        let block_us = (super::noise::STANDSTILL_BLOCK_S * 1e6) as i64;
+        if self.n > 0 && t_us - self.last_us > block_us {
+            // a gap: no difference across it
+            self.n = 0;
+            self.previous = None;
+        }
+        if self.n == 0 {
+            (self.sum, self.first_us) = (0.0, t_us);
+        }
+        self.sum += measured;
+        self.n += 1;
+        self.last_us = t_us;
+        if self.n >= 2 && t_us - self.first_us >= block_us {
+            let n = self.n as f64;
+            let dt = (t_us - self.first_us) as f64 * 1e-6 / (n - 1.0);
+            let (mean, length) = (self.sum / n, n * dt);
+            if let Some((m, l)) = self.previous {
+                // white noise of angle random walk `a` gives a mean over `T` s a variance
+                // `a^2 / T`; a dithered reading step adds `q^2 / 12` per sample, which the
+                // propagation counts apart
+                let arw2 = (mean - m).powi(2) / (1.0 / l + 1.0 / length) - step * step / 12.0 * dt;
+                if arw2.is_finite() {
+                    self.sum_arw2 += arw2;
+                    self.differences += 1;
+                }
+            }
+            self.previous = Some((mean, length));
+            self.n = 0;
+        }
+    }
 }
 
 impl ZeroRateBatch {
-    pub fn push(&mut self, t_us: i64, measured: f64, dtemp: f64) {
+    /// A standing sample: `measured` rad/s at `t_us`, `dtemp` degC from the reference; the
+    /// reading's step is `step` rad/s.
+    pub fn push(&mut self, t_us: i64, measured: f64, dtemp: f64, step: f64) {
         let first = *self.first_us.get_or_insert(t_us);
         self.n += 1;
         self.sum += measured;
@@ -239,6 +294,7 @@ impl ZeroRateBatch {
         self.sum_dtemp += dtemp;
         self.sum_t += (t_us - first) as f64 * 1e-6;
         self.last_us = t_us;
+        self.blocks.push(t_us, measured, step);
     }
 
     pub fn duration_s(&self) -> f64 {
@@ -260,9 +316,15 @@ impl ZeroRateBatch {
         Some(((self.sum_sq - n * mean * mean) / (n - 1.0)).max(0.0))
     }
 
-    /// The mean interval between samples (s).
-    pub fn interval_s(&self) -> Option<f64> {
-        (self.n >= 2).then(|| self.duration_s() / (self.n - 1) as f64)
+    /// The gyro's white noise as these samples show it: the sum of the blocks' estimates
+    /// of `arw^2` (rad^2/s) and their number (see [`super::noise::StandstillNoise`]).
+    /// `None` where the readings do not dither (their spread, less the step's `q^2 / 12`,
+    /// under half a step `q`): a constant read in steps shows the step, not the sensor.
+    pub fn white_noise(&self, step: f64) -> Option<(f64, u64)> {
+        let spread2 = self.variance()? - step * step / 12.0;
+        let dithered = spread2 >= (0.5 * step).powi(2);
+        (dithered && self.blocks.differences > 0)
+            .then_some((self.blocks.sum_arw2, self.blocks.differences))
     }
 }
 
@@ -434,6 +496,7 @@ mod tests {
     use super::*;
     use crate::config::Config;
     use crate::engine::state::{Calibration, SCALE};
+    use crate::engine::tests::Normal;
 
     fn filter() -> (Noise, Filter) {
         let noise = Noise::from_config(&Config::default());
@@ -454,6 +517,88 @@ mod tests {
             weight += w;
         }
         sum / weight
+    }
+
+    const DEG: f64 = std::f64::consts::PI / 180.0;
+
+    /// A standstill of `secs` at 100 Hz whose readings are `rate(k)` (rad/s), read in steps
+    /// of `step`.
+    fn standstill(secs: f64, step: f64, mut rate: impl FnMut(usize) -> f64) -> ZeroRateBatch {
+        let mut b = ZeroRateBatch::default();
+        for k in 0..(secs * 100.0) as usize {
+            let r = rate(k);
+            let read = if step > 0.0 {
+                (r / step).round() * step
+            } else {
+                r
+            };
+            b.push(10_000 * k as i64, read, 0.0, step);
+        }
+        b
+    }
+
+    fn arw_of(b: &ZeroRateBatch, step: f64) -> Option<f64> {
+        b.white_noise(step)
+            .map(|(sum, k)| (sum / k as f64).max(0.0).sqrt())
+    }
+
+    #[test]
+    fn a_standstill_shows_the_white_noise_and_not_what_averages_out_or_drifts() {
+        let sigma = 0.1 * DEG; // per sample at 100 Hz: 0.01 deg/sqrt(s)
+        let want = sigma * 0.01f64.sqrt();
+        let mut n = Normal(0x9E37_79B9_7F4A_7C15);
+        let white = standstill(60.0, 0.0, |_| 0.02 + sigma * n.draw());
+        let got = arw_of(&white, 0.0).unwrap();
+        assert!(
+            (got / want - 1.0).abs() < 0.15,
+            "{} against {}",
+            got / DEG,
+            want / DEG
+        );
+        // read in steps of a fifth of the noise (dithered): the step's own part is left out
+        let step = 0.2 * sigma;
+        let mut n = Normal(7);
+        let stepped = standstill(60.0, step, |_| 0.02 + sigma * n.draw());
+        let got = arw_of(&stepped, step).unwrap();
+        assert!((got / want - 1.0).abs() < 0.15, "{}", got / DEG);
+        // the car shaking at idle (a 25 Hz swing of three times that spread) and a bias
+        // drifting by 0.05 deg/s over the stop integrate to nothing a heading keeps
+        let shake = standstill(30.0, 0.0, |k| {
+            3.0 * sigma * (k as f64 * 0.5 * std::f64::consts::PI).sin()
+        });
+        // (counted as white noise, its spread would read 2.1 times `want`; what a block's
+        // mean keeps of a swing falls as one over the block's samples)
+        let got = arw_of(&shake, 0.0).unwrap();
+        assert!(got < 0.5 * want, "{}", got / DEG);
+        let drift = standstill(30.0, 0.0, |k| 0.05 * DEG * k as f64 / 3000.0);
+        assert!(arw_of(&drift, 0.0).unwrap() < 0.05 * want);
+        // a quiet sensor read in coarse steps toggles between two of them: that is the
+        // step, not the sensor, and says nothing
+        let coarse = 0.244 * DEG;
+        let mut n = Normal(11);
+        let toggling = standstill(30.0, coarse, |_| 0.5 * coarse + 0.01 * DEG * n.draw());
+        assert!(toggling.variance().unwrap() > 0.2 * coarse * coarse);
+        assert_eq!(toggling.white_noise(coarse), None);
+    }
+
+    #[test]
+    fn a_gap_in_a_standstill_is_not_read_as_noise() {
+        // two halves of white noise with a 3 s gap between them: the same estimate as
+        // without the gap (no block difference spans it)
+        let sigma = 0.1 * DEG;
+        let mut n = Normal(3);
+        let mut b = ZeroRateBatch::default();
+        for k in 0..3000i64 {
+            let t = 10_000 * k + if k >= 1500 { 3_000_000 } else { 0 };
+            b.push(t, sigma * n.draw(), 0.0, 0.0);
+        }
+        // blocks of 51 samples (the first and the one 500 ms on), 29 to a half, and the
+        // partial block before the gap dropped: 28 differences each side
+        let (_, differences) = b.white_noise(0.0).unwrap();
+        assert_eq!(differences, 2 * 28);
+        let got = arw_of(&b, 0.0).unwrap();
+        let want = sigma * 0.01f64.sqrt();
+        assert!((got / want - 1.0).abs() < 0.15, "{}", got / DEG);
     }
 
     #[test]
@@ -583,7 +728,7 @@ mod tests {
         let mut b = ZeroRateBatch::default();
         let true_bias = 0.1f64.to_radians();
         for i in 0..500 {
-            b.push(i * 10_000, true_bias, 0.0);
+            b.push(i * 10_000, true_bias, 0.0, noise.yaw_rate_step);
         }
         let inn = zero_rate(&noise, &f, &b, 5_000_000).unwrap();
         let dx = inn.apply(&mut f);
@@ -610,7 +755,7 @@ mod tests {
         let sigma_dps = |noise: &Noise, values: &dyn Fn(i64) -> f64| {
             let mut b = ZeroRateBatch::default();
             for i in 0..1000 {
-                b.push(i * 10_000, values(i).to_radians(), 0.0);
+                b.push(i * 10_000, values(i).to_radians(), 0.0, noise.yaw_rate_step);
             }
             zero_rate(noise, &f, &b, 10_000_000).unwrap().r[(0, 0)]
                 .sqrt()

@@ -6,6 +6,23 @@ use crate::config::Config;
 
 const DPP: f64 = 70.0 / 178.0;
 
+/// Deterministic standard normal draws (xorshift64 and Box-Muller), for a sensor's noise.
+pub(super) struct Normal(pub(super) u64);
+
+impl Normal {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+
+    pub(super) fn draw(&mut self) -> f64 {
+        let (u, v) = (self.uniform(), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+}
+
 /// A noiseless test vehicle: drives at `speed` with yaw rate `rate_dps` (ccw), feeding the
 /// engine 100 Hz yaw-rate and 50 Hz odometer inputs from the contract gyro (true zero point
 /// `zero_mv`, true sensitivity `sens`).
@@ -65,13 +82,11 @@ impl Car {
         self.drive(secs, 0.0, 0.0);
     }
 
-    /// Stand for `secs` with the gyro reading `amplitude_dps` above and below its zero
-    /// point in turn (100 Hz): a white noise of that standard deviation.
-    fn stand_noisy(&mut self, secs: f64, amplitude_dps: f64) {
+    /// Stand for `secs` with the gyro's white noise of `sigma_dps` per 100 Hz sample.
+    fn stand_noisy(&mut self, secs: f64, sigma_dps: f64, noise: &mut Normal) {
         for i in 0..(secs * 100.0).round() as i64 {
             self.t_us += 10_000;
-            let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
-            let mv = self.zero_mv + self.sens * sign * amplitude_dps;
+            let mv = self.zero_mv + self.sens * sigma_dps * noise.draw();
             self.engine.handle(self.t_us, gyro(mv, self.temperature));
             if i % 2 == 1 {
                 self.engine
@@ -441,27 +456,26 @@ fn a_gyro_louder_at_a_stop_than_configured_sets_the_angle_random_walk() {
     // while the car stands: 0.1 x sqrt(0.01 s) = 0.01 deg/sqrt(s), and a moving car is no
     // quieter than a standing one
     let configured = cfg().filter.angle_random_walk_deg_per_sqrt_s;
-    let mut car = Car::new(&cfg());
-    car.beacon(1, LAT0, LON0);
-    car.drive(10.0, 10.0, 0.0);
+    let (mut car, _) = Car::aligned_east();
     assert_eq!(car.engine.angle_random_walk(), (None, configured));
-    car.stand_noisy(10.0, 0.1);
-    car.drive(0.1, 10.0, 0.0);
+    car.stand_noisy(40.0, 0.1, &mut Normal(5));
+    car.drive(10.0, 10.0, 0.0);
     let (measured, in_use) = car.engine.angle_random_walk();
-    let measured = measured.expect("a 10 s stop measures the noise");
-    assert!((measured - 0.01).abs() < 1e-4, "{measured}");
-    assert_eq!(in_use, measured);
-    assert!((car.engine.noise.arw - 0.01 * DEG).abs() < 1e-6);
-    // a quiet gyro (this test's readings are exact) leaves the configured value in use:
-    // the car's vibration, a sensor's filter and a moving car can only add to it
-    let mut quiet = Car::new(&cfg());
-    quiet.beacon(1, LAT0, LON0);
-    quiet.drive(10.0, 10.0, 0.0);
-    quiet.stand(10.0);
-    quiet.drive(0.1, 10.0, 0.0);
-    let (measured, in_use) = quiet.engine.angle_random_walk();
-    assert!(measured.expect("measured") < 1e-3, "{measured:?}");
+    let measured = measured.expect("a 40 s stop measures the noise");
+    assert!((measured / 0.01 - 1.0).abs() < 0.15, "{measured}");
+    // the stretch since the last fix goes on with what it was integrated with (its
+    // re-runs agree with it); the next fix starts one with the stops' noise
     assert_eq!(in_use, configured);
+    car.beacon_at(3, car.pulses as f64 * DPP, 0.0);
+    assert_eq!(car.engine.angle_random_walk().1, measured);
+    assert!((car.engine.noise.arw - measured * DEG).abs() < 1e-12);
+    // a quiet gyro (this test's readings are exact) leaves the configured value in use:
+    // a moving car's road and drivetrain can only add to it
+    let (mut quiet, _) = Car::aligned_east();
+    quiet.stand(40.0);
+    quiet.drive(10.0, 10.0, 0.0);
+    quiet.beacon_at(3, quiet.pulses as f64 * DPP, 0.0);
+    assert_eq!(quiet.engine.angle_random_walk(), (None, configured));
 }
 
 #[test]
