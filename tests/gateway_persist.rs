@@ -1,6 +1,6 @@
 //! The state file: what is saved loads back, damage is set aside (never fatal), and a
 //! `kill -9` at any moment of a save leaves a file that loads.
-use beacon_dr::engine::PersistedCalibration;
+use beacon_dr::engine::{PersistedCalibration, PersistedNoise};
 use beacon_dr::gateway::persist::{self, Loaded, Rejected, StateStore};
 use beacon_dr::node::{PersistedPosition, PersistedState};
 use std::io::{BufRead, BufReader};
@@ -26,6 +26,10 @@ fn calibrated_state() -> PersistedState {
                 .map(|i| if i % 6 == 0 { 1e-4 } else { 0.0 })
                 .collect(),
             bias_per_speed: false,
+            standstill_noise: Some(PersistedNoise {
+                angle_random_walk_deg_per_sqrt_s: 0.012,
+                blocks: 120,
+            }),
         }),
         position: Some(PersistedPosition {
             latitude_deg: 35.6812362,

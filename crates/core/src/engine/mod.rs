@@ -247,6 +247,19 @@ pub struct PersistedCalibration {
     /// state saved with the other meaning restores that coefficient to its prior.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub bias_per_speed: bool,
+    /// The gyro's white noise the stops measured ([`noise::StandstillNoise`]): a drive
+    /// without stops keeps what the last one with stops measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub standstill_noise: Option<PersistedNoise>,
+}
+
+/// [`noise::StandstillNoise`] in physical units.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct PersistedNoise {
+    /// The pooled angle random walk (deg/sqrt(s)) ...
+    pub angle_random_walk_deg_per_sqrt_s: f64,
+    /// ... over this many block differences.
+    pub blocks: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -1362,6 +1375,13 @@ impl Engine {
                 odometer_scale_error: cal.odo_scale,
                 covariance,
                 bias_per_speed: self.kin.speed_regressor,
+                standstill_noise: self
+                    .standstill
+                    .pooled()
+                    .map(|(arw, blocks)| PersistedNoise {
+                        angle_random_walk_deg_per_sqrt_s: arw / DEG,
+                        blocks,
+                    }),
             }),
             position: match (&self.frame, e.mode) {
                 (Some(f), m) if m != Mode::NoPosition => {
@@ -1389,7 +1409,8 @@ impl Engine {
     /// The calibration resumes with its uncertainty, the bias's grown by
     /// [`noise::RESTART_BIAS_SIGMA_RAD_S`] (time and temperature passed while off; for a yaw
     /// rate from wheels the tyres' coefficient by [`noise::RESTART_TYRE_FRACTION`] of its
-    /// prior instead); one saved from another yaw-rate source starts from its priors. The
+    /// prior instead); one saved from another yaw-rate source starts from its priors (and
+    /// from the configured angle random walk, not the one its stops measured). The
     /// position is restored as saved; the node discards it
     /// ([`Engine::discard_restored_position`]) if the odometer proves the car moved.
     pub fn restore(&mut self, p: &PersistedState, t_us: i64) {
@@ -1442,6 +1463,12 @@ impl Engine {
                     }
                 }
                 source_changed = c.bias_per_speed != per_speed;
+                if let Some(n) = c.standstill_noise.filter(|_| !source_changed) {
+                    self.standstill = noise::StandstillNoise::restored(
+                        n.angle_random_walk_deg_per_sqrt_s * DEG,
+                        n.blocks,
+                    );
+                }
             }
             _ => {
                 // a file without the filter's calibration: its display values

@@ -174,6 +174,24 @@ impl StandstillNoise {
             .then(|| (self.sum / self.differences as f64).max(0.0).sqrt())
     }
 
+    /// What has been pooled: the angle random walk (rad/sqrt(s)) and the differences,
+    /// however few (for a restart to resume from).
+    pub fn pooled(&self) -> Option<(f64, u64)> {
+        (self.differences > 0).then(|| {
+            let arw2 = (self.sum / self.differences as f64).max(0.0);
+            (arw2.sqrt(), self.differences)
+        })
+    }
+
+    /// [`StandstillNoise::pooled`] resumed (a saved state); what cannot be one is nothing.
+    pub fn restored(arw: f64, differences: u64) -> Self {
+        let mut s = Self::default();
+        if arw.is_finite() && arw >= 0.0 {
+            s.add(arw * arw * differences as f64, differences);
+        }
+        s
+    }
+
     /// The angle random walk the filter uses: the configured one, or the stops' if louder.
     pub fn arw_in_use(&self, configured: f64) -> f64 {
         self.arw().map_or(configured, |a| a.max(configured))

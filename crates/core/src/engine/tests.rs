@@ -1290,6 +1290,32 @@ fn persisted_state_round_trips_and_a_discarded_position_waits_for_a_beacon() {
     assert_eq!(e.counters().restored_positions_discarded, 1);
 }
 
+/// The gyro's noise the stops measured survives a restart (a drive without stops would
+/// never measure it again), and goes with its yaw-rate source.
+#[test]
+fn the_measured_noise_survives_a_restart() {
+    let (mut car, _) = Car::aligned_east();
+    car.stand_noisy(40.0, 0.1, &mut Normal(9));
+    car.drive(1.0, 10.0, 0.0);
+    let (measured, _) = car.engine.angle_random_walk();
+    let measured = measured.expect("measured");
+    let saved = car.engine.persisted_state();
+    let text = serde_json_like(&saved);
+    assert!(text.contains("angle_random_walk_deg_per_sqrt_s"), "{text}");
+    let back: PersistedState = toml::from_str(&text).unwrap();
+    let mut e = Engine::new(&cfg());
+    e.restore(&back, 0);
+    let (restored, in_use) = e.angle_random_walk();
+    assert!((restored.unwrap() - measured).abs() < 1e-9);
+    assert!((in_use - measured).abs() < 1e-9, "used from the restart on");
+    // another yaw-rate source (two wheels' speeds) starts from the configuration
+    let mut wheels = Engine::new(&cfg());
+    wheels.set_speed_proportional_bias(0.1);
+    wheels.restore(&back, 0);
+    let configured = cfg().filter.angle_random_walk_deg_per_sqrt_s;
+    assert_eq!(wheels.angle_random_walk(), (None, configured));
+}
+
 /// The persisted state as the gateway serialises it (serde through `toml`, the core's one
 /// serialisation dependency, proves the derive without pulling in `serde_json`).
 fn serde_json_like(p: &PersistedState) -> String {
