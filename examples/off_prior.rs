@@ -15,7 +15,8 @@
 //! scenario run as `simulate` would (input.log, truth.csv, ...), into
 //! `WRITE_DIR/<variant>-<scenario>/` (`WRITE_DIR` defaults to `off-prior`), for
 //! `beacon-dr replay DIR/input.log -o DIR/out.log` and `beacon-dr evaluate --truth
-//! DIR/truth.csv DIR/out.log`.
+//! DIR/truth.csv DIR/out.log`. `CONFIG=FILE.toml` runs the engine with that configuration
+//! instead of the default one (as `replay --config` would).
 //! A variant's numbers against the `default` line say how honest the radius stays when
 //! a car's sensors differ from the configuration; the configuration's `[filter]` keys
 //! are the way to tell the filter about another sensor.
@@ -118,7 +119,8 @@ fn run() -> anyhow::Result<()> {
         Err(_) => None,
     };
     let write_dir = std::env::var("WRITE_DIR").unwrap_or_else(|_| "off-prior".into());
-    let cfg = Config::default();
+    let config = std::env::var_os("CONFIG").map(std::path::PathBuf::from);
+    let cfg = Config::load(config.as_deref())?;
     for (variant, tweak) in variants {
         for name in &scenarios {
             let mut sc = sim::scenarios::by_name(name).expect("a scenario of the list");

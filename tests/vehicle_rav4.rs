@@ -18,7 +18,7 @@ use std::process::{Command, Stdio};
 use beacon_dr::analysis::evaluate::{OutputLog, evaluate};
 use beacon_dr::analysis::truth::read_truth_file;
 use beacon_dr::bus::Routing;
-use beacon_dr::candump::Reader;
+use beacon_dr::candump::{self, Reader};
 use beacon_dr::config::Config;
 use beacon_dr::gateway::replay::replay_with;
 use beacon_dr::node::Node;
@@ -427,48 +427,52 @@ fn other_beacon_seeds_and_spacings_are_covered_too() {
 /// byte 0's two low bits and byte 1 hold the raw value.
 fn with_yaw_moved(pack: &Path, steps: i32) -> Vec<u8> {
     let log = std::fs::read_to_string(pack.join("rav4-seg40.log")).unwrap();
-    let mut out = String::with_capacity(log.len());
+    let mut out = Vec::with_capacity(log.len());
     let mut rewritten = 0;
     for line in log.lines() {
-        let fields: Vec<&str> = line.split(' ').collect();
-        match fields[..] {
-            [t, "can0", frame] if frame.starts_with("024#") => {
-                let mut b: Vec<u8> = (4..frame.len())
-                    .step_by(2)
-                    .map(|i| u8::from_str_radix(&frame[i..i + 2], 16).unwrap())
-                    .collect();
-                let raw = (u32::from(b[0] & 0x03) << 8) | u32::from(b[1]);
-                let moved = (raw as i32 + steps).clamp(0, 1023) as u32;
+        match candump::parse_log_line(line).unwrap() {
+            Some((mut f, "can0")) if f.frame.id == 0x024 => {
+                let b = &mut f.frame.data;
+                let raw = (i32::from(b[0] & 0x03) << 8) | i32::from(b[1]);
+                let moved = (raw + steps).clamp(0, 1023);
                 b[0] = (b[0] & 0xFC) | (moved >> 8) as u8;
                 b[1] = (moved & 0xFF) as u8;
-                let hex: String = b.iter().map(|x| format!("{x:02X}")).collect();
-                out.push_str(&format!("{t} can0 024#{hex}\n"));
+                candump::format_line(&mut out, f.t_us, b"can0", &f.frame);
                 rewritten += 1;
             }
             _ => {
-                out.push_str(line);
-                out.push('\n');
+                out.extend_from_slice(line.as_bytes());
+                out.push(b'\n');
             }
         }
     }
     assert!(rewritten > 4000, "{rewritten} KINEMATICS frames");
-    out.into_bytes()
+    out
 }
 
 /// A car's yaw-rate signal may read degrees per second at rest (an ESC sensor's data sheet
 /// allows 3.75 deg/s over life and temperature), and this drive never stops, so only the
 /// fixes can show it. Told so (`[filter] bias_sigma_dps = 1.25`, that limit at 3 sigma),
 /// the filter learns the drive with its yaw rate moved by 8 steps, +-1.95 deg/s (-1.54 and
-/// +2.36 deg/s at rest in all) like the drive as recorded: the radius covers the error and the error
-/// before each fix from the fourth on is within 2 % of the leg. (With the default prior,
-/// 0.5 deg/s, -1.95 deg/s covers 38-90 % of the outputs: a prior that small is trusted over
-/// the fixes.)
+/// +2.36 deg/s at rest in all) like the drive as recorded: the radius covers the error and
+/// the error before each fix from the fourth on is within 2 % of the leg. (With the default
+/// prior, 0.5 deg/s, -1.95 deg/s covers 89.8 and 37.8 % of the outputs at 120 and 150 m: a
+/// prior that small is trusted over the fixes. Printed, not asserted: `--nocapture`.)
 #[test]
 fn a_yaw_rate_offset_of_degrees_per_second_is_learnt_from_the_fixes() {
     let Some(pack) = pack("a_yaw_rate_offset_of_degrees_per_second_is_learnt_from_the_fixes")
     else {
         return;
     };
+    let default_prior = preset(&pack);
+    let low = with_yaw_moved(&pack, -8);
+    for every_m in [120.0, 150.0] {
+        let e = replay_log_with_beacons(&default_prior, &pack, &low, every_m, 1).evaluation;
+        eprintln!(
+            "offset -1.952 deg/s, every {every_m} m, the default prior: coverage {:.1} %",
+            100.0 * e.coverage
+        );
+    }
     let mut cfg = preset(&pack);
     cfg.filter.bias_sigma_dps = 1.25;
     for steps in [-8, 8] {

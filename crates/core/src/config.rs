@@ -228,11 +228,12 @@ pub struct FilterConfig {
     /// stops only the fixes show it, and until they do this is the heading's drift rate.
     /// Set it from the sensor's data sheet where the signal may read more at rest (an ESC
     /// sensor's allows 3.75 deg/s over life and temperature): a prior this small is trusted
-    /// over the fixes, and the RAV4's drive with its yaw rate moved by -1.95 deg/s covers 38-90 %
-    /// of its outputs with 0.5 and 100 % with 1.25. Not the default, because a wide prior
-    /// costs drives without stops: there the first chord's length, shortened by a bend or by
-    /// the odometer alike, cannot tell the two apart, and with 1.25 the simulated drive
-    /// without stops whose pulses are 3 % short takes the bend and covers 65 % (`off_prior`).
+    /// over the fixes, and the RAV4's drive with its yaw rate moved by -1.95 deg/s covers
+    /// 38-90 % of its outputs with 0.5 and 100 % with 1.25 (`tests/vehicle_rav4.rs` prints
+    /// both). Not the default, because a wide prior costs drives without stops: there the
+    /// first chord's length, shortened by a bend or by the odometer alike, cannot tell the
+    /// two apart, and with 1.25 the simulated drive without stops whose pulses are 3 % short
+    /// takes the bend and covers 65 % (`CONFIG=... off_prior`).
     pub bias_sigma_dps: f64,
     /// Bias random walk (deg/s per sqrt(s)).
     pub bias_random_walk_dps_per_sqrt_s: f64,

@@ -170,8 +170,9 @@ impl StandstillNoise {
 
     /// The pooled angle random walk (rad/sqrt(s)), once enough blocks are in.
     pub fn arw(&self) -> Option<f64> {
-        (self.differences >= STANDSTILL_NOISE_MIN_BLOCKS)
-            .then(|| (self.sum / self.differences as f64).max(0.0).sqrt())
+        self.pooled()
+            .filter(|&(_, differences)| differences >= STANDSTILL_NOISE_MIN_BLOCKS)
+            .map(|(arw, _)| arw)
     }
 
     /// What has been pooled: the angle random walk (rad/sqrt(s)) and the differences,

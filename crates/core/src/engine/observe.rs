@@ -495,6 +495,8 @@ pub fn align(
 mod tests {
     use super::*;
     use crate::config::Config;
+    use crate::engine::DEG;
+    use crate::engine::noise::StandstillNoise;
     use crate::engine::state::{Calibration, SCALE};
     use crate::engine::tests::Normal;
 
@@ -519,8 +521,6 @@ mod tests {
         sum / weight
     }
 
-    const DEG: f64 = std::f64::consts::PI / 180.0;
-
     /// A standstill of `secs` at 100 Hz whose readings are `rate(k)` (rad/s), read in steps
     /// of `step`.
     fn standstill(secs: f64, step: f64, mut rate: impl FnMut(usize) -> f64) -> ZeroRateBatch {
@@ -537,9 +537,12 @@ mod tests {
         b
     }
 
+    /// What the stops would pool of this one standstill alone.
     fn arw_of(b: &ZeroRateBatch, step: f64) -> Option<f64> {
-        b.white_noise(step)
-            .map(|(sum, k)| (sum / k as f64).max(0.0).sqrt())
+        let (sum, differences) = b.white_noise(step)?;
+        let mut pooled = StandstillNoise::default();
+        pooled.add(sum, differences);
+        pooled.pooled().map(|(arw, _)| arw)
     }
 
     #[test]

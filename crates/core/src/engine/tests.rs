@@ -56,13 +56,16 @@ impl Car {
 
     /// Drive for `secs` at `speed` m/s turning at `rate_dps` (positive = left).
     fn drive(&mut self, secs: f64, speed: f64, rate_dps: f64) {
+        self.drive_reading(secs, speed, || rate_dps);
+    }
+
+    /// [`Car::drive`] with the gyro reading `rate_dps()` (deg/s) at each 100 Hz sample.
+    fn drive_reading(&mut self, secs: f64, speed: f64, mut rate_dps: impl FnMut() -> f64) {
         let steps = (secs * 100.0).round() as i64;
         for i in 0..steps {
             self.t_us += 10_000;
-            self.engine.handle(
-                self.t_us,
-                gyro(self.zero_mv + self.sens * rate_dps, self.temperature),
-            );
+            let mv = self.zero_mv + self.sens * rate_dps();
+            self.engine.handle(self.t_us, gyro(mv, self.temperature));
             self.distance += speed * 0.01;
             if i % 2 == 1 {
                 let before = self.pulses;
@@ -84,15 +87,7 @@ impl Car {
 
     /// Stand for `secs` with the gyro's white noise of `sigma_dps` per 100 Hz sample.
     fn stand_noisy(&mut self, secs: f64, sigma_dps: f64, noise: &mut Normal) {
-        for i in 0..(secs * 100.0).round() as i64 {
-            self.t_us += 10_000;
-            let mv = self.zero_mv + self.sens * sigma_dps * noise.draw();
-            self.engine.handle(self.t_us, gyro(mv, self.temperature));
-            if i % 2 == 1 {
-                self.engine
-                    .handle(self.t_us + 1, Input::Odometer { metres: 0.0 });
-            }
-        }
+        self.drive_reading(secs, 0.0, || sigma_dps * noise.draw());
     }
 
     /// Stand for `secs` with a car's yaw-rate signal (100 Hz) reading `deg_s` throughout.
