@@ -79,13 +79,20 @@ fn log_filter() -> (Targets, Option<String>) {
 }
 
 /// The exit status of a failed command: 1, or the command's own for a failure it
-/// documents (`vehicle check`: a verdict `check`).
+/// documents (`vehicle check`: a verdict `check`; `demo`: arguments that do not mix, 2 as
+/// for any wrong argument).
 fn exit_status(e: &anyhow::Error) -> u8 {
     #[cfg(feature = "tools")]
     if e.downcast_ref::<beacon_dr::analysis::vehicle_check::VerdictsToCheck>()
         .is_some()
     {
         return beacon_dr::analysis::vehicle_check::EXIT_CHECK;
+    }
+    #[cfg(feature = "tools")]
+    if e.downcast_ref::<beacon_dr::analysis::demo::ArgumentConflict>()
+        .is_some()
+    {
+        return beacon_dr::analysis::demo::EXIT_USAGE;
     }
     let _ = e;
     1

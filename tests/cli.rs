@@ -1704,8 +1704,18 @@ fn demo_says_which_seeds_it_takes_and_why_seed_and_seeds_do_not_mix() {
             &["--out /nonexistent/d and --seeds 2 do not mix"][..],
         ),
     ] {
+        // a wrong argument: status 2, as clap gives, with the one line that explains it
         let r = run_cmd(bin().args(args));
-        r.fails_with(parts);
+        assert_eq!(r.code, Some(2), "{r:#?}");
+        let errors: Vec<&str> = r
+            .stderr
+            .lines()
+            .filter(|l| l.starts_with("error: "))
+            .collect();
+        assert_eq!(errors.len(), 1, "one error line: {r:#?}");
+        for p in parts {
+            assert!(errors[0].contains(p), "{p:?} in {}", r.stderr);
+        }
         assert!(!r.stderr.contains("Usage:"), "{}", r.stderr);
     }
 }

@@ -225,15 +225,25 @@ pub fn table(results: &[ScenarioResult]) -> String {
     );
     for r in results {
         let c = &r.claim;
-        let paper = c.paper_m.map_or("-".to_string(), |v| format!("{v:.1}"));
+        // each value with its unit: the rows mix metres and % of the leg
+        let with_unit = |v: String| {
+            if v == "-" {
+                v
+            } else {
+                format!("{v} {}", c.unit)
+            }
+        };
+        let paper = c
+            .paper_m
+            .map_or("-".to_string(), |v| with_unit(format!("{v:.1}")));
         let _ = writeln!(
             t,
             "{:<14} {:<46} {:>8} {:>10} {:>12} {:>8} {:>9}",
             r.scenario,
             c.what,
             paper,
-            cell(c.corrected_m, 2),
-            cell(c.uncorrected_m, 1),
+            with_unit(cell(c.corrected_m, 2)),
+            with_unit(cell(c.uncorrected_m, 1)),
             cell(100.0 * r.corrected.coverage, 1),
             cell(r.corrected.radius_ratio, 2)
         );
@@ -261,20 +271,30 @@ pub fn table(results: &[ScenarioResult]) -> String {
     t
 }
 
+/// Two arguments that do not go together: a wrong argument, so the command exits with
+/// clap's status for one (2), though the message is this one (clap's usage line after a
+/// conflict shows the command with one of the two and misleads).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct ArgumentConflict(pub String);
+
+/// The exit status of a wrong argument (clap's).
+pub const EXIT_USAGE: u8 = 2;
+
 impl DemoArgs {
     pub fn run(self) -> anyhow::Result<()> {
-        // said here rather than by clap, whose usage line after a conflict shows the
-        // command with one of the two and misleads
         if let (Some(seed), Some(n)) = (self.seed, self.seeds) {
-            anyhow::bail!(
+            return Err(ArgumentConflict(format!(
                 "--seed {seed} and --seeds {n} do not mix: --seed runs each scenario once on that seed, --seeds N runs seeds 1..=N and summarises them; give one of the two"
-            );
+            ))
+            .into());
         }
         if let (Some(dir), Some(n)) = (&self.out, self.seeds) {
-            anyhow::bail!(
+            return Err(ArgumentConflict(format!(
                 "--out {} and --seeds {n} do not mix: --out writes the files of one drive per scenario; run `demo --seed N --out DIR` for the drive of one seed",
                 dir.display()
-            );
+            ))
+            .into());
         }
         let cfg = crate::gateway::load_config(self.config.as_deref())?;
         let names: Vec<String> = if self.scenario.is_empty() {

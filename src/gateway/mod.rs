@@ -28,8 +28,12 @@ use std::path::{Path, PathBuf};
 
 /// `beacon-dr run --can IFACE [--config FILE] [--state-dir DIR]`.
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Exit status: 0 after SIGTERM or SIGINT (the state saved); on a permanent error, after a message saying what to do: 68 not a CAN interface, 69 no CAN support in the kernel (`modprobe can can_raw`), 77 permission denied (the unit does not restart on these); 1 another error (the configuration, the DBC). An interface that does not exist yet is waited for."
+)]
 pub struct RunArgs {
-    /// SocketCAN interface to serve (e.g. can0, vcan0).
+    /// SocketCAN interface to serve (e.g. can0, vcan0); where the configuration names its
+    /// vehicle, beacon and output interfaces, only the buses it leaves out.
     #[arg(long, value_name = "IFACE", value_parser = parse_interface_name)]
     pub can: String,
     /// Configuration file (TOML); without it the built-in defaults are used.
