@@ -30,6 +30,7 @@ fn calibrated_state() -> PersistedState {
                 angle_random_walk_deg_per_sqrt_s: 0.012,
                 blocks: 120,
             }),
+            bias_random_walk_dps_per_sqrt_s: Some(0.0024),
         }),
         position: Some(PersistedPosition {
             latitude_deg: 35.6812362,

@@ -376,6 +376,51 @@ fn a_gyro_scale_several_percent_off_nominal_keeps_the_radius_honest_on_the_loop(
     }
 }
 
+/// A gyro whose bias wanders three times as fast as `[filter] bias_random_walk_dps_per_sqrt_s`
+/// says: the stops' bias observations show it (`noise::BiasWalkMatch`), and the filter
+/// uses the walk they show from then on. Configured walk, seeds 1-8: 79.4 % of the long
+/// drive's outputs inside ErrorRadius, 87.5 % on three-beacons; with the walk learnt,
+/// 92.0 % and 96.7 % (`cargo run --release --example off_prior -- 8 "bias random walk"`).
+/// Where the walk is as configured or slower (the default drives), it is left alone.
+#[test]
+fn a_bias_that_wanders_faster_than_configured_is_learnt_at_the_stops() {
+    let cfg = Config::default();
+    let configured = cfg.filter.bias_random_walk_dps_per_sqrt_s;
+    let mut sc = scenarios::by_name("long-drive").unwrap();
+    let default_walk = sc.sensors.gyro.random_walk_mv_per_sqrt_s;
+    let (mut inside, mut outputs) = (0.0, 0.0);
+    for seed in 1..=4 {
+        sc.sensors.gyro.random_walk_mv_per_sqrt_s = 3.0 * default_walk;
+        let run = simulate(&sc, seed);
+        let truth = 3.0 * default_walk / run.true_sensitivity_mv_per_dps;
+        let (ev, node) = replay_and_evaluate(&cfg, &run).expect("evaluates");
+        let (shown, in_use) = node.bias_random_walk();
+        let shown = shown.expect("the stops show the faster walk");
+        eprintln!(
+            "walk 3x, seed {seed}: shown {shown:.5} deg/s/sqrt(s) (true {truth:.5}), used {in_use:.5}; coverage {:.1} %",
+            100.0 * ev.coverage
+        );
+        assert!(
+            // within a quarter below and half above: a bias change the temperature model
+            // misses looks like walk too; used from the stretch after the stop that showed
+            // it (the last stop's is not in use yet)
+            (0.75..1.5).contains(&(shown / truth)) && (in_use / shown - 1.0).abs() < 0.1,
+            "seed {seed}: shown {shown:.5} deg/s/sqrt(s), used {in_use:.5}, true {truth:.5}"
+        );
+        inside += ev.coverage * ev.outputs as f64;
+        outputs += ev.outputs as f64;
+        // the sensor as the simulator's default (slower than configured): left alone
+        sc.sensors.gyro.random_walk_mv_per_sqrt_s = default_walk;
+        let (_, node) = replay_and_evaluate(&cfg, &simulate(&sc, seed)).expect("evaluates");
+        assert_eq!(node.bias_random_walk(), (None, configured), "seed {seed}");
+    }
+    assert!(
+        inside / outputs >= 0.9,
+        "the walk 3x: ErrorRadius covers {:.1} % over seeds 1-4",
+        100.0 * inside / outputs
+    );
+}
+
 /// Every drive of `sc` on seeds 1-4 has >= 90 % of its outputs inside ErrorRadius, and
 /// >= 95 % of them all are.
 fn assert_honest_on_seeds_1_to_4(cfg: &Config, sc: &scenarios::Scenario, what: &str) {

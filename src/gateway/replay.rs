@@ -111,6 +111,9 @@ pub struct ReplaySummary {
     pub engine: crate::engine::EngineCounters,
     /// The angle random walk the stops measured and the one the filter used (deg/sqrt(s)).
     pub angle_random_walk: (Option<f64>, f64),
+    /// The bias random walk the stops showed to be faster than the configured one, and
+    /// the one the filter used at the end (deg/s/sqrt(s)).
+    pub bias_random_walk: (Option<f64>, f64),
 }
 
 /// `with_vehicle`: the configuration maps a car's own bus (without it the beacon port
@@ -271,6 +274,7 @@ pub fn replay_with<R: io::BufRead, W: io::Write, N: io::Write>(
     summary.stats = node.stats();
     summary.engine = node.engine_counters().clone();
     summary.angle_random_walk = node.angle_random_walk();
+    summary.bias_random_walk = node.bias_random_walk();
     Ok(summary)
 }
 
@@ -753,6 +757,12 @@ pub fn format_summary(s: &ReplaySummary) -> String {
         let _ = writeln!(
             t,
             "  gyro noise at standstill: angle random walk {measured:.4} deg/sqrt(s); the filter used {in_use:.4} (the configured one or, if louder, the stops')"
+        );
+    }
+    if let (Some(shown), in_use) = s.bias_random_walk {
+        let _ = writeln!(
+            t,
+            "  bias random walk: the stops showed {shown:.5} deg/s/sqrt(s), faster than [filter] bias_random_walk_dps_per_sqrt_s; the filter used {in_use:.5} from the stretch after (set the key to it for this sensor)"
         );
     }
     t

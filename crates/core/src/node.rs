@@ -444,6 +444,11 @@ impl Node {
         self.engine.angle_random_walk()
     }
 
+    /// [`crate::engine::Engine::bias_random_walk`].
+    pub fn bias_random_walk(&self) -> (Option<f64>, f64) {
+        self.engine.bias_random_walk()
+    }
+
     pub fn estimate(&self) -> Estimate {
         self.engine.estimate()
     }

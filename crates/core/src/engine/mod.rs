@@ -19,7 +19,9 @@
 //!   the settled samples observe the bias (`observe::zero_rate`, one observation per
 //!   batch of at most `[stop] batch_time_s`). They show the gyro's white noise too: where
 //!   it is louder than `[filter] angle_random_walk_deg_per_sqrt_s`, the propagation uses it
-//!   from the next stretch on (`noise::StandstillNoise`).
+//!   from the next stretch on (`noise::StandstillNoise`); one stop after another, their
+//!   innovations show how fast the bias wanders, and a walk faster than `[filter]
+//!   bias_random_walk_dps_per_sqrt_s` is used likewise (`noise::BiasWalkMatch`).
 //! - **Beacons.** A passage is a position observation at `frame time - DetectionDelay`
 //!   with the paper's error area (`observe::fix`), gated by a chi-square test of its
 //!   normalised innovation (with the spread of a heading known to degrees,
@@ -251,6 +253,10 @@ pub struct PersistedCalibration {
     /// without stops keeps what the last one with stops measured.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub standstill_noise: Option<PersistedNoise>,
+    /// The bias random walk the stops showed to be faster than the configured one
+    /// ([`noise::BiasWalkMatch`], deg/s/sqrt(s)): the next drive starts from it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bias_random_walk_dps_per_sqrt_s: Option<f64>,
 }
 
 /// [`noise::StandstillNoise`] in physical units.
@@ -311,6 +317,12 @@ pub struct Engine {
     batch: ZeroRateBatch,
     /// The gyro's white noise as the stops showed it (`noise::StandstillNoise`).
     standstill: noise::StandstillNoise,
+    /// The bias random walk as the stops showed it (`noise::BiasWalkMatch`), and how much
+    /// the walk has added to the bias's variance since the last observation that showed
+    /// the bias, per unit of `q^2` (s): the time walked, shrunk at each update by the share
+    /// of the bias's variance the update left.
+    bias_walk: noise::BiasWalkMatch,
+    walk_growth_s: f64,
     /// Standing samples waiting to join the batch (see `yaw`).
     pending: std::collections::VecDeque<(i64, f64, f64)>,
     stretch: Stretch,
@@ -360,6 +372,8 @@ impl Engine {
             pages: PageStore::default(),
             batch: ZeroRateBatch::default(),
             standstill: noise::StandstillNoise::default(),
+            bias_walk: noise::BiasWalkMatch::default(),
+            walk_growth_s: 0.0,
             pending: std::collections::VecDeque::new(),
             smoothed: Vec::new(),
             counters: EngineCounters::default(),
@@ -475,7 +489,8 @@ impl Engine {
             }
             YawStep::Invalid => self.counters.invalid_inputs += 1,
             YawStep::Turn { dt, rate, dtemp } => {
-                self.filter.predict_turn(&self.noise, dt, rate, dtemp)
+                self.filter.predict_turn(&self.noise, dt, rate, dtemp);
+                self.walk_growth_s += dt;
             }
             YawStep::Standing {
                 dt,
@@ -484,6 +499,7 @@ impl Engine {
                 settled,
             } => {
                 self.filter.predict_idle(&self.noise, dt);
+                self.walk_growth_s += dt;
                 if settled && self.cfg.stop.zero_point_correction {
                     // a sample joins the batch only once the odometer has had the time to
                     // show that the car did not move meanwhile (a car starting off turns
@@ -518,6 +534,7 @@ impl Engine {
     fn start_stretch(&mut self, t_us: i64) {
         let configured = self.cfg.filter.angle_random_walk_deg_per_sqrt_s * DEG;
         self.noise.arw = self.standstill.arw_in_use(configured);
+        self.noise.bias_rw = self.bias_walk.in_use(self.configured_bias_walk());
         self.stretch.start = self.kin.clone();
         self.stretch.lin_offset = Vector::zeros();
         self.stretch.inputs.clear();
@@ -550,6 +567,20 @@ impl Engine {
                 "bias uncertainty too small: inflated"
             );
         }
+        // how far the bias went since the last stop, against how far the model let it go
+        // (used from the next stretch on, as the white noise below)
+        tracing::debug!(
+            innovation_dps = test.y[0] / DEG,
+            predicted_sigma_dps = test.s[(0, 0)].sqrt() / DEG,
+            walk_growth_s = self.walk_growth_s,
+            "bias walk evidence"
+        );
+        self.bias_walk.add(
+            test.y[0],
+            test.s[(0, 0)],
+            self.walk_growth_s,
+            self.noise.bias_rw,
+        );
         // the car stood still: its samples show the gyro's white noise (used from the next
         // stretch on, so that every re-run of this one integrates it as it was)
         if let Some((sum, differences)) = batch.white_noise(self.noise.yaw_rate_step) {
@@ -584,6 +615,7 @@ impl Engine {
     ) {
         self.filter.close_node(t_us);
         let before = [self.kin.east, self.kin.north, self.kin.heading];
+        let bias_var = self.bias_variance_now();
         let dx = inn.apply(&mut self.filter);
         match self.relinearise(&dx, stop.is_some(), &observe) {
             Relinearised::Rerun(r, offset, m, delta) => {
@@ -615,6 +647,9 @@ impl Engine {
                     .log
                     .settle_last(&self.filter.p, &dx, &Vector::zeros(), &pre);
             }
+        }
+        if bias_var > 0.0 {
+            self.walk_growth_s *= (self.bias_variance_now() / bias_var).clamp(0.0, 1.0);
         }
         tracing::trace!(
             y = ?inn.y.as_slice(),
@@ -1169,6 +1204,31 @@ impl Engine {
         (self.standstill.arw().map(|a| a / DEG), self.noise.arw / DEG)
     }
 
+    /// The variance of the bias at the current temperature (rad^2/s^2): what a stop
+    /// observes, and what the walk adds to.
+    fn bias_variance_now(&self) -> f64 {
+        let dtemp = self.filter.cal.dtemp(self.kin.regressor());
+        self.filter.total_bias_sigma(dtemp).powi(2)
+    }
+
+    /// The bias random walk the configuration gives (rad/s/sqrt(s)).
+    fn configured_bias_walk(&self) -> f64 {
+        self.cfg.filter.bias_random_walk_dps_per_sqrt_s * DEG
+    }
+
+    /// The bias random walk the stops (of this drive, or of an earlier one restored) have
+    /// shown to be faster than the configured one (deg/s/sqrt(s); `None` until they have:
+    /// [`noise::BiasWalkMatch`]), and the one the filter uses, from the stretch after they
+    /// showed it.
+    pub fn bias_random_walk(&self) -> (Option<f64>, f64) {
+        (
+            self.bias_walk
+                .shown(self.configured_bias_walk())
+                .map(|q| q / DEG),
+            self.noise.bias_rw / DEG,
+        )
+    }
+
     /// The odometer reads in steps of `metres` (what one count is worth; 0 for a distance
     /// integrated from a speed signal): see [`Noise::odometer_step`]. Negative or not
     /// finite: ignored.
@@ -1382,6 +1442,10 @@ impl Engine {
                         angle_random_walk_deg_per_sqrt_s: arw / DEG,
                         blocks,
                     }),
+                bias_random_walk_dps_per_sqrt_s: self
+                    .bias_walk
+                    .shown(self.configured_bias_walk())
+                    .map(|q| q / DEG),
             }),
             position: match (&self.frame, e.mode) {
                 (Some(f), m) if m != Mode::NoPosition => {
@@ -1468,6 +1532,12 @@ impl Engine {
                         n.angle_random_walk_deg_per_sqrt_s * DEG,
                         n.blocks,
                     );
+                }
+                if let Some(q) = c
+                    .bias_random_walk_dps_per_sqrt_s
+                    .filter(|_| !source_changed)
+                {
+                    self.bias_walk = noise::BiasWalkMatch::restored(q * DEG);
                 }
             }
             _ => {

@@ -199,6 +199,165 @@ impl StandstillNoise {
     }
 }
 
+/// The stops' bias observations, one after another, show how fast the bias really wanders:
+/// the innovation `y` of a stop (the standing rate less the bias the filter predicted) has
+/// the variance `S = a + q^2 g` the model gives it: `q` the bias random walk, `g` (s) the
+/// time walked since the last observation that showed the bias, shrunk at each stop by the
+/// share of the bias's variance the stop left, and `a` the rest (the stop's own noise, what
+/// the filter knew before). Where the bias wanders at `q_true`, `y^2` is on average
+/// `a + q_true^2 g` with variance `2 (a + q_true^2 g)^2`: `q_true^2` is the weighted least
+/// squares fit of `y^2 - a` on `g` over the stops ([`BiasWalkMatch::pooled`], the weights
+/// iterated at the fitted walk, so that every stop weighs as that walk says). It counts once
+/// the score test of the configured walk against a faster one puts it this many standard
+/// deviations above: a consistent filter gets there by chance about once in a thousand
+/// drives. The default scenarios' stops give a mean normalised innovation of 0.3-0.5 (the
+/// configured walk is faster than theirs), a walk three times the configured one 1.4-3.3.
+pub const BIAS_WALK_MIN_Z: f64 = 3.0;
+/// ... and from at least this many stops that weigh (a `g` of at least
+/// [`BIAS_WALK_MIN_GROWTH_S`]): one odd stop is the covariance matching's
+/// ([`INFLATE_ABOVE_CHI2`]), not a walk.
+pub const BIAS_WALK_MIN_STOPS: u64 = 3;
+/// A stop observation counts only where `g` is at least this (s): the walk between stops.
+/// The batches of one long stop come `[stop] batch_time_s` apart, and a batch's mean is
+/// not the bias at its end (the mean of a walk over `T` s differs from the next `T` s's
+/// by `2/3 q^2 T`, not `q^2 T`): they would show a walk slower than it is.
+pub const BIAS_WALK_MIN_GROWTH_S: f64 = 20.0;
+/// The walk it finds is used up to this multiple of the configured one (a bias that moves
+/// faster is a failing sensor, which the stops' gate rejects).
+pub const BIAS_WALK_MAX_FACTOR: f64 = 10.0;
+/// The latest stops it keeps (a fixed array: no allocation): over a long drive the walk is
+/// the recent stops'.
+pub const BIAS_WALK_STOPS_KEPT: usize = 64;
+
+/// The stops' evidence on the bias random walk ([`BIAS_WALK_MIN_Z`]). The filter takes the
+/// larger of the configured `[filter] bias_random_walk_dps_per_sqrt_s` and the walk the
+/// stops show once they show it, from the next stretch on (as for the angle random walk:
+/// every re-run of a stretch integrates the walk it was filtered with). It never lowers the
+/// configured walk: the stops see the bias at rest, and the bias on the move may wander
+/// more (vibration, load).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BiasWalkMatch {
+    /// `(a, g, y^2)` of the latest stops (rad^2/s^2, s, rad^2/s^2), oldest overwritten.
+    kept: [(f64, f64, f64); BIAS_WALK_STOPS_KEPT],
+    len: usize,
+    next: usize,
+    /// Stops that weighed ([`BIAS_WALK_MIN_GROWTH_S`]), all of them.
+    pub stops: u64,
+    /// What an earlier drive's stops showed (a saved state), rad/s/sqrt(s): a floor until
+    /// this drive's stops show more.
+    earlier: f64,
+}
+
+impl Default for BiasWalkMatch {
+    fn default() -> Self {
+        Self {
+            kept: [(0.0, 0.0, 0.0); BIAS_WALK_STOPS_KEPT],
+            len: 0,
+            next: 0,
+            stops: 0,
+            earlier: 0.0,
+        }
+    }
+}
+
+impl BiasWalkMatch {
+    /// A stop's innovation `y` (rad/s) against its predicted variance `s` (rad^2/s^2), of
+    /// which the walk `used` in the filter (rad/s/sqrt(s)) gave `used^2 g` (`g` in s).
+    pub fn add(&mut self, y: f64, s: f64, g: f64, used: f64) {
+        let a = s - used * used * g;
+        if !(y.is_finite() && s.is_finite() && g.is_finite() && g >= BIAS_WALK_MIN_GROWTH_S)
+            || a.is_nan()
+        {
+            return;
+        }
+        // the rest is at least the part a rounding leaves of it
+        self.kept[self.next] = (a.max(1e-3 * s), g, y * y);
+        self.next = (self.next + 1) % BIAS_WALK_STOPS_KEPT;
+        self.len = (self.len + 1).min(BIAS_WALK_STOPS_KEPT);
+        self.stops += 1;
+    }
+
+    fn kept(&self) -> &[(f64, f64, f64)] {
+        &self.kept[..self.len]
+    }
+
+    /// The walk the stops show (rad/s/sqrt(s)), whatever the evidence: the weighted least
+    /// squares `q^2`, 0 where they show less walk than none.
+    pub fn pooled(&self) -> Option<f64> {
+        let fit = |q2: f64| {
+            let (mut num, mut den) = (0.0, 0.0);
+            for &(a, g, y2) in self.kept() {
+                let v = a + q2 * g;
+                let w = g / (v * v);
+                num += w * (y2 - a);
+                den += w * g;
+            }
+            (num / den).max(0.0)
+        };
+        if self.len == 0 {
+            return None;
+        }
+        // from the unweighted mean of each stop's own estimate, reweighted at the fit
+        let mut q2 = (self
+            .kept()
+            .iter()
+            .map(|&(a, g, y2)| (y2 - a) / g)
+            .sum::<f64>()
+            / self.len as f64)
+            .max(0.0);
+        for _ in 0..8 {
+            q2 = fit(q2);
+        }
+        q2.is_finite().then(|| q2.sqrt())
+    }
+
+    /// The score test of the `configured` walk: how many standard deviations the stops'
+    /// `y^2` lie above what it predicts, weighed as it predicts them.
+    pub fn z(&self, configured: f64) -> f64 {
+        let (mut num, mut var) = (0.0, 0.0);
+        for &(a, g, y2) in self.kept() {
+            let v = a + configured * configured * g;
+            let w = g / (v * v);
+            num += w * (y2 - v);
+            var += w * w * 2.0 * v * v;
+        }
+        if var > 0.0 { num / var.sqrt() } else { 0.0 }
+    }
+
+    /// The walk the stops have shown to be faster than the configured one, once they have
+    /// ([`BIAS_WALK_MIN_Z`], [`BIAS_WALK_MIN_STOPS`]).
+    pub fn faster(&self, configured: f64) -> Option<f64> {
+        (self.stops >= BIAS_WALK_MIN_STOPS && self.z(configured) >= BIAS_WALK_MIN_Z)
+            .then(|| self.pooled())
+            .flatten()
+            .filter(|&q| q > configured)
+    }
+
+    /// The walk faster than the configured one that this drive's stops or an earlier
+    /// drive's showed (rad/s/sqrt(s)).
+    pub fn shown(&self, configured: f64) -> Option<f64> {
+        let earlier = (self.earlier > configured).then_some(self.earlier);
+        match (self.faster(configured), earlier) {
+            (Some(a), Some(b)) => Some(a.max(b)),
+            (a, b) => a.or(b),
+        }
+    }
+
+    /// The walk the filter uses (rad/s/sqrt(s)).
+    pub fn in_use(&self, configured: f64) -> f64 {
+        self.shown(configured)
+            .map_or(configured, |q| q.min(BIAS_WALK_MAX_FACTOR * configured))
+    }
+
+    /// What a saved state kept ([`BiasWalkMatch::shown`]); what cannot be a walk is nothing.
+    pub fn restored(q: f64) -> Self {
+        Self {
+            earlier: if q.is_finite() && q > 0.0 { q } else { 0.0 },
+            ..Self::default()
+        }
+    }
+}
+
 /// The filter's noise model in SI units, derived once from the configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Noise {
@@ -374,6 +533,102 @@ pub fn normal_quantile(p: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::engine::tests::Normal;
+
+    /// Stop innovations of a walk `q_true` where the filter assumed `q` (rad/s/sqrt(s)):
+    /// `g` s of walk since the last observation, on top of `prior` (rad^2/s^2) that the
+    /// model has right.
+    fn stops(n: usize, q_true: f64, q: f64, g: f64, prior: f64, seed: u64) -> BiasWalkMatch {
+        let mut m = BiasWalkMatch::default();
+        let mut draw = Normal(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+        for _ in 0..n {
+            let s = prior + q * q * g;
+            let y = (prior + q_true * q_true * g).sqrt() * draw.draw();
+            m.add(y, s, g, q);
+        }
+        m
+    }
+
+    #[test]
+    fn a_bias_walk_as_configured_is_left_as_configured() {
+        let q = 0.001 * DEG;
+        for seed in 1..=50 {
+            let m = stops(40, q, q, 60.0, (0.002 * DEG).powi(2), seed);
+            assert_eq!(m.faster(q), None, "seed {seed}: z {}", m.z(q));
+            assert_eq!(m.in_use(q), q);
+        }
+        // a slower one than configured never lowers it
+        let m = stops(40, 0.3 * q, q, 60.0, 0.0, 7);
+        assert_eq!(m.in_use(q), q);
+    }
+
+    #[test]
+    fn a_bias_walking_three_times_faster_is_found_from_a_few_stops() {
+        let q = 0.001 * DEG;
+        for seed in 1..=20 {
+            let m = stops(12, 3.0 * q, q, 60.0, (0.002 * DEG).powi(2), seed);
+            let found = m.faster(q).expect("shown faster");
+            // twelve stops know the variance to sqrt(2 / 12), 41 %: the walk to about 20 %
+            assert!(
+                (found / (3.0 * q) - 1.0).abs() < 0.5,
+                "seed {seed}: {}",
+                found / q
+            );
+            assert_eq!(m.in_use(q), found);
+        }
+        // the estimate does not depend on the walk the filter used meanwhile: the same
+        // stops filtered with the walk already raised agree
+        let m = stops(12, 3.0 * q, q, 60.0, (0.002 * DEG).powi(2), 3);
+        let found = m.faster(q).unwrap();
+        let mut raised = BiasWalkMatch::default();
+        let mut draw = Normal(3u64.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+        for _ in 0..12 {
+            let prior = (0.002 * DEG).powi(2);
+            let used = 2.0 * q;
+            let y = (prior + 9.0 * q * q * 60.0).sqrt() * draw.draw();
+            raised.add(y, prior + used * used * 60.0, 60.0, used);
+        }
+        let again = raised.faster(q).expect("shown faster");
+        assert!(
+            (again / found - 1.0).abs() < 0.2,
+            "{} against {}",
+            again / q,
+            found / q
+        );
+    }
+
+    #[test]
+    fn the_bias_walk_needs_stops_apart_and_stays_bounded() {
+        let q = 0.001 * DEG;
+        // two stops, however odd, are the covariance matching's, not a walk
+        let m = stops(2, 10.0 * q, q, 60.0, 0.0, 5);
+        assert_eq!(m.faster(q), None);
+        // batches of one stop (10 s apart) do not count: a batch's mean is not the bias
+        // at its end
+        let m = stops(40, 3.0 * q, q, 10.0, 0.0, 5);
+        assert_eq!((m.stops, m.faster(q)), (0, None));
+        // a walk beyond the bound is used at the bound
+        let m = stops(40, 30.0 * q, q, 60.0, 0.0, 5);
+        assert_eq!(m.in_use(q), BIAS_WALK_MAX_FACTOR * q);
+        // what cannot be an innovation is ignored
+        let mut m = stops(12, 3.0 * q, q, 60.0, 0.0, 3);
+        let before = m;
+        m.add(f64::NAN, 1.0, 60.0, q);
+        m.add(1.0, f64::NAN, 60.0, q);
+        m.add(1.0, 1.0, f64::INFINITY, q);
+        assert_eq!(m, before);
+    }
+
+    #[test]
+    fn an_earlier_drive_s_walk_is_a_floor_until_this_one_shows_more() {
+        let q = 0.001 * DEG;
+        let m = BiasWalkMatch::restored(2.0 * q);
+        assert_eq!(m.in_use(q), 2.0 * q);
+        assert_eq!(m.shown(q), Some(2.0 * q));
+        // slower than configured now (another configuration): the configured one
+        assert_eq!(m.in_use(3.0 * q), 3.0 * q);
+        assert_eq!(BiasWalkMatch::restored(f64::NAN), BiasWalkMatch::default());
+    }
 
     #[test]
     fn standstill_noise_is_pooled_over_the_stops_and_a_floor_under_the_configured_one() {

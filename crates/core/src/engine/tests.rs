@@ -1311,6 +1311,46 @@ fn the_measured_noise_survives_a_restart() {
     assert_eq!(wheels.angle_random_walk(), (None, configured));
 }
 
+#[test]
+fn a_bias_walk_the_stops_showed_survives_a_restart() {
+    let configured = cfg().filter.bias_random_walk_dps_per_sqrt_s;
+    let (car, _) = Car::aligned_east();
+    let mut saved = car.engine.persisted_state();
+    // a drive whose stops showed no faster walk saves none
+    assert_eq!(
+        saved
+            .calibration
+            .as_ref()
+            .unwrap()
+            .bias_random_walk_dps_per_sqrt_s,
+        None
+    );
+    saved
+        .calibration
+        .as_mut()
+        .unwrap()
+        .bias_random_walk_dps_per_sqrt_s = Some(3.0 * configured);
+    let text = serde_json_like(&saved);
+    assert!(text.contains("bias_random_walk_dps_per_sqrt_s"), "{text}");
+    let back: PersistedState = toml::from_str(&text).unwrap();
+    let mut e = Engine::new(&cfg());
+    e.restore(&back, 0);
+    let (shown, in_use) = e.bias_random_walk();
+    assert!((shown.unwrap() - 3.0 * configured).abs() < 1e-12);
+    assert!(
+        (in_use - 3.0 * configured).abs() < 1e-12,
+        "used from the restart on"
+    );
+    // and saved again for the drive after
+    let again = e.persisted_state().calibration.unwrap();
+    assert!((again.bias_random_walk_dps_per_sqrt_s.unwrap() - 3.0 * configured).abs() < 1e-12);
+    // another yaw-rate source (two wheels' speeds) starts from the configuration
+    let mut wheels = Engine::new(&cfg());
+    wheels.set_speed_proportional_bias(0.1);
+    wheels.restore(&back, 0);
+    assert_eq!(wheels.bias_random_walk(), (None, configured));
+}
+
 /// The persisted state as the gateway serialises it (serde through `toml`, the core's one
 /// serialisation dependency, proves the derive without pulling in `serde_json`).
 fn serde_json_like(p: &PersistedState) -> String {
