@@ -380,7 +380,7 @@ fn a_gyro_scale_several_percent_off_nominal_keeps_the_radius_honest_on_the_loop(
 /// says: the stops' bias observations show it (`noise::BiasWalkMatch`), and the filter
 /// uses the walk they show from then on. Configured walk, seeds 1-8: 79.4 % of the long
 /// drive's outputs inside ErrorRadius, 87.5 % on three-beacons; with the walk learnt,
-/// 92.0 % and 96.7 % (`cargo run --release --example off_prior -- 8 "bias random walk"`).
+/// 91.8 % and 96.8 % (`cargo run --release --example off_prior -- 8 "bias random walk"`).
 /// Where the walk is as configured or slower (the default drives), it is left alone.
 #[test]
 fn a_bias_that_wanders_faster_than_configured_is_learnt_at_the_stops() {
@@ -401,10 +401,11 @@ fn a_bias_that_wanders_faster_than_configured_is_learnt_at_the_stops() {
             100.0 * ev.coverage
         );
         assert!(
-            // within a quarter below and half above: a bias change the temperature model
-            // misses looks like walk too; used from the stretch after the stop that showed
-            // it (the last stop's is not in use yet)
-            (0.75..1.5).contains(&(shown / truth)) && (in_use / shown - 1.0).abs() < 0.1,
+            // within 30 % below and half above (the stops of one drive know a walk to some
+            // 15-20 %, and a bias change the temperature model misses looks like walk too);
+            // used from the stretch after the stop that showed it (the last stop's is not
+            // in use yet)
+            (0.7..1.5).contains(&(shown / truth)) && (in_use / shown - 1.0).abs() < 0.1,
             "seed {seed}: shown {shown:.5} deg/s/sqrt(s), used {in_use:.5}, true {truth:.5}"
         );
         inside += ev.coverage * ev.outputs as f64;

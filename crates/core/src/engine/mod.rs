@@ -317,12 +317,12 @@ pub struct Engine {
     batch: ZeroRateBatch,
     /// The gyro's white noise as the stops showed it (`noise::StandstillNoise`).
     standstill: noise::StandstillNoise,
-    /// The bias random walk as the stops showed it (`noise::BiasWalkMatch`), and how much
-    /// the walk has added to the bias's variance since the last observation that showed
-    /// the bias, per unit of `q^2` (s): the time walked, shrunk at each update by the share
-    /// of the bias's variance the update left.
+    /// The bias random walk as the stops showed it (`noise::BiasWalkMatch`), and what the
+    /// walk has done since the bias was last seen: `walk.0`, the time walked (s), and
+    /// `walk.1`, the variance the filter's walk added over it (rad^2/s^2), both shrunk at
+    /// each update as an error the filter did not model is (`noise::WalkSince`).
     bias_walk: noise::BiasWalkMatch,
-    walk_growth_s: f64,
+    walk: noise::WalkSince,
     /// Standing samples waiting to join the batch (see `yaw`).
     pending: std::collections::VecDeque<(i64, f64, f64)>,
     stretch: Stretch,
@@ -373,7 +373,7 @@ impl Engine {
             batch: ZeroRateBatch::default(),
             standstill: noise::StandstillNoise::default(),
             bias_walk: noise::BiasWalkMatch::default(),
-            walk_growth_s: 0.0,
+            walk: noise::WalkSince::default(),
             pending: std::collections::VecDeque::new(),
             smoothed: Vec::new(),
             counters: EngineCounters::default(),
@@ -490,7 +490,7 @@ impl Engine {
             YawStep::Invalid => self.counters.invalid_inputs += 1,
             YawStep::Turn { dt, rate, dtemp } => {
                 self.filter.predict_turn(&self.noise, dt, rate, dtemp);
-                self.walk_growth_s += dt;
+                self.walk.walked(dt, self.noise.bias_rw);
             }
             YawStep::Standing {
                 dt,
@@ -499,7 +499,7 @@ impl Engine {
                 settled,
             } => {
                 self.filter.predict_idle(&self.noise, dt);
-                self.walk_growth_s += dt;
+                self.walk.walked(dt, self.noise.bias_rw);
                 if settled && self.cfg.stop.zero_point_correction {
                     // a sample joins the batch only once the odometer has had the time to
                     // show that the car did not move meanwhile (a car starting off turns
@@ -553,7 +553,8 @@ impl Engine {
             .flatten();
         let batch = std::mem::take(&mut self.batch);
         let Some(test) = test else { return };
-        if test.nis > noise::ZERO_RATE_GATE_CHI2 {
+        let odd = test.nis > noise::ZERO_RATE_GATE_CHI2;
+        if odd {
             if test.y[0].abs() > noise::ZERO_RATE_MAX_CHANGE_RAD_S {
                 self.counters.zero_point_rejected += 1;
                 tracing::debug!(nis = test.nis, "stop observation rejected");
@@ -567,20 +568,6 @@ impl Engine {
                 "bias uncertainty too small: inflated"
             );
         }
-        // how far the bias went since the last stop, against how far the model let it go
-        // (used from the next stretch on, as the white noise below)
-        tracing::debug!(
-            innovation_dps = test.y[0] / DEG,
-            predicted_sigma_dps = test.s[(0, 0)].sqrt() / DEG,
-            walk_growth_s = self.walk_growth_s,
-            "bias walk evidence"
-        );
-        self.bias_walk.add(
-            test.y[0],
-            test.s[(0, 0)],
-            self.walk_growth_s,
-            self.noise.bias_rw,
-        );
         // the car stood still: its samples show the gyro's white noise (used from the next
         // stretch on, so that every re-run of this one integrates it as it was)
         if let Some((sum, differences)) = batch.white_noise(self.noise.yaw_rate_step) {
@@ -595,6 +582,21 @@ impl Engine {
             "bias observed at a stop"
         );
         self.counters.zero_point_measurements += 1;
+        // how far the bias went since it was last seen, against how far the model let it go
+        // (used from the next stretch on, as the white noise above)
+        tracing::debug!(
+            innovation_dps = test.y[0] / DEG,
+            predicted_sigma_dps = test.s[(0, 0)].sqrt() / DEG,
+            walked_s = self.walk.time_s,
+            inflated = odd,
+            "bias walk evidence"
+        );
+        self.bias_walk.add(
+            test.y[0],
+            test.s[(0, 0)],
+            self.walk.time_s,
+            self.walk.variance,
+        );
         self.update(t_us, &inn, Some(batch), |noise, _, f| {
             observe::zero_rate(noise, f, &batch, t_us)
         });
@@ -649,7 +651,7 @@ impl Engine {
             }
         }
         if bias_var > 0.0 {
-            self.walk_growth_s *= (self.bias_variance_now() / bias_var).clamp(0.0, 1.0);
+            self.walk.seen(self.bias_variance_now() / bias_var);
         }
         tracing::trace!(
             y = ?inn.y.as_slice(),
@@ -1292,6 +1294,8 @@ impl Engine {
         ] {
             f.reset_state(i, sigma * sigma);
         }
+        // the bias starts from its prior: nothing walked since
+        self.walk = noise::WalkSince::default();
     }
 
     /// The estimate as of the last input or tick: the pose of the last odometer frame,
@@ -1479,6 +1483,8 @@ impl Engine {
     /// ([`Engine::discard_restored_position`]) if the odometer proves the car moved.
     pub fn restore(&mut self, p: &PersistedState, t_us: i64) {
         self.restore_calibration(p);
+        // the bias's variance is the saved one: nothing walked since
+        self.walk = noise::WalkSince::default();
         if let Some(pos) = &p.position {
             self.restore_position(pos);
         }

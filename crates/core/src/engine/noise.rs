@@ -199,22 +199,30 @@ impl StandstillNoise {
     }
 }
 
-/// The stops' bias observations, one after another, show how fast the bias really wanders:
-/// the innovation `y` of a stop (the standing rate less the bias the filter predicted) has
-/// the variance `S = a + q^2 g` the model gives it: `q` the bias random walk, `g` (s) the
-/// time walked since the last observation that showed the bias, shrunk at each stop by the
-/// share of the bias's variance the stop left, and `a` the rest (the stop's own noise, what
-/// the filter knew before). Where the bias wanders at `q_true`, `y^2` is on average
-/// `a + q_true^2 g` with variance `2 (a + q_true^2 g)^2`: `q_true^2` is the weighted least
-/// squares fit of `y^2 - a` on `g` over the stops ([`BiasWalkMatch::pooled`], the weights
-/// iterated at the fitted walk, so that every stop weighs as that walk says). It counts once
-/// the score test of the configured walk against a faster one puts it this many standard
-/// deviations above: a consistent filter gets there by chance about once in a thousand
-/// drives. The default scenarios' stops give a mean normalised innovation of 0.3-0.5 (the
-/// configured walk is faster than theirs), a walk three times the configured one 1.4-3.3.
+/// The stops' bias observations, one after another, show how fast the bias really wanders.
+/// A stop's innovation `y` (the standing rate less the bias the filter predicted) has the
+/// variance `S` the filter gives it. Had the bias walked at `q_true` rather than at the
+/// filter's `q`, the error the filter did not model would add `(q_true^2 - q^2) dt` for
+/// every `dt` walked, each part shrunk since by every update that saw the bias (by the
+/// square of the share of the bias's variance the update left, as a scalar error's is:
+/// [`WalkSince`]): `E[y^2] = S - w + q_true^2 g`, with `g` the time walked and `w` the
+/// filter's walk over it, both so shrunk. `y^2` of a Gaussian innovation has variance
+/// `2 E[y^2]^2`. So `q_true^2` is the weighted least squares fit of `y^2 - (S - w)` on `g`
+/// over the stops ([`BiasWalkMatch::pooled`], the weights iterated at the fit, so that
+/// every stop weighs as that walk says), and the configured walk is tested against a
+/// faster one by the score test of that fit ([`BiasWalkMatch::z`]). In the test each stop's
+/// `y^2` counts at most [`BIAS_WALK_CAP_NIS`] times its variance: one jump of the bias among
+/// ordinary stops is not a walk (among the first few it can be, bounded by
+/// [`BIAS_WALK_MAX_FACTOR`], until the stops after it say otherwise). The walk counts once the test puts the configured one this many
+/// standard deviations below: with a walk as configured, a drive of 30 stops that asks
+/// after each is raised by chance in 3.5 % of drives (the test's skewed chi-square terms and
+/// repeated looks; `a_bias_walk_as_configured_is_left_as_configured`), wider and never
+/// narrower than it need be, and only while the latest stops say so.
 pub const BIAS_WALK_MIN_Z: f64 = 3.0;
-/// ... and from at least this many stops that weigh (a `g` of at least
-/// [`BIAS_WALK_MIN_GROWTH_S`]): one odd stop is the covariance matching's
+/// The cap on one stop's normalised `y^2` in the test (the 0.999 quantile of chi-square with
+/// one degree of freedom): a stop whose innovation is larger says the bias jumped.
+pub const BIAS_WALK_CAP_NIS: f64 = 10.83;
+/// ... and from at least this many stops: two are the covariance matching's
 /// ([`INFLATE_ABOVE_CHI2`]), not a walk.
 pub const BIAS_WALK_MIN_STOPS: u64 = 3;
 /// A stop observation counts only where `g` is at least this (s): the walk between stops.
@@ -226,25 +234,56 @@ pub const BIAS_WALK_MIN_GROWTH_S: f64 = 20.0;
 /// faster is a failing sensor, which the stops' gate rejects).
 pub const BIAS_WALK_MAX_FACTOR: f64 = 10.0;
 /// The latest stops it keeps (a fixed array: no allocation): over a long drive the walk is
-/// the recent stops'.
+/// the recent stops', and it falls back to the configured one where they stop showing it.
 pub const BIAS_WALK_STOPS_KEPT: usize = 64;
+
+/// What the bias walked since it was last seen ([`BIAS_WALK_MIN_Z`]): the time (s) and the
+/// variance the filter's walk added over it (rad^2/s^2), each part shrunk by the updates
+/// since.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct WalkSince {
+    pub time_s: f64,
+    pub variance: f64,
+}
+
+impl WalkSince {
+    /// `dt` s walked at the filter's walk `q` (rad/s/sqrt(s)).
+    pub fn walked(&mut self, dt: f64, q: f64) {
+        if dt.is_finite() && dt > 0.0 {
+            self.time_s += dt;
+            self.variance += q * q * dt;
+        }
+    }
+
+    /// An update left `share` of the bias's variance: an error the filter did not model
+    /// keeps the square of it.
+    pub fn seen(&mut self, share: f64) {
+        let k = if share.is_finite() {
+            share.clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        self.time_s *= k * k;
+        self.variance *= k * k;
+    }
+}
 
 /// The stops' evidence on the bias random walk ([`BIAS_WALK_MIN_Z`]). The filter takes the
 /// larger of the configured `[filter] bias_random_walk_dps_per_sqrt_s` and the walk the
-/// stops show once they show it, from the next stretch on (as for the angle random walk:
-/// every re-run of a stretch integrates the walk it was filtered with). It never lowers the
-/// configured walk: the stops see the bias at rest, and the bias on the move may wander
-/// more (vibration, load).
+/// latest stops show, once they show it, from the next stretch on (as for the angle random
+/// walk: every re-run of a stretch integrates the walk it was filtered with). It never
+/// lowers the configured walk: the stops see the bias at rest, and the bias on the move may
+/// wander more (vibration, load).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BiasWalkMatch {
-    /// `(a, g, y^2)` of the latest stops (rad^2/s^2, s, rad^2/s^2), oldest overwritten.
+    /// `(S - w, g, y^2)` of the latest stops (rad^2/s^2, s, rad^2/s^2), oldest overwritten.
     kept: [(f64, f64, f64); BIAS_WALK_STOPS_KEPT],
     len: usize,
     next: usize,
-    /// Stops that weighed ([`BIAS_WALK_MIN_GROWTH_S`]), all of them.
+    /// Stops that counted ([`BIAS_WALK_MIN_GROWTH_S`]), all of them.
     pub stops: u64,
     /// What an earlier drive's stops showed (a saved state), rad/s/sqrt(s): a floor until
-    /// this drive's stops show more.
+    /// this drive's stops show more, or say it is too fast.
     earlier: f64,
 }
 
@@ -261,17 +300,21 @@ impl Default for BiasWalkMatch {
 }
 
 impl BiasWalkMatch {
-    /// A stop's innovation `y` (rad/s) against its predicted variance `s` (rad^2/s^2), of
-    /// which the walk `used` in the filter (rad/s/sqrt(s)) gave `used^2 g` (`g` in s).
-    pub fn add(&mut self, y: f64, s: f64, g: f64, used: f64) {
-        let a = s - used * used * g;
-        if !(y.is_finite() && s.is_finite() && g.is_finite() && g >= BIAS_WALK_MIN_GROWTH_S)
-            || a.is_nan()
-        {
+    /// A stop's innovation `y` (rad/s) against its predicted variance `s` (rad^2/s^2), after
+    /// the walk `walked` ([`WalkSince`]).
+    pub fn add(&mut self, y: f64, s: f64, walked_s: f64, walk_variance: f64) {
+        let a = s - walk_variance;
+        let ok = y.is_finite()
+            && s.is_finite()
+            && s > 0.0
+            && walked_s.is_finite()
+            && walked_s >= BIAS_WALK_MIN_GROWTH_S
+            && a.is_finite()
+            && a > 0.0;
+        if !ok {
             return;
         }
-        // the rest is at least the part a rounding leaves of it
-        self.kept[self.next] = (a.max(1e-3 * s), g, y * y);
+        self.kept[self.next] = (a, walked_s, y * y);
         self.next = (self.next + 1) % BIAS_WALK_STOPS_KEPT;
         self.len = (self.len + 1).min(BIAS_WALK_STOPS_KEPT);
         self.stops += 1;
@@ -282,7 +325,7 @@ impl BiasWalkMatch {
     }
 
     /// The walk the stops show (rad/s/sqrt(s)), whatever the evidence: the weighted least
-    /// squares `q^2`, 0 where they show less walk than none.
+    /// squares `q^2` (0 where they show less walk than none).
     pub fn pooled(&self) -> Option<f64> {
         let fit = |q2: f64| {
             let (mut num, mut den) = (0.0, 0.0);
@@ -292,7 +335,7 @@ impl BiasWalkMatch {
                 num += w * (y2 - a);
                 den += w * g;
             }
-            (num / den).max(0.0)
+            (den > 0.0).then(|| (num / den).max(0.0))
         };
         if self.len == 0 {
             return None;
@@ -305,23 +348,33 @@ impl BiasWalkMatch {
             .sum::<f64>()
             / self.len as f64)
             .max(0.0);
-        for _ in 0..8 {
-            q2 = fit(q2);
+        for _ in 0..20 {
+            let next = fit(q2)?;
+            let done = (next - q2).abs() <= 1e-9 * next;
+            q2 = next;
+            if done {
+                break;
+            }
         }
         q2.is_finite().then(|| q2.sqrt())
     }
 
-    /// The score test of the `configured` walk: how many standard deviations the stops'
-    /// `y^2` lie above what it predicts, weighed as it predicts them.
-    pub fn z(&self, configured: f64) -> f64 {
+    /// The score test of the walk `q` (rad/s/sqrt(s)): how many standard deviations the
+    /// stops' `y^2` lie above what it predicts, weighed as it predicts them, each capped at
+    /// [`BIAS_WALK_CAP_NIS`] times its variance.
+    pub fn z(&self, q: f64) -> f64 {
         let (mut num, mut var) = (0.0, 0.0);
         for &(a, g, y2) in self.kept() {
-            let v = a + configured * configured * g;
+            let v = a + q * q * g;
             let w = g / (v * v);
-            num += w * (y2 - v);
+            num += w * (y2.min(BIAS_WALK_CAP_NIS * v) - v);
             var += w * w * 2.0 * v * v;
         }
-        if var > 0.0 { num / var.sqrt() } else { 0.0 }
+        if var > 0.0 && num.is_finite() {
+            num / var.sqrt()
+        } else {
+            0.0
+        }
     }
 
     /// The walk the stops have shown to be faster than the configured one, once they have
@@ -334,19 +387,21 @@ impl BiasWalkMatch {
     }
 
     /// The walk faster than the configured one that this drive's stops or an earlier
-    /// drive's showed (rad/s/sqrt(s)).
+    /// drive's showed (rad/s/sqrt(s)), at most [`BIAS_WALK_MAX_FACTOR`] times it. An earlier
+    /// drive's counts until this drive's stops say it is too fast (its test as far below).
     pub fn shown(&self, configured: f64) -> Option<f64> {
-        let earlier = (self.earlier > configured).then_some(self.earlier);
-        match (self.faster(configured), earlier) {
+        let retired = self.stops >= BIAS_WALK_MIN_STOPS && self.z(self.earlier) <= -BIAS_WALK_MIN_Z;
+        let earlier = (self.earlier > configured && !retired).then_some(self.earlier);
+        let q = match (self.faster(configured), earlier) {
             (Some(a), Some(b)) => Some(a.max(b)),
             (a, b) => a.or(b),
-        }
+        };
+        q.map(|q| q.min(BIAS_WALK_MAX_FACTOR * configured))
     }
 
     /// The walk the filter uses (rad/s/sqrt(s)).
     pub fn in_use(&self, configured: f64) -> f64 {
-        self.shown(configured)
-            .map_or(configured, |q| q.min(BIAS_WALK_MAX_FACTOR * configured))
+        self.shown(configured).unwrap_or(configured)
     }
 
     /// What a saved state kept ([`BiasWalkMatch::shown`]); what cannot be a walk is nothing.
@@ -536,27 +591,41 @@ mod tests {
     use crate::engine::tests::Normal;
 
     /// Stop innovations of a walk `q_true` where the filter assumed `q` (rad/s/sqrt(s)):
-    /// `g` s of walk since the last observation, on top of `prior` (rad^2/s^2) that the
+    /// `g` s of walk since the bias was last seen, on top of `prior` (rad^2/s^2) that the
     /// model has right.
     fn stops(n: usize, q_true: f64, q: f64, g: f64, prior: f64, seed: u64) -> BiasWalkMatch {
         let mut m = BiasWalkMatch::default();
         let mut draw = Normal(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
         for _ in 0..n {
-            let s = prior + q * q * g;
             let y = (prior + q_true * q_true * g).sqrt() * draw.draw();
-            m.add(y, s, g, q);
+            m.add(y, prior + q * q * g, g, q * q * g);
         }
         m
     }
 
     #[test]
     fn a_bias_walk_as_configured_is_left_as_configured() {
+        // the filter asks after every stop: over 400 drives of 30 stops each, a walk as
+        // configured is taken for a faster one on 14 (3.5 %; skewed chi-square terms and
+        // repeated looks: more than a Gaussian 3 sigma's 0.1 %), and then only as long as
+        // the latest stops say so; at most 5 % here
         let q = 0.001 * DEG;
-        for seed in 1..=50 {
-            let m = stops(40, q, q, 60.0, (0.002 * DEG).powi(2), seed);
-            assert_eq!(m.faster(q), None, "seed {seed}: z {}", m.z(q));
-            assert_eq!(m.in_use(q), q);
+        let prior = (0.002 * DEG).powi(2);
+        let mut raised = 0;
+        for drive in 0..400u64 {
+            let mut m = BiasWalkMatch::default();
+            let mut draw = Normal(drive.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+            let mut ever = false;
+            for k in 0..30 {
+                // stops 20 s to 5 min apart
+                let g = 20.0 + 280.0 * ((k * 7 + drive as usize) % 11) as f64 / 10.0;
+                let y = (prior + q * q * g).sqrt() * draw.draw();
+                m.add(y, prior + q * q * g, g, q * q * g);
+                ever |= m.faster(q).is_some();
+            }
+            raised += usize::from(ever);
         }
+        assert!(raised <= 20, "{raised} of 400 drives raised the walk");
         // a slower one than configured never lowers it
         let m = stops(40, 0.3 * q, q, 60.0, 0.0, 7);
         assert_eq!(m.in_use(q), q);
@@ -565,8 +634,9 @@ mod tests {
     #[test]
     fn a_bias_walking_three_times_faster_is_found_from_a_few_stops() {
         let q = 0.001 * DEG;
+        let prior = (0.002 * DEG).powi(2);
         for seed in 1..=20 {
-            let m = stops(12, 3.0 * q, q, 60.0, (0.002 * DEG).powi(2), seed);
+            let m = stops(12, 3.0 * q, q, 60.0, prior, seed);
             let found = m.faster(q).expect("shown faster");
             // twelve stops know the variance to sqrt(2 / 12), 41 %: the walk to about 20 %
             assert!(
@@ -576,25 +646,47 @@ mod tests {
             );
             assert_eq!(m.in_use(q), found);
         }
-        // the estimate does not depend on the walk the filter used meanwhile: the same
-        // stops filtered with the walk already raised agree
-        let m = stops(12, 3.0 * q, q, 60.0, (0.002 * DEG).powi(2), 3);
-        let found = m.faster(q).unwrap();
-        let mut raised = BiasWalkMatch::default();
-        let mut draw = Normal(3u64.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
-        for _ in 0..12 {
-            let prior = (0.002 * DEG).powi(2);
-            let used = 2.0 * q;
-            let y = (prior + 9.0 * q * q * 60.0).sqrt() * draw.draw();
-            raised.add(y, prior + used * used * 60.0, 60.0, used);
+    }
+
+    #[test]
+    fn a_walk_raised_between_two_stops_is_counted_as_it_was() {
+        // the filter walked at q for 40 s and at 2q for 40 s since the last stop: the
+        // variance it added is q^2 40 + 4 q^2 40, not either walk times 80 s
+        let q = 0.001 * DEG;
+        let prior = (0.002 * DEG).powi(2);
+        let (g, w) = (80.0, q * q * 40.0 + 4.0 * q * q * 40.0);
+        let mut sum = 0.0;
+        for seed in 1..=20u64 {
+            let mut m = BiasWalkMatch::default();
+            let mut draw = Normal(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+            for _ in 0..12 {
+                let y = (prior + 9.0 * q * q * g).sqrt() * draw.draw();
+                m.add(y, prior + w, g, w);
+            }
+            sum += m.pooled().unwrap() / (3.0 * q);
         }
-        let again = raised.faster(q).expect("shown faster");
-        assert!(
-            (again / found - 1.0).abs() < 0.2,
-            "{} against {}",
-            again / q,
-            found / q
-        );
+        // unbiased over the seeds (a walk taken as 2q throughout would read 2.6 q)
+        assert!((sum / 20.0 - 1.0).abs() < 0.1, "{}", sum / 20.0);
+    }
+
+    #[test]
+    fn one_jump_of_the_bias_among_ordinary_stops_is_not_a_walk() {
+        let q = 0.001 * DEG;
+        let prior = (0.002 * DEG).powi(2);
+        let s = prior + q * q * 60.0;
+        for seed in 1..=20 {
+            let mut m = stops(30, q, q, 60.0, prior, seed);
+            m.add((600.0 * s).sqrt(), s, 60.0, q * q * 60.0);
+            assert_eq!(m.faster(q), None, "seed {seed}: z {}", m.z(q));
+        }
+        // two among three do say the model is wrong (each counts as a chi-square's 0.999
+        // quantile), and the walk goes up, to the bound at most
+        let mut m = stops(1, q, q, 60.0, prior, 11);
+        for _ in 0..2 {
+            m.add((600.0 * s).sqrt(), s, 60.0, q * q * 60.0);
+        }
+        assert!(m.faster(q).is_some(), "z {}", m.z(q));
+        assert_eq!(m.in_use(q), BIAS_WALK_MAX_FACTOR * q);
     }
 
     #[test]
@@ -608,26 +700,38 @@ mod tests {
         let m = stops(40, 3.0 * q, q, 10.0, 0.0, 5);
         assert_eq!((m.stops, m.faster(q)), (0, None));
         // a walk beyond the bound is used at the bound
-        let m = stops(40, 30.0 * q, q, 60.0, 0.0, 5);
+        let m = stops(40, 30.0 * q, q, 60.0, 1e-12, 5);
         assert_eq!(m.in_use(q), BIAS_WALK_MAX_FACTOR * q);
         // what cannot be an innovation is ignored
-        let mut m = stops(12, 3.0 * q, q, 60.0, 0.0, 3);
+        let mut m = stops(12, 3.0 * q, q, 60.0, 1e-12, 3);
         let before = m;
-        m.add(f64::NAN, 1.0, 60.0, q);
-        m.add(1.0, f64::NAN, 60.0, q);
-        m.add(1.0, 1.0, f64::INFINITY, q);
+        m.add(f64::NAN, 1.0, 60.0, 0.0);
+        m.add(1.0, f64::NAN, 60.0, 0.0);
+        m.add(1.0, -1.0, 60.0, 0.0);
+        m.add(1.0, 1.0, f64::INFINITY, 0.0);
+        m.add(1.0, 1.0, 60.0, 2.0);
         assert_eq!(m, before);
     }
 
     #[test]
-    fn an_earlier_drive_s_walk_is_a_floor_until_this_one_shows_more() {
+    fn an_earlier_drive_s_walk_is_a_floor_until_this_one_shows_more_or_less() {
         let q = 0.001 * DEG;
+        let prior = (0.002 * DEG).powi(2);
         let m = BiasWalkMatch::restored(2.0 * q);
         assert_eq!(m.in_use(q), 2.0 * q);
         assert_eq!(m.shown(q), Some(2.0 * q));
         // slower than configured now (another configuration): the configured one
         assert_eq!(m.in_use(3.0 * q), 3.0 * q);
         assert_eq!(BiasWalkMatch::restored(f64::NAN), BiasWalkMatch::default());
+        // this drive's stops say the saved walk is too fast: the configured one again
+        let mut m = BiasWalkMatch::restored(4.0 * q);
+        let mut draw = Normal(21u64.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+        let w = 16.0 * q * q * 120.0;
+        for _ in 0..30 {
+            let y = (prior + q * q * 120.0).sqrt() * draw.draw();
+            m.add(y, prior + w, 120.0, w);
+        }
+        assert_eq!(m.shown(q), None, "z {}", m.z(4.0 * q));
     }
 
     #[test]
