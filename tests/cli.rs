@@ -59,7 +59,12 @@ impl Ran {
     /// Failed with exit 1 and exactly one error line containing every one of `parts`
     /// (and no panic, no backtrace).
     fn fails_with(&self, parts: &[&str]) {
-        assert_eq!(self.code, Some(1), "{self:#?}");
+        self.fails_with_status(1, parts);
+    }
+
+    /// ... with exit `code`.
+    fn fails_with_status(&self, code: i32, parts: &[&str]) {
+        assert_eq!(self.code, Some(code), "{self:#?}");
         let errors: Vec<&str> = self
             .stderr
             .lines()
@@ -1706,16 +1711,7 @@ fn demo_says_which_seeds_it_takes_and_why_seed_and_seeds_do_not_mix() {
     ] {
         // a wrong argument: status 2, as clap gives, with the one line that explains it
         let r = run_cmd(bin().args(args));
-        assert_eq!(r.code, Some(2), "{r:#?}");
-        let errors: Vec<&str> = r
-            .stderr
-            .lines()
-            .filter(|l| l.starts_with("error: "))
-            .collect();
-        assert_eq!(errors.len(), 1, "one error line: {r:#?}");
-        for p in parts {
-            assert!(errors[0].contains(p), "{p:?} in {}", r.stderr);
-        }
+        r.fails_with_status(2, parts);
         assert!(!r.stderr.contains("Usage:"), "{}", r.stderr);
     }
 }

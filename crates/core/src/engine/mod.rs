@@ -318,9 +318,9 @@ pub struct Engine {
     /// The gyro's white noise as the stops showed it (`noise::StandstillNoise`).
     standstill: noise::StandstillNoise,
     /// The bias random walk as the stops showed it (`noise::BiasWalkMatch`), and what the
-    /// walk has done since the bias was last seen: `walk.0`, the time walked (s), and
-    /// `walk.1`, the variance the filter's walk added over it (rad^2/s^2), both shrunk at
-    /// each update as an error the filter did not model is (`noise::WalkSince`).
+    /// bias walked since it was last seen: the time and the variance the filter's walk
+    /// added over it, both shrunk at each update as an error the filter did not model is
+    /// (`noise::WalkSince`).
     bias_walk: noise::BiasWalkMatch,
     walk: noise::WalkSince,
     /// Standing samples waiting to join the batch (see `yaw`).
@@ -553,8 +553,8 @@ impl Engine {
             .flatten();
         let batch = std::mem::take(&mut self.batch);
         let Some(test) = test else { return };
-        let odd = test.nis > noise::ZERO_RATE_GATE_CHI2;
-        if odd {
+        let inflated = test.nis > noise::ZERO_RATE_GATE_CHI2;
+        if inflated {
             if test.y[0].abs() > noise::ZERO_RATE_MAX_CHANGE_RAD_S {
                 self.counters.zero_point_rejected += 1;
                 tracing::debug!(nis = test.nis, "stop observation rejected");
@@ -588,7 +588,7 @@ impl Engine {
             innovation_dps = test.y[0] / DEG,
             predicted_sigma_dps = test.s[(0, 0)].sqrt() / DEG,
             walked_s = self.walk.time_s,
-            inflated = odd,
+            inflated,
             "bias walk evidence"
         );
         self.bias_walk.add(

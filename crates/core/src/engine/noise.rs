@@ -213,11 +213,12 @@ impl StandstillNoise {
 /// faster one by the score test of that fit ([`BiasWalkMatch::z`]). In the test each stop's
 /// `y^2` counts at most [`BIAS_WALK_CAP_NIS`] times its variance: one jump of the bias among
 /// ordinary stops is not a walk (among the first few it can be, bounded by
-/// [`BIAS_WALK_MAX_FACTOR`], until the stops after it say otherwise). The walk counts once the test puts the configured one this many
-/// standard deviations below: with a walk as configured, a drive of 30 stops that asks
-/// after each is raised by chance in 3.5 % of drives (the test's skewed chi-square terms and
-/// repeated looks; `a_bias_walk_as_configured_is_left_as_configured`), wider and never
-/// narrower than it need be, and only while the latest stops say so.
+/// [`BIAS_WALK_MAX_FACTOR`], until the stops after it say otherwise). The walk counts once
+/// the test puts the configured one this many standard deviations below: with a walk as
+/// configured, a drive of 30 stops that asks after each is raised by chance in 3.5 % of
+/// drives (the test's skewed chi-square terms and repeated looks;
+/// `a_bias_walk_as_configured_is_left_as_configured`), wider and never narrower than it
+/// need be, and only while the latest stops say so.
 pub const BIAS_WALK_MIN_Z: f64 = 3.0;
 /// The cap on one stop's normalised `y^2` in the test (the 0.999 quantile of chi-square with
 /// one degree of freedom): a stop whose innovation is larger says the bias jumped.

@@ -1295,20 +1295,34 @@ fn the_measured_noise_survives_a_restart() {
     let (measured, _) = car.engine.angle_random_walk();
     let measured = measured.expect("measured");
     let saved = car.engine.persisted_state();
-    let text = serde_json_like(&saved);
-    assert!(text.contains("angle_random_walk_deg_per_sqrt_s"), "{text}");
-    let back: PersistedState = toml::from_str(&text).unwrap();
-    let mut e = Engine::new(&cfg());
-    e.restore(&back, 0);
+    let (back, e) = saved_and_restored(&saved, "angle_random_walk_deg_per_sqrt_s");
     let (restored, in_use) = e.angle_random_walk();
     assert!((restored.unwrap() - measured).abs() < 1e-9);
     assert!((in_use - measured).abs() < 1e-9, "used from the restart on");
     // another yaw-rate source (two wheels' speeds) starts from the configuration
+    let configured = cfg().filter.angle_random_walk_deg_per_sqrt_s;
+    assert_eq!(
+        restored_from_wheels(&back).angle_random_walk(),
+        (None, configured)
+    );
+}
+
+/// `saved` through its serialisation (which names `key`) and restored into a new engine.
+fn saved_and_restored(saved: &PersistedState, key: &str) -> (PersistedState, Engine) {
+    let text = serde_json_like(saved);
+    assert!(text.contains(key), "{text}");
+    let back: PersistedState = toml::from_str(&text).unwrap();
+    let mut e = Engine::new(&cfg());
+    e.restore(&back, 0);
+    (back, e)
+}
+
+/// `saved` restored into an engine whose yaw rate comes from two wheels' speeds.
+fn restored_from_wheels(saved: &PersistedState) -> Engine {
     let mut wheels = Engine::new(&cfg());
     wheels.set_speed_proportional_bias(0.1);
-    wheels.restore(&back, 0);
-    let configured = cfg().filter.angle_random_walk_deg_per_sqrt_s;
-    assert_eq!(wheels.angle_random_walk(), (None, configured));
+    wheels.restore(saved, 0);
+    wheels
 }
 
 #[test]
@@ -1330,11 +1344,7 @@ fn a_bias_walk_the_stops_showed_survives_a_restart() {
         .as_mut()
         .unwrap()
         .bias_random_walk_dps_per_sqrt_s = Some(3.0 * configured);
-    let text = serde_json_like(&saved);
-    assert!(text.contains("bias_random_walk_dps_per_sqrt_s"), "{text}");
-    let back: PersistedState = toml::from_str(&text).unwrap();
-    let mut e = Engine::new(&cfg());
-    e.restore(&back, 0);
+    let (back, e) = saved_and_restored(&saved, "bias_random_walk_dps_per_sqrt_s");
     let (shown, in_use) = e.bias_random_walk();
     assert!((shown.unwrap() - 3.0 * configured).abs() < 1e-12);
     assert!(
@@ -1345,10 +1355,10 @@ fn a_bias_walk_the_stops_showed_survives_a_restart() {
     let again = e.persisted_state().calibration.unwrap();
     assert!((again.bias_random_walk_dps_per_sqrt_s.unwrap() - 3.0 * configured).abs() < 1e-12);
     // another yaw-rate source (two wheels' speeds) starts from the configuration
-    let mut wheels = Engine::new(&cfg());
-    wheels.set_speed_proportional_bias(0.1);
-    wheels.restore(&back, 0);
-    assert_eq!(wheels.bias_random_walk(), (None, configured));
+    assert_eq!(
+        restored_from_wheels(&back).bias_random_walk(),
+        (None, configured)
+    );
 }
 
 /// The persisted state as the gateway serialises it (serde through `toml`, the core's one
