@@ -30,7 +30,7 @@ fn calibrated_state() -> PersistedState {
                 angle_random_walk_deg_per_sqrt_s: 0.012,
                 blocks: 120,
             }),
-            bias_random_walk_dps_per_sqrt_s: Some(0.0024),
+            bias_walk_stops: vec![[4.1e-6, 62.5, 3.0e-5], [5.0e-6, 118.0, 1.2e-6]],
         }),
         position: Some(PersistedPosition {
             latitude_deg: 35.6812362,

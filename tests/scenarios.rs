@@ -376,8 +376,8 @@ fn a_gyro_scale_several_percent_off_nominal_keeps_the_radius_honest_on_the_loop(
     }
 }
 
-/// A gyro whose bias wanders three times as fast as `[filter] bias_random_walk_dps_per_sqrt_s`
-/// says: the stops' bias observations show it (`noise::BiasWalkMatch`), and the filter
+/// A gyro whose bias wanders three times as fast as the simulator's (2.46 times `[filter]
+/// bias_random_walk_dps_per_sqrt_s`): the stops' bias observations show it (`noise::BiasWalkMatch`), and the filter
 /// uses the walk they show from then on. Configured walk, seeds 1-8: 79.4 % of the long
 /// drive's outputs inside ErrorRadius, 87.5 % on three-beacons; with the walk learnt,
 /// 91.8 % and 96.8 % (`cargo run --release --example off_prior -- 8 "bias random walk"`).
@@ -401,8 +401,9 @@ fn a_bias_that_wanders_faster_than_configured_is_learnt_at_the_stops() {
             100.0 * ev.coverage
         );
         assert!(
-            // within 30 % below and half above (the stops of one drive know a walk to some
-            // 15-20 %, and a bias change the temperature model misses looks like walk too);
+            // within 30 % below and half above (the drive's 29 stops know the walk's
+            // variance to some 26 %, the walk to 13 %, and a bias change the temperature
+            // model misses looks like walk too);
             // used from the stretch after the stop that showed it (the last stop's is not
             // in use yet)
             (0.7..1.5).contains(&(shown / truth)) && (in_use / shown - 1.0).abs() < 0.1,
@@ -410,10 +411,17 @@ fn a_bias_that_wanders_faster_than_configured_is_learnt_at_the_stops() {
         );
         inside += ev.coverage * ev.outputs as f64;
         outputs += ev.outputs as f64;
-        // the sensor as the simulator's default (slower than configured): left alone
-        sc.sensors.gyro.random_walk_mv_per_sqrt_s = default_walk;
-        let (_, node) = replay_and_evaluate(&cfg, &simulate(&sc, seed)).expect("evaluates");
-        assert_eq!(node.bias_random_walk(), (None, configured), "seed {seed}");
+        // the sensor as the simulator's default (slower than configured), and exactly as
+        // configured: left alone
+        for walk in [default_walk, configured * run.true_sensitivity_mv_per_dps] {
+            sc.sensors.gyro.random_walk_mv_per_sqrt_s = walk;
+            let (_, node) = replay_and_evaluate(&cfg, &simulate(&sc, seed)).expect("evaluates");
+            assert_eq!(
+                node.bias_random_walk(),
+                (None, configured),
+                "seed {seed}, walk {walk}"
+            );
+        }
     }
     assert!(
         inside / outputs >= 0.9,

@@ -253,10 +253,12 @@ pub struct PersistedCalibration {
     /// without stops keeps what the last one with stops measured.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub standstill_noise: Option<PersistedNoise>,
-    /// The bias random walk the stops showed to be faster than the configured one
-    /// ([`noise::BiasWalkMatch`], deg/s/sqrt(s)): the next drive starts from it.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub bias_random_walk_dps_per_sqrt_s: Option<f64>,
+    /// The stops' evidence on the bias random walk ([`noise::BiasWalkMatch::evidence`]),
+    /// oldest first: each stop's `[S - w, g, y^2]`, the variance of its innovation the
+    /// model had right ((deg/s)^2), the time walked since the bias was last seen (s) and
+    /// the innovation's square ((deg/s)^2). The next drive's stops add to it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub bias_walk_stops: Vec<[f64; 3]>,
 }
 
 /// [`noise::StandstillNoise`] in physical units.
@@ -1218,7 +1220,7 @@ impl Engine {
         self.cfg.filter.bias_random_walk_dps_per_sqrt_s * DEG
     }
 
-    /// The bias random walk the stops (of this drive, or of an earlier one restored) have
+    /// The bias random walk the stops (of this drive and of those a restart resumed) have
     /// shown to be faster than the configured one (deg/s/sqrt(s); `None` until they have:
     /// [`noise::BiasWalkMatch`]), and the one the filter uses, from the stretch after they
     /// showed it.
@@ -1446,10 +1448,11 @@ impl Engine {
                         angle_random_walk_deg_per_sqrt_s: arw / DEG,
                         blocks,
                     }),
-                bias_random_walk_dps_per_sqrt_s: self
+                bias_walk_stops: self
                     .bias_walk
-                    .shown(self.configured_bias_walk())
-                    .map(|q| q / DEG),
+                    .evidence()
+                    .map(|(a, g, y2)| [a / (DEG * DEG), g, y2 / (DEG * DEG)])
+                    .collect(),
             }),
             position: match (&self.frame, e.mode) {
                 (Some(f), m) if m != Mode::NoPosition => {
@@ -1539,11 +1542,12 @@ impl Engine {
                         n.blocks,
                     );
                 }
-                if let Some(q) = c
-                    .bias_random_walk_dps_per_sqrt_s
-                    .filter(|_| !source_changed)
-                {
-                    self.bias_walk = noise::BiasWalkMatch::restored(q * DEG);
+                if !source_changed {
+                    self.bias_walk = noise::BiasWalkMatch::restored(
+                        c.bias_walk_stops
+                            .iter()
+                            .map(|&[a, g, y2]| (a * DEG * DEG, g, y2 * DEG * DEG)),
+                    );
                 }
             }
             _ => {

@@ -210,32 +210,38 @@ impl StandstillNoise {
 /// `2 E[y^2]^2`. So `q_true^2` is the weighted least squares fit of `y^2 - (S - w)` on `g`
 /// over the stops ([`BiasWalkMatch::pooled`], the weights iterated at the fit, so that
 /// every stop weighs as that walk says), and the configured walk is tested against a
-/// faster one by the score test of that fit ([`BiasWalkMatch::z`]). In the test each stop's
-/// `y^2` counts at most [`BIAS_WALK_CAP_NIS`] times its variance: one jump of the bias among
-/// ordinary stops is not a walk (among the first few it can be, bounded by
-/// [`BIAS_WALK_MAX_FACTOR`], until the stops after it say otherwise). The walk counts once
+/// faster one by the score test of that fit ([`BiasWalkMatch::z`]). In the fit and in the
+/// test each stop's `y^2` counts at most [`BIAS_WALK_CAP_NIS`] times its variance: one jump
+/// of the bias among ordinary stops is not a walk, nor does it make the walk found faster
+/// (among the first few stops it can be one, bounded by [`BIAS_WALK_MAX_FACTOR`], until the
+/// stops after it say otherwise). The walk counts once
 /// the test puts the configured one this many standard deviations below: with a walk as
 /// configured, a drive of 30 stops that asks after each is raised by chance in 3.5 % of
 /// drives (the test's skewed chi-square terms and repeated looks;
 /// `a_bias_walk_as_configured_is_left_as_configured`), wider and never narrower than it
 /// need be, and only while the latest stops say so.
 pub const BIAS_WALK_MIN_Z: f64 = 3.0;
-/// The cap on one stop's normalised `y^2` in the test (the 0.999 quantile of chi-square with
-/// one degree of freedom): a stop whose innovation is larger says the bias jumped.
+/// The cap on one stop's normalised `y^2` in the fit and the test (the 0.999 quantile of
+/// chi-square with one degree of freedom): a stop whose innovation is larger says the bias
+/// jumped. It leaves a Gaussian innovation's mean as it was to 0.2 %.
 pub const BIAS_WALK_CAP_NIS: f64 = 10.83;
-/// ... and from at least this many stops: two are the covariance matching's
-/// ([`INFLATE_ABOVE_CHI2`]), not a walk.
+/// ... and from at least this many stops: one or two odd ones are the stop's gate's
+/// ([`ZERO_RATE_GATE_CHI2`]: their update is inflated), not a walk.
 pub const BIAS_WALK_MIN_STOPS: u64 = 3;
 /// A stop observation counts only where `g` is at least this (s): the walk between stops.
 /// The batches of one long stop come `[stop] batch_time_s` apart, and a batch's mean is
 /// not the bias at its end (the mean of a walk over `T` s differs from the next `T` s's
-/// by `2/3 q^2 T`, not `q^2 T`): they would show a walk slower than it is.
+/// by `2/3 q^2 T`, not `q^2 T`): they would show a walk slower than it is. Stops this far
+/// apart still read the walk's variance low by about `T / (3 g)` (a sixth for 10 s batches
+/// 20 s apart, a fortieth for stops two minutes apart): the bias at rest is averaged over a
+/// batch as the filter averages it.
 pub const BIAS_WALK_MIN_GROWTH_S: f64 = 20.0;
 /// The walk it finds is used up to this multiple of the configured one (a bias that moves
 /// faster is a failing sensor, which the stops' gate rejects).
 pub const BIAS_WALK_MAX_FACTOR: f64 = 10.0;
-/// The latest stops it keeps (a fixed array: no allocation): over a long drive the walk is
-/// the recent stops', and it falls back to the configured one where they stop showing it.
+/// The latest stops it keeps (a fixed array: no allocation), across restarts too (the state
+/// file keeps them): over many drives the walk is the recent stops', and it falls back to
+/// the configured one where they stop showing it.
 pub const BIAS_WALK_STOPS_KEPT: usize = 64;
 
 /// What the bias walked since it was last seen ([`BIAS_WALK_MIN_Z`]): the time (s) and the
@@ -274,18 +280,16 @@ impl WalkSince {
 /// latest stops show, once they show it, from the next stretch on (as for the angle random
 /// walk: every re-run of a stretch integrates the walk it was filtered with). It never
 /// lowers the configured walk: the stops see the bias at rest, and the bias on the move may
-/// wander more (vibration, load).
+/// wander more (vibration, load). A restart resumes the evidence ([`BiasWalkMatch::evidence`],
+/// [`BiasWalkMatch::restored`]): the stops of several drives count as those of one.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BiasWalkMatch {
     /// `(S - w, g, y^2)` of the latest stops (rad^2/s^2, s, rad^2/s^2), oldest overwritten.
     kept: [(f64, f64, f64); BIAS_WALK_STOPS_KEPT],
     len: usize,
     next: usize,
-    /// Stops that counted ([`BIAS_WALK_MIN_GROWTH_S`]), all of them.
+    /// Stops that counted ([`BIAS_WALK_MIN_GROWTH_S`]), all of them (restored ones too).
     pub stops: u64,
-    /// What an earlier drive's stops showed (a saved state), rad/s/sqrt(s): a floor until
-    /// this drive's stops show more, or say it is too fast.
-    earlier: f64,
 }
 
 impl Default for BiasWalkMatch {
@@ -295,7 +299,6 @@ impl Default for BiasWalkMatch {
             len: 0,
             next: 0,
             stops: 0,
-            earlier: 0.0,
         }
     }
 }
@@ -304,18 +307,23 @@ impl BiasWalkMatch {
     /// A stop's innovation `y` (rad/s) against its predicted variance `s` (rad^2/s^2), after
     /// the walk `walked` ([`WalkSince`]).
     pub fn add(&mut self, y: f64, s: f64, walked_s: f64, walk_variance: f64) {
-        let a = s - walk_variance;
-        let ok = y.is_finite()
-            && s.is_finite()
-            && s > 0.0
-            && walked_s.is_finite()
-            && walked_s >= BIAS_WALK_MIN_GROWTH_S
-            && a.is_finite()
-            && a > 0.0;
+        if s.is_finite() && s > 0.0 {
+            self.keep(s - walk_variance, walked_s, y * y);
+        }
+    }
+
+    /// One stop's `(S - w, g, y^2)`, where it can be one.
+    fn keep(&mut self, a: f64, g: f64, y2: f64) {
+        let ok = a.is_finite()
+            && a > 0.0
+            && g.is_finite()
+            && g >= BIAS_WALK_MIN_GROWTH_S
+            && y2.is_finite()
+            && y2 >= 0.0;
         if !ok {
             return;
         }
-        self.kept[self.next] = (a, walked_s, y * y);
+        self.kept[self.next] = (a, g, y2);
         self.next = (self.next + 1) % BIAS_WALK_STOPS_KEPT;
         self.len = (self.len + 1).min(BIAS_WALK_STOPS_KEPT);
         self.stops += 1;
@@ -325,15 +333,36 @@ impl BiasWalkMatch {
         &self.kept[..self.len]
     }
 
+    /// The stops kept, oldest first: `(S - w, g, y^2)` in rad^2/s^2, s, rad^2/s^2.
+    pub fn evidence(&self) -> impl Iterator<Item = (f64, f64, f64)> + '_ {
+        let start = if self.len < BIAS_WALK_STOPS_KEPT {
+            0
+        } else {
+            self.next
+        };
+        (0..self.len).map(move |i| self.kept[(start + i) % BIAS_WALK_STOPS_KEPT])
+    }
+
+    /// The evidence a saved state kept ([`BiasWalkMatch::evidence`]); what cannot be a
+    /// stop's is left out.
+    pub fn restored(evidence: impl IntoIterator<Item = (f64, f64, f64)>) -> Self {
+        let mut m = Self::default();
+        for (a, g, y2) in evidence {
+            m.keep(a, g, y2);
+        }
+        m
+    }
+
     /// The walk the stops show (rad/s/sqrt(s)), whatever the evidence: the weighted least
-    /// squares `q^2` (0 where they show less walk than none).
+    /// squares `q^2` (0 where they show less walk than none), each stop's `y^2` capped at
+    /// [`BIAS_WALK_CAP_NIS`] times the variance that walk gives it.
     pub fn pooled(&self) -> Option<f64> {
         let fit = |q2: f64| {
             let (mut num, mut den) = (0.0, 0.0);
             for &(a, g, y2) in self.kept() {
                 let v = a + q2 * g;
                 let w = g / (v * v);
-                num += w * (y2 - a);
+                num += w * (y2.min(BIAS_WALK_CAP_NIS * v) - a);
                 den += w * g;
             }
             (den > 0.0).then(|| (num / den).max(0.0))
@@ -341,15 +370,16 @@ impl BiasWalkMatch {
         if self.len == 0 {
             return None;
         }
-        // from the unweighted mean of each stop's own estimate, reweighted at the fit
-        let mut q2 = (self
-            .kept()
-            .iter()
-            .map(|&(a, g, y2)| (y2 - a) / g)
-            .sum::<f64>()
-            / self.len as f64)
-            .max(0.0);
-        for _ in 0..20 {
+        // from the median of each stop's own estimate (one jump does not move it),
+        // reweighted at the fit
+        let mut own = [0.0; BIAS_WALK_STOPS_KEPT];
+        for (o, &(a, g, y2)) in own.iter_mut().zip(self.kept()) {
+            *o = ((y2 - a) / g).max(0.0);
+        }
+        let own = &mut own[..self.len];
+        own.sort_unstable_by(f64::total_cmp);
+        let mut q2 = own[self.len / 2];
+        for _ in 0..50 {
             let next = fit(q2)?;
             let done = (next - q2).abs() <= 1e-9 * next;
             q2 = next;
@@ -387,30 +417,17 @@ impl BiasWalkMatch {
             .filter(|&q| q > configured)
     }
 
-    /// The walk faster than the configured one that this drive's stops or an earlier
-    /// drive's showed (rad/s/sqrt(s)), at most [`BIAS_WALK_MAX_FACTOR`] times it. An earlier
-    /// drive's counts until this drive's stops say it is too fast (its test as far below).
+    /// The walk faster than the configured one that the stops showed (rad/s/sqrt(s)), at
+    /// most [`BIAS_WALK_MAX_FACTOR`] times it (none where the configured walk is none).
     pub fn shown(&self, configured: f64) -> Option<f64> {
-        let retired = self.stops >= BIAS_WALK_MIN_STOPS && self.z(self.earlier) <= -BIAS_WALK_MIN_Z;
-        let earlier = (self.earlier > configured && !retired).then_some(self.earlier);
-        let q = match (self.faster(configured), earlier) {
-            (Some(a), Some(b)) => Some(a.max(b)),
-            (a, b) => a.or(b),
-        };
-        q.map(|q| q.min(BIAS_WALK_MAX_FACTOR * configured))
+        self.faster(configured)
+            .map(|q| q.min(BIAS_WALK_MAX_FACTOR * configured))
+            .filter(|&q| q > configured)
     }
 
     /// The walk the filter uses (rad/s/sqrt(s)).
     pub fn in_use(&self, configured: f64) -> f64 {
         self.shown(configured).unwrap_or(configured)
-    }
-
-    /// What a saved state kept ([`BiasWalkMatch::shown`]); what cannot be a walk is nothing.
-    pub fn restored(q: f64) -> Self {
-        Self {
-            earlier: if q.is_finite() && q > 0.0 { q } else { 0.0 },
-            ..Self::default()
-        }
     }
 }
 
@@ -628,7 +645,9 @@ mod tests {
         }
         assert!(raised <= 20, "{raised} of 400 drives raised the walk");
         // a slower one than configured never lowers it
-        let m = stops(40, 0.3 * q, q, 60.0, 0.0, 7);
+        let m = stops(40, 0.3 * q, q, 60.0, prior, 7);
+        assert_eq!(m.stops, 40);
+        assert!(m.pooled().unwrap() < 0.6 * q, "{}", m.pooled().unwrap() / q);
         assert_eq!(m.in_use(q), q);
     }
 
@@ -656,18 +675,24 @@ mod tests {
         let q = 0.001 * DEG;
         let prior = (0.002 * DEG).powi(2);
         let (g, w) = (80.0, q * q * 40.0 + 4.0 * q * q * 40.0);
-        let mut sum = 0.0;
-        for seed in 1..=20u64 {
-            let mut m = BiasWalkMatch::default();
+        // the same stops read with the walk taken as q throughout (2q throughout would
+        // leave no stop a variance the model has right)
+        let (mut right, mut wrong) = (0.0, 0.0);
+        for seed in 1..=100u64 {
+            let (mut m, mut q_throughout) = (BiasWalkMatch::default(), BiasWalkMatch::default());
             let mut draw = Normal(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
-            for _ in 0..12 {
+            for _ in 0..30 {
                 let y = (prior + 9.0 * q * q * g).sqrt() * draw.draw();
                 m.add(y, prior + w, g, w);
+                q_throughout.add(y, prior + w, g, q * q * g);
             }
-            sum += m.pooled().unwrap() / (3.0 * q);
+            right += m.pooled().unwrap() / (3.0 * q) / 100.0;
+            wrong += q_throughout.pooled().unwrap() / (3.0 * q) / 100.0;
         }
-        // unbiased over the seeds (a walk taken as 2q throughout would read 2.6 q)
-        assert!((sum / 20.0 - 1.0).abs() < 0.1, "{}", sum / 20.0);
+        // unbiased over the seeds (to the 1 % a square root's mean loses); as q throughout,
+        // sqrt(7.5 / 9) = 0.91
+        assert!((right - 1.0).abs() < 0.03, "{right}");
+        assert!(wrong < 0.94, "{wrong}");
     }
 
     #[test]
@@ -679,6 +704,14 @@ mod tests {
             let mut m = stops(30, q, q, 60.0, prior, seed);
             m.add((600.0 * s).sqrt(), s, 60.0, q * q * 60.0);
             assert_eq!(m.faster(q), None, "seed {seed}: z {}", m.z(q));
+            // nor does it make a walk that is faster much faster: it counts as a
+            // chi-square's 0.999 quantile of the walk found, one stop's worth among 31
+            let mut m = stops(30, 2.0 * q, q, 60.0, prior, seed);
+            let without = m.pooled().unwrap();
+            let s2 = prior + 4.0 * q * q * 60.0;
+            m.add((600.0 * s2).sqrt(), s, 60.0, q * q * 60.0);
+            let with = m.pooled().unwrap();
+            assert!(with < 1.25 * without, "seed {seed}: {}", with / without);
         }
         // two among three do say the model is wrong (each counts as a chi-square's 0.999
         // quantile), and the walk goes up, to the bound at most
@@ -693,13 +726,19 @@ mod tests {
     #[test]
     fn the_bias_walk_needs_stops_apart_and_stays_bounded() {
         let q = 0.001 * DEG;
-        // two stops, however odd, are the covariance matching's, not a walk
-        let m = stops(2, 10.0 * q, q, 60.0, 0.0, 5);
-        assert_eq!(m.faster(q), None);
+        let prior = (0.002 * DEG).powi(2);
+        // two stops, however odd, are the stop gate's, not a walk; a third is
+        let m = stops(2, 10.0 * q, q, 60.0, prior, 5);
+        assert_eq!((m.stops, m.faster(q)), (2, None));
+        let m = stops(3, 10.0 * q, q, 60.0, prior, 5);
+        assert!(m.faster(q).is_some(), "z {}", m.z(q));
         // batches of one stop (10 s apart) do not count: a batch's mean is not the bias
         // at its end
-        let m = stops(40, 3.0 * q, q, 10.0, 0.0, 5);
+        let m = stops(40, 3.0 * q, q, 10.0, prior, 5);
         assert_eq!((m.stops, m.faster(q)), (0, None));
+        // a configured walk of none is never raised (nothing to be a multiple of)
+        let m = stops(40, 3.0 * q, 0.0, 60.0, prior, 5);
+        assert_eq!((m.shown(0.0), m.in_use(0.0)), (None, 0.0));
         // a walk beyond the bound is used at the bound
         let m = stops(40, 30.0 * q, q, 60.0, 1e-12, 5);
         assert_eq!(m.in_use(q), BIAS_WALK_MAX_FACTOR * q);
@@ -715,24 +754,51 @@ mod tests {
     }
 
     #[test]
-    fn an_earlier_drive_s_walk_is_a_floor_until_this_one_shows_more_or_less() {
+    fn the_stops_of_several_drives_count_as_those_of_one() {
         let q = 0.001 * DEG;
         let prior = (0.002 * DEG).powi(2);
-        let m = BiasWalkMatch::restored(2.0 * q);
-        assert_eq!(m.in_use(q), 2.0 * q);
-        assert_eq!(m.shown(q), Some(2.0 * q));
-        // slower than configured now (another configuration): the configured one
-        assert_eq!(m.in_use(3.0 * q), 3.0 * q);
-        assert_eq!(BiasWalkMatch::restored(f64::NAN), BiasWalkMatch::default());
-        // this drive's stops say the saved walk is too fast: the configured one again
-        let mut m = BiasWalkMatch::restored(4.0 * q);
-        let mut draw = Normal(21u64.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
-        let w = 16.0 * q * q * 120.0;
-        for _ in 0..30 {
-            let y = (prior + q * q * 120.0).sqrt() * draw.draw();
-            m.add(y, prior + w, 120.0, w);
+        // a drive's stops, saved and restored: the same evidence, the same walk
+        let m = stops(12, 3.0 * q, q, 60.0, prior, 4);
+        let back = BiasWalkMatch::restored(m.evidence());
+        assert_eq!((back.stops, back.shown(q)), (m.stops, m.shown(q)));
+        assert!(back.shown(q).is_some());
+        // over more than it keeps, oldest first: the latest stops, as one drive kept them
+        let mut long = stops(50, 3.0 * q, q, 60.0, prior, 5);
+        let mut draw = Normal(6);
+        for _ in 0..40 {
+            let y = (prior + q * q * 60.0).sqrt() * draw.draw();
+            long.add(y, prior + q * q * 60.0, 60.0, q * q * 60.0);
         }
-        assert_eq!(m.shown(q), None, "z {}", m.z(4.0 * q));
+        let back = BiasWalkMatch::restored(long.evidence());
+        assert_eq!(back.len, BIAS_WALK_STOPS_KEPT);
+        let (a, b) = (long.pooled().unwrap(), back.pooled().unwrap());
+        assert!((a / b - 1.0).abs() < 1e-9, "{a} {b}");
+        assert_eq!(
+            back.evidence().last(),
+            long.evidence().last(),
+            "the latest last"
+        );
+        // the next drive's stops, as configured, add to them: the saved walk counts while
+        // the latest stops show it (a quarter of them at three times the walk do), and the
+        // configured one is back once they are all this drive's
+        let mut next = BiasWalkMatch::restored(m.evidence());
+        let mut draw = Normal(21);
+        let mut raised = [false; BIAS_WALK_STOPS_KEPT];
+        for r in raised.iter_mut() {
+            let y = (prior + q * q * 60.0).sqrt() * draw.draw();
+            next.add(y, prior + q * q * 60.0, 60.0, q * q * 60.0);
+            *r = next.shown(q).is_some();
+        }
+        assert!(raised[..32].iter().all(|&r| r), "{raised:?}");
+        assert!(!raised[BIAS_WALK_STOPS_KEPT - 1], "{raised:?}");
+        // what cannot be a stop's evidence is left out
+        let odd = [
+            (f64::NAN, 60.0, 1.0),
+            (-1.0, 60.0, 1.0),
+            (1.0, 10.0, 1.0),
+            (1.0, 60.0, -1.0),
+        ];
+        assert_eq!(BiasWalkMatch::restored(odd), BiasWalkMatch::default());
     }
 
     #[test]

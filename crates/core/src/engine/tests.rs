@@ -1325,35 +1325,63 @@ fn restored_from_wheels(saved: &PersistedState) -> Engine {
     wheels
 }
 
+/// A car whose gyro bias wanders `times` as fast as configured (at every 100 Hz sample),
+/// driving a minute and standing 20 s, `stops` times; the white noise 0.05 deg/s a sample.
+fn wandering(car: &mut Car, times: f64, stops: usize, seed: u64) {
+    let step = times * cfg().filter.bias_random_walk_dps_per_sqrt_s * 0.01_f64.sqrt();
+    let (mut walk, mut white) = (Normal(seed), Normal(seed + 1000));
+    let mut bias = 0.0;
+    let mut reading = || {
+        bias += step * walk.draw();
+        bias + 0.05 * white.draw()
+    };
+    for _ in 0..stops {
+        car.drive_reading(60.0, 10.0, &mut reading);
+        car.drive_reading(20.0, 0.0, &mut reading);
+    }
+}
+
 #[test]
 fn a_bias_walk_the_stops_showed_survives_a_restart() {
     let configured = cfg().filter.bias_random_walk_dps_per_sqrt_s;
-    let (car, _) = Car::aligned_east();
-    let mut saved = car.engine.persisted_state();
-    // a drive whose stops showed no faster walk saves none
-    assert_eq!(
-        saved
-            .calibration
-            .as_ref()
-            .unwrap()
-            .bias_random_walk_dps_per_sqrt_s,
-        None
-    );
-    saved
-        .calibration
-        .as_mut()
-        .unwrap()
-        .bias_random_walk_dps_per_sqrt_s = Some(3.0 * configured);
-    let (back, e) = saved_and_restored(&saved, "bias_random_walk_dps_per_sqrt_s");
-    let (shown, in_use) = e.bias_random_walk();
-    assert!((shown.unwrap() - 3.0 * configured).abs() < 1e-12);
+    let (mut car, _) = Car::aligned_east();
+    wandering(&mut car, 5.0, 12, 3);
+    let (shown, in_use) = car.engine.bias_random_walk();
+    let shown = shown.expect("the stops showed a faster walk");
+    // twelve stops know the walk to some 20 %
     assert!(
-        (in_use - 3.0 * configured).abs() < 1e-12,
+        (0.6..1.6).contains(&(shown / (5.0 * configured))),
+        "{} x configured",
+        shown / configured
+    );
+    // what the stops before the last showed is in use (the last one's from the next stretch)
+    assert!(
+        in_use > 2.5 * configured,
+        "{} x configured",
+        in_use / configured
+    );
+    let saved = car.engine.persisted_state();
+    let (back, e) = saved_and_restored(&saved, "bias_walk_stops");
+    assert_eq!(
+        back.calibration.as_ref().unwrap().bias_walk_stops.len(),
+        12,
+        "every stop's evidence"
+    );
+    let (restored, in_use) = e.bias_random_walk();
+    assert!((restored.unwrap() / shown - 1.0).abs() < 1e-9);
+    assert!(
+        (in_use / shown - 1.0).abs() < 1e-9,
         "used from the restart on"
     );
-    // and saved again for the drive after
-    let again = e.persisted_state().calibration.unwrap();
-    assert!((again.bias_random_walk_dps_per_sqrt_s.unwrap() - 3.0 * configured).abs() < 1e-12);
+    // the next drive's stops add to them: a bias that wanders as configured (here a
+    // little slower) keeps the saved walk while the saved stops are among the latest 64,
+    // and the configured one is back once the latest are all this drive's
+    let mut next = Car::new(&cfg());
+    next.engine = e;
+    wandering(&mut next, 0.8, 20, 4);
+    assert!(next.engine.bias_random_walk().0.is_some());
+    wandering(&mut next, 0.8, 44, 5);
+    assert_eq!(next.engine.bias_random_walk(), (None, configured));
     // another yaw-rate source (two wheels' speeds) starts from the configuration
     assert_eq!(
         restored_from_wheels(&back).bias_random_walk(),
