@@ -109,6 +109,34 @@ fn the_file_is_a_versioned_envelope_with_a_checksum() {
     );
 }
 
+/// A stop's bias-walk evidence that is not three numbers (`null` is what JSON makes of a
+/// NaN; another version's shape) is left out; the rest of the state loads.
+#[test]
+fn odd_bias_walk_evidence_is_left_out_not_the_state() {
+    let state = calibrated_state();
+    let mut v = serde_json::to_value(&state).unwrap();
+    let stops = &mut v["calibration"]["bias_walk_stops"];
+    let mut odd = stops.as_array().unwrap().clone();
+    odd.insert(1, serde_json::json!([1.0, 2.0]));
+    odd.insert(0, serde_json::json!(null));
+    odd.push(serde_json::json!([null, 60.0, 1e-6]));
+    odd.push(serde_json::json!("x"));
+    *stops = serde_json::Value::Array(odd);
+    let back: PersistedState = serde_json::from_value(v.clone()).unwrap();
+    assert_eq!(back, state);
+    // and a list that is no list is none
+    v["calibration"]["bias_walk_stops"] = serde_json::json!({"q": 1});
+    let back: PersistedState = serde_json::from_value(v).unwrap();
+    let mut expected = state;
+    expected
+        .calibration
+        .as_mut()
+        .unwrap()
+        .bias_walk_stops
+        .clear();
+    assert_eq!(back, expected);
+}
+
 #[test]
 fn a_missing_directory_means_no_state_and_the_first_save_creates_it() {
     let dir = tempfile::tempdir().unwrap();

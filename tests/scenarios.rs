@@ -377,8 +377,9 @@ fn a_gyro_scale_several_percent_off_nominal_keeps_the_radius_honest_on_the_loop(
 }
 
 /// A gyro whose bias wanders three times as fast as the simulator's (2.46 times `[filter]
-/// bias_random_walk_dps_per_sqrt_s`): the stops' bias observations show it (`noise::BiasWalkMatch`), and the filter
-/// uses the walk they show from then on. Configured walk, seeds 1-8: 79.4 % of the long
+/// bias_random_walk_dps_per_sqrt_s`): the stops' bias observations show it
+/// (`noise::BiasWalkMatch`), and the filter uses the walk they show from then on.
+/// Configured walk, seeds 1-8: 79.4 % of the long
 /// drive's outputs inside ErrorRadius, 87.5 % on three-beacons; with the walk learnt,
 /// 91.8 % and 96.8 % (`cargo run --release --example off_prior -- 8 "bias random walk"`).
 /// Where the walk is as configured or slower (the default drives), it is left alone.

@@ -762,7 +762,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
     if let (Some(shown), in_use) = s.bias_random_walk {
         let _ = writeln!(
             t,
-            "  bias random walk: the stops (this drive's and those its saved state kept) show {shown:.5} deg/s/sqrt(s), faster than [filter] bias_random_walk_dps_per_sqrt_s; the filter used {in_use:.5} at the end, from the stretch after they showed it (set the key to it for this sensor)"
+            "  bias random walk: the drive's stops show {shown:.5} deg/s/sqrt(s), faster than [filter] bias_random_walk_dps_per_sqrt_s; the filter used {in_use:.5} at the end, from the stretch after they showed it (set the key to it for this sensor)"
         );
     }
     t

@@ -256,9 +256,41 @@ pub struct PersistedCalibration {
     /// The stops' evidence on the bias random walk ([`noise::BiasWalkMatch::evidence`]),
     /// oldest first: each stop's `[S - w, g, y^2]`, the variance of its innovation the
     /// model had right ((deg/s)^2), the time walked since the bias was last seen (s) and
-    /// the innovation's square ((deg/s)^2). The next drive's stops add to it.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    /// the innovation's square ((deg/s)^2). The next drive's stops add to it. What is not
+    /// three numbers (a hand-edited file) is left out, not a reason to set the file aside.
+    #[serde(
+        default,
+        skip_serializing_if = "Vec::is_empty",
+        deserialize_with = "stops_that_read"
+    )]
     pub bias_walk_stops: Vec<[f64; 3]>,
+}
+
+/// `bias_walk_stops` as saved, less what cannot be a stop's `[S - w, g, y^2]`
+/// ([`noise::BiasWalkMatch::restored`] checks the numbers).
+fn stops_that_read<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<[f64; 3]>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Entry {
+        Stop([f64; 3]),
+        Other(serde::de::IgnoredAny),
+    }
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum List {
+        Stops(Vec<Entry>),
+        Other(serde::de::IgnoredAny),
+    }
+    Ok(match List::deserialize(d)? {
+        List::Stops(entries) => entries
+            .into_iter()
+            .filter_map(|e| match e {
+                Entry::Stop(s) => Some(s),
+                Entry::Other(_) => None,
+            })
+            .collect(),
+        List::Other(_) => Vec::new(),
+    })
 }
 
 /// [`noise::StandstillNoise`] in physical units.
@@ -1481,7 +1513,8 @@ impl Engine {
     /// [`noise::RESTART_BIAS_SIGMA_RAD_S`] (time and temperature passed while off; for a yaw
     /// rate from wheels the tyres' coefficient by [`noise::RESTART_TYRE_FRACTION`] of its
     /// prior instead); one saved from another yaw-rate source starts from its priors (and
-    /// from the configured angle random walk, not the one its stops measured). The
+    /// from the configured angle random walk and bias random walk, not what its stops
+    /// showed). The
     /// position is restored as saved; the node discards it
     /// ([`Engine::discard_restored_position`]) if the odometer proves the car moved.
     pub fn restore(&mut self, p: &PersistedState, t_us: i64) {

@@ -219,7 +219,7 @@ impl StandstillNoise {
 /// configured, a drive of 30 stops that asks after each is raised by chance in 3.5 % of
 /// drives (the test's skewed chi-square terms and repeated looks;
 /// `a_bias_walk_as_configured_is_left_as_configured`), wider and never narrower than it
-/// need be, and only while the latest stops say so.
+/// need be, and only while the latest stops say so (a restart keeps them).
 pub const BIAS_WALK_MIN_Z: f64 = 3.0;
 /// The cap on one stop's normalised `y^2` in the fit and the test (the 0.999 quantile of
 /// chi-square with one degree of freedom): a stop whose innovation is larger says the bias
@@ -236,6 +236,13 @@ pub const BIAS_WALK_MIN_STOPS: u64 = 3;
 /// 20 s apart, a fortieth for stops two minutes apart): the bias at rest is averaged over a
 /// batch as the filter averages it.
 pub const BIAS_WALK_MIN_GROWTH_S: f64 = 20.0;
+/// ... and at most this (s, a day of driving): the walk since the bias was last seen
+/// accumulates only while the engine runs (a restart starts it again).
+pub const BIAS_WALK_MAX_GROWTH_S: f64 = 86_400.0;
+/// What a stop's variances can be (rad^2/s^2): from a bias known to 1e-9 rad/s (far below
+/// any gyro's reading step; smaller would let one stop's weight, `1 / v^2`, overflow) to
+/// one of 1 rad/s (57 deg/s, beyond any yaw-rate sensor's range of bias).
+pub const BIAS_WALK_VARIANCE_RANGE: (f64, f64) = (1e-18, 1.0);
 /// The walk it finds is used up to this multiple of the configured one (a bias that moves
 /// faster is a failing sensor, which the stops' gate rejects).
 pub const BIAS_WALK_MAX_FACTOR: f64 = 10.0;
@@ -288,7 +295,8 @@ pub struct BiasWalkMatch {
     kept: [(f64, f64, f64); BIAS_WALK_STOPS_KEPT],
     len: usize,
     next: usize,
-    /// Stops that counted ([`BIAS_WALK_MIN_GROWTH_S`]), all of them (restored ones too).
+    /// Stops that counted ([`BIAS_WALK_MIN_GROWTH_S`]): all of this run's, and after a
+    /// restart the saved ones (at most [`BIAS_WALK_STOPS_KEPT`]).
     pub stops: u64,
 }
 
@@ -312,14 +320,15 @@ impl BiasWalkMatch {
         }
     }
 
-    /// One stop's `(S - w, g, y^2)`, where it can be one.
+    /// One stop's `(S - w, g, y^2)`, where it can be one: a variance between
+    /// [`BIAS_WALK_VARIANCE_RANGE`]'s ends, a time walked from [`BIAS_WALK_MIN_GROWTH_S`] to
+    /// [`BIAS_WALK_MAX_GROWTH_S`], a square neither negative nor beyond the range (a saved
+    /// state is read through here too: one odd entry must not decide the fit's weights).
     fn keep(&mut self, a: f64, g: f64, y2: f64) {
-        let ok = a.is_finite()
-            && a > 0.0
-            && g.is_finite()
-            && g >= BIAS_WALK_MIN_GROWTH_S
-            && y2.is_finite()
-            && y2 >= 0.0;
+        let (lo, hi) = BIAS_WALK_VARIANCE_RANGE;
+        let ok = (lo..=hi).contains(&a)
+            && (BIAS_WALK_MIN_GROWTH_S..=BIAS_WALK_MAX_GROWTH_S).contains(&g)
+            && (0.0..=hi).contains(&y2);
         if !ok {
             return;
         }
@@ -765,19 +774,23 @@ mod tests {
         // over more than it keeps, oldest first: the latest stops, as one drive kept them
         let mut long = stops(50, 3.0 * q, q, 60.0, prior, 5);
         let mut draw = Normal(6);
+        let mut latest = Vec::new();
         for _ in 0..40 {
             let y = (prior + q * q * 60.0).sqrt() * draw.draw();
             long.add(y, prior + q * q * 60.0, 60.0, q * q * 60.0);
+            latest.push(((prior + q * q * 60.0) - q * q * 60.0, 60.0, y * y));
         }
-        let back = BiasWalkMatch::restored(long.evidence());
-        assert_eq!(back.len, BIAS_WALK_STOPS_KEPT);
-        let (a, b) = (long.pooled().unwrap(), back.pooled().unwrap());
-        assert!((a / b - 1.0).abs() < 1e-9, "{a} {b}");
+        let kept: Vec<_> = long.evidence().collect();
+        assert_eq!(kept.len(), BIAS_WALK_STOPS_KEPT);
         assert_eq!(
-            back.evidence().last(),
-            long.evidence().last(),
+            kept[BIAS_WALK_STOPS_KEPT - 40..],
+            latest[..],
             "the latest last"
         );
+        let back = BiasWalkMatch::restored(long.evidence());
+        assert!(back.evidence().eq(long.evidence()));
+        let (a, b) = (long.pooled().unwrap(), back.pooled().unwrap());
+        assert!((a / b - 1.0).abs() < 1e-9, "{a} {b}");
         // the next drive's stops, as configured, add to them: the saved walk counts while
         // the latest stops show it (a quarter of them at three times the walk do), and the
         // configured one is back once they are all this drive's
@@ -797,6 +810,10 @@ mod tests {
             (-1.0, 60.0, 1.0),
             (1.0, 10.0, 1.0),
             (1.0, 60.0, -1.0),
+            // a variance whose weight would overflow, a walk of a year, a square of 3 rad/s
+            (1e-200, 60.0, 1e-200),
+            (prior, 3e7, prior),
+            (prior, 60.0, 9.0),
         ];
         assert_eq!(BiasWalkMatch::restored(odd), BiasWalkMatch::default());
     }

@@ -1362,11 +1362,14 @@ fn a_bias_walk_the_stops_showed_survives_a_restart() {
     );
     let saved = car.engine.persisted_state();
     let (back, e) = saved_and_restored(&saved, "bias_walk_stops");
-    assert_eq!(
-        back.calibration.as_ref().unwrap().bias_walk_stops.len(),
-        12,
-        "every stop's evidence"
-    );
+    let saved_stops = &back.calibration.as_ref().unwrap().bias_walk_stops;
+    assert_eq!(saved_stops.len(), 12, "every stop's evidence");
+    // in (deg/s)^2 and s
+    let (a, g, y2) = car.engine.bias_walk.evidence().last().unwrap();
+    let [sa, sg, sy2] = saved_stops[11];
+    assert!((sa / (a / (DEG * DEG)) - 1.0).abs() < 1e-12);
+    assert!((sy2 / (y2 / (DEG * DEG)) - 1.0).abs() < 1e-12);
+    assert_eq!(sg, g);
     let (restored, in_use) = e.bias_random_walk();
     assert!((restored.unwrap() / shown - 1.0).abs() < 1e-9);
     assert!(
@@ -1375,7 +1378,10 @@ fn a_bias_walk_the_stops_showed_survives_a_restart() {
     );
     // the next drive's stops add to them: a bias that wanders as configured (here a
     // little slower) keeps the saved walk while the saved stops are among the latest 64,
-    // and the configured one is back once the latest are all this drive's
+    // and the configured one is back once the latest are all this drive's. (Its true bias
+    // starts again from 0, some 0.15 deg/s from where the first drive's ended: the restart's
+    // bias uncertainty, noise::RESTART_BIAS_SIGMA_RAD_S, takes it, and that first stop
+    // counts as little as that variance says.)
     let mut next = Car::new(&cfg());
     next.engine = e;
     wandering(&mut next, 0.8, 20, 4);
