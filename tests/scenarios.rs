@@ -394,9 +394,16 @@ fn a_bias_that_wanders_faster_than_configured_is_learnt_at_the_stops() {
         sc.sensors.gyro.random_walk_mv_per_sqrt_s = 3.0 * default_walk;
         let run = simulate(&sc, seed);
         let truth = 3.0 * default_walk / run.true_sensitivity_mv_per_dps;
-        let (ev, node) = replay_and_evaluate(&cfg, &run).expect("evaluates");
+        let (result, log) = logged(|| replay_and_evaluate(&cfg, &run));
+        let (ev, node) = result.expect("evaluates");
         let (shown, in_use) = node.bias_random_walk();
         let shown = shown.expect("the stops show the faster walk");
+        // the service's journal says so, with the key to set
+        assert!(
+            log.contains("bias random walk: the filter uses")
+                && log.contains("bias_random_walk_dps_per_sqrt_s = 0.00100"),
+            "{log}"
+        );
         eprintln!(
             "walk 3x, seed {seed}: shown {shown:.5} deg/s/sqrt(s) (true {truth:.5}), used {in_use:.5}; coverage {:.1} %",
             100.0 * ev.coverage
@@ -416,12 +423,15 @@ fn a_bias_that_wanders_faster_than_configured_is_learnt_at_the_stops() {
         // configured: left alone
         for walk in [default_walk, configured * run.true_sensitivity_mv_per_dps] {
             sc.sensors.gyro.random_walk_mv_per_sqrt_s = walk;
-            let (_, node) = replay_and_evaluate(&cfg, &simulate(&sc, seed)).expect("evaluates");
+            let run = simulate(&sc, seed);
+            let (result, log) = logged(|| replay_and_evaluate(&cfg, &run));
+            let (_, node) = result.expect("evaluates");
             assert_eq!(
                 node.bias_random_walk(),
                 (None, configured),
                 "seed {seed}, walk {walk}"
             );
+            assert!(!log.contains("bias random walk"), "{log}");
         }
     }
     assert!(
@@ -429,6 +439,33 @@ fn a_bias_that_wanders_faster_than_configured_is_learnt_at_the_stops() {
         "the walk 3x: ErrorRadius covers {:.1} % over seeds 1-4",
         100.0 * inside / outputs
     );
+}
+
+/// `f`'s result, and the lines it logged at info level or above (as the service's journal
+/// would have them).
+fn logged<T>(f: impl FnOnce() -> T) -> (T, String) {
+    use std::sync::{Arc, Mutex};
+    #[derive(Clone, Default)]
+    struct Lines(Arc<Mutex<Vec<u8>>>);
+    impl std::io::Write for Lines {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            self.0.lock().unwrap().extend_from_slice(b);
+            Ok(b.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+    let lines = Lines::default();
+    let writer = lines.clone();
+    let subscriber = tracing_subscriber::fmt()
+        .with_writer(move || writer.clone())
+        .with_ansi(false)
+        .with_max_level(tracing::Level::INFO)
+        .finish();
+    let out = tracing::subscriber::with_default(subscriber, f);
+    let text = String::from_utf8_lossy(&lines.0.lock().unwrap()).into_owned();
+    (out, text)
 }
 
 /// Every drive of `sc` on seeds 1-4 has >= 90 % of its outputs inside ErrorRadius, and

@@ -266,6 +266,27 @@ pub struct PersistedCalibration {
     pub bias_walk_stops: Vec<[f64; 3]>,
 }
 
+/// Say where the filter goes from the configured `[filter] key` to what the stops showed,
+/// or back (`(before, now, configured)`, SI units; shown per degree); not each time the
+/// stops' value moves.
+fn log_noise_change(what: &str, key: &str, (before, now, configured): (f64, f64, f64)) {
+    if (now == configured) == (before == configured) {
+        return;
+    }
+    if now == configured {
+        tracing::info!(
+            "{what}: the filter uses [filter] {key} = {:.5} again from here on (the stops no longer show more)",
+            configured / DEG
+        );
+    } else {
+        tracing::info!(
+            "{what}: the filter uses {:.5} from here on, as the stops show it ([filter] {key} = {:.5})",
+            now / DEG,
+            configured / DEG
+        );
+    }
+}
+
 /// `bias_walk_stops` as saved, less what cannot be a stop's `[S - w, g, y^2]`
 /// ([`noise::BiasWalkMatch::restored`] checks the numbers).
 fn stops_that_read<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<[f64; 3]>, D::Error> {
@@ -567,8 +588,21 @@ impl Engine {
 
     fn start_stretch(&mut self, t_us: i64) {
         let configured = self.cfg.filter.angle_random_walk_deg_per_sqrt_s * DEG;
-        self.noise.arw = self.standstill.arw_in_use(configured);
-        self.noise.bias_rw = self.bias_walk.in_use(self.configured_bias_walk());
+        let arw = self.standstill.arw_in_use(configured);
+        log_noise_change(
+            "gyro white noise",
+            "angle_random_walk_deg_per_sqrt_s",
+            (self.noise.arw, arw, configured),
+        );
+        self.noise.arw = arw;
+        let configured = self.configured_bias_walk();
+        let bias_rw = self.bias_walk.in_use(configured);
+        log_noise_change(
+            "bias random walk",
+            "bias_random_walk_dps_per_sqrt_s",
+            (self.noise.bias_rw, bias_rw, configured),
+        );
+        self.noise.bias_rw = bias_rw;
         self.stretch.start = self.kin.clone();
         self.stretch.lin_offset = Vector::zeros();
         self.stretch.inputs.clear();
