@@ -4,7 +4,7 @@
 use beacon_dr::bus::{Port, Routing};
 use beacon_dr::config::Config;
 use beacon_dr::engine::Mode;
-use beacon_dr::frames::{Encoder, GyroYaw, Message, RawFrame, VehicleSpeedPulse};
+use beacon_dr::frames::{BeaconPassage, Encoder, GyroYaw, Message, RawFrame, VehicleSpeedPulse};
 use beacon_dr::node::{Node, PersistedPosition, PersistedState};
 use beacon_dr::vehicle::config::SpeedUnit;
 use beacon_dr::vehicle::{DbcFile, MessageRef, VehicleMapping};
@@ -73,10 +73,18 @@ fn each_port_reads_only_its_frames() {
     n.handle_frame(t + 60_000, r.port("can3"), &encoder(12), &mut out);
     // the car's ids on the beacon bus are unknown contract ids
     n.handle_frame(t + 70_000, r.port("can1"), &encoder(16), &mut out);
+    // a receiver's frame (its CRC right) on the car's bus is not read, and counted as a
+    // receiver on another bus than configured (replay's warning says so)
+    let passage = enc.encode(&Message::BeaconPassage(BeaconPassage {
+        beacon_id: 7,
+        detection_delay_s: 0.01,
+    }));
+    n.handle_frame(t + 80_000, r.port("can0"), &passage, &mut out);
     let s = n.stats();
+    assert_eq!(s.beacon_frames_elsewhere, 1, "not the car's own 0x130");
     assert_eq!(s.vehicle.frames, 2);
     assert_eq!(s.vehicle.odometer, 1);
-    assert_eq!(s.vehicle_unmapped, 1);
+    assert_eq!(s.vehicle_unmapped, 2);
     assert_eq!(s.ignored, 2);
     assert_eq!(s.accepted_by_input, [0, 0, 0, 0]);
     assert_eq!(s.other_interface, 1);

@@ -286,6 +286,9 @@ impl Node {
                     return;
                 }
                 VehicleOutcome::Unmapped if !port.beacon() => {
+                    if is_receivers_frame(frame) {
+                        self.stats.beacon_frames_elsewhere += 1;
+                    }
                     self.stats.vehicle_unmapped += 1;
                     return;
                 }
@@ -294,13 +297,7 @@ impl Node {
             }
         }
         if !port.beacon() {
-            // the receiver's 8-byte frames end in their CRC (a car's own frame of such an
-            // id, 1 in 256 aside, does not)
-            if (frame.id == ID_BEACON_INFO || frame.id == ID_BEACON_PASSAGE)
-                && frame.len == 8
-                && !frame.fd
-                && frame.data[7] == crate::frames::trailer_crc(&frame.first8())
-            {
+            if is_receivers_frame(frame) {
                 self.stats.beacon_frames_elsewhere += 1;
             }
             // a vehicle bus without a mapping carries the contract's sensor frames (speed
@@ -650,4 +647,13 @@ pub fn accuracy(e: &Estimate) -> DrAccuracy {
             heading_sigma_deg: e.heading_sigma_deg,
         }
     }
+}
+
+/// A beacon receiver's frame (BEACON_INFO / BEACON_PASSAGE): its 8 bytes end in their CRC
+/// (a car's own frame of such an id, 1 in 256 aside, does not).
+fn is_receivers_frame(frame: &RawFrame) -> bool {
+    (frame.id == ID_BEACON_INFO || frame.id == ID_BEACON_PASSAGE)
+        && frame.len == 8
+        && !frame.fd
+        && frame.data[7] == crate::frames::trailer_crc(&frame.first8())
 }
