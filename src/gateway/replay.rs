@@ -109,11 +109,27 @@ pub struct ReplaySummary {
     pub interfaces: Vec<InterfaceSummary>,
     pub stats: NodeStats,
     pub engine: crate::engine::EngineCounters,
-    /// The angle random walk the stops measured and the one the filter used (deg/sqrt(s)).
-    pub angle_random_walk: (Option<f64>, f64),
-    /// The bias random walk the stops showed to be faster than the configured one, and
-    /// the one the filter used at the end (deg/s/sqrt(s)).
-    pub bias_random_walk: (Option<f64>, f64),
+    /// The angle random walk the stops measured (deg/sqrt(s)).
+    pub angle_random_walk: FromStops,
+    /// The bias random walk the stops showed to be faster than the configured one
+    /// (deg/s/sqrt(s)).
+    pub bias_random_walk: FromStops,
+}
+
+/// A sensor noise the stops show, against the one the filter used.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct FromStops {
+    /// What the stops showed (`None` until they have).
+    pub from_stops: Option<f64>,
+    /// What the filter used at the end: the configured one, or the stops' as it stood at
+    /// the last fix.
+    pub used: f64,
+}
+
+impl From<(Option<f64>, f64)> for FromStops {
+    fn from((from_stops, used): (Option<f64>, f64)) -> Self {
+        Self { from_stops, used }
+    }
 }
 
 /// `with_vehicle`: the configuration maps a car's own bus (without it the beacon port
@@ -273,8 +289,8 @@ pub fn replay_with<R: io::BufRead, W: io::Write, N: io::Write>(
     summary.plain_time_backwards = reader.plain_time_backwards();
     summary.stats = node.stats();
     summary.engine = node.engine_counters().clone();
-    summary.angle_random_walk = node.angle_random_walk();
-    summary.bias_random_walk = node.bias_random_walk();
+    summary.angle_random_walk = node.angle_random_walk().into();
+    summary.bias_random_walk = node.bias_random_walk().into();
     Ok(summary)
 }
 
@@ -753,13 +769,21 @@ pub fn format_summary(s: &ReplaySummary) -> String {
         e.retro_corrections,
         e.scale_limited
     );
-    if let (Some(measured), in_use) = s.angle_random_walk {
+    if let FromStops {
+        from_stops: Some(measured),
+        used: in_use,
+    } = s.angle_random_walk
+    {
         let _ = writeln!(
             t,
-            "  gyro noise at standstill: angle random walk {measured:.4} deg/sqrt(s); the filter used {in_use:.4} (the configured one or, if louder, the stops')"
+            "  gyro noise at standstill: angle random walk {measured:.4} deg/sqrt(s); the filter used {in_use:.4} at the end (the configured one or, if louder, the stops' as it stood at the last fix)"
         );
     }
-    if let (Some(shown), in_use) = s.bias_random_walk {
+    if let FromStops {
+        from_stops: Some(shown),
+        used: in_use,
+    } = s.bias_random_walk
+    {
         let _ = writeln!(
             t,
             "  bias random walk: the drive's stops show {shown:.5} deg/s/sqrt(s), faster than [filter] bias_random_walk_dps_per_sqrt_s; the filter used {in_use:.5} at the end, from the stretch after they showed it (set the key to it for this sensor)"

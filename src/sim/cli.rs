@@ -23,6 +23,9 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
+#[command(
+    override_usage = "beacon-dr simulate --scenario <SCENARIO> --out <OUT> [OPTIONS]\n       beacon-dr simulate --list"
+)]
 pub struct SimulateArgs {
     /// Scenario name (see --list).
     #[arg(long, required_unless_present = "list")]

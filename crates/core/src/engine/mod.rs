@@ -280,7 +280,7 @@ fn log_noise_change(what: &str, key: &str, (before, now, configured): (f64, f64,
         );
     } else {
         tracing::info!(
-            "{what}: the filter uses {:.5} from here on, as the stops show it ([filter] {key} = {:.5})",
+            "{what}: the filter uses what the stops show, {:.5} so far, instead of [filter] {key} = {:.5}",
             now / DEG,
             configured / DEG
         );
