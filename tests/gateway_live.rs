@@ -13,10 +13,11 @@ use beacon_dr::gateway::port::{Filter, TokioWallClock};
 use beacon_dr::gateway::replay::run_frames;
 use beacon_dr::gateway::socket::INPUT_IDS;
 use beacon_dr::node::Node;
-use std::io::Write;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tokio::time::Instant;
+
+mod log_common;
+use log_common::Logs;
 
 /// The test course from 30 s to 30 s + `secs` (the end of the first stop, then the first fix).
 fn drive(secs: f64) -> Vec<LogFrame> {
@@ -100,34 +101,6 @@ fn replay(frames: &[LogFrame]) -> Vec<RawFrame> {
 
 fn sent(bus: &MemBus, iface: &str) -> Vec<RawFrame> {
     bus.sent(iface).into_iter().map(|(_, f)| f).collect()
-}
-
-/// Log lines written while `f` runs (the tracing output of this thread).
-#[derive(Clone, Default)]
-struct Logs(Arc<Mutex<Vec<u8>>>);
-impl Write for Logs {
-    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-        self.0.lock().unwrap().extend_from_slice(b);
-        Ok(b.len())
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-impl Logs {
-    fn capture() -> (Self, tracing::subscriber::DefaultGuard) {
-        let logs = Logs::default();
-        let l = logs.clone();
-        let sub = tracing_subscriber::fmt()
-            .with_writer(move || l.clone())
-            .with_ansi(false)
-            .with_max_level(tracing::Level::INFO)
-            .finish();
-        (logs, tracing::subscriber::set_default(sub))
-    }
-    fn text(&self) -> String {
-        String::from_utf8_lossy(&self.0.lock().unwrap()).into_owned()
-    }
 }
 
 #[tokio::test(start_paused = true)]

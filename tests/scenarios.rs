@@ -13,6 +13,9 @@ use beacon_dr::engine::Estimate;
 use beacon_dr::node::Node;
 use beacon_dr::sim::{SimRun, scenarios, simulate};
 
+mod log_common;
+use log_common::Logs;
+
 fn run(name: &str, seed: Option<u64>) -> ScenarioResult {
     run_scenario(&Config::default(), name, seed)
         .expect("scenario runs")
@@ -444,28 +447,10 @@ fn a_bias_that_wanders_faster_than_configured_is_learnt_at_the_stops() {
 /// `f`'s result, and the lines it logged at info level or above (as the service's journal
 /// would have them).
 fn logged<T>(f: impl FnOnce() -> T) -> (T, String) {
-    use std::sync::{Arc, Mutex};
-    #[derive(Clone, Default)]
-    struct Lines(Arc<Mutex<Vec<u8>>>);
-    impl std::io::Write for Lines {
-        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-            self.0.lock().unwrap().extend_from_slice(b);
-            Ok(b.len())
-        }
-        fn flush(&mut self) -> std::io::Result<()> {
-            Ok(())
-        }
-    }
-    let lines = Lines::default();
-    let writer = lines.clone();
-    let subscriber = tracing_subscriber::fmt()
-        .with_writer(move || writer.clone())
-        .with_ansi(false)
-        .with_max_level(tracing::Level::INFO)
-        .finish();
-    let out = tracing::subscriber::with_default(subscriber, f);
-    let text = String::from_utf8_lossy(&lines.0.lock().unwrap()).into_owned();
-    (out, text)
+    let (logs, guard) = Logs::capture();
+    let out = f();
+    drop(guard);
+    (out, logs.text())
 }
 
 /// Every drive of `sc` on seeds 1-4 has >= 90 % of its outputs inside ErrorRadius, and
