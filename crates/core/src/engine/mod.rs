@@ -266,27 +266,6 @@ pub struct PersistedCalibration {
     pub bias_walk_stops: Vec<[f64; 3]>,
 }
 
-/// Say where the filter goes from the configured `[filter] key` to what the stops showed,
-/// or back (`(before, now, configured)`, SI units; shown per degree); not each time the
-/// stops' value moves.
-fn log_noise_change(what: &str, key: &str, (before, now, configured): (f64, f64, f64)) {
-    if (now == configured) == (before == configured) {
-        return;
-    }
-    if now == configured {
-        tracing::info!(
-            "{what}: the filter uses [filter] {key} = {:.5} again from here on (the stops no longer show more)",
-            configured / DEG
-        );
-    } else {
-        tracing::info!(
-            "{what}: the filter uses what the stops show, {:.5} so far, instead of [filter] {key} = {:.5}",
-            now / DEG,
-            configured / DEG
-        );
-    }
-}
-
 /// `bias_walk_stops` as saved, less what cannot be a stop's `[S - w, g, y^2]`
 /// ([`noise::BiasWalkMatch::restored`] checks the numbers).
 fn stops_that_read<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<[f64; 3]>, D::Error> {
@@ -312,6 +291,27 @@ fn stops_that_read<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<[f64; 3
             .collect(),
         List::Other(_) => Vec::new(),
     })
+}
+
+/// Say where the filter goes from the configured `[filter] key` to what the stops showed,
+/// or back (`(before, now, configured)`, SI units; shown per degree); not each time the
+/// stops' value moves.
+fn log_noise_change(what: &str, key: &str, (before, now, configured): (f64, f64, f64)) {
+    if (now == configured) == (before == configured) {
+        return;
+    }
+    if now == configured {
+        tracing::info!(
+            "{what}: the filter uses [filter] {key} = {:.5} again from here on (the stops no longer show more)",
+            configured / DEG
+        );
+    } else {
+        tracing::info!(
+            "{what}: the filter uses what the stops show, {:.5} so far, instead of [filter] {key} = {:.5}",
+            now / DEG,
+            configured / DEG
+        );
+    }
 }
 
 /// [`noise::StandstillNoise`] in physical units.

@@ -313,11 +313,9 @@ impl Default for BiasWalkMatch {
 
 impl BiasWalkMatch {
     /// A stop's innovation `y` (rad/s) against its predicted variance `s` (rad^2/s^2), after
-    /// the walk `walked` ([`WalkSince`]).
+    /// the walk `walked` ([`WalkSince`]); what cannot be a stop's is left out.
     pub fn add(&mut self, y: f64, s: f64, walked_s: f64, walk_variance: f64) {
-        if s.is_finite() && s > 0.0 {
-            self.keep(s - walk_variance, walked_s, y * y);
-        }
+        self.keep(s - walk_variance, walked_s, y * y);
     }
 
     /// One stop's `(S - w, g, y^2)`, where it can be one: a variance between
