@@ -1004,6 +1004,22 @@ impl Engine {
             inn
         };
         self.update(f.t_us, &inn, None, observe);
+        let (cal, p) = (&self.filter.cal, &self.filter.p);
+        tracing::debug!(
+            beacon_id = f.beacon_id,
+            nis,
+            bias_dps = cal.bias / DEG,
+            total_bias_dps = cal.total_bias(cal.dtemp(self.kin.regressor())) / DEG,
+            total_bias_sigma_dps = self.filter.total_bias_sigma(cal.dtemp(self.kin.regressor())) / DEG,
+            heading_sigma_deg = p[(PSI, PSI)].sqrt() / DEG,
+            drift_dps_per_s = cal.drift / DEG,
+            temp_coeff_dps_per_c = cal.temp_coeff / DEG,
+            scale = cal.scale,
+            scale_sigma = p[(SCALE, SCALE)].sqrt(),
+            odo_scale = cal.odo_scale,
+            odo_sigma = p[(ODO, ODO)].sqrt(),
+            "fix applied"
+        );
         // an update that leaves the fix unexplained (its residual beyond the gate against
         // the fix's own noise) did not converge to an estimate the fix allows
         let explained = observe(&self.noise, &self.kin, &self.filter)
