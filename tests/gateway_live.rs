@@ -324,16 +324,23 @@ async fn a_missing_interface_is_waited_for_with_a_periodic_line() {
 async fn fatal_of(bus: MemBus, iface: &str) -> (Fatal, String) {
     let dir = tempfile::tempdir().unwrap();
     let (logs, _g) = Logs::capture();
-    let r = serve(
-        &bus,
-        1_700_000_000_000_000,
-        setup(dir.path(), InterfacePlan::single(iface, false)),
-        |_| async {
-            tokio::time::sleep(Duration::from_secs(3600)).await;
-        },
+    let wall = TokioWallClock {
+        base: stamp(1_700_000_000_000_000),
+        at: Instant::now(),
+    };
+    // no shutdown ever: the service must end by itself, at once (on the runtime's paused
+    // clock an hour passes as soon as nothing else is waited for)
+    let r = tokio::time::timeout(
+        Duration::from_secs(3600),
+        live::run(
+            bus,
+            wall,
+            setup(dir.path(), InterfacePlan::single(iface, false)),
+            std::future::pending::<()>(),
+        ),
     )
-    .await;
-    assert!(Instant::now().elapsed() < Duration::from_secs(3600));
+    .await
+    .expect("a permanent error ends the service, not an hour's wait");
     (
         r.expect_err("a permanent error ends the service"),
         logs.text(),

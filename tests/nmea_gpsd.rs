@@ -304,8 +304,12 @@ fn a_stuck_client_never_delays_the_loop_and_its_drops_are_counted() {
             c.dropped > 0,
             "the stuck client lost the oldest epochs: {c:?}"
         );
+        // A sender that waited for the stuck client would wait for good (it never reads;
+        // its stall timeout is 600 s): a bound of a second tells that apart from the
+        // scheduler taking the core from this thread in a loaded test run (20 ms was
+        // exceeded once so, with every client served)
         assert!(
-            worst < Duration::from_millis(20),
+            worst < Duration::from_secs(1),
             "observe took {worst:?}: it must never wait for a client"
         );
         drop(stuck);

@@ -1010,7 +1010,10 @@ impl Engine {
             nis,
             bias_dps = cal.bias / DEG,
             total_bias_dps = cal.total_bias(cal.dtemp(self.kin.regressor())) / DEG,
-            total_bias_sigma_dps = self.filter.total_bias_sigma(cal.dtemp(self.kin.regressor())) / DEG,
+            total_bias_sigma_dps = self
+                .filter
+                .total_bias_sigma(cal.dtemp(self.kin.regressor()))
+                / DEG,
             heading_sigma_deg = p[(PSI, PSI)].sqrt() / DEG,
             drift_dps_per_s = cal.drift / DEG,
             temp_coeff_dps_per_c = cal.temp_coeff / DEG,
