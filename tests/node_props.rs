@@ -1,6 +1,7 @@
 //! A hostile bus never panics the node and never corrupts the estimate: frames that fail
 //! validation (unknown id, wrong DLC, bad CRC) are counted and change nothing, and even
-//! arbitrary frames that pass the CRC leave every output finite.
+//! arbitrary frames that pass the CRC (contract ids with any payload and its CRC) leave
+//! every output and the estimate finite.
 
 use beacon_dr::config::Config;
 use beacon_dr::frames::{Message, RawFrame, decode_frame};
@@ -43,6 +44,31 @@ fn garbage() -> impl Strategy<Value = RawFrame> {
     })
 }
 
+/// Frames the node accepts: a contract input id, eight bytes of anything with the CRC
+/// right (the alive counter and every signal whatever they are).
+fn valid_crc() -> impl Strategy<Value = RawFrame> {
+    use beacon_dr::frames::{
+        ID_BEACON_INFO, ID_BEACON_PASSAGE, ID_GYRO_YAW, ID_VEHICLE_SPEED_PULSE, crc8,
+    };
+    let ids = prop::sample::select(vec![
+        ID_VEHICLE_SPEED_PULSE,
+        ID_GYRO_YAW,
+        ID_BEACON_INFO,
+        ID_BEACON_PASSAGE,
+    ]);
+    (ids, prop::collection::vec(any::<u8>(), 7)).prop_map(|(id, payload)| {
+        let mut data = [0u8; 64];
+        data[..7].copy_from_slice(&payload);
+        data[7] = crc8(&payload);
+        RawFrame {
+            id,
+            len: 8,
+            fd: false,
+            data,
+        }
+    })
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 12, .. ProptestConfig::default() })]
 
@@ -63,9 +89,16 @@ proptest! {
     }
 
     #[test]
-    fn any_frames_leave_every_output_finite(extra in prop::collection::vec((0usize..15_000, garbage()), 1..300)) {
+    fn any_frames_leave_every_output_finite(
+        extra in prop::collection::vec(
+            (0usize..15_000, prop_oneof![garbage(), valid_crc()]),
+            1..300,
+        )
+    ) {
         let mut extra = extra;
         extra.sort_by_key(|e| e.0);
+        // about half of them have the CRC right: their signals, counters and beacon ids
+        // are arbitrary, accepted or rejected as out of range
         let (out, node) = replay(&extra);
         prop_assert!(node.stats().received > 0);
         for (_, f) in &out {
@@ -78,5 +111,8 @@ proptest! {
         }
         let e = node.estimate();
         prop_assert!(e.east_m.is_finite() && e.north_m.is_finite() && e.heading_deg.is_finite());
+        prop_assert!(e.error_radius_m >= 0.0 && !e.error_radius_m.is_nan());
+        prop_assert!(e.covariance_m2.iter().all(|v| v.is_finite()), "{:?}", e.covariance_m2);
+        prop_assert!(e.yaw_bias_dps.is_finite() && e.yaw_scale_error.is_finite() && e.odometer_scale_error.is_finite());
     }
 }

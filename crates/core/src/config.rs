@@ -1011,8 +1011,10 @@ pub const CHECKS: &[Check] = &[
     check!(filter.lateral_noise_m_per_sqrt_m, Range::from(0.0).to(10.0)),
     check!(filter.bias_valid_sigma_dps, Range::above(0.0).to(20.0)),
     check!(filter.scale_valid_sigma, Range::above(0.0).to(0.5)),
-    // pulse frames come every 20 ms: a shorter time would see a stop between two frames
-    check!(stop.no_pulse_time_s, Range::from(0.05).to(60.0)),
+    // pulse frames come every 20 ms: a shorter time would see a stop between two frames;
+    // the standing samples wait this long to join a batch, and the engine holds 10 s of
+    // them at the fastest rate it is sized for (400 per second)
+    check!(stop.no_pulse_time_s, Range::from(0.05).to(10.0)),
     check!(stop.settling_time_s, Range::from(0.0).to(60.0)),
     check!(stop.min_measure_time_s, Range::from(0.0).to(3600.0)),
     // at least a few gyro samples per batch (10 ms each)
@@ -1049,6 +1051,10 @@ pub const CHECKS: &[Check] = &[
     check!(output.slow_period_ms, Range::from(10.0).to(60_000.0)),
 ];
 
+/// The most filter states the smoother may keep over its buffer (`[integration]`
+/// `buffer_minutes x 60 / smoother_interval_s`): memory, and the work of each re-run.
+const MAX_SMOOTHER_NODES: f64 = 10_000.0;
+
 /// Rules between keys.
 pub const CROSS_CHECKS: &[CrossCheck] = &[
     CrossCheck {
@@ -1071,6 +1077,22 @@ pub const CROSS_CHECKS: &[CrossCheck] = &[
         rule: "min_measure_time_s <= batch_time_s (a standstill is observed in batches of batch_time_s, and a batch shorter than min_measure_time_s is no observation: no stop would ever be)",
         holds: |c| c.stop.min_measure_time_s <= c.stop.batch_time_s,
         values: |c| format!("{}, {}", c.stop.min_measure_time_s, c.stop.batch_time_s),
+    },
+    CrossCheck {
+        keys: "[integration] buffer_minutes, smoother_interval_s",
+        rule: "buffer_minutes x 60 / smoother_interval_s <= 10000 (the smoother keeps the filter's state, about 1.8 kB, once per interval over the buffer, and a re-run a second copy: at most about 36 MB; the defaults keep 600)",
+        holds: |c| {
+            c.integration.buffer_minutes * 60.0 / c.integration.smoother_interval_s
+                <= MAX_SMOOTHER_NODES
+        },
+        values: |c| {
+            format!(
+                "{}, {} ({:.0} states)",
+                c.integration.buffer_minutes,
+                c.integration.smoother_interval_s,
+                c.integration.buffer_minutes * 60.0 / c.integration.smoother_interval_s
+            )
+        },
     },
     CrossCheck {
         keys: "[output] period_ms, slow_period_ms",
@@ -1269,6 +1291,19 @@ unit = "km/h"
             e.contains("[stop] min_measure_time_s, batch_time_s = 20, 10: allowed min_measure_time_s <= batch_time_s"),
             "{e}"
         );
+        // the smoother's states over the buffer: memory and the re-runs' work are bounded
+        let e = error("[integration]\nbuffer_minutes = 120\nsmoother_interval_s = 0.01\n");
+        assert!(
+            e.contains("[integration] buffer_minutes, smoother_interval_s = 120, 0.01 (720000 states): allowed buffer_minutes x 60 / smoother_interval_s <= 10000"),
+            "{e}"
+        );
+        Config::from_toml_str(
+            "[integration]\nbuffer_minutes = 10\nsmoother_interval_s = 0.06\n",
+            "x",
+        )
+        .expect("10,000 states are allowed");
+        // a standing sample waits no_pulse_time_s for its batch: 10 s are held
+        assert!(error("[stop]\nno_pulse_time_s = 30\n").contains("[stop] no_pulse_time_s = 30"));
         let e = error("[output]\nperiod_ms = 2000\nslow_period_ms = 1000\n");
         assert!(
             e.contains("[output] period_ms, slow_period_ms = 2000, 1000"),

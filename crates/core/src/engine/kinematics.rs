@@ -21,9 +21,13 @@ use std::collections::VecDeque;
 /// The reported speed is the distance between odometer changes within this window, over
 /// their time difference (a 20 ms frame holds only a fraction of a pulse at low speed).
 const SPEED_WINDOW_US: i64 = 1_000_000;
-/// Poses kept for the detection-delay correction: at 50 Hz odometer frames 10 s, more
-/// than the longest DetectionDelay the contract can carry (6.55 s).
-const HISTORY: usize = 512;
+/// Poses kept for the detection-delay correction, at least [`HISTORY_SPACING_US`] apart:
+/// 10 s or more whatever the distance signal's rate (up to the 400 per second the engine
+/// is sized for: 7.7 s), more than the longest DetectionDelay the contract can carry
+/// (6.55 s). Between two poses the track is interpolated: over 10 ms a car's path is a
+/// straight line to well under a millimetre.
+const HISTORY: usize = 1024;
+const HISTORY_SPACING_US: i64 = 10_000;
 
 /// What one yaw-rate sample did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -203,11 +207,6 @@ impl Kinematics {
         } else {
             self.temperature
         }
-    }
-
-    /// Time of the last yaw-rate sample.
-    pub fn last_yaw_us(&self) -> Option<i64> {
-        self.last_yaw_us
     }
 
     /// Has the standing car been still long enough, or has a standing car's odometer gone
@@ -617,7 +616,12 @@ impl Kinematics {
     }
 
     fn push_history(&mut self, t_us: i64) {
-        if self.history.len() == HISTORY {
+        // the last pose is always the current one; it replaces the one before while that
+        // is within HISTORY_SPACING_US of the pose before it
+        let n = self.history.len();
+        if n >= 2 && t_us - self.history[n - 2].0 < HISTORY_SPACING_US {
+            self.history.pop_back();
+        } else if n == HISTORY {
             self.history.pop_front();
         }
         self.history.push_back((t_us, self.track, self.heading));
@@ -672,5 +676,33 @@ impl Kinematics {
             [self.track[0] - track[0], self.track[1] - track[1]],
             heading,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The car's displacement since a passage 6.5 s back (the contract's longest
+    /// DetectionDelay is 6.55 s) is the distance driven since, whatever the distance
+    /// signal's rate: at 100 and 400 increments per second too, not only the contract's 50.
+    #[test]
+    fn the_pose_history_reaches_past_the_longest_detection_delay_at_any_rate() {
+        let cfg = Config::default();
+        let cal = Calibration::nominal(0.0);
+        for hz in [50, 100, 400] {
+            let mut k = Kinematics::new();
+            let period = 1_000_000 / hz;
+            let step_m = 10.0 / f64::from(u32::try_from(hz).unwrap()); // 10 m/s
+            let mut t = 0;
+            k.odometer(&cfg, &cal, t, 0.0);
+            for _ in 0..(12 * hz) {
+                t += period;
+                k.odometer(&cfg, &cal, t, step_m);
+            }
+            let (delta, _) = k.since(cfg.integration.max_gap_s, t - 6_500_000);
+            let driven = delta[0].hypot(delta[1]);
+            assert!((driven - 65.0).abs() < 1e-6, "{hz} Hz: {driven} m");
+        }
     }
 }

@@ -36,9 +36,9 @@
 //!   length is then an ordinary observation. A same-unit passage in Mode 1 is an ordinary
 //!   observation in the pivoting frame (the pivot does not move when it turns).
 //! - **Retrospective correction** (`smoother`): the filter records its state over the
-//!   stretch since the last anchor (a fix or a stop observation) and keeps the inputs;
-//!   after a stop observation it smooths the stretch and re-integrates it with the
-//!   smoothed calibration: the estimate jumps to the corrected one (DR_STATUS.Corrected).
+//!   stretch since the last fix (or alignment, or a restart of its bounded buffer) and
+//!   keeps the inputs; the stops inside it stay in it as observations; after a stop or a
+//!   fix it smooths the stretch and re-integrates it with the smoothed calibration: the estimate jumps to the corrected one (DR_STATUS.Corrected).
 //!   A stop whose correction is small enough that the re-integration would move the
 //!   estimate by less than the iterations' tolerances (`smoother::SecondOrder`) keeps the
 //!   filter's update.
@@ -66,7 +66,9 @@ use noise::Noise;
 use observe::{CarThen, Innovation, ZeroRateBatch};
 use serde::{Deserialize, Serialize};
 use smoother::{StopEvent, Stretch};
-use state::{BIAS, Calibration, DRIFT, E, Filter, N, ODO, PSI, SCALE, TEMP, Vector};
+use state::{
+    BIAS, Calibration, DRIFT, E, Filter, N, ODO, PSI, SCALE, TEMP, VARIANCE_FLOOR, Vector,
+};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 /// Inputs per second the re-integration buffer is sized for (the contract's 150/s, with
@@ -78,6 +80,21 @@ const MAX_SPEED_MPS: f64 = 100.0;
 /// The odometer scale error is held within this fraction: a larger one is a wrong
 /// `metres_per_count`, not tyre wear (counted like the gyro scale's bound).
 const MAX_ODOMETER_SCALE_ERROR: f64 = 0.2;
+/// A passage reported more than this after the car passed the unit (s) is not used: the
+/// contract's DetectionDelay field ends at 6.55 s, and the pose history reaches further.
+const MAX_DETECTION_DELAY_S: f64 = 10.0;
+/// Two rejected fixes of different units re-anchor the estimate when their distance on the
+/// map and the dead-reckoned one agree within the gate's floor or this fraction of it,
+/// whichever is larger: the odometer's scale and a few degrees of heading error shorten a
+/// dead-reckoned chord by far less.
+const REANCHOR_LENGTH_FRACTION: f64 = 0.05;
+/// A saved zero point further than this from the configured one (mV; 8 deg/s at 25 mV per
+/// deg/s) is no gyro's at rest: the display values of a file without the filter's
+/// calibration are not restored.
+const MAX_RESTORED_ZERO_OFFSET_MV: f64 = 200.0;
+/// A saved bias beyond this (deg/s) is no yaw-rate sensor's at rest (the contract gyro's
+/// tolerance is 0.24 deg/s, an ESC sensor's over life 3.75 deg/s).
+const MAX_RESTORED_BIAS_DPS: f64 = 50.0;
 /// At most this many standing samples wait to join a stop's batch (`[stop]
 /// no_pulse_time_s` of them at up to 400 samples per second, bounded).
 const MAX_PENDING_SAMPLES: usize = 4096;
@@ -198,7 +215,8 @@ pub struct EngineCounters {
     /// Stops' updates exact to a millimetre as they were (no re-run of the stretch; counted
     /// in `retro_corrections` too).
     pub linear_updates: u64,
-    /// Fixes whose innovation said the covariance had become too confident (inflated).
+    /// Fixes and stops whose innovation said the covariance had become too confident (the
+    /// covariance over the stretch scaled up: `Engine::inflate`).
     pub covariance_inflations: u64,
     /// Smoother passes that could not factor a covariance (the filter's result stands).
     pub smoother_failures: u64,
@@ -633,7 +651,7 @@ impl Engine {
             tracing::debug!(
                 nis = test.nis,
                 factor,
-                "bias uncertainty too small: inflated"
+                "the stop's bias is further than the covariance allowed: covariance inflated"
             );
         }
         // the car stood still: its samples show the gyro's white noise (used from the next
@@ -854,7 +872,7 @@ impl Engine {
 
     /// A passage below roadside unit `beacon_id`.
     fn passage(&mut self, t_us: i64, beacon_id: u16, delay_s: f64) -> Outcome {
-        if !delay_s.is_finite() || !(0.0..=10.0).contains(&delay_s) {
+        if !delay_s.is_finite() || !(0.0..=MAX_DETECTION_DELAY_S).contains(&delay_s) {
             self.counters.invalid_inputs += 1;
             return Outcome::default();
         }
@@ -1221,7 +1239,7 @@ impl Engine {
         let travelled = (f.p_then[0] - r.dr[0]).hypot(f.p_then[1] - r.dr[1]);
         let b = &self.cfg.beacons;
         travelled >= b.min_heading_baseline_m
-            && (map - travelled).abs() <= b.gate_floor_m.max(0.05 * travelled)
+            && (map - travelled).abs() <= b.gate_floor_m.max(REANCHOR_LENGTH_FRACTION * travelled)
     }
 
     /// A fix that found the heading lost: the unaligned frame starts afresh at it (counted).
@@ -1588,6 +1606,13 @@ impl Engine {
         let mut source_changed = false;
         let f = &mut self.filter;
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        // within RESTORE_MAX_PRIOR_SIGMAS of the prior (the nominal calibration's, before
+        // anything is restored; a state held at the variance floor, not learnt, moves by
+        // about its square root)
+        let near_prior = |v: f64, mean: f64, sigma: f64| {
+            (v - mean).abs() <= noise::RESTORE_MAX_PRIOR_SIGMAS * sigma.max(VARIANCE_FLOOR.sqrt())
+        };
+        let (t_lo, t_hi) = noise::RESTORE_TEMPERATURE_RANGE_C;
         match &p.calibration {
             Some(c)
                 if finite(&[
@@ -1596,10 +1621,18 @@ impl Engine {
                     c.temperature_coefficient_dps_per_c,
                     c.yaw_scale_error,
                     c.odometer_scale_error,
-                ]) && c.yaw_bias_dps.abs() < 50.0
+                ]) && c.yaw_bias_dps.abs() < MAX_RESTORED_BIAS_DPS
                     && c.yaw_scale_error.abs() <= bound
                     && c.odometer_scale_error.abs() <= MAX_ODOMETER_SCALE_ERROR
-                    && c.reference_temperature_c.is_none_or(f64::is_finite) =>
+                    && near_prior(c.bias_drift_dps_per_s * DEG, 0.0, self.noise.drift0)
+                    && (c.bias_per_speed != per_speed
+                        || near_prior(
+                            c.temperature_coefficient_dps_per_c * DEG,
+                            f.cal.temp_coeff,
+                            self.noise.temp_coeff0,
+                        ))
+                    && c.reference_temperature_c
+                        .is_none_or(|t| (t_lo..=t_hi).contains(&t)) =>
             {
                 f.cal = Calibration {
                     bias: c.yaw_bias_dps * DEG,
@@ -1611,10 +1644,7 @@ impl Engine {
                 };
                 let idx = [BIAS, DRIFT, TEMP, SCALE, ODO];
                 let unit = [DEG, DEG, DEG, 1.0, 1.0];
-                let diag_ok = c.covariance.len() == 25
-                    && finite(&c.covariance)
-                    && (0..5).all(|i| c.covariance[i * 6] >= 0.0);
-                if diag_ok {
+                if covariance_ok(&c.covariance) {
                     for (r, &i) in idx.iter().enumerate() {
                         for (cc, &j) in idx.iter().enumerate() {
                             f.p[(i, j)] = c.covariance[r * 5 + cc] * unit[r] * unit[cc];
@@ -1641,7 +1671,8 @@ impl Engine {
                 let plausible = |v: f64, nominal: f64, frac: f64| {
                     v.is_finite() && (v / nominal - 1.0).abs() <= frac
                 };
-                if p.zero_point_mv.is_finite() && (p.zero_point_mv - g.zero_point_mv).abs() < 200.0
+                if p.zero_point_mv.is_finite()
+                    && (p.zero_point_mv - g.zero_point_mv).abs() < MAX_RESTORED_ZERO_OFFSET_MV
                 {
                     f.cal.bias =
                         (p.zero_point_mv - g.zero_point_mv) / g.sensitivity_mv_per_dps * DEG;
@@ -1700,14 +1731,17 @@ impl Engine {
         self.kin.east = e;
         self.kin.north = n;
         self.kin.heading = pos.heading_deg.to_radians();
+        // (the largest ErrorRadius the frame carries: what a saved radius means at most)
+        let most = crate::frames::sig::dr_status::ERROR_RADIUS.max;
         let radius = if pos.error_radius_m.is_finite() && pos.error_radius_m >= 0.0 {
-            pos.error_radius_m.min(409.5)
+            pos.error_radius_m.min(most)
         } else {
-            409.5
+            most
         };
         // a circular error with that radius, less the odometer's reading that every output
         // adds again
-        let var = ((radius / 2.447_7).powi(2) - self.noise.reading_variance()).max(0.0);
+        let var =
+            ((radius / radius::CIRCULAR_FACTOR).powi(2) - self.noise.reading_variance()).max(0.0);
         self.filter
             .reset_pose(&SMatrix::<f64, 2, 2>::new(var, 0.0, 0.0, var));
         if pos.mode >= 2 {
@@ -1764,6 +1798,23 @@ enum Relinearised {
     Linear,
     /// A covariance could not be factored: the filter's first-order update stands.
     Failed,
+}
+
+/// A saved 5 x 5 covariance of the calibration (bias, drift, coefficient, scale, odometer
+/// scale, row by row) that can be one: finite, symmetric and positive definite (a
+/// Cholesky factor exists once each variance is raised by a part in 1e9, so a state held
+/// at the variance floor does not count against it).
+fn covariance_ok(c: &[f64]) -> bool {
+    if c.len() != 25 || !c.iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    let m = SMatrix::<f64, 5, 5>::from_row_slice(c);
+    let scale = m.diagonal().amax();
+    if (m - m.transpose()).amax() > 1e-9 * scale {
+        return false;
+    }
+    let jitter = SMatrix::<f64, 5, 5>::from_diagonal(&(m.diagonal() * 1e-9));
+    (m + jitter).cholesky().is_some()
 }
 
 #[cfg(test)]

@@ -27,8 +27,10 @@ pub const ZERO_RATE_FLOOR_RAD_S: f64 = 0.002 * DEG;
 /// freedom, probability 1e-6) is not what the filter expected: ...
 pub const ZERO_RATE_GATE_CHI2: f64 = 23.9;
 /// ... if it is within this of the prediction (rad/s) the bias really changed by more than
-/// the model allowed, and the bias's uncertainty is inflated to match (covariance
-/// matching); beyond it the car was not standing still (ferry, turntable, a tow) or the
+/// the model allowed, and the filter's covariance over the stretch is scaled up until the
+/// innovation is typical (covariance matching, as for a fix: a bias that was off by more
+/// than the model said turned the heading, and moved the position, by more than it said
+/// too); beyond it the car was not standing still (ferry, turntable, a tow) or the
 /// sensor failed, and the stop is rejected. Half a degree per second: ten times the bias
 /// change of the contract gyro's full warm-up without a temperature model.
 pub const ZERO_RATE_MAX_CHANGE_RAD_S: f64 = 0.5 * DEG;
@@ -49,6 +51,22 @@ pub const WHEEL_ZERO_SIGMA_RAD_S: f64 = 0.02 * DEG;
 /// tyre changed): at a restart the learnt bias per m/s is widened by this fraction of its
 /// prior sigma.
 pub const RESTART_TYRE_FRACTION: f64 = 0.25;
+
+/// A saved calibration is restored only where each of its states lies within this many of
+/// the configured prior's standard deviations from the prior's mean (the bias drift rate
+/// and the temperature coefficient; the bias and the scales have bounds of their own): a
+/// filter that learnt its sensor does not end ten sigmas out, and a state file that says
+/// so was written by something else or damaged (a drift far out would walk the bias past
+/// every stop's gate; a coefficient far out, the heading off at the first warm-up).
+pub const RESTORE_MAX_PRIOR_SIGMAS: f64 = 10.0;
+/// ... and a sensor temperature the bias refers to outside this range (degC) is no sensor's.
+pub const RESTORE_TEMPERATURE_RANGE_C: (f64, f64) = (-60.0, 150.0);
+/// A restored standstill-noise estimate counts as at most this many block differences
+/// (hours of standstill: more would add nothing but the risk of an overflow), and one
+/// louder than this angle random walk (rad/sqrt(s); the configuration's own bound) is no
+/// estimate.
+pub const STANDSTILL_NOISE_MAX_BLOCKS: u64 = 1_000_000;
+pub const STANDSTILL_NOISE_MAX_ARW: f64 = 10.0 * DEG;
 
 /// Before two beacons the heading is unknown: the position is only known up to a rotation
 /// about the first fix. The 95 % radius is then bounded by the chord's full swing
@@ -163,7 +181,7 @@ impl StandstillNoise {
     /// A standstill's estimates ([`super::observe::ZeroRateBatch::white_noise`]).
     pub fn add(&mut self, sum_arw2: f64, differences: u64) {
         if sum_arw2.is_finite() && differences > 0 {
-            self.differences += differences;
+            self.differences = self.differences.saturating_add(differences);
             self.sum += sum_arw2;
         }
     }
@@ -184,10 +202,12 @@ impl StandstillNoise {
         })
     }
 
-    /// [`StandstillNoise::pooled`] resumed (a saved state); what cannot be one is nothing.
+    /// [`StandstillNoise::pooled`] resumed (a saved state); what cannot be one is nothing,
+    /// and it weighs at most [`STANDSTILL_NOISE_MAX_BLOCKS`].
     pub fn restored(arw: f64, differences: u64) -> Self {
         let mut s = Self::default();
-        if arw.is_finite() && arw >= 0.0 {
+        if arw.is_finite() && (0.0..=STANDSTILL_NOISE_MAX_ARW).contains(&arw) {
+            let differences = differences.min(STANDSTILL_NOISE_MAX_BLOCKS);
             s.add(arw * arw * differences as f64, differences);
         }
         s
@@ -834,6 +854,14 @@ mod tests {
         s.add(f64::NAN, 500);
         s.add(1.0, 0);
         assert!((s.arw().unwrap() - pooled).abs() < 1e-12);
+        // a saved estimate weighs at most STANDSTILL_NOISE_MAX_BLOCKS, and one louder than
+        // any sensor is none: a state file cannot overflow the count or deafen the filter
+        let mut r = StandstillNoise::restored(pooled, u64::MAX);
+        assert_eq!(r.pooled().unwrap().1, STANDSTILL_NOISE_MAX_BLOCKS);
+        r.add(40.0 * 4e-8, u64::MAX);
+        assert_eq!(r.pooled().unwrap().1, u64::MAX);
+        assert!(r.arw().unwrap().is_finite());
+        assert_eq!(StandstillNoise::restored(11.0 * DEG, 100).pooled(), None);
     }
 
     #[test]

@@ -12,13 +12,19 @@ use std::sync::OnceLock;
 
 /// The probability the radius contains.
 pub const PROBABILITY: f64 = 0.95;
+/// The radius over the standard deviation for a circular error: `sqrt(-2 ln(1 - 0.95))`.
+pub const CIRCULAR_FACTOR: f64 = 2.447_746_830_680_816;
 
 /// Grid of `rho = l2 / l1` in [0, 1].
 const GRID: usize = 65;
 
 /// The radius containing `PROBABILITY` of `N(0, [[pee, pen], [pen, pnn]])`; 0 for a
-/// degenerate or non-finite covariance's negative parts.
+/// degenerate covariance's negative parts, infinite for a non-finite one (a NaN or an
+/// infinity anywhere says nothing is known: never a small radius).
 pub fn radius95(pee: f64, pen: f64, pnn: f64) -> f64 {
+    if ![pee, pen, pnn].iter().all(|v| v.is_finite()) {
+        return f64::INFINITY;
+    }
     let (l1, l2) = eigenvalues(pee, pen, pnn);
     if !l1.is_finite() {
         return f64::INFINITY;
@@ -161,6 +167,7 @@ mod tests {
         // P(r <= R) = 1 - exp(-R^2 / 2 sigma^2) = 0.95  ->  R = 2.4477 sigma
         let r = radius95(4.0, 0.0, 4.0);
         assert!((r / 2.0 - (-2.0 * 0.05f64.ln()).sqrt()).abs() < 1e-4, "{r}");
+        assert!((CIRCULAR_FACTOR - (-2.0 * 0.05f64.ln()).sqrt()).abs() < 1e-15);
     }
 
     #[test]
@@ -219,5 +226,15 @@ mod tests {
         assert_eq!(radius95(0.0, 0.0, 0.0), 0.0);
         assert!(radius95(f64::INFINITY, 0.0, 1.0).is_infinite());
         assert!(radius95(-1.0, 0.0, -1.0) == 0.0);
+        // a NaN anywhere, or infinities whose difference is NaN, is no small radius
+        for (a, b, d) in [
+            (f64::NAN, 0.0, 1.0),
+            (1.0, f64::NAN, 1.0),
+            (f64::NAN, f64::NAN, f64::NAN),
+            (f64::INFINITY, 0.0, f64::INFINITY),
+            (1.0, f64::NEG_INFINITY, 1.0),
+        ] {
+            assert!(radius95(a, b, d).is_infinite(), "{a} {b} {d}");
+        }
     }
 }

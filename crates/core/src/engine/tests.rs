@@ -526,7 +526,11 @@ fn a_stop_whose_correction_is_small_needs_no_re_run_and_lands_where_one_would() 
 
 #[test]
 fn a_standing_car_keeps_its_heading_and_its_buffers_bounded() {
-    let mut car = Car::new(&cfg());
+    // a buffer of one minute (24,000 inputs at the 400 per second it is sized for) and
+    // ten minutes of standing at 150 inputs per second: 90,000 would not fit
+    let mut c = cfg();
+    c.integration.buffer_minutes = 1.0;
+    let mut car = Car::new(&c);
     car.zero_mv = 2510.0; // 10 mV off: 0.4 deg/s if it were integrated
     car.beacon(1, LAT0, LON0);
     car.stand(1.0);
@@ -541,7 +545,8 @@ fn a_standing_car_keeps_its_heading_and_its_buffers_bounded() {
     );
     // a standstill is observed in batches: the bias is known, the buffer bounded
     assert!(car.est().zero_point_valid);
-    assert!(car.engine.buffered_inputs() < 200_000);
+    let buffered = car.engine.buffered_inputs();
+    assert!(buffered > 0 && buffered <= 24_000, "{buffered}");
 }
 
 #[test]
@@ -1258,9 +1263,10 @@ fn persisted_state_round_trips_and_a_discarded_position_waits_for_a_beacon() {
         .as_ref()
         .expect("the filter's calibration");
     assert!((c.yaw_bias_dps - 0.12).abs() < 1e-3 && c.covariance.len() == 25);
-    // a JSON round trip (what the gateway writes)
-    let text = serde_json_like(&saved);
+    // through its serialisation, as the gateway saves it
+    let text = serialised(&saved);
     assert!(text.contains("yaw_bias_dps"));
+    let saved: PersistedState = toml::from_str(&text).expect("what was written reads back");
 
     // parked: kept
     let mut e = Engine::new(&cfg());
@@ -1307,9 +1313,82 @@ fn the_measured_noise_survives_a_restart() {
     );
 }
 
+/// A state file whose numbers are finite but no filter's (written by something else, or
+/// damaged) leaves the calibration at its priors rather than in the filter: the estimate
+/// and its covariance stay finite and the stops and fixes still work.
+#[test]
+fn an_implausible_saved_calibration_is_not_restored() {
+    let (mut car, _) = Car::aligned_east();
+    car.stand(20.0);
+    car.drive(10.0, 10.0, 0.0);
+    let good = car.engine.persisted_state();
+    let prior = Engine::new(&cfg()).persisted_state().calibration.unwrap();
+    type Spoil = fn(&mut PersistedCalibration);
+    let cases: [(&str, Spoil); 6] = [
+        ("a sensor at 1e300 degC", |c| {
+            c.reference_temperature_c = Some(1e300)
+        }),
+        ("a drift of 0.01 deg/s per s (100 sigma)", |c| {
+            c.bias_drift_dps_per_s = 0.01
+        }),
+        ("a temperature coefficient 1 deg/s per degC", |c| {
+            c.temperature_coefficient_dps_per_c = 1.0
+        }),
+        ("a bias of 60 deg/s", |c| c.yaw_bias_dps = 60.0),
+        ("a covariance that is not positive definite", |c| {
+            c.covariance[1] = 1e3;
+            c.covariance[5] = 1e3;
+        }),
+        ("an asymmetric covariance", |c| c.covariance[1] += 1e-3),
+    ];
+    for (what, spoil) in cases {
+        let mut bad = good.clone();
+        spoil(bad.calibration.as_mut().unwrap());
+        let mut e = Engine::new(&cfg());
+        e.restore(&bad, 0);
+        let c = e.persisted_state().calibration.unwrap();
+        assert!(
+            c.covariance.iter().all(|v| v.is_finite()),
+            "{what}: {:?}",
+            c.covariance
+        );
+        let covariance_case = what.contains("covariance");
+        if covariance_case {
+            // the means are plausible: kept, with the prior's uncertainty
+            assert_eq!(
+                c.yaw_bias_dps,
+                good.calibration.as_ref().unwrap().yaw_bias_dps
+            );
+            assert!(
+                (c.covariance[6] - prior.covariance[6]).abs() < 1e-12,
+                "{what}: the drift's prior variance"
+            );
+        } else {
+            assert!(
+                (c.bias_drift_dps_per_s, c.temperature_coefficient_dps_per_c)
+                    == (
+                        prior.bias_drift_dps_per_s,
+                        prior.temperature_coefficient_dps_per_c
+                    )
+                    && c.reference_temperature_c.is_none_or(|t| t.abs() < 1e3),
+                "{what}: {c:?}"
+            );
+        }
+    }
+    // the good one is restored as saved
+    let mut e = Engine::new(&cfg());
+    e.restore(&good, 0);
+    let c = e.persisted_state().calibration.unwrap();
+    let g = good.calibration.as_ref().unwrap();
+    assert_eq!(
+        (c.yaw_bias_dps, c.bias_drift_dps_per_s, c.yaw_scale_error),
+        (g.yaw_bias_dps, g.bias_drift_dps_per_s, g.yaw_scale_error)
+    );
+}
+
 /// `saved` through its serialisation (which names `key`) and restored into a new engine.
 fn saved_and_restored(saved: &PersistedState, key: &str) -> (PersistedState, Engine) {
-    let text = serde_json_like(saved);
+    let text = serialised(saved);
     assert!(text.contains(key), "{text}");
     let back: PersistedState = toml::from_str(&text).unwrap();
     let mut e = Engine::new(&cfg());
@@ -1397,7 +1476,9 @@ fn a_bias_walk_the_stops_showed_survives_a_restart() {
 
 /// The persisted state as the gateway serialises it (serde through `toml`, the core's one
 /// serialisation dependency, proves the derive without pulling in `serde_json`).
-fn serde_json_like(p: &PersistedState) -> String {
+/// The persisted state as text, through its serde form (TOML here; the gateway writes the
+/// same form as JSON).
+fn serialised(p: &PersistedState) -> String {
     toml::to_string(p).expect("the persisted state serialises")
 }
 
