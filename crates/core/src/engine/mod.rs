@@ -1624,13 +1624,14 @@ impl Engine {
                 ]) && c.yaw_bias_dps.abs() < MAX_RESTORED_BIAS_DPS
                     && c.yaw_scale_error.abs() <= bound
                     && c.odometer_scale_error.abs() <= MAX_ODOMETER_SCALE_ERROR
-                    && near_prior(c.bias_drift_dps_per_s * DEG, 0.0, self.noise.drift0)
+                    // (another yaw-rate source's are not restored anyway)
                     && (c.bias_per_speed != per_speed
-                        || near_prior(
-                            c.temperature_coefficient_dps_per_c * DEG,
-                            f.cal.temp_coeff,
-                            self.noise.temp_coeff0,
-                        ))
+                        || near_prior(c.bias_drift_dps_per_s * DEG, 0.0, self.noise.drift0)
+                            && near_prior(
+                                c.temperature_coefficient_dps_per_c * DEG,
+                                f.cal.temp_coeff,
+                                self.noise.temp_coeff0,
+                            ))
                     && c.reference_temperature_c
                         .is_none_or(|t| (t_lo..=t_hi).contains(&t)) =>
             {

@@ -1375,6 +1375,33 @@ fn an_implausible_saved_calibration_is_not_restored() {
             );
         }
     }
+    // a gyro's learnt drift is far out of the prior of two wheels (none): the file is
+    // still the gyro's, and its yaw-rate calibration is reset as another source's
+    let mut drifting = good.clone();
+    let sigma = cfg().filter.bias_drift_sigma_dps_per_s;
+    drifting.calibration.as_mut().unwrap().bias_drift_dps_per_s = 3.0 * sigma;
+    let mut gyro = Engine::new(&cfg());
+    gyro.restore(&drifting, 0);
+    let restored = gyro.persisted_state().calibration.unwrap();
+    assert_eq!(
+        restored.bias_drift_dps_per_s,
+        3.0 * sigma,
+        "3 sigma: the gyro's"
+    );
+    let wheels = restored_from_wheels(&drifting)
+        .persisted_state()
+        .calibration
+        .unwrap();
+    assert!(wheels.bias_per_speed);
+    assert_eq!(
+        (wheels.yaw_bias_dps, wheels.bias_drift_dps_per_s),
+        (0.0, 0.0)
+    );
+    assert_eq!(
+        wheels.odometer_scale_error,
+        good.calibration.as_ref().unwrap().odometer_scale_error,
+        "the odometer is the same"
+    );
     // the good one is restored as saved
     let mut e = Engine::new(&cfg());
     e.restore(&good, 0);
