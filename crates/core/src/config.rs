@@ -71,7 +71,7 @@ impl ConfigError {
 
 /// The line of `text` that sets a problem's key (`[section] key`, `[section] a, b` for a
 /// rule between keys: the first; `[[table]] entry N (id x) key`), if the file sets it.
-fn line_of_key(text: &str, key: &str) -> Option<usize> {
+pub(crate) fn line_of_key(text: &str, key: &str) -> Option<usize> {
     let (header, rest) = if let Some(r) = key.strip_prefix("[[") {
         let (name, rest) = r.split_once("]]")?;
         (format!("[[{name}]]"), rest.trim())
@@ -649,6 +649,15 @@ fn parse_error(text: &str, path: &str, e: &toml::de::Error) -> ConfigError {
             // an error about a whole table (a key it lacks): the table's name, unless its
             // parent table is not written (`[vehicle_bus.yaw_rate]` alone: the key may be
             // the parent's, toml points at the first line that opens either)
+            .or_else(|| {
+                // an entry of an array of tables (`[[beacons.table]]`): which one
+                let array = header.strip_prefix("[[")?.strip_suffix("]]")?;
+                let nth = text[..line_start + line.len()]
+                    .lines()
+                    .filter(|l| l.split('#').next().map(str::trim) == Some(header))
+                    .count();
+                Some(format!("[[{array}]] entry {nth}"))
+            })
             .or_else(|| {
                 let name = header.strip_prefix('[')?.strip_suffix(']')?;
                 let parent_written = match name.rsplit_once('.') {
@@ -1414,6 +1423,25 @@ unit = "km/h"
         let e = error("[beacons]\ngate_floor_m = 5.0\n[vehicle_bus]\ninterface = \"can0\"\n");
         assert!(
             e.starts_with("invalid configuration cfg.toml:3: [vehicle_bus]: missing field `dbc`"),
+            "{e}"
+        );
+        // an entry of a table array that lacks a key: which entry
+        let e = error(
+            "[[beacons.table]]\nid = 1\nlatitude_deg = 35.0\nlongitude_deg = 139.0\n\n[[beacons.table]]\nid = 2\nlatitude_deg = 35.0\n",
+        );
+        assert!(
+            e.starts_with(
+                "invalid configuration cfg.toml:6: [[beacons.table]] entry 2: missing field `longitude_deg`"
+            ),
+            "{e}"
+        );
+        // a message named by neither a name nor a whole number: what is expected
+        let e = error(
+            "[vehicle_bus]\ninterface = \"can0\"\ndbc = \"x.dbc\"\n[vehicle_bus.yaw_rate]\nmessage = 36.5\nsignal = \"Y\"\n",
+        );
+        assert!(
+            e.starts_with("invalid configuration cfg.toml:5: [vehicle_bus.yaw_rate] message: ")
+                && e.contains("DBC name (\"KINEMATICS\") or its id as a whole number"),
             "{e}"
         );
         // a child table without its parent: the line, not a table that may be the wrong one

@@ -37,7 +37,7 @@ use super::lines::{self, Mux};
 pub const EXTENDED_FLAG: u32 = 0x8000_0000;
 
 /// A message as a mapping names it: by DBC name or by numeric id.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
 #[serde(untagged)]
 pub enum MessageRef {
     /// The id as written in the DBC (extended ids with bit 31 set, as DBC files write them,
@@ -45,6 +45,36 @@ pub enum MessageRef {
     Id(u32),
     /// The `BO_` name, or a number written as a string (`"0x0B4"`, `"180"`).
     Name(String),
+}
+
+/// By hand rather than `untagged`, so that a wrong value (`message = 36.5`) is told what
+/// is expected instead of "did not match any variant".
+impl<'de> serde::Deserialize<'de> for MessageRef {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = MessageRef;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(
+                    "a message's DBC name (\"KINEMATICS\") or its id as a whole number (36, or \"0x24\")",
+                )
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<MessageRef, E> {
+                u32::try_from(v)
+                    .map(MessageRef::Id)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(v), &self))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<MessageRef, E> {
+                u32::try_from(v)
+                    .map(MessageRef::Id)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(v), &self))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<MessageRef, E> {
+                Ok(MessageRef::Name(v.to_string()))
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
 }
 
 impl std::fmt::Display for MessageRef {

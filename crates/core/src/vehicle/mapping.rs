@@ -100,6 +100,10 @@ pub enum MappingError {
         error: Box<DbcError>,
         at: Option<String>,
     },
+    /// The DBC a configuration file names cannot be read: `at` is the key
+    /// (`car.toml:14: [vehicle_bus] dbc`).
+    #[error("{at}: {error}")]
+    ConfiguredDbc { at: String, error: Box<DbcError> },
     /// Not exactly one of `[vehicle_bus.yaw_rate]` and `[vehicle_bus.wheel_yaw_rate]`.
     #[error(
         "[vehicle_bus]: exactly one yaw rate: [vehicle_bus.yaw_rate] or [vehicle_bus.wheel_yaw_rate]"
@@ -420,7 +424,24 @@ impl VehicleMapping {
     /// Reads the DBC `cfg.dbc` (relative to `config_path`'s directory) and compiles.
     pub fn load(cfg: &VehicleBusConfig, config_path: Option<&Path>) -> Result<Self, MappingError> {
         let path = super::dbc::resolve(config_path, &cfg.dbc);
-        let dbc = DbcFile::load(&path)?;
+        let dbc = DbcFile::load(&path).map_err(|error| match config_path {
+            Some(c) => {
+                // a regular file only (as `located`): a pipe was read once
+                let line = std::fs::metadata(c)
+                    .is_ok_and(|m| m.is_file())
+                    .then(|| crate::config::read_config_text(c).ok())
+                    .flatten()
+                    .and_then(|text| crate::config::line_of_key(&text, "[vehicle_bus] dbc"));
+                MappingError::ConfiguredDbc {
+                    at: match line {
+                        Some(l) => format!("{}:{l}: [vehicle_bus] dbc", c.display()),
+                        None => format!("{}: [vehicle_bus] dbc", c.display()),
+                    },
+                    error: Box::new(error),
+                }
+            }
+            None => MappingError::Dbc(error),
+        })?;
         Self::new(cfg, &dbc).map_err(|e| e.located(config_path))
     }
 
@@ -607,12 +628,32 @@ impl VehicleMapping {
             }
         };
         let reverse_plan = match &cfg.reverse {
-            Some(r) => Some(ReversePlan {
-                signal: dbc
+            Some(r) => {
+                let signal = dbc
                     .signal(&r.message, &r.signal)
-                    .map_err(in_role("reverse"))?,
-                values: r.values.clone(),
-            }),
+                    .map_err(in_role("reverse"))?;
+                // a value the field cannot hold would never say reverse
+                let len = u32::from(signal.field.len.min(63));
+                let range = match signal.field.kind {
+                    RawKind::Unsigned => Some((0, (1i64 << len) - 1)),
+                    RawKind::Signed => Some((-(1i64 << (len - 1)), (1i64 << (len - 1)) - 1)),
+                    RawKind::Float32 | RawKind::Float64 => None,
+                };
+                if let Some((lo, hi)) = range
+                    && let Some(v) = r.values.iter().find(|v| !(lo..=hi).contains(*v))
+                {
+                    return Err(unsuitable(
+                        &signal,
+                        path,
+                        "reverse",
+                        format!("values: {v} is never read: its raw values are {lo}..={hi}"),
+                    ));
+                }
+                Some(ReversePlan {
+                    signal,
+                    values: r.values.clone(),
+                })
+            }
             None => None,
         };
         let mut m = VehicleMapping {
@@ -1402,6 +1443,28 @@ BO_ 300 MUXED: 8 XXX
         m.yaw.max_abs = 100.0;
         assert_eq!(m.handle(0, &frame(36, |_| {})), Outcome::OutOfRange);
         assert_eq!(m.stats().range_errors, 1);
+    }
+
+    /// A reverse value the gear signal cannot hold (6 bits, unsigned: 0..=63) would never
+    /// say reverse: refused with the signal's line and range.
+    #[test]
+    fn a_reverse_value_the_signal_cannot_hold_is_refused() {
+        for bad in [-1, 64] {
+            let mut c = cfg(encoder());
+            c.reverse.as_mut().unwrap().values = vec![16, bad];
+            let e = VehicleMapping::new(&c, &DbcFile::index(DBC, "toyota.dbc"))
+                .unwrap_err()
+                .to_string();
+            assert_eq!(
+                e,
+                format!(
+                    "toyota.dbc:11: [vehicle_bus.reverse] GEAR_PACKET.GEAR: values: {bad} is never read: its raw values are 0..=63"
+                )
+            );
+        }
+        let mut c = cfg(encoder());
+        c.reverse.as_mut().unwrap().values = vec![0, 63];
+        VehicleMapping::new(&c, &DbcFile::index(DBC, "toyota.dbc")).unwrap();
     }
 
     #[test]
