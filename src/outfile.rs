@@ -10,12 +10,18 @@
 //!   only by [`OutFile::commit`]; the directory is synced after the rename. Until then the
 //!   old file, if any, is untouched; an `OutFile` dropped without a commit (an error, a
 //!   panic) removes its temporary file, so a failed command leaves no partial output.
-//! - **Never over a file a command cannot make again**: an existing file is replaced only
-//!   if it is something these commands write and can write again (the gateway's output log
-//!   of DR_* frames, its dead-reckoned NMEA, a plot, `evaluate`'s GeoJSON, an empty file;
-//!   [`replaceable`]); a recorded drive, a truth CSV, a receiver's NMEA, a table of beacon
-//!   sites, a configuration, a DBC, anything else is refused
-//!   unless the command was given `--force`.
+//! - **Never over a file a command cannot make again**: without `--force` an existing file
+//!   is replaced only if it is empty or one that these commands wrote, of the [`Kind`] the
+//!   command writes now (a replay's output log by a replay's, a plot by a plot). Each
+//!   written file carries its kind in the extended attribute [`MARK_ATTRIBUTE`]: invisible
+//!   to every reader of the format (a comment line would break python-can's candump reader,
+//!   NMEA has no comments), kept by `rename`, lost by a copy (a copy is refused: the safe
+//!   side). An unmarked file is the user's even where its content looks like ours: the
+//!   gateway's DR_* frames recorded with `candump -l`, its NMEA recorded with `gpspipe -r`,
+//!   a picture. On a file system without extended attributes (tmpfs before Linux 6.6, FAT)
+//!   the content decides ([`replaceable`]): the gateway's output log, its dead-reckoned NMEA,
+//!   a PNG or SVG, `evaluate`'s GeoJSON. A recorded drive, a truth CSV, a receiver's NMEA, a
+//!   table of beacon sites, a configuration, a DBC, anything else is refused always.
 //! - A symbolic link as the output is followed: the file it points to is replaced (as a
 //!   plain write through the link would), the link stays. An existing output that is not a
 //!   regular file (`/dev/null`, a FIFO, a terminal) is written in place: renaming onto it
@@ -62,6 +68,14 @@ pub enum OutputError {
         "refusing to replace {path}: it holds {what}, which this command cannot make again; name another output, or give --force to replace it"
     )]
     NotAnOutput { path: PathBuf, what: &'static str },
+    #[error(
+        "refusing to replace {path}: it holds {holds}, and this writes {writes}; name another output, or give --force to replace it"
+    )]
+    OtherKind {
+        path: PathBuf,
+        holds: &'static str,
+        writes: &'static str,
+    },
     #[error("cannot check {path}")]
     Stat {
         path: PathBuf,
@@ -97,6 +111,157 @@ impl OutputError {
         }
     }
 }
+
+/// What an output holds: what a command writes into it, and what it may replace without
+/// `--force` (a file of the same kind that these commands wrote).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// A candump log of the gateway's DR_* output frames (`replay -o`, `demo`).
+    OutputLog,
+    /// Dead-reckoned NMEA (`replay --nmea`).
+    Nmea,
+    /// A PNG or SVG plot.
+    Plot,
+    /// `evaluate --geojson`'s FeatureCollection.
+    GeoJson,
+    /// Data that is never replaced without `--force`, even when these commands wrote it
+    /// (a drive with virtual beacons, a table of beacon sites, a truth table): it is input
+    /// to the next step, and may have been edited or surveyed. Not marked.
+    Data,
+}
+
+impl Kind {
+    const MARKED: [Kind; 4] = [Kind::OutputLog, Kind::Nmea, Kind::Plot, Kind::GeoJson];
+
+    /// The value of [`MARK_ATTRIBUTE`] on a file of this kind (none for data).
+    fn tag(self) -> Option<&'static [u8]> {
+        match self {
+            Kind::OutputLog => Some(b"output-log"),
+            Kind::Nmea => Some(b"nmea"),
+            Kind::Plot => Some(b"plot"),
+            Kind::GeoJson => Some(b"geojson"),
+            Kind::Data => None,
+        }
+    }
+
+    /// For messages: "it holds ...", "this writes ...".
+    fn describe(self) -> &'static str {
+        match self {
+            Kind::OutputLog => "a replay's output log",
+            Kind::Nmea => "dead-reckoned NMEA",
+            Kind::Plot => "a plot",
+            Kind::GeoJson => "evaluate's GeoJSON",
+            Kind::Data => "data (a drive, a table of sites or a truth table)",
+        }
+    }
+}
+
+/// The extended attribute (`getfattr -n user.beacon-dr.output FILE` shows it) that marks a
+/// file these commands wrote, with its [`Kind`]: `output-log`, `nmea`, `plot`, `geojson`.
+pub const MARK_ATTRIBUTE: &str = "user.beacon-dr.output";
+
+/// What [`MARK_ATTRIBUTE`] says of an existing file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Mark {
+    /// Written by these commands, as this kind.
+    Ours(Kind),
+    /// Not marked (or marked with something no kind is): not ours.
+    None,
+    /// The file system keeps no extended attributes: the content decides.
+    Unsupported,
+}
+
+fn c_path(path: &Path) -> Option<std::ffi::CString> {
+    use std::os::unix::ffi::OsStrExt;
+    std::ffi::CString::new(path.as_os_str().as_bytes()).ok()
+}
+
+fn mark_of(path: &Path) -> Mark {
+    let (Some(c), Ok(name)) = (c_path(path), std::ffi::CString::new(MARK_ATTRIBUTE)) else {
+        return Mark::None;
+    };
+    let mut value = [0u8; 32];
+    // SAFETY: valid NUL-terminated strings; the buffer's length is passed.
+    let n = unsafe {
+        libc::getxattr(
+            c.as_ptr(),
+            name.as_ptr(),
+            value.as_mut_ptr().cast(),
+            value.len(),
+        )
+    };
+    if n < 0 {
+        return match io::Error::last_os_error().raw_os_error() {
+            Some(libc::ENOTSUP) => Mark::Unsupported,
+            _ => Mark::None,
+        };
+    }
+    let value = &value[..n as usize];
+    Kind::MARKED
+        .into_iter()
+        .find(|k| k.tag() == Some(value))
+        .map_or(Mark::None, Mark::Ours)
+}
+
+/// Marks `path` (a temporary output about to be renamed) as `kind`. Where the file system
+/// cannot, the file stays unmarked: it is then told by its content, or refused.
+fn set_mark(path: &Path, kind: Kind) {
+    let (Some(tag), Some(c), Ok(name)) = (
+        kind.tag(),
+        c_path(path),
+        std::ffi::CString::new(MARK_ATTRIBUTE),
+    ) else {
+        return;
+    };
+    // SAFETY: valid NUL-terminated strings; the value's length is passed.
+    unsafe {
+        libc::setxattr(c.as_ptr(), name.as_ptr(), tag.as_ptr().cast(), tag.len(), 0);
+    }
+}
+
+/// Whether the file at `path` (a regular file of `len` bytes, marked `mark`) may be
+/// replaced by an output of `kind` without `--force`; `Err` is the refusal, naming `shown`.
+fn may_replace(
+    shown: &Path,
+    path: &Path,
+    len: u64,
+    mark: Mark,
+    kind: Kind,
+) -> Result<(), OutputError> {
+    if len == 0 {
+        return Ok(());
+    }
+    let not_ours = |what| OutputError::NotAnOutput {
+        path: shown.to_path_buf(),
+        what,
+    };
+    let other = |holds: Kind| OutputError::OtherKind {
+        path: shown.to_path_buf(),
+        holds: holds.describe(),
+        writes: kind.describe(),
+    };
+    let content = || match File::open(path) {
+        Ok(f) => replaceable(io::BufReader::with_capacity(SNIFF_BYTES, f)),
+        Err(_) => Err("something it cannot read (so it cannot tell what)"),
+    };
+    match mark {
+        // the content is checked too: a marked file someone else appended to is theirs
+        Mark::Ours(k) if k == kind => content().map(|_| ()).map_err(not_ours),
+        Mark::Ours(k) => Err(other(k)),
+        Mark::None => Err(not_ours(match content() {
+            Ok(_) => UNMARKED,
+            Err(what) => what,
+        })),
+        Mark::Unsupported => match content() {
+            Ok(Some(k)) if k != kind => Err(other(k)),
+            Ok(_) => Ok(()),
+            Err(what) => Err(not_ours(what)),
+        },
+    }
+}
+
+/// What an unmarked file that looks like one of ours is.
+const UNMARKED: &str = "what looks like this program's output but was not written by it (no beacon-dr mark: a recording of the gateway's frames or NMEA, a copy, or an output of a version before 25 Dec 2026)";
 
 /// A file's identity: device and inode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -188,9 +353,9 @@ fn stat_err(path: &Path, source: io::Error) -> OutputError {
     }
 }
 
-/// Resolves `path` (following a symbolic link) and checks it can be an output (`force`:
-/// an existing file may be replaced whatever it holds).
-fn resolve(path: &Path, inputs: &[&Path], force: bool) -> Result<Target, OutputError> {
+/// Resolves `path` (following a symbolic link) and checks it can be an output of `kind`
+/// (`force`: an existing file may be replaced whatever it holds).
+fn resolve(path: &Path, inputs: &[&Path], kind: Kind, force: bool) -> Result<Target, OutputError> {
     if path.as_os_str().is_empty() {
         return Err(OutputError::EmptyPath);
     }
@@ -224,14 +389,8 @@ fn resolve(path: &Path, inputs: &[&Path], force: bool) -> Result<Target, OutputE
                     path: path.to_path_buf(),
                 });
             }
-            if m.is_file()
-                && !force
-                && let Some(what) = irreplaceable(&resolved)
-            {
-                return Err(OutputError::NotAnOutput {
-                    path: path.to_path_buf(),
-                    what,
-                });
+            if m.is_file() && !force {
+                may_replace(path, &resolved, m.len(), mark_of(&resolved), kind)?;
             }
             if m.is_file() {
                 Ok(Target::Atomic {
@@ -284,27 +443,20 @@ fn resolve(path: &Path, inputs: &[&Path], force: bool) -> Result<Target, OutputE
     }
 }
 
-/// What an existing file holds that no command here can make again, if anything: see
-/// [`replaceable`]. A file that cannot be read cannot be told apart: it is refused too.
-fn irreplaceable(path: &Path) -> Option<&'static str> {
-    match File::open(path) {
-        Ok(f) => replaceable(io::BufReader::with_capacity(SNIFF_BYTES, f)).err(),
-        Err(_) => Some("something it cannot read (so it cannot tell what)"),
-    }
-}
-
 /// How much of an existing file [`replaceable`] looks at to recognise a plot or GeoJSON.
 const SNIFF_BYTES: usize = 16 * 1024;
 
-/// Is the file `r` reads one that these commands write and can write again? An empty
-/// file; a PNG or SVG plot; `evaluate`'s GeoJSON (features with a `kind`); a candump log
-/// whose every line is one of the gateway's output frames (standard ids 0x300..0x30F, what
-/// `replay` writes; blank lines and `#` comments aside), or NMEA whose every sentence is one
-/// `replay --nmea` writes, read to its end. `Err` says what
-/// it holds instead: a candump log with any other frame is a recorded drive (the one thing
-/// a user cannot make again), anything else some data of the user's (a truth CSV, a
-/// configuration, a DBC, another program's NMEA or XML).
-pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<(), &'static str> {
+/// Does the file `r` reads look like one that these commands write and can write again,
+/// and of which [`Kind`]? A PNG or SVG plot; `evaluate`'s GeoJSON (features with a
+/// `kind`); a candump log whose every line is one of the gateway's output frames (standard
+/// ids 0x300..0x30F, what `replay` writes; blank lines and `#` comments aside), or NMEA
+/// whose every sentence is one `replay --nmea` writes, read to its end; `None`: nothing
+/// but blank lines and comments. `Err` says what it holds instead: a candump log with any
+/// other frame is a recorded drive (the one thing a user cannot make again), anything else
+/// some data of the user's (a truth CSV, a configuration, a DBC, another program's NMEA or
+/// XML). Where the file system keeps marks the content alone never allows a replacement
+/// (see the module docs).
+pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<Option<Kind>, &'static str> {
     const NOT_OURS: &str = "other data than a plot, its GeoJSON, an output log or NMEA";
     const DRIVE: &str = "a recorded drive (CAN frames other than the gateway's outputs)";
     let head = r.fill_buf().map_err(|_| NOT_OURS)?;
@@ -313,12 +465,14 @@ pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<(), &'static str> {
     if head.starts_with(b"\x89PNG")
         || start.starts_with("<svg")
         || (start.starts_with("<?xml") && start.contains("<svg"))
-        || (start.starts_with('{') && start.contains("\"features\"") && start.contains("\"kind\""))
     {
-        return Ok(());
+        return Ok(Some(Kind::Plot));
+    }
+    if start.starts_with('{') && start.contains("\"features\"") && start.contains("\"kind\"") {
+        return Ok(Some(Kind::GeoJson));
     }
     if start.starts_with("$GP") {
-        return beacon_dr_nmea(r);
+        return beacon_dr_nmea(r).map(|()| Some(Kind::Nmea));
     }
     // the simulator's `truth.csv` (`sim::truth::TRUTH_HEADER`; the service build has no
     // simulator, and must still not replace one)
@@ -349,6 +503,7 @@ pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<(), &'static str> {
             && data.len() <= 16
             && data.bytes().all(|b| b.is_ascii_hexdigit())
     };
+    let mut frames = false;
     for line in r.lines() {
         let line = line.map_err(|_| NOT_OURS)?;
         let l = line.trim();
@@ -358,8 +513,9 @@ pub fn replaceable<R: io::BufRead>(mut r: R) -> Result<(), &'static str> {
         if !output_frame(l) {
             return Err(if l.starts_with('(') { DRIVE } else { NOT_OURS });
         }
+        frames = true;
     }
-    Ok(())
+    Ok(frames.then_some(Kind::OutputLog))
 }
 
 /// Is every line one of the NMEA sentences `replay --nmea` writes ([`crate::nmea`]), in
@@ -426,22 +582,27 @@ fn parent_of(path: &Path) -> PathBuf {
 
 /// Checks `path` as [`OutFile::create`] would, creating nothing: for a command that refuses
 /// its outputs before it starts its work.
-pub fn check(path: &Path, inputs: &[&Path], force: bool) -> Result<(), OutputError> {
+pub fn check(path: &Path, inputs: &[&Path], kind: Kind, force: bool) -> Result<(), OutputError> {
     if is_dash(path) {
         if let Some(id) = std_stream_id(true) {
             refuse_inputs(Path::new("standard output"), id, inputs)?;
         }
         return Ok(());
     }
-    resolve(path, inputs, force).map(|_| ())
+    resolve(path, inputs, kind, force).map(|_| ())
 }
 
 /// [`check`] for an output that must be a file ([`OutFile::create`]: `-` refused).
-pub fn check_file(path: &Path, inputs: &[&Path], force: bool) -> Result<(), OutputError> {
+pub fn check_file(
+    path: &Path,
+    inputs: &[&Path],
+    kind: Kind,
+    force: bool,
+) -> Result<(), OutputError> {
     if is_dash(path) {
         return Err(OutputError::DashNotAllowed);
     }
-    check(path, inputs, force)
+    check(path, inputs, kind, force)
 }
 
 /// The data-safety checks of a command's outputs, in the order a user needs them: an
@@ -457,7 +618,7 @@ pub fn refuse_outputs(outputs: &[&Path], inputs: &[&Path]) -> Result<(), OutputE
 /// Only the data-safety part of [`check`]: refuses `path` if it is one of `inputs`.
 pub fn refuse_input(path: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
     if is_dash(path) {
-        return check(path, inputs, true);
+        return check(path, inputs, Kind::Data, true);
     }
     match fs::metadata(path) {
         Ok(m) => refuse_inputs(path, FileId::of(&m), inputs),
@@ -522,17 +683,23 @@ pub struct OutFile {
     temp: Option<PathBuf>,
     slot: Option<usize>,
     file: File,
+    kind: Kind,
 }
 
 impl OutFile {
-    /// Checks `path` against `inputs` (which may contain `-`) and opens it for writing;
-    /// `force`: an existing file may be replaced whatever it holds. Nothing is created or
-    /// changed when this fails.
-    pub fn create(path: &Path, inputs: &[&Path], force: bool) -> Result<Self, OutputError> {
+    /// Checks `path` against `inputs` (which may contain `-`) and opens it for writing an
+    /// output of `kind` (which the committed file is marked with); `force`: an existing file
+    /// may be replaced whatever it holds. Nothing is created or changed when this fails.
+    pub fn create(
+        path: &Path,
+        inputs: &[&Path],
+        kind: Kind,
+        force: bool,
+    ) -> Result<Self, OutputError> {
         if is_dash(path) {
             return Err(OutputError::DashNotAllowed);
         }
-        let target = resolve(path, inputs, force)?;
+        let target = resolve(path, inputs, kind, force)?;
         match &target {
             Target::InPlace { path: p } => {
                 let file = OpenOptions::new()
@@ -545,6 +712,7 @@ impl OutFile {
                     temp: None,
                     slot: None,
                     file,
+                    kind,
                 })
             }
             Target::Atomic { path: p, mode } => {
@@ -563,6 +731,7 @@ impl OutFile {
                     temp: Some(temp),
                     file,
                     target,
+                    kind,
                 };
                 if let Some(mode) = mode {
                     out.file
@@ -711,7 +880,9 @@ pub fn commit_all(files: Vec<OutFile>) -> Result<(), OutputError> {
         let Some(temp) = &f.temp else {
             continue;
         };
-        // Sync through the path: a backend may have replaced the file we created.
+        // Marked and synced through the path: a backend may have replaced the file we
+        // created.
+        set_mark(temp, f.kind);
         File::open(temp)
             .and_then(|t| t.sync_all())
             .map_err(|e| f.error(e))?;
@@ -752,14 +923,19 @@ pub enum Output {
 impl Output {
     /// Like [`OutFile::create`]; `-` is standard output, refused if it is redirected to one
     /// of `inputs`.
-    pub fn create(path: &Path, inputs: &[&Path], force: bool) -> Result<Self, OutputError> {
+    pub fn create(
+        path: &Path,
+        inputs: &[&Path],
+        kind: Kind,
+        force: bool,
+    ) -> Result<Self, OutputError> {
         if is_dash(path) {
             if let Some(id) = std_stream_id(true) {
                 refuse_inputs(Path::new("standard output"), id, inputs)?;
             }
             return Ok(Output::Stdout(io::stdout().lock()));
         }
-        OutFile::create(path, inputs, force).map(Output::File)
+        OutFile::create(path, inputs, kind, force).map(Output::File)
     }
 
     /// Flushes standard output, or commits the file.
@@ -845,13 +1021,13 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("out.log");
         fs::write(&p, "old").unwrap();
-        let mut f = OutFile::create(&p, &[], true).unwrap();
+        let mut f = OutFile::create(&p, &[], Kind::Data, true).unwrap();
         f.write_all(b"new").unwrap();
         assert_eq!(fs::read(&p).unwrap(), b"old");
         drop(f);
         assert_eq!(fs::read(&p).unwrap(), b"old");
         assert_eq!(names(d.path()), ["out.log"]);
-        let mut f = OutFile::create(&p, &[], true).unwrap();
+        let mut f = OutFile::create(&p, &[], Kind::Data, true).unwrap();
         f.write_all(b"new").unwrap();
         f.commit().unwrap();
         assert_eq!(fs::read(&p).unwrap(), b"new");
@@ -868,9 +1044,9 @@ mod tests {
         let soft = d.path().join("soft.log");
         std::os::unix::fs::symlink(&input, &soft).unwrap();
         for out in [&input, &hard, &soft] {
-            let e = OutFile::create(out, &[input.as_path()], true).unwrap_err();
+            let e = OutFile::create(out, &[input.as_path()], Kind::Data, true).unwrap_err();
             assert!(matches!(e, OutputError::SameAsInput { .. }), "{e}");
-            let e = OutFile::create(&input, &[out.as_path()], true).unwrap_err();
+            let e = OutFile::create(&input, &[out.as_path()], Kind::Data, true).unwrap_err();
             assert!(matches!(e, OutputError::SameAsInput { .. }), "{e}");
         }
         assert_eq!(fs::read(&input).unwrap(), b"drive");
@@ -885,7 +1061,7 @@ mod tests {
         fs::set_permissions(&target, fs::Permissions::from_mode(0o640)).unwrap();
         let link = d.path().join("link.log");
         std::os::unix::fs::symlink(&target, &link).unwrap();
-        let mut f = OutFile::create(&link, &[], true).unwrap();
+        let mut f = OutFile::create(&link, &[], Kind::Data, true).unwrap();
         f.write_all(b"new").unwrap();
         f.commit().unwrap();
         assert!(
@@ -904,22 +1080,23 @@ mod tests {
     #[test]
     fn bad_places_are_named_and_nothing_is_created() {
         let d = tempfile::tempdir().unwrap();
-        let e = OutFile::create(d.path(), &[], true).unwrap_err();
+        let e = OutFile::create(d.path(), &[], Kind::Data, true).unwrap_err();
         assert!(matches!(e, OutputError::IsDirectory { .. }), "{e}");
-        let e = OutFile::create(&d.path().join("no/such/out.log"), &[], true).unwrap_err();
+        let e =
+            OutFile::create(&d.path().join("no/such/out.log"), &[], Kind::Data, true).unwrap_err();
         assert!(matches!(e, OutputError::NoDirectory { .. }), "{e}");
         fs::write(d.path().join("file"), "x").unwrap();
-        let e = OutFile::create(&d.path().join("file/out.log"), &[], true).unwrap_err();
+        let e = OutFile::create(&d.path().join("file/out.log"), &[], Kind::Data, true).unwrap_err();
         assert!(matches!(e, OutputError::NotADirectory { .. }), "{e}");
         std::os::unix::fs::symlink(d.path().join("gone"), d.path().join("dangling")).unwrap();
-        let e = OutFile::create(&d.path().join("dangling"), &[], true).unwrap_err();
+        let e = OutFile::create(&d.path().join("dangling"), &[], Kind::Data, true).unwrap_err();
         assert!(matches!(e, OutputError::DanglingLink { .. }), "{e}");
         assert!(matches!(
-            OutFile::create(Path::new(""), &[], true),
+            OutFile::create(Path::new(""), &[], Kind::Data, true),
             Err(OutputError::EmptyPath)
         ));
         assert!(matches!(
-            OutFile::create(Path::new("-"), &[], true),
+            OutFile::create(Path::new("-"), &[], Kind::Data, true),
             Err(OutputError::DashNotAllowed)
         ));
         assert_eq!(names(d.path()), ["dangling", "file"]);
@@ -936,9 +1113,8 @@ mod tests {
             b"{\n  \"features\": [\n {\"properties\": {\"kind\": \"estimate\"}}",
         ];
         for head in again {
-            assert_eq!(
-                replaceable(head),
-                Ok(()),
+            assert!(
+                replaceable(head).is_ok(),
                 "{:?}",
                 String::from_utf8_lossy(head)
             );
@@ -1006,7 +1182,11 @@ mod tests {
                 sigma: None,
             }));
         }
-        assert_eq!(replaceable(written.as_bytes()), Ok(()), "{written}");
+        assert_eq!(
+            replaceable(written.as_bytes()),
+            Ok(Some(Kind::Nmea)),
+            "{written}"
+        );
         let ours = [
             "GPGGA,221523.45,3540.874202,N,13946.027518,E,6,00,0.129,,M,,M,,",
             "GPRMC,221523.45,A,3540.874202,N,13946.027518,E,19.44,91.25,141123,,,E",
@@ -1051,20 +1231,85 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let truth = d.path().join("truth.csv");
         fs::write(&truth, "time_s,east_m\n0,0\n").unwrap();
-        let e = OutFile::create(&truth, &[], false).unwrap_err();
+        let e = OutFile::create(&truth, &[], Kind::OutputLog, false).unwrap_err();
         assert!(matches!(e, OutputError::NotAnOutput { .. }), "{e}");
         assert!(e.to_string().contains("--force"), "{e}");
-        assert!(check(&truth, &[], false).is_err());
+        assert!(check(&truth, &[], Kind::OutputLog, false).is_err());
         // --force replaces it
-        let mut f = OutFile::create(&truth, &[], true).unwrap();
+        let mut f = OutFile::create(&truth, &[], Kind::Data, true).unwrap();
         f.write_all(b"new").unwrap();
         f.commit().unwrap();
         assert_eq!(fs::read(&truth).unwrap(), b"new");
     }
 
+    /// Writes `text` to `path` through an output of `kind`, without --force.
+    fn write_as(path: &Path, kind: Kind, text: &str) -> Result<(), OutputError> {
+        let mut f = OutFile::create(path, &[], kind, false)?;
+        f.write_all(text.as_bytes()).unwrap();
+        f.commit()
+    }
+
+    const DR_FRAMES: &str = "(1700000000.000000) can0 301#0011223344556677\n";
+
+    #[test]
+    fn only_a_file_this_program_marked_is_replaced_and_only_by_its_kind() {
+        let d = tempfile::tempdir().unwrap();
+        let out = d.path().join("out.log");
+        write_as(&out, Kind::OutputLog, DR_FRAMES).unwrap();
+        assert_eq!(mark_of(&out), Mark::Ours(Kind::OutputLog));
+        // a replay's output again: replaced, and still marked
+        write_as(&out, Kind::OutputLog, DR_FRAMES).unwrap();
+        assert_eq!(mark_of(&out), Mark::Ours(Kind::OutputLog));
+        // another command's output (a table of sites, a plot) does not replace it
+        for kind in [Kind::Data, Kind::Plot, Kind::Nmea] {
+            let e = write_as(&out, kind, "x").unwrap_err();
+            assert!(matches!(e, OutputError::OtherKind { .. }), "{e}");
+            assert!(e.to_string().contains("a replay's output log"), "{e}");
+        }
+        assert_eq!(fs::read_to_string(&out).unwrap(), DR_FRAMES);
+        // the same frames recorded by candump (`candump -l can0,300:7F8`), a picture,
+        // NMEA recorded from the gateway by gpspipe: not marked, so the user's
+        let recorded = d.path().join("candump-2026-12-25.log");
+        fs::write(&recorded, DR_FRAMES).unwrap();
+        let photo = d.path().join("photo.png");
+        fs::write(&photo, b"\x89PNG\r\n\x1a\n....").unwrap();
+        for (path, kind) in [(&recorded, Kind::OutputLog), (&photo, Kind::Plot)] {
+            assert_eq!(mark_of(path), Mark::None);
+            let e = write_as(path, kind, "new").unwrap_err();
+            assert!(matches!(e, OutputError::NotAnOutput { .. }), "{e}");
+            assert!(e.to_string().contains("no beacon-dr mark"), "{e}");
+        }
+        assert_eq!(fs::read_to_string(&recorded).unwrap(), DR_FRAMES);
+        // a marked file someone appended a drive to is theirs now
+        let mut f = OpenOptions::new().append(true).open(&out).unwrap();
+        f.write_all(b"(1700000001.000000) can0 120#0011\n").unwrap();
+        let e = write_as(&out, Kind::OutputLog, "x").unwrap_err();
+        assert!(e.to_string().contains("recorded drive"), "{e}");
+        // an empty file is anyone's
+        let empty = d.path().join("empty.svg");
+        fs::write(&empty, "").unwrap();
+        write_as(&empty, Kind::Plot, "<svg>").unwrap();
+    }
+
+    #[test]
+    fn without_marks_the_content_and_its_kind_decide() {
+        let d = tempfile::tempdir().unwrap();
+        let out = d.path().join("out.log");
+        fs::write(&out, DR_FRAMES).unwrap();
+        let unmarked = |kind| may_replace(&out, &out, 1, Mark::Unsupported, kind);
+        unmarked(Kind::OutputLog).unwrap();
+        assert!(matches!(
+            unmarked(Kind::Plot),
+            Err(OutputError::OtherKind { .. })
+        ));
+        fs::write(&out, "(1700000001.000000) can0 120#0011\n").unwrap();
+        let e = unmarked(Kind::OutputLog).unwrap_err();
+        assert!(e.to_string().contains("recorded drive"), "{e}");
+    }
+
     #[test]
     fn a_device_is_written_in_place() {
-        let mut f = OutFile::create(Path::new("/dev/null"), &[], true).unwrap();
+        let mut f = OutFile::create(Path::new("/dev/null"), &[], Kind::Data, true).unwrap();
         f.write_all(b"gone").unwrap();
         f.commit().unwrap();
         use std::os::unix::fs::FileTypeExt;

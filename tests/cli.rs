@@ -239,11 +239,8 @@ fn replay_refuses_standard_input_or_output_redirected_to_its_files() {
 #[test]
 fn a_failed_replay_leaves_the_existing_output_as_it_was_and_no_partial_file() {
     let d = workdir(&[]);
-    // an earlier output (the gateway's frames only), which a replay may replace
-    write(
-        &d.path().join("out.log"),
-        b"(1700000000.000000) can1 301#0000000000000000\n",
-    );
+    // an earlier output, which a replay may replace
+    run_in(d.path(), &["replay", "input.log", "-o", "out.log"]).succeeds();
     write(&d.path().join("empty.log"), b"");
     let before = snapshot(d.path());
     run_in(d.path(), &["replay", "empty.log", "-o", "out.log"]).fails_with(&["empty.log is empty"]);
@@ -384,6 +381,36 @@ fn an_output_never_replaces_a_recording_or_other_data_unless_forced() {
     let first = fs::read(d.path().join("out.log")).unwrap();
     run_in(d.path(), &["replay", "input.log", "-o", "out.log"]).succeeds();
     assert_eq!(fs::read(d.path().join("out.log")).unwrap(), first);
+    // what looks like an output but this program did not write: the gateway's frames
+    // recorded off the bus (`candump -l can0,300:7F8`), a picture; another command's kind
+    // of output over a replay's
+    fs::write(d.path().join("recorded.log"), &first).unwrap();
+    fs::write(d.path().join("photo.png"), b"\x89PNG\r\n\x1a\nphoto").unwrap();
+    let before = snapshot(d.path());
+    for (args, says) in [
+        (
+            vec!["replay", "input.log", "-o", "recorded.log"],
+            "refusing to replace recorded.log: it holds what looks like this program's output but was not written by it (no beacon-dr mark",
+        ),
+        (
+            vec![
+                "evaluate",
+                "--truth",
+                "truth.csv",
+                "out.log",
+                "--plot",
+                "photo.png",
+            ],
+            "refusing to replace photo.png: it holds what looks like",
+        ),
+        (
+            vec!["replay", "input.log", "-o", "o2.log", "--nmea", "out.log"],
+            "refusing to replace out.log: it holds a replay's output log, and this writes dead-reckoned NMEA",
+        ),
+    ] {
+        run_in(d.path(), &args).fails_with(&[says, "--force"]);
+        assert_eq!(snapshot(d.path()), before, "{args:?}");
+    }
     fs::write(d.path().join("notes.svg"), "my notes\n").unwrap();
     for (file, extra, not_ours) in [
         ("plot.svg", "--plot", "notes.svg"),
@@ -1667,6 +1694,17 @@ fn replay_without_a_mapping_warns_that_no_motion_input_arrived() {
     ] {
         assert!(warning.contains(part), "`{part}` in {warning}");
     }
+    // and in --json, for a script
+    let r = run_in(d.path(), &["replay", "car.log", "-o", "o.log", "--json"]);
+    r.succeeds();
+    let v: serde_json::Value = serde_json::from_str(&r.stdout).unwrap();
+    let warnings = v["warnings"].as_array().expect("a warnings array");
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.as_str().unwrap().starts_with("no motion input arrived")),
+        "{warnings:?}"
+    );
     // a mapping on a bus the log does not have: the interface is named
     write(&d.path().join("car.dbc"), car_common::CAR_DBC.as_bytes());
     let toml = car_common::CAR_TOML.replace("interface = \"can0\"", "interface = \"can1\"");
@@ -1682,6 +1720,16 @@ fn replay_without_a_mapping_warns_that_no_motion_input_arrived() {
         "{}",
         r.stderr
     );
+    // the DBC the configuration reads is one of the inputs: never an output, even forced
+    let before = snapshot(d.path());
+    run_in(
+        d.path(),
+        &[
+            "replay", "--config", "car.toml", "car.log", "-o", "car.dbc", "--force",
+        ],
+    )
+    .fails_with(&["refusing to write car.dbc: it is the same file as the input"]);
+    assert_eq!(snapshot(d.path()), before);
     // a drive with motion input: no such warning
     let d = workdir(&[]);
     let r = run_in(d.path(), &["replay", "input.log", "-o", "o.log"]);

@@ -13,7 +13,7 @@ use crate::analysis::sweep::{Drive, Sweep};
 use crate::config::Config;
 use crate::gateway::replay::run_frames;
 use crate::node::Node;
-use crate::outfile::{self, OutFile};
+use crate::outfile::{self, Kind, OutFile};
 use crate::sim::{self, SimRun};
 use anyhow::Context;
 use serde::Serialize;
@@ -202,10 +202,7 @@ pub const SCENARIOS: [&str; 6] = sim::scenarios::NAMES;
 
 /// The message for a scenario name that is not one, with the names that are.
 pub fn unknown_scenario(name: &str) -> String {
-    format!(
-        "unknown scenario `{name}`; the scenarios are: {}",
-        SCENARIOS.join(", ")
-    )
+    sim::scenarios::unknown(name)
 }
 
 /// The demo's table.
@@ -296,7 +293,15 @@ impl DemoArgs {
             ))
             .into());
         }
-        let cfg = crate::gateway::load_config(self.config.as_deref())?;
+        let mut cfg = crate::gateway::load_config(self.config.as_deref())?;
+        if let (Some(path), Some(_)) = (&self.config, cfg.vehicle_bus.take()) {
+            // the drives are the contract's frames: a car's mapping (and its signal-age
+            // noise) would only change the numbers
+            tracing::warn!(
+                "{}: [vehicle_bus] is ignored by demo: its drives are simulated in the contract's frames (GYRO_YAW, VEHICLE_SPEED_PULSE); the file's other sections apply. `replay --config` reads a car's frames",
+                path.display()
+            );
+        }
         let names: Vec<String> = if self.scenario.is_empty() {
             SCENARIOS.iter().map(|s| s.to_string()).collect()
         } else {
@@ -413,8 +418,8 @@ fn write_files(
     let mut inputs = vec![input_path.as_path()];
     inputs.extend(config);
     let [output_log, drive_svg] = DEMO_FILES;
-    let mut output = OutFile::create(&dir.join(output_log), &inputs, true)?;
-    let plot = OutFile::create(&dir.join(drive_svg), &inputs, true)?;
+    let mut output = OutFile::create(&dir.join(output_log), &inputs, Kind::OutputLog, true)?;
+    let plot = OutFile::create(&dir.join(drive_svg), &inputs, Kind::Plot, true)?;
     let written = files[0].write_path();
     let input = std::io::BufReader::new(
         std::fs::File::open(written)

@@ -45,7 +45,7 @@ use super::stats::{cell, max, median, rms};
 use super::truth::{self, BeaconSite, TruthRow};
 use crate::frames::{DrAccuracy, DrStatus, Message, RawFrame};
 use crate::geo::LocalFrame;
-use crate::outfile::{self, OutFile};
+use crate::outfile::{self, Kind, OutFile};
 use anyhow::Context as _;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -893,9 +893,9 @@ pub struct EvaluateArgs {
     /// Beacons CSV for the plot and GeoJSON (default: beacons.csv beside the truth, if any).
     #[arg(long, value_name = "FILE")]
     pub beacons: Option<PathBuf>,
-    /// Replace an existing output file whatever it holds (without it, only an earlier
-    /// `replay` output, a plot or `evaluate`'s GeoJSON is replaced: never a recorded drive,
-    /// NMEA or other data).
+    /// Replace an existing output file whatever it holds (without it, only a plot or a
+    /// GeoJSON that this program wrote, by one of the same kind: never a picture of yours,
+    /// a recorded drive or other data).
     #[arg(long)]
     pub force: bool,
 }
@@ -923,8 +923,11 @@ impl EvaluateArgs {
             super::plot::check_format(path)
                 .with_context(|| format!("cannot draw {}", path.display()))?;
         }
-        for out in &outputs_asked {
-            outfile::check_file(out, &inputs, self.force)?;
+        let kinds = [(&self.plot, Kind::Plot), (&self.geojson, Kind::GeoJson)];
+        for (out, kind) in kinds {
+            if let Some(out) = out {
+                outfile::check_file(out, &inputs, kind, self.force)?;
+            }
         }
 
         let truth = truth::read_truth_file(&self.truth).context("reading --truth")?;
@@ -994,7 +997,7 @@ fn write_plot(
     beacons: &[BeaconSite],
 ) -> anyhow::Result<()> {
     super::plot::check_format(path).with_context(|| format!("cannot draw {}", path.display()))?;
-    let out = OutFile::create(path, inputs, force)?;
+    let out = OutFile::create(path, inputs, Kind::Plot, force)?;
     super::plot::drive_plot(out.write_path(), eval, truth, beacons)
         .with_context(|| format!("cannot draw {}", path.display()))?;
     Ok(out.commit()?)
@@ -1006,7 +1009,7 @@ fn write_geojson(
     force: bool,
     doc: &serde_json::Value,
 ) -> anyhow::Result<()> {
-    let mut out = OutFile::create(path, inputs, force)?;
+    let mut out = OutFile::create(path, inputs, Kind::GeoJson, force)?;
     let text = serde_json::to_string_pretty(doc)? + "\n";
     std::io::Write::write_all(&mut out, text.as_bytes()).map_err(|e| out.error(e))?;
     Ok(out.commit()?)

@@ -465,9 +465,8 @@ pub struct PlanSpacingArgs {
     /// Plot the curve with the optimum marked (.svg or .png by extension).
     #[arg(long, value_name = "FILE")]
     pub plot: Option<PathBuf>,
-    /// Replace an existing output file whatever it holds (without it, only an earlier
-    /// `replay` output, a plot or `evaluate`'s GeoJSON is replaced: never a recorded drive,
-    /// NMEA or other data).
+    /// Replace an existing output file whatever it holds (without it, only a plot that
+    /// this program wrote is replaced: never a picture of yours or other data).
     #[arg(long)]
     pub force: bool,
     /// Lateral fix error bound, +- metres (paper: 99 % of cars within 0.76 m of the lane centre).
@@ -501,7 +500,9 @@ pub struct PlanSpacingArgs {
     #[arg(long, default_value_t = 50.0, allow_negative_numbers = true)]
     pub step: f64,
     /// Also run a Monte Carlo check with the simulator and the engine: RUNS seeded drives per
-    /// spacing (2 or more: a spread needs two).
+    /// spacing (2 or more: a spread needs two), at those of its nine spacings
+    /// (200, 300, 450, 600, 800, 1000, 1300, 1700, 2200 m) within --from..--to (two or more;
+    /// --step is the analytic curve's: each spacing costs RUNS simulated drives).
     #[arg(long, value_name = "RUNS", value_parser = clap::value_parser!(u64).range(2..=100_000))]
     pub monte_carlo: Option<u64>,
 }
@@ -523,12 +524,25 @@ impl PlanSpacingArgs {
         if let Some(path) = &self.plot {
             super::plot::check_format(path)
                 .with_context(|| format!("cannot draw {}", path.display()))?;
-            crate::outfile::check(path, &[], self.force)?;
+            crate::outfile::check(path, &[], crate::outfile::Kind::Plot, self.force)?;
         }
         let plan = plan(&self.inputs(), self.from, self.to, self.step)?;
+        let mc_spacings: Vec<f64> = super::spacing_mc::McConfig::default()
+            .spacings_m
+            .into_iter()
+            .filter(|l| (self.from..=self.to).contains(l))
+            .collect();
+        if self.monte_carlo.is_some() && mc_spacings.len() < 2 {
+            anyhow::bail!(
+                "--monte-carlo: fewer than two of its spacings (200, 300, 450, 600, 800, 1000, 1300, 1700, 2200 m) lie within --from {} .. --to {}",
+                crate::config::shown_number(self.from),
+                crate::config::shown_number(self.to)
+            );
+        }
         let mc = self.monte_carlo.map(|runs| {
             let cfg = super::spacing_mc::McConfig {
                 runs: runs as usize,
+                spacings_m: mc_spacings,
                 ..Default::default()
             };
             tracing::info!(
@@ -552,7 +566,8 @@ impl PlanSpacingArgs {
             crate::outfile::print(&text)?;
         }
         if let Some(path) = &self.plot {
-            let out = crate::outfile::OutFile::create(path, &[], self.force)?;
+            let out =
+                crate::outfile::OutFile::create(path, &[], crate::outfile::Kind::Plot, self.force)?;
             super::plot::spacing_plot_with_mc(out.write_path(), &plan, mc.as_ref())
                 .with_context(|| format!("cannot draw {}", path.display()))?;
             out.commit()?;

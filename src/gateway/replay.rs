@@ -21,7 +21,7 @@ use crate::candump::{self, LogFrame};
 use crate::config::Config;
 use crate::frames::RawFrame;
 use crate::node::{INPUT_NAMES, Node, NodeStats};
-use crate::outfile::{self, Output};
+use crate::outfile::{self, Kind, Output};
 use crate::vehicle::{MappingError, VehicleMapping};
 use anyhow::Context;
 use std::fs::File;
@@ -55,9 +55,9 @@ pub struct ReplayArgs {
     /// serves live) to this file (`-`: standard output).
     #[arg(long, value_name = "FILE")]
     pub nmea: Option<PathBuf>,
-    /// Replace an existing output file whatever it holds (without it, only an earlier
-    /// `replay` output or NMEA file, a plot or `evaluate`'s GeoJSON is replaced: never a
-    /// recorded drive, a receiver's NMEA or other data).
+    /// Replace an existing output file whatever it holds (without it, only an output log
+    /// or NMEA file that an earlier `replay` wrote, by one of the same kind: never a
+    /// recorded drive, a recording of the gateway's frames or NMEA, or other data).
     #[arg(long)]
     pub force: bool,
 }
@@ -516,8 +516,14 @@ impl ReplayArgs {
             .or_else(|| routing.output_interface().map(str::to_string))
             .unwrap_or_else(|| "can0".to_string());
         let (input, len) = open_input(&self.input)?;
+        // the DBC the configuration names is read too: never an output, even with --force
+        let dbc = cfg
+            .vehicle_bus
+            .as_ref()
+            .map(|v| crate::vehicle::dbc::resolve(self.config.as_deref(), &v.dbc));
         let mut inputs = vec![self.input.as_path()];
         inputs.extend(self.config.as_deref());
+        inputs.extend(dbc.as_deref());
         let mut nmea = None;
         if let Some(p) = &self.nmea {
             if p == Path::new("-") && self.output == Path::new("-") {
@@ -527,9 +533,9 @@ impl ReplayArgs {
             }
             // an output that is the input says so before two outputs on one file do
             outfile::refuse_outputs(&[self.output.as_path(), p.as_path()], &inputs)?;
-            nmea = Some(Output::create(p, &inputs, self.force)?);
+            nmea = Some(Output::create(p, &inputs, Kind::Nmea, self.force)?);
         }
-        let mut output = Output::create(&self.output, &inputs, self.force)?;
+        let mut output = Output::create(&self.output, &inputs, Kind::OutputLog, self.force)?;
         let read = Arc::new(AtomicU64::new(0));
         let input = BufReader::with_capacity(
             1 << 20,
@@ -571,13 +577,16 @@ impl ReplayArgs {
             n.commit()?;
         }
         let vehicle_iface = cfg.vehicle_bus.as_ref().map(|v| v.interface.as_str());
-        let warnings = [
+        let warnings: Vec<String> = [
             no_motion_warning(&summary, self.config.is_some(), vehicle_iface),
             no_yaw_rate_warning(&summary),
             beacons_elsewhere_warning(&summary),
             rejected_fixes_warning(&summary),
-        ];
-        for w in warnings.into_iter().flatten() {
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        for w in &warnings {
             tracing::warn!("{shown}: {w}");
         }
         if summary.lines_plain > 0 {
@@ -587,7 +596,10 @@ impl ReplayArgs {
             );
         }
         if self.json {
-            outfile::print(&format!("{}\n", serde_json::to_string_pretty(&summary)?))?;
+            // the warnings too: a script reading the JSON sees what the log said
+            let mut v = serde_json::to_value(&summary)?;
+            v["warnings"] = serde_json::to_value(&warnings)?;
+            outfile::print(&format!("{}\n", serde_json::to_string_pretty(&v)?))?;
         } else {
             outfile::eprint(&format_summary(&summary));
         }

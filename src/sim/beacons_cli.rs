@@ -9,7 +9,7 @@
 
 use super::truth::{self, BeaconSite};
 use super::virtual_beacons::{self, VirtualBeacons};
-use crate::outfile::{self, OutFile};
+use crate::outfile::{self, Kind, OutFile};
 use anyhow::Context;
 use std::fmt::Write as _;
 use std::fs::File;
@@ -60,9 +60,9 @@ pub struct AddArgs {
     /// Where to write the merged log.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Replace an existing output file whatever it holds (without it, only an earlier
-    /// `replay` output, a plot or `evaluate`'s GeoJSON is replaced: never a recorded drive,
-    /// NMEA or other data).
+    /// Replace an existing output file whatever it holds (without it, only an empty file:
+    /// the merged log is a recorded drive and the sites table may be a survey, so neither
+    /// is replaced, nor any other command's output).
     #[arg(long)]
     pub force: bool,
 }
@@ -150,8 +150,10 @@ impl AddArgs {
                 u32::from(highest) + 1
             );
         }
-        let mut out =
-            BufWriter::with_capacity(1 << 20, OutFile::create(&self.output, &inputs, self.force)?);
+        let mut out = BufWriter::with_capacity(
+            1 << 20,
+            OutFile::create(&self.output, &inputs, Kind::Data, self.force)?,
+        );
         let lines = virtual_beacons::merge(open()?, &frames, &self.interface, &mut out)
             .with_context(|| format!("cannot write {}", self.output.display()))?;
         let out = out
@@ -161,7 +163,7 @@ impl AddArgs {
         let mut files = vec![out];
         if let Some(path) = &self.sites {
             let sites: Vec<BeaconSite> = placed.iter().map(|p| p.site).collect();
-            let mut f = OutFile::create(path, &inputs, self.force)?;
+            let mut f = OutFile::create(path, &inputs, Kind::Data, self.force)?;
             truth::write_beacons(&mut f, &sites)
                 .with_context(|| format!("cannot write {}", path.display()))?;
             files.push(f);

@@ -16,7 +16,7 @@
 //! leaves DIR as it was.
 
 use super::{Scenario, SimRun, scenarios, simulate, truth};
-use crate::outfile::{self, OutFile, OutputError};
+use crate::outfile::{self, Kind, OutFile, OutputError};
 use anyhow::Context;
 use std::fmt::Write as _;
 use std::io::Write;
@@ -76,12 +76,7 @@ impl SimulateArgs {
         }
         let name = self.scenario.context("--scenario is required")?;
         let out = self.out.context("--out is required")?;
-        let mut sc = scenarios::by_name(&name).with_context(|| {
-            format!(
-                "unknown scenario `{name}`; known: {}",
-                scenarios::NAMES.join(", ")
-            )
-        })?;
+        let mut sc = scenarios::by_name(&name).with_context(|| scenarios::unknown(&name))?;
         if self.no_faults {
             sc.faults = super::faults::Faults::default();
         }
@@ -155,7 +150,7 @@ pub fn write_run(dir: &Path, sc: &Scenario, run: &SimRun) -> Result<(), OutputEr
 pub fn prepare_run(dir: &Path, sc: &Scenario, run: &SimRun) -> Result<Vec<OutFile>, OutputError> {
     OutFile::create_dir(dir)?;
     let [log, truth_csv, beacons_csv, json] =
-        RUN_FILES.map(|n| OutFile::create(&dir.join(n), &[], true));
+        RUN_FILES.map(|n| OutFile::create(&dir.join(n), &[], Kind::Data, true));
     let (mut log, mut truth_csv, mut beacons_csv, mut json) =
         (log?, truth_csv?, beacons_csv?, json?);
     let mut w = crate::candump::Writer::new(&mut log, "can0");

@@ -20,6 +20,14 @@ pub const NAMES: [&str; 6] = [
     "scale-chords",
 ];
 
+/// The error for a `--scenario` that is none of [`NAMES`] (`simulate` and `demo` alike).
+pub fn unknown(name: &str) -> String {
+    format!(
+        "unknown scenario `{name}`; the scenarios are: {}",
+        NAMES.join(", ")
+    )
+}
+
 pub const BEACON_A: u16 = 101;
 pub const BEACON_B: u16 = 102;
 pub const BEACON_C: u16 = 103;

@@ -144,7 +144,7 @@ fn write_file(
     path: &Path,
     write: impl FnOnce(std::io::BufWriter<&mut crate::outfile::OutFile>) -> std::io::Result<()>,
 ) -> Result<(), TruthFileError> {
-    let mut out = crate::outfile::OutFile::create(path, &[], true)?;
+    let mut out = crate::outfile::OutFile::create(path, &[], crate::outfile::Kind::Data, true)?;
     write(std::io::BufWriter::new(&mut out)).map_err(|e| out.error(e))?;
     Ok(out.commit()?)
 }
