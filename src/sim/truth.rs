@@ -441,9 +441,27 @@ pub fn read_truth_any<R: BufRead>(r: R, path: &str) -> Result<Vec<TruthRow>, Tru
 }
 
 /// [`read_truth_any`] of a file.
+///
+/// A last line cut off (no newline at the end, and not a row: a logger stopped in the
+/// middle of writing it) is left out with a warning; every other bad row is an error.
 pub fn read_truth_file(path: &Path) -> Result<Vec<TruthRow>, TruthFileError> {
-    let f = std::fs::File::open(path).map_err(|e| io_err(path, e))?;
-    read_truth_any(std::io::BufReader::new(f), &path.display().to_string())
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    let shown = path.display().to_string();
+    match read_truth_any(&bytes[..], &shown) {
+        Err(TruthFileError::Row { line, message, .. })
+            if !bytes.is_empty()
+                && !bytes.ends_with(b"\n")
+                && line == bytes.iter().filter(|&&b| b == b'\n').count() + 1 =>
+        {
+            let complete = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+            let rows = read_truth_any(&bytes[..complete], &shown)?;
+            tracing::warn!(
+                "{shown}:{line}: the last line is cut off (no newline at its end; {message}): left out"
+            );
+            Ok(rows)
+        }
+        read => read,
+    }
 }
 
 /// Writes `beacons.csv`.
@@ -565,6 +583,37 @@ mod tests {
             Err(TruthFileError::Row { line: 3, .. }) => {}
             other => panic!("{other:?}"),
         }
+    }
+
+    /// A logger stopped in the middle of a row: that row is left out; a bad row elsewhere,
+    /// or a bad last row that ends with its newline, is still an error.
+    #[test]
+    fn a_last_line_cut_off_is_left_out_and_other_bad_rows_are_errors() {
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("truth.csv");
+        let read = |text: &str| {
+            std::fs::write(&path, text).unwrap();
+            read_truth_file(&path)
+        };
+        let good = "t,lat,lon\n0.0,34.7,137.7\n1.0,34.70001,137.7\n";
+        for cut in ["2.0,34.7000", "2.0,", "2"] {
+            let rows = read(&format!("{good}{cut}")).unwrap();
+            assert_eq!(rows.len(), 2, "{cut}");
+        }
+        assert!(matches!(
+            read(&format!("{good}2.0,34.7000\n")),
+            Err(TruthFileError::Row { line: 4, .. })
+        ));
+        assert!(matches!(
+            read("t,lat,lon\n0.0,34.7\n1.0,34.70001,137.7"),
+            Err(TruthFileError::Row { line: 2, .. })
+        ));
+        // the simulator's format too
+        let mut buf = Vec::new();
+        write_truth(&mut buf, &[row(1_000_000, 3.0), row(2_000_000, 4.0)]).unwrap();
+        let mut text = String::from_utf8(buf).unwrap();
+        text.push_str("3.0,1,2");
+        assert_eq!(read(&text).unwrap().len(), 2);
     }
 
     #[test]
