@@ -445,8 +445,15 @@ pub fn read_truth_any<R: BufRead>(r: R, path: &str) -> Result<Vec<TruthRow>, Tru
 /// A last line cut off (no newline at the end, and not a row: a logger stopped in the
 /// middle of writing it) is left out with a warning; every other bad row is an error.
 pub fn read_truth_file(path: &Path) -> Result<Vec<TruthRow>, TruthFileError> {
-    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
     let shown = path.display().to_string();
+    let f = std::fs::File::open(path).map_err(|e| io_err(path, e))?;
+    if !f.metadata().is_ok_and(|m| m.is_file()) {
+        // a device or a pipe (`/dev/zero`, `<(...)`): read as a stream, in bounded memory
+        return read_truth_any(std::io::BufReader::new(f), &shown);
+    }
+    let mut bytes = Vec::new();
+    std::io::Read::read_to_end(&mut std::io::BufReader::new(f), &mut bytes)
+        .map_err(|e| io_err(path, e))?;
     match read_truth_any(&bytes[..], &shown) {
         Err(TruthFileError::Row { line, message, .. })
             if !bytes.is_empty()
