@@ -13,10 +13,11 @@
 //! - **Never over a file a command cannot make again**: without `--force` an existing file
 //!   is replaced only if it is empty or one that these commands wrote, of the [`Kind`] the
 //!   command writes now (a replay's output log by a replay's, a plot by a plot). Each
-//!   written file carries its kind in the extended attribute [`MARK_ATTRIBUTE`]: invisible
-//!   to every reader of the format (a comment line would break python-can's candump reader,
-//!   NMEA has no comments), kept by `rename`, lost by a copy (a copy is refused: the safe
-//!   side). An unmarked file is the user's even where its content looks like ours: the
+//!   written file carries its kind and identity (inode, size, modification time) in the
+//!   extended attribute [`MARK_ATTRIBUTE`]: invisible to every reader of the format (a
+//!   comment line would break python-can's candump reader, NMEA has no comments), kept by
+//!   `rename`; a file written over in place, touched or copied (`cp -a` keeps the
+//!   attribute, not the inode) no longer matches its mark and is refused: the safe side. An unmarked file is the user's even where its content looks like ours: the
 //!   gateway's DR_* frames recorded with `candump -l`, its NMEA recorded with `gpspipe -r`,
 //!   a picture. On a file system without extended attributes (tmpfs before Linux 6.6, FAT)
 //!   the content decides ([`replaceable`]): the gateway's output log, its dead-reckoned NMEA,
@@ -26,7 +27,7 @@
 //!   plain write through the link would), the link stays. An existing output that is not a
 //!   regular file (`/dev/null`, a FIFO, a terminal) is written in place: renaming onto it
 //!   would replace the device node.
-//! - The replaced file keeps its permission bits.
+//! - The replaced file keeps its permission bits and, where the process may (root), its owner.
 //!
 //! Standard output: [`print`] writes to it and returns an error on a closed pipe instead
 //! of panicking (as `print!` does); [`is_broken_pipe`] tells the command line to end quietly.
@@ -40,7 +41,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// Why an output was refused or could not be written. Every variant names the path.
 #[derive(Debug, thiserror::Error)]
 pub enum OutputError {
-    #[error("refusing to write {output}: it is the same file as the input {input}")]
+    #[error(
+        "refusing to write {output}: it is the same file as the input {input} (an input is never an output, also with --force): name another output"
+    )]
     SameAsInput { output: PathBuf, input: PathBuf },
     #[error("refusing to write {first} and {second}: they are the same file")]
     SameOutputs { first: PathBuf, second: PathBuf },
@@ -62,12 +65,18 @@ pub enum OutputError {
         "{what} `-`: this command reads files, not standard input (only `replay` reads `-`); give the file's path (`./-` for a file called -)"
     )]
     DashInput { what: &'static str },
-    #[error("cannot write {path}: it is read-only (not replaced)")]
+    #[error(
+        "cannot write {path}: it is read-only (not replaced, also with --force): name another output, or make it writable (chmod u+w) to replace it"
+    )]
     ReadOnly { path: PathBuf },
     #[error(
         "refusing to replace {path}: it holds {what}, which this command cannot make again; name another output, or give --force to replace it"
     )]
     NotAnOutput { path: PathBuf, what: &'static str },
+    #[error(
+        "refusing to replace {path}: it holds {what}; this command replaces only an empty file (what it writes is data for the next step, a merged log counts as a recording): name another output, or give --force to replace it"
+    )]
+    DataOutput { path: PathBuf, what: &'static str },
     #[error(
         "refusing to replace {path}: it holds {holds}, and this writes {writes}; name another output, or give --force to replace it"
     )]
@@ -163,12 +172,29 @@ pub const MARK_ATTRIBUTE: &str = "user.beacon-dr.output";
 /// What [`MARK_ATTRIBUTE`] says of an existing file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Mark {
-    /// Written by these commands, as this kind.
+    /// Written by these commands, as this kind, and not changed since.
     Ours(Kind),
+    /// Marked as this kind, but changed since it was written (written over in place,
+    /// touched) or another file (a copy that kept the attribute: `cp -a`, `rsync -X`).
+    Changed(Kind),
     /// Not marked (or marked with something no kind is): not ours.
     None,
     /// The file system keeps no extended attributes: the content decides.
     Unsupported,
+}
+
+/// The mark's value: the kind, then the file it was written as (inode, size, modification
+/// time to the nanosecond), so that the attribute, which stays with the inode, says nothing
+/// of other content written into it later, nor of a copy that carries it along.
+fn mark_value(kind: Kind, m: &fs::Metadata) -> Option<String> {
+    let tag = std::str::from_utf8(kind.tag()?).ok()?;
+    Some(format!(
+        "{tag} ino={} size={} mtime={}.{:09}",
+        m.ino(),
+        m.len(),
+        m.mtime(),
+        m.mtime_nsec()
+    ))
 }
 
 fn c_path(path: &Path) -> Option<std::ffi::CString> {
@@ -176,11 +202,12 @@ fn c_path(path: &Path) -> Option<std::ffi::CString> {
     std::ffi::CString::new(path.as_os_str().as_bytes()).ok()
 }
 
-fn mark_of(path: &Path) -> Mark {
+/// The mark of the file at `path`, whose metadata is `m`.
+fn mark_of(path: &Path, m: &fs::Metadata) -> Mark {
     let (Some(c), Ok(name)) = (c_path(path), std::ffi::CString::new(MARK_ATTRIBUTE)) else {
         return Mark::None;
     };
-    let mut value = [0u8; 32];
+    let mut value = [0u8; 128];
     // SAFETY: valid NUL-terminated strings; the buffer's length is passed.
     let n = unsafe {
         libc::getxattr(
@@ -196,18 +223,27 @@ fn mark_of(path: &Path) -> Mark {
             _ => Mark::None,
         };
     }
-    let value = &value[..n as usize];
-    Kind::MARKED
+    let value = String::from_utf8_lossy(&value[..n as usize]).into_owned();
+    let tag = value.split(' ').next().unwrap_or("");
+    match Kind::MARKED
         .into_iter()
-        .find(|k| k.tag() == Some(value))
-        .map_or(Mark::None, Mark::Ours)
+        .find(|k| k.tag() == Some(tag.as_bytes()))
+    {
+        Some(k) if mark_value(k, m).as_deref() == Some(value.as_str()) => Mark::Ours(k),
+        Some(k) => Mark::Changed(k),
+        None => Mark::None,
+    }
 }
 
-/// Marks `path` (a temporary output about to be renamed) as `kind`. Where the file system
-/// cannot, the file stays unmarked: it is then told by its content, or refused.
+/// Marks `path` (a temporary output, written, about to be renamed: a rename keeps the
+/// inode and the modification time) as `kind`. Where the file system cannot, the file stays
+/// unmarked: it is then told by its content, or refused.
 fn set_mark(path: &Path, kind: Kind) {
-    let (Some(tag), Some(c), Ok(name)) = (
-        kind.tag(),
+    let Ok(m) = fs::metadata(path) else {
+        return;
+    };
+    let (Some(value), Some(c), Ok(name)) = (
+        mark_value(kind, &m),
         c_path(path),
         std::ffi::CString::new(MARK_ATTRIBUTE),
     ) else {
@@ -215,7 +251,13 @@ fn set_mark(path: &Path, kind: Kind) {
     };
     // SAFETY: valid NUL-terminated strings; the value's length is passed.
     unsafe {
-        libc::setxattr(c.as_ptr(), name.as_ptr(), tag.as_ptr().cast(), tag.len(), 0);
+        libc::setxattr(
+            c.as_ptr(),
+            name.as_ptr(),
+            value.as_ptr().cast(),
+            value.len(),
+            0,
+        );
     }
 }
 
@@ -244,12 +286,20 @@ fn may_replace(
         Ok(f) => replaceable(io::BufReader::with_capacity(SNIFF_BYTES, f)),
         Err(_) => Err("something it cannot read (so it cannot tell what)"),
     };
+    if kind == Kind::Data {
+        // (its own earlier output too: a merged drive, a table of sites)
+        return Err(OutputError::DataOutput {
+            path: shown.to_path_buf(),
+            what: content().map_or_else(|what| what, |k| unmarked(k.unwrap_or(kind))),
+        });
+    }
     match mark {
-        // the content is checked too: a marked file someone else appended to is theirs
+        // the content is checked too
         Mark::Ours(k) if k == kind => content().map(|_| ()).map_err(not_ours),
         Mark::Ours(k) => Err(other(k)),
+        Mark::Changed(k) => Err(not_ours(changed(k))),
         Mark::None => Err(not_ours(match content() {
-            Ok(_) => UNMARKED,
+            Ok(k) => unmarked(k.unwrap_or(kind)),
             Err(what) => what,
         })),
         Mark::Unsupported => match content() {
@@ -260,8 +310,39 @@ fn may_replace(
     }
 }
 
-/// What an unmarked file that looks like one of ours is.
-const UNMARKED: &str = "what looks like this program's output but was not written by it (no beacon-dr mark: a recording of the gateway's frames or NMEA, a copy, or an output of a version before 25 Dec 2026)";
+/// What an unmarked file that looks like one of ours of `kind` is.
+fn unmarked(kind: Kind) -> &'static str {
+    match kind {
+        Kind::OutputLog => {
+            "CAN frames like the gateway's outputs that beacon-dr did not write (no beacon-dr mark: recorded from the bus, a copy, or written by a version before 25 Dec 2026)"
+        }
+        Kind::Nmea => {
+            "dead-reckoned NMEA that beacon-dr did not write (no beacon-dr mark: recorded from the gateway, a copy, or written by a version before 25 Dec 2026)"
+        }
+        Kind::Plot => "a PNG or SVG picture that beacon-dr did not write (no beacon-dr mark)",
+        Kind::GeoJson => "GeoJSON that beacon-dr did not write (no beacon-dr mark)",
+        Kind::Data => "data",
+    }
+}
+
+/// What a file marked as `kind` but changed since is.
+fn changed(kind: Kind) -> &'static str {
+    match kind {
+        Kind::OutputLog => {
+            "an output log that beacon-dr wrote but that was written over or copied since (the mark is not this file's)"
+        }
+        Kind::Nmea => {
+            "NMEA that beacon-dr wrote but that was written over or copied since (the mark is not this file's)"
+        }
+        Kind::Plot => {
+            "a plot that beacon-dr wrote but that was written over or copied since (the mark is not this file's)"
+        }
+        Kind::GeoJson => {
+            "GeoJSON that beacon-dr wrote but that was written over or copied since (the mark is not this file's)"
+        }
+        Kind::Data => "data",
+    }
+}
 
 /// A file's identity: device and inode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -332,8 +413,12 @@ fn refuse_inputs(output: &Path, id: FileId, inputs: &[&Path]) -> Result<(), Outp
 #[derive(Debug)]
 enum Target {
     /// A regular file (existing or not) at this resolved path, replaced atomically;
-    /// with the existing file's permission bits.
-    Atomic { path: PathBuf, mode: Option<u32> },
+    /// with the existing file's permission bits and owner.
+    Atomic {
+        path: PathBuf,
+        mode: Option<u32>,
+        owner: Option<(u32, u32)>,
+    },
     /// An existing special file (device, FIFO), written in place.
     InPlace { path: PathBuf },
 }
@@ -390,12 +475,13 @@ fn resolve(path: &Path, inputs: &[&Path], kind: Kind, force: bool) -> Result<Tar
                 });
             }
             if m.is_file() && !force {
-                may_replace(path, &resolved, m.len(), mark_of(&resolved), kind)?;
+                may_replace(path, &resolved, m.len(), mark_of(&resolved, &m), kind)?;
             }
             if m.is_file() {
                 Ok(Target::Atomic {
                     path: resolved,
                     mode: Some(m.permissions().mode() & 0o7777),
+                    owner: Some((m.uid(), m.gid())),
                 })
             } else {
                 Ok(Target::InPlace { path: resolved })
@@ -437,6 +523,7 @@ fn resolve(path: &Path, inputs: &[&Path], kind: Kind, force: bool) -> Result<Tar
             Ok(Target::Atomic {
                 path: path.to_path_buf(),
                 mode: None,
+                owner: None,
             })
         }
         Err(e) => Err(stat_err(path, e)),
@@ -715,9 +802,13 @@ impl OutFile {
                     kind,
                 })
             }
-            Target::Atomic { path: p, mode } => {
+            Target::Atomic {
+                path: p,
+                mode,
+                owner,
+            } => {
                 let temp = temp_path_for(p);
-                let mode = *mode;
+                let (mode, owner) = (*mode, *owner);
                 let mut opts = OpenOptions::new();
                 opts.write(true).create_new(true);
                 let file = opts.open(&temp).map_err(|e| OutputError::Create {
@@ -733,6 +824,13 @@ impl OutFile {
                     target,
                     kind,
                 };
+                // the replaced file's owner (root replacing a user's file must not make
+                // it root's); where that is not allowed (another user's file in a
+                // directory we may write), the file becomes ours, as any new file would.
+                // Before the mode: a change of owner clears set-id bits.
+                if let Some((uid, gid)) = owner {
+                    let _ = std::os::unix::fs::fchown(&out.file, Some(uid), Some(gid));
+                }
                 if let Some(mode) = mode {
                     out.file
                         .set_permissions(fs::Permissions::from_mode(mode))
@@ -1255,17 +1353,20 @@ mod tests {
     fn only_a_file_this_program_marked_is_replaced_and_only_by_its_kind() {
         let d = tempfile::tempdir().unwrap();
         let out = d.path().join("out.log");
+        let mark = |p: &Path| mark_of(p, &fs::metadata(p).unwrap());
         write_as(&out, Kind::OutputLog, DR_FRAMES).unwrap();
-        assert_eq!(mark_of(&out), Mark::Ours(Kind::OutputLog));
+        assert_eq!(mark(&out), Mark::Ours(Kind::OutputLog));
         // a replay's output again: replaced, and still marked
         write_as(&out, Kind::OutputLog, DR_FRAMES).unwrap();
-        assert_eq!(mark_of(&out), Mark::Ours(Kind::OutputLog));
-        // another command's output (a table of sites, a plot) does not replace it
-        for kind in [Kind::Data, Kind::Plot, Kind::Nmea] {
+        assert_eq!(mark(&out), Mark::Ours(Kind::OutputLog));
+        // another command's output (a plot, NMEA) does not replace it, nor data
+        for kind in [Kind::Plot, Kind::Nmea] {
             let e = write_as(&out, kind, "x").unwrap_err();
             assert!(matches!(e, OutputError::OtherKind { .. }), "{e}");
             assert!(e.to_string().contains("a replay's output log"), "{e}");
         }
+        let e = write_as(&out, Kind::Data, "x").unwrap_err();
+        assert!(matches!(e, OutputError::DataOutput { .. }), "{e}");
         assert_eq!(fs::read_to_string(&out).unwrap(), DR_FRAMES);
         // the same frames recorded by candump (`candump -l can0,300:7F8`), a picture,
         // NMEA recorded from the gateway by gpspipe: not marked, so the user's
@@ -1274,17 +1375,65 @@ mod tests {
         let photo = d.path().join("photo.png");
         fs::write(&photo, b"\x89PNG\r\n\x1a\n....").unwrap();
         for (path, kind) in [(&recorded, Kind::OutputLog), (&photo, Kind::Plot)] {
-            assert_eq!(mark_of(path), Mark::None);
+            assert_eq!(mark(path), Mark::None);
             let e = write_as(path, kind, "new").unwrap_err();
             assert!(matches!(e, OutputError::NotAnOutput { .. }), "{e}");
             assert!(e.to_string().contains("no beacon-dr mark"), "{e}");
         }
         assert_eq!(fs::read_to_string(&recorded).unwrap(), DR_FRAMES);
-        // a marked file someone appended a drive to is theirs now
-        let mut f = OpenOptions::new().append(true).open(&out).unwrap();
+        // the mark is the file's as written: the same kind of content written over it in
+        // place (`candump -L > out.log`), a copy that kept the attribute (`cp -a`), a touch
+        let copy = d.path().join("copy.log");
+        let kept = std::process::Command::new("cp")
+            .arg("-a")
+            .arg(&out)
+            .arg(&copy)
+            .status()
+            .unwrap();
+        assert!(kept.success());
+        let stamp = fs::metadata(&out).unwrap().modified().unwrap();
+        let later = stamp + std::time::Duration::from_secs(1);
+        let touched = d.path().join("touched.log");
+        write_as(&touched, Kind::OutputLog, DR_FRAMES).unwrap();
+        File::options()
+            .write(true)
+            .open(&touched)
+            .unwrap()
+            .set_modified(later)
+            .unwrap();
+        // (valid frames of another length: only the mark can tell)
+        fs::write(&out, DR_FRAMES.repeat(2)).unwrap();
+        for path in [&out, &copy, &touched] {
+            let m = fs::metadata(path).unwrap();
+            assert_eq!(
+                mark_of(path, &m),
+                Mark::Changed(Kind::OutputLog),
+                "{path:?}"
+            );
+            let e = write_as(path, Kind::OutputLog, "new").unwrap_err();
+            assert!(
+                e.to_string().contains("written over or copied since"),
+                "{e}"
+            );
+        }
+        assert_eq!(fs::read_to_string(&out).unwrap(), DR_FRAMES.repeat(2));
+        // a marked file someone appended a drive to (by a rename onto it, so the mark
+        // would fit) is theirs: the content is checked too
+        let appended = d.path().join("appended.log");
+        write_as(&appended, Kind::OutputLog, DR_FRAMES).unwrap();
+        let mut f = OpenOptions::new().append(true).open(&appended).unwrap();
         f.write_all(b"(1700000001.000000) can0 120#0011\n").unwrap();
-        let e = write_as(&out, Kind::OutputLog, "x").unwrap_err();
+        drop(f);
+        let e = may_replace(
+            &appended,
+            &appended,
+            1,
+            Mark::Ours(Kind::OutputLog),
+            Kind::OutputLog,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("recorded drive"), "{e}");
+        assert_eq!(mark(&appended), Mark::Changed(Kind::OutputLog));
         // an empty file is anyone's
         let empty = d.path().join("empty.svg");
         fs::write(&empty, "").unwrap();

@@ -390,7 +390,7 @@ fn an_output_never_replaces_a_recording_or_other_data_unless_forced() {
     for (args, says) in [
         (
             vec!["replay", "input.log", "-o", "recorded.log"],
-            "refusing to replace recorded.log: it holds what looks like this program's output but was not written by it (no beacon-dr mark",
+            "refusing to replace recorded.log: it holds CAN frames like the gateway's outputs that beacon-dr did not write (no beacon-dr mark",
         ),
         (
             vec![
@@ -401,7 +401,7 @@ fn an_output_never_replaces_a_recording_or_other_data_unless_forced() {
                 "--plot",
                 "photo.png",
             ],
-            "refusing to replace photo.png: it holds what looks like",
+            "refusing to replace photo.png: it holds a PNG or SVG picture that beacon-dr did not write",
         ),
         (
             vec!["replay", "input.log", "-o", "o2.log", "--nmea", "out.log"],

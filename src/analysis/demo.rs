@@ -413,7 +413,7 @@ fn write_files(
     // all six files or none: the simulator's written first (not yet in place), then the
     // replay of its log and the plot; one that cannot be written leaves the directory as
     // it was
-    let mut files = sim::cli::prepare_run(dir, &sc, run)?;
+    let mut files = sim::cli::prepare_run(dir, &sc, run, config.as_slice())?;
     let input_path = dir.join("input.log");
     let mut inputs = vec![input_path.as_path()];
     inputs.extend(config);

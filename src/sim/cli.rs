@@ -142,15 +142,21 @@ pub const RUN_FILES: [&str; 4] = ["input.log", "truth.csv", "beacons.csv", "scen
 
 /// Writes a run's four files into `dir` (created if missing), all or none.
 pub fn write_run(dir: &Path, sc: &Scenario, run: &SimRun) -> Result<(), OutputError> {
-    outfile::commit_all(prepare_run(dir, sc, run)?)
+    outfile::commit_all(prepare_run(dir, sc, run, &[])?)
 }
 
 /// [`RUN_FILES`] written but not committed (in that order): a caller that writes more
-/// files beside them commits all together, or none when one of its own fails.
-pub fn prepare_run(dir: &Path, sc: &Scenario, run: &SimRun) -> Result<Vec<OutFile>, OutputError> {
+/// files beside them commits all together, or none when one of its own fails. None of them
+/// may be one of the caller's `inputs` (a link to `demo --config`'s file).
+pub fn prepare_run(
+    dir: &Path,
+    sc: &Scenario,
+    run: &SimRun,
+    inputs: &[&Path],
+) -> Result<Vec<OutFile>, OutputError> {
     OutFile::create_dir(dir)?;
     let [log, truth_csv, beacons_csv, json] =
-        RUN_FILES.map(|n| OutFile::create(&dir.join(n), &[], Kind::Data, true));
+        RUN_FILES.map(|n| OutFile::create(&dir.join(n), inputs, Kind::Data, true));
     let (mut log, mut truth_csv, mut beacons_csv, mut json) =
         (log?, truth_csv?, beacons_csv?, json?);
     let mut w = crate::candump::Writer::new(&mut log, "can0");
