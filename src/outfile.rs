@@ -1151,6 +1151,27 @@ mod tests {
         assert_eq!(names(d.path()), ["hard.log", "in.log", "soft.log"]);
     }
 
+    /// Root replacing a user's file leaves it the user's (else the user could no longer
+    /// replace their own output). Checked where the tests run as root, as CI's do.
+    #[test]
+    fn a_replaced_file_keeps_its_owner() {
+        // SAFETY: geteuid(2) has no preconditions.
+        if unsafe { libc::geteuid() } != 0 {
+            eprintln!("skipped: needs root, to give a file to another user");
+            return;
+        }
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("theirs.log");
+        fs::write(&p, "old").unwrap();
+        std::os::unix::fs::chown(&p, Some(65534), Some(65534)).unwrap();
+        let mut f = OutFile::create(&p, &[], Kind::OutputLog, true).unwrap();
+        f.write_all(b"new").unwrap();
+        f.commit().unwrap();
+        let m = fs::metadata(&p).unwrap();
+        assert_eq!((m.uid(), m.gid()), (65534, 65534));
+        assert_eq!(fs::read(&p).unwrap(), b"new");
+    }
+
     #[test]
     fn a_symlinked_output_replaces_its_target_and_keeps_the_link() {
         let d = tempfile::tempdir().unwrap();
