@@ -13,15 +13,17 @@
 //! - **Never over a file a command cannot make again**: without `--force` an existing file
 //!   is replaced only if it is empty or one that these commands wrote, of the [`Kind`] the
 //!   command writes now (a replay's output log by a replay's, a plot by a plot). Each
-//!   written file carries its kind and identity (inode, size, modification time) in the
-//!   extended attribute [`MARK_ATTRIBUTE`]: invisible to every reader of the format (a
-//!   comment line would break python-can's candump reader, NMEA has no comments), kept by
-//!   `rename`; a file written over in place, touched or copied (`cp -a` keeps the
-//!   attribute, not the inode) no longer matches its mark and is refused: the safe side. An unmarked file is the user's even where its content looks like ours: the
-//!   gateway's DR_* frames recorded with `candump -l`, its NMEA recorded with `gpspipe -r`,
-//!   a picture. On a file system without extended attributes (tmpfs before Linux 6.6, FAT)
-//!   the content decides ([`replaceable`]): the gateway's output log, its dead-reckoned NMEA,
-//!   a PNG or SVG, `evaluate`'s GeoJSON. A recorded drive, a truth CSV, a receiver's NMEA, a
+//!   output log, NMEA file, plot and GeoJSON written to a file (not `-`, not a device; data
+//!   such as a merged drive never) carries its kind and identity (inode, size, modification
+//!   time) in the extended attribute [`MARK_ATTRIBUTE`]: invisible to every reader of the
+//!   format (a comment line would break python-can's candump reader, NMEA has no comments),
+//!   kept by `rename`. A file written over in place, touched or copied (`cp -a` keeps the
+//!   attribute, not the inode) no longer matches its mark and is refused: the safe side. An
+//!   unmarked file is the user's even where its content looks like ours: the gateway's DR_*
+//!   frames recorded with `candump -l`, its NMEA recorded with `gpspipe -r`, a picture. On
+//!   a file system without extended attributes (ramfs, tmpfs before Linux 6.6, FAT) the
+//!   content decides ([`replaceable`]): the gateway's output log, its dead-reckoned NMEA, a
+//!   PNG or SVG, `evaluate`'s GeoJSON. A recorded drive, a truth CSV, a receiver's NMEA, a
 //!   table of beacon sites, a configuration, a DBC, anything else is refused always.
 //! - A symbolic link as the output is followed: the file it points to is replaced (as a
 //!   plain write through the link would), the link stays. An existing output that is not a
@@ -235,30 +237,63 @@ fn mark_of(path: &Path, m: &fs::Metadata) -> Mark {
     }
 }
 
-/// Marks `path` (a temporary output, written, about to be renamed: a rename keeps the
-/// inode and the modification time) as `kind`. Where the file system cannot, the file stays
-/// unmarked: it is then told by its content, or refused.
-fn set_mark(path: &Path, kind: Kind) {
-    let Ok(m) = fs::metadata(path) else {
+/// Marks the temporary output `t` (written and synced, about to be renamed: a rename keeps
+/// the inode and the modification time) as `kind`, through its descriptor: the identity
+/// read is the one marked. Where the file system keeps no extended attributes the file
+/// stays unmarked (it is then told by its content); any other failure is a warning, since
+/// a later run will refuse the file.
+fn set_mark(t: &File, shown: &Path, kind: Kind) {
+    use std::os::fd::AsRawFd;
+    let (Ok(m), Ok(name)) = (t.metadata(), std::ffi::CString::new(MARK_ATTRIBUTE)) else {
         return;
     };
-    let (Some(value), Some(c), Ok(name)) = (
-        mark_value(kind, &m),
-        c_path(path),
-        std::ffi::CString::new(MARK_ATTRIBUTE),
-    ) else {
+    let Some(value) = mark_value(kind, &m) else {
         return;
     };
-    // SAFETY: valid NUL-terminated strings; the value's length is passed.
-    unsafe {
-        libc::setxattr(
-            c.as_ptr(),
+    // SAFETY: an open descriptor and a NUL-terminated name; the value's length is passed.
+    let set = unsafe {
+        libc::fsetxattr(
+            t.as_raw_fd(),
             name.as_ptr(),
             value.as_ptr().cast(),
             value.len(),
             0,
-        );
+        )
+    };
+    if set != 0 {
+        let e = io::Error::last_os_error();
+        if e.raw_os_error() != Some(libc::ENOTSUP) {
+            tracing::warn!(
+                "{}: could not mark it as beacon-dr's ({MARK_ATTRIBUTE}: {e}): a later run will need --force to replace it",
+                shown.display()
+            );
+        }
     }
+}
+
+/// Whether files in `dir` can carry the mark (a file system with user extended
+/// attributes): where not, an output is told by its content alone. For tests and checks.
+pub fn marks_kept_in(dir: &Path) -> bool {
+    use std::os::fd::AsRawFd;
+    let Ok(f) = tempfile_in(dir) else {
+        return false;
+    };
+    let name = c"user.beacon-dr.probe";
+    // SAFETY: an open descriptor, a NUL-terminated name, a one-byte value.
+    let set =
+        unsafe { libc::fsetxattr(f.1.as_raw_fd(), name.as_ptr(), b"1".as_ptr().cast(), 1, 0) };
+    let _ = fs::remove_file(&f.0);
+    set == 0
+}
+
+/// A new empty file in `dir` (for [`marks_kept_in`]).
+fn tempfile_in(dir: &Path) -> io::Result<(PathBuf, File)> {
+    let path = temp_path_for(&dir.join("probe"));
+    let f = OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&path)?;
+    Ok((path, f))
 }
 
 /// Whether the file at `path` (a regular file of `len` bytes, marked `mark`) may be
@@ -290,7 +325,14 @@ fn may_replace(
         // (its own earlier output too: a merged drive, a table of sites)
         return Err(OutputError::DataOutput {
             path: shown.to_path_buf(),
-            what: content().map_or_else(|what| what, |k| unmarked(k.unwrap_or(kind))),
+            what: match (mark, content()) {
+                (_, Err(what)) => what,
+                (Mark::Ours(k), _) => k.describe(),
+                (Mark::Changed(k), _) => changed(k),
+                (Mark::None, Ok(Some(k))) => unmarked(k),
+                (_, Ok(Some(k))) => k.describe(),
+                (_, Ok(None)) => "only blank lines and comments",
+            },
         });
     }
     match mark {
@@ -299,7 +341,10 @@ fn may_replace(
         Mark::Ours(k) => Err(other(k)),
         Mark::Changed(k) => Err(not_ours(changed(k))),
         Mark::None => Err(not_ours(match content() {
-            Ok(k) => unmarked(k.unwrap_or(kind)),
+            Ok(Some(k)) => unmarked(k),
+            Ok(None) => {
+                "only blank lines and comments, not written by beacon-dr (no beacon-dr mark)"
+            }
             Err(what) => what,
         })),
         Mark::Unsupported => match content() {
@@ -978,12 +1023,16 @@ pub fn commit_all(files: Vec<OutFile>) -> Result<(), OutputError> {
         let Some(temp) = &f.temp else {
             continue;
         };
-        // Marked and synced through the path: a backend may have replaced the file we
-        // created.
-        set_mark(temp, f.kind);
-        File::open(temp)
-            .and_then(|t| t.sync_all())
+        // Synced and marked through the path, opened anew (not following a link): a
+        // backend may have replaced the file we created.
+        use std::os::unix::fs::OpenOptionsExt;
+        let t = OpenOptions::new()
+            .read(true)
+            .custom_flags(libc::O_NOFOLLOW)
+            .open(temp)
             .map_err(|e| f.error(e))?;
+        t.sync_all().map_err(|e| f.error(e))?;
+        set_mark(&t, &f.shown, f.kind);
     }
     let mut dirs = Vec::new();
     for mut f in files {
@@ -1373,6 +1422,13 @@ mod tests {
     #[test]
     fn only_a_file_this_program_marked_is_replaced_and_only_by_its_kind() {
         let d = tempfile::tempdir().unwrap();
+        if !marks_kept_in(d.path()) {
+            eprintln!(
+                "skipped: {} keeps no user extended attributes (the content decides there: the next test)",
+                d.path().display()
+            );
+            return;
+        }
         let out = d.path().join("out.log");
         let mark = |p: &Path| mark_of(p, &fs::metadata(p).unwrap());
         write_as(&out, Kind::OutputLog, DR_FRAMES).unwrap();
@@ -1388,6 +1444,10 @@ mod tests {
         }
         let e = write_as(&out, Kind::Data, "x").unwrap_err();
         assert!(matches!(e, OutputError::DataOutput { .. }), "{e}");
+        assert!(
+            e.to_string().contains("it holds a replay's output log;"),
+            "{e}"
+        );
         assert_eq!(fs::read_to_string(&out).unwrap(), DR_FRAMES);
         // the same frames recorded by candump (`candump -l can0,300:7F8`), a picture,
         // NMEA recorded from the gateway by gpspipe: not marked, so the user's

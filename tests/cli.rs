@@ -383,7 +383,14 @@ fn an_output_never_replaces_a_recording_or_other_data_unless_forced() {
     assert_eq!(fs::read(d.path().join("out.log")).unwrap(), first);
     // what looks like an output but this program did not write: the gateway's frames
     // recorded off the bus (`candump -l can0,300:7F8`), a picture; another command's kind
-    // of output over a replay's
+    // of output over a replay's (where files keep the mark: elsewhere the content decides)
+    let marks = beacon_dr::outfile::marks_kept_in(d.path());
+    if !marks {
+        eprintln!(
+            "skipped the marks' cases: {} keeps no user extended attributes",
+            d.path().display()
+        );
+    }
     fs::write(d.path().join("recorded.log"), &first).unwrap();
     fs::write(d.path().join("photo.png"), b"\x89PNG\r\n\x1a\nphoto").unwrap();
     let before = snapshot(d.path());
@@ -408,6 +415,9 @@ fn an_output_never_replaces_a_recording_or_other_data_unless_forced() {
             "refusing to replace out.log: it holds a replay's output log, and this writes dead-reckoned NMEA",
         ),
     ] {
+        if !marks && !says.contains("and this writes") {
+            continue;
+        }
         run_in(d.path(), &args).fails_with(&[says, "--force"]);
         assert_eq!(snapshot(d.path()), before, "{args:?}");
     }
