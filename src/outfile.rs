@@ -76,6 +76,10 @@ pub enum OutputError {
     )]
     NotAnOutput { path: PathBuf, what: &'static str },
     #[error(
+        "refusing to replace {path}: it holds {holds} that beacon-dr wrote, but written over or copied since (the mark is not this file's); name another output, or give --force to replace it"
+    )]
+    Changed { path: PathBuf, holds: &'static str },
+    #[error(
         "refusing to replace {path}: it holds {what}; this command replaces only an empty file (what it writes is data for the next step, a merged log counts as a recording): name another output, or give --force to replace it"
     )]
     DataOutput { path: PathBuf, what: &'static str },
@@ -169,7 +173,7 @@ impl Kind {
 
 /// The extended attribute (`getfattr -n user.beacon-dr.output FILE` shows it) that marks a
 /// file these commands wrote, with its [`Kind`]: `output-log`, `nmea`, `plot`, `geojson`.
-pub const MARK_ATTRIBUTE: &str = "user.beacon-dr.output";
+pub const MARK_ATTRIBUTE: &std::ffi::CStr = c"user.beacon-dr.output";
 
 /// What [`MARK_ATTRIBUTE`] says of an existing file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -206,7 +210,7 @@ fn c_path(path: &Path) -> Option<std::ffi::CString> {
 
 /// The mark of the file at `path`, whose metadata is `m`.
 fn mark_of(path: &Path, m: &fs::Metadata) -> Mark {
-    let (Some(c), Ok(name)) = (c_path(path), std::ffi::CString::new(MARK_ATTRIBUTE)) else {
+    let Some(c) = c_path(path) else {
         return Mark::None;
     };
     let mut value = [0u8; 128];
@@ -214,7 +218,7 @@ fn mark_of(path: &Path, m: &fs::Metadata) -> Mark {
     let n = unsafe {
         libc::getxattr(
             c.as_ptr(),
-            name.as_ptr(),
+            MARK_ATTRIBUTE.as_ptr(),
             value.as_mut_ptr().cast(),
             value.len(),
         )
@@ -243,57 +247,50 @@ fn mark_of(path: &Path, m: &fs::Metadata) -> Mark {
 /// stays unmarked (it is then told by its content); any other failure is a warning, since
 /// a later run will refuse the file.
 fn set_mark(t: &File, shown: &Path, kind: Kind) {
+    let Some(value) = t.metadata().ok().and_then(|m| mark_value(kind, &m)) else {
+        return;
+    };
+    if let Err(e) = set_attribute(t, MARK_ATTRIBUTE, value.as_bytes())
+        && e.raw_os_error() != Some(libc::ENOTSUP)
+    {
+        tracing::warn!(
+            "{}: could not mark it as beacon-dr's ({}: {e}): a later run will need --force to replace it",
+            shown.display(),
+            MARK_ATTRIBUTE.to_string_lossy()
+        );
+    }
+}
+
+/// Sets the extended attribute `name` of the open file `f` to `value`.
+fn set_attribute(f: &File, name: &std::ffi::CStr, value: &[u8]) -> io::Result<()> {
     use std::os::fd::AsRawFd;
-    let (Ok(m), Ok(name)) = (t.metadata(), std::ffi::CString::new(MARK_ATTRIBUTE)) else {
-        return;
-    };
-    let Some(value) = mark_value(kind, &m) else {
-        return;
-    };
     // SAFETY: an open descriptor and a NUL-terminated name; the value's length is passed.
     let set = unsafe {
         libc::fsetxattr(
-            t.as_raw_fd(),
+            f.as_raw_fd(),
             name.as_ptr(),
             value.as_ptr().cast(),
             value.len(),
             0,
         )
     };
-    if set != 0 {
-        let e = io::Error::last_os_error();
-        if e.raw_os_error() != Some(libc::ENOTSUP) {
-            tracing::warn!(
-                "{}: could not mark it as beacon-dr's ({MARK_ATTRIBUTE}: {e}): a later run will need --force to replace it",
-                shown.display()
-            );
-        }
+    if set == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
     }
 }
 
 /// Whether files in `dir` can carry the mark (a file system with user extended
 /// attributes): where not, an output is told by its content alone. For tests and checks.
 pub fn marks_kept_in(dir: &Path) -> bool {
-    use std::os::fd::AsRawFd;
-    let Ok(f) = tempfile_in(dir) else {
+    let path = temp_path_for(&dir.join("probe"));
+    let Ok(f) = OpenOptions::new().write(true).create_new(true).open(&path) else {
         return false;
     };
-    let name = c"user.beacon-dr.probe";
-    // SAFETY: an open descriptor, a NUL-terminated name, a one-byte value.
-    let set =
-        unsafe { libc::fsetxattr(f.1.as_raw_fd(), name.as_ptr(), b"1".as_ptr().cast(), 1, 0) };
-    let _ = fs::remove_file(&f.0);
-    set == 0
-}
-
-/// A new empty file in `dir` (for [`marks_kept_in`]).
-fn tempfile_in(dir: &Path) -> io::Result<(PathBuf, File)> {
-    let path = temp_path_for(&dir.join("probe"));
-    let f = OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(&path)?;
-    Ok((path, f))
+    let kept = set_attribute(&f, c"user.beacon-dr.probe", b"1").is_ok();
+    let _ = fs::remove_file(&path);
+    kept
 }
 
 /// Whether the file at `path` (a regular file of `len` bytes, marked `mark`) may be
@@ -327,8 +324,7 @@ fn may_replace(
             path: shown.to_path_buf(),
             what: match (mark, content()) {
                 (_, Err(what)) => what,
-                (Mark::Ours(k), _) => k.describe(),
-                (Mark::Changed(k), _) => changed(k),
+                (Mark::Ours(k) | Mark::Changed(k), _) => k.describe(),
                 (Mark::None, Ok(Some(k))) => unmarked(k),
                 (_, Ok(Some(k))) => k.describe(),
                 (_, Ok(None)) => "only blank lines and comments",
@@ -339,7 +335,10 @@ fn may_replace(
         // the content is checked too
         Mark::Ours(k) if k == kind => content().map(|_| ()).map_err(not_ours),
         Mark::Ours(k) => Err(other(k)),
-        Mark::Changed(k) => Err(not_ours(changed(k))),
+        Mark::Changed(k) => Err(OutputError::Changed {
+            path: shown.to_path_buf(),
+            holds: k.describe(),
+        }),
         Mark::None => Err(not_ours(match content() {
             Ok(Some(k)) => unmarked(k),
             Ok(None) => {
@@ -366,25 +365,6 @@ fn unmarked(kind: Kind) -> &'static str {
         }
         Kind::Plot => "a PNG or SVG picture that beacon-dr did not write (no beacon-dr mark)",
         Kind::GeoJson => "GeoJSON that beacon-dr did not write (no beacon-dr mark)",
-        Kind::Data => "data",
-    }
-}
-
-/// What a file marked as `kind` but changed since is.
-fn changed(kind: Kind) -> &'static str {
-    match kind {
-        Kind::OutputLog => {
-            "an output log that beacon-dr wrote but that was written over or copied since (the mark is not this file's)"
-        }
-        Kind::Nmea => {
-            "NMEA that beacon-dr wrote but that was written over or copied since (the mark is not this file's)"
-        }
-        Kind::Plot => {
-            "a plot that beacon-dr wrote but that was written over or copied since (the mark is not this file's)"
-        }
-        Kind::GeoJson => {
-            "GeoJSON that beacon-dr wrote but that was written over or copied since (the mark is not this file's)"
-        }
         Kind::Data => "data",
     }
 }
@@ -696,8 +676,7 @@ fn beacon_dr_nmea<R: io::BufRead>(r: R) -> Result<(), &'static str> {
 /// Whether this process may write `path` (its permission bits, for the user we run as;
 /// root may write anything, so the caller also honours a file without any write bit).
 fn writable(path: &Path) -> bool {
-    use std::os::unix::ffi::OsStrExt;
-    let Ok(c) = std::ffi::CString::new(path.as_os_str().as_bytes()) else {
+    let Some(c) = c_path(path) else {
         return false;
     };
     // SAFETY: a valid NUL-terminated path; access(2) only reads it.

@@ -527,14 +527,20 @@ impl PlanSpacingArgs {
             crate::outfile::check(path, &[], crate::outfile::Kind::Plot, self.force)?;
         }
         let plan = plan(&self.inputs(), self.from, self.to, self.step)?;
-        let mc_spacings: Vec<f64> = super::spacing_mc::McConfig::default()
-            .spacings_m
-            .into_iter()
+        let all = super::spacing_mc::McConfig::default().spacings_m;
+        let mc_spacings: Vec<f64> = all
+            .iter()
+            .copied()
             .filter(|l| (self.from..=self.to).contains(l))
             .collect();
         if self.monte_carlo.is_some() && mc_spacings.len() < 2 {
+            let shown: Vec<String> = all
+                .iter()
+                .map(|&l| crate::config::shown_number(l))
+                .collect();
             anyhow::bail!(
-                "--monte-carlo: fewer than two of its spacings (200, 300, 450, 600, 800, 1000, 1300, 1700, 2200 m) lie within --from {} .. --to {}",
+                "--monte-carlo: fewer than two of its spacings ({} m) lie within --from {} .. --to {}",
+                shown.join(", "),
                 crate::config::shown_number(self.from),
                 crate::config::shown_number(self.to)
             );

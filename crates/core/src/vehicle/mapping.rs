@@ -119,6 +119,15 @@ pub enum MappingError {
     },
 }
 
+/// The text of the configuration file at `c`, read again to name a line in an error; a
+/// regular file only: a pipe (`--config <(...)`) was read once and would block.
+fn reread_config(c: &Path) -> Option<String> {
+    std::fs::metadata(c)
+        .is_ok_and(|m| m.is_file())
+        .then(|| crate::config::read_config_text(c).ok())
+        .flatten()
+}
+
 /// What a mapped frame gave.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Mapped {
@@ -357,14 +366,9 @@ impl MappingError {
     /// [`MappingError::in_config`] of the configuration file at `config_path` (read
     /// moments ago; unreadable now, or none, the error names the section only).
     pub fn located(self, config_path: Option<&Path>) -> Self {
-        // a regular file only: a pipe (`--config <(...)`) was read once and would block
-        let regular = |c: &Path| std::fs::metadata(c).is_ok_and(|m| m.is_file());
-        match config_path
-            .filter(|c| regular(c))
-            .map(|c| (c, crate::config::read_config_text(c)))
-        {
-            Some((c, Ok(text))) => self.in_config(&c.display().to_string(), &text),
-            _ => self,
+        match config_path.and_then(|c| Some((c, reread_config(c)?))) {
+            Some((c, text)) => self.in_config(&c.display().to_string(), &text),
+            None => self,
         }
     }
 
@@ -426,11 +430,7 @@ impl VehicleMapping {
         let path = super::dbc::resolve(config_path, &cfg.dbc);
         let dbc = DbcFile::load(&path).map_err(|error| match config_path {
             Some(c) => {
-                // a regular file only (as `located`): a pipe was read once
-                let line = std::fs::metadata(c)
-                    .is_ok_and(|m| m.is_file())
-                    .then(|| crate::config::read_config_text(c).ok())
-                    .flatten()
+                let line = reread_config(c)
                     .and_then(|text| crate::config::line_of_key(&text, "[vehicle_bus] dbc"));
                 MappingError::ConfiguredDbc {
                     at: match line {
