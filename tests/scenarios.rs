@@ -380,11 +380,12 @@ fn a_gyro_scale_several_percent_off_nominal_keeps_the_radius_honest_on_the_loop(
 }
 
 /// A gyro whose bias wanders three times as fast as the simulator's (2.46 times `[filter]
-/// bias_random_walk_dps_per_sqrt_s`): the stops' bias observations show it
-/// (`noise::BiasWalkMatch`), and the filter uses the walk they show from then on.
-/// Configured walk, seeds 1-8: 79.4 % of the long
-/// drive's outputs inside ErrorRadius, 87.5 % on three-beacons; with the walk learnt,
-/// 91.8 % and 96.8 % (`cargo run --release --example off_prior -- 8 "bias random walk"`).
+/// bias_random_walk_dps_per_sqrt_s`): the stops' bias observations show it, and the fixes'
+/// innovations (`noise::BiasWalkMatch`), and the filter uses the walk they show from then
+/// on. Configured walk, seeds 1-8: 79.4 % of the long
+/// drive's outputs inside ErrorRadius, 87.5 % on three-beacons; with the walk learnt at
+/// the stops, 91.8 % and 96.8 %, and with the fixes too, 93.9 % and 99.1 % (`cargo run
+/// --release --example off_prior -- 8 "bias random walk"`).
 /// Where the walk is as configured or slower (the default drives), it is left alone.
 #[test]
 fn a_bias_that_wanders_faster_than_configured_is_learnt_at_the_stops() {
@@ -442,6 +443,47 @@ fn a_bias_that_wanders_faster_than_configured_is_learnt_at_the_stops() {
         "the walk 3x: ErrorRadius covers {:.1} % over seeds 1-4",
         100.0 * inside / outputs
     );
+}
+
+/// Where the car never stops, the fixes alone show a bias that wanders faster than
+/// configured: each accepted fix's innovation against the part of its covariance the walk
+/// made (`noise::BiasWalkMatch::add_fix`, `Filter::walk_sensitivity`), once the bias is
+/// known. No-stop-bias with five times the simulator's walk (4.1 times `[filter]
+/// bias_random_walk_dps_per_sqrt_s`), seeds 1-8; the default sensor is left alone.
+#[test]
+fn a_bias_that_wanders_faster_than_configured_is_learnt_from_the_fixes_without_stops() {
+    let cfg = Config::default();
+    let configured = cfg.filter.bias_random_walk_dps_per_sqrt_s;
+    let mut sc = scenarios::by_name("no-stop-bias").unwrap();
+    let default_walk = sc.sensors.gyro.random_walk_mv_per_sqrt_s;
+    let mut found = 0;
+    for seed in 1..=8 {
+        sc.sensors.gyro.random_walk_mv_per_sqrt_s = 5.0 * default_walk;
+        let run = simulate(&sc, seed);
+        assert!(run.stops.len() <= 1, "{} stops", run.stops.len());
+        let truth = 5.0 * default_walk / run.true_sensitivity_mv_per_dps;
+        let (_, node) = replay_and_evaluate(&cfg, &run).expect("evaluates");
+        if let (Some(shown), _) = node.bias_random_walk() {
+            found += 1;
+            eprintln!("walk 5x, seed {seed}: shown {shown:.5} deg/s/sqrt(s) (true {truth:.5})");
+            // six fixes, two directions each, know the walk's variance to some 40 % at best,
+            // and the first of them after the bias is known still carry the learning's own
+            // errors: the walk to a factor of two either way (0.50-1.39 times on the five
+            // drives of seeds 1-8 that find it; the stops' estimate above has 29 stops)
+            assert!(
+                (0.4..2.5).contains(&(shown / truth)),
+                "seed {seed}: shown {shown:.5}, true {truth:.5}"
+            );
+        }
+        sc.sensors.gyro.random_walk_mv_per_sqrt_s = default_walk;
+        let run = simulate(&sc, seed);
+        let (_, node) = replay_and_evaluate(&cfg, &run).expect("evaluates");
+        assert_eq!(node.bias_random_walk(), (None, configured), "seed {seed}");
+    }
+    // the evidence counts from the fix that makes the bias known (the fourth or so), so a
+    // drive of ten fixes has six: where the walk found stands at three sigmas at the
+    // drive's end on half of them
+    assert!(found >= 3, "the walk was found on {found} of 8 drives");
 }
 
 /// `f`'s result, and the lines it logged at info level or above (as the service's journal

@@ -111,7 +111,7 @@ pub struct ReplaySummary {
     pub engine: crate::engine::EngineCounters,
     /// The angle random walk the stops measured (deg/sqrt(s)).
     pub angle_random_walk: FromStops,
-    /// The bias random walk the stops showed to be faster than the configured one
+    /// The bias random walk the stops and fixes showed to be faster than the configured one
     /// (deg/s/sqrt(s)).
     pub bias_random_walk: FromStops,
 }
@@ -119,7 +119,8 @@ pub struct ReplaySummary {
 /// A sensor noise the stops show, against the one the filter used.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct FromStops {
-    /// What the stops showed (`None` until they have).
+    /// What the stops showed (`None` until they have; the bias walk's: the stops and the
+    /// fixes).
     pub from_stops: Option<f64>,
     /// What the filter used at the end: the configured one, or the stops' as it stood at
     /// the last fix.
@@ -798,7 +799,7 @@ pub fn format_summary(s: &ReplaySummary) -> String {
     {
         let _ = writeln!(
             t,
-            "  bias random walk: the drive's stops show {shown:.5} deg/s/sqrt(s), faster than [filter] bias_random_walk_dps_per_sqrt_s; the filter used {in_use:.5} at the end, from the stretch after they showed it (set the key to it for this sensor)"
+            "  bias random walk: the drive's stops and fixes show {shown:.5} deg/s/sqrt(s), faster than [filter] bias_random_walk_dps_per_sqrt_s; the filter used {in_use:.5} at the end, from the stretch after they showed it (set the key to it for this sensor)"
         );
     }
     t

@@ -235,8 +235,9 @@ pub struct FilterConfig {
     /// two apart, and with 1.25 the simulated drive without stops whose pulses are 3 % short
     /// takes the bend and covers 65 % (`CONFIG=... off_prior`).
     pub bias_sigma_dps: f64,
-    /// Bias random walk (deg/s per sqrt(s)). A floor: where the stops' bias observations
-    /// show a faster walk, the filter uses theirs (`engine::noise::BiasWalkMatch`).
+    /// Bias random walk (deg/s per sqrt(s)). A floor: where the stops' bias observations, or
+    /// the fixes' innovations once the bias is known, show a faster walk, the filter uses
+    /// theirs (`engine::noise::BiasWalkMatch`).
     pub bias_random_walk_dps_per_sqrt_s: f64,
     /// Initial uncertainty of the bias drift rate (deg/s per s, 1 sigma).
     pub bias_drift_sigma_dps_per_s: f64,

@@ -67,10 +67,23 @@ use observe::{CarThen, Innovation, ZeroRateBatch};
 use serde::{Deserialize, Serialize};
 use smoother::{StopEvent, Stretch};
 use state::{
-    BIAS, Calibration, DRIFT, E, Filter, N, ODO, PSI, SCALE, TEMP, VARIANCE_FLOOR, Vector,
+    BIAS, Calibration, DRIFT, E, Filter, Matrix, N, ODO, PSI, SCALE, TEMP, VARIANCE_FLOOR, Vector,
 };
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
+
+/// A fix's innovation `y`, its covariance as the gate judges it `s` and the walk's part of
+/// it per unit of the walk's density squared `a` (m, m^2, m^2 s^3/rad^2), and the time since
+/// its stretch began (s): [`noise::BiasWalkMatch::add_fix`].
+struct FixWalkEvidence {
+    y: nalgebra::SVector<f64, 2>,
+    s: SMatrix<f64, 2, 2>,
+    a: SMatrix<f64, 2, 2>,
+    since_s: f64,
+}
+
+/// Every state of the filter (`Engine::start_stretch_after`: all of them afresh).
+const ALL_STATES: [usize; state::DIM] = [E, N, PSI, BIAS, DRIFT, TEMP, SCALE, ODO];
 /// Inputs per second the re-integration buffer is sized for (the contract's 150/s, with
 /// room for a faster car bus).
 const MAX_INPUT_RATE_HZ: f64 = 400.0;
@@ -311,21 +324,26 @@ fn stops_that_read<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<[f64; 3
     })
 }
 
-/// Say where the filter goes from the configured `[filter] key` to what the stops showed,
-/// or back (`(before, now, configured)`, SI units; shown per degree); not each time the
-/// stops' value moves.
-fn log_noise_change(what: &str, key: &str, (before, now, configured): (f64, f64, f64)) {
+/// Say where the filter goes from the configured `[filter] key` to what `source` (the stops,
+/// or the stops and fixes) showed, or back (`(before, now, configured)`, SI units; shown per
+/// degree); not each time the value shown moves.
+fn log_noise_change(
+    what: &str,
+    key: &str,
+    source: &str,
+    (before, now, configured): (f64, f64, f64),
+) {
     if (now == configured) == (before == configured) {
         return;
     }
     if now == configured {
         tracing::info!(
-            "{what}: the filter uses [filter] {key} = {:.5} again from here on (the stops no longer show more)",
+            "{what}: the filter uses [filter] {key} = {:.5} again from here on ({source} no longer show more)",
             configured / DEG
         );
     } else {
         tracing::info!(
-            "{what}: the filter uses what the stops show, {:.5} so far, instead of [filter] {key} = {:.5}",
+            "{what}: the filter uses what {source} show, {:.5} so far, instead of [filter] {key} = {:.5}",
             now / DEG,
             configured / DEG
         );
@@ -396,6 +414,9 @@ pub struct Engine {
     /// (`noise::WalkSince`).
     bias_walk: noise::BiasWalkMatch,
     walk: noise::WalkSince,
+    /// How the covariance at the stretch's start depended on the bias walk's density
+    /// (`Filter::walk_sensitivity`): what lets a fix show the walk too.
+    walk_sens: Matrix,
     /// Standing samples waiting to join the batch (see `yaw`).
     pending: std::collections::VecDeque<(i64, f64, f64)>,
     stretch: Stretch,
@@ -447,6 +468,7 @@ impl Engine {
             standstill: noise::StandstillNoise::default(),
             bias_walk: noise::BiasWalkMatch::default(),
             walk: noise::WalkSince::default(),
+            walk_sens: Matrix::zeros(),
             pending: std::collections::VecDeque::new(),
             smoothed: Vec::new(),
             counters: EngineCounters::default(),
@@ -605,11 +627,18 @@ impl Engine {
     }
 
     fn start_stretch(&mut self, t_us: i64) {
+        self.start_stretch_after(t_us, &[]);
+    }
+
+    /// [`Engine::start_stretch`] where the states `afresh` were just reset (their errors
+    /// owe nothing to the walk before).
+    fn start_stretch_after(&mut self, t_us: i64, afresh: &[usize]) {
         let configured = self.cfg.filter.angle_random_walk_deg_per_sqrt_s * DEG;
         let arw = self.standstill.arw_in_use(configured);
         log_noise_change(
             "gyro white noise",
             "angle_random_walk_deg_per_sqrt_s",
+            "the stops",
             (self.noise.arw, arw, configured),
         );
         self.noise.arw = arw;
@@ -618,8 +647,26 @@ impl Engine {
         log_noise_change(
             "bias random walk",
             "bias_random_walk_dps_per_sqrt_s",
+            "the stops and fixes",
             (self.noise.bias_rw, bias_rw, configured),
         );
+        self.walk_sens = self.filter.walk_sensitivity(&self.walk_sens, t_us);
+        for &i in afresh {
+            self.walk_sens.row_mut(i).fill(0.0);
+            self.walk_sens.column_mut(i).fill(0.0);
+        }
+        // a walk found faster than the one filtered with: the covariance now is what it
+        // would be had the filter walked so, to first order (`P + (q'^2 - q^2) dP/dq^2`; the
+        // first order overstates it, as an update weighs the fixes more as the walk grows),
+        // not only from here on
+        let (was, now) = (self.noise.bias_rw, bias_rw);
+        if now > was {
+            let k = now * now - was * was;
+            self.filter.p += self.walk_sens * k;
+            self.filter.tidy();
+            // ... and the stops' account of what the filter walked since the bias was seen
+            self.walk.variance += k * self.walk.time_s;
+        }
         self.noise.bias_rw = bias_rw;
         self.stretch.start = self.kin.clone();
         self.stretch.lin_offset = Vector::zeros();
@@ -992,6 +1039,8 @@ impl Engine {
             return self.start_afresh(f);
         }
         self.last_fix_nis = Some(nis);
+        // (read before the update, which ends the stretch its share of the walk is read from)
+        let walk_evidence = self.fix_walk_evidence(f.t_us, &inn, heading_var);
         let (t_fix, beacon, speed) = (f.t_fix, f.beacon, f.speed);
         let max_gap_s = self.cfg.integration.max_gap_s;
         let observe = |noise: &Noise, kin: &Kinematics, filter: &Filter| {
@@ -1053,8 +1102,46 @@ impl Engine {
                 "the updated estimate does not explain an accepted fix: restarting from it"
             );
             self.start_frame(f);
+        } else if let Some(w) = walk_evidence {
+            // (a fix the linear update could not explain says that, not how the bias walked)
+            self.bias_walk
+                .add_fix(&w.y, &w.s, &w.a, self.noise.bias_rw, w.since_s);
+            tracing::debug!(
+                since_s = w.since_s,
+                z = self.bias_walk.z(self.configured_bias_walk()),
+                "bias walk evidence from a fix"
+            );
         }
         true
+    }
+
+    /// An accepted fix's innovation, judged as the gate judges it, as evidence on the bias
+    /// random walk ([`noise::BiasWalkMatch::add_fix`]): a bias that walks faster than the
+    /// model turns the heading, and moves the fixes, further than it says, also where the
+    /// car never stops. Once the bias and the scale are known (ZeroPointValid's and
+    /// SensitivityValid's bounds), and counted once the update has explained the fix; used from the next stretch on, as the stops'
+    /// evidence.
+    fn fix_walk_evidence(
+        &self,
+        t_us: i64,
+        inn: &Innovation<2>,
+        heading_var: f64,
+    ) -> Option<FixWalkEvidence> {
+        // while the bias or the yaw-rate scale is being learnt the heading may be off by
+        // degrees, and what the linearisation leaves out shows in the innovation as a walk
+        // would (a scale not learnt is no phase of learning)
+        let scale_known = !self.filter.learn[SCALE] || self.sensitivity_valid();
+        if !(self.bias_known() && scale_known) {
+            return None;
+        }
+        let start = self.filter.log.nodes().first()?.t_us;
+        let d = self.filter.walk_sensitivity(&self.walk_sens, t_us);
+        Some(FixWalkEvidence {
+            y: inn.y,
+            s: inn.s + observe::fix_spread(inn, heading_var),
+            a: inn.h * d * inn.h.transpose(),
+            since_s: (t_us - start) as f64 * 1e-6,
+        })
     }
 
     /// Covariance matching: an accepted observation whose innovation is improbable under
@@ -1092,6 +1179,8 @@ impl Engine {
         }
         self.filter.p *= lo;
         self.filter.log.inflate(lo);
+        // the walk's part of it with the rest
+        self.walk_sens *= lo;
         self.counters.covariance_inflations += 1;
         lo
     }
@@ -1205,8 +1294,12 @@ impl Engine {
             chord_m = map,
             "heading aligned by two beacons"
         );
-        // the stretch so far was dead-reckoned in the unaligned frame: it ends here
-        self.start_stretch(f.t_us);
+        // the stretch so far was dead-reckoned in the unaligned frame: it ends here, with a
+        // pose turned onto the map by the chord, whose direction the fixes' noise sets far
+        // more than the walk (the walk's share of it is left out: a fix's share of the walk,
+        // which the finite difference of the filter's covariance over the next legs
+        // confirms to some 30 %, is otherwise read two to three times too large)
+        self.start_stretch_after(f.t_us, &[E, N, PSI]);
         true
     }
 
@@ -1272,7 +1365,7 @@ impl Engine {
         });
         self.mode = Mode::Fixed;
         self.last_fix_nis = None;
-        self.start_stretch(f.t_us);
+        self.start_stretch_after(f.t_us, &[E, N, PSI]);
     }
 
     fn mode_now(&self) -> Mode {
@@ -1297,11 +1390,15 @@ impl Engine {
     /// `[filter] bias_valid_sigma_dps`, or as well as a stop can know it through a coarse
     /// reading (a tenth above its step's `q / sqrt(12)`: the RAV4's 0.077 deg/s).
     fn zero_point_valid(&self) -> bool {
+        self.cfg.stop.zero_point_correction && self.bias_known()
+    }
+
+    /// The bias's sigma within ZeroPointValid's bound, whether or not stops correct it.
+    fn bias_known(&self) -> bool {
         let coarse = 1.1 * self.noise.yaw_rate_step / 12f64.sqrt();
         let dtemp = self.filter.cal.dtemp(self.kin.regressor());
-        self.cfg.stop.zero_point_correction
-            && self.filter.total_bias_sigma(dtemp)
-                <= (self.cfg.filter.bias_valid_sigma_dps * DEG).max(coarse)
+        self.filter.total_bias_sigma(dtemp)
+            <= (self.cfg.filter.bias_valid_sigma_dps * DEG).max(coarse)
     }
 
     /// The angle random walk the stops have measured (deg/sqrt(s); `None` before
@@ -1371,7 +1468,7 @@ impl Engine {
         self.noise.drift0 = 0.0;
         self.noise.drift_rw = 0.0;
         self.reset_yaw_calibration();
-        self.start_stretch(0);
+        self.start_stretch_after(0, &ALL_STATES);
     }
 
     /// The yaw-rate calibration back to nominal with its priors (a new yaw-rate source):
@@ -1596,7 +1693,8 @@ impl Engine {
             self.restore_position(pos);
         }
         self.kin.restart_history(t_us);
-        self.start_stretch(t_us);
+        // the saved covariance is the prior: nothing of it the walk's of the log before
+        self.start_stretch_after(t_us, &ALL_STATES);
     }
 
     fn restore_calibration(&mut self, p: &PersistedState) {

@@ -7,6 +7,7 @@
 //! Internally the filter works in SI: metres, seconds, radians.
 
 use crate::config::Config;
+use nalgebra::{SMatrix, SVector};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 
@@ -302,9 +303,11 @@ impl WalkSince {
     }
 }
 
-/// The stops' evidence on the bias random walk ([`BIAS_WALK_MIN_Z`]). The filter takes the
-/// larger of the configured `[filter] bias_random_walk_dps_per_sqrt_s` and the walk the
-/// latest stops show, once they show it, from the next stretch on (as for the angle random
+/// The stops' evidence on the bias random walk ([`BIAS_WALK_MIN_Z`]), and the fixes' in the
+/// same form ([`BiasWalkMatch::add_fix`]: where the car never stops, only they can show
+/// it). The filter takes the larger of the configured `[filter]
+/// bias_random_walk_dps_per_sqrt_s` and the walk the latest stops and fixes show, once they
+/// show it, from the next stretch on (as for the angle random
 /// walk: every re-run of a stretch integrates the walk it was filtered with). It never
 /// lowers the configured walk: the stops see the bias at rest, and the bias on the move may
 /// wander more (vibration, load). A restart resumes the evidence ([`BiasWalkMatch::evidence`],
@@ -336,6 +339,41 @@ impl BiasWalkMatch {
     /// the walk `walked` ([`WalkSince`]); what cannot be a stop's is left out.
     pub fn add(&mut self, y: f64, s: f64, walked_s: f64, walk_variance: f64) {
         self.keep(s - walk_variance, walked_s, y * y);
+    }
+
+    /// A fix's innovation `y` (m) as the same evidence. `s` is its covariance as the gate
+    /// judges it (m^2) and `a = H D H^T` the walk's part of it per unit of `q^2`
+    /// ([`super::state::Filter::walk_sensitivity`]): had the bias walked at `q_true`
+    /// rather than at the filter's `q`, `E[y y^T] = S + (q_true^2 - q^2) A`. Whitened by
+    /// `S = L L^T` and turned onto the eigenvectors `u` of `L^-1 A L^-T` (eigenvalues `l`),
+    /// the innovation is two independent scalars `u^T L^-1 y` of mean square `1 - q^2 l +
+    /// q_true^2 l`: each in a stop's form with `g = l`. Each is kept scaled to the `t_s`
+    /// seconds since the stretch began (the fit and the test do not depend on the scale;
+    /// this one makes [`BIAS_WALK_MIN_GROWTH_S`] hold for fixes too); a direction the walk
+    /// does not reach (`l` zero) says nothing of it and is left out.
+    pub fn add_fix(
+        &mut self,
+        y: &SVector<f64, 2>,
+        s: &SMatrix<f64, 2, 2>,
+        a: &SMatrix<f64, 2, 2>,
+        q: f64,
+        t_s: f64,
+    ) {
+        let Some(li) = s.cholesky().and_then(|c| c.l().try_inverse()) else {
+            return;
+        };
+        let w = li * a * li.transpose();
+        let w = (w + w.transpose()) * 0.5;
+        let yw = li * y;
+        let eig = w.symmetric_eigen();
+        for (k, &l) in eig.eigenvalues.iter().enumerate() {
+            if !(l.is_finite() && l > 0.0 && t_s.is_finite() && t_s > 0.0) {
+                continue;
+            }
+            let scalar = eig.eigenvectors.column(k).dot(&yw);
+            let c2 = t_s / l;
+            self.add(c2.sqrt() * scalar, c2, t_s, q * q * t_s);
+        }
     }
 
     /// One stop's `(S - w, g, y^2)`, where it can be one: a variance between
@@ -693,6 +731,64 @@ mod tests {
             );
             assert_eq!(m.in_use(q), found);
         }
+    }
+
+    /// `n` fixes 60 s apart whose innovations have the covariance `S + (q_true^2 - q^2) A`:
+    /// a fix's `S` of 4 m^2 across the road and 0.05 m^2 along it, of which the walk's part
+    /// `q^2 A` is 1.5 m^2 across (a heading the walk turned) and 0.02 m^2 along, correlated.
+    fn fixes(n: usize, q_true: f64, q: f64, seed: u64) -> BiasWalkMatch {
+        let s = SMatrix::<f64, 2, 2>::new(4.0, 0.1, 0.1, 0.05);
+        let a = SMatrix::<f64, 2, 2>::new(1.5, 0.05, 0.05, 0.02) / (q * q);
+        let cov = s + a * (q_true * q_true - q * q);
+        let l = cov.cholesky().expect("a covariance").l();
+        let mut m = BiasWalkMatch::default();
+        let mut draw = Normal(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+        for _ in 0..n {
+            let y = l * SVector::<f64, 2>::new(draw.draw(), draw.draw());
+            m.add_fix(&y, &s, &a, q, 60.0);
+        }
+        m
+    }
+
+    #[test]
+    fn fixes_show_a_bias_walking_three_times_faster_and_leave_one_as_configured() {
+        let q = 0.001 * DEG;
+        let (mut raised, mut false_alarms) = (0, 0);
+        for seed in 1..=200 {
+            // twelve fixes, where the car never stops: the walk shows, to about a third
+            let m = fixes(12, 3.0 * q, q, seed);
+            if let Some(found) = m.shown(q) {
+                raised += 1;
+                assert!(
+                    (found / (3.0 * q) - 1.0).abs() < 0.5,
+                    "seed {seed}: {}",
+                    found / q
+                );
+            }
+            // as configured: a fix's two directions weigh as two stops do, and thirty
+            // fixes take the walk for a faster one about as rarely as thirty stops
+            // (`a_bias_walk_as_configured_is_left_as_configured`)
+            if fixes(30, q, q, seed + 1000).shown(q).is_some() {
+                false_alarms += 1;
+            }
+        }
+        assert!(raised >= 180, "found in {raised} of 200 drives");
+        assert!(false_alarms <= 10, "raised on {false_alarms} of 200 drives");
+    }
+
+    #[test]
+    fn a_fix_the_walk_cannot_reach_is_no_evidence() {
+        let q = 0.001 * DEG;
+        let s = SMatrix::<f64, 2, 2>::new(4.0, 0.0, 0.0, 0.05);
+        let y = SVector::<f64, 2>::new(30.0, 1.0);
+        let mut m = BiasWalkMatch::default();
+        // no part of `S` is the walk's; a singular `S`; a walk's part beyond all of `S`
+        // (what no filter's covariance can be); fixes too close in time
+        m.add_fix(&y, &s, &SMatrix::zeros(), q, 60.0);
+        m.add_fix(&y, &SMatrix::zeros(), &(s / (q * q)), q, 60.0);
+        m.add_fix(&y, &s, &(s * 2.0 / (q * q)), q, 60.0);
+        m.add_fix(&y, &s, &(s * 0.5 / (q * q)), q, 5.0);
+        assert_eq!(m.stops, 0);
     }
 
     #[test]

@@ -477,6 +477,82 @@ impl Filter {
     }
 }
 
+impl Filter {
+    /// How the covariance now depends on the bias random walk: `dP / d(q^2)` at `t_us`
+    /// (`q` the walk's density, rad/s/sqrt(s)), from `d0`, the same at the stretch's start,
+    /// carried through its nodes. `P` is linear in `q^2` between updates (`P' = F P F^T +
+    /// q^2 dt e e^T` for the bias's unit vector `e`), so `D' = F D F^T + dt e e^T`, each
+    /// interval's walk by the trapezoid rule (`(Phi E Phi^T + E) dt / 2`); an update leaves
+    /// `D+ = M D M^T` with `M = I - K H = P+ (P-)^-1` in the rows of the learnt states (those
+    /// of a consider state stay zero), read from the node's covariances (a node without an
+    /// update has `P+ = P-`). With it a fix tells how fast the bias really
+    /// walked ([`super::noise::BiasWalkMatch::add_fix`]). Cost: a few 8 x 8 products per
+    /// node, at a fix or a new stretch only.
+    pub fn walk_sensitivity(&self, d0: &Matrix, t_us: i64) -> Matrix {
+        // Nodes close every interval while inputs arrive; a longer one had none in it (a
+        // silence, or the empty stretch before the first input), over which the filter
+        // walked a step at most: each interval's walk is taken over two intervals at most.
+        let most_s = 2.0 * self.log.interval_us as f64 * 1e-6;
+        let walk = |d: &mut Matrix, phi: &Matrix, dt: f64| {
+            if !(dt.is_finite() && dt > 0.0) {
+                return;
+            }
+            let dt = dt.min(most_s);
+            let c = phi.column(BIAS);
+            let mut e = c * c.transpose();
+            e[(BIAS, BIAS)] += 1.0;
+            *d = phi * *d * phi.transpose() + e * (0.5 * dt);
+        };
+        let nodes = &self.log.nodes;
+        let mut d = *d0;
+        for (k, n) in nodes.iter().enumerate() {
+            match nodes.get(k + 1) {
+                Some(next) => {
+                    walk(&mut d, &n.phi, (next.t_us - n.t_us) as f64 * 1e-6);
+                    if next.p != n.p_next {
+                        d = through_update(&n.p_next, &next.p, &d).unwrap_or(d);
+                        // a state not learnt has no gain: its rows of `M` are the
+                        // identity's, not those of `P+ (P-)^-1`, and the walk never
+                        // reaches it (its rows of `D` stay zero, as the transitions
+                        // keep them)
+                        for (i, _) in self.learn.iter().enumerate().filter(|(_, l)| !**l) {
+                            d.row_mut(i).fill(0.0);
+                            d.column_mut(i).fill(0.0);
+                        }
+                    }
+                }
+                // the interval still open
+                None => walk(&mut d, &self.log.phi, (t_us - n.t_us) as f64 * 1e-6),
+            }
+        }
+        d
+    }
+}
+
+/// `M D M^T` for the update that took the covariance from `prior` to `post`, `M = post
+/// prior^-1` (solved with `prior` scaled to a unit diagonal, as the smoother solves with
+/// it); `None` where `prior` cannot be factored.
+fn through_update(prior: &Matrix, post: &Matrix, d: &Matrix) -> Option<Matrix> {
+    let mut s = Vector::zeros();
+    for i in 0..DIM {
+        let v = prior[(i, i)];
+        if !(v.is_finite() && v > 0.0) {
+            return None;
+        }
+        s[i] = 1.0 / v.sqrt();
+    }
+    let scale = Matrix::from_diagonal(&s);
+    let chol = (scale * prior * scale).cholesky()?;
+    // prior^-1 = S (S prior S)^-1 S: first B = prior^-1 d, then prior^-1 B^T = prior^-1 d
+    // prior^-1 (d symmetric)
+    let b = scale * chol.solve(&(scale * d));
+    let x = scale * chol.solve(&(scale * b.transpose()));
+    let out = post * x * post.transpose();
+    out.iter()
+        .all(|v| v.is_finite())
+        .then(|| (out + out.transpose()) * 0.5)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -621,6 +697,74 @@ mod tests {
             f.sigma(E)
         );
         assert!(f.sigma(N) < 1e-6);
+    }
+
+    /// 30 s of driving at 20 m/s (a yaw step every 10 ms, a metre of odometer every
+    /// 50 ms) through a left turn, with a position fix at 15 s, on a log of 1 s nodes; the
+    /// bias walk's density scaled by `walk`.
+    fn drive_with_a_fix(walk: f64) -> Filter {
+        let cfg = Config::default();
+        let mut noise = Noise::from_config(&cfg);
+        noise.bias_rw *= walk;
+        let mut f = Filter::new(Calibration::nominal(0.0), &noise);
+        f.log.configure(1_000_000, 1_000);
+        f.p[(E, E)] = 0.25;
+        f.p[(N, N)] = 0.25;
+        f.p[(PSI, PSI)] = 0.3f64.to_radians().powi(2);
+        f.start_stretch(0);
+        let mut heading = 0.0f64;
+        for k in 1..=3000i64 {
+            let t_us = k * 10_000;
+            let rate = if (1000..1600).contains(&k) { 0.15 } else { 0.0 };
+            f.predict_turn(&noise, 0.01, rate, 0.0);
+            heading += rate * 0.01;
+            if k % 5 == 0 {
+                f.predict_step(&noise, &metre(heading.sin_cos()));
+            }
+            if k == 1500 {
+                f.close_node(t_us);
+                let mut h = SMatrix::<f64, 2, DIM>::zeros();
+                h[(0, E)] = 1.0;
+                h[(1, N)] = 1.0;
+                let r = SMatrix::<f64, 2, 2>::new(0.09, 0.0, 0.0, 0.0144);
+                let inn = super::super::observe::Innovation::new(&f.p, SVector::zeros(), h, r)
+                    .expect("an innovation");
+                let dx = inn.apply(&mut f);
+                let cal = f.cal;
+                f.log.settle_last(&f.p, &dx, &Vector::zeros(), &cal);
+            }
+            f.record(t_us);
+        }
+        f
+    }
+
+    #[test]
+    fn the_walk_sensitivity_is_the_derivative_of_the_covariance() {
+        // dP/dq^2 through the nodes' transitions and the fix's update, against the
+        // covariance filtered with the walk 1 % slower and 1 % faster
+        let f = drive_with_a_fix(1.0);
+        let q2 = Noise::from_config(&Config::default()).bias_rw.powi(2);
+        let d = f.walk_sensitivity(&Matrix::zeros(), 30_000_000);
+        let (lo, hi) = (drive_with_a_fix(0.99), drive_with_a_fix(1.01));
+        let fd = (hi.p - lo.p) / (q2 * (1.01f64.powi(2) - 0.99f64.powi(2)));
+        for i in [E, N, PSI, BIAS] {
+            for j in [E, N, PSI, BIAS] {
+                let scale = (fd[(i, i)] * fd[(j, j)]).sqrt();
+                assert!(
+                    (d[(i, j)] - fd[(i, j)]).abs() <= 0.02 * scale,
+                    "({i}, {j}): {} against {}",
+                    d[(i, j)],
+                    fd[(i, j)]
+                );
+            }
+        }
+        // the bias walked for 30 s, and the fix halfway saw part of it through the turn
+        // the bias gave the heading
+        assert!(
+            (15.0..30.0).contains(&d[(BIAS, BIAS)]),
+            "{}",
+            d[(BIAS, BIAS)]
+        );
     }
 
     #[test]
