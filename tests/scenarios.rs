@@ -462,9 +462,20 @@ fn a_bias_that_wanders_faster_than_configured_is_learnt_from_the_fixes_without_s
         let run = simulate(&sc, seed);
         assert!(run.stops.len() <= 1, "{} stops", run.stops.len());
         let truth = 5.0 * default_walk / run.true_sensitivity_mv_per_dps;
-        let (_, node) = replay_and_evaluate(&cfg, &run).expect("evaluates");
-        if let (Some(shown), _) = node.bias_random_walk() {
+        // (the journal read on this thread, as the stops' test reads it on its own: a
+        // callsite first met on a thread without a subscriber is not one another test's
+        // capture can miss)
+        let (result, log) = logged(|| replay_and_evaluate(&cfg, &run));
+        let (_, node) = result.expect("evaluates");
+        if let (Some(shown), in_use) = node.bias_random_walk() {
             found += 1;
+            // taken up from the stretch after the fix that showed it (not yet, where that
+            // was the last fix), and then the journal says so
+            assert_eq!(
+                in_use > configured,
+                log.contains("bias random walk: the filter uses what the stops and fixes show"),
+                "seed {seed}, in use {in_use}: {log}"
+            );
             eprintln!("walk 5x, seed {seed}: shown {shown:.5} deg/s/sqrt(s) (true {truth:.5})");
             // six fixes, two directions each, know the walk's variance to some 40 % at best,
             // and the first of them after the bias is known still carry the learning's own
@@ -477,8 +488,10 @@ fn a_bias_that_wanders_faster_than_configured_is_learnt_from_the_fixes_without_s
         }
         sc.sensors.gyro.random_walk_mv_per_sqrt_s = default_walk;
         let run = simulate(&sc, seed);
-        let (_, node) = replay_and_evaluate(&cfg, &run).expect("evaluates");
+        let (result, log) = logged(|| replay_and_evaluate(&cfg, &run));
+        let (_, node) = result.expect("evaluates");
         assert_eq!(node.bias_random_walk(), (None, configured), "seed {seed}");
+        assert!(!log.contains("bias random walk"), "{log}");
     }
     // the evidence counts from the fix that makes the bias known (the fourth or so), so a
     // drive of ten fixes has six: where the walk found stands at three sigmas at the
