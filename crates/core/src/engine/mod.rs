@@ -1119,8 +1119,8 @@ impl Engine {
     /// random walk ([`noise::BiasWalkMatch::add_fix`]): a bias that walks faster than the
     /// model turns the heading, and moves the fixes, further than it says, also where the
     /// car never stops. Once the bias and the scale are known (ZeroPointValid's and
-    /// SensitivityValid's bounds), and counted once the update has explained the fix; used from the next stretch on, as the stops'
-    /// evidence.
+    /// SensitivityValid's bounds), and counted once the update has explained the fix; used
+    /// from the next stretch on, as the stops' evidence.
     fn fix_walk_evidence(
         &self,
         t_us: i64,
@@ -1296,9 +1296,9 @@ impl Engine {
         );
         // the stretch so far was dead-reckoned in the unaligned frame: it ends here, with a
         // pose turned onto the map by the chord, whose direction the fixes' noise sets far
-        // more than the walk (the walk's share of it is left out: a fix's share of the walk,
-        // which the finite difference of the filter's covariance over the next legs
-        // confirms to some 30 %, is otherwise read two to three times too large)
+        // more than the walk (the walk's share of it is left out; carried through unturned,
+        // the unaligned frame's share made a later fix's read two to three times larger
+        // than a finite difference of the filter's covariance)
         self.start_stretch_after(f.t_us, &[E, N, PSI]);
         true
     }

@@ -772,6 +772,9 @@ mod tests {
                 false_alarms += 1;
             }
         }
+        eprintln!(
+            "walk 3x found on {raised} of 200 drives; as configured raised on {false_alarms}"
+        );
         assert!(raised >= 180, "found in {raised} of 200 drives");
         assert!(false_alarms <= 10, "raised on {false_alarms} of 200 drives");
     }

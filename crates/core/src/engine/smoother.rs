@@ -36,8 +36,8 @@ use super::kinematics::{Kinematics, YawStep};
 use super::noise::Noise;
 use super::observe::{self, ZeroRateBatch};
 use super::state::{
-    BIAS, Calibration, DIM, DRIFT, E, Filter, Matrix, N, Node, NodeLog, ODO, PSI, SCALE, TEMP,
-    Vector,
+    BIAS, Calibration, DIM, DRIFT, E, Filter, N, Node, NodeLog, ODO, PSI, SCALE, TEMP, Vector,
+    solve_scaled,
 };
 use crate::config::Config;
 
@@ -298,24 +298,6 @@ impl SecondOrder {
             position_m,
         }
     }
-}
-
-/// `A^-1 b` for a symmetric positive definite `A`, by Cholesky on `D A D` with `D` the
-/// inverse square roots of `A`'s diagonal: the states' units differ by many orders of
-/// magnitude (m^2 against (rad/s^2)^2), their correlations do not.
-fn solve_scaled(a: &Matrix, b: &Vector) -> Option<Vector> {
-    let mut d = Vector::zeros();
-    for i in 0..DIM {
-        let v = a[(i, i)];
-        if !v.is_finite() || v <= 0.0 {
-            return None;
-        }
-        d[i] = 1.0 / v.sqrt();
-    }
-    let scaled = Matrix::from_fn(|r, c| a[(r, c)] * d[r] * d[c]);
-    let chol = scaled.cholesky()?;
-    let y = chol.solve(&b.component_mul(&d));
-    Some(y.component_mul(&d))
 }
 
 /// The smoothed calibration at `t_us`: linear between the nodes, held beyond them. For

@@ -529,24 +529,34 @@ impl Filter {
     }
 }
 
-/// `M D M^T` for the update that took the covariance from `prior` to `post`, `M = post
-/// prior^-1` (solved with `prior` scaled to a unit diagonal, as the smoother solves with
-/// it); `None` where `prior` cannot be factored.
-fn through_update(prior: &Matrix, post: &Matrix, d: &Matrix) -> Option<Matrix> {
-    let mut s = Vector::zeros();
+/// `A^-1 B` for a symmetric positive definite `A`, by Cholesky on `D A D` with `D` the
+/// inverse square roots of `A`'s diagonal: the states' units differ by many orders of
+/// magnitude (m^2 against (rad/s^2)^2), their correlations do not. (The smoother's gains,
+/// `B` a vector; [`through_update`], a matrix.)
+pub fn solve_scaled<const C: usize>(
+    a: &Matrix,
+    b: &SMatrix<f64, DIM, C>,
+) -> Option<SMatrix<f64, DIM, C>> {
+    let mut d = Vector::zeros();
     for i in 0..DIM {
-        let v = prior[(i, i)];
-        if !(v.is_finite() && v > 0.0) {
+        let v = a[(i, i)];
+        if !v.is_finite() || v <= 0.0 {
             return None;
         }
-        s[i] = 1.0 / v.sqrt();
+        d[i] = 1.0 / v.sqrt();
     }
-    let scale = Matrix::from_diagonal(&s);
-    let chol = (scale * prior * scale).cholesky()?;
-    // prior^-1 = S (S prior S)^-1 S: first B = prior^-1 d, then prior^-1 B^T = prior^-1 d
-    // prior^-1 (d symmetric)
-    let b = scale * chol.solve(&(scale * d));
-    let x = scale * chol.solve(&(scale * b.transpose()));
+    let scaled = Matrix::from_fn(|r, c| a[(r, c)] * d[r] * d[c]);
+    let chol = scaled.cholesky()?;
+    let scale = Matrix::from_diagonal(&d);
+    Some(scale * chol.solve(&(scale * b)))
+}
+
+/// `M D M^T` for the update that took the covariance from `prior` to `post`, `M = post
+/// prior^-1`; `None` where `prior` cannot be factored.
+fn through_update(prior: &Matrix, post: &Matrix, d: &Matrix) -> Option<Matrix> {
+    // prior^-1 d prior^-1 (d symmetric): B = prior^-1 d, then prior^-1 B^T
+    let b = solve_scaled(prior, d)?;
+    let x = solve_scaled(prior, &b.transpose())?;
     let out = post * x * post.transpose();
     out.iter()
         .all(|v| v.is_finite())
