@@ -36,10 +36,11 @@ pub enum YawStep {
     None,
     /// Time ran backwards (counted by the engine).
     Backwards,
-    /// A gap longer than `max_gap_s` (counted; not integrated). The heading's variance
-    /// grows by `unseen_turn_var` (rad^2) for the turn the car may have made meanwhile
-    /// (its part not already given with the odometer's steps in the gap).
-    Gap { unseen_turn_var: f64 },
+    /// A gap of `dt` s, longer than `max_gap_s` (counted; not integrated). The heading's
+    /// variance grows by `unseen_turn_var` (rad^2) for the turn the car may have made
+    /// meanwhile (its part not already given with the odometer's steps in the gap); the
+    /// calibration drifted for all of it, seen or not.
+    Gap { dt: f64, unseen_turn_var: f64 },
     /// A non-finite value (counted).
     Invalid,
     /// The moving car turned: `dt` seconds at `rate` rad/s (the corrected, true rate), the
@@ -284,6 +285,7 @@ impl Kinematics {
         }
         if dt > cfg.integration.max_gap_s {
             return YawStep::Gap {
+                dt,
                 unseen_turn_var: self.gap_turn_var(cfg, t_us, dt, unseen_turn, distance_unseen),
             };
         }

@@ -578,9 +578,15 @@ impl Engine {
         {
             YawStep::None => {}
             YawStep::Backwards => self.counters.time_backwards += 1,
-            YawStep::Gap { unseen_turn_var } => {
+            YawStep::Gap {
+                dt,
+                unseen_turn_var,
+            } => {
                 self.counters.time_gaps += 1;
                 self.filter.predict_unseen_turn(unseen_turn_var);
+                // the sensor's bias walked and drifted while nobody heard it
+                self.filter.predict_idle(&self.noise, dt);
+                self.walk.walked(dt, self.noise.bias_rw);
             }
             YawStep::Invalid => self.counters.invalid_inputs += 1,
             YawStep::Turn { dt, rate, dtemp } => {

@@ -162,7 +162,14 @@ pub fn rerun(
                     filter.predict_turn(noise, dt, rate, dtemp);
                     mean.bias += mean.drift * dt;
                 }
-                YawStep::Gap { unseen_turn_var } => filter.predict_unseen_turn(unseen_turn_var),
+                YawStep::Gap {
+                    dt,
+                    unseen_turn_var,
+                } => {
+                    filter.predict_unseen_turn(unseen_turn_var);
+                    filter.predict_idle(noise, dt);
+                    mean.bias += mean.drift * dt;
+                }
                 YawStep::Standing { dt, .. } => {
                     filter.predict_idle(noise, dt);
                     mean.bias += mean.drift * dt;

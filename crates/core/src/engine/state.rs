@@ -489,15 +489,13 @@ impl Filter {
     /// walked ([`super::noise::BiasWalkMatch::add_fix`]). Cost: a few 8 x 8 products per
     /// node, at a fix or a new stretch only.
     pub fn walk_sensitivity(&self, d0: &Matrix, t_us: i64) -> Matrix {
-        // Nodes close every interval while inputs arrive; a longer one had none in it (a
-        // silence, or the empty stretch before the first input), over which the filter
-        // walked a step at most: each interval's walk is taken over two intervals at most.
-        let most_s = 2.0 * self.log.interval_us as f64 * 1e-6;
+        // Nodes close every interval while inputs arrive; the filter walks over all of a
+        // longer one too (a silence: the yaw rate's gap; a full log), at its end or in
+        // its steps.
         let walk = |d: &mut Matrix, phi: &Matrix, dt: f64| {
             if !(dt.is_finite() && dt > 0.0) {
                 return;
             }
-            let dt = dt.min(most_s);
             let c = phi.column(BIAS);
             let mut e = c * c.transpose();
             e[(BIAS, BIAS)] += 1.0;

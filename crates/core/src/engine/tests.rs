@@ -801,6 +801,39 @@ fn a_silent_yaw_rate_is_an_unknown_turn_in_the_heading_and_the_radius() {
     assert_eq!(car.engine.counters().rejected_fixes, 0);
 }
 
+/// The yaw rate falls silent for 20 s: the sensor's calibration walked and drifted all the
+/// same, so when it speaks again the bias, its drift rate and the scale are as uncertain as
+/// if every sample had been heard (to the drift rate's own walk within the silence, a
+/// percent here).
+#[test]
+fn a_silent_yaw_rate_still_walks_the_calibration() {
+    let (mut heard, _) = Car::aligned_east();
+    let (mut unheard, _) = Car::aligned_east();
+    // a stop shows the bias to a few thousandths of a deg/s: the walk is most of what follows
+    for car in [&mut heard, &mut unheard] {
+        car.stand(5.0);
+        car.drive(1.0, 10.0, 0.0);
+    }
+    let known = heard.engine.filter.sigma(BIAS);
+    heard.drive(20.01, 10.0, 0.0);
+    unheard.silent_gyro(20.0, 10.0);
+    unheard.drive(0.01, 10.0, 0.0);
+    assert_eq!(heard.t_us, unheard.t_us);
+    assert_eq!(unheard.engine.counters().time_gaps, 1);
+    for (i, name) in [(BIAS, "bias"), (DRIFT, "drift rate"), (SCALE, "scale")] {
+        let (h, u) = (heard.engine.filter.sigma(i), unheard.engine.filter.sigma(i));
+        assert!(
+            (u / h - 1.0).abs() < 0.02,
+            "{name}: sigma {u} unheard, {h} heard"
+        );
+    }
+    let walked = heard.engine.filter.sigma(BIAS);
+    assert!(
+        walked > 1.5 * known,
+        "the bias sigma {walked} after the stop's {known}"
+    );
+}
+
 /// The whole bus falls silent for 10 s in a turn (neither yaw rate nor odometer): when the
 /// gyro speaks again the heading has lost what a car can turn in 10 s, and the next fix
 /// starts afresh.
