@@ -212,6 +212,46 @@ fn reversing_sets_the_flag_and_the_counter_keeps_counting_up() {
     );
 }
 
+/// The lane wander is the road's, not the drive's: a car that backs up along a straight
+/// retraces the ground it drove over, so its nose never jumps (a car cannot turn standing)
+/// and where it passes a point again it is where it was the first time.
+#[test]
+fn backing_up_retraces_the_lane_wander() {
+    for seed in 1..=8 {
+        let route = RouteBuilder::new(Pose::new(0.0, 0.0, 0.0))
+            .speed_kmh(20.0)
+            .straight(120.0)
+            .insert_reverse(100.0, 12.0)
+            .stop(1.0);
+        let run = simulate(&custom(route, |_| {}), seed);
+        // truth rows come every 50 ms: at <= 5.6 m/s the wander's slope turns the nose by
+        // well under a tenth of a degree between two of them
+        let jump = run
+            .truth
+            .windows(2)
+            .map(|w| ((w[1].heading_deg - w[0].heading_deg + 540.0) % 360.0 - 180.0).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            jump < 0.1,
+            "seed {seed}: the nose turned {jump} deg in 50 ms"
+        );
+        // the point 95 m along the road (north), passed forwards, backwards, forwards
+        let across: Vec<f64> = run
+            .truth
+            .windows(2)
+            .filter(|w| (w[0].north_m - 95.0) * (w[1].north_m - 95.0) <= 0.0)
+            .map(|w| w[0].east_m)
+            .collect();
+        assert_eq!(across.len(), 3, "seed {seed}: {across:?}");
+        let spread = across.iter().fold(f64::MIN, |a, &b| a.max(b))
+            - across.iter().fold(f64::MAX, |a, &b| a.min(b));
+        assert!(
+            spread < 0.01,
+            "seed {seed}: across the road at 95 m {across:?}"
+        );
+    }
+}
+
 #[test]
 fn the_same_seed_gives_the_same_log_and_another_seed_other_noise() {
     let sc = scenarios::by_name("test-course").unwrap();

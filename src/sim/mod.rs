@@ -11,9 +11,10 @@
 //! - [`cli`]: `beacon-dr simulate`.
 //!
 //! [`simulate`] integrates the truth at 1 kHz: the route gives the centre line at route
-//! coordinate `s(t)`; the car is offset from it by the lane wander `d(s)` (to its left), so
-//! its position is `C(s) + d(s) M(s)` and its heading the direction of that curve's tangent
-//! (the nose, i.e. plus 180 deg while reversing). The gyro sees the change of that heading
+//! coordinate `s(t)`; the car is offset from it by the lane wander `d(g)` (to its left, `g`
+//! the ground under the car: `s` less twice what it backed up before, so backing up
+//! retraces the wander), so its position is `C(s) + d(g) M(s)` and its heading the
+//! direction of that curve's tangent (the nose, i.e. plus 180 deg while reversing). The gyro sees the change of that heading
 //! over each 10 ms sample interval (an anti-alias filter), the pulse counter the path length
 //! the car rolled. Everything random is drawn from independent ChaCha8 streams of one seed,
 //! so a seed gives a bit-identical log on every platform, and turning a fault on does not
@@ -259,8 +260,11 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
         let moved = k == 0 || st.s_m != prev_s;
         let (e, n, dx, dy) = if moved {
             let c = ccur.at(st.s_m);
-            let (d, dd) = wander.at(st.s_m);
+            // the wander is the road's: read where the car is on it, and while backing up
+            // the car retraces it (its offset changes with the ground it rolls back over)
+            let (d, dd) = wander.at(c.ground_s_m);
             let rho = if c.reverse { -1.0 } else { 1.0 };
+            let dd = rho * dd;
             let (ts, tc) = c.tangent_psi_rad.sin_cos();
             let (mx, my) = (-ts * rho, tc * rho); // the car's left
             let e = c.east_m + d * mx;
@@ -414,7 +418,7 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
                     detection_delay_s: p.draw.delay_s,
                     beacon_s_m: p.beacon_s,
                     longitudinal_error_m: p.target_s - p.beacon_s,
-                    lateral_error_m: wander.at(p.target_s).0,
+                    lateral_error_m: wander.at(route.centre_at(p.target_s).ground_s_m).0,
                     east_m: prev_e + f * (e - prev_e),
                     north_m: prev_n + f * (n - prev_n),
                 });
@@ -504,7 +508,7 @@ pub fn simulate(sc: &Scenario, seed: u64) -> SimRun {
         .into_iter()
         .map(|(a, b, s)| {
             let c = route.centre_at(s);
-            let (d, _) = wander.at(s);
+            let (d, _) = wander.at(c.ground_s_m);
             let rho = if c.reverse { -1.0 } else { 1.0 };
             let (ts, tc) = c.tangent_psi_rad.sin_cos();
             StopTruth {

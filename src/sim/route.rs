@@ -158,6 +158,10 @@ pub struct CentrePoint {
     pub curvature: f64,
     /// True on a reverse segment.
     pub reverse: bool,
+    /// Where on the road the car is: the route coordinate at which it first drove over this
+    /// ground (`s` less twice the length backed up before; on a reverse segment it falls).
+    /// What belongs to the road and not to the drive, the lane wander, is read there.
+    pub ground_s_m: f64,
 }
 
 /// A built route: start pose, segments, beacon passages and driving limits.
@@ -180,6 +184,8 @@ struct Piece {
     n0: f64,
     /// Direction of travel of the nose at the start.
     psi0: f64,
+    /// The ground coordinate at `s0` ([`CentrePoint::ground_s_m`]).
+    g0: f64,
     kind: SegmentKind,
 }
 
@@ -193,6 +199,7 @@ impl Piece {
                 tangent_psi_rad: self.psi0,
                 curvature: 0.0,
                 reverse: false,
+                ground_s_m: self.g0 + u,
             },
             SegmentKind::Reverse { .. } => CentrePoint {
                 east_m: self.e0 - u * self.psi0.cos(),
@@ -200,6 +207,7 @@ impl Piece {
                 tangent_psi_rad: self.psi0 + PI,
                 curvature: 0.0,
                 reverse: true,
+                ground_s_m: self.g0 - u,
             },
             SegmentKind::Arc { radius_m, turn_deg } => {
                 let sigma = turn_deg.signum();
@@ -211,6 +219,7 @@ impl Piece {
                     tangent_psi_rad: psi,
                     curvature: sigma / radius_m,
                     reverse: false,
+                    ground_s_m: self.g0 + u,
                 }
             }
             SegmentKind::Stop { .. } => unreachable!("stops are not pieces"),
@@ -262,6 +271,7 @@ impl Route {
         let mut pieces = Vec::with_capacity(segments.len());
         let mut p = start;
         let mut s = 0.0;
+        let mut g = 0.0;
         for seg in &segments {
             let len = seg.length_m();
             if !matches!(seg.kind, SegmentKind::Stop { .. }) {
@@ -271,8 +281,14 @@ impl Route {
                     e0: p.east_m,
                     n0: p.north_m,
                     psi0: p.psi_rad,
+                    g0: g,
                     kind: seg.kind,
                 });
+                g += if matches!(seg.kind, SegmentKind::Reverse { .. }) {
+                    -len
+                } else {
+                    len
+                };
             }
             p = advance(p, &seg.kind);
             s += len;
@@ -327,6 +343,7 @@ impl Route {
             tangent_psi_rad: self.start.psi_rad,
             curvature: 0.0,
             reverse: false,
+            ground_s_m: 0.0,
         }
     }
 
