@@ -18,7 +18,9 @@
 //!   accumulated since the previous fix, reported in metres and in % of the distance the
 //!   truth says was driven since the previous fix (the paper's measure).
 //! - **Accuracy claims.** DR_STATUS.ErrorRadius claims a 95 % bound: *coverage* is the
-//!   fraction of outputs whose true error is within the radius sent at the same timestamp,
+//!   fraction of outputs whose true error is within the radius sent at the same timestamp
+//!   (where that field is saturated, the radius of the DR_ACCURACY sent with it:
+//!   [`claimed_radius`]),
 //!   and *median radius / median error* says whether the bound is useful (a huge radius
 //!   always covers). Both overall and per Mode.
 //! - **Heading.** DR_STATUS.Heading against the truth heading, wrapped to +-180 degrees.
@@ -43,7 +45,7 @@
 
 use super::stats::{cell, max, median, rms};
 use super::truth::{self, BeaconSite, TruthRow};
-use crate::frames::{DrAccuracy, DrStatus, Message, RawFrame};
+use crate::frames::{DrAccuracy, DrStatus, Message, RawFrame, SignalSpec, sig};
 use crate::geo::LocalFrame;
 use crate::outfile::{self, Kind, OutFile};
 use anyhow::Context as _;
@@ -315,12 +317,42 @@ pub struct ScoredSample {
     pub nees: Option<f64>,
     /// That covariance (east-east, east-north, north-north, m^2; Mode >= 2).
     pub covariance_m2: Option<[f64; 3]>,
+    /// The 95 % radius the output's frames claim ([`claimed_radius`]; `None` without
+    /// DR_STATUS).
+    pub claimed_radius_m: Option<f64>,
 }
 
 impl ScoredSample {
-    /// Whether the true error is inside the reported ErrorRadius (`None` without DR_STATUS).
+    /// Whether the true error is inside the radius the output claims (`None` without
+    /// DR_STATUS).
     pub fn covered(&self) -> Option<bool> {
-        self.status.map(|st| self.error_m <= st.error_radius_m)
+        self.claimed_radius_m.map(|r| self.error_m <= r)
+    }
+}
+
+/// A field read at its top raw value: saturated (it says "this or more").
+fn saturated(value: f64, spec: &SignalSpec) -> bool {
+    value >= spec.max - 0.5 * spec.factor
+}
+
+/// The 95 % radius an output's frames claim (m): DR_STATUS.ErrorRadius; where that field is
+/// saturated (409.5 m: "this or more") the 95 % radius of DR_ACCURACY's covariance sent
+/// with it, which carries the same claim further (in Mode 1 a circle of the unsaturated
+/// ErrorRadius; sigmas to 655.35 m); where that is missing or saturated too, no bound at
+/// all (infinite: a claim no error can break).
+pub fn claimed_radius(status: &DrStatus, accuracy: Option<&DrAccuracy>) -> f64 {
+    if !saturated(status.error_radius_m, &sig::dr_status::ERROR_RADIUS) {
+        return status.error_radius_m;
+    }
+    match accuracy {
+        Some(a)
+            if !saturated(a.sigma_east_m, &sig::dr_accuracy::SIGMA_EAST)
+                && !saturated(a.sigma_north_m, &sig::dr_accuracy::SIGMA_NORTH) =>
+        {
+            let [pee, pen, pnn] = covariance(a);
+            crate::engine::radius::radius95(pee, pen, pnn).max(status.error_radius_m)
+        }
+        _ => f64::INFINITY,
     }
 }
 
@@ -338,8 +370,12 @@ pub struct Evaluation {
     pub rms_m: f64,
     pub max_m: f64,
     pub final_error_m: f64,
-    /// Outputs with a DR_STATUS whose error <= ErrorRadius, over outputs with a DR_STATUS.
+    /// Outputs with a DR_STATUS whose error is within the radius they claim
+    /// ([`claimed_radius`]), over outputs with a DR_STATUS.
     pub coverage: f64,
+    /// Outputs whose ErrorRadius was saturated (409.5 m: "this or more"): their claim is
+    /// read on in DR_ACCURACY.
+    pub saturated_radius_outputs: usize,
     pub median_radius_m: f64,
     pub median_error_m: f64,
     /// median_radius_m / median_error_m.
@@ -606,6 +642,7 @@ pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, E
                 .map(|s| truth::wrap_deg(s.heading_deg - tr.heading_deg)),
             nees: accuracy.and_then(|a| nees(e - tr.east_m, n - tr.north_m, &a)),
             covariance_m2: accuracy.map(|a| covariance(&a)),
+            claimed_radius_m: o.status.map(|st| claimed_radius(&st, o.accuracy.as_ref())),
         });
     }
     let (Some(s0), Some(sn)) = (samples.first(), samples.last()) else {
@@ -652,6 +689,13 @@ pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, E
         max_m: overall.max_m,
         final_error_m: sn.error_m,
         coverage: overall.coverage,
+        saturated_radius_outputs: samples
+            .iter()
+            .filter(|s| {
+                s.status
+                    .is_some_and(|st| saturated(st.error_radius_m, &sig::dr_status::ERROR_RADIUS))
+            })
+            .count(),
         median_radius_m: overall.median_radius_m,
         median_error_m: overall.median_error_m,
         radius_ratio: overall.radius_ratio,
@@ -782,6 +826,13 @@ impl Evaluation {
             cell(self.median_error_m, 3),
             cell(self.radius_ratio, 2)
         );
+        if self.saturated_radius_outputs > 0 {
+            let _ = writeln!(
+                s,
+                "  {} outputs sent ErrorRadius saturated (409.5 m: \"this or more\"); their claim is DR_ACCURACY's",
+                self.saturated_radius_outputs
+            );
+        }
         if let Some(a) = &self.aligned {
             let _ = writeln!(
                 s,
@@ -1044,7 +1095,63 @@ mod tests {
             heading_error_deg: None,
             nees: None,
             covariance_m2: Some(cov),
+            claimed_radius_m: Some(radius95(cov[0], cov[1], cov[2])),
         }
+    }
+
+    fn status(mode: u8, error_radius_m: f64) -> DrStatus {
+        DrStatus {
+            heading_deg: 0.0,
+            speed_mps: 10.0,
+            error_radius_m,
+            mode,
+            stopped: false,
+            zero_point_valid: false,
+            sensitivity_valid: false,
+            corrected: false,
+        }
+    }
+
+    fn circle(sigma_m: f64) -> DrAccuracy {
+        DrAccuracy {
+            sigma_east_m: sigma_m,
+            sigma_north_m: sigma_m,
+            correlation: 0.0,
+            heading_sigma_deg: 40.95,
+        }
+    }
+
+    /// A saturated ErrorRadius (409.5 m) says "this or more": the claim is read on in
+    /// DR_ACCURACY's covariance, and where that is saturated too there is no bound.
+    #[test]
+    fn a_saturated_error_radius_claims_what_dr_accuracy_says() {
+        // the frames as the gateway sends them: a round trip through the codec
+        let sent = |mode: u8, radius: f64, sigma: f64| {
+            let mut enc = crate::frames::Encoder::new();
+            let st = enc.encode(&Message::DrStatus(status(mode, radius)));
+            let acc = enc.encode(&Message::DrAccuracy(circle(sigma)));
+            match (
+                crate::frames::decode_frame(&st),
+                crate::frames::decode_frame(&acc),
+            ) {
+                (Ok(Message::DrStatus(s)), Ok(Message::DrAccuracy(a))) => (s, a),
+                other => panic!("{other:?}"),
+            }
+        };
+        let factor = crate::engine::radius::CIRCULAR_FACTOR;
+        // not saturated: ErrorRadius as sent, whatever DR_ACCURACY says
+        let (st, acc) = sent(1, 120.0, 120.0 / factor);
+        assert!((claimed_radius(&st, Some(&acc)) - 120.0).abs() < 0.06);
+        assert_eq!(claimed_radius(&st, None), st.error_radius_m);
+        // Mode 1, a 1,000 m radius: ErrorRadius saturates, DR_ACCURACY's circle carries it
+        let (st, acc) = sent(1, 1000.0, 1000.0 / factor);
+        assert_eq!(st.error_radius_m, 409.5);
+        let r = claimed_radius(&st, Some(&acc));
+        assert!((r - 1000.0).abs() < 0.1, "{r}");
+        // both saturated (or no DR_ACCURACY): no bound
+        let (st, acc) = sent(1, 5000.0, 5000.0 / factor);
+        assert_eq!(claimed_radius(&st, Some(&acc)), f64::INFINITY);
+        assert_eq!(claimed_radius(&st, None), f64::INFINITY);
     }
 
     fn consistent_ratio_of(cov: [f64; 3]) -> f64 {
