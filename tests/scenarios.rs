@@ -321,6 +321,34 @@ fn no_stop_bias_is_learnt_from_the_fixes() {
     }
 }
 
+/// Before the heading is aligned the radius is a bound from the distance since the fix, and
+/// on no-stop-bias's first leg it passes the 409.5 m that DR_STATUS.ErrorRadius can carry:
+/// the field saturates ("this or more") and DR_ACCURACY's circle goes on carrying the
+/// radius, which still covers the error (520 m at the end of that leg).
+#[test]
+fn a_radius_beyond_the_error_radius_field_is_carried_by_dr_accuracy() {
+    let r = run("no-stop-bias", None);
+    let ev = &r.corrected;
+    assert!(
+        ev.saturated_radius_outputs > 50,
+        "{}",
+        ev.saturated_radius_outputs
+    );
+    let beyond: Vec<_> = ev
+        .samples
+        .iter()
+        .filter(|s| s.status.is_some_and(|st| st.error_radius_m >= 409.5))
+        .collect();
+    assert_eq!(beyond.len(), ev.saturated_radius_outputs);
+    for s in &beyond {
+        let claim = s.claimed_radius_m.expect("a DR_STATUS");
+        assert!(claim.is_finite() && claim > 409.5, "{claim}");
+    }
+    let far = beyond.iter().filter(|s| s.error_m > 409.5).count();
+    assert!(far > 0, "the first leg's error passes the field's range");
+    assert!(beyond.iter().all(|s| s.covered() == Some(true)));
+}
+
 /// A gyro 8 % less sensitive than nominal and pulses 3 % longer, no loop: the scales are
 /// learnt from the chords, within 1 % of the truth from the fifth fix on (the issue's
 /// number; today within 0.2 %), and from the fourth fix on the estimate arrives within 2 %
