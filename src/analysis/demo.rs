@@ -346,7 +346,7 @@ impl DemoArgs {
             outfile::print(&format!("{}\n", serde_json::to_string_pretty(&results)?))?;
         } else {
             outfile::print(&format!(
-                "{}\n(beacon-dr: the corrected engine; uncorrected: nominal zero point and sensitivity, no stop correction;\n cover %: outputs whose true error is inside ErrorRadius; rad/err: median ErrorRadius / median true error)\n",
+                "{}\n(beacon-dr: the corrected engine; uncorrected: nominal zero point and sensitivity, no stop correction;\n cover %: outputs whose true error is inside ErrorRadius (DR_ACCURACY's radius where that field is saturated);\n rad/err: median ErrorRadius / median true error)\n",
                 table(&results)
             ))?;
         }

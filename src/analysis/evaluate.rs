@@ -245,7 +245,8 @@ pub struct FixError {
     pub distance_since_prev_fix_m: f64,
     /// `error_m` in % of `distance_since_prev_fix_m` (NaN when that distance is zero).
     pub percent: f64,
-    /// ErrorRadius and Mode of that output (NaN / 0 when it had no DR_STATUS).
+    /// The radius that output claimed ([`claimed_radius`]: ErrorRadius, or DR_ACCURACY's
+    /// where ErrorRadius was saturated) and its Mode (NaN / 0 when it had no DR_STATUS).
     pub radius_m: f64,
     pub mode: u8,
 }
@@ -724,11 +725,11 @@ fn stats_of<'a>(mode: u8, it: impl Iterator<Item = &'a ScoredSample>) -> ModeSta
     let (mut drawn, mut drawn_radii) = (Vec::new(), Vec::new());
     for s in it {
         errors.push(s.error_m);
-        if let Some(st) = s.status {
+        if let Some(r) = s.claimed_radius_m {
             with_status.push(s.error_m);
-            radii.push(st.error_radius_m);
+            radii.push(r);
             if consistent_errors(s, |e| drawn.push(e)) > 0 {
-                drawn_radii.push(st.error_radius_m);
+                drawn_radii.push(r);
             }
         }
         covered += usize::from(s.covered() == Some(true));
@@ -779,7 +780,7 @@ fn fix_errors(samples: &[ScoredSample], fix_times: &[i64], plane: &[TruthRow]) -
                     } else {
                         f64::NAN
                     },
-                    radius_m: s.status.map_or(f64::NAN, |st| st.error_radius_m),
+                    radius_m: s.claimed_radius_m.unwrap_or(f64::NAN),
                     mode: s.status.map_or(0, |st| st.mode),
                 });
             }
@@ -827,10 +828,26 @@ impl Evaluation {
             cell(self.radius_ratio, 2)
         );
         if self.saturated_radius_outputs > 0 {
+            let saturated: Vec<&ScoredSample> = self
+                .samples
+                .iter()
+                .filter(|s| {
+                    s.status.is_some_and(|st| {
+                        saturated(st.error_radius_m, &sig::dr_status::ERROR_RADIUS)
+                    })
+                })
+                .collect();
+            let claims = saturated.iter().filter_map(|s| s.claimed_radius_m);
+            let largest = claims.clone().filter(|r| r.is_finite()).fold(0.0, f64::max);
+            let unbounded = claims.filter(|r| r.is_infinite()).count();
+            let covered = saturated
+                .iter()
+                .filter(|s| s.covered() == Some(true))
+                .count();
             let _ = writeln!(
                 s,
-                "  {} outputs sent ErrorRadius saturated (409.5 m: \"this or more\"); their claim is DR_ACCURACY's",
-                self.saturated_radius_outputs
+                "  {} outputs sent ErrorRadius saturated (409.5 m: \"this or more\"): their radius here and in the fix table is DR_ACCURACY's (up to {:.1} m; {unbounded} saturated there too: no bound); {covered} of them covered",
+                self.saturated_radius_outputs, largest
             );
         }
         if let Some(a) = &self.aligned {

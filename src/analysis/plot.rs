@@ -214,8 +214,8 @@ fn draw_drive<DB: DrawingBackend>(
             eval.samples
                 .iter()
                 .step_by(every)
-                .filter_map(|s| s.status.map(|st| (s, st.error_radius_m)))
-                .filter(|(_, r)| *r > 0.0)
+                .filter_map(|s| s.claimed_radius_m.map(|r| (s, r)))
+                .filter(|(_, r)| *r > 0.0 && r.is_finite())
                 .map(|(s, r)| PathElement::new(circle_path(s.east_m, s.north_m, r), circle_style)),
         )
         .map_err(draw_err)?
@@ -269,13 +269,7 @@ fn draw_drive<DB: DrawingBackend>(
     let pts: Vec<(f64, f64, Option<f64>)> = eval
         .samples
         .iter()
-        .map(|s| {
-            (
-                s.distance_m - d0,
-                s.error_m,
-                s.status.map(|st| st.error_radius_m),
-            )
-        })
+        .map(|s| (s.distance_m - d0, s.error_m, s.claimed_radius_m))
         .collect();
     let dmax = pts.iter().map(|p| p.0).fold(1.0, f64::max);
     // The panel is scaled to the true error (an unaligned heading's radius can be hundreds of

@@ -52,11 +52,11 @@ impl Drive {
         let (mut consistent_radius, mut consistent_error) =
             (LogHistogram::default(), LogHistogram::default());
         for s in &ev.samples {
-            if let Some(st) = s.status.filter(|st| st.mode >= 2) {
-                radius.add(st.error_radius_m);
+            if let (Some(_), Some(r)) = (s.status.filter(|st| st.mode >= 2), s.claimed_radius_m) {
+                radius.add(r);
                 error.add(s.error_m);
                 if consistent_errors(s, |e| consistent_error.add(e)) > 0 {
-                    consistent_radius.add(st.error_radius_m);
+                    consistent_radius.add(r);
                 }
             }
         }
