@@ -21,8 +21,7 @@
 //!   it is louder than `[filter] angle_random_walk_deg_per_sqrt_s`, the propagation uses it
 //!   from the next stretch on (`noise::StandstillNoise`); one stop after another, their
 //!   innovations show how fast the bias wanders, and a walk faster than `[filter]
-//!   bias_random_walk_dps_per_sqrt_s` is used likewise (`noise::BiasWalkMatch`; a stop
-//!   that shows one ends the stretch, so the next begins with it).
+//!   bias_random_walk_dps_per_sqrt_s` is used likewise (`noise::BiasWalkMatch`).
 //! - **Beacons.** A passage is a position observation at `frame time - DetectionDelay`
 //!   with the paper's error area (`observe::fix`), gated by a chi-square test of its
 //!   normalised innovation (with the spread of a heading known to degrees,
@@ -818,12 +817,6 @@ impl Engine {
                     t_us,
                     batch,
                 });
-                // a stop that shows the bias walking faster than the filter walks it ends
-                // the stretch, so that the walk it shows is taken up now (the covariance
-                // raised to it) rather than at the next fix, a loop of signal stops later
-                if self.bias_walk.in_use(self.configured_bias_walk()) > self.noise.bias_rw {
-                    self.start_stretch(t_us);
-                }
             }
             None => self.start_stretch(t_us),
         }

@@ -308,8 +308,7 @@ impl WalkSince {
 /// it). The filter takes the larger of the configured `[filter]
 /// bias_random_walk_dps_per_sqrt_s` and the walk the latest stops and fixes show, once they
 /// show it, from the next stretch on (as for the angle random
-/// walk: every re-run of a stretch integrates the walk it was filtered with); a stop that
-/// shows a faster walk than the one in use ends the stretch, so it is taken up there. It never
+/// walk: every re-run of a stretch integrates the walk it was filtered with). It never
 /// lowers the configured walk: the stops see the bias at rest, and the bias on the move may
 /// wander more (vibration, load). A restart resumes the evidence ([`BiasWalkMatch::evidence`],
 /// [`BiasWalkMatch::restored`]): the stops of several drives count as those of one.
