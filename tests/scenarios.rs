@@ -410,8 +410,9 @@ fn a_gyro_scale_several_percent_off_nominal_keeps_the_radius_honest_on_the_loop(
 /// A gyro whose bias wanders three times as fast as the simulator's (2.46 times `[filter]
 /// bias_random_walk_dps_per_sqrt_s`): the stops' bias observations show it, and the fixes'
 /// innovations (`noise::BiasWalkMatch`), and the filter uses the walk they show from then
-/// on. Seeds 1-8: 94.2 % of the long drive's outputs inside ErrorRadius, 99.1 % on
-/// three-beacons (`cargo run --release --example off_prior -- 8 "bias random walk"`).
+/// on. Seeds 1-8: 94.9 % of the long drive's outputs inside ErrorRadius, 98.9 % on
+/// three-beacons (`cargo run --release --example off_prior -- 8 "bias random walk"`; 94.2 %
+/// and 99.1 % at e5acc2e, before a stop that shows the walk took it up at once).
 /// Before the simulated car backed up over its own track: with the walk as configured
 /// 79.4 % and 87.5 %, learnt at the stops 91.8 % and 96.8 % (the same command at 75893f4),
 /// and with the fixes too 93.9 % and 99.1 % (at 6bdad00).

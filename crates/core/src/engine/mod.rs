@@ -21,7 +21,8 @@
 //!   it is louder than `[filter] angle_random_walk_deg_per_sqrt_s`, the propagation uses it
 //!   from the next stretch on (`noise::StandstillNoise`); one stop after another, their
 //!   innovations show how fast the bias wanders, and a walk faster than `[filter]
-//!   bias_random_walk_dps_per_sqrt_s` is used likewise (`noise::BiasWalkMatch`).
+//!   bias_random_walk_dps_per_sqrt_s` is used likewise (`noise::BiasWalkMatch`; a stop
+//!   that shows one ends the stretch, so the next begins with it).
 //! - **Beacons.** A passage is a position observation at `frame time - DetectionDelay`
 //!   with the paper's error area (`observe::fix`), gated by a chi-square test of its
 //!   normalised innovation (with the spread of a heading known to degrees,
@@ -408,12 +409,8 @@ pub struct Engine {
     batch: ZeroRateBatch,
     /// The gyro's white noise as the stops showed it (`noise::StandstillNoise`).
     standstill: noise::StandstillNoise,
-    /// The bias random walk as the stops showed it (`noise::BiasWalkMatch`), and what the
-    /// bias walked since it was last seen: the time and the variance the filter's walk
-    /// added over it, both shrunk at each update as an error the filter did not model is
-    /// (`noise::WalkSince`).
+    /// The bias random walk as the stops and fixes showed it (`noise::BiasWalkMatch`).
     bias_walk: noise::BiasWalkMatch,
-    walk: noise::WalkSince,
     /// How the covariance at the stretch's start depended on the bias walk's density
     /// (`Filter::walk_sensitivity`): what lets a fix show the walk too.
     walk_sens: Matrix,
@@ -467,7 +464,6 @@ impl Engine {
             batch: ZeroRateBatch::default(),
             standstill: noise::StandstillNoise::default(),
             bias_walk: noise::BiasWalkMatch::default(),
-            walk: noise::WalkSince::default(),
             walk_sens: Matrix::zeros(),
             pending: std::collections::VecDeque::new(),
             smoothed: Vec::new(),
@@ -586,12 +582,10 @@ impl Engine {
                 self.filter.predict_unseen_turn(unseen_turn_var);
                 // the sensor's bias walked and drifted while nobody heard it
                 self.filter.predict_idle(&self.noise, dt);
-                self.walk.walked(dt, self.noise.bias_rw);
             }
             YawStep::Invalid => self.counters.invalid_inputs += 1,
             YawStep::Turn { dt, rate, dtemp } => {
                 self.filter.predict_turn(&self.noise, dt, rate, dtemp);
-                self.walk.walked(dt, self.noise.bias_rw);
             }
             YawStep::Standing {
                 dt,
@@ -600,7 +594,6 @@ impl Engine {
                 settled,
             } => {
                 self.filter.predict_idle(&self.noise, dt);
-                self.walk.walked(dt, self.noise.bias_rw);
                 if settled && self.cfg.stop.zero_point_correction {
                     // a sample joins the batch only once the odometer has had the time to
                     // show that the car did not move meanwhile (a car starting off turns
@@ -670,8 +663,6 @@ impl Engine {
             let k = now * now - was * was;
             self.filter.p += self.walk_sens * k;
             self.filter.tidy();
-            // ... and the stops' account of what the filter walked since the bias was seen
-            self.walk.variance += k * self.walk.time_s;
         }
         self.noise.bias_rw = bias_rw;
         self.stretch.start = self.kin.clone();
@@ -692,6 +683,12 @@ impl Engine {
             .flatten();
         let batch = std::mem::take(&mut self.batch);
         let Some(test) = test else { return };
+        // the walk's part of the test's variance per unit of q^2, `H D H^T` (s), read before
+        // an inflation below scales the covariance it comes from
+        let walked_s = {
+            let d = self.filter.walk_sensitivity(&self.walk_sens, t_us);
+            (test.h * d * test.h.transpose())[(0, 0)]
+        };
         let inflated = test.nis > noise::ZERO_RATE_GATE_CHI2;
         if inflated {
             if test.y[0].abs() > noise::ZERO_RATE_MAX_CHANGE_RAD_S {
@@ -726,15 +723,15 @@ impl Engine {
         tracing::debug!(
             innovation_dps = test.y[0] / DEG,
             predicted_sigma_dps = test.s[(0, 0)].sqrt() / DEG,
-            walked_s = self.walk.time_s,
+            walked_s,
             inflated,
             "bias walk evidence"
         );
         self.bias_walk.add(
             test.y[0],
             test.s[(0, 0)],
-            self.walk.time_s,
-            self.walk.variance,
+            walked_s,
+            self.noise.bias_rw.powi(2) * walked_s,
         );
         self.update(t_us, &inn, Some(batch), |noise, _, f| {
             observe::zero_rate(noise, f, &batch, t_us)
@@ -756,7 +753,6 @@ impl Engine {
     ) {
         self.filter.close_node(t_us);
         let before = [self.kin.east, self.kin.north, self.kin.heading];
-        let bias_var = self.bias_variance_now();
         let dx = inn.apply(&mut self.filter);
         match self.relinearise(&dx, stop.is_some(), &observe) {
             Relinearised::Rerun(r, offset, m, delta) => {
@@ -789,9 +785,6 @@ impl Engine {
                     .settle_last(&self.filter.p, &dx, &Vector::zeros(), &pre);
             }
         }
-        if bias_var > 0.0 {
-            self.walk.seen(self.bias_variance_now() / bias_var);
-        }
         tracing::trace!(
             y = ?inn.y.as_slice(),
             nis = inn.nis,
@@ -817,6 +810,12 @@ impl Engine {
                     t_us,
                     batch,
                 });
+                // a stop that shows the bias walking faster than the filter walks it ends
+                // the stretch, so that the walk it shows is taken up now (the covariance
+                // raised to it) rather than at the next fix, a loop of signal stops later
+                if self.bias_walk.in_use(self.configured_bias_walk()) > self.noise.bias_rw {
+                    self.start_stretch(t_us);
+                }
             }
             None => self.start_stretch(t_us),
         }
@@ -1414,13 +1413,6 @@ impl Engine {
         (self.standstill.arw().map(|a| a / DEG), self.noise.arw / DEG)
     }
 
-    /// The variance of the bias at the current temperature (rad^2/s^2): what a stop
-    /// observes, and what the walk adds to.
-    fn bias_variance_now(&self) -> f64 {
-        let dtemp = self.filter.cal.dtemp(self.kin.regressor());
-        self.filter.total_bias_sigma(dtemp).powi(2)
-    }
-
     /// The bias random walk the configuration gives (rad/s/sqrt(s)).
     fn configured_bias_walk(&self) -> f64 {
         self.cfg.filter.bias_random_walk_dps_per_sqrt_s * DEG
@@ -1502,8 +1494,6 @@ impl Engine {
         ] {
             f.reset_state(i, sigma * sigma);
         }
-        // the bias starts from its prior: nothing walked since
-        self.walk = noise::WalkSince::default();
     }
 
     /// The estimate as of the last input or tick: the pose of the last odometer frame,
@@ -1693,8 +1683,6 @@ impl Engine {
     /// ([`Engine::discard_restored_position`]) if the odometer proves the car moved.
     pub fn restore(&mut self, p: &PersistedState, t_us: i64) {
         self.restore_calibration(p);
-        // the bias's variance is the saved one: nothing walked since
-        self.walk = noise::WalkSince::default();
         if let Some(pos) = &p.position {
             self.restore_position(pos);
         }

@@ -223,11 +223,12 @@ impl StandstillNoise {
 /// The stops' bias observations, one after another, show how fast the bias really wanders.
 /// A stop's innovation `y` (the standing rate less the bias the filter predicted) has the
 /// variance `S` the filter gives it. Had the bias walked at `q_true` rather than at the
-/// filter's `q`, the error the filter did not model would add `(q_true^2 - q^2) dt` for
-/// every `dt` walked, each part shrunk since by every update that saw the bias (by the
-/// square of the share of the bias's variance the update left, as a scalar error's is:
-/// [`WalkSince`]): `E[y^2] = S - w + q_true^2 g`, with `g` the time walked and `w` the
-/// filter's walk over it, both so shrunk. `y^2` of a Gaussian innovation has variance
+/// filter's `q`, the error the filter did not model would add `(q_true^2 - q^2) g`, with
+/// `g = H D H^T` the walk's part of `S` per unit of `q^2` (`D = dP/dq^2`,
+/// [`super::state::Filter::walk_sensitivity`], carried exactly through every update since:
+/// the time walked, each part shrunk by the updates that saw the bias):
+/// `E[y^2] = S - w + q_true^2 g`, with `w = q^2 g` the filter's walk in it. `y^2` of a
+/// Gaussian innovation has variance
 /// `2 E[y^2]^2`. So `q_true^2` is the weighted least squares fit of `y^2 - (S - w)` on `g`
 /// over the stops ([`BiasWalkMatch::pooled`], the weights iterated at the fit, so that
 /// every stop weighs as that walk says), and the configured walk is tested against a
@@ -272,43 +273,13 @@ pub const BIAS_WALK_MAX_FACTOR: f64 = 10.0;
 /// the configured one where they stop showing it.
 pub const BIAS_WALK_STOPS_KEPT: usize = 64;
 
-/// What the bias walked since it was last seen ([`BIAS_WALK_MIN_Z`]): the time (s) and the
-/// variance the filter's walk added over it (rad^2/s^2), each part shrunk by the updates
-/// since.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct WalkSince {
-    pub time_s: f64,
-    pub variance: f64,
-}
-
-impl WalkSince {
-    /// `dt` s walked at the filter's walk `q` (rad/s/sqrt(s)).
-    pub fn walked(&mut self, dt: f64, q: f64) {
-        if dt.is_finite() && dt > 0.0 {
-            self.time_s += dt;
-            self.variance += q * q * dt;
-        }
-    }
-
-    /// An update left `share` of the bias's variance: an error the filter did not model
-    /// keeps the square of it.
-    pub fn seen(&mut self, share: f64) {
-        let k = if share.is_finite() {
-            share.clamp(0.0, 1.0)
-        } else {
-            1.0
-        };
-        self.time_s *= k * k;
-        self.variance *= k * k;
-    }
-}
-
 /// The stops' evidence on the bias random walk ([`BIAS_WALK_MIN_Z`]), and the fixes' in the
 /// same form ([`BiasWalkMatch::add_fix`]: where the car never stops, only they can show
 /// it). The filter takes the larger of the configured `[filter]
 /// bias_random_walk_dps_per_sqrt_s` and the walk the latest stops and fixes show, once they
 /// show it, from the next stretch on (as for the angle random
-/// walk: every re-run of a stretch integrates the walk it was filtered with). It never
+/// walk: every re-run of a stretch integrates the walk it was filtered with); a stop that
+/// shows a walk faster than the one in use ends the stretch, so it is taken up there. It never
 /// lowers the configured walk: the stops see the bias at rest, and the bias on the move may
 /// wander more (vibration, load). A restart resumes the evidence ([`BiasWalkMatch::evidence`],
 /// [`BiasWalkMatch::restored`]): the stops of several drives count as those of one.
@@ -335,8 +306,9 @@ impl Default for BiasWalkMatch {
 }
 
 impl BiasWalkMatch {
-    /// A stop's innovation `y` (rad/s) against its predicted variance `s` (rad^2/s^2), after
-    /// the walk `walked` ([`WalkSince`]); what cannot be a stop's is left out.
+    /// A stop's innovation `y` (rad/s) against its predicted variance `s` (rad^2/s^2), of
+    /// which `walk_variance` is the filter's walk over the `walked_s` seconds the walk's
+    /// part of it amounts to (`g = H D H^T`); what cannot be a stop's is left out.
     pub fn add(&mut self, y: f64, s: f64, walked_s: f64, walk_variance: f64) {
         self.keep(s - walk_variance, walked_s, y * y);
     }

@@ -1480,6 +1480,26 @@ fn wandering(car: &mut Car, times: f64, stops: usize, seed: u64) {
     }
 }
 
+/// The stops show a walk five times the configured one: the filter takes it up at the stop
+/// that shows it (the stretch ends there), not at the next fix, which may be a loop of
+/// signal stops away: here there is none in the 400 s, and no stretch ended otherwise.
+#[test]
+fn a_faster_walk_is_taken_up_at_the_stop_that_shows_it() {
+    let configured = cfg().filter.bias_random_walk_dps_per_sqrt_s;
+    let (mut car, _) = Car::aligned_east();
+    let fixes = car.engine.counters().fixes;
+    wandering(&mut car, 5.0, 5, 3);
+    assert_eq!(car.engine.counters().fixes, fixes);
+    assert_eq!(car.engine.counters().buffer_restarts, 0);
+    let (shown, in_use) = car.engine.bias_random_walk();
+    assert!(shown.is_some(), "the stops showed a faster walk");
+    assert!(
+        in_use > 2.0 * configured,
+        "{} x configured",
+        in_use / configured
+    );
+}
+
 #[test]
 fn a_bias_walk_the_stops_showed_survives_a_restart() {
     let configured = cfg().filter.bias_random_walk_dps_per_sqrt_s;
