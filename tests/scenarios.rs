@@ -334,11 +334,12 @@ fn a_radius_beyond_the_error_radius_field_is_carried_by_dr_accuracy() {
         "{}",
         ev.saturated_radius_outputs
     );
-    let beyond: Vec<_> = ev
-        .samples
-        .iter()
-        .filter(|s| s.status.is_some_and(|st| st.error_radius_m >= 409.5))
-        .collect();
+    let beyond: Vec<_> = ev.samples.iter().filter(|s| s.radius_saturated()).collect();
+    assert!(
+        beyond
+            .iter()
+            .all(|s| s.status.unwrap().error_radius_m >= 409.5)
+    );
     assert_eq!(beyond.len(), ev.saturated_radius_outputs);
     for s in &beyond {
         let claim = s.claimed_radius_m.expect("a DR_STATUS");

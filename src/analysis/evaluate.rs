@@ -329,6 +329,12 @@ impl ScoredSample {
     pub fn covered(&self) -> Option<bool> {
         self.claimed_radius_m.map(|r| self.error_m <= r)
     }
+
+    /// Whether the output sent ErrorRadius saturated (409.5 m: "this or more").
+    pub fn radius_saturated(&self) -> bool {
+        self.status
+            .is_some_and(|st| saturated(st.error_radius_m, &sig::dr_status::ERROR_RADIUS))
+    }
 }
 
 /// A field read at its top raw value: saturated (it says "this or more").
@@ -690,13 +696,7 @@ pub fn evaluate(truth: &[TruthRow], outputs: &OutputLog) -> Result<Evaluation, E
         max_m: overall.max_m,
         final_error_m: sn.error_m,
         coverage: overall.coverage,
-        saturated_radius_outputs: samples
-            .iter()
-            .filter(|s| {
-                s.status
-                    .is_some_and(|st| saturated(st.error_radius_m, &sig::dr_status::ERROR_RADIUS))
-            })
-            .count(),
+        saturated_radius_outputs: samples.iter().filter(|s| s.radius_saturated()).count(),
         median_radius_m: overall.median_radius_m,
         median_error_m: overall.median_error_m,
         radius_ratio: overall.radius_ratio,
@@ -831,11 +831,7 @@ impl Evaluation {
             let saturated: Vec<&ScoredSample> = self
                 .samples
                 .iter()
-                .filter(|s| {
-                    s.status.is_some_and(|st| {
-                        saturated(st.error_radius_m, &sig::dr_status::ERROR_RADIUS)
-                    })
-                })
+                .filter(|s| s.radius_saturated())
                 .collect();
             let claims = saturated.iter().filter_map(|s| s.claimed_radius_m);
             let largest = claims.clone().filter(|r| r.is_finite()).fold(0.0, f64::max);

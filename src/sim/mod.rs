@@ -14,11 +14,11 @@
 //! coordinate `s(t)`; the car is offset from it by the lane wander `d(g)` (to its left, `g`
 //! the ground under the car: `s` less twice what it backed up before, so backing up
 //! retraces the wander), so its position is `C(s) + d(g) M(s)` and its heading the
-//! direction of that curve's tangent (the nose, i.e. plus 180 deg while reversing). The gyro sees the change of that heading
-//! over each 10 ms sample interval (an anti-alias filter), the pulse counter the path length
-//! the car rolled. Everything random is drawn from independent ChaCha8 streams of one seed,
-//! so a seed gives a bit-identical log on every platform, and turning a fault on does not
-//! change the sensor noise.
+//! direction of that curve's tangent (the nose, i.e. plus 180 deg while reversing). The
+//! gyro sees the change of that heading over each 10 ms sample interval (an anti-alias
+//! filter), the pulse counter the path length the car rolled. Everything random is drawn
+//! from independent ChaCha8 streams of one seed, so a seed gives a bit-identical log on
+//! every platform, and turning a fault on does not change the sensor noise.
 
 pub mod beacons_cli;
 pub mod cli;

@@ -683,19 +683,19 @@ impl Engine {
             .flatten();
         let batch = std::mem::take(&mut self.batch);
         let Some(test) = test else { return };
+        let inflated = test.nis > noise::ZERO_RATE_GATE_CHI2;
+        if inflated && test.y[0].abs() > noise::ZERO_RATE_MAX_CHANGE_RAD_S {
+            self.counters.zero_point_rejected += 1;
+            tracing::debug!(nis = test.nis, "stop observation rejected");
+            return;
+        }
         // the walk's part of the test's variance per unit of q^2, `H D H^T` (s), read before
         // an inflation below scales the covariance it comes from
         let walked_s = {
             let d = self.filter.walk_sensitivity(&self.walk_sens, t_us);
             (test.h * d * test.h.transpose())[(0, 0)]
         };
-        let inflated = test.nis > noise::ZERO_RATE_GATE_CHI2;
         if inflated {
-            if test.y[0].abs() > noise::ZERO_RATE_MAX_CHANGE_RAD_S {
-                self.counters.zero_point_rejected += 1;
-                tracing::debug!(nis = test.nis, "stop observation rejected");
-                return;
-            }
             // a real change of the bias, larger than the model allowed for
             let factor = self.inflate(&test, |_| SMatrix::zeros());
             tracing::debug!(

@@ -486,8 +486,8 @@ impl Filter {
     /// `D+ = M D M^T` with `M = I - K H = P+ (P-)^-1` in the rows of the learnt states (those
     /// of a consider state stay zero), read from the node's covariances (a node without an
     /// update has `P+ = P-`). With it a fix tells how fast the bias really
-    /// walked ([`super::noise::BiasWalkMatch::add_fix`]). Cost: a few 8 x 8 products per
-    /// node, at a fix or a new stretch only.
+    /// walked ([`super::noise::BiasWalkMatch::add_fix`]), and a stop too. Cost: a few 8 x 8
+    /// products per node of the stretch, at a fix, a stop's batch or a new stretch only.
     pub fn walk_sensitivity(&self, d0: &Matrix, t_us: i64) -> Matrix {
         // Nodes close every interval while inputs arrive; the filter walks over all of a
         // longer one too (a silence: the yaw rate's gap; a full log), at its end or in
