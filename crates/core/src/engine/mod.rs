@@ -560,6 +560,12 @@ impl Engine {
     /// Let the time pass without input (live: a quiet bus). A standing car whose odometer
     /// falls silent is no longer known to stand ([`Kinematics::update_stopped`]).
     pub fn tick(&mut self, t_us: i64) {
+        if self.now_us.is_none() {
+            // the engine's clock starts at the first time it is told: the stretch it was
+            // created with begins here, not at time zero (a log's times are Unix ones, and
+            // the walk's sensitivity would take the decades before as walked)
+            self.filter.start_stretch(t_us);
+        }
         self.now_us = Some(self.now_us.map_or(t_us, |n| n.max(t_us)));
         if self.kin.update_stopped(&self.cfg, t_us) {
             self.batch.clear();

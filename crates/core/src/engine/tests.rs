@@ -834,6 +834,47 @@ fn a_silent_yaw_rate_still_walks_the_calibration() {
     );
 }
 
+/// The engine has no clock of its own: a drive is the same drive whenever its clock
+/// started (a log's times are Unix ones, 1.7e15 us; a test's start at 1 s). A car that
+/// never stops, its bias 0.2 deg/s off, east past a unit every 300 m: the walk's
+/// sensitivity `dP/dq^2` of the bias is at most the time walked (it was the time since
+/// 1970 in a log, which a raised walk then added to the covariance: a bias sigma of
+/// 9 deg/s after a fix).
+#[test]
+fn a_drive_is_the_same_whenever_its_clock_started() {
+    let drive = |t0_us: i64| {
+        let mut car = Car::new(&cfg());
+        car.t_us = t0_us;
+        car.zero_mv += 5.0;
+        car.beacon(1, LAT0, LON0);
+        for id in 2..=8 {
+            car.drive(30.0, 10.0, 0.0);
+            assert!(car.beacon_at(id, car.distance, 0.0).fixed, "unit {id}");
+        }
+        car.drive(10.0, 10.0, 0.0);
+        let walked_s = (car.t_us - t0_us) as f64 * 1e-6;
+        let d = car
+            .engine
+            .filter
+            .walk_sensitivity(&car.engine.walk_sens, car.t_us);
+        assert!(
+            (0.0..=walked_s).contains(&d[(BIAS, BIAS)]),
+            "dP/dq^2 of the bias {} s after {walked_s} s",
+            d[(BIAS, BIAS)]
+        );
+        car.est()
+    };
+    let (early, late) = (drive(1_000_000), drive(1_700_000_000_000_000));
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1.0);
+    assert!(close(early.latitude_deg, late.latitude_deg));
+    assert!(close(early.longitude_deg, late.longitude_deg));
+    assert!(close(early.heading_deg, late.heading_deg));
+    assert!(close(early.error_radius_m, late.error_radius_m));
+    for (a, b) in early.calibration_sigma.iter().zip(&late.calibration_sigma) {
+        assert!(close(*a, *b), "calibration sigma {a} early, {b} late");
+    }
+}
+
 /// The whole bus falls silent for 10 s in a turn (neither yaw rate nor odometer): when the
 /// gyro speaks again the heading has lost what a car can turn in 10 s, and the next fix
 /// starts afresh.
