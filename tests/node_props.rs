@@ -1,7 +1,8 @@
 //! A hostile bus never panics the node and never corrupts the estimate: frames that fail
 //! validation (unknown id, wrong DLC, bad CRC) are counted and change nothing, and even
 //! arbitrary frames that pass the CRC (contract ids with any payload and its CRC) leave
-//! every output and the estimate finite.
+//! every output and the estimate finite. And a drive is the same drive whenever it
+//! happened: its outputs do not depend on when the clock started.
 
 use beacon_dr::config::Config;
 use beacon_dr::frames::{Message, RawFrame, decode_frame};
@@ -114,5 +115,45 @@ proptest! {
         prop_assert!(e.error_radius_m >= 0.0 && !e.error_radius_m.is_nan());
         prop_assert!(e.covariance_m2.iter().all(|v| v.is_finite()), "{:?}", e.covariance_m2);
         prop_assert!(e.yaw_bias_dps.is_finite() && e.yaw_scale_error.is_finite() && e.odometer_scale_error.is_finite());
+    }
+}
+
+/// The node has no clock of its own: a drive gives the same outputs whenever it happened,
+/// its clock started at 1 s or at a log's Unix time (1.7e15 us). Shifted by whole seconds,
+/// so that the outputs' schedule keeps its phase to the inputs. The drive: no stop at all
+/// and a gyro 0.8 deg/s off, where the fixes alone teach the bias and show how fast it
+/// walks (seed 2 takes a faster walk up at 321 s). The bias walk's sensitivity once took
+/// the time since 1970 as walked; raising the walk then threw the covariance out (a bias
+/// sigma of 9.5 deg/s and an ErrorRadius of 336 m after an ordinary fix at 366 s).
+#[test]
+fn a_drive_gives_the_same_outputs_whenever_it_happened() {
+    let mut sc = beacon_dr::sim::scenarios::by_name("no-stop-bias").unwrap();
+    sc.sensors.gyro.zero_offset_mv = 20.0;
+    sc.sensors.gyro.zero_offset_max_mv = 0.0;
+    let run = beacon_dr::sim::simulate(&sc, 2);
+    let outputs = |offset_us: i64| {
+        let mut node = Node::new(&Config::default());
+        let mut out = Vec::new();
+        for f in &run.frames {
+            node.handle_frame(f.t_us + offset_us, Port::Beacon, &f.frame, &mut out);
+        }
+        out.iter()
+            .map(|(t, f)| (t - offset_us, f.clone()))
+            .collect::<Vec<_>>()
+    };
+    let logged = outputs(0);
+    assert!(logged.len() > 10_000, "{} outputs", logged.len());
+    let whole_s = run.t0_us - run.t0_us.rem_euclid(1_000_000);
+    for (when, offset_us) in [
+        ("from 1 s", 1_000_000 - whole_s),
+        ("a year later", 365 * 86_400 * 1_000_000),
+    ] {
+        let shifted = outputs(offset_us);
+        assert_eq!(shifted.len(), logged.len(), "{when}");
+        let first = logged.iter().zip(&shifted).position(|(a, b)| a != b);
+        assert_eq!(
+            first, None,
+            "{when}: the outputs differ from output {first:?} on"
+        );
     }
 }
