@@ -138,7 +138,7 @@ fn a_drive_gives_the_same_outputs_whenever_it_happened() {
             node.handle_frame(f.t_us + offset_us, Port::Beacon, &f.frame, &mut out);
         }
         out.iter()
-            .map(|(t, f)| (t - offset_us, f.clone()))
+            .map(|(t, f)| (t - offset_us, *f))
             .collect::<Vec<_>>()
     };
     let logged = outputs(0);

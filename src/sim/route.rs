@@ -262,6 +262,25 @@ fn advance(p: Pose, seg: &SegmentKind) -> Pose {
 }
 
 impl Route {
+    /// The same route turned about the local frame's origin by `angle_deg` clockwise (every
+    /// heading on it `angle_deg` more): the same road, the same units along it, running
+    /// another way on the map.
+    pub fn turned(&self, angle_deg: f64) -> Self {
+        let (sin, cos) = angle_deg.to_radians().sin_cos();
+        let p = self.start;
+        let start = Pose {
+            east_m: p.east_m * cos + p.north_m * sin,
+            north_m: -p.east_m * sin + p.north_m * cos,
+            psi_rad: p.psi_rad - angle_deg.to_radians(),
+        };
+        Self::from_parts(
+            start,
+            self.segments.clone(),
+            self.passes.clone(),
+            self.limits,
+        )
+    }
+
     fn from_parts(
         start: Pose,
         segments: Vec<Segment>,
@@ -1130,6 +1149,35 @@ mod tests {
             (c.east_m - 10.0 * (1.0 - a.cos())).abs() < 1e-9
                 && (c.north_m - 10.0 * a.sin()).abs() < 1e-9
         );
+    }
+
+    #[test]
+    fn a_turned_route_is_the_same_road_running_another_way() {
+        // heading north from the origin, then a right 90 deg arc: turned by 90 deg it heads
+        // east, and the arc takes it south
+        let r = RouteBuilder::new(Pose::new(0.0, 0.0, 0.0))
+            .straight(20.0)
+            .arc(10.0, -90.0)
+            .build()
+            .unwrap();
+        let t = r.turned(90.0);
+        assert!((t.start.heading_deg() - 90.0).abs() < 1e-9);
+        let p = t.end_pose();
+        assert!(
+            (p.east_m - 30.0).abs() < 1e-9 && (p.north_m + 10.0).abs() < 1e-9,
+            "{p:?}"
+        );
+        assert!((p.heading_deg() - 180.0).abs() < 1e-9);
+        assert_eq!(t.length_m(), r.length_m());
+        // every point along it is the original's turned about the origin
+        for k in 0..=10 {
+            let s = r.length_m() * k as f64 / 10.0;
+            let (a, b) = (r.centre_at(s), t.centre_at(s));
+            assert!(
+                (b.east_m - a.north_m).abs() < 1e-9 && (b.north_m + a.east_m).abs() < 1e-9,
+                "at {s} m: {a:?} turned is {b:?}"
+            );
+        }
     }
 
     #[test]
