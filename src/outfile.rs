@@ -72,7 +72,7 @@ pub enum OutputError {
     )]
     ReadOnly { path: PathBuf },
     #[error(
-        "refusing to replace {path}: it holds {what}, which this command cannot make again; name another output, or give --force to replace it"
+        "refusing to replace {path}: it holds {what}, which may be yours (without --force beacon-dr replaces only what it wrote itself); name another output, or give --force to replace it"
     )]
     NotAnOutput { path: PathBuf, what: &'static str },
     #[error(
@@ -363,8 +363,10 @@ fn unmarked(kind: Kind) -> &'static str {
         Kind::Nmea => {
             "dead-reckoned NMEA that beacon-dr did not write (no beacon-dr mark: recorded from the gateway, a copy, or written by a version before 25 Dec 2026)"
         }
-        Kind::Plot => "a PNG or SVG picture that beacon-dr did not write (no beacon-dr mark)",
-        Kind::GeoJson => "GeoJSON that beacon-dr did not write (no beacon-dr mark)",
+        Kind::Plot => {
+            "a PNG or SVG picture with no beacon-dr mark (your own, a copy, or one a checkout of the repository brought)"
+        }
+        Kind::GeoJson => "GeoJSON with no beacon-dr mark (your own or a copy)",
         Kind::Data => "data",
     }
 }

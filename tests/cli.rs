@@ -408,7 +408,7 @@ fn an_output_never_replaces_a_recording_or_other_data_unless_forced() {
                 "--plot",
                 "photo.png",
             ],
-            "refusing to replace photo.png: it holds a PNG or SVG picture that beacon-dr did not write",
+            "refusing to replace photo.png: it holds a PNG or SVG picture with no beacon-dr mark",
         ),
         (
             vec!["replay", "input.log", "-o", "o2.log", "--nmea", "out.log"],
