@@ -72,7 +72,7 @@ pub enum OutputError {
     )]
     ReadOnly { path: PathBuf },
     #[error(
-        "refusing to replace {path}: it holds {what}, which may be yours (without --force beacon-dr replaces only what it wrote itself); name another output, or give --force to replace it"
+        "refusing to replace {path}: it holds {what}, which may be yours (without --force beacon-dr replaces only its own outputs); name another output, or give --force to replace it"
     )]
     NotAnOutput { path: PathBuf, what: &'static str },
     #[error(

@@ -579,15 +579,16 @@ fn an_odometer_read_at_10_hz_keeps_the_radius_honest() {
 }
 
 /// The filter does not know which way is north: the same road, turned on the map, is the
-/// same drive. Every heading the engine uses (the fixes' error areas across and along the
-/// car, the chords' directions, the alignment, the odometer's reading step along the road)
-/// turns with it. From the third fix on (the first two are unaligned: the unaligned frame
-/// starts heading north, so its errors there depend on the angle) the errors before each
-/// fix agree within 0.1 m and 5 % as built and turned by 90, 200 and 305 deg, and so does the
-/// coverage within a point (today three-beacons' error at C is 3.82-3.86 m, no-stop-bias's
-/// errors before fixes 3-10 agree within 0.06 m; with the fix's error area turned the wrong
-/// way, along and across swapped, fix 8 of no-stop-bias turned 305 deg is 3.08 m against
-/// 2.78 m).
+/// same drive once the heading is aligned. Every heading the engine uses (the fixes' error
+/// areas across and along the car, the chords' directions, the alignment, the odometer's
+/// reading step along the road) turns with it. Before the second unit the estimate lies in
+/// a frame that starts heading north, so its errors there depend on the angle (README:
+/// the test course); from the first fix reached aligned (Mode >= 2 before it) the errors
+/// before each fix agree within 0.05 m + 3 % as built and turned by 90, 200 and 305 deg,
+/// and the coverage within a point. Today three-beacons' error at C is 3.82-3.86 m and
+/// no-stop-bias's errors before fixes 3-10 agree within 0.06 m; with the fix's error area
+/// turned the wrong way (along and across swapped) it fails: no-stop-bias turned 200 deg
+/// is 7.65 m against 7.36 m before fix 6, turned 305 deg 3.08 m against 2.78 m before fix 9.
 #[test]
 fn a_drive_is_the_same_whichever_way_its_road_runs() {
     let cfg = Config::default();
@@ -598,24 +599,35 @@ fn a_drive_is_the_same_whichever_way_its_road_runs() {
             turned.route = sc.route.turned(angle_deg);
             let (ev, _) =
                 replay_and_evaluate(&cfg, &simulate(&turned, sc.default_seed)).expect("evaluates");
-            let errors: Vec<f64> = ev.fixes.iter().skip(2).map(|f| f.error_m).collect();
+            let errors: Vec<(u8, f64)> = ev
+                .fixes
+                .iter()
+                .filter(|f| f.mode >= 2)
+                .map(|f| (f.mode, f.error_m))
+                .collect();
             (errors, ev.coverage)
         };
         let (errors, coverage) = drive(0.0);
-        assert!(!errors.is_empty(), "{name}: no fix after the second");
+        assert!(!errors.is_empty(), "{name}: no fix reached aligned");
         for angle in [90.0, 200.0, 305.0] {
             let (turned, turned_coverage) = drive(angle);
             println!(
-                "{name} turned {angle} deg: errors before fixes 3- {turned:.2?} m, coverage {:.1} % (as built: {errors:.2?} m, {:.1} %)",
+                "{name} turned {angle} deg: (mode, error m) before the aligned fixes {turned:.2?}, coverage {:.1} % (as built: {errors:.2?}, {:.1} %)",
                 100.0 * turned_coverage,
                 100.0 * coverage
             );
             assert_eq!(turned.len(), errors.len(), "{name} turned {angle} deg");
-            for (k, (a, b)) in errors.iter().zip(&turned).enumerate() {
+            for (k, ((mode_a, a), (mode_b, b))) in errors.iter().zip(&turned).enumerate() {
+                assert_eq!(
+                    mode_a,
+                    mode_b,
+                    "{name} turned {angle} deg: aligned fix {}",
+                    k + 1
+                );
                 assert!(
-                    (a - b).abs() <= 0.1 + 0.05 * a.max(*b),
-                    "{name} turned {angle} deg: error before fix {} {b:.2} m, {a:.2} m as built",
-                    k + 3
+                    (a - b).abs() <= 0.05 + 0.03 * a.max(*b),
+                    "{name} turned {angle} deg: error before aligned fix {} {b:.2} m, {a:.2} m as built",
+                    k + 1
                 );
             }
             assert!(

@@ -392,7 +392,8 @@ fn replay_log_with_beacons(
 /// The radius is honest for other beacons too, not only the README's: beacons every 150
 /// and 200 m from three seeds of their errors. A car's distance signal is tens of
 /// milliseconds old when it arrives (the pack's SPEED leads its truth by 0.05 s); without
-/// `[vehicle_bus] signal_age_sigma_s` three of these drives had 70-87 % coverage.
+/// `[vehicle_bus] signal_age_sigma_s` three of these drives cover 87.0-90.9 % (70-87 % when
+/// the key was added, at 672c843).
 #[test]
 fn other_beacon_seeds_and_spacings_are_covered_too() {
     let Some(pack) = pack("other_beacon_seeds_and_spacings_are_covered_too") else {

@@ -264,7 +264,8 @@ fn advance(p: Pose, seg: &SegmentKind) -> Pose {
 impl Route {
     /// The same route turned about the local frame's origin by `angle_deg` clockwise (every
     /// heading on it `angle_deg` more): the same road, the same units along it, running
-    /// another way on the map.
+    /// another way on the map. (A scenario's faults fixed to the map, the long drive's
+    /// spoofed unit, do not turn with it.)
     pub fn turned(&self, angle_deg: f64) -> Self {
         let (sin, cos) = angle_deg.to_radians().sin_cos();
         let p = self.start;

@@ -1472,7 +1472,8 @@ impl Engine {
         self.noise.drift0 = 0.0;
         self.noise.drift_rw = 0.0;
         self.reset_yaw_calibration();
-        self.start_stretch_after(0, &ALL_STATES);
+        // (at the engine's time: a node at 0 would take the years since 1970 as walked)
+        self.start_stretch_after(self.now_us.unwrap_or(0), &ALL_STATES);
     }
 
     /// The yaw-rate calibration back to nominal with its priors (a new yaw-rate source):
