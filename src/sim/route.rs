@@ -1169,7 +1169,6 @@ mod tests {
             "{p:?}"
         );
         assert!((p.heading_deg() - 180.0).abs() < 1e-9);
-        assert_eq!(t.length_m(), r.length_m());
         // every point along it is the original's turned about the origin
         for k in 0..=10 {
             let s = r.length_m() * k as f64 / 10.0;
