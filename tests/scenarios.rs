@@ -279,7 +279,7 @@ fn percent_before_fixes_from(r: &ScenarioResult, first: usize) -> Vec<f64> {
 
 /// No stop at all and a 0.4 deg/s bias: only the fixes can tell the bias. Three fixes make
 /// it observable; from the fourth on, each arrives with the estimate within 2 % of the leg
-/// (the issue asks 1 %: 1.07 % on this seed, median 1.04 % and max 1.91 % over seeds 1-40),
+/// (the issue asks 1 %: 1.63 % on this seed, median 0.82 % and max 1.31 % over seeds 1-40),
 /// and the bias at the gyro's temperature is known to a few hundredths of a deg/s from the
 /// third fix on (two from the fourth), within three of the sigmas the estimate reports
 /// (`Estimate::calibration_sigma`, the one ZeroPointValid tests).
@@ -635,6 +635,59 @@ fn a_drive_is_the_same_whichever_way_its_road_runs() {
                 "{name} turned {angle} deg: coverage {:.1} %, {:.1} % as built",
                 100.0 * turned_coverage,
                 100.0 * coverage
+            );
+        }
+    }
+}
+
+/// Without stops the bias is learnt from the fixes alone, and what is learnt does not
+/// depend on the bias's size: the first chords, linearised about the arc an unknown bias
+/// turns, are linearised again at every later fix of the learning phase about the bias
+/// that fix shows (`smoother::FixEvent`), so the dead reckoning's bend is taken out
+/// wherever it came from. No-stop-bias with its gyro's offset at -15, 0 and +20 mV (-0.6,
+/// 0 and +0.8 deg/s; +10, 0.4 deg/s, as built) on its own seed and seeds 1 and 2: from the
+/// sixth fix on (once the prior's pull towards zero no longer counts: before the fifth it
+/// is 0.15 m on seed 1) the errors before each fix agree within 0.1 m + 3 % of the one as
+/// built, and the coverage within a point. Today they agree within 0.09 m. (With the first
+/// chord linearised once, 0.8 deg/s moved the odometer scale by -0.8 %, 7-9 sigma, after
+/// the third fix: before the sixth fix on the scenario's seed 9.41 m against 5.61 m as
+/// built, and seed 2 covered 65.2 % against 99.8 %.) A bias beyond the prior's two sigmas (+30 mV, 1.2 deg/s against `bias_sigma_dps
+/// = 0.5`) is what the README says to configure from the data sheet.
+#[test]
+fn a_bias_is_learnt_without_stops_whatever_its_size() {
+    let cfg = Config::default();
+    let sc = scenarios::by_name("no-stop-bias").unwrap();
+    let drive = |offset_mv: f64, seed: u64| {
+        let mut s = sc.clone();
+        s.sensors.gyro.zero_offset_mv = offset_mv;
+        let (ev, _) = replay_and_evaluate(&cfg, &simulate(&s, seed)).expect("evaluates");
+        // (`fixes` lists the error before every fix but the first)
+        let errors: Vec<f64> = ev.fixes.iter().skip(4).map(|f| f.error_m).collect();
+        (errors, ev.coverage)
+    };
+    for seed in [sc.default_seed, 1, 2] {
+        let (built, built_coverage) = drive(sc.sensors.gyro.zero_offset_mv, seed);
+        assert!(built.len() >= 4, "seed {seed}: {built:?}");
+        for offset_mv in [-15.0, 0.0, 20.0] {
+            let (errors, coverage) = drive(offset_mv, seed);
+            println!(
+                "seed {seed}, offset {offset_mv:+} mV: errors before fixes 6-10 {errors:.2?}, coverage {:.1} % (as built {built:.2?}, {:.1} %)",
+                100.0 * coverage,
+                100.0 * built_coverage
+            );
+            assert_eq!(errors.len(), built.len(), "seed {seed}, {offset_mv} mV");
+            for (k, (a, b)) in built.iter().zip(&errors).enumerate() {
+                assert!(
+                    (a - b).abs() <= 0.1 + 0.03 * a.max(*b),
+                    "seed {seed}, {offset_mv:+} mV: before fix {} {b:.2} m, {a:.2} m as built",
+                    k + 6
+                );
+            }
+            assert!(
+                (coverage - built_coverage).abs() <= 0.01,
+                "seed {seed}, {offset_mv:+} mV: coverage {:.1} %, {:.1} % as built",
+                100.0 * coverage,
+                100.0 * built_coverage
             );
         }
     }

@@ -629,6 +629,22 @@ impl Kinematics {
         self.history.push_back((t_us, self.track, self.heading));
     }
 
+    /// The same motion in a frame turned counter-clockwise by `theta` (rad) about `pivot`:
+    /// the position turned about it, the heading (clockwise from north) less `theta`, and
+    /// the recent steps turned with them (so that [`Kinematics::since`] gives the
+    /// displacement in the new frame).
+    pub fn turn_about(&mut self, pivot: [f64; 2], theta: f64) {
+        let q = super::beacons::rotate([self.east - pivot[0], self.north - pivot[1]], theta);
+        self.east = pivot[0] + q[0];
+        self.north = pivot[1] + q[1];
+        self.heading -= theta;
+        self.track = super::beacons::rotate(self.track, theta);
+        for (_, track, heading) in &mut self.history {
+            *track = super::beacons::rotate(*track, theta);
+            *heading -= theta;
+        }
+    }
+
     /// Forget the recent steps (after the pose was reset or rotated: displacements
     /// across that instant mean nothing). The current pose starts the history.
     pub fn restart_history(&mut self, t_us: i64) {
@@ -706,5 +722,42 @@ mod tests {
             let driven = delta[0].hypot(delta[1]);
             assert!((driven - 65.0).abs() < 1e-6, "{hz} Hz: {driven} m");
         }
+    }
+
+    /// A drive turned onto the map about a point: the car 100 m north of it heading north,
+    /// turned a quarter turn clockwise, is 100 m east of it heading east, and the last
+    /// seconds' displacement (what a fix's cut-off reads) turns with it.
+    #[test]
+    fn a_track_turned_about_a_point_keeps_its_shape() {
+        let cfg = Config::default();
+        let cal = Calibration::nominal(0.0);
+        let mut k = Kinematics::new();
+        let mut t = 0;
+        k.odometer(&cfg, &cal, t, 0.0);
+        for _ in 0..500 {
+            t += 20_000;
+            k.odometer(&cfg, &cal, t, 0.2); // 10 m/s north
+        }
+        let (before, heading_before) = k.since(cfg.integration.max_gap_s, t - 2_000_000);
+        assert!((k.north - 100.0).abs() < 1e-9 && k.east.abs() < 1e-9);
+        assert!(before[0].abs() < 1e-9 && (before[1] - 20.0).abs() < 1e-9);
+        k.turn_about([0.0, 0.0], -std::f64::consts::FRAC_PI_2);
+        assert!(
+            (k.east - 100.0).abs() < 1e-9 && k.north.abs() < 1e-9,
+            "{} {}",
+            k.east,
+            k.north
+        );
+        assert!((k.heading - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        let (after, heading_after) = k.since(cfg.integration.max_gap_s, t - 2_000_000);
+        assert!(
+            (after[0] - 20.0).abs() < 1e-9 && after[1].abs() < 1e-9,
+            "{after:?}"
+        );
+        assert!((heading_after - heading_before - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        // the next step goes east
+        t += 20_000;
+        k.odometer(&cfg, &cal, t, 0.2);
+        assert!((k.east - 100.2).abs() < 1e-9 && k.north.abs() < 1e-9);
     }
 }

@@ -32,13 +32,19 @@
 //! - **The unaligned start.** Before two beacons the heading is unknown and no linear
 //!   filter can start from a uniform heading: the pose is dead-reckoned in a frame of its
 //!   own, pivoting about the first fix (Mode 1). The second unit at least
-//!   `[beacons] min_heading_baseline_m` away turns that frame onto the map
-//!   (`observe::align`, its covariance carried through the transformation), and the chord's
-//!   length is then an ordinary observation. A same-unit passage in Mode 1 is an ordinary
-//!   observation in the pivoting frame (the pivot does not move when it turns).
+//!   `[beacons] min_heading_baseline_m` away, its chord's length gated, turns the stretch
+//!   since the pivot onto the map by the chord's direction, the turn itself a wide prior
+//!   (`Engine::turn_stretch`), and is then an ordinary fix. A same-unit passage in Mode 1
+//!   is an ordinary observation in the pivoting frame (the pivot does not move when it
+//!   turns).
+//! - **The learning phase.** While the bias is unknown a fix stays in the stretch, and
+//!   every later fix's iterations apply it again about the trajectory they find
+//!   (`Engine::update`): the chords are linearised about the bias the latest fix shows,
+//!   not about the arc the unknown bias turned.
 //! - **Retrospective correction** (`smoother`): the filter records its state over the
-//!   stretch since the last fix (or alignment, or a restart of its bounded buffer) and
-//!   keeps the inputs; the stops inside it stay in it as observations; after a stop or a
+//!   stretch since the last fix (or the learning phase's first, or a restart of its
+//!   bounded buffer) and keeps the inputs; the stops inside it, and the learning phase's
+//!   fixes, stay in it as observations; after a stop or a
 //!   fix it smooths the stretch and re-integrates it with the smoothed calibration: the estimate jumps to the corrected one (DR_STATUS.Corrected).
 //!   A stop whose correction is small enough that the re-integration would move the
 //!   estimate by less than the iterations' tolerances (`smoother::SecondOrder`) keeps the
@@ -64,9 +70,9 @@ use beacons::PageStore;
 use kinematics::{Kinematics, YawStep};
 use nalgebra::SMatrix;
 use noise::Noise;
-use observe::{CarThen, Innovation, ZeroRateBatch};
+use observe::{CarThen, Innovation, TrackFix, ZeroRateBatch};
 use serde::{Deserialize, Serialize};
-use smoother::{StopEvent, Stretch};
+use smoother::{FixEvent, StopEvent, Stretch};
 use state::{
     BIAS, Calibration, DRIFT, E, Filter, Matrix, N, ODO, PSI, SCALE, TEMP, VARIANCE_FLOOR, Vector,
 };
@@ -452,6 +458,7 @@ impl Engine {
                 lin_offset: Vector::zeros(),
                 inputs: Vec::new(),
                 stops: Vec::new(),
+                fixes: Vec::new(),
                 max_inputs: (minutes * 60.0 * MAX_INPUT_RATE_HZ) as usize,
             },
             kin,
@@ -675,6 +682,7 @@ impl Engine {
         self.stretch.lin_offset = Vector::zeros();
         self.stretch.inputs.clear();
         self.stretch.stops.clear();
+        self.stretch.fixes.clear();
         self.filter.start_stretch(t_us);
     }
 
@@ -739,7 +747,7 @@ impl Engine {
             walked_s,
             self.noise.bias_rw.powi(2) * walked_s,
         );
-        self.update(t_us, &inn, Some(batch), |noise, _, f| {
+        self.update(t_us, &inn, Event::Stop(batch), |noise, _, f| {
             observe::zero_rate(noise, f, &batch, t_us)
         });
     }
@@ -747,20 +755,25 @@ impl Engine {
     /// Apply an observation at `t_us`, the end of the stretch so far, as an iterated
     /// smoother: the filter's update (`inn`, linearised along the nominal trajectory), then
     /// Gauss-Newton iterations of the smoother over the stretch with the same observation
-    /// (`observe`, evaluated on each re-run). A stop's observation (`stop`) stays in the
-    /// stretch, to be re-applied by later iterations, and a pose change it makes is a
-    /// retrospective correction (DR_STATUS.Corrected); a fix ends the stretch.
+    /// (`observe`, evaluated on each re-run). A stop's observation stays in the stretch, to
+    /// be re-applied by later iterations, and a pose change it makes is a retrospective
+    /// correction (DR_STATUS.Corrected). A fix ends the stretch once the bias is known
+    /// ([`Engine::learning`]); before, it stays in it too: the next fix's iterations
+    /// linearise it again about the bias that fix shows (a chord linearised about the arc
+    /// an unknown bias turns learns the odometer scale from the arc's tangent, and keeps
+    /// that error once the bias is known).
     fn update<const M: usize>(
         &mut self,
         t_us: i64,
         inn: &Innovation<M>,
-        stop: Option<ZeroRateBatch>,
+        event: Event,
         observe: impl Fn(&Noise, &Kinematics, &Filter) -> Option<Innovation<M>>,
     ) {
         self.filter.close_node(t_us);
         let before = [self.kin.east, self.kin.north, self.kin.heading];
         let dx = inn.apply(&mut self.filter);
-        match self.relinearise(&dx, stop.is_some(), &observe) {
+        let linear = matches!(event, Event::Stop(_));
+        match self.relinearise(&dx, linear, &observe) {
             Relinearised::Rerun(r, offset, m, delta) => {
                 let distance_since_fix = self.kin.distance_since_fix;
                 self.kin = r.kin;
@@ -805,8 +818,8 @@ impl Engine {
             sigma = ?self.filter.p.diagonal().map(f64::sqrt).as_slice(),
             "update"
         );
-        match stop {
-            Some(batch) => {
+        match event {
+            Event::Stop(batch) => {
                 let moved = (self.kin.east - before[0])
                     .hypot(self.kin.north - before[1])
                     .max((self.kin.heading - before[2]).abs());
@@ -819,12 +832,30 @@ impl Engine {
                 // a stop that shows the bias walking faster than the filter walks it ends
                 // the stretch, so that the walk it shows is taken up now (the covariance
                 // raised to it) rather than at the next fix, a loop of signal stops later
-                if self.bias_walk.in_use(self.configured_bias_walk()) > self.noise.bias_rw {
+                // ... and so does one that shows the bias the stretch's fixes were kept
+                // for
+                let walk_faster =
+                    self.bias_walk.in_use(self.configured_bias_walk()) > self.noise.bias_rw;
+                let fixes_done = !self.stretch.fixes.is_empty() && !self.learning();
+                if walk_faster || fixes_done {
                     self.start_stretch(t_us);
                 }
             }
-            None => self.start_stretch(t_us),
+            Event::Fix(fix) if self.learning() => self.stretch.fixes.push(FixEvent {
+                at: self.stretch.inputs.len(),
+                t_us,
+                fix,
+            }),
+            Event::Fix(_) => self.start_stretch(t_us),
         }
+    }
+
+    /// The heading's rate error is still being learnt: the bias at the current temperature
+    /// not yet known within `[filter] bias_valid_sigma_dps` (a chord's bend grows with the
+    /// square of the rate error's turn over it; at that bound it is 3 deg a minute, a
+    /// hundredth of a percent of the chord).
+    fn learning(&self) -> bool {
+        self.filter.learn[BIAS] && !self.bias_known()
     }
 
     /// Gauss-Newton iterations of the smoother about the trajectory the last one found,
@@ -1052,22 +1083,10 @@ impl Engine {
         self.last_fix_nis = Some(nis);
         // (read before the update, which ends the stretch its share of the walk is read from)
         let walk_evidence = self.fix_walk_evidence(f.t_us, &inn, heading_var);
-        let (t_fix, beacon, speed) = (f.t_fix, f.beacon, f.speed);
+        let fix = f.on_track();
         let max_gap_s = self.cfg.integration.max_gap_s;
         let observe = |noise: &Noise, kin: &Kinematics, filter: &Filter| {
-            let (delta, heading_then) = kin.since(max_gap_s, t_fix);
-            let z = observe::fix_point(noise, beacon, heading_then);
-            observe::fix(
-                noise,
-                filter,
-                [kin.east, kin.north],
-                delta,
-                z,
-                CarThen {
-                    heading: heading_then,
-                    speed,
-                },
-            )
+            fix.on(noise, filter, kin, max_gap_s)
         };
         let inn = if nis > noise::INFLATE_ABOVE_CHI2 {
             let factor = self.inflate(&inn, |l| observe::fix_spread(&inn, heading_var * l) * l);
@@ -1081,7 +1100,7 @@ impl Engine {
         } else {
             inn
         };
-        self.update(f.t_us, &inn, None, observe);
+        self.update(f.t_us, &inn, Event::Fix(fix), observe);
         let (cal, p) = (&self.filter.cal, &self.filter.p);
         tracing::debug!(
             beacon_id = f.beacon_id,
@@ -1197,9 +1216,9 @@ impl Engine {
     }
 
     /// Unaligned, a second unit: if the chord from the pivot is long enough and its length
-    /// agrees with the dead reckoning, apply that length (iterated over the stretch since
-    /// the pivot) and align the heading by the chord's direction; else start the unaligned
-    /// frame afresh here.
+    /// agrees with the dead reckoning, turn the stretch since the pivot onto the map by the
+    /// chord's direction ([`Engine::turn_stretch`]) and apply the fix there as any other
+    /// (iterated over the stretch); else start the unaligned frame afresh here.
     fn first_chord(&mut self, f: &Fix, a: Anchor) -> bool {
         let map = (f.beacon[0] - a.pos[0]).hypot(f.beacon[1] - a.pos[1]);
         if map < self.cfg.beacons.min_heading_baseline_m {
@@ -1209,16 +1228,10 @@ impl Engine {
         }
         // the car's offset from the unit, and the fix's error area across and along the
         // car, lie along its heading on the map: the unaligned heading at the cut-off
-        // (`then`) turned by the angle from the dead-reckoned chord to the map's
-        let beacon = f.beacon;
-        let on_map = |then: [f64; 2], heading_then: f64| {
-            heading_then
-                - beacons::rotation(
-                    [then[0] - a.pos[0], then[1] - a.pos[1]],
-                    [beacon[0] - a.pos[0], beacon[1] - a.pos[1]],
-                )
-        };
-        let heading_on_map = on_map(f.p_then, f.heading_then);
+        // turned by the angle from the dead-reckoned chord to the map's
+        let chord = [f.p_then[0] - a.pos[0], f.p_then[1] - a.pos[1]];
+        let heading_on_map = f.heading_then
+            - beacons::rotation(chord, [f.beacon[0] - a.pos[0], f.beacon[1] - a.pos[1]]);
         // (a frame started afresh here keeps the unaligned heading and the fix as it came)
         let unaligned = f;
         let f = &Fix {
@@ -1252,52 +1265,21 @@ impl Engine {
             );
             return self.reject(f);
         }
-        // The chord's length is the same in either frame: apply it first, iterated over
-        // the stretch from the pivot. (Its dead-reckoned length depends on the scales
-        // through every turn since the pivot: an 8 % scale error bends a chord by metres,
-        // and one update linearised about the nominal scales learns them wrongly, for
-        // good.) Then turn the corrected trajectory onto the map.
-        self.last_fix_nis = Some(length.nis);
-        let (z, t_fix, speed) = (f.z, f.t_fix, f.speed);
+        let theta = beacons::rotation(chord, [f.z[0] - a.pos[0], f.z[1] - a.pos[1]]);
+        if !self.turn_stretch(a.pos, theta, f.t_us) {
+            self.start_frame(unaligned);
+            return true;
+        }
+        let fix = f.on_track();
         let max_gap_s = self.cfg.integration.max_gap_s;
-        self.update(f.t_us, &length, None, |noise, kin, filter| {
-            // the cut-off on the re-run's track, which the new calibration bent
-            let (delta, heading_then) = kin.since(max_gap_s, t_fix);
-            observe::chord_length(
-                noise,
-                filter,
-                a.pos,
-                [kin.east, kin.north],
-                delta,
-                z,
-                CarThen {
-                    heading: heading_then,
-                    speed,
-                },
-            )
-        });
-        // the chord's direction, the car's offset from the unit and the heading on the map,
-        // as the corrected track has them
-        let (delta, heading_then) = self.kin.since(max_gap_s, t_fix);
-        let then = [self.kin.east - delta[0], self.kin.north - delta[1]];
-        let heading_on_map = on_map(then, heading_then);
-        let mut pose = [self.kin.east, self.kin.north, self.kin.heading];
-        let Some(theta) = observe::align(
-            &self.noise,
-            &mut self.filter,
-            &mut pose,
-            a.pos,
-            delta,
-            observe::fix_point(&self.noise, f.beacon, heading_on_map),
-            CarThen {
-                heading: heading_on_map,
-                speed,
-            },
-        ) else {
+        let observe = |noise: &Noise, kin: &Kinematics, filter: &Filter| {
+            fix.on(noise, filter, kin, max_gap_s)
+        };
+        let Some(inn) = observe(&self.noise, &self.kin, &self.filter) else {
             self.start_frame(unaligned);
             return true;
         };
-        [self.kin.east, self.kin.north, self.kin.heading] = pose;
+        self.last_fix_nis = Some(length.nis);
         self.counters.heading_alignments += 1;
         self.mode = Mode::Aligned;
         tracing::debug!(
@@ -1305,12 +1287,67 @@ impl Engine {
             chord_m = map,
             "heading aligned by two beacons"
         );
-        // the stretch so far was dead-reckoned in the unaligned frame: it ends here, with a
-        // pose turned onto the map by the chord, whose direction the fixes' noise sets far
-        // more than the walk (the walk's share of it is left out; carried through unturned,
-        // the unaligned frame's share made a later fix's read two to three times larger
-        // than a finite difference of the filter's covariance)
-        self.start_stretch_after(f.t_us, &[E, N, PSI]);
+        self.update(f.t_us, &inn, Event::Fix(fix), observe);
+        true
+    }
+
+    /// Turn the stretch so far onto the map: its start's pose by `theta` (rad,
+    /// counter-clockwise) about `pivot`, with the turn known only to
+    /// [`noise::ALIGNMENT_TURN_SIGMA_RAD`] ([`state::turned_covariance`]), and re-run it
+    /// from there with the calibration its stops have shown, up to `t_us` (now). False
+    /// where the re-run fails (the estimate is then left as it was).
+    fn turn_stretch(&mut self, pivot: [f64; 2], theta: f64, t_us: i64) -> bool {
+        self.filter.close_node(t_us);
+        let learn = self.filter.learn;
+        let nodes = self.filter.log.nodes();
+        let Some(first) = nodes.first() else {
+            return false;
+        };
+        let Some(smoothed) = smoother::smooth(nodes, &Vector::zeros(), &learn, &mut self.smoothed)
+        else {
+            return false;
+        };
+        let mut start = self.stretch.start.clone();
+        start.turn_about(pivot, theta);
+        let mut offset = self.stretch.lin_offset + smoothed.start;
+        [offset[E], offset[N]] = beacons::rotate([offset[E], offset[N]], theta);
+        let lever = [start.east - pivot[0], start.north - pivot[1]];
+        let node0 = state::Node {
+            p: state::turned_covariance(
+                &first.p,
+                theta,
+                lever,
+                noise::ALIGNMENT_TURN_SIGMA_RAD.powi(2),
+            ),
+            ..first.clone()
+        };
+        let stretch = Stretch {
+            start,
+            ..self.stretch.clone()
+        };
+        let Some(r) = smoother::rerun(
+            &self.cfg,
+            &self.noise,
+            &stretch,
+            &node0,
+            &self.filter.log,
+            &learn,
+            &offset,
+            &self.smoothed,
+        ) else {
+            return false;
+        };
+        self.stretch = stretch;
+        self.stretch.lin_offset = offset;
+        let distance_since_fix = self.kin.distance_since_fix;
+        self.kin = r.kin;
+        self.kin.distance_since_fix = distance_since_fix;
+        let (lin, m) = (r.filter.cal, r.filter.dx);
+        self.filter.cal = lin;
+        self.filter.p = r.filter.p;
+        self.filter.log = r.filter.log;
+        self.inject(&m);
+        self.filter.log.settle_last(&self.filter.p, &m, &m, &lin);
         true
     }
 
@@ -1884,6 +1921,24 @@ struct Fix {
     speed: f64,
     /// The dead-reckoned position at the cut-off.
     p_then: [f64; 2],
+}
+
+impl Fix {
+    /// The fix as any trajectory sees it (a re-run's too).
+    fn on_track(&self) -> TrackFix {
+        TrackFix {
+            beacon: self.beacon,
+            t_fix: self.t_fix,
+            speed: self.speed,
+        }
+    }
+}
+
+/// What an update observed: a stop's batch or a fix ([`Engine::update`]).
+#[derive(Debug, Clone, Copy)]
+enum Event {
+    Stop(ZeroRateBatch),
+    Fix(TrackFix),
 }
 
 /// What [`Engine::relinearise`] made of an observation. (Returned once per observation and

@@ -90,6 +90,16 @@ pub fn unseen_travel_sigma(speed_mps: f64, silent_s: f64) -> f64 {
     (v * t1 + 0.5 * A * t1 * t1 + TOP * (s - t1)) / 2.0
 }
 
+/// At the second unit the unaligned frame is turned onto the map by the angle from the
+/// dead-reckoned chord to the map's; what that turn leaves wrong (the bias's and the
+/// scales' bend of the chord, the fixes' own error) is then the fixes' to find, as every
+/// other error is. A linear filter cannot hold the turn's true prior (any angle), so it
+/// holds this (rad, 1 sigma): wide enough to add next to nothing to what the chord says
+/// of the bias (a bias error that turns the chord by `a` keeps `1 / (1 + a^2 / s^2)` of its
+/// variance: 0.5 deg/s over 60 s, 15 deg, keeps 93 %), narrow enough to keep the
+/// position's prior within a kilometre's chord.
+pub const ALIGNMENT_TURN_SIGMA_RAD: f64 = 1.0;
+
 /// The tightest turn of a car (m): a turning circle of about 10 m.
 pub const MIN_TURN_RADIUS_M: f64 = 5.0;
 /// The largest lateral acceleration of a car (m/s^2): the grip of a dry road, 0.8 g.

@@ -14,7 +14,9 @@
 //!   odometer driving the position that holds by construction (no odometer increment, no
 //!   motion), so it needs no observation of its own.
 //! - [`chord_length`]: the distance between the first two beacons against the dead-reckoned
-//!   one, used (with [`align`]) when the heading is still unknown.
+//!   one, the same in either frame: the gate of the second unit while the heading is still
+//!   unknown (`Engine::turn_stretch` then turns the stretch onto the map, and the unit is
+//!   an ordinary [`fix`], or [`TrackFix`] on any trajectory).
 //!
 //! Heading alignment, loop closure (the same beacon twice) and the scale of the gyro and
 //! the odometer from successive chords are not separate cases: every fix updates the whole
@@ -215,6 +217,41 @@ pub fn fix(
         position_then_jacobian(filter, delta),
         fix_noise(noise, car),
     )
+}
+
+/// A passage as the fix it makes on a track: the unit's point, the cut-off instant and the
+/// car's speed then. [`TrackFix::on`] evaluates it on any trajectory (the live one, or a
+/// smoother's re-run), with the displacement since the cut-off and the heading then as
+/// that trajectory has them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackFix {
+    pub beacon: [f64; 2],
+    pub t_fix: i64,
+    pub speed: f64,
+}
+
+impl TrackFix {
+    pub fn on(
+        &self,
+        noise: &Noise,
+        filter: &Filter,
+        kin: &super::kinematics::Kinematics,
+        max_gap_s: f64,
+    ) -> Option<Innovation<2>> {
+        let (delta, heading) = kin.since(max_gap_s, self.t_fix);
+        let z = fix_point(noise, self.beacon, heading);
+        fix(
+            noise,
+            filter,
+            [kin.east, kin.north],
+            delta,
+            z,
+            CarThen {
+                heading,
+                speed: self.speed,
+            },
+        )
+    }
 }
 
 /// What a standstill measured: the settled samples, accumulated.
@@ -424,71 +461,6 @@ pub fn chord_length(
     let r = u * fix_noise(noise, car) * u.transpose();
     let m = (z[0] - a[0]).hypot(z[1] - a[1]);
     Innovation::new(&filter.p, SVector::<f64, 1>::new(m - len), h, r)
-}
-
-/// The heading alignment from the first chord (`a` -> `z`, the second beacon): the pose was
-/// dead-reckoned in a frame of its own, turned by an unknown angle about the first fix
-/// `a`. Turn it (position about `a`, heading with it) by the angle `theta` between the
-/// dead-reckoned chord and the map's, and carry the covariance through the same
-/// transformation to first order: `P' = J P J^T + J_z R J_z^T`, `J` (with respect to the
-/// error state) and `J_z` (to the fix error) by central differences of the exact
-/// transformation. The fix's direction is used up by `theta`; its length is left for
-/// [`chord_length`]. `heading_then` is the car's heading at the cut-off on the map (it
-/// turns the fix's error area). Returns `theta` (rad, counter-clockwise), or `None` for a
-/// degenerate chord.
-pub fn align(
-    noise: &Noise,
-    filter: &mut Filter,
-    pose: &mut [f64; 3],
-    a: [f64; 2],
-    delta: [f64; 2],
-    z: [f64; 2],
-    car: CarThen,
-) -> Option<f64> {
-    let odo0 = filter.cal.odo_scale;
-    // the transformation, for an error `dx` of the state and `dz` of the fix
-    let turn = |dx: &Vector, dz: [f64; 2]| -> Option<([f64; 3], f64)> {
-        let (e, n, psi) = (pose[0] + dx[E], pose[1] + dx[N], pose[2] + dx[PSI]);
-        // the displacement since the cut-off, as that error would have made it
-        let stretch = (1.0 + odo0 + dx[ODO]) / (1.0 + odo0);
-        let dv = super::beacons::rotate(delta, -dx[PSI]);
-        let then = [e - dv[0] * stretch, n - dv[1] * stretch];
-        let d = [then[0] - a[0], then[1] - a[1]];
-        let m = [z[0] + dz[0] - a[0], z[1] + dz[1] - a[1]];
-        if d[0].hypot(d[1]) <= 0.0 || m[0].hypot(m[1]) <= 0.0 {
-            return None;
-        }
-        let theta = super::beacons::rotation(d, m);
-        let q = super::beacons::rotate([e - a[0], n - a[1]], theta);
-        Some(([a[0] + q[0], a[1] + q[1], psi - theta], theta))
-    };
-    let (centre, theta) = turn(&Vector::zeros(), [0.0; 2])?;
-    let mut j = Matrix::identity();
-    for (i, step) in [(E, 1e-3), (N, 1e-3), (PSI, 1e-6), (ODO, 1e-6)] {
-        let mut dx = Vector::zeros();
-        dx[i] = step;
-        let (plus, _) = turn(&dx, [0.0; 2])?;
-        dx[i] = -step;
-        let (minus, _) = turn(&dx, [0.0; 2])?;
-        for (r, row) in [E, N, PSI].into_iter().enumerate() {
-            j[(row, i)] = (plus[r] - minus[r]) / (2.0 * step);
-        }
-    }
-    let mut jz = SMatrix::<f64, DIM, 2>::zeros();
-    for c in 0..2 {
-        let mut dz = [0.0; 2];
-        dz[c] = 1e-3;
-        let (plus, _) = turn(&Vector::zeros(), dz)?;
-        dz[c] = -1e-3;
-        let (minus, _) = turn(&Vector::zeros(), dz)?;
-        for (r, row) in [E, N, PSI].into_iter().enumerate() {
-            jz[(row, c)] = (plus[r] - minus[r]) / 2e-3;
-        }
-    }
-    filter.p = j * filter.p * j.transpose() + jz * fix_noise(noise, car) * jz.transpose();
-    filter.tidy();
-    *pose = centre;
-    Some(theta)
 }
 
 #[cfg(test)]
@@ -778,38 +750,5 @@ mod tests {
         noise.yaw_rate_step = 0.004f64.to_radians();
         let fine = sigma_dps(&noise, &|_| 0.1);
         assert!((fine - 0.0023).abs() < 2e-4, "{fine}");
-    }
-
-    #[test]
-    fn alignment_turns_the_chord_onto_the_map() {
-        let (noise, mut f) = filter();
-        f.p[(E, E)] = 0.09;
-        f.p[(N, N)] = 0.09;
-        // dead reckoned 200 m north of the anchor, the map says 200 m east
-        let mut pose = [0.0, 200.0, 0.0];
-        let theta = align(
-            &noise,
-            &mut f,
-            &mut pose,
-            [0.0, 0.0],
-            [0.0, 0.0],
-            [200.0, 0.0],
-            CarThen {
-                heading: std::f64::consts::FRAC_PI_2,
-                speed: 10.0,
-            },
-        )
-        .unwrap();
-        assert!(
-            (theta.to_degrees() + 90.0).abs() < 1e-9,
-            "{}",
-            theta.to_degrees()
-        );
-        assert!((pose[0] - 200.0).abs() < 1e-9 && pose[1].abs() < 1e-9);
-        assert!((pose[2].to_degrees() - 90.0).abs() < 1e-9);
-        // heading sigma from the chord: the first fix's 0.3 m and the second's 0.3 m across
-        // the lane (the car heads east, along the chord), over 200 m
-        let s = f.sigma(PSI);
-        assert!((s - (0.09f64 + 0.09).sqrt() / 200.0).abs() < 2e-4, "{s}");
     }
 }

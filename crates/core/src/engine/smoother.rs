@@ -2,8 +2,10 @@
 //! buffered stretch, iterated about the trajectory it finds (an iterated extended Kalman
 //! smoother, Gauss-Newton).
 //!
-//! A [`Stretch`] runs from one fix to the next: the nominal trajectory at its start, the
-//! motion inputs since, and the stops' bias observations applied on the way. The filter
+//! A [`Stretch`] runs from one fix to the next (from the first fix of the learning phase
+//! to the one that makes the bias known: `Engine::update`): the nominal trajectory at its
+//! start, the motion inputs since, and the observations applied on the way: the stops'
+//! bias observations and the learning phase's fixes. The filter
 //! records a [`Node`] every `[integration] smoother_interval_s` and at every observation.
 //! At an observation the update corrects the state at the stretch's end by `dx`; the
 //! smoother carries that correction back through the nodes,
@@ -21,11 +23,11 @@
 //! between two beacons; an 8 % scale error bends every turn). [`rerun`] linearises again
 //! about the smoothed trajectory: it re-integrates the buffered inputs from the smoothed
 //! start with the smoothed calibration, propagates the covariance from the stretch's start
-//! along that trajectory, re-applies the stops' observations, and carries the estimate's
-//! offset from the trajectory (the error mean `m`); the new observation is then applied at
-//! the end about that point, `dx = m + K (z - h(x_lin) - H m)`. Iterated, this is the exact
-//! non-linear estimate (Gauss-Newton on the whole stretch) where the filter alone had a
-//! first-order one, with a covariance that belongs to it.
+//! along that trajectory, re-applies the stops' and the fixes' observations, and carries
+//! the estimate's offset from the trajectory (the error mean `m`); the new observation is
+//! then applied at the end about that point, `dx = m + K (z - h(x_lin) - H m)`. Iterated,
+//! this is the exact non-linear estimate (Gauss-Newton on the whole stretch) where the
+//! filter alone had a first-order one, with a covariance that belongs to it.
 //!
 //! For two stops and a bias random walk the smoothed bias between them is the linear
 //! interpolation of the two measurements: the paper's interpolated zero point, a special
@@ -34,7 +36,7 @@
 use super::Input;
 use super::kinematics::{Kinematics, YawStep};
 use super::noise::Noise;
-use super::observe::{self, ZeroRateBatch};
+use super::observe::{self, Innovation, TrackFix, ZeroRateBatch};
 use super::state::{
     BIAS, Calibration, DIM, DRIFT, E, Filter, N, Node, NodeLog, ODO, PSI, SCALE, TEMP, Vector,
     solve_scaled,
@@ -52,8 +54,18 @@ pub struct StopEvent {
     pub batch: ZeroRateBatch,
 }
 
-/// The buffered stretch since the last fix: the nominal trajectory at its start, the
-/// motion inputs since and the stops' observations among them.
+/// A fix inside the stretch (while the heading's rate error is still being learnt: see
+/// `Engine::update`), re-applied by every re-run on the trajectory that re-run found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FixEvent {
+    /// Applied before `inputs[at]` (after the last input when `at` is their count).
+    pub at: usize,
+    pub t_us: i64,
+    pub fix: TrackFix,
+}
+
+/// The buffered stretch since the last fix that ended one: the nominal trajectory at its
+/// start, the motion inputs since, and the stops' and the fixes' observations among them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Stretch {
     /// The estimate at the start (the prior of every re-run) ...
@@ -62,6 +74,7 @@ pub struct Stretch {
     pub lin_offset: Vector,
     pub inputs: Vec<(i64, Input)>,
     pub stops: Vec<StopEvent>,
+    pub fixes: Vec<FixEvent>,
     pub max_inputs: usize,
 }
 
@@ -78,8 +91,8 @@ pub struct Rerun {
 
 /// Re-runs `stretch` (whose first node is `node0`) from the smoothed start
 /// `stretch.start + start_dx` with the smoothed calibration `smoothed` (from
-/// [`smooth`]), re-applying the stops' observations, up to the end at the last smoothed
-/// node's time.
+/// [`smooth`]), re-applying the stops' and the fixes' observations (each on the re-run's
+/// own trajectory), up to the end at the last smoothed node's time.
 #[allow(clippy::too_many_arguments)]
 pub fn rerun(
     cfg: &Config,
@@ -133,24 +146,40 @@ pub fn rerun(
     lin_at(&mut filter, &mean, node0.t_us)?;
     filter.start_stretch(node0.t_us);
     let mut stops = stretch.stops.iter().peekable();
-    let observe_stop =
-        |filter: &mut Filter, mean: &mut Calibration, ev: &StopEvent| -> Option<()> {
-            lin_at(filter, mean, ev.t_us)?;
-            filter.close_node(ev.t_us);
-            let inn = observe::zero_rate(noise, filter, &ev.batch, ev.t_us)?;
-            let m = filter.dx;
-            let d = inn.apply_about(filter, &m);
-            let lin = filter.cal;
-            *mean = lin;
-            mean.inject(&d);
-            filter.dx = d;
-            filter.log.settle_last(&filter.p, &d, &m, &lin);
-            Some(())
-        };
-    for (i, &(t_us, input)) in stretch.inputs.iter().enumerate() {
-        while let Some(ev) = stops.next_if(|e| e.at == i) {
-            observe_stop(&mut filter, &mut mean, ev)?;
+    let mut fixes = stretch.fixes.iter().peekable();
+    let max_gap_s = cfg.integration.max_gap_s;
+    // the observations before input `at` (`None`: all that are left), in time order
+    let mut observe_before = |at: Option<usize>,
+                              kin: &Kinematics,
+                              filter: &mut Filter,
+                              mean: &mut Calibration|
+     -> Option<()> {
+        loop {
+            let due = |e_at: usize| at.is_none_or(|i| e_at == i);
+            let stop = stops.peek().filter(|e| due(e.at)).map(|e| e.t_us);
+            let fix = fixes.peek().filter(|e| due(e.at)).map(|e| e.t_us);
+            let fix_first = match (stop, fix) {
+                (None, None) => return Some(()),
+                (Some(ts), Some(tf)) => tf < ts,
+                (stop, _) => stop.is_none(),
+            };
+            if fix_first {
+                let ev = fixes.next()?;
+                lin_at(filter, mean, ev.t_us)?;
+                filter.close_node(ev.t_us);
+                let inn = ev.fix.on(noise, filter, kin, max_gap_s)?;
+                apply_inside(filter, mean, &inn);
+            } else {
+                let ev = stops.next()?;
+                lin_at(filter, mean, ev.t_us)?;
+                filter.close_node(ev.t_us);
+                let inn = observe::zero_rate(noise, filter, &ev.batch, ev.t_us)?;
+                apply_inside(filter, mean, &inn);
+            }
         }
+    };
+    for (i, &(t_us, input)) in stretch.inputs.iter().enumerate() {
+        observe_before(Some(i), &kin, &mut filter, &mut mean)?;
         lin_at(&mut filter, &mean, t_us)?;
         kin.update_stopped(cfg, t_us);
         match input {
@@ -189,14 +218,24 @@ pub fn rerun(
         }
         filter.record(t_us);
     }
-    for ev in stops {
-        observe_stop(&mut filter, &mut mean, ev)?;
-    }
+    observe_before(None, &kin, &mut filter, &mut mean)?;
     let (t_end, _) = *smoothed.last()?;
     lin_at(&mut filter, &mean, t_end)?;
     filter.close_node(t_end);
     (filter.dx.iter().all(|v| v.is_finite()) && filter.p.iter().all(|v| v.is_finite()))
         .then_some(Rerun { kin, filter })
+}
+
+/// An observation inside the re-run, about its trajectory: the Gauss-Newton step from the
+/// error mean carried so far, which the node just closed records.
+fn apply_inside<const M: usize>(filter: &mut Filter, mean: &mut Calibration, inn: &Innovation<M>) {
+    let m = filter.dx;
+    let d = inn.apply_about(filter, &m);
+    let lin = filter.cal;
+    *mean = lin;
+    mean.inject(&d);
+    filter.dx = d;
+    filter.log.settle_last(&filter.p, &d, &m, &lin);
 }
 
 /// The smoothed corrections of the stretch, given the correction `dx_end` at its last node.

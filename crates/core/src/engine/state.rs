@@ -332,6 +332,24 @@ impl Filter {
     }
 }
 
+/// `p` in a frame turned counter-clockwise by `theta` (rad) about a point, with the turn
+/// itself known only to `var` (rad^2): the position's rows and columns turned, and an
+/// error `d` of the turn moving the heading (clockwise from north) by `-d` and the
+/// position, `lever` (m) from the point in the new frame, by `d` about it.
+pub fn turned_covariance(p: &Matrix, theta: f64, lever: [f64; 2], var: f64) -> Matrix {
+    let (s, c) = theta.sin_cos();
+    let mut j = Matrix::identity();
+    j[(E, E)] = c;
+    j[(E, N)] = -s;
+    j[(N, E)] = s;
+    j[(N, N)] = c;
+    let mut g = Vector::zeros();
+    g[E] = -lever[1];
+    g[N] = lever[0];
+    g[PSI] = -1.0;
+    j * p * j.transpose() + g * g.transpose() * var
+}
+
 /// One node of the smoother's record: the filter at `t_us` and the transition to the next.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Node {
@@ -565,6 +583,37 @@ fn through_update(prior: &Matrix, post: &Matrix, d: &Matrix) -> Option<Matrix> {
 mod tests {
     use super::*;
     use crate::config::Config;
+
+    /// Turning the frame a quarter turn counter-clockwise swaps the position's east and
+    /// north variances; the turn's own uncertainty moves the heading one for one and a
+    /// position 100 m north of the point 100 m per radian westwards, correlated with it.
+    #[test]
+    fn a_covariance_turned_with_its_frame() {
+        let mut p = Matrix::zeros();
+        p[(E, E)] = 4.0;
+        p[(N, N)] = 1.0;
+        p[(PSI, PSI)] = 1e-6;
+        p[(BIAS, BIAS)] = 1e-8;
+        p[(PSI, BIAS)] = 5e-8;
+        p[(BIAS, PSI)] = 5e-8;
+        let var = 0.01;
+        // the position after the turn: 100 m north of the point
+        let t = turned_covariance(&p, std::f64::consts::FRAC_PI_2, [0.0, 100.0], var);
+        assert!(
+            (t[(E, E)] - (1.0 + 1e4 * var)).abs() < 1e-9,
+            "{}",
+            t[(E, E)]
+        );
+        assert!((t[(N, N)] - 4.0).abs() < 1e-9);
+        assert!(t[(E, N)].abs() < 1e-9);
+        assert!((t[(PSI, PSI)] - (1e-6 + var)).abs() < 1e-15);
+        // a turn d ccw moves the point 100 m north by -100 d east and the heading by -d
+        assert!((t[(E, PSI)] - 100.0 * var).abs() < 1e-9);
+        // the heading's correlation with the bias, from before the turn, stays
+        assert_eq!(t[(PSI, BIAS)], 5e-8);
+        assert_eq!(t[(BIAS, BIAS)], 1e-8);
+        assert_eq!(t, t.transpose());
+    }
 
     /// The dense `F P F^T` of the same transition.
     fn dense(p: &Matrix, i: usize, a: &[(usize, f64)]) -> Matrix {

@@ -520,7 +520,16 @@ fn a_stop_whose_correction_is_small_needs_no_re_run_and_lands_where_one_would() 
         assert!(moved < allowed, "{moved} m from the re-run's estimate");
         assert!((a.heading_deg - b.heading_deg).abs() < 1e-3);
         assert!((a.yaw_bias_dps - b.yaw_bias_dps).abs() < 1e-5);
-        assert!((a.error_radius_m - b.error_radius_m).abs() < 1e-3 * b.error_radius_m);
+        // (the radius to two thousandths: a first-order update's covariance was propagated
+        // along the trajectory before it; 66.24 against 66.18 m at the last stop at
+        // 86807b3, 65.10 against 65.02 m now that the fix at the second unit stays in the
+        // stretch to the first stop)
+        assert!(
+            (a.error_radius_m - b.error_radius_m).abs() < 2e-3 * b.error_radius_m,
+            "{} against {}",
+            a.error_radius_m,
+            b.error_radius_m
+        );
     }
 }
 
