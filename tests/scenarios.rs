@@ -387,7 +387,7 @@ fn scale_chords_learn_both_scales_from_the_chords() {
 /// the prior's sigma is 5 %): on the 1.8 km loop the calibration from the first chord and
 /// the first loop must carry the estimate 1.8 km with no fix, so a scale learnt wrongly
 /// there shows. The first chord's length bends with the scale through every turn since
-/// the pivot; it is applied iterated over that stretch, before the heading is aligned.
+/// the pivot; it is applied iterated over that stretch, with the fix at the second unit.
 /// (Applied once, linearised about the nominal scale, it left the scale 0.5 % off with a
 /// sigma of 0.13 %: 34 % of the outputs inside the radius at 8 % below nominal, 65 % at
 /// 6 % above.)
@@ -586,9 +586,10 @@ fn an_odometer_read_at_10_hz_keeps_the_radius_honest() {
 /// the test course); from the first fix reached aligned (Mode >= 2 before it) the errors
 /// before each fix agree within 0.05 m + 3 % as built and turned by 90, 200 and 305 deg,
 /// and the coverage within a point. Today three-beacons' error at C is 3.82-3.86 m and
-/// no-stop-bias's errors before fixes 3-10 agree within 0.06 m; with the fix's error area
-/// turned the wrong way (along and across swapped) it fails: no-stop-bias turned 200 deg
-/// is 7.65 m against 7.36 m before fix 6, turned 305 deg 3.08 m against 2.78 m before fix 9.
+/// no-stop-bias's errors before fixes 3-10 agree within 0.04 m, its coverage 93.4-93.7 %;
+/// with the fix's error area turned the wrong way (along and across swapped) it failed at
+/// 86807b3: no-stop-bias turned 200 deg was 7.65 m against 7.36 m before fix 6, turned
+/// 305 deg 3.08 m against 2.78 m before fix 9.
 #[test]
 fn a_drive_is_the_same_whichever_way_its_road_runs() {
     let cfg = Config::default();
@@ -651,7 +652,8 @@ fn a_drive_is_the_same_whichever_way_its_road_runs() {
 /// built, and the coverage within a point. Today they agree within 0.09 m. (With the first
 /// chord linearised once, 0.8 deg/s moved the odometer scale by -0.8 %, 7-9 sigma, after
 /// the third fix: before the sixth fix on the scenario's seed 9.41 m against 5.61 m as
-/// built, and seed 2 covered 65.2 % against 99.8 %.) A bias beyond the prior's two sigmas (+30 mV, 1.2 deg/s against `bias_sigma_dps
+/// built, and seed 2 covered 65.2 % against 99.8 %, at 86807b3; now 8.42-8.53 m at every
+/// offset, as built included.) A bias beyond the prior's two sigmas (+30 mV, 1.2 deg/s against `bias_sigma_dps
 /// = 0.5`) is what the README says to configure from the data sheet.
 #[test]
 fn a_bias_is_learnt_without_stops_whatever_its_size() {
@@ -690,5 +692,39 @@ fn a_bias_is_learnt_without_stops_whatever_its_size() {
                 100.0 * built_coverage
             );
         }
+    }
+}
+
+/// A prior wide enough to take the first chord's shortening for the bend of a bias (`[filter]
+/// bias_sigma_dps = 1.25` where the pulses are 3 % short and the car never stops) can send
+/// the smoother's iterations far from any gyro: they ended on a bias of 758 deg/s and a
+/// scale past its bound at the third fix, and every fix after it was rejected. Iterations
+/// that end on a calibration no yaw-rate sensor has give way to the filter's first-order
+/// update (`Engine::plausible`), so the estimate never holds one. (The drive is still poor,
+/// 51-59 % inside the radius: the README says what such a prior costs.)
+#[test]
+fn the_smoother_never_lands_on_a_calibration_no_gyro_has() {
+    let mut cfg = Config::default();
+    cfg.filter.bias_sigma_dps = 1.25;
+    let mut sc = scenarios::by_name("no-stop-bias").unwrap();
+    sc.sensors.speed.scale_error = -0.03;
+    for seed in 1..=2 {
+        let run = simulate(&sc, seed);
+        let mut node = Node::new(&cfg);
+        let mut out = Vec::new();
+        let mut worst: (f64, f64) = (0.0, 0.0);
+        for f in &run.frames {
+            out.clear();
+            node.handle_frame(f.t_us, Port::Beacon, &f.frame, &mut out);
+            let e = node.estimate();
+            worst.0 = worst.0.max(e.yaw_bias_dps.abs());
+            worst.1 = worst.1.max(e.yaw_scale_error.abs());
+        }
+        assert!(
+            worst.0 < 5.0 && worst.1 <= cfg.gyro.max_sensitivity_correction + 1e-9,
+            "seed {seed}: bias up to {:.1} deg/s, scale up to {:.3}",
+            worst.0,
+            worst.1
+        );
     }
 }

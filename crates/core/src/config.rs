@@ -233,7 +233,7 @@ pub struct FilterConfig {
     /// both). Not the default, because a wide prior costs drives without stops: there the
     /// first chord's length, shortened by a bend or by the odometer alike, cannot tell the
     /// two apart, and with 1.25 the simulated drive without stops whose pulses are 3 % short
-    /// takes the bend and covers 65 % (`CONFIG=... off_prior`).
+    /// takes the bend and covers 59 % (`CONFIG=... off_prior`).
     pub bias_sigma_dps: f64,
     /// Bias random walk (deg/s per sqrt(s)). A floor: where the stops' bias observations, or
     /// the fixes' innovations once the bias is known, show a faster walk, the filter uses

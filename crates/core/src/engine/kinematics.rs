@@ -724,9 +724,9 @@ mod tests {
         }
     }
 
-    /// A drive turned onto the map about a point: the car 100 m north of it heading north,
-    /// turned a quarter turn clockwise, is 100 m east of it heading east, and the last
-    /// seconds' displacement (what a fix's cut-off reads) turns with it.
+    /// A drive turned onto the map about a point: the car 100 m north of the origin heading
+    /// north, turned a quarter turn clockwise about (50, 20), is at (130, 70) heading east,
+    /// and the last seconds' displacement (what a fix's cut-off reads) turns with it.
     #[test]
     fn a_track_turned_about_a_point_keeps_its_shape() {
         let cfg = Config::default();
@@ -741,9 +741,9 @@ mod tests {
         let (before, heading_before) = k.since(cfg.integration.max_gap_s, t - 2_000_000);
         assert!((k.north - 100.0).abs() < 1e-9 && k.east.abs() < 1e-9);
         assert!(before[0].abs() < 1e-9 && (before[1] - 20.0).abs() < 1e-9);
-        k.turn_about([0.0, 0.0], -std::f64::consts::FRAC_PI_2);
+        k.turn_about([50.0, 20.0], -std::f64::consts::FRAC_PI_2);
         assert!(
-            (k.east - 100.0).abs() < 1e-9 && k.north.abs() < 1e-9,
+            (k.east - 130.0).abs() < 1e-9 && (k.north - 70.0).abs() < 1e-9,
             "{} {}",
             k.east,
             k.north
@@ -758,6 +758,6 @@ mod tests {
         // the next step goes east
         t += 20_000;
         k.odometer(&cfg, &cal, t, 0.2);
-        assert!((k.east - 100.2).abs() < 1e-9 && k.north.abs() < 1e-9);
+        assert!((k.east - 130.2).abs() < 1e-9 && (k.north - 70.0).abs() < 1e-9);
     }
 }

@@ -836,7 +836,13 @@ impl Engine {
                 // for
                 let walk_faster =
                     self.bias_walk.in_use(self.configured_bias_walk()) > self.noise.bias_rw;
-                let fixes_done = !self.stretch.fixes.is_empty() && !self.learning();
+                // (known where the fixes learnt it: a standing car's wheels read no tyre
+                // mismatch, so a wheel rate's bias is judged at the last fix's speed)
+                let fixes_done = self
+                    .stretch
+                    .fixes
+                    .last()
+                    .is_some_and(|f| self.bias_known_at(f.regressor));
                 if walk_faster || fixes_done {
                     self.start_stretch(t_us);
                 }
@@ -845,6 +851,7 @@ impl Engine {
                 at: self.stretch.inputs.len(),
                 t_us,
                 fix,
+                regressor: self.kin.regressor(),
             }),
             Event::Fix(_) => self.start_stretch(t_us),
         }
@@ -933,8 +940,10 @@ impl Engine {
             }
         }
         match last {
-            Some((r, offset, m, delta)) => Relinearised::Rerun(r, offset, m, delta),
-            None => Relinearised::Failed,
+            Some((r, offset, m, delta)) if self.plausible(&r.filter.cal.injected(&delta)) => {
+                Relinearised::Rerun(r, offset, m, delta)
+            }
+            _ => Relinearised::Failed,
         }
     }
 
@@ -1266,16 +1275,25 @@ impl Engine {
             return self.reject(f);
         }
         let theta = beacons::rotation(chord, [f.z[0] - a.pos[0], f.z[1] - a.pos[1]]);
-        if !self.turn_stretch(a.pos, theta, f.t_us) {
-            self.start_frame(unaligned);
-            return true;
-        }
+        // (the unaligned frame as it was, should the turned one fail: a frame started
+        // afresh at this fix needs the displacement since the cut-off in its own frame)
+        let before = (
+            self.kin.clone(),
+            self.filter.clone(),
+            self.stretch.clone(),
+            self.walk_sens,
+        );
         let fix = f.on_track();
         let max_gap_s = self.cfg.integration.max_gap_s;
         let observe = |noise: &Noise, kin: &Kinematics, filter: &Filter| {
             fix.on(noise, filter, kin, max_gap_s)
         };
-        let Some(inn) = observe(&self.noise, &self.kin, &self.filter) else {
+        let inn = self
+            .turn_stretch(a.pos, theta, f.t_us)
+            .then(|| observe(&self.noise, &self.kin, &self.filter))
+            .flatten();
+        let Some(inn) = inn else {
+            (self.kin, self.filter, self.stretch, self.walk_sens) = before;
             self.start_frame(unaligned);
             return true;
         };
@@ -1339,6 +1357,9 @@ impl Engine {
         };
         self.stretch = stretch;
         self.stretch.lin_offset = offset;
+        // the walk's share of the start's covariance turns with it (the turn's prior owes
+        // nothing to the walk)
+        self.walk_sens = state::turned(&self.walk_sens, theta);
         let distance_since_fix = self.kin.distance_since_fix;
         self.kin = r.kin;
         self.kin.distance_since_fix = distance_since_fix;
@@ -1443,8 +1464,36 @@ impl Engine {
 
     /// The bias's sigma within ZeroPointValid's bound, whether or not stops correct it.
     fn bias_known(&self) -> bool {
+        self.bias_known_at(self.kin.regressor())
+    }
+
+    /// A calibration a yaw-rate sensor can have: a bias within `MAX_RESTORED_BIAS_DPS` (as a
+    /// restored one must be), a scale within `[gyro] max_sensitivity_correction` and a
+    /// coefficient within `noise::RESTORE_MAX_PRIOR_SIGMAS` of its prior. Smoother
+    /// iterations that end outside did not converge (a fix far from the trajectory
+    /// linearised about, with a prior wide enough to take a chord's shortening for the bend
+    /// of a bias: on no-stop-bias with pulses 3 % short and `bias_sigma_dps = 1.25` they
+    /// once ended on 758 deg/s), and the update falls back to the filter's first-order one.
+    /// (Judged where they end: one on the way may pass outside, as at 0.8 deg/s without
+    /// stops.)
+    fn plausible(&self, cal: &Calibration) -> bool {
+        let g = &self.cfg.gyro;
+        let coefficient = if self.kin.speed_regressor {
+            0.0
+        } else {
+            g.temperature_coefficient_mv_per_c / g.sensitivity_mv_per_dps * DEG
+        };
+        cal.bias.abs() <= MAX_RESTORED_BIAS_DPS * DEG
+            && cal.scale.abs() <= g.max_sensitivity_correction
+            && (cal.temp_coeff - coefficient).abs()
+                <= noise::RESTORE_MAX_PRIOR_SIGMAS
+                    * self.noise.temp_coeff0.max(VARIANCE_FLOOR.sqrt())
+    }
+
+    /// [`Engine::bias_known`] at the regressor `regressor` (a temperature, or a speed).
+    fn bias_known_at(&self, regressor: Option<f64>) -> bool {
         let coarse = 1.1 * self.noise.yaw_rate_step / 12f64.sqrt();
-        let dtemp = self.filter.cal.dtemp(self.kin.regressor());
+        let dtemp = self.filter.cal.dtemp(regressor);
         self.filter.total_bias_sigma(dtemp)
             <= (self.cfg.filter.bias_valid_sigma_dps * DEG).max(coarse)
     }

@@ -440,8 +440,9 @@ fn zero_rate_with(
 }
 
 /// The length of the chord from the anchor `a` to the fix point `z` against the
-/// dead-reckoned one (from `a` to `p_then = p_now - delta`): the scalar observation that
-/// remains of a fix once its direction has been used to align the heading.
+/// dead-reckoned one (from `a` to `p_then = p_now - delta`): the part of the second unit's
+/// fix the same in the unaligned frame and on the map, which gates it before the stretch
+/// is turned onto the map (`Engine::first_chord`).
 pub fn chord_length(
     noise: &Noise,
     filter: &Filter,

@@ -3,7 +3,7 @@
 //! smoother, Gauss-Newton).
 //!
 //! A [`Stretch`] runs from one fix to the next (from the first fix of the learning phase
-//! to the one that makes the bias known: `Engine::update`): the nominal trajectory at its
+//! to the fix, or the stop, that makes the bias known: `Engine::update`): the nominal trajectory at its
 //! start, the motion inputs since, and the observations applied on the way: the stops'
 //! bias observations and the learning phase's fixes. The filter
 //! records a [`Node`] every `[integration] smoother_interval_s` and at every observation.
@@ -62,6 +62,9 @@ pub struct FixEvent {
     pub at: usize,
     pub t_us: i64,
     pub fix: TrackFix,
+    /// The bias's regressor at the fix (`Kinematics::regressor`): where the bias was
+    /// being learnt, which a stop, at another speed, does not show.
+    pub regressor: Option<f64>,
 }
 
 /// The buffered stretch since the last fix that ended one: the nominal trajectory at its

@@ -117,6 +117,13 @@ impl Calibration {
         self.odo_scale += dx[ODO];
     }
 
+    /// The calibration `dx` moves this one to.
+    pub fn injected(&self, dx: &Vector) -> Self {
+        let mut c = *self;
+        c.inject(dx);
+        c
+    }
+
     /// Linear interpolation between two calibrations (`w` = 0: `self`).
     pub fn lerp(&self, other: &Calibration, w: f64) -> Calibration {
         let l = |a: f64, b: f64| a + (b - a) * w;
@@ -337,17 +344,23 @@ impl Filter {
 /// error `d` of the turn moving the heading (clockwise from north) by `-d` and the
 /// position, `lever` (m) from the point in the new frame, by `d` about it.
 pub fn turned_covariance(p: &Matrix, theta: f64, lever: [f64; 2], var: f64) -> Matrix {
+    let mut g = Vector::zeros();
+    g[E] = -lever[1];
+    g[N] = lever[0];
+    g[PSI] = -1.0;
+    turned(p, theta) + g * g.transpose() * var
+}
+
+/// `p` (a covariance, or a derivative of one) with its position rows and columns turned
+/// counter-clockwise by `theta` (rad): `J p J^T`.
+pub fn turned(p: &Matrix, theta: f64) -> Matrix {
     let (s, c) = theta.sin_cos();
     let mut j = Matrix::identity();
     j[(E, E)] = c;
     j[(E, N)] = -s;
     j[(N, E)] = s;
     j[(N, N)] = c;
-    let mut g = Vector::zeros();
-    g[E] = -lever[1];
-    g[N] = lever[0];
-    g[PSI] = -1.0;
-    j * p * j.transpose() + g * g.transpose() * var
+    j * p * j.transpose()
 }
 
 /// One node of the smoother's record: the filter at `t_us` and the transition to the next.
@@ -613,6 +626,55 @@ mod tests {
         assert_eq!(t[(PSI, BIAS)], 5e-8);
         assert_eq!(t[(BIAS, BIAS)], 1e-8);
         assert_eq!(t, t.transpose());
+    }
+
+    /// ... and at any angle it is the exact turn's covariance to first order: with a full
+    /// covariance, a turn of 0.7 rad about a point 60 m east and 30 m south of the car,
+    /// `J P J^T + g var g^T` with `J` and `g` central differences of the turn itself.
+    #[test]
+    fn a_covariance_turned_is_the_turn_s_first_order_covariance() {
+        let mut a = Matrix::zeros();
+        for i in 0..DIM {
+            for j in 0..DIM {
+                a[(i, j)] = ((i * 7 + j * 3) % 11) as f64 * 0.1 - 0.5;
+            }
+        }
+        let p = a * a.transpose() + Matrix::identity() * 0.5;
+        let (theta, var) = (0.7, 0.02);
+        let (x0, pivot) = ([100.0, 50.0, 0.3], [160.0, 20.0]);
+        // the exact turn of the pose (east, north, heading) by theta + d about the pivot
+        let turn = |x: [f64; 3], d: f64| {
+            let q = crate::engine::beacons::rotate([x[0] - pivot[0], x[1] - pivot[1]], theta + d);
+            [pivot[0] + q[0], pivot[1] + q[1], x[2] - theta - d]
+        };
+        let h = 1e-6;
+        let mut j = Matrix::identity();
+        for (c, state) in [E, N, PSI].into_iter().enumerate() {
+            let (mut plus, mut minus) = (x0, x0);
+            plus[c] += h;
+            minus[c] -= h;
+            let (tp, tm) = (turn(plus, 0.0), turn(minus, 0.0));
+            for (r, row) in [E, N, PSI].into_iter().enumerate() {
+                j[(row, state)] = (tp[r] - tm[r]) / (2.0 * h);
+            }
+        }
+        let (tp, tm) = (turn(x0, h), turn(x0, -h));
+        let mut g = Vector::zeros();
+        for (r, row) in [E, N, PSI].into_iter().enumerate() {
+            g[row] = (tp[r] - tm[r]) / (2.0 * h);
+        }
+        let expected = j * p * j.transpose() + g * g.transpose() * var;
+        let t0 = turn(x0, 0.0);
+        let lever = [t0[0] - pivot[0], t0[1] - pivot[1]];
+        let got = turned_covariance(&p, theta, lever, var);
+        let scale = expected.abs().max();
+        assert!(
+            (got - expected).abs().max() < 1e-6 * scale,
+            "{got} against {expected}"
+        );
+        // the other way round it is not (the position's block turned the wrong way)
+        let wrong = turned(&p, -theta) - j * p * j.transpose();
+        assert!(wrong.abs().max() > 0.1, "{wrong}");
     }
 
     /// The dense `F P F^T` of the same transition.
