@@ -608,37 +608,42 @@ fn a_drive_is_the_same_whichever_way_its_road_runs() {
                 .collect();
             (errors, ev.coverage)
         };
-        let (errors, coverage) = drive(0.0);
-        assert!(!errors.is_empty(), "{name}: no fix reached aligned");
+        let built = drive(0.0);
+        assert!(!built.0.is_empty(), "{name}: no fix reached aligned");
         for angle in [90.0, 200.0, 305.0] {
-            let (turned, turned_coverage) = drive(angle);
-            println!(
-                "{name} turned {angle} deg: (mode, error m) before the aligned fixes {turned:.2?}, coverage {:.1} % (as built: {errors:.2?}, {:.1} %)",
-                100.0 * turned_coverage,
-                100.0 * coverage
-            );
-            assert_eq!(turned.len(), errors.len(), "{name} turned {angle} deg");
-            for (k, ((mode_a, a), (mode_b, b))) in errors.iter().zip(&turned).enumerate() {
-                assert_eq!(
-                    mode_a,
-                    mode_b,
-                    "{name} turned {angle} deg: aligned fix {}",
-                    k + 1
-                );
-                assert!(
-                    (a - b).abs() <= 0.05 + 0.03 * a.max(*b),
-                    "{name} turned {angle} deg: error before aligned fix {} {b:.2} m, {a:.2} m as built",
-                    k + 1
-                );
-            }
-            assert!(
-                (coverage - turned_coverage).abs() <= 0.01,
-                "{name} turned {angle} deg: coverage {:.1} %, {:.1} % as built",
-                100.0 * turned_coverage,
-                100.0 * coverage
-            );
+            let what = format!("{name} turned {angle} deg, aligned fix");
+            assert_same_drive(&what, 1, &built, &drive(angle), 0.05);
         }
     }
+}
+
+/// A drive's (mode, error before each fix in m) and coverage.
+type DriveFixes = (Vec<(u8, f64)>, f64);
+
+/// Two drives that must be the same: fix by fix (numbered from `first`) the same mode and
+/// errors within `tol_m` + 3 %, and coverage within a point; `what` names the fixes.
+fn assert_same_drive(what: &str, first: usize, built: &DriveFixes, other: &DriveFixes, tol_m: f64) {
+    let ((errors, coverage), (others, other_coverage)) = (built, other);
+    println!(
+        "{what}s: (mode, error m) {others:.2?}, coverage {:.1} % (as built: {errors:.2?}, {:.1} %)",
+        100.0 * other_coverage,
+        100.0 * coverage
+    );
+    assert_eq!(others.len(), errors.len(), "{what}s");
+    for (k, ((mode_a, a), (mode_b, b))) in errors.iter().zip(others).enumerate() {
+        assert_eq!(mode_a, mode_b, "{what} {}", k + first);
+        assert!(
+            (a - b).abs() <= tol_m + 0.03 * a.max(*b),
+            "{what} {}: error before it {b:.2} m, {a:.2} m as built",
+            k + first
+        );
+    }
+    assert!(
+        (coverage - other_coverage).abs() <= 0.01,
+        "{what}s: coverage {:.1} %, {:.1} % as built",
+        100.0 * other_coverage,
+        100.0 * coverage
+    );
 }
 
 /// Without stops the bias is learnt from the fixes alone, and what is learnt does not
@@ -653,8 +658,9 @@ fn a_drive_is_the_same_whichever_way_its_road_runs() {
 /// chord linearised once, 0.8 deg/s moved the odometer scale by -0.8 %, 7-9 sigma, after
 /// the third fix: before the sixth fix on the scenario's seed 9.41 m against 5.61 m as
 /// built, and seed 2 covered 65.2 % against 99.8 %, at 86807b3; now 8.42-8.53 m at every
-/// offset, as built included.) A bias beyond the prior's two sigmas (+30 mV, 1.2 deg/s against `bias_sigma_dps
-/// = 0.5`) is what the README says to configure from the data sheet.
+/// offset, as built included.) A bias beyond the prior's two sigmas (+30 mV, 1.2 deg/s
+/// against `bias_sigma_dps = 0.5`) is what the README says to configure from the data
+/// sheet.
 #[test]
 fn a_bias_is_learnt_without_stops_whatever_its_size() {
     let cfg = Config::default();
@@ -664,33 +670,20 @@ fn a_bias_is_learnt_without_stops_whatever_its_size() {
         s.sensors.gyro.zero_offset_mv = offset_mv;
         let (ev, _) = replay_and_evaluate(&cfg, &simulate(&s, seed)).expect("evaluates");
         // (`fixes` lists the error before every fix but the first)
-        let errors: Vec<f64> = ev.fixes.iter().skip(4).map(|f| f.error_m).collect();
+        let errors: Vec<(u8, f64)> = ev
+            .fixes
+            .iter()
+            .skip(4)
+            .map(|f| (f.mode, f.error_m))
+            .collect();
         (errors, ev.coverage)
     };
     for seed in [sc.default_seed, 1, 2] {
-        let (built, built_coverage) = drive(sc.sensors.gyro.zero_offset_mv, seed);
-        assert!(built.len() >= 4, "seed {seed}: {built:?}");
+        let built = drive(sc.sensors.gyro.zero_offset_mv, seed);
+        assert!(built.0.len() >= 4, "seed {seed}: {:?}", built.0);
         for offset_mv in [-15.0, 0.0, 20.0] {
-            let (errors, coverage) = drive(offset_mv, seed);
-            println!(
-                "seed {seed}, offset {offset_mv:+} mV: errors before fixes 6-10 {errors:.2?}, coverage {:.1} % (as built {built:.2?}, {:.1} %)",
-                100.0 * coverage,
-                100.0 * built_coverage
-            );
-            assert_eq!(errors.len(), built.len(), "seed {seed}, {offset_mv} mV");
-            for (k, (a, b)) in built.iter().zip(&errors).enumerate() {
-                assert!(
-                    (a - b).abs() <= 0.1 + 0.03 * a.max(*b),
-                    "seed {seed}, {offset_mv:+} mV: before fix {} {b:.2} m, {a:.2} m as built",
-                    k + 6
-                );
-            }
-            assert!(
-                (coverage - built_coverage).abs() <= 0.01,
-                "seed {seed}, {offset_mv:+} mV: coverage {:.1} %, {:.1} % as built",
-                100.0 * coverage,
-                100.0 * built_coverage
-            );
+            let what = format!("seed {seed}, offset {offset_mv:+} mV, fix");
+            assert_same_drive(&what, 6, &built, &drive(offset_mv, seed), 0.1);
         }
     }
 }

@@ -435,9 +435,7 @@ pub struct Engine {
 impl Engine {
     pub fn new(cfg: &Config) -> Self {
         let noise = Noise::from_config(cfg);
-        let temp_coeff =
-            cfg.gyro.temperature_coefficient_mv_per_c / cfg.gyro.sensitivity_mv_per_dps * DEG;
-        let mut filter = Filter::new(Calibration::nominal(temp_coeff), &noise);
+        let mut filter = Filter::new(Calibration::nominal(gyro_temp_coeff(cfg)), &noise);
         // the uncorrected baseline: the gyro's calibration is considered, not learnt
         for i in [BIAS, DRIFT, TEMP] {
             filter.learn[i] = cfg.stop.zero_point_correction;
@@ -775,19 +773,7 @@ impl Engine {
         let linear = matches!(event, Event::Stop(_));
         match self.relinearise(&dx, linear, &observe) {
             Relinearised::Rerun(r, offset, m, delta) => {
-                let distance_since_fix = self.kin.distance_since_fix;
-                self.kin = r.kin;
-                // the distance since the last fix is the live one (the re-run started mid-way)
-                self.kin.distance_since_fix = distance_since_fix;
-                let lin = r.filter.cal;
-                self.filter.cal = lin;
-                self.filter.p = r.filter.p;
-                self.filter.log = r.filter.log;
-                self.stretch.lin_offset = offset;
-                self.inject(&delta);
-                self.filter
-                    .log
-                    .settle_last(&self.filter.p, &delta, &m, &lin);
+                self.adopt(r, offset, &m, &delta);
                 self.counters.retro_corrections += 1;
             }
             outcome @ (Relinearised::Linear | Relinearised::Failed) => {
@@ -863,6 +849,22 @@ impl Engine {
     /// hundredth of a percent of the chord).
     fn learning(&self) -> bool {
         self.filter.learn[BIAS] && !self.bias_known()
+    }
+
+    /// Take a re-run of the stretch (linearised `offset` from its start) as the estimate,
+    /// moved by `delta` from that linearisation, whose prior's mean there was `m`.
+    fn adopt(&mut self, r: smoother::Rerun, offset: Vector, m: &Vector, delta: &Vector) {
+        // the distance since the last fix is the live one (the re-run started mid-way)
+        let distance_since_fix = self.kin.distance_since_fix;
+        self.kin = r.kin;
+        self.kin.distance_since_fix = distance_since_fix;
+        let lin = r.filter.cal;
+        self.filter.cal = lin;
+        self.filter.p = r.filter.p;
+        self.filter.log = r.filter.log;
+        self.stretch.lin_offset = offset;
+        self.inject(delta);
+        self.filter.log.settle_last(&self.filter.p, delta, m, &lin);
     }
 
     /// Gauss-Newton iterations of the smoother about the trajectory the last one found,
@@ -1356,19 +1358,12 @@ impl Engine {
             return false;
         };
         self.stretch = stretch;
-        self.stretch.lin_offset = offset;
         // the walk's share of the start's covariance turns with it (the turn's prior owes
         // nothing to the walk)
         self.walk_sens = state::turned(&self.walk_sens, theta);
-        let distance_since_fix = self.kin.distance_since_fix;
-        self.kin = r.kin;
-        self.kin.distance_since_fix = distance_since_fix;
-        let (lin, m) = (r.filter.cal, r.filter.dx);
-        self.filter.cal = lin;
-        self.filter.p = r.filter.p;
-        self.filter.log = r.filter.log;
-        self.inject(&m);
-        self.filter.log.settle_last(&self.filter.p, &m, &m, &lin);
+        // (no observation yet: the estimate is the re-run's prior mean)
+        let m = r.filter.dx;
+        self.adopt(r, offset, &m, &m);
         true
     }
 
@@ -1477,14 +1472,13 @@ impl Engine {
     /// (Judged where they end: one on the way may pass outside, as at 0.8 deg/s without
     /// stops.)
     fn plausible(&self, cal: &Calibration) -> bool {
-        let g = &self.cfg.gyro;
         let coefficient = if self.kin.speed_regressor {
             0.0
         } else {
-            g.temperature_coefficient_mv_per_c / g.sensitivity_mv_per_dps * DEG
+            gyro_temp_coeff(&self.cfg)
         };
         cal.bias.abs() <= MAX_RESTORED_BIAS_DPS * DEG
-            && cal.scale.abs() <= g.max_sensitivity_correction
+            && cal.scale.abs() <= self.cfg.gyro.max_sensitivity_correction
             && (cal.temp_coeff - coefficient).abs()
                 <= noise::RESTORE_MAX_PRIOR_SIGMAS
                     * self.noise.temp_coeff0.max(VARIANCE_FLOOR.sqrt())
@@ -1565,7 +1559,6 @@ impl Engine {
     /// The yaw-rate calibration back to nominal with its priors (a new yaw-rate source):
     /// bias, drift, the bias's coefficient and the scale; the odometer's is kept.
     fn reset_yaw_calibration(&mut self) {
-        let g = &self.cfg.gyro;
         let f = &mut self.filter;
         f.cal.bias = 0.0;
         f.cal.drift = 0.0;
@@ -1573,10 +1566,7 @@ impl Engine {
         (f.cal.temp_coeff, f.cal.temp_ref) = if self.kin.speed_regressor {
             (0.0, Some(0.0))
         } else {
-            (
-                g.temperature_coefficient_mv_per_c / g.sensitivity_mv_per_dps * DEG,
-                None,
-            )
+            (gyro_temp_coeff(&self.cfg), None)
         };
         let n = &self.noise;
         for (i, sigma) in [
@@ -2008,6 +1998,11 @@ enum Relinearised {
 /// scale, row by row) that can be one: finite, symmetric and positive definite (a
 /// Cholesky factor exists once each variance is raised by a part in 1e9, so a state held
 /// at the variance floor does not count against it).
+/// The configured gyro's bias temperature coefficient (rad/s per degC): the prior's mean.
+fn gyro_temp_coeff(cfg: &Config) -> f64 {
+    cfg.gyro.temperature_coefficient_mv_per_c / cfg.gyro.sensitivity_mv_per_dps * DEG
+}
+
 fn covariance_ok(c: &[f64]) -> bool {
     if c.len() != 25 || !c.iter().all(|v| v.is_finite()) {
         return false;

@@ -3,10 +3,10 @@
 //! smoother, Gauss-Newton).
 //!
 //! A [`Stretch`] runs from one fix to the next (from the first fix of the learning phase
-//! to the fix, or the stop, that makes the bias known: `Engine::update`): the nominal trajectory at its
-//! start, the motion inputs since, and the observations applied on the way: the stops'
-//! bias observations and the learning phase's fixes. The filter
-//! records a [`Node`] every `[integration] smoother_interval_s` and at every observation.
+//! to the fix, or the stop, that makes the bias known: `Engine::update`): the nominal
+//! trajectory at its start, the motion inputs since, and the observations applied on the
+//! way: the stops' bias observations and the learning phase's fixes. The filter records a
+//! [`Node`] every `[integration] smoother_interval_s` and at every observation.
 //! At an observation the update corrects the state at the stretch's end by `dx`; the
 //! smoother carries that correction back through the nodes,
 //!
